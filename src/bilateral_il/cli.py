@@ -1,0 +1,59 @@
+"""The ``bilateral-il`` command line.
+
+Each subcommand lives in ``bilateral_il/commands/<name>.py`` and defines
+``register(subparsers)`` which adds its parser and sets ``func`` to a handler
+``func(args) -> int``. A :class:`~bilateral_il.errors.UserError` becomes one line on
+stderr and exit code 2; Ctrl-C becomes exit code 130 after the handler's own clean-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from bilateral_il import __version__
+from bilateral_il.errors import UserError
+
+#: Subcommand modules, in the order the pipeline runs them.
+COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "reproduce")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit code 2 (argparse's own code)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="bilateral-il", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"bilateral-il {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"bilateral_il.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"bilateral_il.commands.{name}":
+                continue  # not built yet
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"bilateral-il {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"bilateral-il {args.command}: interrupted; finished work is kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
