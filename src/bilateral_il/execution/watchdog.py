@@ -1,0 +1,244 @@
+"""Safety watchdog for autonomous episodes (DESIGN.md §8).
+
+The watchdog is checked every control step (1 ms). It stops an environment when
+
+1. the command or the policy's prediction is non-finite (a diverged model),
+2. the measured state or the motor torque is non-finite,
+3. a joint angle leaves its allowed range,
+4. a motor torque stays at or above ``saturation_fraction`` of its limit for at least
+   ``saturation_duration_s`` without a break (sustained saturation: the controller is
+   pushing against something it cannot move, e.g. the pen driven into the desk).
+
+Once an environment is stopped it stays stopped, and its first reason is kept. A stopped
+environment should be held with :func:`damped_hold_torque` (pure damping, no stored energy
+is added) instead of the controller's torque.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from bilateral_il.errors import UserError
+from bilateral_il.signals import CONTROL_PERIOD_S, N_JOINTS
+
+__all__ = ["Watchdog", "WatchdogConfig", "damped_hold_torque"]
+
+
+def _triple(name: str, value: tuple[float, ...]) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (N_JOINTS,) or not np.all(np.isfinite(arr)):
+        raise UserError(f"WatchdogConfig.{name} must be {N_JOINTS} finite numbers, got {value}")
+    return arr
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    """Limits of the watchdog. Joint order 1, 2, 3 (DESIGN.md §2)."""
+
+    joint_min_rad: tuple[float, float, float] = (-1.5, -1.8, -1.8)
+    """Lowest allowed joint angle per joint (rad); generous defaults, pass the device's own."""
+    joint_max_rad: tuple[float, float, float] = (1.5, 1.8, 1.8)
+    """Highest allowed joint angle per joint (rad)."""
+    torque_limit_nm: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    """Motor torque limit per joint (N m); used when :meth:`Watchdog.check` gets no limit."""
+    saturation_fraction: float = 0.98
+    """|τ_motor| at or above this fraction of the limit counts as saturated."""
+    saturation_duration_s: float = 0.2
+    """Saturation lasting this long without a break stops the episode (s)."""
+    control_period_s: float = CONTROL_PERIOD_S
+    """Time between two :meth:`Watchdog.check` calls (s)."""
+    damping_nms: float = 0.002
+    """Damping D of the safe hold torque −D·ω (N m s/rad)."""
+
+    def __post_init__(self) -> None:
+        lo = _triple("joint_min_rad", self.joint_min_rad)
+        hi = _triple("joint_max_rad", self.joint_max_rad)
+        if not np.all(lo < hi):
+            raise UserError(
+                f"WatchdogConfig.joint_min_rad {self.joint_min_rad} must be below "
+                f"joint_max_rad {self.joint_max_rad} for every joint"
+            )
+        lim = _triple("torque_limit_nm", self.torque_limit_nm)
+        if not np.all(lim > 0):
+            raise UserError(
+                f"WatchdogConfig.torque_limit_nm must be > 0, got {self.torque_limit_nm}"
+            )
+        if not (0.0 < self.saturation_fraction <= 1.0):
+            raise UserError(
+                "WatchdogConfig.saturation_fraction must be in (0, 1], "
+                f"got {self.saturation_fraction}"
+            )
+        if not (self.control_period_s > 0 and np.isfinite(self.control_period_s)):
+            raise UserError(
+                f"WatchdogConfig.control_period_s must be > 0, got {self.control_period_s}"
+            )
+        if not (self.saturation_duration_s >= self.control_period_s):
+            raise UserError(
+                "WatchdogConfig.saturation_duration_s must be at least one control period "
+                f"({self.control_period_s} s), got {self.saturation_duration_s}"
+            )
+        if not (self.damping_nms >= 0 and np.isfinite(self.damping_nms)):
+            raise UserError(f"WatchdogConfig.damping_nms must be >= 0, got {self.damping_nms}")
+
+    @property
+    def saturation_steps(self) -> int:
+        """Consecutive saturated checks that trigger a stop."""
+        return max(1, int(round(self.saturation_duration_s / self.control_period_s)))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def damped_hold_torque(omega: np.ndarray, damping_nms: float | np.ndarray) -> np.ndarray:
+    """Safe motor torque for a stopped robot: pure viscous damping ``τ = −D·ω``.
+
+    Parameters
+    ----------
+    omega : ndarray, shape (B, 3)
+        Measured joint velocities (rad/s).
+    damping_nms : float or ndarray, shape (3,)
+        Damping D (N m s/rad), per joint or one for all.
+
+    Returns
+    -------
+    ndarray, shape (B, 3)
+        Motor torque (N m). Non-finite velocities give zero torque.
+    """
+    omega = np.asarray(omega, dtype=np.float64)  # (B, 3)
+    tau = -np.asarray(damping_nms, dtype=np.float64) * omega
+    return np.where(np.isfinite(tau), tau, 0.0)
+
+
+class Watchdog:
+    """Stateful per-environment safety check, batch-first.
+
+    Parameters
+    ----------
+    config : WatchdogConfig
+        Limits.
+    batch_size : int
+        Number of environments ``B``.
+
+    Attributes
+    ----------
+    reasons : ndarray of str, shape (B,)
+        Stop reason per environment; ``""`` while it runs.
+    stop_step : ndarray of int, shape (B,)
+        Index of the check that stopped each environment (−1 while it runs).
+    """
+
+    def __init__(self, config: WatchdogConfig, batch_size: int = 1) -> None:
+        self.config = config
+        self._lo = np.asarray(config.joint_min_rad, dtype=np.float64)
+        self._hi = np.asarray(config.joint_max_rad, dtype=np.float64)
+        self.reset(batch_size)
+
+    def reset(self, batch_size: int | None = None) -> None:
+        """Clear all stops and counters (start of an episode)."""
+        if batch_size is not None:
+            if int(batch_size) < 1:
+                raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+            self.batch_size = int(batch_size)
+        b = self.batch_size
+        self.reasons = np.full(b, "", dtype=object)
+        self.stop_step = np.full(b, -1, dtype=np.int64)
+        self._sat_count = np.zeros((b, N_JOINTS), dtype=np.int64)
+        self._step = 0
+
+    @property
+    def stopped(self) -> np.ndarray:
+        """``(B,)`` bool: which environments are stopped."""
+        return self.reasons != ""
+
+    def check(
+        self,
+        theta: np.ndarray,
+        omega: np.ndarray,
+        tau_motor: np.ndarray,
+        tau_limit: np.ndarray | None = None,
+        command: np.ndarray | None = None,
+        prediction: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Check one control step and return the stop reason per environment.
+
+        Parameters
+        ----------
+        theta, omega : ndarray, shape (B, 3)
+            Measured joint angles (rad) and velocities (rad/s).
+        tau_motor : ndarray, shape (B, 3)
+            Motor torque applied this step (N m).
+        tau_limit : ndarray, shape (3,) or (B, 3), optional
+            Actuator torque limit (N m); ``config.torque_limit_nm`` when None.
+        command : ndarray, shape (B, 9), optional
+            Current slave command; None before the first one exists.
+        prediction : ndarray, shape (B, k), optional
+            The policy's latest prediction (e.g. ``[Ŝ, M̂]``); None before the first one.
+
+        Returns
+        -------
+        ndarray of str, shape (B,)
+            ``""`` for a running environment, else why it was stopped (kept from the
+            step it stopped at).
+        """
+        b = self.batch_size
+        cfg = self.config
+        theta = np.asarray(theta, dtype=np.float64).reshape(b, N_JOINTS)
+        omega = np.asarray(omega, dtype=np.float64).reshape(b, N_JOINTS)
+        tau_motor = np.asarray(tau_motor, dtype=np.float64).reshape(b, N_JOINTS)
+        limit = np.asarray(cfg.torque_limit_nm if tau_limit is None else tau_limit, np.float64)
+        limit = np.broadcast_to(limit, (b, N_JOINTS))
+
+        new = np.full(b, "", dtype=object)
+
+        def flag(mask: np.ndarray, reason_of: object) -> None:
+            # Only the first reason of this step counts, and only for running envs.
+            todo = mask & (new == "") & ~self.stopped
+            for i in np.flatnonzero(todo):
+                new[i] = reason_of(i) if callable(reason_of) else reason_of
+
+        if command is not None:
+            cmd = np.asarray(command, dtype=np.float64).reshape(b, -1)
+            flag(~np.all(np.isfinite(cmd), axis=1), "non-finite command")
+        if prediction is not None:
+            pred = np.asarray(prediction, dtype=np.float64).reshape(b, -1)
+            flag(~np.all(np.isfinite(pred), axis=1), "non-finite prediction")
+        flag(~np.all(np.isfinite(theta) & np.isfinite(omega), axis=1), "non-finite joint state")
+        flag(~np.all(np.isfinite(tau_motor), axis=1), "non-finite motor torque")
+
+        over = theta > self._hi  # (B, 3)
+        under = theta < self._lo
+
+        def limit_reason(i: int) -> str:
+            j = int(np.flatnonzero(over[i] | under[i])[0])
+            rel, bound = (">", self._hi[j]) if over[i, j] else ("<", self._lo[j])
+            return f"joint {j + 1} limit exceeded ({theta[i, j]:.2f} rad {rel} {bound:.2f} rad)"
+
+        flag(np.any(over | under, axis=1), limit_reason)
+
+        saturated = np.abs(tau_motor) >= cfg.saturation_fraction * limit  # (B, 3)
+        running = ~self.stopped
+        self._sat_count = np.where(
+            running[:, None], np.where(saturated, self._sat_count + 1, 0), self._sat_count
+        )
+        sustained = self._sat_count >= cfg.saturation_steps  # (B, 3)
+
+        def saturation_reason(i: int) -> str:
+            j = int(np.flatnonzero(sustained[i])[0])
+            duration_s = self._sat_count[i, j] * cfg.control_period_s
+            return f"torque saturation on joint {j + 1} for {duration_s:.2f} s"
+
+        flag(np.any(sustained, axis=1), saturation_reason)
+
+        newly = new != ""
+        self.reasons[newly] = new[newly]
+        self.stop_step[newly] = self._step
+        self._step += 1
+        return self.reasons.copy()
+
+    def safe_torque(self, tau_motor: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """Return ``tau_motor`` with stopped environments replaced by the damped hold torque."""
+        tau_motor = np.asarray(tau_motor, dtype=np.float64)  # (B, 3)
+        hold = damped_hold_torque(omega, self.config.damping_nms)
+        return np.where(self.stopped[:, None], hold, tau_motor)
