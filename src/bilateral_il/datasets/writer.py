@@ -1,0 +1,418 @@
+"""Write episodes to a LeRobot v3 dataset, one atomic commit per episode.
+
+Design (docs/datasets.md has the long version):
+
+- Every episode gets its own data file ``data/chunk-CCC/file-FFF.parquet`` (file number
+  = episode number, 1000 files per chunk folder); a file is never appended to or rewritten.
+- ``meta/episodes/chunk-000/file-000.parquet`` (one row per episode) is rewritten
+  atomically after the episode's data file is in place: that rename is the commit.
+  ``meta/stats.json`` and ``meta/info.json`` follow; a reader trusts ``meta/episodes``.
+- The first episode of a new (or overwritten) dataset is written into a hidden staging
+  folder beside ``root`` which is then renamed onto ``root``: a dataset folder exists only
+  once it holds a complete episode, and an old dataset is replaced only then.
+- A lock file ``.<name>.lock`` beside ``root`` keeps a second writer out.
+- Opening an existing dataset for appending tidies what a killed writer may have left:
+  temporary files, a data file no episode names, stale info/stats.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from bilateral_il import __version__
+from bilateral_il.datasets import lerobot_v3 as v3
+from bilateral_il.datasets.reader import is_dataset, read_index
+from bilateral_il.errors import UserError
+from bilateral_il.io import atomic_path, write_json_atomic
+from bilateral_il.signals import COLUMNS
+
+_HINT = "pass --overwrite to replace it or --append to add episodes to it"
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _write_parquet_atomic(path: Path, table: pa.Table) -> None:
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="snappy")
+
+
+def _episodes_schema(stat_names: list[str]) -> pa.Schema:
+    fields = [
+        pa.field("episode_index", pa.int64()),
+        pa.field("tasks", pa.list_(pa.string())),
+        pa.field("length", pa.int64()),
+        pa.field("data/chunk_index", pa.int64()),
+        pa.field("data/file_index", pa.int64()),
+        pa.field("dataset_from_index", pa.int64()),
+        pa.field("dataset_to_index", pa.int64()),
+        pa.field("meta/episodes/chunk_index", pa.int64()),
+        pa.field("meta/episodes/file_index", pa.int64()),
+        pa.field("paper_height_mm", pa.float64()),
+        pa.field("seed", pa.int64()),
+        pa.field("package_version", pa.string()),
+        pa.field("meta_json", pa.string()),
+    ]
+    fields += [pa.field(n, pa.list_(pa.float64())) for n in stat_names]
+    return pa.schema(fields)
+
+
+def check_record(record: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], int]:
+    """Check an episode record; return it as ``(T, k)`` float64 arrays and ``T``.
+
+    Raises ``ValueError`` (a caller's bug, not a user's) for unknown columns, wrong shapes,
+    unequal lengths or non-finite values (NaN is allowed in prediction columns).
+    """
+    if not isinstance(record, dict) or not record:
+        raise ValueError("record must be a non-empty dict of column name -> (T, k) array")
+    out: dict[str, np.ndarray] = {}
+    length = None
+    for name, values in record.items():
+        if name not in COLUMNS:
+            raise ValueError(f"record column {name!r} is not in bilateral_il.signals.COLUMNS")
+        arr = np.asarray(values)
+        if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+            raise ValueError(f"record column {name!r} has dtype {arr.dtype}, expected float64")
+        shape = COLUMNS[name].shape
+        if arr.ndim == 1 and shape == (1,):
+            arr = arr[:, None]
+        if arr.ndim != 2 or arr.shape[1:] != shape:
+            raise ValueError(
+                f"record column {name!r} has shape {arr.shape}, expected (T, {shape[0]})"
+            )
+        if length is None:
+            length = arr.shape[0]
+        elif arr.shape[0] != length:
+            raise ValueError(f"record column {name!r} has {arr.shape[0]} frames, others {length}")
+        arr = np.ascontiguousarray(arr, dtype=np.float64)
+        bad = np.isinf(arr) if name in v3.NAN_ALLOWED else ~np.isfinite(arr)
+        if bad.any():
+            frame, ch = (int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"record column {name!r} has a non-finite value at frame {frame}, "
+                f"channel {COLUMNS[name].names[ch]!r}"
+            )
+        out[name] = arr
+    if not length:
+        raise ValueError("record has no frames")
+    return out, int(length)
+
+
+class DatasetWriter:
+    """Write episodes to the dataset at ``root`` (LeRobot v3 layout), one commit each.
+
+    Parameters
+    ----------
+    root : str or Path
+        Dataset folder. It must not exist (or be empty) unless ``overwrite`` or ``append``.
+    overwrite : bool
+        Replace an existing dataset; the old one stays until the first new episode is
+        complete, then the folder is swapped.
+    append : bool
+        Add episodes to an existing dataset (its fps and features must match); a missing
+        folder starts a new dataset.
+
+    Examples
+    --------
+    >>> with DatasetWriter("demos") as w:  # doctest: +SKIP
+    ...     w.add_episode(record, meta)
+    """
+
+    def __init__(self, root: str | os.PathLike[str], *, overwrite: bool = False, append=False):
+        if overwrite and append:
+            raise UserError("choose one of --overwrite and --append, not both")
+        self.root = Path(root)
+        self.overwrite = bool(overwrite)
+        self.append = bool(append)
+        self._closed = False
+        self._lock_fd: int | None = None
+        self._features: dict[str, dict[str, Any]] | None = None
+        self._tasks: list[str] = []
+        self._rows: pa.Table | None = None
+        self._stats: list[dict[str, dict[str, np.ndarray]]] = []
+        self._total_frames = 0
+        self._next_file = 0
+        self._live = False  # True once ``root`` is the dataset we write to
+        self._acquire_lock()
+        try:
+            self._open()
+        except BaseException:
+            self._release_lock()
+            raise
+
+    # -- opening ---------------------------------------------------------------------
+    def _acquire_lock(self) -> None:
+        parent = self.root.parent
+        parent.mkdir(parents=True, exist_ok=True)
+        lock = parent / f".{self.root.name}.lock"
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise UserError(f"{self.root}: another writer is using this dataset") from None
+        self._lock_fd = fd
+
+    def _release_lock(self) -> None:
+        if self._lock_fd is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def _open(self) -> None:
+        root = self.root
+        self._remove_stale_siblings()
+        if root.exists() and not root.is_dir():
+            raise UserError(f"{root}: exists and is not a folder; choose another path")
+        if is_dataset(root):
+            if self.append:
+                self._load_existing()
+                self._live = True
+                self._repair()
+            elif not self.overwrite:
+                raise UserError(f"{root}: a dataset already exists; {_HINT}")
+            return
+        if root.is_dir() and any(root.iterdir()):
+            raise UserError(
+                f"{root}: folder is not empty and holds no dataset ({v3.INFO_PATH}); "
+                "choose another path"
+            )
+
+    def _remove_stale_siblings(self) -> None:
+        """Remove staging folders of writers that died before their first commit."""
+        parent = self.root.parent
+        for p in parent.glob(f".{self.root.name}.staging-*"):
+            shutil.rmtree(p, ignore_errors=True)
+        if self.root.exists():
+            for p in parent.glob(f".{self.root.name}.old-*"):
+                shutil.rmtree(p, ignore_errors=True)
+
+    def _load_existing(self) -> None:
+        idx = read_index(self.root)
+        self._features = idx.info["features"]
+        self._tasks = list(idx.tasks)
+        rows = idx.episodes_table
+        order = pa.array(sorted(range(rows.num_rows), key=lambda i: idx.rows[i]["episode_index"]))
+        self._rows = rows.take(order) if rows.num_rows else rows
+        self._stats = [v3.stats_from_row(r, self._features) for r in idx.rows]
+        self._total_frames = idx.rows[-1]["dataset_to_index"] if idx.rows else 0
+        self._next_file = 1 + max(
+            (r["data/chunk_index"] * v3.CHUNKS_SIZE + r["data/file_index"] for r in idx.rows),
+            default=-1,
+        )
+
+    def _repair(self) -> None:
+        """Tidy after a killed writer: temp files, uncommitted data files, stale info/stats."""
+        root = self.root
+        for pattern in ("data/*/.*.tmp", "meta/.*.tmp", "meta/*/*/.*.tmp"):
+            for p in root.glob(pattern):
+                p.unlink(missing_ok=True)
+        for p in root.glob("data/chunk-*/file-*.parquet"):
+            try:
+                number = int(p.parent.name[6:]) * v3.CHUNKS_SIZE + int(p.stem[5:])
+            except ValueError:
+                continue
+            if number >= self._next_file:  # written, never committed
+                p.unlink()
+        self._write_info_and_stats(root)
+
+    # -- writing ---------------------------------------------------------------------
+    def add_episode(
+        self, record: dict[str, np.ndarray], meta: dict, task: str = v3.DEFAULT_TASK
+    ) -> int:
+        """Commit one episode atomically and return its index.
+
+        Parameters
+        ----------
+        record : dict[str, np.ndarray]
+            Column name (from ``signals.COLUMNS``) -> ``(T, k)`` array; all columns share ``T``.
+        meta : dict
+            JSON-able episode metadata (paper height, seeds, operator, controller, ...).
+        task : str
+            Task description stored in ``meta/tasks.parquet``.
+
+        Returns
+        -------
+        int
+            The new episode's index.
+        """
+        if self._closed:
+            raise RuntimeError("DatasetWriter is closed")
+        if not isinstance(meta, dict):
+            raise ValueError("meta must be a dict")
+        if not isinstance(task, str) or not task:
+            raise ValueError("task must be a non-empty string")
+        values, length = check_record(record)
+        features = v3.make_features(list(values))
+        if self._features is None:
+            self._features = features
+        elif list(self._features) != list(features):
+            have = set(v3.recorded_columns(self._features))
+            got = set(values)
+            raise UserError(
+                f"{self.root}: episode columns differ from the dataset's "
+                f"(missing {sorted(have - got)}, extra {sorted(got - have)})"
+            )
+        index = 0 if self._rows is None else self._rows.num_rows
+        new_task = task not in self._tasks
+        if new_task:
+            self._tasks.append(task)
+        task_index = self._tasks.index(task)
+        table = v3.data_table(
+            values,
+            self._features,
+            episode_index=index,
+            global_start=self._total_frames,
+            task_index=task_index,
+        )
+        stats = v3.episode_stats(table, self._features)
+        chunk, file = v3.data_location(self._next_file)
+        row = {
+            "episode_index": index,
+            "tasks": [task],
+            "length": length,
+            "data/chunk_index": chunk,
+            "data/file_index": file,
+            "dataset_from_index": self._total_frames,
+            "dataset_to_index": self._total_frames + length,
+            "meta/episodes/chunk_index": 0,
+            "meta/episodes/file_index": 0,
+            "paper_height_mm": _float_or_none(meta.get("paper_height_mm")),
+            "seed": _int_or_none(meta.get("seed")),
+            "package_version": str(meta.get("package_version", __version__)),
+            "meta_json": v3.meta_to_json(meta),
+            **v3.stats_columns(stats),
+        }
+        schema = _episodes_schema([k for k in row if k.startswith("stats/")])
+        new_row = pa.Table.from_pylist([row], schema=schema)
+        rows = (
+            new_row
+            if self._rows is None
+            else pa.concat_tables([self._rows, new_row], promote_options="default")
+        )
+        try:
+            self._commit(table, rows, [*self._stats, stats], new_task)
+        except BaseException:
+            if new_task:
+                self._tasks.pop()
+            raise
+        self._rows = rows
+        self._stats.append(stats)
+        self._total_frames += length
+        self._next_file += 1
+        return index
+
+    def _commit(self, table: pa.Table, rows: pa.Table, stats: list[dict], new_task: bool) -> None:
+        if self._live:
+            self._write_episode_files(self.root, table, rows, stats, new_task)
+            return
+        parent = self.root.parent
+        staging = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.staging-", dir=parent))
+        try:
+            self._write_episode_files(staging, table, rows, stats, True)
+            _fsync_dir(staging)
+            if self.root.is_dir() and is_dataset(self.root):  # overwrite: swap folders
+                old = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.old-", dir=parent))
+                os.replace(self.root, old / "dataset")
+                os.replace(staging, self.root)
+                shutil.rmtree(old, ignore_errors=True)
+            else:  # new dataset (``root`` missing or an empty folder)
+                os.replace(staging, self.root)
+            _fsync_dir(parent)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
+        self._live = True
+
+    def _write_episode_files(
+        self, root: Path, table: pa.Table, rows: pa.Table, stats: list[dict], new_task: bool
+    ) -> None:
+        _write_parquet_atomic(root / v3.data_path(self._next_file), table)
+        if new_task:
+            _write_parquet_atomic(root / v3.TASKS_PATH, v3.tasks_table(self._tasks))
+        _write_parquet_atomic(root / v3.EPISODES_PATH, rows)  # the commit
+        _fsync_dir((root / v3.EPISODES_PATH).parent)
+        self._write_info_and_stats(root, rows=rows, stats=stats)
+
+    def _write_info_and_stats(
+        self,
+        root: Path,
+        rows: pa.Table | None = None,
+        stats: list[dict[str, dict[str, np.ndarray]]] | None = None,
+    ) -> None:
+        rows = self._rows if rows is None else rows
+        stats = self._stats if stats is None else stats
+        if rows is None or self._features is None:
+            return
+        lengths = rows.column("length").to_pylist()
+        if stats and all(stats):
+            write_json_atomic(root / v3.STATS_PATH, v3.stats_to_json(v3.aggregate_stats(stats)))
+        info = v3.make_info(self._features)
+        info["total_episodes"] = len(lengths)
+        info["total_frames"] = int(sum(lengths))
+        info["total_tasks"] = len(self._tasks)
+        info["splits"] = {"train": f"0:{len(lengths)}"}
+        write_json_atomic(root / v3.INFO_PATH, info)
+
+    # -- closing ---------------------------------------------------------------------
+    def close(self) -> None:
+        """Finish: stats and info are already current after each episode; release the lock."""
+        if self._closed:
+            return
+        self._closed = True
+        self._release_lock()
+
+    @property
+    def num_episodes(self) -> int:
+        """Episodes in the dataset so far (committed ones)."""
+        return 0 if self._rows is None else self._rows.num_rows
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            self._release_lock()
+
+
+def _float_or_none(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
+
+
+def _int_or_none(x: Any) -> int | None:
+    if isinstance(x, bool):
+        return None
+    try:
+        return int(x) if x is not None and float(x) == int(x) else None
+    except (TypeError, ValueError, OverflowError):
+        return None
