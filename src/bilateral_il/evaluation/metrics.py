@@ -47,7 +47,7 @@ AMPLITUDE_PERCENTILES = (5.0, 95.0)
 
 
 def contact_mask(record: dict[str, np.ndarray], task: DrawingTask) -> np.ndarray:
-    """``(T,)`` bool: the pen touches the paper (``truth.contact_force_n > contact_force_min_n``)."""
+    """``(T,)`` bool: pen on the paper (``truth.contact_force_n > task.contact_force_min_n``)."""
     force = np.asarray(record["truth.contact_force_n"], dtype=np.float64).reshape(-1)  # (T,)
     return np.nan_to_num(force, nan=0.0) > task.contact_force_min_n
 
