@@ -66,3 +66,57 @@ def check_height_mm(height_mm: float) -> float:
             f"paper height {height_mm} mm is out of range; use {MIN_HEIGHT_MM:g}-{MAX_HEIGHT_MM:g} mm"
         )
     return float(height_mm)
+
+
+@dataclass(frozen=True)
+class HeightSchedule:
+    """Paper height over time: ``heights_mm[i]`` holds from ``times_s[i]`` on (times_s[0] = 0).
+
+    Written on the command line as ``45`` (constant) or ``45,31@6`` (45 mm, then 31 mm from
+    t = 6 s; more changes as ``45,31@6,55@9``).
+    """
+
+    heights_mm: tuple[float, ...]
+    times_s: tuple[float, ...] = (0.0,)
+
+    def __post_init__(self) -> None:
+        if len(self.heights_mm) != len(self.times_s) or not self.heights_mm:
+            raise UserError("a height schedule needs one start time per height")
+        if self.times_s[0] != 0.0 or any(b <= a for a, b in zip(self.times_s, self.times_s[1:])):
+            raise UserError(f"height change times must start at 0 and increase, got {self.times_s}")
+        for h in self.heights_mm:
+            check_height_mm(h)
+
+    @classmethod
+    def constant(cls, height_mm: float) -> HeightSchedule:
+        return cls((float(height_mm),), (0.0,))
+
+    @classmethod
+    def parse(cls, text: str) -> HeightSchedule:
+        """Parse ``"45"`` or ``"45,31@6"``; a bad string raises a one-line UserError."""
+        heights, times = [], []
+        try:
+            for i, part in enumerate(str(text).split(",")):
+                h, _, t = part.strip().partition("@")
+                heights.append(float(h))
+                times.append(float(t) if t else 0.0 if i == 0 else float("nan"))
+        except ValueError:
+            raise UserError(
+                f"cannot read height schedule {text!r}; write e.g. 45 or 45,31@6 (mm, then mm@s)"
+            ) from None
+        if any(np.isnan(times)):
+            raise UserError(f"height schedule {text!r}: every change after the first needs @time_s")
+        return cls(tuple(heights), tuple(times))
+
+    def height_m_at(self, t_s: float) -> float:
+        i = int(np.searchsorted(np.asarray(self.times_s), t_s, side="right")) - 1
+        return self.heights_mm[i] / 1000.0
+
+    @property
+    def initial_mm(self) -> float:
+        return self.heights_mm[0]
+
+    def label(self) -> str:
+        parts = [f"{self.heights_mm[0]:g}"]
+        parts += [f"{h:g}@{t:g}" for h, t in zip(self.heights_mm[1:], self.times_s[1:])]
+        return ",".join(parts)

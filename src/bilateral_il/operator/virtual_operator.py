@@ -1,0 +1,172 @@
+"""The virtual operator: a model of a person drawing arcs with the master's stylus (DESIGN.md §5).
+
+The hand is an impedance that pulls the stylus tip toward an intended point
+``p_int`` (stiffness K_h, damping D_h). The intent, per trial:
+
+1. *Descend*: from the start pose, lower ``z_int`` at a constant speed until the person
+   feels contact — the vertical hand force they sense (delayed by the reaction time)
+   exceeds half the pressing force they aim for.
+2. *Draw*: swing the intended point along the arc of radius r around the yaw axis,
+   ``φ(t) = φ_c + a(t)·sin(2π t / P)`` (amplitude ramped in over the first period), so the
+   pen passes through A and B, while regulating the pressing force on what is felt:
+   ``ż_int = k_i·(F_felt,z + F_press)`` with ``F_felt`` delayed by the reaction time.
+
+Per-trial variation (period, amplitude, pressing force, radius offset, start pose,
+reaction delay, tremor) is drawn from a seeded Generator. The operator reads the master's
+true stylus position and velocity (a hand feels where it is) and never the slave.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from bilateral_il import kinematics
+from bilateral_il.task import DrawingTask
+
+
+@dataclass(frozen=True)
+class OperatorConfig:
+    """Ranges of the per-trial operator parameters (uniform draws) and fixed hand properties."""
+
+    hand_stiffness_n_m: float = 300.0
+    hand_damping_ns_m: float = 4.0
+    period_s: tuple[float, float] = (2.1, 2.6)
+    amplitude_rad: tuple[float, float] = (0.36, 0.40)
+    """Swing amplitude about the centre; A and B sit at ±0.30 rad."""
+    center_rad: tuple[float, float] = (-0.015, 0.015)
+    press_force_n: tuple[float, float] = (0.9, 1.4)
+    radius_offset_m: tuple[float, float] = (-0.0015, 0.0015)
+    reaction_delay_s: tuple[float, float] = (0.10, 0.16)
+    tremor_m: tuple[float, float] = (0.0002, 0.0005)
+    tremor_hz: tuple[float, float] = (8.0, 11.0)
+    start_height_above_paper_m: tuple[float, float] = (0.02, 0.03)
+    descend_speed_m_s: float = 0.02
+    force_gain_m_ns: float = 0.01
+    """k_i: how fast the intended height moves per newton of pressing error [m/(N s)]."""
+    settle_s: float = 0.3
+    """Pause between feeling contact and starting to draw."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrialParams:
+    """One trial's draw of the operator's parameters, arrays ``(B,)``."""
+
+    period_s: np.ndarray
+    amplitude_rad: np.ndarray
+    center_rad: np.ndarray
+    press_force_n: np.ndarray
+    radius_offset_m: np.ndarray
+    reaction_delay_steps: np.ndarray
+    tremor_m: np.ndarray
+    tremor_hz: np.ndarray
+    tremor_phase: np.ndarray
+    start_height_above_paper_m: np.ndarray
+
+    def episode(self, i: int) -> dict:
+        """The parameters of env ``i`` as a JSON-able dict (for episode metadata)."""
+        return {k: np.asarray(v)[i].tolist() for k, v in asdict(self).items()}
+
+
+def draw_trials(config: OperatorConfig, seeds: list[int] | np.ndarray) -> TrialParams:
+    """Draw one trial per seed; each env's draw depends on its own seed only."""
+    rows = []
+    for seed in seeds:
+        rng = np.random.default_rng([int(seed), 0x0DE])  # stream 0x0DE: operator
+        u = lambda lohi: rng.uniform(lohi[0], lohi[1])  # noqa: E731
+        rows.append(
+            dict(
+                period_s=u(config.period_s),
+                amplitude_rad=u(config.amplitude_rad),
+                center_rad=u(config.center_rad),
+                press_force_n=u(config.press_force_n),
+                radius_offset_m=u(config.radius_offset_m),
+                reaction_delay_steps=int(round(u(config.reaction_delay_s) / 0.001)),
+                tremor_m=u(config.tremor_m),
+                tremor_hz=u(config.tremor_hz),
+                tremor_phase=rng.uniform(0, 2 * np.pi, 3),
+                start_height_above_paper_m=u(config.start_height_above_paper_m),
+            )
+        )
+    return TrialParams(**{k: np.array([r[k] for r in rows]) for k in rows[0]})
+
+
+class VirtualOperator:
+    """B operators, one per environment, stepping at the control period."""
+
+    DESCEND, SETTLE, DRAW = 0, 1, 2
+
+    def __init__(
+        self,
+        trials: TrialParams,
+        paper_height_m: np.ndarray,
+        config: OperatorConfig | None = None,
+        task: DrawingTask | None = None,
+        period_s: float = 0.001,
+    ) -> None:
+        self.config = config or OperatorConfig()
+        self.task = task or DrawingTask()
+        self.trials = trials
+        self.dt = period_s
+        b = len(trials.period_s)
+        self.batch_size = b
+        self.radius = self.task.arc_radius_m + trials.radius_offset_m
+        h0 = np.asarray(paper_height_m, dtype=float) + trials.start_height_above_paper_m
+        self.start_point = np.stack(
+            [self.radius * np.cos(trials.center_rad), self.radius * np.sin(trials.center_rad), h0],
+            axis=-1,
+        )
+        self.z_int = h0.copy()
+        self.phase = np.full(b, self.DESCEND)
+        self.draw_start_s = np.full(b, np.inf)
+        self.contact_time_s = np.full(b, np.nan)
+        self.time_s = 0.0
+        depth = int(trials.reaction_delay_steps.max()) + 1
+        self._felt = np.zeros((depth, b))  # ring buffer of vertical hand force
+        self._k = 0
+        self.intended = self.start_point.copy()
+
+    def start_theta(self) -> np.ndarray:
+        """Joint angles ``(B, 3)`` of the start pose (both devices start there)."""
+        return kinematics.inverse(self.start_point)
+
+    def hand_force(self, tip_m: np.ndarray, tip_vel_m_s: np.ndarray) -> np.ndarray:
+        """Force ``(B, 3)`` [N] of the hand on the stylus, from the stylus tip state; advances time."""
+        cfg, tr = self.config, self.trials
+        t = self.time_s
+        # what the person feels now is what the hand sensed reaction_delay ago
+        depth = self._felt.shape[0]
+        delayed = self._felt[(self._k - tr.reaction_delay_steps) % depth, np.arange(self.batch_size)]
+        press_error = -delayed - tr.press_force_n  # > 0: pressing harder than intended
+        descend = self.phase == self.DESCEND
+        felt_contact = descend & (-delayed > 0.5 * tr.press_force_n)
+        self.contact_time_s[felt_contact] = t
+        self.draw_start_s[felt_contact] = t + cfg.settle_s
+        self.phase[felt_contact] = self.SETTLE
+        self.phase[(self.phase == self.SETTLE) & (t >= self.draw_start_s)] = self.DRAW
+        descend = self.phase == self.DESCEND
+        self.z_int = np.where(
+            descend,
+            self.z_int - cfg.descend_speed_m_s * self.dt,
+            self.z_int + cfg.force_gain_m_ns * press_error * self.dt,
+        )
+        # swing along the arc; amplitude ramps in over the first period (smooth start)
+        tau = np.clip(t - self.draw_start_s, 0.0, None)
+        ramp = np.clip(tau / tr.period_s, 0.0, 1.0)
+        ramp = ramp * ramp * (3 - 2 * ramp)
+        phi = tr.center_rad + ramp * tr.amplitude_rad * np.sin(2 * np.pi * tau / tr.period_s)
+        tremor = tr.tremor_m[:, None] * np.sin(
+            2 * np.pi * tr.tremor_hz[:, None] * t + tr.tremor_phase
+        )
+        p_int = np.stack([self.radius * np.cos(phi), self.radius * np.sin(phi), self.z_int], -1)
+        p_int += tremor
+        self.intended = p_int
+        force = cfg.hand_stiffness_n_m * (p_int - tip_m) - cfg.hand_damping_ns_m * tip_vel_m_s
+        self._k = (self._k + 1) % depth
+        self._felt[self._k] = force[:, 2]
+        self.time_s += self.dt
+        return force

@@ -1,0 +1,253 @@
+"""The MuJoCo world: B master/slave Touch pairs with pen and paper, stepped as one batch.
+
+``touch_pair.xml`` (beside this file) describes one environment. For a batch, B copies
+are attached to one MjSpec at 1 m spacing; only pen tips and papers collide, so the
+copies never interact and one ``mj_step`` advances them all. This layer holds the
+simulator's state and ground truth (dm_control's *Physics*); the robot side only reads
+quantised encoder angles and writes motor torques (see :mod:`bilateral_il.sim.device`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from bilateral_il import kinematics
+
+MJCF_PATH = Path(__file__).with_name("touch_pair.xml")
+ENV_SPACING_M = 1.0
+ROLES = ("master", "slave")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """True (simulated) device properties the controllers do not know exactly."""
+
+    physics_dt_s: float = 0.0005
+    """MuJoCo time step; must divide the 1 ms control period."""
+    control_period_s: float = 0.001
+    encoder_counts_per_rev: int = 16384
+    """Encoder resolution (quantum 2π/counts ≈ 0.38 mrad)."""
+    encoder_noise_rad: float = 5e-5
+    """Gaussian angle noise before quantisation [rad]."""
+    coulomb_nm: tuple[float, float, float] = (0.003, 0.003, 0.003)
+    """True Coulomb joint friction [N m], smoothed over ``coulomb_smoothing_rad_s``."""
+    coulomb_smoothing_rad_s: float = 0.02
+    torque_limit_nm: tuple[float, float, float] = (0.5, 0.5, 0.5)
+
+    def __post_init__(self) -> None:
+        from bilateral_il.errors import UserError
+
+        ratio = self.control_period_s / self.physics_dt_s
+        if self.physics_dt_s <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise UserError(
+                f"physics step {self.physics_dt_s * 1e3:g} ms must divide the control period "
+                f"{self.control_period_s * 1e3:g} ms"
+            )
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period_s / self.physics_dt_s))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def build_model(batch_size: int, config: SimConfig) -> mujoco.MjModel:
+    """Compile B copies of ``touch_pair.xml`` into one model (prefix ``e{i}/``)."""
+    if batch_size == 1:
+        spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    else:
+        spec = mujoco.MjSpec()
+        child = mujoco.MjSpec.from_file(str(MJCF_PATH))
+        spec.option.timestep = child.option.timestep
+        spec.option.integrator = child.option.integrator
+        spec.option.cone = child.option.cone
+        for i in range(batch_size):
+            frame = spec.worldbody.add_frame(pos=[0.0, ENV_SPACING_M * i, 0.0])
+            spec.attach(mujoco.MjSpec.from_file(str(MJCF_PATH)), prefix=f"e{i}/", frame=frame)
+    spec.option.timestep = config.physics_dt_s
+    lim = np.asarray(config.torque_limit_nm)
+    for act in spec.actuators:
+        j = int(act.name[-1]) - 1
+        act.ctrlrange = [-lim[j], lim[j]]
+    return spec.compile()
+
+
+class TouchWorld:
+    """B environments of the bilateral setup, stepped together at the control period.
+
+    Parameters
+    ----------
+    batch_size : number of environments B.
+    config : true device properties and time steps.
+    seed : default seed of the encoder noise (see :meth:`reset`); equal seeds, equal runs.
+    """
+
+    def __init__(self, batch_size: int, config: SimConfig | None = None, seed: int = 0) -> None:
+        self.config = config or SimConfig()
+        self.batch_size = batch_size
+        self.model = build_model(batch_size, self.config)
+        self.data = mujoco.MjData(self.model)
+        self.seed = seed
+        self.time_s = 0.0
+        m = self.model
+        prefixes = [""] if batch_size == 1 else [f"e{i}/" for i in range(batch_size)]
+
+        def ids(kind: mujoco.mjtObj, fmt: str) -> np.ndarray:
+            return np.array(
+                [[[mujoco.mj_name2id(m, kind, f"{p}{fmt.format(role=r, j=j)}") for j in (1, 2, 3)]
+                  for r in ROLES] for p in prefixes]
+            )  # fmt: skip
+
+        joints = ids(mujoco.mjtObj.mjOBJ_JOINT, "{role}_j{j}")  # (B, 2, 3)
+        self._qadr = m.jnt_qposadr[joints]
+        self._vadr = m.jnt_dofadr[joints]
+        acts = ids(mujoco.mjtObj.mjOBJ_ACTUATOR, "{role}_m{j}")
+        self._act = acts
+        self._tip_site = np.array(
+            [[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"{p}{r}_tip") for r in ROLES]
+             for p in prefixes]
+        )  # fmt: skip
+        paper_body = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{p}paper") for p in prefixes]
+        self._paper_mocap = m.body_mocapid[paper_body]
+        self._paper_geom = np.array(
+            [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}paper") for p in prefixes]
+        )
+        pen = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}slave_pen_tip") for p in prefixes]
+        self._geom_env = np.full(m.ngeom, -1)
+        self._geom_env[self._paper_geom] = np.arange(batch_size)
+        self._geom_env[np.array(pen)] = np.arange(batch_size)
+        self._base_offset = np.zeros((batch_size, 2, 3))
+        self._base_offset[:, :, 1] = ENV_SPACING_M * np.arange(batch_size)[:, None]
+        self._base_offset[:, 0, 1] += 0.5  # the master stands 0.5 m along +y
+        self._quantum = 2 * np.pi / self.config.encoder_counts_per_rev
+        self._coulomb = np.asarray(self.config.coulomb_nm)
+        self.paper_height_m = np.zeros(batch_size)
+        self._hand_force = np.zeros((batch_size, 3))
+        self.tau_applied = np.zeros((batch_size, 2, 3))
+
+    # -- state ---------------------------------------------------------------------------
+    _NOISE_BLOCK = 1000
+
+    def reset(
+        self, theta: np.ndarray, paper_height_m: np.ndarray | float,
+        seeds: list[int] | np.ndarray | None = None,
+    ) -> None:  # fmt: skip
+        """Put both devices of every env at rest at ``theta`` ``(B, 3)``; set paper heights.
+
+        ``seeds`` (one per env) seed the encoder noise; by default the world's seed + env index.
+        """
+        if seeds is None:
+            seeds = [self.seed + i for i in range(self.batch_size)]
+        self._rngs = [np.random.default_rng([int(s), 0x5E4]) for s in seeds]  # stream: sensors
+        self._noise = np.zeros((0, self.batch_size, 2, 3))
+        self._noise_k = 0
+        mujoco.mj_resetData(self.model, self.data)
+        theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.batch_size, 3))
+        self.data.qpos[self._qadr] = theta[:, None, :]
+        self.set_paper_height(paper_height_m)
+        self.time_s = 0.0
+        self.tau_applied[...] = 0.0
+        self._hand_force[...] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_paper_height(self, paper_height_m: np.ndarray | float) -> None:
+        """Move each env's paper so its top is ``paper_height_m`` above the desk."""
+        h = np.broadcast_to(np.asarray(paper_height_m, dtype=float), (self.batch_size,))
+        self.paper_height_m[...] = h
+        self.data.mocap_pos[self._paper_mocap, 2] = h
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """True joint angles ``(B, 2, 3)`` (role 0 master, 1 slave)."""
+        return self.data.qpos[self._qadr]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self.data.qvel[self._vadr]
+
+    def read_encoders(self) -> np.ndarray:
+        """Measured angles ``(B, 2, 3)``: true angle + noise, quantised to encoder counts."""
+        if self._noise_k == len(self._noise):
+            self._refill_noise()
+        noisy = self.qpos + self._noise[self._noise_k]
+        self._noise_k += 1
+        return np.round(noisy / self._quantum) * self._quantum
+
+    def _refill_noise(self) -> None:
+        # one generator per env, so an env's noise depends only on its own seed
+        block = [g.standard_normal((self._NOISE_BLOCK, 2, 3)) for g in self._rngs]
+        self._noise = self.config.encoder_noise_rad * np.stack(block, axis=1)  # (K, B, 2, 3)
+        self._noise_k = 0
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, tau_motor: np.ndarray, hand_force_n: np.ndarray | None = None) -> np.ndarray:
+        """Advance one control period.
+
+        Parameters
+        ----------
+        tau_motor : ``(B, 2, 3)`` motor torques requested [N m]; clipped to the limits.
+        hand_force_n : ``(B, 3)`` force of the operator's hand on the master's stylus tip
+            (desk frame) [N], or None.
+
+        Returns
+        -------
+        The motor torques really applied ``(B, 2, 3)``.
+        """
+        lim = np.asarray(self.config.torque_limit_nm)
+        applied = np.clip(tau_motor, -lim, lim)
+        self.data.ctrl[self._act] = applied
+        q, v = self.qpos, self.qvel
+        qfrc = -self._coulomb * np.tanh(v / self.config.coulomb_smoothing_rad_s)  # (B, 2, 3)
+        if hand_force_n is not None:
+            self._hand_force[...] = hand_force_n
+            jac = kinematics.jacobian(q[:, 0])  # (B, 3, 3)
+            qfrc[:, 0] += np.einsum("bij,bi->bj", jac, hand_force_n)  # J^T F
+        self.data.qfrc_applied[self._vadr] = qfrc
+        for _ in range(self.config.substeps):
+            mujoco.mj_step(self.model, self.data)
+        self.time_s += self.config.control_period_s
+        self.tau_applied[...] = applied
+        return applied
+
+    # -- ground truth (tests and evaluation only) -------------------------------------------
+    def tip_positions(self) -> np.ndarray:
+        """Tip positions ``(B, 2, 3)`` in each device's desk frame."""
+        return self.data.site_xpos[self._tip_site] - self._base_offset
+
+    def contact_torque_slave(self) -> np.ndarray:
+        """Joint torque ``(B, 3)`` the paper exerts on the slave (contacts are the only constraints)."""
+        return self.data.qfrc_constraint[self._vadr[:, 1]]
+
+    def contact_normal_force(self) -> np.ndarray:
+        """Normal force of the paper on each pen ``(B,)`` [N] (pyramidal cone: sum of edges)."""
+        out = np.zeros(self.batch_size)
+        ncon = self.data.ncon
+        if ncon:
+            con = self.data.contact
+            env = self._geom_env[con.geom[:ncon, 0]]
+            adr = con.efc_address[:ncon]
+            # every contact here is pen-on-paper, condim 3: 4 pyramid edges whose forces sum
+            # to the normal force
+            forces = self.data.efc_force[adr[:, None] + np.arange(4)].sum(axis=1)
+            np.add.at(out, env, forces)
+        return out
+
+    def truth(self) -> dict[str, np.ndarray]:
+        """Ground-truth signals of this instant, named as in :data:`bilateral_il.signals.COLUMNS`."""
+        tips = self.tip_positions()
+        jac = kinematics.jacobian(self.qpos[:, 0])
+        return {
+            "truth.theta_m": self.qpos[:, 0].copy(),
+            "truth.theta_s": self.qpos[:, 1].copy(),
+            "truth.tau_hand_m": -np.einsum("bij,bi->bj", jac, self._hand_force),
+            "truth.tau_paper_s": -self.contact_torque_slave(),
+            "truth.contact_force_n": self.contact_normal_force()[:, None],
+            "truth.pen_tip_m": tips[:, 1].copy(),
+            "truth.paper_height_m": self.paper_height_m[:, None].copy(),
+            "truth.stylus_tip_m": tips[:, 0].copy(),
+        }
