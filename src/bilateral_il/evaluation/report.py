@@ -455,6 +455,9 @@ def plot_amplitude_differences(rows: Sequence[AmplitudeRow], path: str | os.Path
     ):
         vals = [getattr(r, attr) if _ok(getattr(r, attr)) else 0.0 for r in rows]
         ax.bar(range(len(rows)), vals, color=colors)
+        for i, r in enumerate(rows):
+            if not _ok(getattr(r, attr)):  # a missing value is marked, not drawn as zero
+                ax.annotate("n/a", (i, 0), ha="center", va="bottom")
         ax.set_xticks(range(len(rows)), labels, rotation=30, ha="right")
         ax.set_ylabel(f"|amplitude difference| ({unit})")
         ax.set_title(f"{title}: autonomous vs. training, 45 mm, N = 5")
