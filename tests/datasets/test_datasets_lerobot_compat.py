@@ -3,7 +3,7 @@
 lerobot is not a dependency. To run this check (docs/datasets.md tells how the venv was
 made)::
 
-    PYTHONPATH=src /tmp/lerobot-venv/bin/python tests/datasets/test_lerobot_compat.py
+    PYTHONPATH=src /tmp/lerobot-venv/bin/python tests/datasets/test_datasets_lerobot_compat.py
 """
 
 from __future__ import annotations
