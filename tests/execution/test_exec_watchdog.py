@@ -142,3 +142,17 @@ def test_damped_hold_and_safe_torque():
     np.testing.assert_allclose(out[1], -CFG.damping_nms * om2[1])
     wd.reset()
     assert not wd.stopped.any()
+
+
+def test_default_limits_hold_the_drawing_workspace():
+    from bilateral_il import kinematics
+
+    h, r, yaw = np.meshgrid(
+        np.linspace(0.010, 0.120, 12), np.linspace(0.12, 0.20, 5), np.linspace(-0.6, 0.6, 7)
+    )
+    p = np.stack([r * np.cos(yaw), r * np.sin(yaw), h], axis=-1).reshape(-1, 3)
+    theta = kinematics.inverse(p)  # (B, 3)
+    np.testing.assert_allclose(kinematics.forward(theta), p, atol=1e-9)
+    wd = Watchdog(WatchdogConfig(), batch_size=len(p))
+    r = wd.check(theta, np.zeros_like(theta), np.zeros_like(theta))
+    assert np.all(r == ""), r[r != ""][:3]

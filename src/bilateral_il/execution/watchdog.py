@@ -37,9 +37,15 @@ def _triple(name: str, value: tuple[float, ...]) -> np.ndarray:
 class WatchdogConfig:
     """Limits of the watchdog. Joint order 1, 2, 3 (DESIGN.md §2)."""
 
-    joint_min_rad: tuple[float, float, float] = (-1.5, -1.8, -1.8)
-    """Lowest allowed joint angle per joint (rad); generous defaults, pass the device's own."""
-    joint_max_rad: tuple[float, float, float] = (1.5, 1.8, 1.8)
+    joint_min_rad: tuple[float, float, float] = (-1.2, -0.6, -2.7)
+    """Lowest allowed joint angle per joint (rad).
+
+    Defaults are generous for the simulated Touch's convention (``kinematics.py``: θ2 the
+    upper arm's pitch above horizontal, θ3 the elbow relative to it, negative = folded
+    down): they hold the whole drawing workspace (paper 10–80 mm, radius 0.12–0.20 m,
+    yaw ±0.6 rad, start poses up to 0.12 m above the desk). Hardware passes its own.
+    """
+    joint_max_rad: tuple[float, float, float] = (1.2, 1.6, 0.3)
     """Highest allowed joint angle per joint (rad)."""
     torque_limit_nm: tuple[float, float, float] = (0.5, 0.5, 0.5)
     """Motor torque limit per joint (N m); used when :meth:`Watchdog.check` gets no limit."""
