@@ -104,7 +104,8 @@ def test_write_report_md_html_png(tmp_path):
     png = out / "amplitude_difference.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
     text = md.read_text()
-    needles = ("Table I", "Table II", "Table III", "Agreement with the paper",
+    needles = ("S2SM N=5 conv, 19 mm, seed 1: synthetic", "Failed runs (18)",
+               "Table I", "Table II", "Table III", "Agreement with the paper",
                "6 min 34 s", "2/2 (paper ✓)", "0/2 (paper −)", "76.7 %", "22/30 (73.3 %)",
                "](amplitude_difference.png)", "](../figs/traj.png)",
                "| 5 | 45 | 0.93 | 0.93 |")  # fmt: skip

@@ -105,3 +105,42 @@ def test_check_compatible():
     )
     with pytest.raises(UserError, match="unknown model kind"):
         check_compatible("conv", "gpt")
+
+
+def test_fb_signs_halve_a_constant_tracking_error():
+    """Closed loop with a toy slave: θ_s follows the command minus a sag b; in 4ch the slave's
+    reaction torque is τ_s = −τ_cmd − b_τ. A perfect scripted policy predicts Ŝ = [m_θ, m_ω,
+    −m_τ]. conv leaves the error b; fb (eqs. 12–14) halves it in θ, ω and τ, so the variance
+    ratio conv/fb of eqs. 19–21 is 4 in every group (the direction Table III reports)."""
+    from bilateral_il.evaluation.metrics import variance_ratios, variances
+
+    m0 = np.array([[0.1, 0.2, -1.7, 0.0, 0.0, 0.0, 0.02, 0.05, 0.01]])
+    bias = np.array([0.01, -0.02, 0.03, 0.1, 0.1, -0.1, 0.004, -0.003, 0.002])
+    s_hat_pred = m0.copy()
+    s_hat_pred[:, 6:] = -m0[:, 6:]  # 4ch: τ_s = −τ_m
+
+    def plant(cmd):
+        s = cmd - bias
+        s[:, 6:] = -cmd[:, 6:] - bias[6:]
+        return s
+
+    v = {}
+    for name in ("conv", "fb"):
+        gen = make_command(name, batch_size=1)
+        s_res = plant(m0)
+        s_hat_prev = None
+        s_log, s_hat_log = [], []
+        for _ in range(30):
+            cmd = gen.update(m0, s_hat_prev, s_res)
+            if s_hat_prev is not None:
+                s_log.append(s_res[0])
+                s_hat_log.append(s_hat_prev[0])
+            s_hat_prev = s_hat_pred
+            s_res = plant(cmd)
+        err = s_log[-1] - s_hat_log[-1]
+        np.testing.assert_allclose(np.abs(err), np.abs(bias) * (1.0 if name == "conv" else 0.5),
+                                   rtol=1e-6)  # fmt: skip
+        v[name] = variances(np.array(s_log[5:]), np.array(s_hat_log[5:]))
+    r = variance_ratios(v["conv"], v["fb"])
+    assert r.theta == pytest.approx(4.0) and r.omega == pytest.approx(4.0)
+    assert r.tau == pytest.approx(4.0) and r.total == pytest.approx(12.0)

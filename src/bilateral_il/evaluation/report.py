@@ -42,6 +42,8 @@ __all__ = [
 CELL_SUCCESS_FRACTION = 0.5
 MODEL_LABEL = {"s2m": "S2M", "s2sm": "S2SM", "sm2sm": "SM2SM"}
 MARK = {True: "✓", False: "−", None: "n/a"}
+#: At most this many failed runs are listed with their reasons.
+MAX_FAILURES_LISTED = 60
 
 
 # --------------------------------------------------------------------------- results
@@ -549,6 +551,19 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
     if rate_rows:
         doc.p("Success rate per model (all runs of all cells):")
         doc.table(["model", "ours", "paper (text)", "paper (Table II cells)"], rate_rows)
+
+    failed = [c for c in results.run_cells if not c.success]
+    if failed:
+        doc.p(f"Failed runs ({len(failed)}), with the reason each was judged a failure:")
+        shown = failed[:MAX_FAILURES_LISTED]
+        items = [
+            f"{_col_label(c.model, None if c.model == 's2m' else c.n, c.command)}, "
+            f"{c.height_mm:g} mm, seed {c.seed}: {c.reason}"
+            for c in shown
+        ]
+        if len(failed) > len(shown):
+            items.append(f"… and {len(failed) - len(shown)} more")
+        doc.ul(items)
 
     doc.h(2, "Table III: variance ratios conv/fb, S2SM")
     if results.variance_ratios:
