@@ -185,7 +185,10 @@ class TouchWorld:
         self._noise_k = 0
 
     # -- stepping --------------------------------------------------------------------------
-    def step(self, tau_motor: np.ndarray, hand_force_n: np.ndarray | None = None) -> np.ndarray:
+    def step(
+        self, tau_motor: np.ndarray, hand_force_n: np.ndarray | None = None,
+        external_torque_nm: np.ndarray | None = None,
+    ) -> np.ndarray:  # fmt: skip
         """Advance one control period.
 
         Parameters
@@ -193,6 +196,8 @@ class TouchWorld:
         tau_motor : ``(B, 2, 3)`` motor torques requested [N m]; clipped to the limits.
         hand_force_n : ``(B, 3)`` force of the operator's hand on the master's stylus tip
             (desk frame) [N], or None.
+        external_torque_nm : ``(B, 2, 3)`` extra joint torques applied to the robots by
+            the environment (tests: a known disturbance), or None.
 
         Returns
         -------
@@ -207,6 +212,8 @@ class TouchWorld:
             self._hand_force[...] = hand_force_n
             jac = kinematics.jacobian(q[:, 0])  # (B, 3, 3)
             qfrc[:, 0] += np.einsum("bij,bi->bj", jac, hand_force_n)  # J^T F
+        if external_torque_nm is not None:
+            qfrc += external_torque_nm
         self.data.qfrc_applied[self._vadr] = qfrc
         for _ in range(self.config.substeps):
             mujoco.mj_step(self.model, self.data)

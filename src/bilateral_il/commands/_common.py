@@ -1,0 +1,57 @@
+"""Argument helpers shared by the subcommands: checked numbers, output folders, progress."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from bilateral_il.errors import UserError
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = nonneg_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def check_output_dir(path: str | os.PathLike[str], overwrite: bool, what: str = "output") -> Path:
+    """Check that ``path`` can be written and holds nothing we would lose.
+
+    An existing non-empty folder is refused without ``overwrite``; a path whose parent
+    cannot be created or written is refused with one line.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{what} {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise UserError(f"{what} {out} already exists and is not empty; pass --overwrite to replace it")
+    parent = out.absolute().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"cannot create {what} {out}: {exc.strerror or exc}") from None
+    if not os.access(parent, os.W_OK):
+        raise UserError(f"cannot write {what} {out}: {parent} is not writable")
+    return out

@@ -1,0 +1,67 @@
+"""``bilateral-il teleop``: one simulated 4ch bilateral episode with its record, summary and plots."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from bilateral_il.commands._common import check_output_dir, nonneg_int, positive_float
+from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.task import HeightSchedule
+from bilateral_il.teleop.episode import summarize, write_plots
+from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "teleop",
+        help="run one teleoperated (4ch bilateral) episode in the simulator",
+        description="The virtual operator draws arcs through A and B with the master; the "
+        "slave follows under 4ch bilateral control at 1 kHz. Writes record.npz (every "
+        "signal at 1 kHz), summary.json (4ch figures, success) and PNG plots.",
+    )
+    p.add_argument("--height-mm", default="45", metavar="H",
+                   help="paper height in mm (10-80), or a schedule such as 45,31@6")  # fmt: skip
+    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    schedule = HeightSchedule.parse(args.height_mm)
+    out = check_output_dir(args.out, args.overwrite)
+    settings = TeleopSettings(duration_s=args.duration_s)
+    steps = int(round(args.duration_s * 1000))
+    t0 = time.perf_counter()
+    with tqdm(total=steps, unit="ms", desc=f"teleop {schedule.label()} mm", leave=False) as bar:
+        records, metas = run_teleop([schedule], [args.seed], settings, progress=bar.update)
+    wall_s = time.perf_counter() - t0
+    record, meta = records[0], metas[0]
+    summary = summarize(record, settings.task)
+    summary.update(
+        height_schedule_mm=schedule.label(), duration_s=args.duration_s, seed=args.seed,
+        wall_time_s=wall_s, real_time_factor=args.duration_s / wall_s,
+    )  # fmt: skip
+    with atomic_dir(out) as tmp:
+        np.savez_compressed(tmp / "record.npz", **record)
+        write_json_atomic(tmp / "meta.json", meta)
+        write_json_atomic(tmp / "summary.json", summary)
+        write_plots(record, tmp, f"teleop {schedule.label()} mm, seed {args.seed}", settings.task)
+    m = summary["metrics"]
+
+    def f(key: str, fmt: str) -> str:
+        return "n/a" if m.get(key) is None else format(m[key], fmt)
+
+    print(
+        f"teleop {schedule.label()} mm, {args.duration_s:g} s, seed {args.seed}: "
+        f"sync {f('sync_position_rms_rad', '.4f')} rad, force-sum ratio "
+        f"{f('force_sum_ratio', '.3f')}, RFOB error {f('rfob_rel_error', '.3f')}, contact "
+        f"{f('contact_fraction', '.2f')}; {summary['reason']}"
+    )
+    print(f"wrote {out}/ (record.npz, summary.json, PNGs) in {wall_s:.1f} s")
+    return 0
