@@ -1,0 +1,244 @@
+"""LSTM backbone, the shared model class, the policy registry (paper Sec. III-B, DESIGN.md §7).
+
+Every model maps a 20 ms sequence of robot states to the states one step later:
+
+- ``s2m``:   S[t] → M[t+1]
+- ``sm2sm``: (S[t], M[t]) → (S[t+1], M[t+1])
+- ``s2sm``:  S[t] → (S[t+1], M[t+1])
+
+A model is an LSTM with a linear head. Normalisation lives inside the model's boundary:
+:meth:`BilateralModel.forward` takes and returns physical units (rad, rad/s, N m); the
+per-channel statistics are buffers, saved in ``model.safetensors`` with the weights.
+Training works one level down, in normalised units (:meth:`BilateralModel.rollout`), so
+that the loss is the MSE in normalised units (DESIGN.md §6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import ClassVar
+
+import torch
+from torch import nn
+
+from bilateral_il.registry import Registry
+from bilateral_il.signals import STATE_DIM
+
+#: Model classes by kind (``"s2m"``, ``"sm2sm"``, ``"s2sm"``); see :func:`make_model`.
+POLICIES: Registry[type[BilateralModel]] = Registry("policy model")
+
+LSTMState = tuple[torch.Tensor, torch.Tensor]
+
+
+@dataclass
+class PolicyConfig:
+    """Sizes of the LSTM backbone and the autoregression number N (DESIGN.md §7).
+
+    Defaults (2 layers × 64 hidden) were chosen by experiment, see ``docs/training.md``:
+    they fit the 15 demonstrations and train in well under 3 minutes on a 2-core CPU.
+    """
+
+    kind: ClassVar[str] = ""
+    #: LSTM hidden units per layer.
+    hidden_size: int = 64
+    #: Number of stacked LSTM layers.
+    num_layers: int = 2
+    #: Autoregression number N: window length in 20 ms steps; N = 1 is teacher forcing.
+    autoregression: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("hidden_size", "num_layers", "autoregression"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(
+                    f"{type(self).__name__}.{name} must be an integer >= 1, got {value!r}"
+                )
+
+    def to_dict(self) -> dict[str, int | str]:
+        """The config as JSON-able dict, with its ``kind``."""
+        return {"kind": self.kind, **asdict(self)}
+
+
+class LSTMBackbone(nn.Module):
+    """Stacked LSTM followed by a linear head: ``(B, T, d_in) → (B, T, d_out)``."""
+
+    def __init__(self, input_dim: int, output_dim: int, hidden_size: int, num_layers: int) -> None:
+        super().__init__()
+        self.lstm = nn.LSTM(input_dim, hidden_size, num_layers, batch_first=True)
+        self.head = nn.Linear(hidden_size, output_dim)
+
+    def forward(
+        self, x: torch.Tensor, state: LSTMState | None = None
+    ) -> tuple[torch.Tensor, LSTMState]:
+        h, state = self.lstm(x, state)  # (B, T, hidden)
+        return self.head(h), state  # (B, T, d_out)
+
+
+class BilateralModel(nn.Module):
+    """An LSTM policy model; subclasses name what goes in and what comes out.
+
+    ``input_parts`` and ``output_parts`` are tuples of ``"s"`` (slave S) and ``"m"``
+    (master M), each a 9-vector ``[θ1..3, ω1..3, τ1..3]``; the input and output vectors are
+    their concatenations in that order. A model whose inputs are all among its outputs can
+    feed its predictions back (autoregression, N > 1).
+    """
+
+    kind: ClassVar[str] = ""
+    config_class: ClassVar[type[PolicyConfig]] = PolicyConfig
+    input_parts: ClassVar[tuple[str, ...]] = ()
+    output_parts: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.backbone = LSTMBackbone(
+            STATE_DIM * len(self.input_parts),
+            STATE_DIM * len(self.output_parts),
+            config.hidden_size,
+            config.num_layers,
+        )
+        # Normalisation statistics (DESIGN.md §6); identity until set_normalization().
+        for part in ("s", "m"):
+            self.register_buffer(f"{part}_mean", torch.zeros(STATE_DIM))
+            self.register_buffer(f"{part}_std", torch.ones(STATE_DIM))
+
+    # -- normalisation -------------------------------------------------------------------
+    def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:
+        """Copy ``s_mean, s_std, m_mean, m_std`` (each ``(9,)``) into the buffers."""
+        with torch.no_grad():
+            for name in ("s_mean", "s_std", "m_mean", "m_std"):
+                getattr(self, name).copy_(torch.as_tensor(stats[name], dtype=torch.float32))
+
+    def _stats(self, parts: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = torch.cat([getattr(self, f"{p}_mean") for p in parts])
+        std = torch.cat([getattr(self, f"{p}_std") for p in parts])
+        return mean, std
+
+    def normalize_inputs(self, s: torch.Tensor, m: torch.Tensor | None) -> torch.Tensor:
+        """Physical ``S`` (and ``M``) ``(..., 9)`` → normalised model input ``(..., d_in)``."""
+        parts = {"s": s, "m": m}
+        if any(parts[p] is None for p in self.input_parts):
+            raise ValueError(f"model {self.kind!r} needs inputs {self.input_parts}")
+        x = torch.cat([parts[p] for p in self.input_parts], dim=-1)
+        mean, std = self._stats(self.input_parts)
+        return (x - mean) / std
+
+    def normalize_targets(self, s: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+        """Physical ``S``, ``M`` ``(..., 9)`` → normalised target vector ``(..., d_out)``."""
+        parts = {"s": s, "m": m}
+        y = torch.cat([parts[p] for p in self.output_parts], dim=-1)
+        mean, std = self._stats(self.output_parts)
+        return (y - mean) / std
+
+    def denormalize_outputs(self, y: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """Normalised output ``(..., d_out)`` → physical ``(s_hat or None, m_hat)``."""
+        mean, std = self._stats(self.output_parts)
+        y = y * std + mean
+        out: dict[str, torch.Tensor | None] = {"s": None, "m": None}
+        for i, p in enumerate(self.output_parts):
+            out[p] = y[..., i * STATE_DIM : (i + 1) * STATE_DIM]
+        m_hat = out["m"]
+        assert m_hat is not None  # every model predicts M
+        return out["s"], m_hat
+
+    # -- autoregression ------------------------------------------------------------------
+    @property
+    def can_feed_back(self) -> bool:
+        """Whether every input part is also predicted, so N > 1 is possible."""
+        return all(p in self.output_parts for p in self.input_parts)
+
+    def feedback(self, y: torch.Tensor) -> torch.Tensor:
+        """Next input from a normalised prediction ``(..., d_out) → (..., d_in)``.
+
+        Inputs and outputs of the same part share their statistics, so feeding back is a
+        selection of channels (SM2SM: Ŝ and M̂; S2SM: Ŝ).
+        """
+        idx = [self.output_parts.index(p) for p in self.input_parts]
+        return torch.cat([y[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i in idx], dim=-1)
+
+    def rollout(
+        self,
+        x_rec: torch.Tensor,
+        autoregression: int,
+        state: LSTMState | None = None,
+        *,
+        t0: int = 0,
+        detach_feedback: bool = False,
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """Autoregressive rollout in normalised units (DESIGN.md §7).
+
+        Parameters
+        ----------
+        x_rec : torch.Tensor
+            ``(B, T, d_in)`` recorded, normalised inputs for steps ``t0 … t0+T-1``.
+        autoregression : int
+            N: the sequence is cut into consecutive windows of N steps (counted from step
+            0 of the whole sequence, so ``t0`` must be a multiple of N). In each window the
+            first input is the recorded one, every later input is the model's own
+            prediction of the step before. N = 1 is teacher forcing.
+        state : tuple of torch.Tensor, optional
+            LSTM ``(h, c)``; it runs on across windows (and across calls, for truncated
+            BPTT).
+        t0 : int
+            Index of the first step within the whole sequence.
+        detach_feedback : bool
+            If True, fed-back predictions are detached. The default keeps the gradient
+            through them (backpropagation through the feedback loop, as an unrolled
+            recurrent net), which is what makes the model learn to correct its own errors.
+
+        Returns
+        -------
+        y : torch.Tensor
+            ``(B, T, d_out)`` normalised predictions of the states at ``t0+1 … t0+T``.
+        state : tuple of torch.Tensor
+            LSTM state after the last step.
+        """
+        if autoregression < 1:
+            raise ValueError(f"autoregression must be >= 1, got {autoregression}")
+        if autoregression > 1 and not self.can_feed_back:
+            raise ValueError(f"model {self.kind!r} cannot feed back its outputs (N must be 1)")
+        if t0 % autoregression:
+            raise ValueError(f"t0={t0} must be a multiple of N={autoregression}")
+        if autoregression == 1:
+            return self.backbone(x_rec, state)  # one fused LSTM call over all steps
+        outputs: list[torch.Tensor] = []
+        y_prev: torch.Tensor | None = None
+        for t in range(x_rec.shape[1]):
+            if t % autoregression == 0 or y_prev is None:
+                x_t = x_rec[:, t : t + 1]  # (B, 1, d_in) recorded state at a window start
+            else:
+                x_t = self.feedback(y_prev)  # (B, 1, d_in) own prediction of step t
+            y_t, state = self.backbone(x_t, state)  # (B, 1, d_out)
+            outputs.append(y_t)
+            y_prev = y_t.detach() if detach_feedback else y_t
+        return torch.cat(outputs, dim=1), state  # (B, T, d_out)
+
+    def forward(
+        self,
+        s: torch.Tensor,
+        m: torch.Tensor | None = None,
+        *,
+        autoregression: int = 1,
+        state: LSTMState | None = None,
+    ) -> tuple[torch.Tensor | None, torch.Tensor, LSTMState]:
+        """Physical units in and out: ``S[0..T-1]`` (and ``M``) ``(B, T, 9)`` → predictions.
+
+        Returns ``(s_hat, m_hat, state)`` with ``s_hat``/``m_hat`` ``(B, T, 9)`` the
+        predictions of steps ``1..T`` (``s_hat`` is None for S2M).
+        """
+        x = self.normalize_inputs(s, m)  # (B, T, d_in)
+        y, state = self.rollout(x, autoregression, state)
+        s_hat, m_hat = self.denormalize_outputs(y)
+        return s_hat, m_hat, state
+
+
+def make_model(config: PolicyConfig) -> BilateralModel:
+    """Build the registered model for ``config.kind``."""
+    cls = POLICIES.get(config.kind)
+    return cls(config)
+
+
+def make_config(kind: str, **fields: int) -> PolicyConfig:
+    """Build and validate the config of model ``kind`` (UserError for an unknown kind)."""
+    cls = POLICIES.get(kind)
+    return cls.config_class(**fields)

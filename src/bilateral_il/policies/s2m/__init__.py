@@ -1,0 +1,1 @@
+"""The S2M model folder (configuration + modeling, LeRobot style)."""

@@ -1,0 +1,1 @@
+"""The S2SM model folder (configuration + modeling, LeRobot style)."""

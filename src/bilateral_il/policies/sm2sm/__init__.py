@@ -1,0 +1,1 @@
+"""The SM2SM model folder (configuration + modeling, LeRobot style)."""

@@ -1,0 +1,130 @@
+"""Checkpoint folders: ``config.json`` + ``model.safetensors``; no pickle (DESIGN.md §7).
+
+``config.json`` holds the format version, the model config (kind, sizes, N), the
+normalisation statistics, the training settings and results (wall time, epochs, best and
+trivial validation loss), the dataset fingerprint and the package version. The folder is
+written with :func:`bilateral_il.io.atomic_dir`: a reader (or a Ctrl-C) sees either no
+checkpoint or a complete one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from bilateral_il import __version__
+from bilateral_il.errors import UserError, require
+from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.policies import BilateralModel, make_config, make_model
+from bilateral_il.training.normalization import NormStats
+
+FORMAT = "bilateral-il-policy"
+FORMAT_VERSION = 1
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+#: Name of the checkpoint folder inside a training run folder.
+RUN_CHECKPOINT_DIR = "checkpoint"
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str], model: BilateralModel, norm: NormStats, info: dict[str, Any]
+) -> Path:
+    """Write ``model`` (weights and normalisation buffers) and its config to folder ``path``.
+
+    ``info`` (training settings and results, dataset fingerprint) is merged into
+    ``config.json``; it must be JSON-able.
+    """
+    path = Path(path)
+    config = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+        "model": model.config.to_dict(),
+        "normalization": norm.to_dict(),
+        **info,
+    }
+    tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
+    with atomic_dir(path) as tmp:
+        write_json_atomic(tmp / CONFIG_FILE, config)
+        save_file(tensors, str(tmp / WEIGHTS_FILE), metadata={"format": FORMAT, "kind": model.kind})
+    return path
+
+
+def checkpoint_dir(path: str | os.PathLike[str]) -> Path:
+    """The checkpoint folder for ``path``: the folder itself or ``path/checkpoint``."""
+    path = Path(path)
+    for d in (path, path / RUN_CHECKPOINT_DIR):
+        if (d / CONFIG_FILE).is_file():
+            return d
+    raise UserError(
+        f"no checkpoint at {path} (expected {CONFIG_FILE} there or in {RUN_CHECKPOINT_DIR}/)"
+    )
+
+
+def read_checkpoint_config(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and check ``config.json`` of the checkpoint at ``path`` (UserError if unusable)."""
+    file = checkpoint_dir(path) / CONFIG_FILE
+    try:
+        config = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(
+            f"{file} is not a readable JSON file ({exc}); retrain or restore it"
+        ) from None
+    require(
+        isinstance(config, dict) and config.get("format") == FORMAT,
+        f"{file} is not a bilateral-il policy checkpoint",
+    )
+    version = config.get("format_version")
+    require(
+        version == FORMAT_VERSION,
+        f"{file} has checkpoint format version {version!r}; this bilateral-il "
+        f"({__version__}) reads version {FORMAT_VERSION}; retrain with this version",
+    )
+    return config
+
+
+def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[str, Any]]:
+    """Load a checkpoint folder (or a run folder holding ``checkpoint/``) without unpickling.
+
+    Returns
+    -------
+    model : BilateralModel
+        In eval mode, on the CPU.
+    config : dict
+        The contents of ``config.json``.
+    """
+    folder = checkpoint_dir(path)
+    config = read_checkpoint_config(folder)
+    fields = dict(config.get("model") or {})
+    kind = fields.pop("kind", None)
+    try:
+        model = make_model(make_config(str(kind), **fields))
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"{folder / CONFIG_FILE}: bad model section ({exc})") from None
+    weights = folder / WEIGHTS_FILE
+    try:
+        tensors = load_file(str(weights))
+    except Exception as exc:  # safetensors raises its own error types for a damaged header
+        raise UserError(f"{weights} is missing or not a valid safetensors file ({exc})") from None
+    expected = model.state_dict()
+    require(
+        set(tensors) == set(expected)
+        and all(tensors[k].shape == expected[k].shape for k in expected),
+        f"{weights} does not match the model in {CONFIG_FILE} (kind {kind!r}, its sizes)",
+    )
+    model.load_state_dict(tensors, strict=True)
+    norm = NormStats.from_dict(config["normalization"])
+    for name in ("s_mean", "s_std", "m_mean", "m_std"):
+        buf = getattr(model, name).to(torch.float64).numpy()
+        require(
+            np.allclose(buf, getattr(norm, name), rtol=1e-6, atol=1e-6),
+            f"{folder}: normalisation in {CONFIG_FILE} and {WEIGHTS_FILE} disagree ({name}); "
+            "the two files come from different runs",
+        )
+    return model.eval(), config

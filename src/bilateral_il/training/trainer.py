@@ -1,0 +1,454 @@
+"""Training: config, data, model, loop, checkpoint, top to bottom (paper Sec. III-B, DESIGN.md §7).
+
+All 20-phase sequences of the training episodes form one batch (B = 20 × episodes,
+T = 650 steps for 13 s); each epoch is one full-batch Adam step (or one per chunk with
+truncated BPTT). The loss is the MSE in normalised units over every prediction of the
+autoregressive rollout (:meth:`BilateralModel.rollout`). Validation runs on held-out
+episodes in the model's own autoregressive mode (N) and, for reference, teacher-forced;
+the best validation checkpoint is kept and training stops early after ``patience``
+epochs without improvement.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from bilateral_il.errors import UserError, require
+from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
+from bilateral_il.training.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
+from bilateral_il.training.normalization import STD_FLOOR, compute_norm_stats
+from bilateral_il.training.sequences import (
+    EpisodeLike,
+    make_sequences,
+    split_episodes,
+    stack_sequences,
+)
+
+METRICS_FILE = "metrics.jsonl"
+
+#: Default epochs per autoregression number N, chosen so every one of the paper's seven
+#: configurations trains in under 3 minutes on a 2-core CPU (docs/training.md). The paper
+#: trained 1000 / 3000 / 4000 epochs for N = 1 / 5 / 10 on an RTX 2080 (Table I).
+DEFAULT_EPOCHS = {1: 600, 5: 300, 10: 300}
+
+
+def default_epochs(autoregression: int) -> int:
+    """Default epoch budget for N (the nearest tabulated N at or below it)."""
+    keys = [k for k in sorted(DEFAULT_EPOCHS) if k <= autoregression]
+    return DEFAULT_EPOCHS[keys[-1]]
+
+
+@dataclass
+class TrainConfig:
+    """Every training hyperparameter, with the defaults used by ``bilateral-il train``."""
+
+    #: Model kind: "s2m", "sm2sm" or "s2sm".
+    model: str = "s2sm"
+    #: Autoregression number N (window length in 20 ms steps); 1 = teacher forcing.
+    autoregression: int = 1
+    #: LSTM hidden units per layer.
+    hidden_size: int = 64
+    #: Stacked LSTM layers.
+    num_layers: int = 2
+    #: Maximum epochs (full-batch steps); None = :data:`DEFAULT_EPOCHS` for N.
+    epochs: int | None = None
+    #: Adam learning rate at the start of the cosine schedule.
+    lr: float = 3e-3
+    #: The cosine schedule ends at ``lr * lr_final_ratio``.
+    lr_final_ratio: float = 0.05
+    #: Adam weight decay (L2).
+    weight_decay: float = 0.0
+    #: Clip the gradient's global norm to this (0 = no clipping).
+    grad_clip: float = 1.0
+    #: Std of Gaussian noise added to the recorded inputs, in normalised units (0 = off).
+    input_noise_std: float = 0.0
+    #: Stop after this many epochs without a better validation loss (0 = never).
+    patience: int = 100
+    #: Evaluate on the validation episodes every this many epochs (and at the last).
+    eval_every: int = 5
+    #: Seed of the weights, the split and the input noise.
+    seed: int = 0
+    #: 1 ms frames per model step (20 ms policy period).
+    stride: int = 20
+    #: Validation episodes per paper height (if every episode's meta has paper_height_mm).
+    val_per_height: int = 1
+    #: Fraction of episodes for validation when the heights are not known.
+    val_fraction: float = 0.2
+    #: Floor on each channel's std for normalisation, in the channel's unit.
+    std_floor: float = STD_FLOOR
+    #: Truncated BPTT chunk length in steps (rounded up to a multiple of N); None = full.
+    tbptt_steps: int | None = None
+    #: Detach the fed-back predictions (default False: gradients flow through them).
+    detach_feedback: bool = False
+    #: "auto" (CUDA when present, else CPU), "cpu", "cuda", "cuda:1", …
+    device: str = "auto"
+    #: Show a tqdm progress bar (train and validation loss) on stderr.
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        def positive(name: str, allow_zero: bool = False) -> None:
+            v = getattr(self, name)
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            require(
+                ok and (v >= 0 if allow_zero else v > 0),
+                f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {v!r}",
+            )
+
+        require(
+            isinstance(self.autoregression, int) and self.autoregression >= 1,
+            f"autoregression must be an integer >= 1, got {self.autoregression!r}",
+        )
+        for name in ("lr", "stride", "eval_every", "std_floor", "val_per_height"):
+            positive(name)
+        for name in ("weight_decay", "grad_clip", "input_noise_std", "patience", "lr_final_ratio"):
+            positive(name, allow_zero=True)
+        require(
+            0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}"
+        )
+        if self.epochs is not None:
+            require(
+                isinstance(self.epochs, int) and self.epochs >= 1,
+                f"epochs must be >= 1, got {self.epochs!r}",
+            )
+        if self.tbptt_steps is not None:
+            require(self.tbptt_steps >= 1, f"tbptt_steps must be >= 1, got {self.tbptt_steps!r}")
+        self.policy_config()  # validates model, sizes and N
+
+    def policy_config(self) -> PolicyConfig:
+        """The model's config (UserError for an unknown model or a bad size or N)."""
+        try:
+            return make_config(
+                self.model,
+                hidden_size=self.hidden_size,
+                num_layers=self.num_layers,
+                autoregression=self.autoregression,
+            )
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+
+    @property
+    def max_epochs(self) -> int:
+        """``epochs``, or the default for N."""
+        return self.epochs if self.epochs is not None else default_epochs(self.autoregression)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run produced (the numbers of the paper's Table I and more)."""
+
+    #: Best validation loss (normalised MSE, autoregressive with the model's N).
+    best_val_loss: float
+    #: Loss of the trivial predictor "next state = current state" on the same targets.
+    trivial_val_loss: float
+    #: Epochs actually run.
+    epochs: int
+    #: Wall time of the training loop in seconds.
+    wall_time_s: float
+    #: The checkpoint folder.
+    checkpoint_path: Path
+    #: Epoch of the best validation loss (the checkpoint's weights).
+    best_epoch: int
+    #: Teacher-forced validation loss at the best epoch.
+    best_val_loss_teacher_forced: float
+    #: The per-epoch metrics log.
+    metrics_path: Path
+    #: True if training stopped early (patience ran out).
+    stopped_early: bool
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` → CUDA when available, else CPU; other names are checked."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise UserError(f"unknown device {name!r}; use auto, cpu or cuda") from None
+    require(
+        device.type != "cuda" or torch.cuda.is_available(),
+        f"device {name!r} requested but CUDA is not available; use --device cpu",
+    )
+    return device
+
+
+def dataset_fingerprint(episodes: Sequence[Any], info_bytes: bytes = b"") -> str:
+    """sha256 of ``meta/info.json`` bytes and every episode's index and metadata."""
+    h = hashlib.sha256(info_bytes)
+    for ep in episodes:
+        meta = getattr(ep, "meta", {})
+        h.update(json.dumps([int(ep.index), meta], sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def _masked_mse(y: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over real frames and channels of ``(y − target)²``; mask ``(B, T)``."""
+    err = ((y - target) ** 2).mean(dim=-1)  # (B, T)
+    return (err * mask).sum() / mask.sum()
+
+
+@dataclass
+class _Batch:
+    """Normalised inputs (steps 0..T-2), targets (1..T-1), current-state baseline, mask."""
+
+    x: torch.Tensor  # (B, T-1, d_in)
+    y: torch.Tensor  # (B, T-1, d_out)
+    y_trivial: torch.Tensor  # (B, T-1, d_out): the current state as the prediction
+    mask: torch.Tensor  # (B, T-1)
+
+    def trivial_loss(self) -> float:
+        return float(_masked_mse(self.y_trivial, self.y, self.mask))
+
+
+def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.device) -> _Batch:
+    s_np, m_np, mask_np = stack_sequences(sequences)
+    s = torch.as_tensor(s_np, dtype=torch.float32, device=device)  # (B, T, 9)
+    m = torch.as_tensor(m_np, dtype=torch.float32, device=device)  # (B, T, 9)
+    with torch.no_grad():
+        return _Batch(
+            x=model.normalize_inputs(s[:, :-1], m[:, :-1]),
+            y=model.normalize_targets(s[:, 1:], m[:, 1:]),
+            y_trivial=model.normalize_targets(s[:, :-1], m[:, :-1]),
+            mask=torch.as_tensor(mask_np[:, 1:], dtype=torch.float32, device=device),
+        )
+
+
+def _evaluate(model: BilateralModel, batch: _Batch, autoregression: int) -> float:
+    model.eval()
+    with torch.no_grad():
+        y, _ = model.rollout(batch.x, autoregression)
+    return float(_masked_mse(y, batch.y, batch.mask))
+
+
+def _train_epoch(
+    model: BilateralModel,
+    batch: _Batch,
+    cfg: TrainConfig,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+) -> float:
+    """One pass over the training batch; returns the mean loss of the epoch."""
+    model.train()
+    n = cfg.autoregression
+    x = batch.x
+    if cfg.input_noise_std > 0:  # sensor-like noise on the recorded inputs only
+        noise = torch.randn(x.shape, generator=generator, dtype=x.dtype)
+        x = x + cfg.input_noise_std * noise.to(x.device)
+    t_total = x.shape[1]
+    chunk = t_total if cfg.tbptt_steps is None else n * math.ceil(cfg.tbptt_steps / n)
+    state = None
+    losses = []
+    for t0 in range(0, t_total, chunk):
+        sl = slice(t0, t0 + chunk)
+        y, state = model.rollout(x[:, sl], n, state, t0=t0, detach_feedback=cfg.detach_feedback)
+        loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimizer.step()
+        state = (state[0].detach(), state[1].detach())  # truncated BPTT: cut the graph here
+        losses.append(float(loss.detach()))
+    return float(np.mean(losses))
+
+
+def train(
+    config: TrainConfig,
+    dataset_root: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+) -> TrainResult:
+    """Train on the dataset at ``dataset_root``; write ``out_dir/checkpoint/`` and metrics.
+
+    Raises :class:`~bilateral_il.errors.UserError` (before any work) for a missing dataset
+    or an existing checkpoint without ``overwrite``.
+    """
+    root = Path(dataset_root)
+    require(
+        root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect"
+    )
+    _check_out_dir(Path(out_dir), overwrite)
+    from bilateral_il.datasets import load_dataset
+
+    dataset = load_dataset(root)
+    info_file = root / "meta" / "info.json"
+    info_bytes = info_file.read_bytes() if info_file.is_file() else b""
+    return fit(
+        config,
+        dataset.episodes,
+        out_dir,
+        overwrite=overwrite,
+        fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
+        dataset_root=str(root),
+    )
+
+
+def _check_out_dir(out: Path, overwrite: bool) -> None:
+    ckpt = out / RUN_CHECKPOINT_DIR
+    require(
+        overwrite or not ckpt.exists(),
+        f"checkpoint {ckpt} already exists; pass --overwrite to replace it or choose another --out",
+    )
+
+
+def fit(
+    config: TrainConfig,
+    episodes: Sequence[EpisodeLike],
+    out_dir: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    fingerprint: str | None = None,
+    dataset_root: str | None = None,
+) -> TrainResult:
+    """Train on in-memory episodes (objects with ``.index``, ``.columns``, ``.meta``).
+
+    On Ctrl-C the best weights so far are written as a complete checkpoint marked
+    ``"interrupted": true`` and the KeyboardInterrupt propagates.
+    """
+    cfg = config
+    out = Path(out_dir)
+    _check_out_dir(out, overwrite)
+    require(len(episodes) > 0, "the dataset has no episodes")
+    device = resolve_device(cfg.device)
+    fingerprint = fingerprint or dataset_fingerprint(episodes)
+
+    # -- data ----------------------------------------------------------------------------
+    sequences = make_sequences(episodes, cfg.stride)
+    train_ids, val_ids = split_episodes(
+        episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
+    )
+    train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
+    val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
+    norm = compute_norm_stats(train_seq, cfg.std_floor)
+
+    # -- model ---------------------------------------------------------------------------
+    torch.manual_seed(cfg.seed)
+    generator = torch.Generator().manual_seed(cfg.seed)
+    model = make_model(cfg.policy_config())
+    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
+    model.to(device)
+    train_batch = _make_batch(model, train_seq, device)
+    # Without validation episodes, select on the training sequences (documented).
+    val_batch = _make_batch(model, val_seq, device) if val_seq else train_batch
+    trivial = val_batch.trivial_loss()
+
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    max_epochs = cfg.max_epochs
+    r = cfg.lr_final_ratio
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer,
+        lambda e: r + (1 - r) * 0.5 * (1 + math.cos(math.pi * min(e, max_epochs) / max_epochs)),
+    )
+
+    # -- loop ----------------------------------------------------------------------------
+    out.mkdir(parents=True, exist_ok=True)
+    metrics_path = out / METRICS_FILE
+    best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
+    best_state = copy.deepcopy(model.state_dict())
+    epoch = 0
+    stopped_early = interrupted = False
+    t_start = time.perf_counter()
+    bar = tqdm(
+        range(1, max_epochs + 1),
+        desc=f"{cfg.model} N={cfg.autoregression}",
+        disable=not cfg.progress,
+        leave=False,
+    )
+    try:
+        with open(metrics_path, "w") as log:
+            for epoch in bar:
+                train_loss = _train_epoch(model, train_batch, cfg, optimizer, generator)
+                scheduler.step()
+                row: dict[str, Any] = {
+                    "epoch": epoch,
+                    "train_loss": train_loss,
+                    "lr": scheduler.get_last_lr()[0],
+                }
+                if epoch % cfg.eval_every == 0 or epoch == max_epochs:
+                    val = _evaluate(model, val_batch, cfg.autoregression)
+                    val_tf = val if cfg.autoregression == 1 else _evaluate(model, val_batch, 1)
+                    row |= {
+                        "val_loss": val,
+                        "val_loss_teacher_forced": val_tf,
+                        "trivial_val_loss": trivial,
+                    }
+                    if val < best["val"]:
+                        best = {"val": val, "val_tf": val_tf, "epoch": epoch}
+                        best_state = copy.deepcopy(model.state_dict())
+                    bar.set_postfix(
+                        train=f"{train_loss:.4f}", val=f"{val:.4f}", best=f"{best['val']:.4f}"
+                    )
+                row["time_s"] = time.perf_counter() - t_start
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                if not math.isfinite(train_loss):
+                    raise UserError(
+                        f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr"
+                    )
+                if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
+                    stopped_early = True
+                    break
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    wall_time_s = time.perf_counter() - t_start
+
+    # -- checkpoint ----------------------------------------------------------------------
+    if interrupted and best["epoch"] == 0:
+        raise KeyboardInterrupt  # nothing evaluated yet: leave no checkpoint
+    model.load_state_dict(best_state)
+    train_cfg = asdict(cfg)
+    info = {
+        "training": train_cfg,
+        "device": str(device),
+        "dataset": {
+            "fingerprint": fingerprint,
+            "root": dataset_root,
+            "n_episodes": len(episodes),
+            "train_episodes": train_ids,
+            "val_episodes": val_ids,
+            "n_train_sequences": len(train_seq),
+            "steps_per_sequence": int(max(len(q) for q in train_seq)),
+        },
+        "results": {
+            "epochs": epoch,
+            "max_epochs": max_epochs,
+            "train_time_s": wall_time_s,
+            "best_epoch": best["epoch"],
+            "best_val_loss": best["val"] if math.isfinite(best["val"]) else None,
+            "best_val_loss_teacher_forced": best["val_tf"]
+            if math.isfinite(best["val_tf"])
+            else None,
+            "trivial_val_loss": trivial,
+            "stopped_early": stopped_early,
+            "interrupted": interrupted,
+        },
+    }
+    ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)
+    if interrupted:
+        raise KeyboardInterrupt
+    return TrainResult(
+        best_val_loss=best["val"],
+        trivial_val_loss=trivial,
+        epochs=epoch,
+        wall_time_s=wall_time_s,
+        checkpoint_path=ckpt,
+        best_epoch=best["epoch"],
+        best_val_loss_teacher_forced=best["val_tf"],
+        metrics_path=metrics_path,
+        stopped_early=stopped_early,
+    )
