@@ -191,7 +191,8 @@ def plot_pen_trace(
         else:
             touch = np.ones(len(x), dtype=bool)
         # plot y horizontally (+y to the left) and x upward: the desk seen from above
-        on = dict(color=_colour(i), linewidth=1.3, label=f"{label} (contact {touch.mean():.0%})")
+        lab = f"{label} ({touch.mean():.0%} of time in contact)"
+        on = dict(color=_colour(i), linewidth=1.3, label=lab)
         ax.plot(np.where(touch, y, np.nan), np.where(touch, x, np.nan), "-", **on)
         off = dict(color=_colour(i), linewidth=0.8, alpha=0.45)
         ax.plot(np.where(touch, np.nan, y), np.where(touch, np.nan, x), ":", **off)
