@@ -37,25 +37,32 @@ def forward(theta: np.ndarray, geom: TouchGeometry = GEOMETRY) -> np.ndarray:
     return np.stack([rho * np.cos(t1), rho * np.sin(t1), z], axis=-1)
 
 
-def jacobian(theta: np.ndarray, geom: TouchGeometry = GEOMETRY) -> np.ndarray:
-    """Positional Jacobian ``∂p/∂θ`` of the tip, ``(B, 3, 3)`` (rows x, y, z)."""
+def jacobian(
+    theta: np.ndarray, geom: TouchGeometry = GEOMETRY, out: np.ndarray | None = None
+) -> np.ndarray:
+    """Positional Jacobian ``∂p/∂θ`` of the tip, ``(B, 3, 3)`` (rows x, y, z).
+
+    ``out`` (``(B, 3, 3)``) receives the result without allocating the matrix.
+    """
     t1, t2, t3 = theta[..., 0], theta[..., 1], theta[..., 2]
     t23 = t2 + t3
     l1, l2 = geom.link1_m, geom.link2_m
-    rho = l1 * np.cos(t2) + l2 * np.cos(t23)
-    drho2 = -l1 * np.sin(t2) - l2 * np.sin(t23)
+    l1c2 = l1 * np.cos(t2)
+    l2c23 = l2 * np.cos(t23)
     drho3 = -l2 * np.sin(t23)
+    drho2 = -l1 * np.sin(t2) + drho3
+    rho = l1c2 + l2c23
     c1, s1 = np.cos(t1), np.sin(t1)
-    jac = np.empty(theta.shape[:-1] + (3, 3))
-    jac[..., 0, 0] = -rho * s1
-    jac[..., 0, 1] = drho2 * c1
-    jac[..., 0, 2] = drho3 * c1
-    jac[..., 1, 0] = rho * c1
-    jac[..., 1, 1] = drho2 * s1
-    jac[..., 1, 2] = drho3 * s1
+    jac = np.empty(theta.shape[:-1] + (3, 3)) if out is None else out
+    np.multiply(-rho, s1, out=jac[..., 0, 0])
+    np.multiply(drho2, c1, out=jac[..., 0, 1])
+    np.multiply(drho3, c1, out=jac[..., 0, 2])
+    np.multiply(rho, c1, out=jac[..., 1, 0])
+    np.multiply(drho2, s1, out=jac[..., 1, 1])
+    np.multiply(drho3, s1, out=jac[..., 1, 2])
     jac[..., 2, 0] = 0.0
-    jac[..., 2, 1] = l1 * np.cos(t2) + l2 * np.cos(t23)
-    jac[..., 2, 2] = l2 * np.cos(t23)
+    jac[..., 2, 1] = rho
+    jac[..., 2, 2] = l2c23
     return jac
 
 

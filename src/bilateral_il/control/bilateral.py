@@ -36,29 +36,42 @@ class RobotEstimate:
 
 
 class JointEstimator:
-    """Encoder angles → ω (pseudo-derivative), τ̂_dis (DOB), τ_res (RFOB) for B robots."""
+    """Encoder angles → ω (pseudo-derivative), τ̂_dis (DOB), τ_res (RFOB) for B robots.
+
+    The response lives in one ``(B, 9)`` array :attr:`state` = ``[θ, ω, τ_res]`` (the
+    robot state of DESIGN.md §2), so a caller can record it with one copy; :attr:`theta`,
+    :attr:`omega` and :attr:`tau_res` are views into it.
+    """
 
     def __init__(self, config: ControllerConfig, batch_size: int) -> None:
         self.config = config
         self.batch_size = batch_size
         dt = config.control_period_s
-        self.velocity = PseudoDerivative(config.velocity_cutoff_rad_s, dt, (batch_size, 3))
+        self.state = np.zeros((batch_size, 9))  # [θ, ω, τ_res]
+        self.theta = self.state[:, 0:3]
+        self.omega = self.state[:, 3:6]
+        self.tau_res = self.state[:, 6:9]
+        self.velocity = PseudoDerivative(
+            config.velocity_cutoff_rad_s, dt, (batch_size, 3), out=self.omega
+        )
         self.dob = DisturbanceObserver(config, batch_size)
-        self.rfob = ReactionForceObserver(config, batch_size)
-        self.theta = np.zeros((batch_size, 3))
+        self.rfob = ReactionForceObserver(config, batch_size, out=self.tau_res)
+        self._estimate = RobotEstimate(self.theta, self.omega, self.dob.tau_dis, self.tau_res)
 
     def reset(self, theta: np.ndarray) -> None:
         """Start at rest at ``theta``, the DOB primed with the nominal gravity torque."""
         self.theta[...] = theta
         self.velocity.reset(theta)
+        self.tau_res[...] = 0.0
         self.dob.reset(self.rfob.model.gravity(self.theta))
 
     def update(self, theta: np.ndarray, tau_motor_prev: np.ndarray) -> RobotEstimate:
+        """One period from the measured angles and the torque applied over the last one."""
         self.theta[...] = theta
-        omega = self.velocity.update(self.theta)
-        tau_dis = self.dob.update(tau_motor_prev, omega)
-        tau_res = self.rfob.update(tau_dis, self.theta, omega)
-        return RobotEstimate(self.theta, omega, tau_dis, tau_res)
+        self.velocity.update(self.theta)
+        self.dob.update(tau_motor_prev, self.omega)
+        self.rfob.update(self.dob.tau_dis, self.theta, self.omega)
+        return self._estimate
 
 
 class _Law:
@@ -70,9 +83,16 @@ class _Law:
         self.half_jkd = 0.5 * config.j_n * config.kd
         self.half_kf = 0.5 * config.kf
         self.limit = config.tau_limit
+        self._neg_limit = -self.limit
 
-    def motor(self, tau_ref: np.ndarray, tau_dis: np.ndarray) -> np.ndarray:
-        return np.clip(tau_ref + tau_dis, -self.limit, self.limit)
+    def motor(
+        self, tau_ref: np.ndarray, tau_dis: np.ndarray, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``clip(τ_ref + τ̂_dis, −limit, limit)`` (into ``out`` when given)."""
+        out = np.add(tau_ref, tau_dis, out=out)
+        np.minimum(out, self.limit, out=out)
+        np.maximum(out, self._neg_limit, out=out)
+        return out
 
 
 @dataclass
@@ -94,43 +114,81 @@ class BilateralStep:
 
 
 class FourChannelBilateral(_Law):
-    """4ch bilateral controller for B master/slave pairs (one estimator of 2B robots)."""
+    """4ch bilateral controller for B master/slave pairs (one estimator of 2B robots).
+
+    Internally the 2B robots are interleaved, row ``2i`` the master and ``2i + 1`` the slave
+    of pair ``i``, so the ``(B, 2, ·)`` arrays of a simulated world (role 0 master, 1 slave)
+    are reshapes, not copies. :meth:`advance` is the allocation-free form of :meth:`step`
+    for loops that own their buffers; after either, :attr:`state` ``(B, 2, 9)``,
+    :attr:`tau_dis`, :attr:`tau_ref` and :attr:`tau_motor` ``(B, 2, 3)`` hold this period.
+    """
 
     def __init__(self, config: ControllerConfig, batch_size: int) -> None:
         super().__init__(config)
         self.batch_size = batch_size
-        self.estimator = JointEstimator(config, 2 * batch_size)
-        self._theta = np.zeros((2 * batch_size, 3))
-        self._tau_prev = np.zeros((2 * batch_size, 3))
+        b = batch_size
+        self.estimator = JointEstimator(config, 2 * b)
+        est = self.estimator
+        self.state = est.state.reshape(b, 2, 9)  # views: [:, 0] = M, [:, 1] = S
+        self.tau_dis = est.dob.tau_dis.reshape(b, 2, 3)
+        self.tau_ref = np.zeros((b, 2, 3))
+        self.tau_motor = np.zeros((b, 2, 3))
+        self._theta_in = np.zeros((b, 2, 3))
+        self._tau_in = np.zeros((b, 2, 3))
+        th, om, tr = est.theta.reshape(b, 2, 3), est.omega.reshape(b, 2, 3), est.tau_res.reshape(b, 2, 3)
+        self._th_m, self._th_s, self._om_m, self._om_s = th[:, 0], th[:, 1], om[:, 0], om[:, 1]
+        self._tr_m, self._tr_s = tr[:, 0], tr[:, 1]
+        self._d_theta = np.zeros((b, 3))
+        self._d_omega = np.zeros((b, 3))
+        self._pos = np.zeros((b, 3))
+        self._force = np.zeros((b, 3))
 
     def reset(self, theta_m: np.ndarray, theta_s: np.ndarray) -> None:
+        self._theta_in[:, 0], self._theta_in[:, 1] = theta_m, theta_s
+        self.estimator.reset(self._theta_in.reshape(-1, 3))
+        self.tau_ref[...] = 0.0
+        self.tau_motor[...] = self.tau_dis
+
+    @property
+    def tau_rest(self) -> np.ndarray:
+        """Motor torques ``(B, 2, 3)`` at rest after reset (the DOB's primed gravity estimate)."""
+        return self.tau_dis.copy()
+
+    def advance(self, theta: np.ndarray, tau_applied: np.ndarray) -> np.ndarray:
+        """One period from measured angles ``(B, 2, 3)`` and the torques applied last period.
+
+        Returns :attr:`tau_motor` ``(B, 2, 3)`` (a buffer overwritten every period).
+        """
         b = self.batch_size
-        self._theta[:b], self._theta[b:] = theta_m, theta_s
-        self.estimator.reset(self._theta)
-        self._tau_prev[...] = self.estimator.dob.tau_dis
+        self.estimator.update(theta.reshape(2 * b, 3), tau_applied.reshape(2 * b, 3))
+        d_theta = np.subtract(self._th_s, self._th_m, out=self._d_theta)  # θ_s − θ_m
+        d_theta *= self.half_jkp
+        d_omega = np.subtract(self._om_s, self._om_m, out=self._d_omega)
+        d_omega *= self.half_jkd
+        pos = np.add(d_theta, d_omega, out=self._pos)  # (B, 3)
+        force = np.add(self._tr_m, self._tr_s, out=self._force)
+        force *= self.half_kf
+        np.subtract(pos, force, out=self.tau_ref[:, 0])
+        ref_s = np.negative(pos, out=self.tau_ref[:, 1])
+        ref_s -= force
+        return self.motor(self.tau_ref, self.tau_dis, out=self.tau_motor)
 
     def step(
         self, theta_m: np.ndarray, theta_s: np.ndarray, tau_applied_m: np.ndarray,
         tau_applied_s: np.ndarray,
     ) -> BilateralStep:  # fmt: skip
         """One period from measured angles and the torques the motors really applied last."""
-        b = self.batch_size
-        self._theta[:b], self._theta[b:] = theta_m, theta_s
-        self._tau_prev[:b], self._tau_prev[b:] = tau_applied_m, tau_applied_s
-        est = self.estimator.update(self._theta, self._tau_prev)
-        th, om, tr, td = est.theta, est.omega, est.tau_res, est.tau_dis
-        d_theta = th[b:] - th[:b]  # θ_s − θ_m
-        d_omega = om[b:] - om[:b]
-        pos = self.half_jkp * d_theta + self.half_jkd * d_omega  # (B, 3)
-        force = self.half_kf * (tr[:b] + tr[b:])
-        tau_ref_m = pos - force
-        tau_ref_s = -pos - force
+        self._theta_in[:, 0], self._theta_in[:, 1] = theta_m, theta_s
+        self._tau_in[:, 0], self._tau_in[:, 1] = tau_applied_m, tau_applied_s
+        self.advance(self._theta_in, self._tau_in)
+        st, td, ref, mot = self.state, self.tau_dis, self.tau_ref, self.tau_motor
         return BilateralStep(
-            theta_m=th[:b].copy(), omega_m=om[:b].copy(), tau_res_m=tr[:b].copy(),
-            tau_dis_m=td[:b].copy(), theta_s=th[b:].copy(), omega_s=om[b:].copy(),
-            tau_res_s=tr[b:].copy(), tau_dis_s=td[b:].copy(), tau_ref_m=tau_ref_m,
-            tau_ref_s=tau_ref_s, tau_motor_m=self.motor(tau_ref_m, td[:b]),
-            tau_motor_s=self.motor(tau_ref_s, td[b:]),
+            theta_m=st[:, 0, 0:3].copy(), omega_m=st[:, 0, 3:6].copy(),
+            tau_res_m=st[:, 0, 6:9].copy(), tau_dis_m=td[:, 0].copy(),
+            theta_s=st[:, 1, 0:3].copy(), omega_s=st[:, 1, 3:6].copy(),
+            tau_res_s=st[:, 1, 6:9].copy(), tau_dis_s=td[:, 1].copy(),
+            tau_ref_m=ref[:, 0].copy(), tau_ref_s=ref[:, 1].copy(),
+            tau_motor_m=mot[:, 0].copy(), tau_motor_s=mot[:, 1].copy(),
         )  # fmt: skip
 
 

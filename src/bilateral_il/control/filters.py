@@ -5,6 +5,10 @@ which is what scipy.signal.cont2discrete(..., method="backward_diff") gives:
 
     low-pass  g/(s + g):      y[k] = (y[k−1] + gT·u[k]) / (1 + gT)
     pseudo-derivative g s/(s + g):  ω[k] = (ω[k−1] + g·(θ[k] − θ[k−1])) / (1 + gT)
+
+The updates allocate nothing (they run 1000 times per simulated second per robot batch);
+``out`` lets an owner place a filter's state inside a larger array (a view), so a whole
+robot state can be copied in one go.
 """
 
 from __future__ import annotations
@@ -15,38 +19,50 @@ import numpy as np
 class LowPass:
     """First-order low-pass ``g/(s+g)`` on arrays of shape ``shape``."""
 
-    def __init__(self, cutoff_rad_s: float, period_s: float, shape: tuple[int, ...]) -> None:
+    def __init__(
+        self, cutoff_rad_s: float, period_s: float, shape: tuple[int, ...],
+        out: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
         gt = cutoff_rad_s * period_s
         self._a = 1.0 / (1.0 + gt)
         self._b = gt / (1.0 + gt)
-        self.y = np.zeros(shape)
+        self.y = np.zeros(shape) if out is None else out
+        self._tmp = np.zeros(shape)
 
     def reset(self, value: np.ndarray | float = 0.0) -> None:
         self.y[...] = value
 
     def update(self, u: np.ndarray) -> np.ndarray:
         """Advance one period with input ``u``; returns the filter's state (do not keep it)."""
+        np.multiply(u, self._b, out=self._tmp)
         self.y *= self._a
-        self.y += self._b * u
+        self.y += self._tmp
         return self.y
 
 
 class PseudoDerivative:
     """Velocity from measured angles, ``ω = g s/(s + g) θ`` (DESIGN.md §2)."""
 
-    def __init__(self, cutoff_rad_s: float, period_s: float, shape: tuple[int, ...]) -> None:
+    def __init__(
+        self, cutoff_rad_s: float, period_s: float, shape: tuple[int, ...],
+        out: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
         gt = cutoff_rad_s * period_s
         self._a = 1.0 / (1.0 + gt)
         self._g = cutoff_rad_s * self._a
-        self.omega = np.zeros(shape)
+        self.omega = np.zeros(shape) if out is None else out
         self._theta_prev = np.zeros(shape)
+        self._tmp = np.zeros(shape)
 
     def reset(self, theta: np.ndarray) -> None:
         self._theta_prev[...] = theta
         self.omega[...] = 0.0
 
     def update(self, theta: np.ndarray) -> np.ndarray:
+        """Advance one period with the measured angle ``theta``; returns ω (do not keep it)."""
+        np.subtract(theta, self._theta_prev, out=self._tmp)
+        self._tmp *= self._g
         self.omega *= self._a
-        self.omega += self._g * (theta - self._theta_prev)
+        self.omega += self._tmp
         self._theta_prev[...] = theta
         return self.omega

@@ -129,6 +129,12 @@ class VirtualOperator:
         self._felt = np.zeros((depth, b))  # ring buffer of vertical hand force
         self._k = 0
         self.intended = self.start_point.copy()
+        # constants and buffers of the 1 kHz path
+        self._env = np.arange(b)
+        self._two_pi_hz = 2 * np.pi * trials.tremor_hz[:, None]  # (B, 1)
+        self._tremor_m = trials.tremor_m[:, None]
+        self._drawing = False  # True once every env draws: the phase logic is then idle
+        self._force = np.zeros((b, 3))
 
     def start_theta(self) -> np.ndarray:
         """Joint angles ``(B, 3)`` of the start pose (both devices start there)."""
@@ -140,33 +146,36 @@ class VirtualOperator:
         t = self.time_s
         # what the person feels now is what the hand sensed reaction_delay ago
         depth = self._felt.shape[0]
-        delayed = self._felt[(self._k - tr.reaction_delay_steps) % depth, np.arange(self.batch_size)]
+        delayed = self._felt[(self._k - tr.reaction_delay_steps) % depth, self._env]
         press_error = -delayed - tr.press_force_n  # > 0: pressing harder than intended
-        descend = self.phase == self.DESCEND
-        felt_contact = descend & (-delayed > 0.5 * tr.press_force_n)
-        self.contact_time_s[felt_contact] = t
-        self.draw_start_s[felt_contact] = t + cfg.settle_s
-        self.phase[felt_contact] = self.SETTLE
-        self.phase[(self.phase == self.SETTLE) & (t >= self.draw_start_s)] = self.DRAW
-        descend = self.phase == self.DESCEND
-        self.z_int = np.where(
-            descend,
-            self.z_int - cfg.descend_speed_m_s * self.dt,
-            self.z_int + cfg.force_gain_m_ns * press_error * self.dt,
-        )
+        rise = cfg.force_gain_m_ns * press_error * self.dt
+        if self._drawing:
+            self.z_int += rise
+        else:
+            descend = self.phase == self.DESCEND
+            felt_contact = descend & (-delayed > 0.5 * tr.press_force_n)
+            self.contact_time_s[felt_contact] = t
+            self.draw_start_s[felt_contact] = t + cfg.settle_s
+            self.phase[felt_contact] = self.SETTLE
+            self.phase[(self.phase == self.SETTLE) & (t >= self.draw_start_s)] = self.DRAW
+            descend = self.phase == self.DESCEND
+            self.z_int = np.where(descend, self.z_int - cfg.descend_speed_m_s * self.dt,
+                                  self.z_int + rise)  # fmt: skip
+            self._drawing = bool(np.all(self.phase == self.DRAW))
         # swing along the arc; amplitude ramps in over the first period (smooth start)
-        tau = np.clip(t - self.draw_start_s, 0.0, None)
-        ramp = np.clip(tau / tr.period_s, 0.0, 1.0)
+        tau = np.maximum(t - self.draw_start_s, 0.0)
+        ramp = np.minimum(tau / tr.period_s, 1.0)
         ramp = ramp * ramp * (3 - 2 * ramp)
         phi = tr.center_rad + ramp * tr.amplitude_rad * np.sin(2 * np.pi * tau / tr.period_s)
-        tremor = tr.tremor_m[:, None] * np.sin(
-            2 * np.pi * tr.tremor_hz[:, None] * t + tr.tremor_phase
-        )
-        p_int = np.stack([self.radius * np.cos(phi), self.radius * np.sin(phi), self.z_int], -1)
-        p_int += tremor
-        self.intended = p_int
-        force = cfg.hand_stiffness_n_m * (p_int - tip_m) - cfg.hand_damping_ns_m * tip_vel_m_s
+        p_int = self.intended = np.empty((self.batch_size, 3))
+        np.multiply(self.radius, np.cos(phi), out=p_int[:, 0])
+        np.multiply(self.radius, np.sin(phi), out=p_int[:, 1])
+        p_int[:, 2] = self.z_int
+        p_int += self._tremor_m * np.sin(self._two_pi_hz * t + tr.tremor_phase)
+        force = np.subtract(p_int, tip_m, out=self._force)
+        force *= cfg.hand_stiffness_n_m
+        force -= cfg.hand_damping_ns_m * tip_vel_m_s
         self._k = (self._k + 1) % depth
         self._felt[self._k] = force[:, 2]
         self.time_s += self.dt
-        return force
+        return force.copy()

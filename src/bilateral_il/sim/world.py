@@ -129,6 +129,24 @@ class TouchWorld:
         self.paper_height_m = np.zeros(batch_size)
         self._hand_force = np.zeros((batch_size, 3))
         self.tau_applied = np.zeros((batch_size, 2, 3))
+        # Per-step buffers and views (the 1 kHz path allocates almost nothing). In the
+        # compiled model each env's six joints and actuators are consecutive (master, then
+        # slave), so qpos/qvel/ctrl/qfrc_* are reshapes of MuJoCo's arrays; the generic
+        # fancy-index path stays for any other layout.
+        d = self.data
+        self._qpos_v = _block_view(d.qpos, self._qadr)
+        self._qvel_v = _block_view(d.qvel, self._vadr)
+        self._ctrl_v = _block_view(d.ctrl, self._act)
+        self._qfrc_v = _block_view(d.qfrc_applied, self._vadr)
+        self._qcon_v = _block_view(d.qfrc_constraint, self._vadr)
+        self._limit = np.asarray(self.config.torque_limit_nm, dtype=float)
+        self._neg_limit = -self._limit
+        self._neg_coulomb = -self._coulomb
+        self._enc = np.zeros((batch_size, 2, 3))
+        self._qfrc = np.zeros((batch_size, 2, 3))
+        self._jac_m = np.zeros((batch_size, 3, 3))
+        self._jac_valid = False
+        self._edge = np.arange(4)
 
     # -- state ---------------------------------------------------------------------------
     _NOISE_BLOCK = 1000
@@ -149,6 +167,7 @@ class TouchWorld:
         mujoco.mj_resetData(self.model, self.data)
         theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.batch_size, 3))
         self.data.qpos[self._qadr] = theta[:, None, :]
+        self._jac_valid = False
         self.set_paper_height(paper_height_m)
         self.time_s = 0.0
         self.tau_applied[...] = 0.0
@@ -163,26 +182,52 @@ class TouchWorld:
 
     @property
     def qpos(self) -> np.ndarray:
-        """True joint angles ``(B, 2, 3)`` (role 0 master, 1 slave)."""
-        return self.data.qpos[self._qadr]
+        """True joint angles ``(B, 2, 3)`` (role 0 master, 1 slave); a copy."""
+        return self._read(self.data.qpos, self._qpos_v, self._qadr)
 
     @property
     def qvel(self) -> np.ndarray:
-        return self.data.qvel[self._vadr]
+        """True joint velocities ``(B, 2, 3)``; a copy."""
+        return self._read(self.data.qvel, self._qvel_v, self._vadr)
+
+    @staticmethod
+    def _read(array: np.ndarray, view: np.ndarray | None, index: np.ndarray) -> np.ndarray:
+        return array[index] if view is None else view.copy()
 
     def read_encoders(self) -> np.ndarray:
         """Measured angles ``(B, 2, 3)``: true angle + noise, quantised to encoder counts."""
         if self._noise_k == len(self._noise):
             self._refill_noise()
-        noisy = self.qpos + self._noise[self._noise_k]
+        noisy = self._enc
+        q = self.data.qpos[self._qadr] if self._qpos_v is None else self._qpos_v
+        np.add(q, self._noise[self._noise_k], out=noisy)
         self._noise_k += 1
-        return np.round(noisy / self._quantum) * self._quantum
+        np.divide(noisy, self._quantum, out=noisy)
+        np.round(noisy, out=noisy)
+        return noisy * self._quantum
 
     def _refill_noise(self) -> None:
         # one generator per env, so an env's noise depends only on its own seed
         block = [g.standard_normal((self._NOISE_BLOCK, 2, 3)) for g in self._rngs]
         self._noise = self.config.encoder_noise_rad * np.stack(block, axis=1)  # (K, B, 2, 3)
         self._noise_k = 0
+
+    def master_jacobian(self) -> np.ndarray:
+        """Jacobian ``(B, 3, 3)`` of the master's stylus tip at the present true angles.
+
+        Computed once per control period and shared by the hand torque ``J^T F``, the
+        ground truth and the operator's tip velocity; do not modify or keep it.
+        """
+        if not self._jac_valid:
+            q = self.data.qpos[self._qadr] if self._qpos_v is None else self._qpos_v
+            kinematics.jacobian(q[:, 0], out=self._jac_m)
+            self._jac_valid = True
+        return self._jac_m
+
+    def master_tip_velocity(self) -> np.ndarray:
+        """True velocity ``(B, 3)`` of the master's stylus tip, ``J(θ_m) ω_m`` [m/s]."""
+        v = self.data.qvel[self._vadr] if self._qvel_v is None else self._qvel_v
+        return np.einsum("bij,bj->bi", self.master_jacobian(), v[:, 0])
 
     # -- stepping --------------------------------------------------------------------------
     def step(
@@ -201,25 +246,35 @@ class TouchWorld:
 
         Returns
         -------
-        The motor torques really applied ``(B, 2, 3)``.
+        The motor torques really applied ``(B, 2, 3)`` (a new array).
         """
-        lim = np.asarray(self.config.torque_limit_nm)
-        applied = np.clip(tau_motor, -lim, lim)
-        self.data.ctrl[self._act] = applied
-        q, v = self.qpos, self.qvel
-        qfrc = -self._coulomb * np.tanh(v / self.config.coulomb_smoothing_rad_s)  # (B, 2, 3)
+        applied = self.tau_applied
+        np.minimum(tau_motor, self._limit, out=applied)
+        np.maximum(applied, self._neg_limit, out=applied)
+        d = self.data
+        if self._ctrl_v is None:
+            d.ctrl[self._act] = applied
+        else:
+            self._ctrl_v[...] = applied
+        v = d.qvel[self._vadr] if self._qvel_v is None else self._qvel_v
+        qfrc = self._qfrc  # (B, 2, 3): smoothed Coulomb friction, hand, external torques
+        np.divide(v, self.config.coulomb_smoothing_rad_s, out=qfrc)
+        np.tanh(qfrc, out=qfrc)
+        qfrc *= self._neg_coulomb
         if hand_force_n is not None:
             self._hand_force[...] = hand_force_n
-            jac = kinematics.jacobian(q[:, 0])  # (B, 3, 3)
-            qfrc[:, 0] += np.einsum("bij,bi->bj", jac, hand_force_n)  # J^T F
+            qfrc[:, 0] += np.einsum("bij,bi->bj", self.master_jacobian(), hand_force_n)  # J^T F
         if external_torque_nm is not None:
             qfrc += external_torque_nm
-        self.data.qfrc_applied[self._vadr] = qfrc
+        if self._qfrc_v is None:
+            d.qfrc_applied[self._vadr] = qfrc
+        else:
+            self._qfrc_v[...] = qfrc
         for _ in range(self.config.substeps):
-            mujoco.mj_step(self.model, self.data)
+            mujoco.mj_step(self.model, d)
+        self._jac_valid = False
         self.time_s += self.config.control_period_s
-        self.tau_applied[...] = applied
-        return applied
+        return applied.copy()
 
     # -- ground truth (tests and evaluation only) -------------------------------------------
     def tip_positions(self) -> np.ndarray:
@@ -228,7 +283,9 @@ class TouchWorld:
 
     def contact_torque_slave(self) -> np.ndarray:
         """Joint torque ``(B, 3)`` the paper exerts on the slave (contacts are the only constraints)."""
-        return self.data.qfrc_constraint[self._vadr[:, 1]]
+        if self._qcon_v is None:
+            return self.data.qfrc_constraint[self._vadr[:, 1]]
+        return self._qcon_v[:, 1].copy()
 
     def contact_normal_force(self) -> np.ndarray:
         """Normal force of the paper on each pen ``(B,)`` [N] (pyramidal cone: sum of edges)."""
@@ -240,21 +297,34 @@ class TouchWorld:
             adr = con.efc_address[:ncon]
             # every contact here is pen-on-paper, condim 3: 4 pyramid edges whose forces sum
             # to the normal force
-            forces = self.data.efc_force[adr[:, None] + np.arange(4)].sum(axis=1)
+            forces = self.data.efc_force[adr[:, None] + self._edge].sum(axis=1)
             np.add.at(out, env, forces)
         return out
 
     def truth(self) -> dict[str, np.ndarray]:
         """Ground-truth signals of this instant, named as in :data:`bilateral_il.signals.COLUMNS`."""
         tips = self.tip_positions()
-        jac = kinematics.jacobian(self.qpos[:, 0])
+        q = self.qpos
         return {
-            "truth.theta_m": self.qpos[:, 0].copy(),
-            "truth.theta_s": self.qpos[:, 1].copy(),
-            "truth.tau_hand_m": -np.einsum("bij,bi->bj", jac, self._hand_force),
+            "truth.theta_m": q[:, 0].copy(),
+            "truth.theta_s": q[:, 1].copy(),
+            "truth.tau_hand_m": self.hand_torque(),
             "truth.tau_paper_s": -self.contact_torque_slave(),
             "truth.contact_force_n": self.contact_normal_force()[:, None],
             "truth.pen_tip_m": tips[:, 1].copy(),
             "truth.paper_height_m": self.paper_height_m[:, None].copy(),
             "truth.stylus_tip_m": tips[:, 0].copy(),
         }
+
+    def hand_torque(self) -> np.ndarray:
+        """Joint torque ``(B, 3)`` the master exerts on the hand, ``−J^T F_hand`` (last force)."""
+        return -np.einsum("bij,bi->bj", self.master_jacobian(), self._hand_force)
+
+
+def _block_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """``array[index]`` as a reshaped view when ``index`` is ``arange`` in blocks, else None."""
+    flat = index.ravel()
+    lo = int(flat[0])
+    if np.array_equal(flat, np.arange(lo, lo + flat.size)):
+        return array[lo : lo + flat.size].reshape(index.shape)
+    return None

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bilateral_il import __version__, kinematics
+from bilateral_il import __version__
 from bilateral_il.control import ControllerConfig, FourChannelBilateral
 from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS
@@ -37,6 +37,25 @@ def allocate(columns: tuple[str, ...], batch_size: int, steps: int) -> dict[str,
     from bilateral_il.signals import COLUMNS
 
     return {c: np.full((batch_size, steps) + COLUMNS[c].shape, np.nan) for c in columns}
+
+
+def _split(buf: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
+    """Env ``i``'s record ``{column: (T, k)}`` from the loop's (T, B, ...) buffers."""
+    st = buf["state"][:, i]
+    cols = {
+        "observation.state": st[:, 1], "action": st[:, 0],
+        "control.tau_ref_m": buf["tau_ref"][:, i, 0], "control.tau_ref_s": buf["tau_ref"][:, i, 1],
+        "control.tau_motor_m": buf["tau_motor"][:, i, 0],
+        "control.tau_motor_s": buf["tau_motor"][:, i, 1],
+        "control.tau_dis_m": buf["tau_dis"][:, i, 0], "control.tau_dis_s": buf["tau_dis"][:, i, 1],
+        "truth.theta_m": buf["theta"][:, i, 0], "truth.theta_s": buf["theta"][:, i, 1],
+        "truth.tau_hand_m": buf["tau_hand"][:, i], "truth.tau_paper_s": buf["tau_paper"][:, i],
+        "truth.contact_force_n": buf["contact"][:, i, None],
+        "truth.pen_tip_m": buf["tip"][:, i, 1],
+        "truth.paper_height_m": buf["height"][:, i, None],
+        "truth.stylus_tip_m": buf["tip"][:, i, 0],
+    }  # fmt: skip
+    return {c: np.ascontiguousarray(cols[c]) for c in DEMO_COLUMNS}
 
 
 def run_teleop(
@@ -72,11 +91,22 @@ def run_teleop(
     theta0 = op.start_theta()
     world.reset(theta0, heights0, seeds=seeds)
     ctrl.reset(theta0, theta0)
-    rec = allocate(DEMO_COLUMNS, b, steps)
     changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
-    tau_applied = np.zeros((b, 2, 3))
-    tau_applied[:, 0] = ctrl.estimator.dob.tau_dis[:b]
-    tau_applied[:, 1] = ctrl.estimator.dob.tau_dis[b:]
+    # Recording: a few (T, B, ...) buffers, one copy each per step, split into the
+    # signals.COLUMNS layout once at the end.
+    buf = {
+        "state": np.empty((steps, b, 2, 9)),  # [θ, ω, τ_res] of master (0) and slave (1)
+        "tau_ref": np.empty((steps, b, 2, 3)),
+        "tau_motor": np.empty((steps, b, 2, 3)),
+        "tau_dis": np.empty((steps, b, 2, 3)),
+        "theta": np.empty((steps, b, 2, 3)),  # truth
+        "tip": np.empty((steps, b, 2, 3)),  # truth: stylus (0), pen (1)
+        "tau_hand": np.empty((steps, b, 3)),
+        "tau_paper": np.empty((steps, b, 3)),
+        "contact": np.empty((steps, b)),
+        "height": np.empty((steps, b)),
+    }
+    tau_applied = ctrl.tau_rest  # (B, 2, 3)
     motor = np.zeros((b, 2, 3))
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
@@ -84,26 +114,25 @@ def run_teleop(
             changes.pop(0)
             world.set_paper_height([sc.height_m_at(t) for sc in schedules])
         enc = world.read_encoders()
-        out = ctrl.step(enc[:, 0], enc[:, 1], tau_applied[:, 0], tau_applied[:, 1])
-        truth = world.truth()
-        q, v = world.qpos[:, 0], world.qvel[:, 0]
-        tip_vel = np.einsum("bij,bj->bi", kinematics.jacobian(q), v)
-        hand = op.hand_force(truth["truth.stylus_tip_m"], tip_vel)
-        motor[:, 0], motor[:, 1] = out.tau_motor_m, out.tau_motor_s
+        ctrl.advance(enc, tau_applied)
+        buf["state"][k] = ctrl.state
+        buf["tau_ref"][k] = ctrl.tau_ref
+        buf["tau_dis"][k] = ctrl.tau_dis
+        buf["theta"][k] = world.qpos
+        tips = buf["tip"][k]
+        tips[...] = world.tip_positions()
+        buf["tau_hand"][k] = world.hand_torque()  # −J^T F of the last period's hand force
+        buf["tau_paper"][k] = world.contact_torque_slave()
+        buf["contact"][k] = world.contact_normal_force()
+        buf["height"][k] = world.paper_height_m
+        hand = op.hand_force(tips[:, 0], world.master_tip_velocity())
+        motor[...] = ctrl.tau_motor
         tau_applied = world.step(motor, hand)
-        rec["observation.state"][:, k] = np.concatenate([out.theta_s, out.omega_s, out.tau_res_s], 1)
-        rec["action"][:, k] = np.concatenate([out.theta_m, out.omega_m, out.tau_res_m], 1)
-        rec["control.tau_ref_m"][:, k] = out.tau_ref_m
-        rec["control.tau_ref_s"][:, k] = out.tau_ref_s
-        rec["control.tau_motor_m"][:, k] = tau_applied[:, 0]
-        rec["control.tau_motor_s"][:, k] = tau_applied[:, 1]
-        rec["control.tau_dis_m"][:, k] = out.tau_dis_m
-        rec["control.tau_dis_s"][:, k] = out.tau_dis_s
-        for name, value in truth.items():
-            rec[name][:, k] = value
+        buf["tau_motor"][k] = tau_applied
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
-    records = [{c: rec[c][i] for c in DEMO_COLUMNS} for i in range(b)]
+    buf["tau_paper"] *= -1.0  # the torque the slave exerts on the paper
+    records = [_split(buf, i) for i in range(b)]
     metas = [
         {
             "paper_height_mm": schedules[i].initial_mm,
