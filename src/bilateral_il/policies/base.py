@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from bilateral_il.registry import Registry
-from bilateral_il.signals import STATE_DIM
+from bilateral_il.signals import STATE_DIM, TAU
 
 #: Model classes by kind (``"s2m"``, ``"sm2sm"``, ``"s2sm"``); see :func:`make_model`.
 POLICIES: Registry[type[BilateralModel]] = Registry("policy model")
@@ -45,8 +45,15 @@ class PolicyConfig:
     num_layers: int = 2
     #: Autoregression number N: window length in 20 ms steps; N = 1 is teacher forcing.
     autoregression: int = 1
+    #: Predict the change: output = "next = current" guess + linear head (see
+    #: :meth:`BilateralModel.predict`). Trains far faster than predicting the state itself.
+    residual: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.residual, bool):
+            raise ValueError(
+                f"{type(self).__name__}.residual must be a bool, got {self.residual!r}"
+            )
         for name in ("hidden_size", "num_layers", "autoregression"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -54,7 +61,7 @@ class PolicyConfig:
                     f"{type(self).__name__}.{name} must be an integer >= 1, got {value!r}"
                 )
 
-    def to_dict(self) -> dict[str, int | str]:
+    def to_dict(self) -> dict[str, int | str | bool]:
         """The config as JSON-able dict, with its ``kind``."""
         return {"kind": self.kind, **asdict(self)}
 
@@ -97,6 +104,12 @@ class BilateralModel(nn.Module):
             config.hidden_size,
             config.num_layers,
         )
+        if config.residual:  # start exactly at the "next = current" guess
+            nn.init.zeros_(self.backbone.head.weight)
+            nn.init.zeros_(self.backbone.head.bias)
+        mirror = torch.ones(STATE_DIM)
+        mirror[TAU] = -1.0
+        self.register_buffer("_mirror", mirror, persistent=False)
         # Normalisation statistics (DESIGN.md §6); identity until set_normalization().
         for part in ("s", "m"):
             self.register_buffer(f"{part}_mean", torch.zeros(STATE_DIM))
@@ -140,6 +153,39 @@ class BilateralModel(nn.Module):
         m_hat = out["m"]
         assert m_hat is not None  # every model predicts M
         return out["s"], m_hat
+
+    # -- one step -------------------------------------------------------------------------
+    def current_guess(self, x: torch.Tensor) -> torch.Tensor:
+        """The "next state = current state" guess, normalised ``(..., d_in) → (..., d_out)``.
+
+        A predicted part that is also an input is copied. The master, when only S is an
+        input (S2M), is guessed as ``[θ_s, ω_s, −τ_s]``: under 4ch bilateral control
+        θ_m ≈ θ_s and τ_m ≈ −τ_s (paper eqs. 1, 2).
+        """
+        parts = {
+            p: x[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i, p in enumerate(self.input_parts)
+        }
+        out = []
+        for p in self.output_parts:
+            if p in parts:
+                out.append(parts[p])
+            else:  # p == "m" from S: mirror the torques, renormalise with M's statistics
+                s_phys = parts["s"] * self.s_std + self.s_mean
+                out.append((s_phys * self._mirror - self.m_mean) / self.m_std)
+        return torch.cat(out, dim=-1)
+
+    def predict(
+        self, x: torch.Tensor, state: LSTMState | None = None
+    ) -> tuple[torch.Tensor, LSTMState]:
+        """Normalised inputs ``(B, T, d_in)`` → normalised predictions ``(B, T, d_out)``.
+
+        With ``config.residual`` the linear head predicts the change from
+        :meth:`current_guess`; otherwise it predicts the next state directly.
+        """
+        y, state = self.backbone(x, state)  # (B, T, d_out)
+        if self.config.residual:
+            y = y + self.current_guess(x)
+        return y, state
 
     # -- autoregression ------------------------------------------------------------------
     @property
@@ -200,7 +246,7 @@ class BilateralModel(nn.Module):
         if t0 % autoregression:
             raise ValueError(f"t0={t0} must be a multiple of N={autoregression}")
         if autoregression == 1:
-            return self.backbone(x_rec, state)  # one fused LSTM call over all steps
+            return self.predict(x_rec, state)  # one fused LSTM call over all steps
         outputs: list[torch.Tensor] = []
         y_prev: torch.Tensor | None = None
         for t in range(x_rec.shape[1]):
@@ -208,7 +254,7 @@ class BilateralModel(nn.Module):
                 x_t = x_rec[:, t : t + 1]  # (B, 1, d_in) recorded state at a window start
             else:
                 x_t = self.feedback(y_prev)  # (B, 1, d_in) own prediction of step t
-            y_t, state = self.backbone(x_t, state)  # (B, 1, d_out)
+            y_t, state = self.predict(x_t, state)  # (B, 1, d_out)
             outputs.append(y_t)
             y_prev = y_t.detach() if detach_feedback else y_t
         return torch.cat(outputs, dim=1), state  # (B, T, d_out)
@@ -238,7 +284,7 @@ def make_model(config: PolicyConfig) -> BilateralModel:
     return cls(config)
 
 
-def make_config(kind: str, **fields: int) -> PolicyConfig:
+def make_config(kind: str, **fields: int | bool) -> PolicyConfig:
     """Build and validate the config of model ``kind`` (UserError for an unknown kind)."""
     cls = POLICIES.get(kind)
     return cls.config_class(**fields)

@@ -98,7 +98,7 @@ class Policy:
         with torch.inference_mode():
             s_in = torch.from_numpy(s_res).to(torch.float32)[:, None]  # (B, 1, 9)
             x = self.model.normalize_inputs(s_in, m_in)  # (B, 1, d_in)
-            y, self._state = self.model.backbone(x, self._state)  # (B, 1, d_out)
+            y, self._state = self.model.predict(x, self._state)  # (B, 1, d_out)
             s_hat, m_hat = self.model.denormalize_outputs(y[:, 0])  # (B, 9) each
         self._steps += 1
         s_out = None if s_hat is None else s_hat.to(torch.float64).numpy()

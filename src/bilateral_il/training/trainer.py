@@ -358,7 +358,7 @@ def fit(
     metrics_path = out / METRICS_FILE
     best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
     best_state = copy.deepcopy(model.state_dict())
-    epoch = 0
+    epochs_done = 0
     stopped_early = interrupted = False
     t_start = time.perf_counter()
     bar = tqdm(
@@ -391,6 +391,7 @@ def fit(
                     bar.set_postfix(
                         train=f"{train_loss:.4f}", val=f"{val:.4f}", best=f"{best['val']:.4f}"
                     )
+                epochs_done = epoch
                 row["time_s"] = time.perf_counter() - t_start
                 log.write(json.dumps(row) + "\n")
                 log.flush()
@@ -425,7 +426,7 @@ def fit(
             "steps_per_sequence": int(max(len(q) for q in train_seq)),
         },
         "results": {
-            "epochs": epoch,
+            "epochs": epochs_done,
             "max_epochs": max_epochs,
             "train_time_s": wall_time_s,
             "best_epoch": best["epoch"],
@@ -444,7 +445,7 @@ def fit(
     return TrainResult(
         best_val_loss=best["val"],
         trivial_val_loss=trivial,
-        epochs=epoch,
+        epochs=epochs_done,
         wall_time_s=wall_time_s,
         checkpoint_path=ckpt,
         best_epoch=best["epoch"],

@@ -1,0 +1,115 @@
+"""The training loop: learning, determinism, artefacts, overwrite and Ctrl-C behaviour."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from bilateral_il.errors import UserError
+from bilateral_il.policies import load_policy
+from bilateral_il.training import trainer
+from bilateral_il.training.trainer import TrainConfig, fit
+
+TINY = dict(hidden_size=16, num_layers=1, eval_every=1, progress=False, device="cpu")
+
+
+def test_loss_falls_and_beats_the_trivial_predictor(tiny_episodes, tmp_path) -> None:
+    cfg = TrainConfig(model="s2sm", autoregression=1, epochs=60, lr=1e-2, **TINY)
+    result = fit(cfg, tiny_episodes, tmp_path / "run")
+    rows = [json.loads(line) for line in result.metrics_path.read_text().splitlines()]
+    assert len(rows) == result.epochs
+    assert rows[-1]["train_loss"] < 0.5 * rows[0]["train_loss"]
+    assert result.best_val_loss < 0.8 * result.trivial_val_loss, result
+    assert result.best_val_loss == min(r["val_loss"] for r in rows)
+
+
+def test_autoregressive_training_beats_trivial_in_free_running_mode(
+    tiny_episodes, tmp_path
+) -> None:
+    cfg = TrainConfig(model="sm2sm", autoregression=3, epochs=40, lr=1e-2, **TINY)
+    result = fit(cfg, tiny_episodes, tmp_path / "run")
+    assert result.best_val_loss < result.trivial_val_loss, result
+    assert result.best_val_loss_teacher_forced < result.trivial_val_loss
+
+
+def test_checkpoint_records_what_table_i_needs(tiny_episodes, tmp_path) -> None:
+    cfg = TrainConfig(model="s2m", epochs=3, **TINY)
+    result = fit(cfg, tiny_episodes, tmp_path / "run")
+    config = json.loads((result.checkpoint_path / "config.json").read_text())
+    res = config["results"]
+    assert res["epochs"] == 3 and res["train_time_s"] == pytest.approx(result.wall_time_s)
+    assert res["best_val_loss"] == pytest.approx(result.best_val_loss)
+    assert res["trivial_val_loss"] == pytest.approx(result.trivial_val_loss)
+    assert config["training"]["seed"] == 0 and config["model"]["kind"] == "s2m"
+    assert len(config["dataset"]["fingerprint"]) == 64
+    assert config["dataset"]["val_episodes"] and set(config["dataset"]["val_episodes"]).isdisjoint(
+        config["dataset"]["train_episodes"]
+    )
+    assert load_policy(tmp_path / "run").kind == "s2m"
+
+
+def weights(result) -> dict[str, torch.Tensor]:
+    return load_file(str(result.checkpoint_path / "model.safetensors"))
+
+
+def test_equal_seeds_give_equal_weights(tiny_episodes, tmp_path) -> None:
+    kw = dict(model="s2sm", autoregression=2, epochs=3, input_noise_std=0.05, **TINY)
+    a = weights(fit(TrainConfig(seed=5, **kw), tiny_episodes, tmp_path / "a"))
+    b = weights(fit(TrainConfig(seed=5, **kw), tiny_episodes, tmp_path / "b"))
+    c = weights(fit(TrainConfig(seed=6, **kw), tiny_episodes, tmp_path / "c"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+def test_refuses_to_overwrite_without_permission(tiny_episodes, tmp_path) -> None:
+    cfg = TrainConfig(model="s2m", epochs=1, **TINY)
+    fit(cfg, tiny_episodes, tmp_path / "run")
+    with pytest.raises(UserError, match="--overwrite"):
+        fit(cfg, tiny_episodes, tmp_path / "run")
+    fit(cfg, tiny_episodes, tmp_path / "run", overwrite=True)
+
+
+def test_bad_config_is_a_user_error() -> None:
+    for kw in (dict(model="nope"), dict(autoregression=0), dict(model="s2m", autoregression=5)):
+        with pytest.raises(UserError):
+            TrainConfig(**kw)
+    with pytest.raises(UserError, match="lr"):
+        TrainConfig(lr=-1.0)
+
+
+def interrupt_at(epoch_to_fail: int, monkeypatch) -> None:
+    real = trainer._train_epoch
+    count = {"n": 0}
+
+    def fake(*args, **kwargs):
+        count["n"] += 1
+        if count["n"] == epoch_to_fail:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer, "_train_epoch", fake)
+
+
+def test_ctrl_c_leaves_a_complete_checkpoint_or_none(tiny_episodes, tmp_path, monkeypatch) -> None:
+    cfg = TrainConfig(model="s2sm", epochs=10, **TINY)
+    interrupt_at(1, monkeypatch)  # before any evaluation: no checkpoint at all
+    with pytest.raises(KeyboardInterrupt):
+        fit(cfg, tiny_episodes, tmp_path / "early")
+    assert not (tmp_path / "early" / "checkpoint").exists()
+    interrupt_at(4, monkeypatch)  # after three evaluated epochs: best of those, complete
+    with pytest.raises(KeyboardInterrupt):
+        fit(cfg, tiny_episodes, tmp_path / "late")
+    config = json.loads((tmp_path / "late" / "checkpoint" / "config.json").read_text())
+    assert config["results"]["interrupted"] is True and config["results"]["epochs"] == 3
+    load_policy(tmp_path / "late")
+    leftovers = [p.name for p in (tmp_path / "late").iterdir() if p.name.startswith(".")]
+    assert leftovers == []
+
+
+def test_truncated_bptt_trains(tiny_episodes, tmp_path) -> None:
+    cfg = TrainConfig(model="s2sm", autoregression=2, epochs=2, tbptt_steps=25, **TINY)
+    result = fit(cfg, tiny_episodes, tmp_path / "run")
+    assert result.epochs == 2
