@@ -1,0 +1,73 @@
+"""``bilateral-il train`` end to end on a tiny dataset; bad input is one line and exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from bilateral_il.cli import main
+from bilateral_il.training.synthetic import synthetic_episodes
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from bilateral_il.datasets import DatasetWriter
+
+    root = tmp_path_factory.mktemp("data") / "demos"
+    with DatasetWriter(root) as writer:
+        for ep in synthetic_episodes(6, duration_s=1.0, seed=2):
+            writer.add_episode(ep.columns, ep.meta)
+    return root
+
+
+def train_args(data, out, *extra: str) -> list[str]:
+    tiny = ["--epochs", "2", "--hidden-size", "8", "--layers", "1", "--device", "cpu"]
+    return ["train", "--data", str(data), "--out", str(out), *tiny, "--no-progress", *extra]
+
+
+def test_train_writes_a_checkpoint_and_refuses_to_overwrite(dataset, tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(train_args(dataset, out, "--model", "s2sm", "--autoregression", "2")) == 0
+    config = json.loads((out / "checkpoint" / "config.json").read_text())
+    assert config["model"] == {
+        "kind": "s2sm",
+        "hidden_size": 8,
+        "num_layers": 1,
+        "autoregression": 2,
+        "residual": True,
+    }
+    assert config["results"]["epochs"] == 2 and config["dataset"]["root"] == str(dataset)
+    assert (out / "metrics.jsonl").read_text().count("\n") == 2
+    capsys.readouterr()
+    assert main(train_args(dataset, out, "--model", "s2sm")) == 2
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--overwrite" in err and err.count("\n") == 1
+    assert main(train_args(dataset, out, "--model", "s2m", "--overwrite")) == 0
+    config = json.loads((out / "checkpoint" / "config.json").read_text())
+    assert config["model"]["kind"] == "s2m"
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--model", "nope"], "unknown policy model 'nope'"),
+        (["--autoregression", "0"], "autoregression"),
+        (["--model", "s2m", "--autoregression", "5"], "S2M has no autoregression"),
+        (["--epochs", "0"], "epochs"),
+    ],
+)
+def test_bad_flags_exit_2_with_one_line(dataset, tmp_path, capsys, extra, message) -> None:
+    assert main(train_args(dataset, tmp_path / "run", *extra)) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "run" / "checkpoint").exists()
+
+
+def test_missing_dataset_exits_2_in_a_subprocess(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "bilateral_il.cli", *train_args(tmp_path / "none", tmp_path / "o")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "not found" in proc.stderr and proc.stderr.count("\n") == 1
