@@ -34,15 +34,16 @@ LSTMState = tuple[torch.Tensor, torch.Tensor]
 class PolicyConfig:
     """Sizes of the LSTM backbone and the autoregression number N (DESIGN.md §7).
 
-    Defaults (2 layers × 64 hidden) were chosen by experiment, see ``docs/training.md``:
-    they fit the 15 demonstrations and train in well under 3 minutes on a 2-core CPU.
+    Defaults (1 layer × 32 hidden) were chosen by experiment, see ``docs/training.md``:
+    on 15 demonstrations they beat 2 × 64 at equal wall time and every configuration of
+    the paper's Table I trains in under 3 minutes on a 2-core CPU.
     """
 
     kind: ClassVar[str] = ""
     #: LSTM hidden units per layer.
-    hidden_size: int = 64
+    hidden_size: int = 32
     #: Number of stacked LSTM layers.
-    num_layers: int = 2
+    num_layers: int = 1
     #: Autoregression number N: window length in 20 ms steps; N = 1 is teacher forcing.
     autoregression: int = 1
     #: Predict the change: output = "next = current" guess + linear head (see

@@ -42,7 +42,7 @@ METRICS_FILE = "metrics.jsonl"
 #: Default epochs per autoregression number N, chosen so every one of the paper's seven
 #: configurations trains in under 3 minutes on a 2-core CPU (docs/training.md). The paper
 #: trained 1000 / 3000 / 4000 epochs for N = 1 / 5 / 10 on an RTX 2080 (Table I).
-DEFAULT_EPOCHS = {1: 600, 5: 300, 10: 300}
+DEFAULT_EPOCHS = {1: 350, 2: 180}
 
 
 def default_epochs(autoregression: int) -> int:
@@ -60,13 +60,13 @@ class TrainConfig:
     #: Autoregression number N (window length in 20 ms steps); 1 = teacher forcing.
     autoregression: int = 1
     #: LSTM hidden units per layer.
-    hidden_size: int = 64
+    hidden_size: int = 32
     #: Stacked LSTM layers.
-    num_layers: int = 2
+    num_layers: int = 1
     #: Maximum epochs (full-batch steps); None = :data:`DEFAULT_EPOCHS` for N.
     epochs: int | None = None
     #: Adam learning rate at the start of the cosine schedule.
-    lr: float = 3e-3
+    lr: float = 1e-2
     #: The cosine schedule ends at ``lr * lr_final_ratio``.
     lr_final_ratio: float = 0.05
     #: Adam weight decay (L2).
