@@ -113,3 +113,14 @@ def test_truncated_bptt_trains(tiny_episodes, tmp_path) -> None:
     cfg = TrainConfig(model="s2sm", autoregression=2, epochs=2, tbptt_steps=25, **TINY)
     result = fit(cfg, tiny_episodes, tmp_path / "run")
     assert result.epochs == 2
+
+
+def test_device_auto_falls_back_to_cpu_and_missing_cuda_is_a_user_error() -> None:
+    assert trainer.resolve_device("cpu").type == "cpu"
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert trainer.resolve_device("auto").type == expected
+    if not torch.cuda.is_available():
+        with pytest.raises(UserError, match="CUDA"):
+            trainer.resolve_device("cuda")
+    with pytest.raises(UserError, match="unknown device"):
+        trainer.resolve_device("tpu9")

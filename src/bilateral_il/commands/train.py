@@ -14,7 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "train",
         help="train a policy on demonstrations",
-        description="Train a policy (paper Sec. III-B); writes OUT/checkpoint/ and OUT/metrics.jsonl.",
+        description="Train a policy (paper Sec. III-B); writes OUT/checkpoint/, OUT/metrics.jsonl.",
     )
     p.add_argument("--data", required=True, metavar="DIR", help="dataset folder (LeRobot v3)")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder to write")

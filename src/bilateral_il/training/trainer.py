@@ -359,6 +359,7 @@ def fit(
     best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
     best_state = copy.deepcopy(model.state_dict())
     epochs_done = 0
+    last_val = "-"
     stopped_early = interrupted = False
     t_start = time.perf_counter()
     bar = tqdm(
@@ -388,9 +389,8 @@ def fit(
                     if val < best["val"]:
                         best = {"val": val, "val_tf": val_tf, "epoch": epoch}
                         best_state = copy.deepcopy(model.state_dict())
-                    bar.set_postfix(
-                        train=f"{train_loss:.4f}", val=f"{val:.4f}", best=f"{best['val']:.4f}"
-                    )
+                    last_val = f"{val:.4f}"
+                bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
                 epochs_done = epoch
                 row["time_s"] = time.perf_counter() - t_start
                 log.write(json.dumps(row) + "\n")
