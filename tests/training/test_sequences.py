@@ -88,6 +88,9 @@ def test_split_without_heights_takes_a_fifth_and_keeps_phases_together() -> None
     val_eps = {q.episode_index for q in seqs if q.episode_index in val}
     assert train_eps.isdisjoint(val_eps)
     assert split_episodes(eps[:1], seed=0) == ([0], [])
+    for i, h in enumerate((70.0, 45.0, 19.0)):  # one episode per height: fall back to a fifth
+        eps[i].meta["paper_height_mm"] = h
+    assert len(split_episodes(eps[:3], seed=0)[1]) == 1
 
 
 def test_stack_pads_at_the_end_and_masks() -> None:

@@ -160,7 +160,7 @@ class BilateralModel(nn.Module):
         """The "next state = current state" guess, normalised ``(..., d_in) → (..., d_out)``.
 
         A predicted part that is also an input is copied. The master, when only S is an
-        input (S2M), is guessed as ``[θ_s, ω_s, −τ_s]``: under 4ch bilateral control
+        input (S2M, S2SM), is guessed as ``[θ_s, ω_s, −τ_s]``: under 4ch bilateral control
         θ_m ≈ θ_s and τ_m ≈ −τ_s (paper eqs. 1, 2).
         """
         parts = {

@@ -105,8 +105,9 @@ def split_episodes(
 
     If every episode's ``meta`` has ``paper_height_mm``, ``val_per_height`` episodes of each
     height go to validation (only for heights with more episodes than that, so every height
-    stays in training). Otherwise ``round(val_fraction · n)`` episodes, at least 1 when
-    ``n >= 2``. With a single episode, validation is empty.
+    stays in training). Otherwise (or if no height has a spare episode)
+    ``round(val_fraction · n)`` episodes, at least 1 when ``n >= 2``. With a single
+    episode, validation is empty and training selects on the training loss.
 
     Returns
     -------
@@ -122,7 +123,7 @@ def split_episodes(
             group = [i for i, hh in zip(indices, heights, strict=True) if float(hh) == h]
             if len(group) > val_per_height:
                 val += [int(i) for i in rng.choice(group, size=val_per_height, replace=False)]
-    elif len(indices) >= 2:
+    if not val and len(indices) >= 2:  # heights unknown, or no height has a spare episode
         k = min(len(indices) - 1, max(1, round(val_fraction * len(indices))))
         val = [int(i) for i in rng.choice(indices, size=k, replace=False)]
     train = sorted(i for i in indices if i not in set(val))
