@@ -53,11 +53,17 @@ def closed_loop_rate(batch_size: int, sim: SimConfig, duration_s: float) -> floa
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 64])
-    parser.add_argument("--duration-s", type=float, default=3.0,
-                        help="simulated seconds per closed-loop run (B=1; shorter for big B)")  # fmt: skip
+    parser.add_argument(
+        "--duration-s", type=float, default=3.0,
+        help="simulated seconds per closed-loop run (B=1; shorter for big B)",
+    )  # fmt: skip
     parser.add_argument("--physics-dt-ms", type=float, default=None)
     args = parser.parse_args()
-    sim = SimConfig() if args.physics_dt_ms is None else SimConfig(physics_dt_s=args.physics_dt_ms / 1e3)
+    sim = (
+        SimConfig()
+        if args.physics_dt_ms is None
+        else SimConfig(physics_dt_s=args.physics_dt_ms / 1e3)
+    )
     print(f"physics step {sim.physics_dt_s * 1e3:g} ms, {sim.substeps} substeps per 1 ms period")
     print(f"{'B':>4} {'closed loop x':>14} {'bare mj_step x':>15} {'cost ratio':>11}")
     for b in args.batch_sizes:

@@ -135,7 +135,11 @@ class FourChannelBilateral(_Law):
         self.tau_motor = np.zeros((b, 2, 3))
         self._theta_in = np.zeros((b, 2, 3))
         self._tau_in = np.zeros((b, 2, 3))
-        th, om, tr = est.theta.reshape(b, 2, 3), est.omega.reshape(b, 2, 3), est.tau_res.reshape(b, 2, 3)
+        th, om, tr = (
+            est.theta.reshape(b, 2, 3),
+            est.omega.reshape(b, 2, 3),
+            est.tau_res.reshape(b, 2, 3),
+        )
         self._th_m, self._th_s, self._om_m, self._om_s = th[:, 0], th[:, 1], om[:, 0], om[:, 1]
         self._tr_m, self._tr_s = tr[:, 0], tr[:, 1]
         self._d_theta = np.zeros((b, 3))
@@ -231,7 +235,11 @@ class CommandFollower(_Law):
             - self.half_kf * (command[:, 6:9] + est.tau_res)
         )
         return SlaveStep(
-            est.theta.copy(), est.omega.copy(), est.tau_res.copy(), est.tau_dis.copy(), tau_ref,
+            est.theta.copy(),
+            est.omega.copy(),
+            est.tau_res.copy(),
+            est.tau_dis.copy(),
+            tau_ref,
             self.motor(tau_ref, est.tau_dis),
         )
 

@@ -56,8 +56,10 @@ class ControllerConfig:
             value = np.asarray(getattr(self, f.name), dtype=float)
             if not np.all(np.isfinite(value)):
                 raise UserError(f"ControllerConfig.{f.name} must be finite, got {value.tolist()}")
-        positive = ("control_period_s", "velocity_cutoff_rad_s", "dob_cutoff_rad_s",
-                    "friction_smoothing_rad_s", "inertia_nominal_kgm2", "torque_limit_nm")  # fmt: skip
+        positive = (
+            "control_period_s", "velocity_cutoff_rad_s", "dob_cutoff_rad_s",
+            "friction_smoothing_rad_s", "inertia_nominal_kgm2", "torque_limit_nm",
+        )  # fmt: skip
         for name in positive:
             value = np.asarray(getattr(self, name), dtype=float)
             if not np.all(value > 0):

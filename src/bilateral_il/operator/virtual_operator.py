@@ -77,7 +77,7 @@ def draw_trials(config: OperatorConfig, seeds: list[int] | np.ndarray) -> TrialP
     rows = []
     for seed in seeds:
         rng = np.random.default_rng([int(seed), 0x0DE])  # stream 0x0DE: operator
-        u = lambda lohi: rng.uniform(lohi[0], lohi[1])  # noqa: E731
+        u = lambda lohi, rng=rng: rng.uniform(lohi[0], lohi[1])  # noqa: E731
         rows.append(
             dict(
                 period_s=u(config.period_s),
@@ -134,6 +134,10 @@ class VirtualOperator:
         self._two_pi_hz = 2 * np.pi * trials.tremor_hz[:, None]  # (B, 1)
         self._tremor_m = trials.tremor_m[:, None]
         self._drawing = False  # True once every env draws: the phase logic is then idle
+        self._ramped = False  # True once every env's amplitude ramp is complete (ramp = 1)
+        # flat ring-buffer index of the delayed sample, per write position k: (depth, B)
+        k = np.arange(depth)[:, None]
+        self._read_at = ((k - trials.reaction_delay_steps) % depth) * b + self._env
         self._force = np.zeros((b, 3))
 
     def start_theta(self) -> np.ndarray:
@@ -141,12 +145,12 @@ class VirtualOperator:
         return kinematics.inverse(self.start_point)
 
     def hand_force(self, tip_m: np.ndarray, tip_vel_m_s: np.ndarray) -> np.ndarray:
-        """Force ``(B, 3)`` [N] of the hand on the stylus, from the stylus tip state; advances time."""
+        """Force ``(B, 3)`` [N] of the hand on the stylus, given the tip state; advances time."""
         cfg, tr = self.config, self.trials
         t = self.time_s
         # what the person feels now is what the hand sensed reaction_delay ago
         depth = self._felt.shape[0]
-        delayed = self._felt[(self._k - tr.reaction_delay_steps) % depth, self._env]
+        delayed = self._felt.ravel()[self._read_at[self._k]]
         press_error = -delayed - tr.press_force_n  # > 0: pressing harder than intended
         rise = cfg.force_gain_m_ns * press_error * self.dt
         if self._drawing:
@@ -164,9 +168,14 @@ class VirtualOperator:
             self._drawing = bool(np.all(self.phase == self.DRAW))
         # swing along the arc; amplitude ramps in over the first period (smooth start)
         tau = np.maximum(t - self.draw_start_s, 0.0)
-        ramp = np.minimum(tau / tr.period_s, 1.0)
-        ramp = ramp * ramp * (3 - 2 * ramp)
-        phi = tr.center_rad + ramp * tr.amplitude_rad * np.sin(2 * np.pi * tau / tr.period_s)
+        if self._ramped:  # ramp = 1 exactly, so ramp·amplitude = amplitude
+            amp = tr.amplitude_rad
+        else:
+            ramp = np.minimum(tau / tr.period_s, 1.0)
+            ramp = ramp * ramp * (3 - 2 * ramp)
+            amp = ramp * tr.amplitude_rad
+            self._ramped = self._drawing and bool(np.all(ramp == 1.0))
+        phi = tr.center_rad + amp * np.sin(2 * np.pi * tau / tr.period_s)
         p_int = self.intended = np.empty((self.batch_size, 3))
         np.multiply(self.radius, np.cos(phi), out=p_int[:, 0])
         np.multiply(self.radius, np.sin(phi), out=p_int[:, 1])

@@ -41,7 +41,7 @@ class SimConfig:
     def __post_init__(self) -> None:
         from bilateral_il.errors import UserError
 
-        ratio = self.control_period_s / self.physics_dt_s
+        ratio = self.control_period_s / self.physics_dt_s if self.physics_dt_s > 0 else 0.0
         if self.physics_dt_s <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise UserError(
                 f"physics step {self.physics_dt_s * 1e3:g} ms must divide the control period "
@@ -117,7 +117,9 @@ class TouchWorld:
         self._paper_geom = np.array(
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}paper") for p in prefixes]
         )
-        pen = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}slave_pen_tip") for p in prefixes]
+        pen = [
+            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}slave_pen_tip") for p in prefixes
+        ]
         self._geom_env = np.full(m.ngeom, -1)
         self._geom_env[self._paper_geom] = np.arange(batch_size)
         self._geom_env[np.array(pen)] = np.arange(batch_size)
@@ -282,7 +284,7 @@ class TouchWorld:
         return self.data.site_xpos[self._tip_site] - self._base_offset
 
     def contact_torque_slave(self) -> np.ndarray:
-        """Joint torque ``(B, 3)`` the paper exerts on the slave (contacts are the only constraints)."""
+        """Joint torque ``(B, 3)`` of the paper on the slave (contacts are the only constraints)."""
         if self._qcon_v is None:
             return self.data.qfrc_constraint[self._vadr[:, 1]]
         return self._qcon_v[:, 1].copy()
@@ -302,7 +304,10 @@ class TouchWorld:
         return out
 
     def truth(self) -> dict[str, np.ndarray]:
-        """Ground-truth signals of this instant, named as in :data:`bilateral_il.signals.COLUMNS`."""
+        """Ground-truth signals of this instant, named as in :data:`bilateral_il.signals.COLUMNS`.
+
+        Call it before :meth:`step`; ``truth.tau_hand_m`` uses the last hand force.
+        """
         tips = self.tip_positions()
         q = self.qpos
         return {
@@ -322,9 +327,17 @@ class TouchWorld:
 
 
 def _block_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
-    """``array[index]`` as a reshaped view when ``index`` is ``arange`` in blocks, else None."""
-    flat = index.ravel()
-    lo = int(flat[0])
-    if np.array_equal(flat, np.arange(lo, lo + flat.size)):
-        return array[lo : lo + flat.size].reshape(index.shape)
+    """``array[index]`` ``(B, 2, 3)`` as a view of ``array`` when its layout allows, else None.
+
+    The MJCF lists the slave before the master, so an env's six entries are consecutive
+    with the roles reversed: a reshape with a flipped role axis is then a view.
+    """
+    lo, n = int(index.min()), index.size
+    block = np.arange(lo, lo + n).reshape(index.shape)
+    if lo + n > array.shape[0]:
+        return None
+    view = array[lo : lo + n].reshape(index.shape)
+    for candidate, ids in ((view, block), (view[:, ::-1], block[:, ::-1])):
+        if np.array_equal(ids, index):
+            return candidate
     return None

@@ -39,6 +39,11 @@ def allocate(columns: tuple[str, ...], batch_size: int, steps: int) -> dict[str,
     return {c: np.full((batch_size, steps) + COLUMNS[c].shape, np.nan) for c in columns}
 
 
+def _time_or_none(t_s: float) -> float | None:
+    """A time for JSON metadata: None where it never happened (NaN)."""
+    return float(t_s) if np.isfinite(t_s) else None
+
+
 def _split(buf: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
     """Env ``i``'s record ``{column: (T, k)}`` from the loop's (T, B, ...) buffers."""
     st = buf["state"][:, i]
@@ -141,7 +146,7 @@ def run_teleop(
             "seed": int(seeds[i]),
             "operator": trials.episode(i),
             "operator_config": s.operator.to_dict(),
-            "operator_contact_time_s": float(op.contact_time_s[i]),
+            "operator_contact_time_s": _time_or_none(op.contact_time_s[i]),
             "controller": s.controller.to_dict(),
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),
