@@ -1,0 +1,42 @@
+"""``bilateral-il reproduce``: rerun the paper's experiment end to end and write the report."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from bilateral_il.commands._common import check_output_dir
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from bilateral_il.evaluation.reproduce import PRESETS
+
+    p = subparsers.add_parser(
+        "reproduce",
+        help="collect, train the seven models, run them at five heights, write the report",
+        description="Reruns the paper's experiment (demonstrations, the seven trained "
+        "configurations of Table I, autonomous runs at 70/55/45/31/19 mm with conv and fb) and "
+        "writes OUT/report/report.md and report.html beside the paper's tables. Re-running with "
+        "the same --out reuses finished stages.",
+    )
+    p.add_argument("--out", required=True)
+    p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
+                   help="paper (the paper's settings; default), quick (minutes), tiny (tests)")  # fmt: skip
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from bilateral_il.evaluation.reproduce import PRESETS, reproduce
+
+    check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
+    t0 = time.perf_counter()
+    md, html, times = reproduce(args.out, PRESETS[args.preset])
+    for stage, sec in times.seconds.items():
+        print(f"  {stage:8s} {sec:7.1f} s")
+    for stage, reused in times.reused.items():
+        if reused:
+            print(f"  {stage:8s} reused from {args.out}")
+    print(f"reproduce --preset {args.preset}: done in {time.perf_counter() - t0:.1f} s")
+    print(f"report: {md}")
+    print(f"        {html}")
+    return 0

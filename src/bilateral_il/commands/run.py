@@ -1,0 +1,69 @@
+"""``bilateral-il run``: a trained policy drives the simulated slave alone (paper Sec. III-C)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from tqdm import tqdm
+
+from bilateral_il.commands._common import check_output_dir, nonneg_int, positive_float, positive_int
+from bilateral_il.execution.command import check_compatible
+from bilateral_il.execution.outputs import run_metrics, write_run_outputs
+from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.policies.policy import load_policy
+from bilateral_il.task import HeightSchedule
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="autonomous execution of a trained policy in the simulator",
+        description="Every 20 ms the policy predicts the next slave and master states from "
+        "the measured slave state; the slave follows the command (conv: M̂, paper eqs. 3-5; "
+        "fb: command feedback, eqs. 12-15) under its 1 kHz controller. With --trials N, N "
+        "seeds (S, S+1, ...) run as one batch, each in OUT/seed-K/.",
+    )
+    p.add_argument("--model", required=True, metavar="DIR", help="checkpoint (train's --out)")
+    p.add_argument("--height-mm", default="45", metavar="H",
+                   help="paper height in mm, or a schedule such as 45,31@6 (31 mm from 6 s)")  # fmt: skip
+    p.add_argument("--command", choices=["conv", "fb"], default="conv")
+    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--trials", type=positive_int, default=1, help="seeds run as one batch")
+    p.add_argument("--lpf-k", type=float, default=0.5, help="LPF coefficient K of eq. 15")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    schedule = HeightSchedule.parse(args.height_mm)
+    policy = load_policy(args.model)
+    check_compatible(args.command, policy.kind)
+    out = check_output_dir(args.out, args.overwrite)
+    settings = RunSettings(duration_s=args.duration_s, command=args.command, lpf_k=args.lpf_k)
+    seeds = [args.seed + i for i in range(args.trials)]
+    steps = int(round(args.duration_s * 1000))
+    t0 = time.perf_counter()
+    with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
+              leave=False) as bar:  # fmt: skip
+        results = run_autonomous(policy, [schedule] * len(seeds), seeds, settings, bar.update)
+    wall_s = time.perf_counter() - t0
+    rows = []
+    with atomic_dir(out) as tmp:
+        for seed, res in zip(seeds, results):
+            res.meta["model"] = str(args.model)
+            metrics = run_metrics(res, settings.task)
+            label = f"{policy.kind} {args.command} {schedule.label()} mm seed {seed}"
+            target = tmp if len(seeds) == 1 else tmp / f"seed-{seed}"
+            write_run_outputs(res, metrics, target, label, settings.task)
+            rows.append({"seed": seed, **{k: metrics[k] for k in ("success", "reason")}})
+        if len(seeds) > 1:
+            n_ok = sum(r["success"] for r in rows)
+            write_json_atomic(tmp / "summary.json", {"trials": rows, "success_fraction": n_ok / len(rows)})
+    for r in rows:
+        print(f"seed {r['seed']}: {'success' if r['success'] else 'failure'} — {r['reason']}")
+    print(f"wrote {out}/ in {wall_s:.1f} s ({len(seeds) * args.duration_s / wall_s:.1f}x real time)")
+    return 0

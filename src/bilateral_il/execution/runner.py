@@ -1,0 +1,180 @@
+"""Autonomous execution (paper Sec. III-C, DESIGN.md §8): the policy drives the slave alone.
+
+Every 20 ms the policy reads the measured slave state S_res (SM2SM also its own previous
+M̂) and predicts Ŝ[t+1], M̂[t+1]; the command generator turns that into the slave's command
+(conv: eqs. 3–5, fb: eqs. 12–15); every 1 ms the slave's controller
+(:class:`~bilateral_il.control.CommandFollower`, the slave half of the 4ch law) follows the
+command, held constant between policy steps. The policy sees the estimate made at the
+previous control tick (a 1 ms computation delay, as on a real controller).
+
+A watchdog stops an environment safely (damped hold) on non-finite values, joint limits or
+sustained torque saturation; the episode is then recorded to the end as a failure with
+its reason, and the other environments of the batch run on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from bilateral_il import __version__, kinematics
+from bilateral_il.control import CommandFollower, ControllerConfig
+from bilateral_il.execution.command import check_compatible, make_command
+from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
+from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
+from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
+from bilateral_il.sim.world import SimConfig, TouchWorld
+from bilateral_il.task import DrawingTask, HeightSchedule
+from bilateral_il.teleop.loop import allocate
+
+RUN_COLUMNS = (
+    "observation.state", "command.state", "prediction.slave", "prediction.master",
+    "control.tau_ref_s", "control.tau_motor_s", "control.tau_dis_s",
+    "truth.theta_s", "truth.tau_paper_s", "truth.contact_force_n", "truth.pen_tip_m",
+    "truth.paper_height_m",
+)  # fmt: skip
+
+
+class PolicyLike(Protocol):
+    kind: str
+
+    def reset(self, batch_size: int) -> None: ...
+
+    def step(
+        self, s_res: np.ndarray, m_prev: np.ndarray | None = None
+    ) -> tuple[np.ndarray | None, np.ndarray]: ...
+
+
+@dataclass
+class RunSettings:
+    """What defines a batch of autonomous runs (saved in every run's metadata)."""
+
+    duration_s: float = 13.0
+    command: str = "conv"
+    lpf_k: float = 0.5
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    task: DrawingTask = field(default_factory=DrawingTask)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    start: OperatorConfig = field(default_factory=OperatorConfig)
+    """Start poses are drawn like the demonstrations' (same ranges), per seed."""
+
+
+@dataclass
+class RunResult:
+    """One environment's autonomous episode."""
+
+    record: dict[str, np.ndarray]
+    meta: dict
+    stop_reason: str
+
+
+def start_theta(schedules: list[HeightSchedule], seeds: list[int], cfg: OperatorConfig,
+                task: DrawingTask) -> np.ndarray:  # fmt: skip
+    """Start poses ``(B, 3)`` drawn as the demonstrations' (above the paper, at the arc centre)."""
+    trials = draw_trials(cfg, seeds)
+    h0 = np.array([sc.height_m_at(0.0) for sc in schedules]) + trials.start_height_above_paper_m
+    r = task.arc_radius_m + trials.radius_offset_m
+    phi = trials.center_rad
+    return kinematics.inverse(np.stack([r * np.cos(phi), r * np.sin(phi), h0], axis=-1))
+
+
+def run_autonomous(
+    policy: PolicyLike,
+    schedules: list[HeightSchedule],
+    seeds: list[int],
+    settings: RunSettings | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[RunResult]:
+    """Run one autonomous episode per (schedule, seed) as one simulated batch.
+
+    Returns one :class:`RunResult` per environment; never raises for a misbehaving
+    policy (non-finite outputs end that environment's episode through the watchdog).
+    """
+    s = settings or RunSettings()
+    check_compatible(s.command, policy.kind)
+    b = len(seeds)
+    steps = int(round(s.duration_s / CONTROL_PERIOD_S))
+    world = TouchWorld(b, s.sim)
+    follower = CommandFollower(s.controller, b)
+    command = make_command(s.command, batch_size=b, lpf_k=s.lpf_k)
+    watchdog = Watchdog(s.watchdog, b)
+    theta0 = start_theta(schedules, seeds, s.start, s.task)
+    world.reset(theta0, [sc.height_m_at(0.0) for sc in schedules], seeds=seeds)
+    follower.reset(theta0)
+    policy.reset(b)
+    rec = allocate(RUN_COLUMNS, b, steps)
+    changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
+    motor = np.zeros((b, 2, 3))
+    tau_applied = follower.tau_rest
+    s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
+    s_hat_now = m_hat_now = None  # predictions for the current policy tick
+    cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
+    policy_error = ""
+    for k in range(steps):
+        t = k * CONTROL_PERIOD_S
+        if changes and t >= changes[0] - 1e-12:
+            changes.pop(0)
+            world.set_paper_height([sc.height_m_at(t) for sc in schedules])
+        prediction = None
+        if k % STEPS_PER_POLICY == 0:
+            try:
+                s_hat_next, m_hat_next = policy.step(s_res, m_hat_now)
+            except Exception as exc:  # a broken policy must not crash the batch
+                policy_error = f"policy raised {type(exc).__name__}: {exc}"
+                s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
+                m_hat_next = np.full((b, 9), np.nan)
+            cmd = command.update(m_hat_next, s_hat_now, s_res)
+            s_hat_now, m_hat_now = s_hat_next, m_hat_next
+            prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
+        enc = world.read_encoders()[:, 1]
+        out = follower.step(enc, cmd, tau_applied)
+        reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
+        stopped = watchdog.stopped
+        if policy_error:
+            for i in np.flatnonzero(~stopped):
+                watchdog.reasons[i] = policy_error
+            stopped = watchdog.stopped
+        motor[:, 1] = np.where(stopped[:, None], watchdog.safe_torque(out.tau_motor, out.omega), out.tau_motor)
+        motor[:, 0] = -0.05 * world.qvel[:, 0]  # the idle master: a damped hold, not recorded
+        truth = world.truth()
+        applied = world.step(motor)
+        tau_applied = applied[:, 1]
+        s_res = np.concatenate([out.theta, out.omega, out.tau_res], axis=1)
+        rec["observation.state"][:, k] = s_res
+        rec["command.state"][:, k] = cmd
+        if s_hat_now is not None:
+            rec["prediction.slave"][:, k] = s_hat_now
+        rec["prediction.master"][:, k] = m_hat_now
+        rec["control.tau_ref_s"][:, k] = out.tau_ref
+        rec["control.tau_motor_s"][:, k] = tau_applied
+        rec["control.tau_dis_s"][:, k] = out.tau_dis
+        for name in ("truth.theta_s", "truth.tau_paper_s", "truth.contact_force_n",
+                     "truth.pen_tip_m", "truth.paper_height_m"):  # fmt: skip
+            rec[name][:, k] = truth[name]
+        if progress is not None and (k + 1) % 100 == 0:
+            progress(100)
+    results = []
+    for i in range(b):
+        meta = {
+            "paper_height_mm": schedules[i].initial_mm,
+            "height_schedule": schedules[i].label(),
+            "duration_s": s.duration_s,
+            "seed": int(seeds[i]),
+            "command": s.command,
+            "lpf_k": s.lpf_k,
+            "policy_kind": policy.kind,
+            "stop_reason": str(reasons[i]),
+            "stop_time_s": (float(watchdog.stop_step[i] * CONTROL_PERIOD_S)
+                            if watchdog.stop_step[i] >= 0 else None),  # fmt: skip
+            "controller": s.controller.to_dict(),
+            "sim": s.sim.to_dict(),
+            "task": s.task.to_dict(),
+            "watchdog": s.watchdog.to_dict(),
+            "package_version": __version__,
+        }
+        results.append(RunResult({c: rec[c][i] for c in RUN_COLUMNS}, meta, str(reasons[i])))
+    return results
