@@ -44,23 +44,35 @@ def _time_or_none(t_s: float) -> float | None:
     return float(t_s) if np.isfinite(t_s) else None
 
 
-def _split(buf: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
-    """Env ``i``'s record ``{column: (T, k)}`` from the loop's (T, B, ...) buffers."""
-    st = buf["state"][:, i]
-    cols = {
-        "observation.state": st[:, 1], "action": st[:, 0],
-        "control.tau_ref_m": buf["tau_ref"][:, i, 0], "control.tau_ref_s": buf["tau_ref"][:, i, 1],
-        "control.tau_motor_m": buf["tau_motor"][:, i, 0],
-        "control.tau_motor_s": buf["tau_motor"][:, i, 1],
-        "control.tau_dis_m": buf["tau_dis"][:, i, 0], "control.tau_dis_s": buf["tau_dis"][:, i, 1],
-        "truth.theta_m": buf["theta"][:, i, 0], "truth.theta_s": buf["theta"][:, i, 1],
-        "truth.tau_hand_m": buf["tau_hand"][:, i], "truth.tau_paper_s": buf["tau_paper"][:, i],
-        "truth.contact_force_n": buf["contact"][:, i, None],
-        "truth.pen_tip_m": buf["tip"][:, i, 1],
-        "truth.paper_height_m": buf["height"][:, i, None],
-        "truth.stylus_tip_m": buf["tip"][:, i, 0],
-    }  # fmt: skip
-    return {c: np.ascontiguousarray(cols[c]) for c in DEMO_COLUMNS}
+def _split(buf: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """Per-env records ``{column: (T, k)}`` from the loop's ``(T, B, ...)`` buffers.
+
+    Each buffer is transposed to env-major order once (one large copy), so every column
+    of every env is a C-contiguous ``(T, k)`` view into it.
+    """
+
+    def env_major(name: str) -> np.ndarray:
+        x = buf[name]
+        return np.ascontiguousarray(np.moveaxis(x, 0, 2 if x.ndim == 4 else 1))
+
+    names = ("state", "tau_ref", "tau_motor", "tau_dis", "theta", "tip")
+    st, ref, mot, dis, th, tip = (env_major(n) for n in names)  # (B, 2, T, k)
+    hand, paper = env_major("tau_hand"), env_major("tau_paper")  # (B, T, 3)
+    contact, height = env_major("contact")[..., None], env_major("height")[..., None]  # (B, T, 1)
+    records = []
+    for i in range(len(st)):
+        cols = {
+            "observation.state": st[i, 1], "action": st[i, 0],
+            "control.tau_ref_m": ref[i, 0], "control.tau_ref_s": ref[i, 1],
+            "control.tau_motor_m": mot[i, 0], "control.tau_motor_s": mot[i, 1],
+            "control.tau_dis_m": dis[i, 0], "control.tau_dis_s": dis[i, 1],
+            "truth.theta_m": th[i, 0], "truth.theta_s": th[i, 1],
+            "truth.tau_hand_m": hand[i], "truth.tau_paper_s": paper[i],
+            "truth.contact_force_n": contact[i], "truth.pen_tip_m": tip[i, 1],
+            "truth.paper_height_m": height[i], "truth.stylus_tip_m": tip[i, 0],
+        }  # fmt: skip
+        records.append({c: cols[c] for c in DEMO_COLUMNS})
+    return records
 
 
 def run_teleop(
@@ -137,7 +149,7 @@ def run_teleop(
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     buf["tau_paper"] *= -1.0  # the torque the slave exerts on the paper
-    records = [_split(buf, i) for i in range(b)]
+    records = _split(buf)
     metas = [
         {
             "paper_height_mm": schedules[i].initial_mm,
