@@ -38,19 +38,18 @@ class RobotEstimate:
 class JointEstimator:
     """Encoder angles → ω (pseudo-derivative), τ̂_dis (DOB), τ_res (RFOB) for B robots.
 
-    The response lives in one ``(B, 9)`` array :attr:`state` = ``[θ, ω, τ_res]`` (the
-    robot state of DESIGN.md §2), so a caller can record it with one copy; :attr:`theta`,
-    :attr:`omega` and :attr:`tau_res` are views into it.
+    The response lives in one array :attr:`state` ``(3, B, 3)`` = ``[θ, ω, τ_res]`` (the
+    robot state of DESIGN.md §2, quantity first), so a caller can record it with one copy;
+    :attr:`theta`, :attr:`omega` and :attr:`tau_res` are its contiguous ``(B, 3)`` parts
+    (contiguous operands keep numpy's per-call cost low at large B).
     """
 
     def __init__(self, config: ControllerConfig, batch_size: int) -> None:
         self.config = config
         self.batch_size = batch_size
         dt = config.control_period_s
-        self.state = np.zeros((batch_size, 9))  # [θ, ω, τ_res]
-        self.theta = self.state[:, 0:3]
-        self.omega = self.state[:, 3:6]
-        self.tau_res = self.state[:, 6:9]
+        self.state = np.zeros((3, batch_size, 3))  # [θ, ω, τ_res]
+        self.theta, self.omega, self.tau_res = self.state
         self.velocity = PseudoDerivative(
             config.velocity_cutoff_rad_s, dt, (batch_size, 3), out=self.omega
         )
@@ -116,39 +115,34 @@ class BilateralStep:
 class FourChannelBilateral(_Law):
     """4ch bilateral controller for B master/slave pairs (one estimator of 2B robots).
 
-    Internally the 2B robots are interleaved, row ``2i`` the master and ``2i + 1`` the slave
-    of pair ``i``, so the ``(B, 2, ·)`` arrays of a simulated world (role 0 master, 1 slave)
-    are reshapes, not copies. :meth:`advance` is the allocation-free form of :meth:`step`
-    for loops that own their buffers; after either, :attr:`state` ``(B, 2, 9)``,
-    :attr:`tau_dis`, :attr:`tau_ref` and :attr:`tau_motor` ``(B, 2, 3)`` hold this period.
+    The estimator's rows are the B masters, then the B slaves. :meth:`advance` is the
+    allocation-free form of :meth:`step` for loops that own their buffers: it takes and
+    returns the ``(B, 2, 3)`` layout of a simulated world (role 0 master, 1 slave). After
+    either, :attr:`state` ``(3, 2, B, 3)`` (quantity θ/ω/τ_res, role, pair, joint),
+    :attr:`tau_dis`, :attr:`tau_ref` and :attr:`tau_motor` ``(2, B, 3)`` hold this period.
     """
 
     def __init__(self, config: ControllerConfig, batch_size: int) -> None:
         super().__init__(config)
-        self.batch_size = batch_size
-        b = batch_size
-        self.estimator = JointEstimator(config, 2 * b)
-        est = self.estimator
-        self.state = est.state.reshape(b, 2, 9)  # views: [:, 0] = M, [:, 1] = S
-        self.tau_dis = est.dob.tau_dis.reshape(b, 2, 3)
-        self.tau_ref = np.zeros((b, 2, 3))
-        self.tau_motor = np.zeros((b, 2, 3))
-        self._theta_in = np.zeros((b, 2, 3))
-        self._tau_in = np.zeros((b, 2, 3))
-        th, om, tr = (
-            est.theta.reshape(b, 2, 3),
-            est.omega.reshape(b, 2, 3),
-            est.tau_res.reshape(b, 2, 3),
-        )
-        self._th_m, self._th_s, self._om_m, self._om_s = th[:, 0], th[:, 1], om[:, 0], om[:, 1]
-        self._tr_m, self._tr_s = tr[:, 0], tr[:, 1]
+        self.batch_size = b = batch_size
+        self.estimator = est = JointEstimator(config, 2 * b)
+        self.state = est.state.reshape(3, 2, b, 3)
+        self.tau_dis = est.dob.tau_dis.reshape(2, b, 3)
+        self.tau_ref = np.zeros((2, b, 3))
+        self.tau_motor = np.zeros((2, b, 3))
+        self._tau_motor_world = self.tau_motor.transpose(1, 0, 2)  # (B, 2, 3) view
+        self._theta_in = np.zeros((2, b, 3))
+        self._tau_in = np.zeros((2, b, 3))
+        self._th_m, self._th_s = est.theta[:b], est.theta[b:]
+        self._om_m, self._om_s = est.omega[:b], est.omega[b:]
+        self._tr_m, self._tr_s = est.tau_res[:b], est.tau_res[b:]
         self._d_theta = np.zeros((b, 3))
         self._d_omega = np.zeros((b, 3))
         self._pos = np.zeros((b, 3))
         self._force = np.zeros((b, 3))
 
     def reset(self, theta_m: np.ndarray, theta_s: np.ndarray) -> None:
-        self._theta_in[:, 0], self._theta_in[:, 1] = theta_m, theta_s
+        self._theta_in[0], self._theta_in[1] = theta_m, theta_s
         self.estimator.reset(self._theta_in.reshape(-1, 3))
         self.tau_ref[...] = 0.0
         self.tau_motor[...] = self.tau_dis
@@ -156,15 +150,22 @@ class FourChannelBilateral(_Law):
     @property
     def tau_rest(self) -> np.ndarray:
         """Motor torques ``(B, 2, 3)`` at rest after reset (the DOB's primed gravity estimate)."""
-        return self.tau_dis.copy()
+        return self.tau_dis.transpose(1, 0, 2).copy()
 
     def advance(self, theta: np.ndarray, tau_applied: np.ndarray) -> np.ndarray:
         """One period from measured angles ``(B, 2, 3)`` and the torques applied last period.
 
-        Returns :attr:`tau_motor` ``(B, 2, 3)`` (a buffer overwritten every period).
+        Returns the motor torques as a ``(B, 2, 3)`` view of :attr:`tau_motor` (overwritten
+        every period).
         """
-        b = self.batch_size
-        self.estimator.update(theta.reshape(2 * b, 3), tau_applied.reshape(2 * b, 3))
+        self._theta_in[...] = theta.transpose(1, 0, 2)
+        self._tau_in[...] = tau_applied.transpose(1, 0, 2)
+        self._law()
+        return self._tau_motor_world
+
+    def _law(self) -> None:
+        b2 = 2 * self.batch_size
+        self.estimator.update(self._theta_in.reshape(b2, 3), self._tau_in.reshape(b2, 3))
         d_theta = np.subtract(self._th_s, self._th_m, out=self._d_theta)  # θ_s − θ_m
         d_theta *= self.half_jkp
         d_omega = np.subtract(self._om_s, self._om_m, out=self._d_omega)
@@ -172,27 +173,26 @@ class FourChannelBilateral(_Law):
         pos = np.add(d_theta, d_omega, out=self._pos)  # (B, 3)
         force = np.add(self._tr_m, self._tr_s, out=self._force)
         force *= self.half_kf
-        np.subtract(pos, force, out=self.tau_ref[:, 0])
-        ref_s = np.negative(pos, out=self.tau_ref[:, 1])
+        np.subtract(pos, force, out=self.tau_ref[0])
+        ref_s = np.negative(pos, out=self.tau_ref[1])
         ref_s -= force
-        return self.motor(self.tau_ref, self.tau_dis, out=self.tau_motor)
+        self.motor(self.tau_ref, self.tau_dis, out=self.tau_motor)
 
     def step(
         self, theta_m: np.ndarray, theta_s: np.ndarray, tau_applied_m: np.ndarray,
         tau_applied_s: np.ndarray,
     ) -> BilateralStep:  # fmt: skip
         """One period from measured angles and the torques the motors really applied last."""
-        self._theta_in[:, 0], self._theta_in[:, 1] = theta_m, theta_s
-        self._tau_in[:, 0], self._tau_in[:, 1] = tau_applied_m, tau_applied_s
-        self.advance(self._theta_in, self._tau_in)
-        st, td, ref, mot = self.state, self.tau_dis, self.tau_ref, self.tau_motor
+        self._theta_in[0], self._theta_in[1] = theta_m, theta_s
+        self._tau_in[0], self._tau_in[1] = tau_applied_m, tau_applied_s
+        self._law()
+        (th_m, th_s), (om_m, om_s), (tr_m, tr_s) = self.state
+        td, ref, mot = self.tau_dis, self.tau_ref, self.tau_motor
         return BilateralStep(
-            theta_m=st[:, 0, 0:3].copy(), omega_m=st[:, 0, 3:6].copy(),
-            tau_res_m=st[:, 0, 6:9].copy(), tau_dis_m=td[:, 0].copy(),
-            theta_s=st[:, 1, 0:3].copy(), omega_s=st[:, 1, 3:6].copy(),
-            tau_res_s=st[:, 1, 6:9].copy(), tau_dis_s=td[:, 1].copy(),
-            tau_ref_m=ref[:, 0].copy(), tau_ref_s=ref[:, 1].copy(),
-            tau_motor_m=mot[:, 0].copy(), tau_motor_s=mot[:, 1].copy(),
+            theta_m=th_m.copy(), omega_m=om_m.copy(), tau_res_m=tr_m.copy(),
+            tau_dis_m=td[0].copy(), theta_s=th_s.copy(), omega_s=om_s.copy(),
+            tau_res_s=tr_s.copy(), tau_dis_s=td[1].copy(), tau_ref_m=ref[0].copy(),
+            tau_ref_s=ref[1].copy(), tau_motor_m=mot[0].copy(), tau_motor_s=mot[1].copy(),
         )  # fmt: skip
 
 

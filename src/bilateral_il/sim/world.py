@@ -205,7 +205,7 @@ class TouchWorld:
         np.add(q, self._noise[self._noise_k], out=noisy)
         self._noise_k += 1
         np.divide(noisy, self._quantum, out=noisy)
-        np.round(noisy, out=noisy)
+        np.rint(noisy, out=noisy)  # = np.round(noisy), half to even
         return noisy * self._quantum
 
     def _refill_noise(self) -> None:

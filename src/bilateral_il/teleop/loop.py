@@ -51,14 +51,15 @@ def _split(buf: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
     of every env is a C-contiguous ``(T, k)`` view into it.
     """
 
-    def env_major(name: str) -> np.ndarray:
-        x = buf[name]
-        return np.ascontiguousarray(np.moveaxis(x, 0, 2 if x.ndim == 4 else 1))
+    def env_major(name: str, axes: tuple[int, ...]) -> np.ndarray:
+        return np.ascontiguousarray(buf[name].transpose(axes))
 
-    names = ("state", "tau_ref", "tau_motor", "tau_dis", "theta", "tip")
-    st, ref, mot, dis, th, tip = (env_major(n) for n in names)  # (B, 2, T, k)
-    hand, paper = env_major("tau_hand"), env_major("tau_paper")  # (B, T, 3)
-    contact, height = env_major("contact")[..., None], env_major("height")[..., None]  # (B, T, 1)
+    state = env_major("state", (3, 2, 0, 1, 4))  # (B, 2, T, 3, 3)
+    st = state.reshape(state.shape[:3] + (9,))  # (B, 2, T, 9) = [θ, ω, τ_res]
+    ref, dis = (env_major(n, (2, 1, 0, 3)) for n in ("tau_ref", "tau_dis"))  # (B, 2, T, 3)
+    mot, th, tip = (env_major(n, (1, 2, 0, 3)) for n in ("tau_motor", "theta", "tip"))
+    hand, paper = (env_major(n, (1, 0, 2)) for n in ("tau_hand", "tau_paper"))  # (B, T, 3)
+    contact, height = (env_major(n, (1, 0))[..., None] for n in ("contact", "height"))
     records = []
     for i in range(len(st)):
         cols = {
@@ -112,10 +113,10 @@ def run_teleop(
     # Recording: a few (T, B, ...) buffers, one copy each per step, split into the
     # signals.COLUMNS layout once at the end.
     buf = {
-        "state": np.empty((steps, b, 2, 9)),  # [θ, ω, τ_res] of master (0) and slave (1)
-        "tau_ref": np.empty((steps, b, 2, 3)),
-        "tau_motor": np.empty((steps, b, 2, 3)),
-        "tau_dis": np.empty((steps, b, 2, 3)),
+        "state": np.empty((steps, 3, 2, b, 3)),  # θ/ω/τ_res, master (0)/slave (1), env, joint
+        "tau_ref": np.empty((steps, 2, b, 3)),
+        "tau_dis": np.empty((steps, 2, b, 3)),
+        "tau_motor": np.empty((steps, b, 2, 3)),  # as applied by the world
         "theta": np.empty((steps, b, 2, 3)),  # truth
         "tip": np.empty((steps, b, 2, 3)),  # truth: stylus (0), pen (1)
         "tau_hand": np.empty((steps, b, 3)),
@@ -124,14 +125,13 @@ def run_teleop(
         "height": np.empty((steps, b)),
     }
     tau_applied = ctrl.tau_rest  # (B, 2, 3)
-    motor = np.zeros((b, 2, 3))
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
         if changes and t >= changes[0] - 1e-12:
             changes.pop(0)
             world.set_paper_height([sc.height_m_at(t) for sc in schedules])
         enc = world.read_encoders()
-        ctrl.advance(enc, tau_applied)
+        motor = ctrl.advance(enc, tau_applied)  # (B, 2, 3) view, overwritten next period
         buf["state"][k] = ctrl.state
         buf["tau_ref"][k] = ctrl.tau_ref
         buf["tau_dis"][k] = ctrl.tau_dis
@@ -143,7 +143,6 @@ def run_teleop(
         buf["contact"][k] = world.contact_normal_force()
         buf["height"][k] = world.paper_height_m
         hand = op.hand_force(tips[:, 0], world.master_tip_velocity())
-        motor[...] = ctrl.tau_motor
         tau_applied = world.step(motor, hand)
         buf["tau_motor"][k] = tau_applied
         if progress is not None and (k + 1) % 100 == 0:
