@@ -27,7 +27,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="bilateral-il", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"bilateral-il {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         try:
             module = importlib.import_module(f"bilateral_il.commands.{name}")
@@ -48,10 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
-        print(f"bilateral-il {args.command}: error: {exc}", file=sys.stderr)
+        print(f"bilateral-il {args.subcommand}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"bilateral-il {args.command}: interrupted; finished work is kept", file=sys.stderr)
+        print(f"bilateral-il {args.subcommand}: interrupted; finished work is kept", file=sys.stderr)
         return 130
 
 

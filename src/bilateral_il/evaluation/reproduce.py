@@ -92,7 +92,8 @@ def _stage_collect(out: Path, p: Preset, times: StageTimes) -> Path:
     marker = out / "data.json"
     wanted = {"heights_mm": list(p.train_heights_mm), "trials_per_height": p.trials_per_height,
               "duration_s": p.demo_duration_s, "seed": p.seed}  # fmt: skip
-    if marker.is_file() and json.loads(marker.read_text()) == wanted and is_dataset(data):
+    if marker.is_file() and json.loads(marker.read_text()) == json.loads(json.dumps(wanted)) \
+            and is_dataset(data):
         times.reused["collect"] = True
         return data
     t0 = time.perf_counter()
@@ -115,7 +116,7 @@ def _stage_train(out: Path, data: Path, p: Preset, times: StageTimes) -> list[Tr
             cfg = replace(cfg, epochs=p.epochs[n])
         if p.hidden_size is not None:
             cfg = replace(cfg, hidden_size=p.hidden_size)
-        wanted = {"train_config": asdict(cfg)}
+        wanted = json.loads(json.dumps({"train_config": asdict(cfg)}))
         if result_file.is_file() and json.loads(result_file.read_text()).get("wanted") == wanted:
             r = json.loads(result_file.read_text())["result"]
         else:
@@ -259,7 +260,8 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
     out.mkdir(parents=True, exist_ok=True)
     times = StageTimes()
     settings_file = out / "preset.json"
-    if settings_file.is_file() and json.loads(settings_file.read_text()) != preset.to_dict():
+    wanted = json.loads(json.dumps(preset.to_dict()))  # as it reads back from JSON
+    if settings_file.is_file() and json.loads(settings_file.read_text()) != wanted:
         # another preset was run here before: its run results no longer match
         for stale in (out / "runs").glob("*/results.json"):
             stale.unlink()

@@ -113,7 +113,6 @@ def run_autonomous(
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
     s_hat_now = m_hat_now = None  # predictions for the current policy tick
     cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
-    policy_error = ""
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
         if changes and t >= changes[0] - 1e-12:
@@ -124,7 +123,7 @@ def run_autonomous(
             try:
                 s_hat_next, m_hat_next = policy.step(s_res, m_hat_now)
             except Exception as exc:  # a broken policy must not crash the batch
-                policy_error = f"policy raised {type(exc).__name__}: {exc}"
+                watchdog.stop(np.ones(b, bool), f"policy raised {type(exc).__name__}: {exc}")
                 s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
                 m_hat_next = np.full((b, 9), np.nan)
             cmd = command.update(m_hat_next, s_hat_now, s_res)
@@ -134,10 +133,6 @@ def run_autonomous(
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
         stopped = watchdog.stopped
-        if policy_error:
-            for i in np.flatnonzero(~stopped):
-                watchdog.reasons[i] = policy_error
-            stopped = watchdog.stopped
         motor[:, 1] = np.where(stopped[:, None], watchdog.safe_torque(out.tau_motor, out.omega), out.tau_motor)
         motor[:, 0] = -0.05 * world.qvel[:, 0]  # the idle master: a damped hold, not recorded
         truth = world.truth()

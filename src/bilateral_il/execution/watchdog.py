@@ -243,6 +243,12 @@ class Watchdog:
         self._step += 1
         return self.reasons.copy()
 
+    def stop(self, mask: np.ndarray, reason: str) -> None:
+        """Stop the running environments in ``mask`` ``(B,)`` with ``reason`` (e.g. a policy error)."""
+        todo = np.asarray(mask, dtype=bool) & ~self.stopped
+        self.reasons[todo] = reason
+        self.stop_step[todo] = self._step
+
     def safe_torque(self, tau_motor: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """Return ``tau_motor`` with stopped environments replaced by the damped hold torque."""
         tau_motor = np.asarray(tau_motor, dtype=np.float64)  # (B, 3)

@@ -1,0 +1,91 @@
+"""End to end through the command line, at tiny settings: collect → train → run → reproduce."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bilateral_il.cli import main
+
+pytestmark = pytest.mark.slow
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bilateral_il.cli", *args],
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("pipeline")
+    data = root / "data"
+    assert main(["collect", "--out", str(data), "--heights-mm", "45", "19",
+                 "--trials-per-height", "1", "--duration-s", "2"]) == 0  # fmt: skip
+    paths = {"data": data}
+    for model in ("s2sm", "s2m"):
+        out = root / model
+        assert main(["train", "--data", str(data), "--model", model, "--autoregression",
+                     "2" if model == "s2sm" else "1", "--epochs", "2", "--hidden-size", "8",
+                     "--out", str(out), "--no-progress"]) == 0  # fmt: skip
+        paths[model] = out
+    return paths
+
+
+def test_run_writes_record_summary_and_plots(tiny, tmp_path):
+    out = tmp_path / "run"
+    r = cli("run", "--model", str(tiny["s2sm"]), "--height-mm", "45", "--command", "fb",
+            "--duration-s", "1", "--out", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert isinstance(summary["success"], bool) and summary["reason"]
+    for name in ("record.npz", "meta.json", "theta1_tau1.png", "pen_trace.png"):
+        assert (out / name).is_file()
+
+
+def test_s2m_with_fb_is_refused_with_one_line(tiny, tmp_path):
+    r = cli("run", "--model", str(tiny["s2m"]), "--command", "fb", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "fb" in r.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_nan_policy_ends_by_watchdog_and_the_batch_exits_zero(tiny, tmp_path):
+    import torch
+    from safetensors.torch import load_file, save_file
+
+    bad = tmp_path / "nan-model"
+    shutil.copytree(tiny["s2sm"], bad)
+    weights = next(bad.rglob("model.safetensors"))
+    tensors = load_file(str(weights))
+    for k, v in tensors.items():  # the network's weights, not its normalisation buffers
+        if "lstm" in k or "head" in k:
+            tensors[k] = torch.full_like(v, float("nan"))
+    save_file(tensors, str(weights), metadata={"format": "bilateral-il-policy", "kind": "s2sm"})
+    out = tmp_path / "run"
+    r = cli("run", "--model", str(bad), "--duration-s", "0.5", "--trials", "2", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    for seed in (0, 1):  # both episodes of the batch ran and were recorded as failures
+        s = json.loads((out / f"seed-{seed}" / "summary.json").read_text())
+        assert s["success"] is False and "non-finite" in s["reason"]
+
+
+def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
+    out = tmp_path / "rep"
+    r = cli("reproduce", "--preset", "tiny", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    md = (out / "report" / "report.md").read_text()
+    for heading in ("Table I", "Table II", "Table III", "Agreement with the paper"):
+        assert heading in md
+    assert (out / "report" / "report.html").is_file()
+    results = json.loads((out / "report" / "results.json").read_text())
+    assert len(results["train_rows"]) == 3
+    assert len(results["run_cells"]) == 5 * 2  # 5 (model, command) jobs x 2 heights x 1 seed
+    again = cli("reproduce", "--preset", "tiny", "--out", str(out))
+    assert again.returncode == 0
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["reused"] == {"collect": True, "train": True, "run": True}

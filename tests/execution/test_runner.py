@@ -1,0 +1,89 @@
+"""Autonomous execution: the loop with scripted policies (no training needed)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bilateral_il.errors import UserError
+from bilateral_il.evaluation.metrics import success
+from bilateral_il.execution.replay import ReplayPolicy
+from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.task import DrawingTask, HeightSchedule
+from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+
+@pytest.fixture(scope="module")
+def demo():
+    recs, _ = run_teleop([HeightSchedule.constant(45)], [7], TeleopSettings(duration_s=13.0))
+    return recs[0]
+
+
+def test_replaying_a_demonstration_draws_through_a_and_b(demo):
+    # motion copying: the demonstration's master trajectory as the conv command reproduces it
+    policy = ReplayPolicy(demo["observation.state"], demo["action"])
+    (res,) = run_autonomous(policy, [HeightSchedule.constant(45)], [3], RunSettings(command="conv"))
+    assert res.stop_reason == ""
+    ok = success(res.record, DrawingTask())
+    assert ok.success, ok.reason
+    # the slave follows the command: θ error at the policy ticks stays small after contact
+    s, cmd = res.record["observation.state"], res.record["command.state"]
+    assert np.sqrt(np.mean((s[3000:, :3] - cmd[3000:, :3]) ** 2)) < 0.02
+
+
+class _NanForEnv0:
+    kind = "s2sm"
+
+    def reset(self, batch_size):
+        self.b = batch_size
+
+    def step(self, s_res, m_prev=None):
+        s_hat = s_res.copy()
+        m_hat = s_res.copy()
+        m_hat[:, 6:] *= -1
+        s_hat[0] = np.nan
+        m_hat[0] = np.nan
+        return s_hat, m_hat
+
+
+def test_nan_policy_is_stopped_by_the_watchdog_and_the_rest_of_the_batch_runs():
+    results = run_autonomous(_NanForEnv0(), [HeightSchedule.constant(45)] * 2, [0, 1],
+                             RunSettings(duration_s=0.5, command="fb"))  # fmt: skip
+    assert results[0].stop_reason.startswith("non-finite")
+    assert results[0].meta["stop_time_s"] == 0.0
+    assert results[1].stop_reason == ""
+    # the stopped env is held safely: its motor torque is the damped hold, finite
+    assert np.all(np.isfinite(results[0].record["control.tau_motor_s"]))
+    assert not success(results[0].record, DrawingTask(), results[0].stop_reason).success
+
+
+class _Raising:
+    kind = "s2sm"
+
+    def reset(self, batch_size):
+        pass
+
+    def step(self, s_res, m_prev=None):
+        raise RuntimeError("boom")
+
+
+def test_a_policy_that_raises_ends_the_episode_instead_of_crashing():
+    (res,) = run_autonomous(_Raising(), [HeightSchedule.constant(45)], [0],
+                            RunSettings(duration_s=0.2, command="conv"))  # fmt: skip
+    assert "boom" in res.stop_reason
+
+
+def test_s2m_with_command_feedback_is_refused():
+    class S2M(_NanForEnv0):
+        kind = "s2m"
+
+    with pytest.raises(UserError, match="fb"):
+        run_autonomous(S2M(), [HeightSchedule.constant(45)], [0], RunSettings(command="fb"))
+
+
+def test_height_schedule_moves_the_paper_during_the_run(demo):
+    policy = ReplayPolicy(demo["observation.state"], demo["action"])
+    sched = HeightSchedule.parse("45,31@1")
+    (res,) = run_autonomous(policy, [sched], [0], RunSettings(duration_s=1.5))
+    h = res.record["truth.paper_height_m"][:, 0]
+    assert h[999] == pytest.approx(0.045) and h[1000] == pytest.approx(0.031)
