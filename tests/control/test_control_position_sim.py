@@ -20,14 +20,18 @@ from bilateral_il.sim.world import TouchWorld
 THETA0 = np.array([0.0, 0.5, -0.6])
 
 
-def track(command, steps: int) -> np.ndarray:
-    """Slave true angles ``(steps, 3)`` after each period; ``command(t)`` gives (θ_cmd, ω_cmd)."""
+def track(command, steps: int, estimates: dict | None = None) -> np.ndarray:
+    """Slave true angles ``(steps, 3)`` after each period; ``command(t)`` gives (θ_cmd, ω_cmd).
+
+    ``estimates``, if given, receives the slave's ω and τ_res ``(steps, 3)``.
+    """
     world = TouchWorld(1, seed=1)
     world.reset(THETA0, 0.010)
     ctrl = PositionController(ControllerConfig(), 2)  # master held at THETA0, slave tracks
     ctrl.reset(np.stack([THETA0, THETA0]))
     tau = ctrl.estimator.dob.tau_dis.copy()
     out = np.empty((steps, 3))
+    omega, tau_res = np.empty((steps, 3)), np.empty((steps, 3))
     for k in range(steps):
         theta_cmd, omega_cmd = command(k * 1e-3)
         motor = ctrl.step(
@@ -36,7 +40,10 @@ def track(command, steps: int) -> np.ndarray:
         )  # fmt: skip
         tau = world.step(motor[None])[0]
         out[k] = world.qpos[0, 1]
+        omega[k], tau_res[k] = ctrl.estimator.omega[1], ctrl.estimator.tau_res[1]
         assert world.contact_normal_force()[0] == 0.0
+    if estimates is not None:
+        estimates.update(omega=omega, tau_res=tau_res)
     return out
 
 
@@ -72,3 +79,20 @@ def test_sine_tracking_with_velocity_feed_forward(amp, hz, rms_max, peak_max):
     assert np.sqrt(np.mean(e**2)) < rms_max  # measured 0.17 / 0.99 mrad
     assert np.abs(e).max() < peak_max  # measured 0.56 / 1.75 mrad
     assert np.abs(q[1000:, 1:] - THETA0[1:]).max() < 1e-3  # the other joints hold
+
+
+def test_rfob_reads_no_force_in_free_motion():
+    """Swinging in free space, the RFOB sees no contact: the nominal friction model removes
+    the friction (F_c = 3 mN m). Measured: mean τ_res·sign(ω) 0.04 mN m while moving, RMS
+    3.5 mN m (encoder-quantisation noise); a friction model of the wrong sign gives 7.6 mN m,
+    a simulator with 3× the friction 6.0 mN m."""
+    amp, w = 0.3, 2 * np.pi * 0.4
+    est: dict = {}
+    track(
+        lambda t: (THETA0 + [amp * np.sin(w * t), 0, 0], np.array([amp * w * np.cos(w * t), 0, 0])),
+        2500, est,
+    )  # fmt: skip
+    tau, omega = est["tau_res"][1000:, 0], est["omega"][1000:, 0]
+    moving = np.abs(omega) > 0.1
+    assert abs(np.mean((tau * np.sign(omega))[moving])) < 1.5e-3
+    assert np.sqrt(np.mean(tau**2)) < 5e-3
