@@ -85,3 +85,30 @@ def test_qpos_and_qvel_are_copies():
     world.step(np.zeros((1, 2, 3)))  # unsupported arm falls under gravity
     assert not np.array_equal(q, world.qpos)
     assert world.qvel[0, 1, 1] < 0  # the shoulder falls
+
+
+def test_truth_names_shapes_and_signs():
+    from bilateral_il import kinematics
+    from bilateral_il.signals import COLUMNS
+
+    world = TouchWorld(2)
+    theta = kinematics.inverse(np.array([[0.16, 0.0, 0.03], [0.16, 0.02, 0.03]]))
+    world.reset(theta, [0.03, 0.03])
+    hand = np.array([[0.0, 0.0, -0.5], [0.2, 0.0, 0.0]])
+    motor = np.zeros((2, 2, 3))
+    for _ in range(20):
+        world.step(motor, hand)
+    truth = world.truth()
+    for name, value in truth.items():
+        assert value.shape == (2,) + COLUMNS[name].shape, name
+    np.testing.assert_array_equal(truth["truth.theta_m"], world.qpos[:, 0])
+    jac = kinematics.jacobian(world.qpos[:, 0])
+    np.testing.assert_allclose(truth["truth.tau_hand_m"], -np.einsum("bij,bi->bj", jac, hand))
+    np.testing.assert_array_equal(truth["truth.pen_tip_m"], world.tip_positions()[:, 1])
+    np.testing.assert_array_equal(truth["truth.paper_height_m"], [[0.03], [0.03]])
+    # the unpowered slave falls onto the paper (its tip started on it): the paper pushes up
+    assert np.all(truth["truth.contact_force_n"] > 0)
+    np.testing.assert_array_equal(world.master_jacobian(), jac)
+    np.testing.assert_allclose(
+        world.master_tip_velocity(), np.einsum("bij,bj->bi", jac, world.qvel[:, 0])
+    )
