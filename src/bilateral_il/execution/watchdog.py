@@ -197,10 +197,13 @@ class Watchdog:
         limit = np.broadcast_to(limit, (b, N_JOINTS))
 
         new = np.full(b, "", dtype=object)
+        running = ~self.stopped  # (B,) computed once per check: this runs every 1 ms
 
         def flag(mask: np.ndarray, reason_of: object) -> None:
             # Only the first reason of this step counts, and only for running envs.
-            todo = mask & (new == "") & ~self.stopped
+            if not mask.any():  # the usual case, kept cheap
+                return
+            todo = mask & (new == "") & running
             for i in np.flatnonzero(todo):
                 new[i] = reason_of(i) if callable(reason_of) else reason_of
 
@@ -224,7 +227,6 @@ class Watchdog:
         flag(np.any(over | under, axis=1), limit_reason)
 
         saturated = np.abs(tau_motor) >= cfg.saturation_fraction * limit  # (B, 3)
-        running = ~self.stopped
         self._sat_count = np.where(
             running[:, None], np.where(saturated, self._sat_count + 1, 0), self._sat_count
         )
