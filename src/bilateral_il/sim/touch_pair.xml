@@ -37,9 +37,9 @@
     <light pos="0.1 0.25 1.0" dir="0 0 -1"/>
     <geom name="desk" type="box" pos="0.15 0.25 -0.01" size="0.35 0.5 0.01" material="desk"/>
 
-    <!-- the sheet of paper on a stack; its top is at the paper height (mocap z) -->
+    <!-- an A4 sheet (210 x 297 mm) on a stack; its top is at the paper height (mocap z) -->
     <body name="paper" mocap="true" pos="0.16 0 0.045">
-      <geom name="paper" type="box" pos="0 0 -0.005" size="0.08 0.09 0.005" rgba="0.97 0.97 0.95 1"
+      <geom name="paper" type="box" pos="0 0 -0.005" size="0.105 0.1485 0.005" rgba="0.97 0.97 0.95 1"
             contype="1" conaffinity="1" friction="0.15 0.005 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001"/>
       <site name="mark_a" pos="-0.0071 0.0473 0.0001" size="0.002" rgba="1 0 0 1"/>
       <site name="mark_b" pos="-0.0071 -0.0473 0.0001" size="0.002" rgba="0 0 1 1"/>

@@ -91,6 +91,12 @@ class TrainConfig:
     std_floor: float = STD_FLOOR
     #: Truncated BPTT chunk length in steps (rounded up to a multiple of N); None = full.
     tbptt_steps: int | None = None
+    #: Train on segments of this many steps (each from a zero LSTM state; rounded up to a
+    #: multiple of N); None = whole sequences. Validation always runs whole sequences.
+    segment_steps: int | None = None
+    #: Loss weights per channel: "delta" (1 / variance of the one-step change, see
+    #: :func:`delta_weights`) or "none" (plain normalised MSE).
+    loss_weighting: str = "delta"
     #: Detach the fed-back predictions (default False: gradients flow through them).
     detach_feedback: bool = False
     #: "auto" (CUDA when present, else CPU), "cpu", "cuda", "cuda:1", …
@@ -123,6 +129,8 @@ class TrainConfig:
                 isinstance(self.epochs, int) and self.epochs >= 1,
                 f"epochs must be >= 1, got {self.epochs!r}",
             )
+        require(self.loss_weighting in ("delta", "none"),
+                f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}")
         if self.tbptt_steps is not None:
             require(self.tbptt_steps >= 1, f"tbptt_steps must be >= 1, got {self.tbptt_steps!r}")
         self.policy_config()  # validates model, sizes and N
@@ -193,9 +201,12 @@ def dataset_fingerprint(episodes: Sequence[Any], info_bytes: bytes = b"") -> str
     return h.hexdigest()
 
 
-def _masked_mse(y: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean over real frames and channels of ``(y − target)²``; mask ``(B, T)``."""
-    err = ((y - target) ** 2).mean(dim=-1)  # (B, T)
+def _masked_mse(
+    y: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Mean over real frames and channels of ``w_c (y − target)²``; mask ``(B, T)``."""
+    sq = (y - target) ** 2  # (B, T, d_out)
+    err = (sq * weight).mean(dim=-1) if weight is not None else sq.mean(dim=-1)  # (B, T)
     return (err * mask).sum() / mask.sum()
 
 
@@ -207,9 +218,42 @@ class _Batch:
     y: torch.Tensor  # (B, T-1, d_out)
     y_trivial: torch.Tensor  # (B, T-1, d_out): the current state as the prediction
     mask: torch.Tensor  # (B, T-1)
+    weight: torch.Tensor | None = None  # (d_out,) loss weights per channel (None = equal)
 
     def trivial_loss(self) -> float:
-        return float(_masked_mse(self.y_trivial, self.y, self.mask))
+        return float(_masked_mse(self.y_trivial, self.y, self.mask, self.weight))
+
+
+def delta_weights(batch: _Batch) -> torch.Tensor:
+    """Per-channel loss weights ``1 / var(y[t+1] − y[t])`` from a batch, mean 1 (``(d_out,)``).
+
+    In state-normalised units a joint angle changes by a few hundredths per 20 ms step,
+    while the noise-like channels (ω2, ω3, τ) change by about their whole spread; an
+    unweighted MSE is then almost all noise and hardly sees the swing of θ1 that the
+    task is about. Weighting each channel by the inverse variance of its one-step change
+    measures every error against how much that channel moves per step (the trivial
+    "next = current" predictor scores 1 on every channel).
+    """
+    d = (batch.y - batch.y_trivial) ** 2  # (B, T, d_out)
+    m = batch.mask[..., None]
+    var = (d * m).sum(dim=(0, 1)) / m.sum(dim=(0, 1)).clamp_min(1.0)
+    w = 1.0 / var.clamp_min(1e-6)
+    return w / w.mean()
+
+
+def _segment(batch: _Batch, steps: int) -> _Batch:
+    """Cut every sequence into consecutive segments of ``steps`` steps, each its own row.
+
+    Each segment starts from a zero LSTM state, so the model cannot lean on an internal
+    clock counted from the start of the episode: it has to read the phase of the motion
+    from the measured state, which is what it gets during autonomous execution.
+    """
+    b, t, _ = batch.x.shape
+    n = t // steps
+    if n < 2:
+        return batch
+    cut = lambda z: z[:, : n * steps].reshape(b * n, steps, *z.shape[2:])  # noqa: E731
+    return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight)
 
 
 def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.device) -> _Batch:
@@ -229,7 +273,7 @@ def _evaluate(model: BilateralModel, batch: _Batch, autoregression: int) -> floa
     model.eval()
     with torch.no_grad():
         y, _ = model.rollout(batch.x, autoregression)
-    return float(_masked_mse(y, batch.y, batch.mask))
+    return float(_masked_mse(y, batch.y, batch.mask, batch.weight))
 
 
 def _train_epoch(
@@ -253,7 +297,7 @@ def _train_epoch(
     for t0 in range(0, t_total, chunk):
         sl = slice(t0, t0 + chunk)
         y, state = model.rollout(x[:, sl], n, state, t0=t0, detach_feedback=cfg.detach_feedback)
-        loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl])
+        loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl], batch.weight)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
@@ -343,7 +387,12 @@ def fit(
     train_batch = _make_batch(model, train_seq, device)
     # Without validation episodes, select on the training sequences (documented).
     val_batch = _make_batch(model, val_seq, device) if val_seq else train_batch
+    if cfg.loss_weighting == "delta":
+        train_batch.weight = delta_weights(train_batch)
+        val_batch.weight = train_batch.weight
     trivial = val_batch.trivial_loss()
+    if cfg.segment_steps is not None:
+        train_batch = _segment(train_batch, cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression))
 
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     max_epochs = cfg.max_epochs
