@@ -69,8 +69,7 @@ class Preset:
 
 PRESETS = {
     "paper": Preset("paper"),
-    "quick": Preset("quick", trials_per_height=2, run_seeds=1, epochs={1: 120, 5: 60, 10: 60},
-                    hidden_size=48),  # fmt: skip
+    "quick": Preset("quick", trials_per_height=2, run_seeds=1, epochs={1: 40, 5: 25, 10: 25}),
     "tiny": Preset("tiny", trials_per_height=1, demo_duration_s=3.0, test_heights_mm=(45.0, 19.0),
                    run_seeds=1, run_duration_s=3.0, epochs={1: 3, 5: 2, 10: 2}, hidden_size=16,
                    configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5))),  # fmt: skip

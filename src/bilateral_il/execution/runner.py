@@ -55,6 +55,10 @@ class RunSettings:
     duration_s: float = 13.0
     command: str = "conv"
     lpf_k: float = 0.5
+    lpf_rate: str = "control"
+    """Where the fb command's LPF (eq. 15) steps: "control" (every 1 ms, on the command
+    held between policy steps, smoothing its 20 ms staircase: the paper's "to avoid
+    chattering"), or "policy" (once per 20 ms policy step). See docs/execution.md."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     task: DrawingTask = field(default_factory=DrawingTask)
@@ -100,7 +104,11 @@ def run_autonomous(
     steps = int(round(s.duration_s / CONTROL_PERIOD_S))
     world = TouchWorld(b, s.sim)
     follower = CommandFollower(s.controller, b)
-    command = make_command(s.command, batch_size=b, lpf_k=s.lpf_k)
+    if s.lpf_rate not in ("control", "policy"):
+        raise ValueError(f"lpf_rate must be 'control' or 'policy', got {s.lpf_rate!r}")
+    lpf_per_ms = s.command == "fb" and s.lpf_rate == "control"
+    # with the 1 ms LPF the generator gives the unfiltered x of eqs. 12-14 (K = 0 there)
+    command = make_command(s.command, batch_size=b, lpf_k=0.0 if lpf_per_ms else s.lpf_k)
     watchdog = Watchdog(s.watchdog, b)
     theta0 = start_theta(schedules, seeds, s.start, s.task)
     world.reset(theta0, [sc.height_m_at(0.0) for sc in schedules], seeds=seeds)
@@ -126,9 +134,15 @@ def run_autonomous(
                 watchdog.stop(np.ones(b, bool), f"policy raised {type(exc).__name__}: {exc}")
                 s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
                 m_hat_next = np.full((b, 9), np.nan)
-            cmd = command.update(m_hat_next, s_hat_now, s_res)
+            cmd_x = command.update(m_hat_next, s_hat_now, s_res)
+            if not lpf_per_ms:
+                cmd = cmd_x
+            elif k == 0:
+                cmd = cmd_x.copy()  # the LPF starts at its first input
             s_hat_now, m_hat_now = s_hat_next, m_hat_next
             prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
+        if lpf_per_ms and k > 0:
+            cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * cmd_x  # eq. 15 at the control period
         enc = world.read_encoders()[:, 1]
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
@@ -161,6 +175,7 @@ def run_autonomous(
             "seed": int(seeds[i]),
             "command": s.command,
             "lpf_k": s.lpf_k,
+            "lpf_rate": s.lpf_rate,
             "policy_kind": policy.kind,
             "stop_reason": str(reasons[i]),
             "stop_time_s": (float(watchdog.stop_step[i] * CONTROL_PERIOD_S)

@@ -42,7 +42,7 @@ METRICS_FILE = "metrics.jsonl"
 #: Default epochs per autoregression number N, chosen so every one of the paper's seven
 #: configurations trains in under 3 minutes on a 2-core CPU (docs/training.md). The paper
 #: trained 1000 / 3000 / 4000 epochs for N = 1 / 5 / 10 on an RTX 2080 (Table I).
-DEFAULT_EPOCHS = {1: 350, 2: 180}
+DEFAULT_EPOCHS = {1: 400, 2: 300}
 
 
 def default_epochs(autoregression: int) -> int:
@@ -74,7 +74,7 @@ class TrainConfig:
     #: Clip the gradient's global norm to this (0 = no clipping).
     grad_clip: float = 1.0
     #: Std of Gaussian noise added to the recorded inputs, in normalised units (0 = off).
-    input_noise_std: float = 0.0
+    input_noise_std: float = 0.05
     #: Stop after this many epochs without a better validation loss (0 = never).
     patience: int = 100
     #: Evaluate on the validation episodes every this many epochs (and at the last).
@@ -93,7 +93,7 @@ class TrainConfig:
     tbptt_steps: int | None = None
     #: Train on segments of this many steps (each from a zero LSTM state; rounded up to a
     #: multiple of N); None = whole sequences. Validation always runs whole sequences.
-    segment_steps: int | None = None
+    segment_steps: int | None = 100
     #: Loss weights per channel: "delta" (1 / variance of the one-step change, see
     #: :func:`delta_weights`) or "none" (plain normalised MSE).
     loss_weighting: str = "delta"
@@ -131,6 +131,8 @@ class TrainConfig:
             )
         require(self.loss_weighting in ("delta", "none"),
                 f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}")
+        if self.segment_steps is not None:
+            require(self.segment_steps >= 1, f"segment_steps must be >= 1, got {self.segment_steps!r}")
         if self.tbptt_steps is not None:
             require(self.tbptt_steps >= 1, f"tbptt_steps must be >= 1, got {self.tbptt_steps!r}")
         self.policy_config()  # validates model, sizes and N
