@@ -76,11 +76,7 @@ def main() -> None:
     parser.add_argument("--physics-dt-ms", type=float, default=None)
     parser.add_argument("--repeat", type=int, default=2, help="best of this many runs")
     args = parser.parse_args()
-    sim = (
-        SimConfig()
-        if args.physics_dt_ms is None
-        else SimConfig(physics_dt_s=args.physics_dt_ms / 1e3)
-    )
+    sim = SimConfig() if args.physics_dt_ms is None else SimConfig(physics_dt_s=args.physics_dt_ms / 1e3)
     print(f"physics step {sim.physics_dt_s * 1e3:g} ms, {sim.substeps} substeps per 1 ms period")
     print(f"{'B':>4} {'closed loop x':>14} {'bare mj_step x':>15} {'cost ratio':>11}")
     for b in args.batch_sizes:

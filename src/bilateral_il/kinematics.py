@@ -37,9 +37,7 @@ def forward(theta: np.ndarray, geom: TouchGeometry = GEOMETRY) -> np.ndarray:
     return np.stack([rho * np.cos(t1), rho * np.sin(t1), z], axis=-1)
 
 
-def jacobian(
-    theta: np.ndarray, geom: TouchGeometry = GEOMETRY, out: np.ndarray | None = None
-) -> np.ndarray:
+def jacobian(theta: np.ndarray, geom: TouchGeometry = GEOMETRY, out: np.ndarray | None = None) -> np.ndarray:
     """Positional Jacobian ``∂p/∂θ`` of the tip, ``(B, 3, 3)`` (rows x, y, z).
 
     ``out`` (``(B, 3, 3)``) receives the result without allocating the matrix.

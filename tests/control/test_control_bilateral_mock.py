@@ -31,9 +31,7 @@ CFG = ControllerConfig(
 )  # fmt: skip
 
 
-def teleoperate(
-    tau_hand: np.ndarray, wall_k: float | None, steps: int = 3000
-) -> dict[str, np.ndarray]:
+def teleoperate(tau_hand: np.ndarray, wall_k: float | None, steps: int = 3000) -> dict[str, np.ndarray]:
     master, slave = MockDevice(1, INERTIA), MockDevice(1, INERTIA)
     wall = np.array([[0.02, -0.03, 0.01]])  # wall positions θ_wall [rad], per joint
     ctrl = FourChannelBilateral(CFG, 1)

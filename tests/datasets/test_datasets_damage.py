@@ -79,8 +79,7 @@ def test_nan_is_refused(dataset: Path, capsys) -> None:
     rewrite_data(dataset, "observation.state", pa.FixedSizeListArray.from_arrays(flat, 9))
     msg = cli_error(dataset, capsys)
     assert msg == (
-        f"{DATA0}: column 'observation.state' has a non-finite value (nan) "
-        "at frame 12, channel 'tau1_nm'"
+        f"{DATA0}: column 'observation.state' has a non-finite value (nan) at frame 12, channel 'tau1_nm'"
     )
 
 

@@ -79,9 +79,7 @@ def check_lerobot_reads(tmp: Path) -> list[str]:
         )
 
         # delta_timestamps use meta/episodes' dataset_from_index/dataset_to_index for padding
-        ds = LeRobotDataset(
-            f"local/{name}", root=root, delta_timestamps={"observation.state": [-0.001, 0.0]}
-        )
+        ds = LeRobotDataset(f"local/{name}", root=root, delta_timestamps={"observation.state": [-0.001, 0.0]})
         item = ds[50]  # first frame of episode 1: the previous frame is padding
         assert item["observation.state_is_pad"].tolist() == [True, False]
         # the subset reader (episodes=[...]) filters by episode_index with predicate pushdown

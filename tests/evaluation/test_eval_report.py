@@ -28,9 +28,7 @@ def synthetic_results(tmp_path: Path) -> ReproductionResults:
                 if (model, n, cmd, h) == ("s2sm", 5, "conv", 19.0):
                     ok = False  # one disagreement on purpose
                 cells.append(RunCell(model, n, cmd, h, seed, ok, "synthetic", {"strokes": 4}))
-    ratios = {
-        k: VarianceRatios(v.theta, v.omega, v.tau, v.total) for k, v in paper.TABLE_III.items()
-    }
+    ratios = {k: VarianceRatios(v.theta, v.omega, v.tau, v.total) for k, v in paper.TABLE_III.items()}
     ratios[(1, 70.0)] = VarianceRatios(0.5, 0.5, 0.5, 1.5)  # mean 0.5 < 1: disagrees
     traj = tmp_path / "figs" / "traj.png"
     traj.parent.mkdir()

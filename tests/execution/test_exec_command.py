@@ -100,8 +100,7 @@ def test_check_compatible():
     with pytest.raises(UserError) as err:
         check_compatible("fb", "s2m")
     assert str(err.value) == (
-        "S2M predicts no slave state Ŝ, so command feedback (fb) is not defined for it; "
-        "use --command conv"
+        "S2M predicts no slave state Ŝ, so command feedback (fb) is not defined for it; use --command conv"
     )
     with pytest.raises(UserError, match="unknown model kind"):
         check_compatible("conv", "gpt")

@@ -128,9 +128,7 @@ def test_healthy_batch_never_stopped():
 def test_damped_hold_and_safe_torque():
     om = np.array([[1.0, -2.0, 0.5], [np.nan, 0.0, 1.0]])
     np.testing.assert_allclose(damped_hold_torque(om, 0.01), [[-0.01, 0.02, -0.005], [0, 0, -0.01]])
-    np.testing.assert_allclose(
-        damped_hold_torque(om[:1], np.array([1.0, 2.0, 3.0])), [[-1.0, 4.0, -1.5]]
-    )
+    np.testing.assert_allclose(damped_hold_torque(om[:1], np.array([1.0, 2.0, 3.0])), [[-1.0, 4.0, -1.5]])
     wd = Watchdog(CFG, batch_size=2)
     th, _, tq = _zeros(2)
     th[1, 0] = 5.0

@@ -109,6 +109,4 @@ def test_truth_names_shapes_and_signs():
     # the unpowered slave falls onto the paper (its tip started on it): the paper pushes up
     assert np.all(truth["truth.contact_force_n"] > 0)
     np.testing.assert_array_equal(world.master_jacobian(), jac)
-    np.testing.assert_allclose(
-        world.master_tip_velocity(), np.einsum("bij,bj->bi", jac, world.qvel[:, 0])
-    )
+    np.testing.assert_allclose(world.master_tip_velocity(), np.einsum("bij,bj->bi", jac, world.qvel[:, 0]))

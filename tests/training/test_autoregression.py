@@ -16,9 +16,7 @@ def instrumented(kind: str, n: int):
 
     def hook(module, args, output):
         x, state = args
-        calls.append(
-            {"x": x.detach().clone(), "state_in": state, "y": output[0], "state": output[1]}
-        )
+        calls.append({"x": x.detach().clone(), "state_in": state, "y": output[0], "state": output[1]})
 
     model.backbone.register_forward_hook(hook)
     return model, calls

@@ -20,9 +20,7 @@ def saved(tmp_path, kind: str = "s2sm"):
     model = make_model(make_config(kind, hidden_size=8, num_layers=2, autoregression=1))
     torch.nn.init.normal_(model.backbone.head.weight)  # residual models start with a zero head
     rng = np.random.default_rng(0)
-    norm = NormStats(
-        rng.normal(size=9), rng.uniform(0.5, 2, 9), rng.normal(size=9), rng.uniform(0.5, 2, 9)
-    )
+    norm = NormStats(rng.normal(size=9), rng.uniform(0.5, 2, 9), rng.normal(size=9), rng.uniform(0.5, 2, 9))
     model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
     path = save_checkpoint(tmp_path / "ckpt", model, norm, {"results": {"epochs": 3}})
     return model, path

@@ -26,9 +26,7 @@ def test_loss_falls_and_beats_the_trivial_predictor(tiny_episodes, tmp_path) -> 
     assert result.best_val_loss == min(r["val_loss"] for r in rows)
 
 
-def test_autoregressive_training_beats_trivial_in_free_running_mode(
-    tiny_episodes, tmp_path
-) -> None:
+def test_autoregressive_training_beats_trivial_in_free_running_mode(tiny_episodes, tmp_path) -> None:
     cfg = TrainConfig(model="sm2sm", autoregression=3, epochs=40, lr=1e-2, **TINY)
     result = fit(cfg, tiny_episodes, tmp_path / "run")
     assert result.best_val_loss < result.trivial_val_loss, result

@@ -72,7 +72,7 @@ def collect(
             desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
             with tqdm(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
                 records, metas = run_teleop(schedules, seeds, settings, progress=bar.update)
-            for (h, k), record, meta in zip(batch, records, metas):
+            for (h, k), record, meta in zip(batch, records, metas, strict=False):
                 summary = summarize(record, settings.task)
                 meta.update(trial=k, metrics=summary["metrics"], success=summary["success"],
                             reason=summary["reason"], all_goals_met=summary["all_goals_met"])  # fmt: skip

@@ -48,11 +48,7 @@ def summary_lines(ds: Dataset) -> list[str]:
     lines = [
         f"dataset: {ds.root}  (LeRobot {ds.info['codebase_version']}, {ds.fps} fps)",
         f"episodes: {len(eps)}  frames: {frames}  duration: {frames / ds.fps:.2f} s total"
-        + (
-            f", {min(lengths) / ds.fps:.2f}-{max(lengths) / ds.fps:.2f} s per episode"
-            if eps
-            else ""
-        ),
+        + (f", {min(lengths) / ds.fps:.2f}-{max(lengths) / ds.fps:.2f} s per episode" if eps else ""),
     ]
     heights = Counter("?" if (h := episode_height_mm(e)) is None else f"{h:g}" for e in eps)
     lines.append(

@@ -63,18 +63,12 @@ def run(args: argparse.Namespace) -> int:
         labels = [f"ep {e.index}" for e in eps]
         tag = f"h{h}mm"
         where = f"paper height {h} mm" if h != "unknown" else "paper height unknown"
+        written.append(plot_joints(records, labels, out / f"joints_{tag}.png", title=f"θ and τ, {where}"))
         written.append(
-            plot_joints(records, labels, out / f"joints_{tag}.png", title=f"θ and τ, {where}")
+            plot_theta1_tau1(records, labels, out / f"theta1_tau1_{tag}.png", title=f"θ1 and τ1, {where}")
         )
         written.append(
-            plot_theta1_tau1(
-                records, labels, out / f"theta1_tau1_{tag}.png", title=f"θ1 and τ1, {where}"
-            )
-        )
-        written.append(
-            plot_pen_trace(
-                records, labels, out / f"pen_{tag}.png", task=task, title=f"pen traces, {where}"
-            )
+            plot_pen_trace(records, labels, out / f"pen_{tag}.png", task=task, title=f"pen traces, {where}")
         )
     for p in written:
         print(p)

@@ -33,8 +33,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--trials", type=positive_int, default=1, help="seeds run as one batch")
     p.add_argument("--lpf-k", type=float, default=0.5, help="LPF coefficient K of eq. 15")
-    p.add_argument("--lpf-rate", choices=["control", "policy"], default="control",
-                   help="step eq. 15's LPF every 1 ms (default) or every 20 ms policy step")
+    p.add_argument(
+        "--lpf-rate",
+        choices=["control", "policy"],
+        default="control",
+        help="step eq. 15's LPF every 1 ms (default) or every 20 ms policy step",
+    )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=run)
@@ -45,8 +49,9 @@ def run(args: argparse.Namespace) -> int:
     policy = load_policy(args.model)
     check_compatible(args.command, policy.kind)
     out = check_output_dir(args.out, args.overwrite)
-    settings = RunSettings(duration_s=args.duration_s, command=args.command, lpf_k=args.lpf_k,
-                           lpf_rate=args.lpf_rate)
+    settings = RunSettings(
+        duration_s=args.duration_s, command=args.command, lpf_k=args.lpf_k, lpf_rate=args.lpf_rate
+    )
     seeds = [args.seed + i for i in range(args.trials)]
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
@@ -56,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     wall_s = time.perf_counter() - t0
     rows = []
     with atomic_dir(out) as tmp:
-        for seed, res in zip(seeds, results):
+        for seed, res in zip(seeds, results, strict=False):
             res.meta["model"] = str(args.model)
             metrics = run_metrics(res, settings.task)
             label = f"{policy.kind} {args.command} {schedule.label()} mm seed {seed}"

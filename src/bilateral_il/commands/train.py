@@ -37,11 +37,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--layers", type=int, default=_DEFAULTS.num_layers, help="LSTM layers")
     p.add_argument("--lr", type=float, default=_DEFAULTS.lr, help="Adam learning rate")
     p.add_argument("--device", default=_DEFAULTS.device, help="auto, cpu or cuda")
-    p.add_argument("--input-noise", type=float, default=_DEFAULTS.input_noise_std,
-                   help="std of Gaussian noise on the recorded inputs, normalised units")
-    p.add_argument("--segment-steps", type=int, default=_DEFAULTS.segment_steps,
-                   help="train on zero-state segments of this many 20 ms steps (0 = whole "
-                   "sequences)")
+    p.add_argument(
+        "--input-noise",
+        type=float,
+        default=_DEFAULTS.input_noise_std,
+        help="std of Gaussian noise on the recorded inputs, normalised units",
+    )
+    p.add_argument(
+        "--segment-steps",
+        type=int,
+        default=_DEFAULTS.segment_steps,
+        help="train on zero-state segments of this many 20 ms steps (0 = whole sequences)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)

@@ -50,9 +50,7 @@ class JointEstimator:
         dt = config.control_period_s
         self.state = np.zeros((3, batch_size, 3))  # [θ, ω, τ_res]
         self.theta, self.omega, self.tau_res = self.state
-        self.velocity = PseudoDerivative(
-            config.velocity_cutoff_rad_s, dt, (batch_size, 3), out=self.omega
-        )
+        self.velocity = PseudoDerivative(config.velocity_cutoff_rad_s, dt, (batch_size, 3), out=self.omega)
         self.dob = DisturbanceObserver(config, batch_size)
         self.rfob = ReactionForceObserver(config, batch_size, out=self.tau_res)
         self._estimate = RobotEstimate(self.theta, self.omega, self.dob.tau_dis, self.tau_res)
@@ -84,9 +82,7 @@ class _Law:
         self.limit = config.tau_limit
         self._neg_limit = -self.limit
 
-    def motor(
-        self, tau_ref: np.ndarray, tau_dis: np.ndarray, out: np.ndarray | None = None
-    ) -> np.ndarray:
+    def motor(self, tau_ref: np.ndarray, tau_dis: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """``clip(τ_ref + τ̂_dis, −limit, limit)`` (into ``out`` when given)."""
         out = np.add(tau_ref, tau_dis, out=out)
         np.minimum(out, self.limit, out=out)
@@ -259,9 +255,7 @@ class PositionController(_Law):
         tau_applied: np.ndarray,
     ) -> np.ndarray:  # fmt: skip
         est = self.estimator.update(theta, tau_applied)
-        tau_ref = 2 * self.half_jkp * (theta_cmd - est.theta) + 2 * self.half_jkd * (
-            omega_cmd - est.omega
-        )
+        tau_ref = 2 * self.half_jkp * (theta_cmd - est.theta) + 2 * self.half_jkd * (omega_cmd - est.omega)
         return self.motor(tau_ref, est.tau_dis)
 
 

@@ -81,9 +81,7 @@ class DisturbanceObserver:
 class ReactionForceObserver:
     """RFOB: ``τ_res = τ̂_dis − τ_g(θ) − τ_f(ω)`` (Murakami et al. 1993), DOB's cut-off."""
 
-    def __init__(
-        self, config: ControllerConfig, batch_size: int, out: np.ndarray | None = None
-    ) -> None:
+    def __init__(self, config: ControllerConfig, batch_size: int, out: np.ndarray | None = None) -> None:
         self.model = NominalModel(config)
         self.tau_res = np.zeros((batch_size, 3)) if out is None else out
         self._g = np.zeros((batch_size, 3))

@@ -195,9 +195,7 @@ def _quiet_nan() -> Iterator[None]:
         yield
 
 
-def episode_stats(
-    table: pa.Table, features: dict[str, dict[str, Any]]
-) -> dict[str, dict[str, np.ndarray]]:
+def episode_stats(table: pa.Table, features: dict[str, dict[str, Any]]) -> dict[str, dict[str, np.ndarray]]:
     """LeRobot-style stats of one episode: per feature min/max/mean/std/count/quantiles.
 
     Each value has the feature's shape (``(1,)`` for scalars); ``count`` is ``[T]``.

@@ -137,8 +137,7 @@ def read_index(root: str | Path) -> DatasetIndex:
         for task in row["tasks"] or []:
             if task not in tasks:
                 raise UserError(
-                    f"{rel}: episode {row['episode_index']} names task {task!r}, "
-                    f"which {v3.TASKS_PATH} lacks"
+                    f"{rel}: episode {row['episode_index']} names task {task!r}, which {v3.TASKS_PATH} lacks"
                 )
     return DatasetIndex(root=root, info=info, rows=rows, tasks=tasks, episodes_table=table)
 
@@ -153,13 +152,10 @@ def episode_meta(row: dict[str, Any], rel: str) -> dict[str, Any]:
             meta = json.loads(text)
         except json.JSONDecodeError as exc:
             raise UserError(
-                f"{rel}: column 'meta_json' of episode {row['episode_index']} is not valid JSON "
-                f"({exc.msg})"
+                f"{rel}: column 'meta_json' of episode {row['episode_index']} is not valid JSON ({exc.msg})"
             ) from None
         if not isinstance(meta, dict):
-            raise UserError(
-                f"{rel}: column 'meta_json' of episode {row['episode_index']} is not an object"
-            )
+            raise UserError(f"{rel}: column 'meta_json' of episode {row['episode_index']} is not an object")
         return meta
     for key in ("paper_height_mm", "seed", "package_version"):  # no meta_json column
         if row.get(key) is not None:
@@ -179,8 +175,7 @@ def _episode_rows(table: pa.Table, row: dict[str, Any], rel: str) -> pa.Table:
         part = table.filter(pc.equal(col, ep))
     if part.num_rows != row["length"]:
         raise UserError(
-            f"{rel}: episode {ep} has {part.num_rows} frames, "
-            f"{v3.EPISODES_DIR} says {row['length']}"
+            f"{rel}: episode {ep} has {part.num_rows} frames, {v3.EPISODES_DIR} says {row['length']}"
         )
     return part
 
@@ -228,9 +223,7 @@ def load_dataset(root: str | Path) -> Dataset:
     episodes: list[Episode] = []
     cache: dict[str, pa.Table] = {}
     for row in idx.rows:
-        rel = v3.DATA_PATH.format(
-            chunk_index=row["data/chunk_index"], file_index=row["data/file_index"]
-        )
+        rel = v3.DATA_PATH.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
         if rel not in cache:
             cache.clear()  # one file in memory at a time (episodes are stored in order)
             cache[rel] = read_parquet_file(root, rel)

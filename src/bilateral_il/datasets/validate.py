@@ -70,9 +70,7 @@ def check_info(info: Any) -> dict[str, Any]:
     if info["fps"] != v3.FPS:
         raise UserError(f"{rel}: field 'fps' is {info['fps']!r}, expected {v3.FPS}")
     if info["data_path"] != v3.DATA_PATH:
-        raise UserError(
-            f"{rel}: field 'data_path' is {info['data_path']!r}, expected {v3.DATA_PATH!r}"
-        )
+        raise UserError(f"{rel}: field 'data_path' is {info['data_path']!r}, expected {v3.DATA_PATH!r}")
     features = info["features"]
     if not isinstance(features, dict) or not features:
         raise UserError(f"{rel}: field 'features' must be a non-empty object")
@@ -101,18 +99,14 @@ def check_feature(name: str, ft: Any) -> None:
         if key not in ft:
             raise UserError(f"{rel}: feature '{name}' has no '{key}'")
     if ft["dtype"] != expected["dtype"]:
-        raise UserError(
-            f"{rel}: feature '{name}' has dtype {ft['dtype']!r}, expected {expected['dtype']!r}"
-        )
+        raise UserError(f"{rel}: feature '{name}' has dtype {ft['dtype']!r}, expected {expected['dtype']!r}")
     if list(ft["shape"] or []) != list(expected["shape"]):
         raise UserError(
             f"{rel}: feature '{name}' has shape {_shape(ft['shape'] or [])}, "
             f"expected {_shape(expected['shape'])}"
         )
     if expected["names"] is not None and list(ft["names"] or []) != expected["names"]:
-        raise UserError(
-            f"{rel}: feature '{name}' has names {ft['names']}, expected {expected['names']}"
-        )
+        raise UserError(f"{rel}: feature '{name}' has names {ft['names']}, expected {expected['names']}")
 
 
 def check_episodes_table(table: pa.Table, rel: str) -> list[dict[str, Any]]:
@@ -160,9 +154,7 @@ def check_data_columns(
         typ = col.type
         if pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ):
             if typ.value_type != expected_base:
-                raise UserError(
-                    f"{rel}: column '{name}' holds {typ.value_type}, expected {expected_base}"
-                )
+                raise UserError(f"{rel}: column '{name}' holds {typ.value_type}, expected {expected_base}")
             if col.flatten().null_count:
                 raise UserError(f"{rel}: column '{name}' has null values")
             if pa.types.is_fixed_size_list(typ):

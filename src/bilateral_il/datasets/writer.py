@@ -94,9 +94,7 @@ def check_record(record: dict[str, np.ndarray]) -> tuple[dict[str, np.ndarray], 
         if arr.ndim == 1 and shape == (1,):
             arr = arr[:, None]
         if arr.ndim != 2 or arr.shape[1:] != shape:
-            raise ValueError(
-                f"record column {name!r} has shape {arr.shape}, expected (T, {shape[0]})"
-            )
+            raise ValueError(f"record column {name!r} has shape {arr.shape}, expected (T, {shape[0]})")
         if length is None:
             length = arr.shape[0]
         elif arr.shape[0] != length:
@@ -192,8 +190,7 @@ class DatasetWriter:
             return
         if root.is_dir() and any(root.iterdir()):
             raise UserError(
-                f"{root}: folder is not empty and holds no dataset ({v3.INFO_PATH}); "
-                "choose another path"
+                f"{root}: folder is not empty and holds no dataset ({v3.INFO_PATH}); choose another path"
             )
 
     def _remove_stale_siblings(self) -> None:
@@ -235,9 +232,7 @@ class DatasetWriter:
         self._write_info_and_stats(root)
 
     # -- writing ---------------------------------------------------------------------
-    def add_episode(
-        self, record: dict[str, np.ndarray], meta: dict, task: str = v3.DEFAULT_TASK
-    ) -> int:
+    def add_episode(self, record: dict[str, np.ndarray], meta: dict, task: str = v3.DEFAULT_TASK) -> int:
         """Commit one episode atomically and return its index.
 
         Parameters

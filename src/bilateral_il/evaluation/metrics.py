@@ -88,9 +88,7 @@ class StrokePasses:
 
     def alternating(self) -> str:
         """Pass sequence in time order with repeats of the same point merged, e.g. ``"ABAB"``."""
-        events = sorted(
-            [(int(i), "A") for i in self.a_index] + [(int(i), "B") for i in self.b_index]
-        )
+        events = sorted([(int(i), "A") for i in self.a_index] + [(int(i), "B") for i in self.b_index])
         seq: list[str] = []
         for _, label in events:
             if not seq or seq[-1] != label:

@@ -106,9 +106,7 @@ class ReproductionResults:
         return {
             "train_rows": [asdict(r) for r in self.train_rows],
             "run_cells": [asdict(r) for r in self.run_cells],
-            "variance_ratios": {
-                f"N={n},h={h:g}": r.to_dict() for (n, h), r in self.variance_ratios.items()
-            },
+            "variance_ratios": {f"N={n},h={h:g}": r.to_dict() for (n, h), r in self.variance_ratios.items()},
             "amplitude_differences": [asdict(r) for r in self.amplitude_differences],
             "figure_paths": {k: str(v) for k, v in self.figure_paths.items()},
             "settings": self.settings,
@@ -209,9 +207,7 @@ class _Doc:
             elif kind == "table":
                 header, rows = v
                 head = "".join(f"<th>{e(c)}</th>" for c in header)
-                trs = "".join(
-                    "<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows
-                )
+                trs = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows)
                 body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{trs}</tbody></table>")
             elif kind == "img":
                 body.append(
@@ -609,9 +605,7 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
     return doc
 
 
-def write_report(
-    out_dir: str | os.PathLike[str], results: ReproductionResults
-) -> tuple[Path, Path]:
+def write_report(out_dir: str | os.PathLike[str], results: ReproductionResults) -> tuple[Path, Path]:
     """Write ``report.md``, ``report.html`` and ``amplitude_difference.png`` into ``out_dir``.
 
     Parameters

@@ -70,9 +70,17 @@ class Preset:
 PRESETS = {
     "paper": Preset("paper"),
     "quick": Preset("quick", trials_per_height=2, run_seeds=1, epochs={1: 40, 5: 25, 10: 25}),
-    "tiny": Preset("tiny", trials_per_height=1, demo_duration_s=3.0, test_heights_mm=(45.0, 19.0),
-                   run_seeds=1, run_duration_s=3.0, epochs={1: 3, 5: 2, 10: 2}, hidden_size=16,
-                   configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5))),  # fmt: skip
+    "tiny": Preset(
+        "tiny",
+        trials_per_height=1,
+        demo_duration_s=3.0,
+        test_heights_mm=(45.0, 19.0),
+        run_seeds=1,
+        run_duration_s=3.0,
+        epochs={1: 3, 5: 2, 10: 2},
+        hidden_size=16,
+        configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5)),
+    ),  # fmt: skip
 }
 
 
@@ -91,8 +99,11 @@ def _stage_collect(out: Path, p: Preset, times: StageTimes) -> Path:
     marker = out / "data.json"
     wanted = {"heights_mm": list(p.train_heights_mm), "trials_per_height": p.trials_per_height,
               "duration_s": p.demo_duration_s, "seed": p.seed}  # fmt: skip
-    if marker.is_file() and json.loads(marker.read_text()) == json.loads(json.dumps(wanted)) \
-            and is_dataset(data):
+    if (
+        marker.is_file()
+        and json.loads(marker.read_text()) == json.loads(json.dumps(wanted))
+        and is_dataset(data)
+    ):
         times.reused["collect"] = True
         return data
     t0 = time.perf_counter()
@@ -164,7 +175,7 @@ def _stage_run(out: Path, p: Preset, times: StageTimes) -> list[RunCell]:
                                          [s for _, s in envs], settings, bar.update)  # fmt: skip
             rows = []
             with atomic_dir(folder) as tmp:
-                for (h, s), res in zip(envs, results):
+                for (h, s), res in zip(envs, results, strict=False):
                     m = run_metrics(res, task)
                     label = f"{name} {h:g} mm seed {s}"
                     write_run_outputs(res, m, tmp / f"h{h:g}-seed{s}", label, task, p.plots_per_run)
@@ -247,7 +258,8 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
         if not recs:
             continue
         figs[f"θ1 and τ1 at {h:g} mm (N = 5, seed 1000)"] = plot_theta1_tau1(
-            recs, labels, fig_dir / f"theta1_tau1_h{h:g}.png", title=f"{h:g} mm")
+            recs, labels, fig_dir / f"theta1_tau1_h{h:g}.png", title=f"{h:g} mm"
+        )
         figs[f"Pen traces at {h:g} mm (N = 5, seed 1000)"] = plot_pen_trace(
             recs, labels, fig_dir / f"pen_h{h:g}.png", task=DrawingTask(), title=f"{h:g} mm")  # fmt: skip
     return figs
@@ -275,10 +287,14 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
         variance_ratios=_variance_table(cells),
         amplitude_differences=_amplitudes(out, data, preset),
         figure_paths=_figures(out, data, preset),
-        settings={"preset": preset.to_dict(), "package_version": __version__,
-                  "machine": f"{platform.processor() or platform.machine()}, "
-                             f"{__import__('os').cpu_count()} CPU cores, {platform.system()}",
-                  "stage_seconds": times.seconds, "stage_reused": times.reused},  # fmt: skip
+        settings={
+            "preset": preset.to_dict(),
+            "package_version": __version__,
+            "machine": f"{platform.processor() or platform.machine()}, "
+            f"{__import__('os').cpu_count()} CPU cores, {platform.system()}",
+            "stage_seconds": times.seconds,
+            "stage_reused": times.reused,
+        },  # fmt: skip
     )
     md, html_path = write_report(out / "report", results)
     write_json_atomic(out / "report" / "results.json", results.to_dict())

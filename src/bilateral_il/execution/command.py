@@ -206,9 +206,7 @@ def check_compatible(command_name: str, model_kind: str) -> None:
     cls = COMMANDS.get(command_name)
     kind = model_kind.lower()
     if kind not in MODEL_PREDICTS_SLAVE:
-        raise UserError(
-            f"unknown model kind {model_kind!r}; choose one of {', '.join(MODEL_PREDICTS_SLAVE)}"
-        )
+        raise UserError(f"unknown model kind {model_kind!r}; choose one of {', '.join(MODEL_PREDICTS_SLAVE)}")
     if cls.requires_slave_prediction and not MODEL_PREDICTS_SLAVE[kind]:
         raise UserError(
             f"{model_kind.upper()} predicts no slave state Ŝ, so command feedback "

@@ -147,7 +147,9 @@ def run_autonomous(
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
         stopped = watchdog.stopped
-        motor[:, 1] = np.where(stopped[:, None], watchdog.safe_torque(out.tau_motor, out.omega), out.tau_motor)
+        motor[:, 1] = np.where(
+            stopped[:, None], watchdog.safe_torque(out.tau_motor, out.omega), out.tau_motor
+        )
         motor[:, 0] = -0.05 * world.qvel[:, 0]  # the idle master: a damped hold, not recorded
         truth = world.truth()
         applied = world.step(motor)
@@ -178,8 +180,9 @@ def run_autonomous(
             "lpf_rate": s.lpf_rate,
             "policy_kind": policy.kind,
             "stop_reason": str(reasons[i]),
-            "stop_time_s": (float(watchdog.stop_step[i] * CONTROL_PERIOD_S)
-                            if watchdog.stop_step[i] >= 0 else None),  # fmt: skip
+            "stop_time_s": (
+                float(watchdog.stop_step[i] * CONTROL_PERIOD_S) if watchdog.stop_step[i] >= 0 else None
+            ),  # fmt: skip
             "controller": s.controller.to_dict(),
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),

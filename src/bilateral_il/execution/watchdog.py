@@ -68,18 +68,13 @@ class WatchdogConfig:
             )
         lim = _triple("torque_limit_nm", self.torque_limit_nm)
         if not np.all(lim > 0):
-            raise UserError(
-                f"WatchdogConfig.torque_limit_nm must be > 0, got {self.torque_limit_nm}"
-            )
+            raise UserError(f"WatchdogConfig.torque_limit_nm must be > 0, got {self.torque_limit_nm}")
         if not (0.0 < self.saturation_fraction <= 1.0):
             raise UserError(
-                "WatchdogConfig.saturation_fraction must be in (0, 1], "
-                f"got {self.saturation_fraction}"
+                f"WatchdogConfig.saturation_fraction must be in (0, 1], got {self.saturation_fraction}"
             )
         if not (self.control_period_s > 0 and np.isfinite(self.control_period_s)):
-            raise UserError(
-                f"WatchdogConfig.control_period_s must be > 0, got {self.control_period_s}"
-            )
+            raise UserError(f"WatchdogConfig.control_period_s must be > 0, got {self.control_period_s}")
         if not (self.saturation_duration_s >= self.control_period_s):
             raise UserError(
                 "WatchdogConfig.saturation_duration_s must be at least one control period "

@@ -52,15 +52,11 @@ class PolicyConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.residual, bool):
-            raise ValueError(
-                f"{type(self).__name__}.residual must be a bool, got {self.residual!r}"
-            )
+            raise ValueError(f"{type(self).__name__}.residual must be a bool, got {self.residual!r}")
         for name in ("hidden_size", "num_layers", "autoregression"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(
-                    f"{type(self).__name__}.{name} must be an integer >= 1, got {value!r}"
-                )
+                raise ValueError(f"{type(self).__name__}.{name} must be an integer >= 1, got {value!r}")
 
     def to_dict(self) -> dict[str, int | str | bool]:
         """The config as JSON-able dict, with its ``kind``."""
@@ -75,9 +71,7 @@ class LSTMBackbone(nn.Module):
         self.lstm = nn.LSTM(input_dim, hidden_size, num_layers, batch_first=True)
         self.head = nn.Linear(hidden_size, output_dim)
 
-    def forward(
-        self, x: torch.Tensor, state: LSTMState | None = None
-    ) -> tuple[torch.Tensor, LSTMState]:
+    def forward(self, x: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         h, state = self.lstm(x, state)  # (B, T, hidden)
         return self.head(h), state  # (B, T, d_out)
 
@@ -163,9 +157,7 @@ class BilateralModel(nn.Module):
         input (S2M, S2SM), is guessed as ``[θ_s, ω_s, −τ_s]``: under 4ch bilateral control
         θ_m ≈ θ_s and τ_m ≈ −τ_s (paper eqs. 1, 2).
         """
-        parts = {
-            p: x[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i, p in enumerate(self.input_parts)
-        }
+        parts = {p: x[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i, p in enumerate(self.input_parts)}
         out = []
         for p in self.output_parts:
             if p in parts:
@@ -175,9 +167,7 @@ class BilateralModel(nn.Module):
                 out.append((s_phys * self._mirror - self.m_mean) / self.m_std)
         return torch.cat(out, dim=-1)
 
-    def predict(
-        self, x: torch.Tensor, state: LSTMState | None = None
-    ) -> tuple[torch.Tensor, LSTMState]:
+    def predict(self, x: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         """Normalised inputs ``(B, T, d_in)`` → normalised predictions ``(B, T, d_out)``.
 
         With ``config.residual`` the linear head predicts the change from

@@ -31,9 +31,7 @@ class Policy:
     (paper eqs. 1, 2).
     """
 
-    def __init__(
-        self, model: BilateralModel, checkpoint_config: dict[str, Any] | None = None
-    ) -> None:
+    def __init__(self, model: BilateralModel, checkpoint_config: dict[str, Any] | None = None) -> None:
         self.model = model.eval().to("cpu")
         self.checkpoint_config = checkpoint_config or {}
         self._state: LSTMState | None = None

@@ -117,9 +117,7 @@ class TouchWorld:
         self._paper_geom = np.array(
             [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}paper") for p in prefixes]
         )
-        pen = [
-            mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}slave_pen_tip") for p in prefixes
-        ]
+        pen = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{p}slave_pen_tip") for p in prefixes]
         self._geom_env = np.full(m.ngeom, -1)
         self._geom_env[self._paper_geom] = np.arange(batch_size)
         self._geom_env[np.array(pen)] = np.arange(batch_size)

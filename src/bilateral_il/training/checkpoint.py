@@ -62,9 +62,7 @@ def checkpoint_dir(path: str | os.PathLike[str]) -> Path:
     for d in (path, path / RUN_CHECKPOINT_DIR):
         if (d / CONFIG_FILE).is_file():
             return d
-    raise UserError(
-        f"no checkpoint at {path} (expected {CONFIG_FILE} there or in {RUN_CHECKPOINT_DIR}/)"
-    )
+    raise UserError(f"no checkpoint at {path} (expected {CONFIG_FILE} there or in {RUN_CHECKPOINT_DIR}/)")
 
 
 def read_checkpoint_config(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -73,9 +71,7 @@ def read_checkpoint_config(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         config = json.loads(file.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(
-            f"{file} is not a readable JSON file ({exc}); retrain or restore it"
-        ) from None
+        raise UserError(f"{file} is not a readable JSON file ({exc}); retrain or restore it") from None
     require(
         isinstance(config, dict) and config.get("format") == FORMAT,
         f"{file} is not a bilateral-il policy checkpoint",
@@ -114,8 +110,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[
         raise UserError(f"{weights} is missing or not a valid safetensors file ({exc})") from None
     expected = model.state_dict()
     require(
-        set(tensors) == set(expected)
-        and all(tensors[k].shape == expected[k].shape for k in expected),
+        set(tensors) == set(expected) and all(tensors[k].shape == expected[k].shape for k in expected),
         f"{weights} does not match the model in {CONFIG_FILE} (kind {kind!r}, its sizes)",
     )
     model.load_state_dict(tensors, strict=True)

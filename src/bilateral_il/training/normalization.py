@@ -30,24 +30,15 @@ class NormStats:
 
     def to_dict(self) -> dict[str, list[float]]:
         """JSON-able lists, keyed ``s_mean, s_std, m_mean, m_std``."""
-        return {
-            k: [float(v) for v in getattr(self, k)] for k in ("s_mean", "s_std", "m_mean", "m_std")
-        }
+        return {k: [float(v) for v in getattr(self, k)] for k in ("s_mean", "s_std", "m_mean", "m_std")}
 
     @classmethod
     def from_dict(cls, d: dict[str, Sequence[float]]) -> NormStats:
         """Inverse of :meth:`to_dict`."""
-        return cls(
-            **{
-                k: np.asarray(d[k], dtype=np.float64)
-                for k in ("s_mean", "s_std", "m_mean", "m_std")
-            }
-        )
+        return cls(**{k: np.asarray(d[k], dtype=np.float64) for k in ("s_mean", "s_std", "m_mean", "m_std")})
 
 
-def compute_norm_stats(
-    sequences: Sequence[Sequence20ms], std_floor: float = STD_FLOOR
-) -> NormStats:
+def compute_norm_stats(sequences: Sequence[Sequence20ms], std_floor: float = STD_FLOOR) -> NormStats:
     """Mean and population std (ddof = 0) over every frame of ``sequences``, per channel.
 
     Parameters

@@ -53,9 +53,7 @@ class Sequence20ms:
         return self.s.shape[0]
 
 
-def make_sequences(
-    episodes: Sequence[EpisodeLike], stride: int = STEPS_PER_POLICY
-) -> list[Sequence20ms]:
+def make_sequences(episodes: Sequence[EpisodeLike], stride: int = STEPS_PER_POLICY) -> list[Sequence20ms]:
     """Downsample every episode by ``stride`` with all ``stride`` phase offsets.
 
     Parameters
@@ -85,9 +83,7 @@ def make_sequences(
             )
         n = s_all.shape[0] // stride
         if n < 2:
-            raise ValueError(
-                f"episode {ep.index} has {s_all.shape[0]} frames; needs >= {2 * stride}"
-            )
+            raise ValueError(f"episode {ep.index} has {s_all.shape[0]} frames; needs >= {2 * stride}")
         for p in range(stride):
             idx = p + stride * np.arange(n)  # frames p, p+stride, …
             out.append(Sequence20ms(int(ep.index), p, s_all[idx], m_all[idx]))

@@ -121,16 +121,16 @@ class TrainConfig:
             positive(name)
         for name in ("weight_decay", "grad_clip", "input_noise_std", "patience", "lr_final_ratio"):
             positive(name, allow_zero=True)
-        require(
-            0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}"
-        )
+        require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
         if self.epochs is not None:
             require(
                 isinstance(self.epochs, int) and self.epochs >= 1,
                 f"epochs must be >= 1, got {self.epochs!r}",
             )
-        require(self.loss_weighting in ("delta", "none"),
-                f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}")
+        require(
+            self.loss_weighting in ("delta", "none"),
+            f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}",
+        )
         if self.segment_steps is not None:
             require(self.segment_steps >= 1, f"segment_steps must be >= 1, got {self.segment_steps!r}")
         if self.tbptt_steps is not None:
@@ -323,9 +323,7 @@ def train(
     or an existing checkpoint without ``overwrite``.
     """
     root = Path(dataset_root)
-    require(
-        root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect"
-    )
+    require(root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect")
     _check_out_dir(Path(out_dir), overwrite)
     from bilateral_il.datasets import load_dataset
 
@@ -394,7 +392,9 @@ def fit(
         val_batch.weight = train_batch.weight
     trivial = val_batch.trivial_loss()
     if cfg.segment_steps is not None:
-        train_batch = _segment(train_batch, cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression))
+        train_batch = _segment(
+            train_batch, cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
+        )
 
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     max_epochs = cfg.max_epochs
@@ -447,9 +447,7 @@ def fit(
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 if not math.isfinite(train_loss):
-                    raise UserError(
-                        f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr"
-                    )
+                    raise UserError(f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr")
                 if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
                     stopped_early = True
                     break
@@ -482,9 +480,7 @@ def fit(
             "train_time_s": wall_time_s,
             "best_epoch": best["epoch"],
             "best_val_loss": best["val"] if math.isfinite(best["val"]) else None,
-            "best_val_loss_teacher_forced": best["val_tf"]
-            if math.isfinite(best["val_tf"])
-            else None,
+            "best_val_loss_teacher_forced": best["val_tf"] if math.isfinite(best["val_tf"]) else None,
             "trivial_val_loss": trivial,
             "stopped_early": stopped_early,
             "interrupted": interrupted,

@@ -18,6 +18,5 @@ class S2MConfig(PolicyConfig):
         super().__post_init__()
         if self.autoregression != 1:
             raise ValueError(
-                f"S2MConfig.autoregression must be 1 (S2M has no autoregression), "
-                f"got {self.autoregression!r}"
+                f"S2MConfig.autoregression must be 1 (S2M has no autoregression), got {self.autoregression!r}"
             )
