@@ -60,7 +60,11 @@ class TrainRow:
     wall_time_s: float
     best_val_loss: float
     trivial_val_loss: float
-    """Validation loss of a trivial predictor (e.g. "next = current"), for scale."""
+    """Validation loss of the trivial predictor matched to N (hold the window's first state)."""
+    val_loss_teacher_forced: float | None = None
+    """Teacher-forced (one-step) validation loss of the best checkpoint."""
+    trivial_val_loss_one_step: float | None = None
+    """"next = current" on the same targets (compare with the teacher-forced loss)."""
 
 
 @dataclass(frozen=True)
@@ -506,13 +510,17 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
         rows.append([
             MODEL_LABEL.get(r.model, r.model), "—" if r.n is None or r.model == "s2m" else str(r.n),
             str(r.epochs), _time(r.wall_time_s), _g(r.best_val_loss), _g(r.trivial_val_loss),
+            _g(r.val_loss_teacher_forced), _g(r.trivial_val_loss_one_step),
             str(pr.epochs) if pr else "—", _time(pr.time_s) if pr else "—",
         ])  # fmt: skip
     if rows:
         doc.table(
-            ["model", "N", "epochs", "time", "best val loss", "trivial val loss",
-             "paper epochs", "paper time"], rows,
+            ["model", "N", "epochs", "time", "best val loss (N)", "trivial (N)",
+             "val loss (1 step)", "trivial (1 step)", "paper epochs", "paper time"], rows,
         )  # fmt: skip
+        doc.p("Validation losses are weighted normalised MSE on held-out episodes. \"(N)\": "
+              "free-running windows of N steps, against holding each window's first state; "
+              "\"(1 step)\": teacher forced, against \"next = current\".")  # fmt: skip
     else:
         doc.p("No training runs.")
     if results.settings.get("machine"):

@@ -134,10 +134,15 @@ def _stage_train(out: Path, data: Path, p: Preset, times: StageTimes) -> list[Tr
             tqdm.write(f"training {config_name(model, n)}")
             res = train(cfg, data, run_dir, overwrite=True)
             r = {"epochs": res.epochs, "wall_time_s": res.wall_time_s,
-                 "best_val_loss": res.best_val_loss, "trivial_val_loss": res.trivial_val_loss}  # fmt: skip
+                 "best_val_loss": res.best_val_loss, "trivial_val_loss": res.trivial_val_loss,
+                 "val_loss_teacher_forced": res.best_val_loss_teacher_forced,
+                 "trivial_val_loss_one_step": res.trivial_val_loss_one_step}  # fmt: skip
             write_json_atomic(result_file, {"wanted": wanted, "result": r})
-        rows.append(TrainRow(model, None if model == "s2m" else n, r["epochs"], r["wall_time_s"],
-                             r["best_val_loss"], r["trivial_val_loss"]))  # fmt: skip
+        rows.append(
+            TrainRow(model, None if model == "s2m" else n, r["epochs"], r["wall_time_s"],
+                     r["best_val_loss"], r["trivial_val_loss"], r.get("val_loss_teacher_forced"),
+                     r.get("trivial_val_loss_one_step"))
+        )  # fmt: skip
     times.reused["train"] = all_reused
     times.seconds["train"] = time.perf_counter() - t0
     return rows

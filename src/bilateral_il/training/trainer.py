@@ -161,7 +161,8 @@ class TrainResult:
 
     #: Best validation loss (normalised MSE, autoregressive with the model's N).
     best_val_loss: float
-    #: Loss of the trivial predictor "next state = current state" on the same targets.
+    #: Loss of the trivial predictor on the same targets, matched to N: each prediction of a
+    #: window of N steps is the window's first recorded state (N = 1: "next = current").
     trivial_val_loss: float
     #: Epochs actually run.
     epochs: int
@@ -177,6 +178,8 @@ class TrainResult:
     metrics_path: Path
     #: True if training stopped early (patience ran out).
     stopped_early: bool
+    #: "next = current" on the same targets (compare with the teacher-forced loss).
+    trivial_val_loss_one_step: float = float("nan")
 
 
 def resolve_device(name: str) -> torch.device:
@@ -222,8 +225,12 @@ class _Batch:
     mask: torch.Tensor  # (B, T-1)
     weight: torch.Tensor | None = None  # (d_out,) loss weights per channel (None = equal)
 
-    def trivial_loss(self) -> float:
-        return float(_masked_mse(self.y_trivial, self.y, self.mask, self.weight))
+    def trivial_loss(self, autoregression: int = 1) -> float:
+        """Loss of the trivial predictor matched to N: every prediction of a window of N
+        steps is the state recorded at the window's start (N = 1: "next = current")."""
+        t = self.y.shape[1]
+        hold = (torch.arange(t, device=self.y.device) // autoregression) * autoregression
+        return float(_masked_mse(self.y_trivial[:, hold], self.y, self.mask, self.weight))
 
 
 def delta_weights(batch: _Batch) -> torch.Tensor:
@@ -390,7 +397,8 @@ def fit(
     if cfg.loss_weighting == "delta":
         train_batch.weight = delta_weights(train_batch)
         val_batch.weight = train_batch.weight
-    trivial = val_batch.trivial_loss()
+    trivial = val_batch.trivial_loss(cfg.autoregression)  # compared with the AR val loss
+    trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
     if cfg.segment_steps is not None:
         train_batch = _segment(
             train_batch, cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
@@ -436,6 +444,7 @@ def fit(
                         "val_loss": val,
                         "val_loss_teacher_forced": val_tf,
                         "trivial_val_loss": trivial,
+                        "trivial_val_loss_one_step": trivial_one_step,
                     }
                     if val < best["val"]:
                         best = {"val": val, "val_tf": val_tf, "epoch": epoch}
@@ -482,6 +491,7 @@ def fit(
             "best_val_loss": best["val"] if math.isfinite(best["val"]) else None,
             "best_val_loss_teacher_forced": best["val_tf"] if math.isfinite(best["val_tf"]) else None,
             "trivial_val_loss": trivial,
+            "trivial_val_loss_one_step": trivial_one_step,
             "stopped_early": stopped_early,
             "interrupted": interrupted,
         },
@@ -492,6 +502,7 @@ def fit(
     return TrainResult(
         best_val_loss=best["val"],
         trivial_val_loss=trivial,
+        trivial_val_loss_one_step=trivial_one_step,
         epochs=epochs_done,
         wall_time_s=wall_time_s,
         checkpoint_path=ckpt,
