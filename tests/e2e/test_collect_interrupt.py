@@ -1,0 +1,72 @@
+"""A killed or interrupted ``bilateral-il collect`` leaves a valid dataset of its finished episodes."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bilateral_il.cli import main
+from bilateral_il.datasets import load_dataset
+from bilateral_il.errors import UserError
+
+
+def _start(out) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(out), "--heights-mm", "45",
+         "19", "--trials-per-height", "3", "--duration-s", "1", "--batch-size", "1"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def _wait_for_episodes(out, proc, n: int, timeout_s: float = 120.0) -> int:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s and proc.poll() is None:
+        try:
+            got = len(load_dataset(out).episodes)
+            if got >= n:
+                return got
+        except UserError:
+            pass
+        time.sleep(0.05)
+    raise AssertionError("collect finished or timed out before the episodes appeared")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_killed_collect_keeps_its_committed_episodes(tmp_path, sig):
+    out = tmp_path / "data"
+    proc = _start(out)
+    _wait_for_episodes(out, proc, 2)
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    ds = load_dataset(out)  # valid: validation raises on any damage
+    assert 2 <= len(ds.episodes) < 6
+    assert all(e.length == 1000 for e in ds.episodes)
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130  # Ctrl-C: one line, finished work kept
+    # --append after the crash adds to what is there
+    n = len(ds.episodes)
+    assert main(["collect", "--out", str(out), "--append", "--heights-mm", "45",
+                 "--trials-per-height", "1", "--duration-s", "1"]) == 0  # fmt: skip
+    assert len(load_dataset(out).episodes) == n + 1
+
+
+def test_collect_refuses_to_overwrite_without_the_flag(tmp_path, capsys):
+    out = tmp_path / "data"
+    assert main(["collect", "--out", str(out), "--heights-mm", "45", "--trials-per-height", "1",
+                 "--duration-s", "0.5"]) == 0  # fmt: skip
+    capsys.readouterr()
+    code = main(["collect", "--out", str(out), "--heights-mm", "45", "--trials-per-height", "1",
+                 "--duration-s", "0.5"])  # fmt: skip
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--overwrite" in err[0]
+    assert len(load_dataset(out).episodes) == 1
+
+
+def test_collect_rejects_bad_heights(capsys, tmp_path):
+    assert main(["collect", "--out", str(tmp_path / "d"), "--heights-mm", "5"]) == 2
+    assert "out of range" in capsys.readouterr().err
