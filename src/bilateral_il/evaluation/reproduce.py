@@ -32,8 +32,8 @@ from bilateral_il.evaluation.report import (
     TrainRow,
     write_report,
 )
-from bilateral_il.execution.outputs import run_metrics, write_run_outputs
-from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.execution.outputs import METRICS_VERSION, run_metrics, write_run_outputs
+from bilateral_il.execution.runner import RunResult, RunSettings, run_autonomous
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask, HeightSchedule
@@ -171,6 +171,9 @@ def _stage_run(out: Path, p: Preset, times: StageTimes) -> list[RunCell]:
         results_file = folder / "results.json"
         if results_file.is_file():
             rows = json.loads(results_file.read_text())
+            if not all(r.get("metrics_version") == METRICS_VERSION for r in rows):
+                rows = _recompute_metrics(folder, rows, task)
+                write_json_atomic(results_file, rows)
         else:
             all_reused = False
             policy = load_policy(out / "models" / config_name(model, n))
@@ -184,17 +187,31 @@ def _stage_run(out: Path, p: Preset, times: StageTimes) -> list[RunCell]:
                     m = run_metrics(res, task)
                     label = f"{name} {h:g} mm seed {s}"
                     write_run_outputs(res, m, tmp / f"h{h:g}-seed{s}", label, task, p.plots_per_run)
-                    rows.append({"height_mm": h, "seed": s, **m})
+                    rows.append({"height_mm": h, "seed": s, "metrics_version": METRICS_VERSION, **m})
                 write_json_atomic(tmp / "results.json", rows)
             n_ok = sum(r["success"] for r in rows)
             tqdm.write(f"  {name}: {n_ok}/{len(rows)} runs succeeded")
         for r in rows:
-            metrics = {k: v for k, v in r.items() if k not in ("height_mm", "seed", "success", "reason")}
+            skip = ("height_mm", "seed", "success", "reason", "metrics_version")
+            metrics = {k: v for k, v in r.items() if k not in skip}
             cells.append(RunCell(model, None if model == "s2m" else n, command, r["height_mm"],
                                  r["seed"], r["success"], r["reason"], metrics))  # fmt: skip
     times.reused["run"] = all_reused
     times.seconds["run"] = time.perf_counter() - t0
     return cells
+
+
+def _recompute_metrics(folder: Path, rows: list[dict], task: DrawingTask) -> list[dict]:
+    """Recompute run metrics from the saved records (after a change of the metrics)."""
+    out = []
+    for r in rows:
+        run_dir = folder / f"h{r['height_mm']:g}-seed{r['seed']}"
+        meta = json.loads((run_dir / "meta.json").read_text())
+        res = RunResult(_load_record(run_dir / "record.npz"), meta, meta.get("stop_reason") or "")
+        m = run_metrics(res, task)
+        write_json_atomic(run_dir / "summary.json", {"label": f"{folder.name} {r['height_mm']:g} mm", **m})
+        out.append({"height_mm": r["height_mm"], "seed": r["seed"], "metrics_version": METRICS_VERSION, **m})
+    return out
 
 
 def _variance_table(cells: list[RunCell]) -> dict:
@@ -244,7 +261,7 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
     from bilateral_il.plots import plot_pen_trace, plot_theta1_tau1
 
     figs: dict[str, Path] = {}
-    fig_dir = out / "report" / "figures"
+    fig_dir = (out / "report" / "figures").resolve()  # absolute: the report links relative to itself
     ds = load_dataset(data)
     demo = next((e.columns for e in ds.episodes if abs(e.meta.get("paper_height_mm", -1) - 45) < 1e-6), None)
     for h in p.test_heights_mm:
@@ -266,7 +283,8 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
             recs, labels, fig_dir / f"theta1_tau1_h{h:g}.png", title=f"{h:g} mm"
         )
         figs[f"Pen traces at {h:g} mm (N = 5, seed 1000)"] = plot_pen_trace(
-            recs, labels, fig_dir / f"pen_h{h:g}.png", task=DrawingTask(), title=f"{h:g} mm")  # fmt: skip
+            recs, labels, fig_dir / f"pen_h{h:g}.png", task=DrawingTask(), title=f"{h:g} mm"
+        )
     return figs
 
 

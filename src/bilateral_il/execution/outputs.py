@@ -8,7 +8,7 @@ import numpy as np
 
 from bilateral_il.evaluation.metrics import amplitude_and_mean, success, variances
 from bilateral_il.execution.runner import RunResult
-from bilateral_il.signals import STEPS_PER_POLICY
+from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
 from bilateral_il.task import DrawingTask
 
 
@@ -19,6 +19,10 @@ def policy_ticks(record: dict[str, np.ndarray]) -> np.ndarray:
     return idx[np.all(np.isfinite(s_hat[idx]), axis=1)]
 
 
+#: Bumped when :func:`run_metrics` changes; reproduce recomputes older results from records.
+METRICS_VERSION = 2
+
+
 def run_metrics(result: RunResult, task: DrawingTask) -> dict:
     """Success (from ground truth), variances between Ŝ and S_res, θ1/τ1 amplitude and mean."""
     rec = result.record
@@ -26,7 +30,11 @@ def run_metrics(result: RunResult, task: DrawingTask) -> dict:
     out = {"success": ok.success, "reason": ok.reason, **{k: v for k, v in ok.to_dict().items()
                                                          if k not in ("success", "reason")}}  # fmt: skip
     ticks = policy_ticks(rec)
-    if len(ticks) and not result.stop_reason:
+    stop_s = result.meta.get("stop_time_s")
+    if result.stop_reason and stop_s is not None:
+        # paper eqs. 16-18: T is the step at which the autonomous operation ended
+        ticks = ticks[ticks < round(stop_s / CONTROL_PERIOD_S)]
+    if len(ticks):
         out["variances"] = variances(rec["observation.state"][ticks], rec["prediction.slave"][ticks]).tolist()
     else:
         out["variances"] = None
