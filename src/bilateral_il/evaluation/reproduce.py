@@ -69,7 +69,7 @@ class Preset:
 
 PRESETS = {
     "paper": Preset("paper"),
-    "quick": Preset("quick", trials_per_height=2, run_seeds=1, epochs={1: 40, 5: 25, 10: 25}),
+    "quick": Preset("quick", trials_per_height=2, run_seeds=1, epochs={1: 120, 5: 70, 10: 70}),
     "tiny": Preset(
         "tiny",
         trials_per_height=1,
