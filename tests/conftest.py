@@ -1,4 +1,4 @@
-"""Shared fixtures for the training tests: one thread, tiny fake episodes."""
+"""Shared fixtures: one torch thread (the machine has 2 cores), tiny fake episodes."""
 
 from __future__ import annotations
 

@@ -87,3 +87,44 @@ def test_height_schedule_moves_the_paper_during_the_run(demo):
     (res,) = run_autonomous(policy, [sched], [0], RunSettings(duration_s=1.5))
     h = res.record["truth.paper_height_m"][:, 0]
     assert h[999] == pytest.approx(0.045) and h[1000] == pytest.approx(0.031)
+
+
+class _Offset:
+    """Ŝ = a constant c (so Ŝ − S_res is known from the record), M̂ = a constant m0."""
+
+    kind = "s2sm"
+
+    def __init__(self, c, m0):
+        self.c, self.m0 = c, m0
+
+    def reset(self, batch_size):
+        self.b = batch_size
+
+    def step(self, s_res, m_prev=None):
+        return np.tile(self.c, (self.b, 1)), np.tile(self.m0, (self.b, 1))
+
+
+@pytest.mark.parametrize("lpf_rate", ["control", "policy"])
+def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate):
+    from bilateral_il.execution.runner import start_theta
+    from bilateral_il.operator.virtual_operator import OperatorConfig
+
+    theta0 = start_theta([HeightSchedule.constant(45)], [5], OperatorConfig(), DrawingTask())[0]
+    m0 = np.concatenate([theta0 + [0.01, 0.0, 0.0], np.zeros(3), [0.0, -0.02, 0.0]])
+    c = np.concatenate([theta0 + [0.005, 0.0, 0.0], np.zeros(3), [0.0, 0.03, 0.0]])
+    k_lpf = 0.5
+    settings = RunSettings(duration_s=0.2, command="fb", lpf_k=k_lpf, lpf_rate=lpf_rate)
+    (res,) = run_autonomous(_Offset(c, m0), [HeightSchedule.constant(45)], [5], settings)
+    rec = res.record
+    s_meas = rec["observation.state"]
+    d = np.concatenate([np.ones(6), -np.ones(3)])  # + for θ, ω (eqs. 12, 13), − for τ (eq. 14)
+    y = None
+    for k in range(len(s_meas)):
+        if k % 20 == 0:
+            s_res = np.concatenate([theta0, np.zeros(6)]) if k == 0 else s_meas[k - 1]
+            x = m0 + (d * (c - s_res) if k > 0 else 0.0)  # no Ŝ[t] yet at the first tick
+            if lpf_rate == "policy":
+                y = x if y is None else k_lpf * y + (1 - k_lpf) * x
+        if lpf_rate == "control":
+            y = x if y is None else k_lpf * y + (1 - k_lpf) * x  # eq. 15 every 1 ms
+        np.testing.assert_allclose(rec["command.state"][k], y, rtol=0, atol=1e-12)

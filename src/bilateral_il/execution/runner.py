@@ -101,7 +101,7 @@ def run_autonomous(
     s = settings or RunSettings()
     check_compatible(s.command, policy.kind)
     b = len(seeds)
-    steps = int(round(s.duration_s / CONTROL_PERIOD_S))
+    steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     world = TouchWorld(b, s.sim)
     follower = CommandFollower(s.controller, b)
     if s.lpf_rate not in ("control", "policy"):
@@ -146,10 +146,7 @@ def run_autonomous(
         enc = world.read_encoders()[:, 1]
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
-        stopped = watchdog.stopped
-        motor[:, 1] = np.where(
-            stopped[:, None], watchdog.safe_torque(out.tau_motor, out.omega), out.tau_motor
-        )
+        motor[:, 1] = watchdog.safe_torque(out.tau_motor, out.omega)  # damped hold once stopped
         motor[:, 0] = -0.05 * world.qvel[:, 0]  # the idle master: a damped hold, not recorded
         truth = world.truth()
         applied = world.step(motor)

@@ -100,7 +100,7 @@ def run_teleop(
     b = len(seeds)
     if len(schedules) != b:
         raise ValueError("one height schedule per seed")
-    steps = int(round(s.duration_s / CONTROL_PERIOD_S))
+    steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     world = TouchWorld(b, s.sim)
     ctrl = FourChannelBilateral(s.controller, b)
     trials = draw_trials(s.operator, seeds)
