@@ -88,4 +88,5 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     again = cli("reproduce", "--preset", "tiny", "--out", str(out))
     assert again.returncode == 0
     timings = json.loads((out / "timings.json").read_text())
-    assert timings["reused"] == {"collect": True, "train": True, "run": True}
+    assert timings["reused"] == {"collect": True, "train": True, "run": True, "sudden": True}
+    assert len(results["sudden_changes"]) == 5  # 5 (model, command) jobs x 1 schedule

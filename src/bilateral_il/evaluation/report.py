@@ -32,6 +32,7 @@ __all__ = [
     "CELL_SUCCESS_FRACTION",
     "ReproductionResults",
     "RunCell",
+    "SuddenChangeRow",
     "TrainRow",
     "agreement_statements",
     "plot_amplitude_differences",
@@ -91,6 +92,21 @@ class AmplitudeRow:
     tau1_nm: float
 
 
+@dataclass(frozen=True)
+class SuddenChangeRow:
+    """Runs with the paper height changed during the run (the paper's motivation for S2SM)."""
+
+    model: str
+    n: int | None
+    command: str
+    schedule: str
+    """E.g. ``"45,31@6"``: 45 mm, then 31 mm from t = 6 s."""
+    successes: int
+    runs: int
+    reasons: tuple[str, ...] = ()
+    """Failure reasons, one per failed run."""
+
+
 @dataclass
 class ReproductionResults:
     """Everything the report shows. Heights in mm, times in s."""
@@ -102,6 +118,8 @@ class ReproductionResults:
     amplitude_differences: list[AmplitudeRow] = field(default_factory=list)
     figure_paths: dict[str, str | os.PathLike[str]] = field(default_factory=dict)
     """Caption → PNG path of trajectory figures to embed."""
+    sudden_changes: list[SuddenChangeRow] = field(default_factory=list)
+    """Success under a sudden change of the paper height (no table in the paper)."""
     settings: dict[str, Any] = field(default_factory=dict)
     """Preset, seeds, machine, ..."""
 
@@ -113,6 +131,7 @@ class ReproductionResults:
             "variance_ratios": {f"N={n},h={h:g}": r.to_dict() for (n, h), r in self.variance_ratios.items()},
             "amplitude_differences": [asdict(r) for r in self.amplitude_differences],
             "figure_paths": {k: str(v) for k, v in self.figure_paths.items()},
+            "sudden_changes": [asdict(r) for r in self.sudden_changes],
             "settings": self.settings,
         }
 
@@ -603,6 +622,24 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
             )
     else:
         doc.p("No amplitude data.")
+
+    if results.sudden_changes:
+        doc.h(2, "Sudden change of the paper height")
+        doc.p("Not a table of the paper, which motivates S2SM by stability under sudden "
+              "environmental changes: the paper height changes during the run (schedule "
+              "`H0,H1@t`: H0 mm, then H1 mm from t s). Success as in Table II.")  # fmt: skip
+        schedules = sorted({r.schedule for r in results.sudden_changes})
+        by_key = {(r.model, r.n, r.command, r.schedule): r for r in results.sudden_changes}
+        keys = sorted({(r.model, r.n, r.command) for r in results.sudden_changes},
+                      key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))  # fmt: skip
+        rows = []
+        for model, n, cmd in keys:
+            row = [_col_label(model, n, cmd)]
+            for sc in schedules:
+                r = by_key.get((model, n, cmd, sc))
+                row.append(f"{r.successes}/{r.runs}" if r else "—")
+            rows.append(row)
+        doc.table(["model / N / command"] + [f"{sc} mm@s" for sc in schedules], rows)
 
     if results.figure_paths:
         doc.h(2, "Trajectories")

@@ -5,7 +5,8 @@ Stages (each reused when its output already exists in ``--out``):
 1. **collect** — demonstrations at 70, 45, 19 mm (``OUT/data``, LeRobot v3);
 2. **train** — S2M; SM2SM and S2SM with N = 1, 5, 10 (``OUT/models/<name>/``);
 3. **run** — every model at 70, 55, 45, 31, 19 mm with conv and fb (S2M conv only),
-   several trial seeds per cell (``OUT/runs/<name>-<command>/``);
+   several trial seeds per cell (``OUT/runs/<name>-<command>/``), and under sudden
+   height changes (``OUT/runs-sudden/``);
 4. **report** — Tables I–III beside the paper's, the amplitude-difference figure at 45 mm
    for N = 5 and trajectory plots (``OUT/report/report.md`` and ``report.html``).
 """
@@ -29,6 +30,7 @@ from bilateral_il.evaluation.report import (
     AmplitudeRow,
     ReproductionResults,
     RunCell,
+    SuddenChangeRow,
     TrainRow,
     write_report,
 )
@@ -60,6 +62,8 @@ class Preset:
     configs: tuple[tuple[str, int], ...] = CONFIGS
     seed: int = 0
     plots_per_run: bool = False
+    sudden_schedules: tuple[str, ...] = ("45,31@6", "31,55@6")
+    """Height schedules of the sudden-change runs (all configurations, both commands)."""
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -80,6 +84,7 @@ PRESETS = {
         epochs={1: 3, 5: 2, 10: 2},
         hidden_size=16,
         configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5)),
+        sudden_schedules=("45,31@1.5",),
     ),  # fmt: skip
 }
 
@@ -201,6 +206,44 @@ def _stage_run(out: Path, p: Preset, times: StageTimes) -> list[RunCell]:
     return cells
 
 
+def _stage_sudden(out: Path, p: Preset, times: StageTimes) -> list[SuddenChangeRow]:
+    """Every configuration and command under each sudden height change, ``run_seeds`` seeds."""
+    rows: list[SuddenChangeRow] = []
+    if not p.sudden_schedules:
+        return rows
+    t0 = time.perf_counter()
+    task = DrawingTask()
+    all_reused = True
+    seeds = [2000 + k for k in range(p.run_seeds)]
+    envs = [(sc, s) for sc in p.sudden_schedules for s in seeds]
+    steps = int(round(p.run_duration_s * 1000))
+    for model, n, command in _run_jobs(p):
+        name = f"{config_name(model, n)}-{command}"
+        results_file = out / "runs-sudden" / name / "results.json"
+        if results_file.is_file():
+            res_rows = json.loads(results_file.read_text())
+        else:
+            all_reused = False
+            policy = load_policy(out / "models" / config_name(model, n))
+            settings = RunSettings(duration_s=p.run_duration_s, command=command)
+            scheds = [HeightSchedule.parse(sc) for sc, _ in envs]
+            with tqdm(total=steps, unit="ms", desc=f"sudden {name}", leave=False) as bar:
+                results = run_autonomous(policy, scheds, [s for _, s in envs], settings, bar.update)
+            res_rows = []
+            for (sc, s), res in zip(envs, results, strict=True):
+                m = run_metrics(res, task)
+                res_rows.append({"schedule": sc, "seed": s, "success": m["success"], "reason": m["reason"]})
+            write_json_atomic(results_file, res_rows)
+        for sc in p.sudden_schedules:
+            mine = [r for r in res_rows if r["schedule"] == sc]
+            rows.append(SuddenChangeRow(
+                model, None if model == "s2m" else n, command, sc, sum(r["success"] for r in mine),
+                len(mine), tuple(r["reason"] for r in mine if not r["success"])))  # fmt: skip
+    times.reused["sudden"] = all_reused
+    times.seconds["sudden"] = time.perf_counter() - t0
+    return rows
+
+
 def _recompute_metrics(folder: Path, rows: list[dict], task: DrawingTask) -> list[dict]:
     """Recompute run metrics from the saved records (after a change of the metrics)."""
     out = []
@@ -303,6 +346,7 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
     data = _stage_collect(out, preset, times)
     rows = _stage_train(out, data, preset, times)
     cells = _stage_run(out, preset, times)
+    sudden = _stage_sudden(out, preset, times)
     t0 = time.perf_counter()
     results = ReproductionResults(
         train_rows=rows,
@@ -310,6 +354,7 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
         variance_ratios=_variance_table(cells),
         amplitude_differences=_amplitudes(out, data, preset),
         figure_paths=_figures(out, data, preset),
+        sudden_changes=sudden,
         settings={
             "preset": preset.to_dict(),
             "package_version": __version__,
