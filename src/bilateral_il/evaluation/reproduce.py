@@ -62,7 +62,7 @@ class Preset:
     configs: tuple[tuple[str, int], ...] = CONFIGS
     seed: int = 0
     plots_per_run: bool = False
-    sudden_schedules: tuple[str, ...] = ("45,31@6", "31,55@6")
+    sudden_schedules: tuple[str, ...] = ("45,31@6", "70,45@6")
     """Height schedules of the sudden-change runs (all configurations, both commands)."""
 
     def to_dict(self) -> dict:
@@ -220,9 +220,10 @@ def _stage_sudden(out: Path, p: Preset, times: StageTimes) -> list[SuddenChangeR
     for model, n, command in _run_jobs(p):
         name = f"{config_name(model, n)}-{command}"
         results_file = out / "runs-sudden" / name / "results.json"
-        if results_file.is_file():
-            res_rows = json.loads(results_file.read_text())
-        else:
+        res_rows = json.loads(results_file.read_text()) if results_file.is_file() else []
+        if sorted({r["schedule"] for r in res_rows}) != sorted(p.sudden_schedules) or len(res_rows) != len(
+            envs
+        ):
             all_reused = False
             policy = load_policy(out / "models" / config_name(model, n))
             settings = RunSettings(duration_s=p.run_duration_s, command=command)
@@ -338,7 +339,11 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
     times = StageTimes()
     settings_file = out / "preset.json"
     wanted = json.loads(json.dumps(preset.to_dict()))  # as it reads back from JSON
-    if settings_file.is_file() and json.loads(settings_file.read_text()) != wanted:
+
+    def runs_part(d: dict) -> dict:  # the settings the Table II runs depend on
+        return {k: v for k, v in d.items() if k not in ("sudden_schedules", "plots_per_run")}
+
+    if settings_file.is_file() and runs_part(json.loads(settings_file.read_text())) != runs_part(wanted):
         # another preset was run here before: its run results no longer match
         for stale in (out / "runs").glob("*/results.json"):
             stale.unlink()
