@@ -73,7 +73,13 @@ class Preset:
 
 PRESETS = {
     "paper": Preset("paper"),
-    "quick": Preset("quick", trials_per_height=2, run_seeds=1, epochs={1: 120, 5: 70, 10: 70}),
+    "quick": Preset(
+        "quick",
+        trials_per_height=2,
+        run_seeds=1,
+        epochs={1: 120, 5: 70, 10: 70},
+        sudden_schedules=("45,31@6",),
+    ),  # fmt: skip
     "tiny": Preset(
         "tiny",
         trials_per_height=1,
