@@ -113,3 +113,32 @@ def test_qfrc_bias_is_gravity_at_rest():
     assert bias[0] == pytest.approx(0.0, abs=1e-12)  # the yaw axis is vertical
     assert bias[1] > 0.02  # holding the arm up takes a positive (raising) torque
     assert mujoco.mj_name2id(world.model, mujoco.mjtObj.mjOBJ_JOINT, "slave_j2") >= 0
+
+
+def test_a_mismatched_gravity_model_shows_up_as_a_phantom_reaction_torque():
+    # identification error (ModelMismatch): with the nominal gravity model 20 % too strong,
+    # the RFOB of an arm held in free space reads −0.2·τ_g, the part of gravity it wrongly
+    # attributes to the model; with the matched model it reads ≈ 0.
+    from bilateral_il.control import ModelMismatch
+
+    theta = POSES[0]
+    cfg = ModelMismatch(gravity_scale=1.2).apply(CFG)
+    world = TouchWorld(1, seed=3)
+    world.reset(theta, 0.010)
+    theta2 = np.stack([theta, theta])
+    readings = {}
+    for name, c in (("matched", CFG), ("mismatched", cfg)):
+        world.reset(theta, 0.010)
+        ctrl = PositionController(c, 2)
+        ctrl.reset(theta2)
+        tau = ctrl.estimator.dob.tau_dis.copy()
+        res = []
+        for _ in range(400):
+            motor = ctrl.step(world.read_encoders()[0], theta2, np.zeros((2, 3)), tau)
+            res.append(ctrl.estimator.tau_res[1].copy())
+            tau = world.step(motor[None])[0]
+        readings[name] = np.mean(res[300:], axis=0)
+    gravity = world.data.qfrc_bias[world._vadr[0, 1]]
+    assert_within(readings["matched"], np.zeros(3), np.full(3, 2e-3), "matched model")
+    assert_within(readings["mismatched"], -0.2 * gravity, np.full(3, 2e-3) + 0.05 * np.abs(gravity),
+                  "20 % gravity mismatch")  # fmt: skip
