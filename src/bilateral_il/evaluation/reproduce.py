@@ -358,6 +358,10 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
     rows = _stage_train(out, data, preset, times)
     cells = _stage_run(out, preset, times)
     sudden = _stage_sudden(out, preset, times)
+    # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
+    timings_file = out / "timings.json"
+    computed = json.loads(timings_file.read_text()).get("computed", {}) if timings_file.is_file() else {}
+    computed.update({k: v for k, v in times.seconds.items() if not times.reused.get(k)})
     t0 = time.perf_counter()
     results = ReproductionResults(
         train_rows=rows,
@@ -371,12 +375,13 @@ def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
             "package_version": __version__,
             "machine": f"{platform.processor() or platform.machine()}, "
             f"{__import__('os').cpu_count()} CPU cores, {platform.system()}",
-            "stage_seconds": times.seconds,
+            "stage_seconds_when_run": computed,
             "stage_reused": times.reused,
         },  # fmt: skip
     )
     md, html_path = write_report(out / "report", results)
     write_json_atomic(out / "report" / "results.json", results.to_dict())
     times.seconds["report"] = time.perf_counter() - t0
-    write_json_atomic(out / "timings.json", {"seconds": times.seconds, "reused": times.reused})
+    computed["report"] = times.seconds["report"]
+    write_json_atomic(timings_file, {"seconds": times.seconds, "reused": times.reused, "computed": computed})
     return md, html_path, times
