@@ -26,6 +26,7 @@ from bilateral_il.execution.command import check_compatible, make_command
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
+from bilateral_il.sim.device import SimSlaveDevice
 from bilateral_il.sim.world import SimConfig, TouchWorld
 from bilateral_il.task import DrawingTask, HeightSchedule
 from bilateral_il.teleop.loop import allocate
@@ -103,6 +104,7 @@ def run_autonomous(
     b = len(seeds)
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     world = TouchWorld(b, s.sim)
+    device = SimSlaveDevice(world)  # the slave through the device interface (DESIGN.md §10)
     follower = CommandFollower(s.controller, b)
     if s.lpf_rate not in ("control", "policy"):
         raise ValueError(f"lpf_rate must be 'control' or 'policy', got {s.lpf_rate!r}")
@@ -116,7 +118,6 @@ def run_autonomous(
     policy.reset(b)
     rec = allocate(RUN_COLUMNS, b, steps)
     changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
-    motor = np.zeros((b, 2, 3))
     tau_applied = follower.tau_rest
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
     s_hat_now = m_hat_now = None  # predictions for the current policy tick
@@ -143,14 +144,12 @@ def run_autonomous(
             prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
         if lpf_per_ms and k > 0:
             cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * cmd_x  # eq. 15 at the control period
-        enc = world.read_encoders()[:, 1]
+        enc = device.get_observation()
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
-        motor[:, 1] = watchdog.safe_torque(out.tau_motor, out.omega)  # damped hold once stopped
-        motor[:, 0] = -0.05 * world.qvel[:, 0]  # the idle master: a damped hold, not recorded
-        truth = world.truth()
-        applied = world.step(motor)
-        tau_applied = applied[:, 1]
+        truth = world.truth()  # ground truth of this instant, before the step
+        # damped hold once stopped
+        tau_applied = device.send_action(watchdog.safe_torque(out.tau_motor, out.omega))
         s_res = np.concatenate([out.theta, out.omega, out.tau_res], axis=1)
         rec["observation.state"][:, k] = s_res
         rec["command.state"][:, k] = cmd
