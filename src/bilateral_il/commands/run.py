@@ -63,15 +63,18 @@ def run(args: argparse.Namespace) -> int:
     with atomic_dir(out) as tmp:
         for seed, res in zip(seeds, results, strict=False):
             res.meta["model"] = str(args.model)
-            metrics = run_metrics(res, settings.task)
+            metrics = run_metrics(res, settings.task, policy.references)
             label = f"{policy.kind} {args.command} {schedule.label()} mm seed {seed}"
             target = tmp if len(seeds) == 1 else tmp / f"seed-{seed}"
             write_run_outputs(res, metrics, target, label, settings.task)
-            rows.append({"seed": seed, **{k: metrics[k] for k in ("success", "reason")}})
+            rows.append({"seed": seed, **{k: metrics[k] for k in ("success", "reason", "loose")}})
         if len(seeds) > 1:
             n_ok = sum(r["success"] for r in rows)
             write_json_atomic(tmp / "summary.json", {"trials": rows, "success_fraction": n_ok / len(rows)})
+    if not policy.references:
+        print("note: the checkpoint holds no demonstration references; success is the loose rule")
     for r in rows:
-        print(f"seed {r['seed']}: {'success' if r['success'] else 'failure'} — {r['reason']}")
+        loose = "" if not policy.references else f" (loose: {'✓' if r['loose']['success'] else '✗'})"
+        print(f"seed {r['seed']}: {'success' if r['success'] else 'failure'}{loose} — {r['reason']}")
     print(f"wrote {out}/ in {wall_s:.1f} s ({len(seeds) * args.duration_s / wall_s:.1f}x real time)")
     return 0

@@ -66,6 +66,8 @@ class TrainRow:
     """Teacher-forced (one-step) validation loss of the best checkpoint."""
     trivial_val_loss_one_step: float | None = None
     """"next = current" on the same targets (compare with the teacher-forced loss)."""
+    train_seed: int = 0
+    """Training seed (weights, split, input noise); a configuration has several."""
 
 
 @dataclass(frozen=True)
@@ -78,8 +80,17 @@ class RunCell:
     height_mm: float
     seed: int
     success: bool
+    """Strict success (:func:`bilateral_il.evaluation.fidelity.strict_success`)."""
     reason: str
     metrics: dict[str, Any] = field(default_factory=dict)
+    """Everything :func:`bilateral_il.execution.outputs.run_metrics` returns: ``loose``,
+    ``strict``, ``fidelity`` (dicts), ``variances`` (9 floats, aligned Ŝ[t]–S_res[t]), ..."""
+    train_seed: int = 0
+    """Training seed of the policy that ran."""
+    protocol: str = "test"
+    """"test" (Table II heights, fresh seeds) or "dev" (dev heights and seeds)."""
+    loose: bool | None = None
+    """The paper's looser reading: passes A and B alternately (metrics.success)."""
 
 
 @dataclass(frozen=True)
@@ -102,9 +113,12 @@ class SuddenChangeRow:
     schedule: str
     """E.g. ``"45,31@6"``: 45 mm, then 31 mm from t = 6 s."""
     successes: int
+    """Strict successes."""
     runs: int
     reasons: tuple[str, ...] = ()
     """Failure reasons, one per failed run."""
+    loose_successes: int | None = None
+    """Successes by the loose rule."""
 
 
 @dataclass

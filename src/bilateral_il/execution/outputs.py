@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 
+from bilateral_il.evaluation.fidelity import Reference, nearest_reference, strict_success
 from bilateral_il.evaluation.metrics import amplitude_and_mean, success, variances
 from bilateral_il.execution.runner import RunResult
 from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
@@ -13,27 +15,60 @@ from bilateral_il.task import DrawingTask
 
 
 def policy_ticks(record: dict[str, np.ndarray]) -> np.ndarray:
-    """Frame indices of the policy steps where both S_res and Ŝ exist (for eqs. 16–18)."""
-    s_hat = record["prediction.slave"]
-    idx = np.arange(0, len(s_hat), STEPS_PER_POLICY)
+    """Frames at which a prediction Ŝ applies and both S_res and Ŝ exist (for eqs. 16–18).
+
+    The policy step at frame ``k`` (a multiple of 20) reads S_res of frame ``k − 1`` and
+    predicts the state 20 ms later, frame ``k + 19``; the runner records that prediction in
+    ``prediction.slave`` from frame ``k + 19`` on. These are the frames ``20 j + 19``: each
+    pairs S_res[t] with the Ŝ made one policy step earlier for the same instant t, which
+    is also the pair the fb command compares (eqs. 12–14).
+    """
+    s_hat = np.asarray(record["prediction.slave"])
+    idx = np.arange(STEPS_PER_POLICY - 1, len(s_hat), STEPS_PER_POLICY)
     return idx[np.all(np.isfinite(s_hat[idx]), axis=1)]
 
 
 #: Bumped when :func:`run_metrics` changes; reproduce recomputes older results from records.
-METRICS_VERSION = 2
+#: 3: Ŝ[t] paired with S_res[t] (was Ŝ[t + 20 ms]); strict success and fidelity.
+METRICS_VERSION = 3
 
 
-def run_metrics(result: RunResult, task: DrawingTask) -> dict:
-    """Success (from ground truth), variances between Ŝ and S_res, θ1/τ1 amplitude and mean."""
-    rec = result.record
-    ok = success(rec, task, result.stop_reason)
-    out = {"success": ok.success, "reason": ok.reason, **{k: v for k, v in ok.to_dict().items()
-                                                         if k not in ("success", "reason")}}  # fmt: skip
-    ticks = policy_ticks(rec)
+def stop_index(result: RunResult) -> int | None:
+    """Frame at which a stopped run ended (eqs. 16–18's T), None if it ran to the end."""
     stop_s = result.meta.get("stop_time_s")
     if result.stop_reason and stop_s is not None:
-        # paper eqs. 16-18: T is the step at which the autonomous operation ended
-        ticks = ticks[ticks < round(stop_s / CONTROL_PERIOD_S)]
+        return int(round(stop_s / CONTROL_PERIOD_S))
+    return None
+
+
+def run_metrics(
+    result: RunResult, task: DrawingTask, references: Mapping[float, Reference] | None = None
+) -> dict:
+    """Loose and strict success (from ground truth), fidelity, variances Ŝ–S_res, θ1/τ1 amplitude.
+
+    ``success`` / ``reason`` are the strict rule when ``references`` (the demonstrations'
+    :class:`~bilateral_il.evaluation.fidelity.Reference` per training height) are given,
+    else the loose one; ``loose`` and ``strict`` hold both verdicts, ``fidelity`` the figures
+    against the nearest training height.
+    """
+    rec = result.record
+    ok = success(rec, task, result.stop_reason)
+    loose = ok.to_dict()
+    out: dict = {"success": ok.success, "reason": ok.reason, "loose": loose,
+                 **{k: v for k, v in loose.items() if k not in ("success", "reason")}}  # fmt: skip
+    end = stop_index(result)
+    if references:
+        height = float(result.meta.get("paper_height_mm", np.nan))
+        ref = nearest_reference(references, height)
+        strict = strict_success(rec, ref, task, result.stop_reason, end)
+        out["strict"] = strict.to_dict()
+        out["fidelity"] = strict.fidelity.to_dict()
+        out["success"], out["reason"] = strict.success, strict.reason
+    else:
+        out["strict"] = out["fidelity"] = None
+    ticks = policy_ticks(rec)
+    if end is not None:
+        ticks = ticks[ticks < end]  # paper eqs. 16-18: T is the step the operation ended
     if len(ticks):
         out["variances"] = variances(rec["observation.state"][ticks], rec["prediction.slave"][ticks]).tolist()
     else:

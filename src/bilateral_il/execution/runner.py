@@ -120,7 +120,8 @@ def run_autonomous(
     changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
     tau_applied = follower.tau_rest
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
-    s_hat_now = m_hat_now = None  # predictions for the current policy tick
+    s_hat_now = m_hat_now = None  # predictions for the current policy tick (fed to fb, SM2SM)
+    s_hat_rec = m_hat_rec = None  # the latest predictions whose target frame has come
     cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
@@ -153,9 +154,14 @@ def run_autonomous(
         s_res = np.concatenate([out.theta, out.omega, out.tau_res], axis=1)
         rec["observation.state"][:, k] = s_res
         rec["command.state"][:, k] = cmd
-        if s_hat_now is not None:
-            rec["prediction.slave"][:, k] = s_hat_now
-        rec["prediction.master"][:, k] = m_hat_now
+        if k % STEPS_PER_POLICY == STEPS_PER_POLICY - 1:
+            # The prediction made at tick k - 19 from S_res of frame k - 20 is for frame k:
+            # the S_res the next tick reads, and compares with it in eqs. 12-14.
+            s_hat_rec, m_hat_rec = s_hat_now, m_hat_now
+        if s_hat_rec is not None:
+            rec["prediction.slave"][:, k] = s_hat_rec
+        if m_hat_rec is not None:
+            rec["prediction.master"][:, k] = m_hat_rec
         rec["control.tau_ref_s"][:, k] = out.tau_ref
         rec["control.tau_motor_s"][:, k] = tau_applied
         rec["control.tau_dis_s"][:, k] = out.tau_dis

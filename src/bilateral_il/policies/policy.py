@@ -44,6 +44,14 @@ class Policy:
         return self.model.kind
 
     @property
+    def references(self) -> dict[float, Any]:
+        """The demonstrations' references per paper height (mm) stored at training, or {}."""
+        from bilateral_il.evaluation.fidelity import Reference
+
+        raw = self.checkpoint_config.get("references") or {}
+        return {float(h): Reference.from_dict(d) for h, d in raw.items()}
+
+    @property
     def autoregression(self) -> int:
         """The autoregression number N the model was trained with."""
         return self.model.config.autoregression

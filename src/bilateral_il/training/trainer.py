@@ -206,6 +206,29 @@ def dataset_fingerprint(episodes: Sequence[Any], info_bytes: bytes = b"") -> str
     return h.hexdigest()
 
 
+def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
+    """What the demonstrations did, per paper height, for the strict success rule of runs.
+
+    :class:`~bilateral_il.evaluation.fidelity.Reference` per height of every episode with
+    ground truth (``truth.*``) and ``paper_height_mm`` in its meta (train and validation
+    episodes alike: both are demonstrations of the task), keyed by the height as a string;
+    None when no episode has them (e.g. synthetic data). Stored in the checkpoint so that
+    ``bilateral-il run`` can judge a run without the dataset.
+    """
+    from bilateral_il.evaluation.fidelity import references_by_height
+
+    need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
+    usable = [e for e in episodes
+              if all(c in e.columns for c in need) and "paper_height_mm" in getattr(e, "meta", {})]  # fmt: skip
+    if not usable:
+        return None
+    try:
+        refs = references_by_height([e.columns for e in usable], [e.meta["paper_height_mm"] for e in usable])
+    except ValueError:  # a height where no demonstration touched the paper
+        return None
+    return {f"{h:g}": r.to_dict() for h, r in refs.items()}
+
+
 def _masked_mse(
     y: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -496,6 +519,7 @@ def fit(
             "interrupted": interrupted,
         },
     }
+    info["references"] = demonstration_references(episodes)
     ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)
     if interrupted:
         raise KeyboardInterrupt
