@@ -13,8 +13,8 @@ import argparse
 import tempfile
 import time
 
-from bilateral_il.commands.collect import collect
 from bilateral_il.task import TRAIN_HEIGHTS_MM, HeightSchedule
+from bilateral_il.teleop.collect import collect
 from bilateral_il.teleop.loop import TeleopSettings, run_teleop
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import check_output_dir
+from bilateral_il.commands._common import check_output_dir, positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,6 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
                    help="paper (the paper's settings; default), quick (minutes), tiny (tests)")  # fmt: skip
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="processes for training and run batches (default: min(2, CPU cores)); "
+                   "results do not depend on it")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -30,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
     t0 = time.perf_counter()
-    md, html, times = reproduce(args.out, PRESETS[args.preset])
+    md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers)
     for stage, sec in times.seconds.items():
         print(f"  {stage:8s} {sec:7.1f} s")
     for stage, reused in times.reused.items():

@@ -162,8 +162,15 @@ def _drawing(record: Mapping[str, np.ndarray], task: DrawingTask, end: int | Non
         if label != last:
             seq_idx.append(i)
             last = label
-    return _Drawing(theta[sl], force[sl], contact[sl], max(0, len(seq_idx) - 1),
-                    np.asarray(seq_idx, dtype=np.int64), (end - td) * CONTROL_PERIOD_S, True)  # fmt: skip
+    return _Drawing(
+        theta[sl],
+        force[sl],
+        contact[sl],
+        max(0, len(seq_idx) - 1),
+        np.asarray(seq_idx, dtype=np.int64),
+        (end - td) * CONTROL_PERIOD_S,
+        True,
+    )
 
 
 # --------------------------------------------------------------------------- reference
@@ -190,13 +197,13 @@ class Reference:
     """Mean demonstrated cycle of (θ1, θ2, θ3), ``CYCLE_POINTS`` phases (θ2, θ3 centred)."""
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        d = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in asdict(self).items()}
         d["cycle"] = [list(map(float, p)) for p in self.cycle]
         return d
 
     @classmethod
     def from_dict(cls, d: Mapping) -> Reference:
-        d = dict(d)
+        d = {k: (float("nan") if v is None else v) for k, v in d.items()}  # JSON null = undefined
         d["cycle"] = tuple(tuple(float(v) for v in p) for p in d.get("cycle", ()))
         return cls(**d)
 
@@ -299,8 +306,9 @@ class Fidelity:
     drawing_time_s: float
 
     def to_dict(self) -> dict:
-        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                for k, v in asdict(self).items()}  # fmt: skip
+        return {
+            k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in asdict(self).items()
+        }
 
 
 def _nan_div(a: float, b: float) -> float:
@@ -318,8 +326,9 @@ def fidelity(
     d = _drawing(record, task, end_index)
     nan = float("nan")
     if not d.touched:
-        return Fidelity(reference.height_mm, nan, nan, nan, nan, 0, nan, nan, nan, 0.0,
-                        nan, nan, nan, nan, nan, 0, 0.0)  # fmt: skip
+        return Fidelity(
+            reference.height_mm, nan, nan, nan, nan, 0, nan, nan, nan, 0.0, nan, nan, nan, nan, nan, 0, 0.0
+        )
     amp = _amplitude(d.theta[:, 0])
     per = period_s(d.theta[:, 0])
     expected = reference.stroke_rate_hz * d.duration_s
@@ -430,27 +439,46 @@ def strict_success(
         return not (np.isfinite(x) and ok)
 
     if fid.contact_fraction < c.min_contact_fraction:
-        fails.append(("contact", f"in contact {fid.contact_fraction:.0%} after touchdown "
-                                 f"(needs {c.min_contact_fraction:.0%})"))  # fmt: skip
+        fails.append(
+            (
+                "contact",
+                f"in contact {fid.contact_fraction:.0%} after touchdown (needs {c.min_contact_fraction:.0%})",
+            )
+        )
     if bad(fid.stroke_ratio, fid.stroke_ratio >= c.min_stroke_ratio):
-        fails.append(("strokes", f"{fid.strokes} strokes, {fid.stroke_ratio:.0%} of the "
-                                 f"demonstrated {fid.strokes_expected:.1f} (needs "
-                                 f"{c.min_stroke_ratio:.0%})"))  # fmt: skip
+        fails.append(
+            (
+                "strokes",
+                f"{fid.strokes} strokes, {fid.stroke_ratio:.0%} of the "
+                f"demonstrated {fid.strokes_expected:.1f} (needs "
+                f"{c.min_stroke_ratio:.0%})",
+            )
+        )
     if bad(fid.max_gap_periods, fid.max_gap_periods <= c.max_gap_periods):
-        fails.append(("gap", f"stopped drawing through A and B for {fid.max_gap_periods:.2f} "
-                             f"periods (at most {c.max_gap_periods:g})"))  # fmt: skip
+        fails.append(
+            (
+                "gap",
+                f"stopped drawing through A and B for {fid.max_gap_periods:.2f} "
+                f"periods (at most {c.max_gap_periods:g})",
+            )
+        )
     r = fid.theta1_amplitude_ratio
     if bad(r, abs(r - 1.0) <= c.amplitude_tolerance):
-        fails.append(("amplitude", f"θ1 amplitude {r:.2f}× the demonstrations' "
-                                   f"(within ±{c.amplitude_tolerance:.0%})"))  # fmt: skip
+        fails.append(
+            ("amplitude", f"θ1 amplitude {r:.2f}× the demonstrations' (within ±{c.amplitude_tolerance:.0%})")
+        )
     r = fid.theta1_period_ratio
     if bad(r, abs(r - 1.0) <= c.period_tolerance):
-        fails.append(("period", f"θ1 period {r:.2f}× the demonstrations' "
-                                f"(within ±{c.period_tolerance:.0%})"))  # fmt: skip
+        fails.append(("period", f"θ1 period {r:.2f}× the demonstrations' (within ±{c.period_tolerance:.0%})"))
     r = fid.force_p99_ratio
     if bad(r, r <= c.max_force_ratio):
-        fails.append(("force", f"P99 force {fid.force_p99_n:.2f} N, {r:.2f}× the top of the "
-                               f"demonstrations' range (at most {c.max_force_ratio:g}×)"))  # fmt: skip
+        fails.append(
+            (
+                "force",
+                f"P99 force {fid.force_p99_n:.2f} N, {r:.2f}× the top of the "
+                f"demonstrations' range (at most {c.max_force_ratio:g}×)",
+            )
+        )
     if fails:
         return StrictResult(False, "; ".join(t for _, t in fails), tuple(k for k, _ in fails), fid)
     return StrictResult(

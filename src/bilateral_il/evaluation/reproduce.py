@@ -1,31 +1,45 @@
 """``bilateral-il reproduce``: the paper's whole experiment, end to end, with a report.
 
-Stages (each reused when its output already exists in ``--out``):
+Stages (each keyed by a content hash of what it depends on, and reused only when that
+key is unchanged):
 
-1. **collect** — demonstrations at 70, 45, 19 mm (``OUT/data``, LeRobot v3);
-2. **train** — S2M; SM2SM and S2SM with N = 1, 5, 10 (``OUT/models/<name>/``);
-3. **run** — every model at 70, 55, 45, 31, 19 mm with conv and fb (S2M conv only),
-   several trial seeds per cell (``OUT/runs/<name>-<command>/``), and under sudden
-   height changes (``OUT/runs-sudden/``);
-4. **report** — Tables I–III beside the paper's, the amplitude-difference figure at 45 mm
-   for N = 5 and trajectory plots (``OUT/report/report.md`` and ``report.html``).
+1. **collect** — demonstrations at 70, 45, 19 mm (``OUT/data``, LeRobot v3); key: heights,
+   trials, duration, seed and every teleoperation setting (controller, simulator, operator).
+2. **train** — S2M; SM2SM and S2SM with N = 1, 5, 10, each with several training seeds
+   (``OUT/models/<config>-s<seed>/``); key: the dataset's bytes and the training config.
+3. **run** — every model with conv and fb (S2M conv only) on the *test* protocol (the
+   paper's five heights, fresh seeds that no choice looked at) and the *dev* protocol (dev
+   heights and seeds, where choices are made), ``OUT/runs/<config>-s<seed>-<command>/``;
+   key: the checkpoint's bytes, the run settings, the environments and the metrics version.
+4. **sudden** — the same under sudden height changes (``OUT/runs-sudden/``), keyed alike.
+5. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
+   intervals, fidelity per cell, the amplitude-difference figure (``OUT/report/``).
+
+Jobs of a stage (one training, or one batch of runs) run in ``workers`` processes, each
+with one torch thread, so the results do not depend on how many workers there are. Every
+job writes its folder atomically: a killed ``reproduce`` resumes from the finished jobs.
+See docs/evaluation.md for the protocols.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import multiprocessing
+import os
 import platform
 import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from bilateral_il import __version__
-from bilateral_il.commands.collect import collect
-from bilateral_il.datasets import is_dataset, load_dataset
-from bilateral_il.evaluation.metrics import amplitude_difference, variance_ratios
+from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, variance_ratios
 from bilateral_il.evaluation.report import (
     AmplitudeRow,
     ReproductionResults,
@@ -34,16 +48,17 @@ from bilateral_il.evaluation.report import (
     TrainRow,
     write_report,
 )
-from bilateral_il.execution.outputs import METRICS_VERSION, run_metrics, write_run_outputs
-from bilateral_il.execution.runner import RunResult, RunSettings, run_autonomous
 from bilateral_il.io import atomic_dir, write_json_atomic
-from bilateral_il.policies.policy import load_policy
-from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask, HeightSchedule
-from bilateral_il.training.trainer import TrainConfig, train
+from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
 #: The paper's seven configurations (Table I): (model, N).
-CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10),
-           ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))  # fmt: skip
+CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
+#: Dev paper heights: between the training heights, none of them a Table II height.
+DEV_HEIGHTS_MM = (62.0, 38.0, 25.0)
+#: First run seed of each protocol; seed k of a protocol is ``first + k``.
+DEV_SEED0 = 5000
+TEST_SEED0 = 7000
+SUDDEN_SEED0 = 8000
 
 
 @dataclass(frozen=True)
@@ -55,20 +70,49 @@ class Preset:
     trials_per_height: int = 5
     demo_duration_s: float = 13.0
     test_heights_mm: tuple[float, ...] = TEST_HEIGHTS_MM
-    run_seeds: int = 3
+    test_seeds: int = 10
+    """Run seeds per Table II cell and training seed (test protocol)."""
+    dev_heights_mm: tuple[float, ...] = DEV_HEIGHTS_MM
+    dev_seeds: int = 2
+    """Run seeds per dev height and training seed."""
+    train_seeds: int = 3
+    """Training seeds per configuration (weights, split, input noise)."""
     run_duration_s: float = 13.0
     epochs: dict[int, int] | None = None
     hidden_size: int | None = None
     configs: tuple[tuple[str, int], ...] = CONFIGS
     seed: int = 0
-    plots_per_run: bool = False
+    """Seed of the demonstrations."""
     sudden_schedules: tuple[str, ...] = ("45,31@6", "70,45@6")
     """Height schedules of the sudden-change runs (all configurations, both commands)."""
+    sudden_seeds: int = 3
+    keep_records: str = "first"
+    """Which runs keep their 1 kHz record.npz: "first" (the first seed of every cell and
+    protocol, for figures; the others keep metrics only) or "all"."""
+
+    def __post_init__(self) -> None:
+        if self.keep_records not in ("first", "all"):
+            raise ValueError(f"keep_records must be 'first' or 'all', got {self.keep_records!r}")
+        for name in ("trials_per_height", "test_seeds", "train_seeds"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["epochs"] = None if self.epochs is None else {str(k): v for k, v in self.epochs.items()}
         return d
+
+    def protocol(self) -> dict[str, list]:
+        """The seeds and heights of the dev and test protocols (DESIGN.md §9)."""
+        return {
+            "train_heights_mm": list(self.train_heights_mm),
+            "test_heights_mm": list(self.test_heights_mm),
+            "test_seeds": [TEST_SEED0 + k for k in range(self.test_seeds)],
+            "dev_heights_mm": list(self.dev_heights_mm),
+            "dev_seeds": [DEV_SEED0 + k for k in range(self.dev_seeds)],
+            "sudden_seeds": [SUDDEN_SEED0 + k for k in range(self.sudden_seeds)],
+            "train_seeds": list(range(self.train_seeds)),
+        }
 
 
 PRESETS = {
@@ -76,27 +120,38 @@ PRESETS = {
     "quick": Preset(
         "quick",
         trials_per_height=2,
-        run_seeds=1,
+        test_seeds=2,
+        dev_seeds=1,
+        train_seeds=1,
         epochs={1: 120, 5: 70, 10: 70},
         sudden_schedules=("45,31@6",),
-    ),  # fmt: skip
+        sudden_seeds=1,
+    ),
     "tiny": Preset(
         "tiny",
         trials_per_height=1,
         demo_duration_s=3.0,
         test_heights_mm=(45.0, 19.0),
-        run_seeds=1,
+        test_seeds=1,
+        dev_heights_mm=(38.0,),
+        dev_seeds=1,
+        train_seeds=1,
         run_duration_s=3.0,
         epochs={1: 3, 5: 2, 10: 2},
         hidden_size=16,
         configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5)),
         sudden_schedules=("45,31@1.5",),
-    ),  # fmt: skip
+        sudden_seeds=1,
+    ),
 }
 
 
 def config_name(model: str, n: int) -> str:
     return model if model == "s2m" else f"{model}-n{n}"
+
+
+def model_name(model: str, n: int, train_seed: int) -> str:
+    return f"{config_name(model, n)}-s{train_seed}"
 
 
 @dataclass
@@ -105,58 +160,196 @@ class StageTimes:
     reused: dict[str, bool] = field(default_factory=dict)
 
 
-def _stage_collect(out: Path, p: Preset, times: StageTimes) -> Path:
+# --------------------------------------------------------------------------- content keys
+
+
+def content_key(obj: Any) -> str:
+    """sha256 of the canonical JSON of ``obj``: the identity of a stage's inputs."""
+    text = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def tree_hash(root: Path) -> str:
+    """sha256 over every file below ``root`` (relative path and bytes), in sorted order."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.is_file()):
+        if f.name.startswith("."):  # temporary files of an atomic write
+            continue
+        h.update(str(f.relative_to(root)).encode() + b"\0")
+        with open(f, "rb") as fh:
+            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def _read_key(path: Path) -> tuple[str | None, Any]:
+    """(key, payload) of a stage's result file, (None, None) if absent or unreadable."""
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None, None
+    return (d.get("key"), d) if isinstance(d, dict) else (None, None)
+
+
+# --------------------------------------------------------------------------- job pool
+
+
+def _map(fn: Callable[[dict], Any], jobs: list[dict], workers: int, desc: str) -> list[Any]:
+    """``[fn(job) for job in jobs]``, in ``workers`` processes (spawned), in job order."""
+    results: list[Any] = [None] * len(jobs)
+    if not jobs:
+        return results
+    with tqdm(total=len(jobs), desc=desc, unit="job", leave=False) as bar:
+        if workers <= 1 or len(jobs) == 1:
+            for i, job in enumerate(jobs):
+                results[i] = fn(job)
+                bar.update(1)
+            return results
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
+            try:
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    bar.update(1)
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    return results
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # equal results whatever the number of workers
+
+
+# --------------------------------------------------------------------------- collect
+
+
+def _stage_collect(out: Path, p: Preset, times: StageTimes, workers: int) -> tuple[Path, str]:
+    """Demonstrations; returns the dataset folder and the hash of its files."""
+    from bilateral_il.datasets import is_dataset
+    from bilateral_il.teleop.collect import collect
+    from bilateral_il.teleop.loop import TeleopSettings
+
     data = out / "data"
     marker = out / "data.json"
-    wanted = {"heights_mm": list(p.train_heights_mm), "trials_per_height": p.trials_per_height,
-              "duration_s": p.demo_duration_s, "seed": p.seed}  # fmt: skip
-    if (
-        marker.is_file()
-        and json.loads(marker.read_text()) == json.loads(json.dumps(wanted))
-        and is_dataset(data)
-    ):
+    settings = asdict(replace(TeleopSettings(), duration_s=p.demo_duration_s))
+    key = content_key(
+        {
+            "heights_mm": list(p.train_heights_mm),
+            "trials_per_height": p.trials_per_height,
+            "duration_s": p.demo_duration_s,
+            "seed": p.seed,
+            "teleop": settings,
+        }
+    )
+    old_key, payload = _read_key(marker)
+    if old_key == key and is_dataset(data) and payload.get("tree") == tree_hash(data):
         times.reused["collect"] = True
-        return data
+        return data, payload["tree"]
     t0 = time.perf_counter()
-    collect(str(data), list(p.train_heights_mm), p.trials_per_height, p.demo_duration_s, p.seed,
-            overwrite=data.exists())  # fmt: skip
-    write_json_atomic(marker, wanted)
+    collect(
+        str(data),
+        list(p.train_heights_mm),
+        p.trials_per_height,
+        p.demo_duration_s,
+        p.seed,
+        overwrite=data.exists(),
+        quiet=False,
+    )
+    tree = tree_hash(data)
+    write_json_atomic(marker, {"key": key, "tree": tree})
     times.seconds["collect"] = time.perf_counter() - t0
-    return data
+    times.reused["collect"] = False
+    return data, tree
 
 
-def _stage_train(out: Path, data: Path, p: Preset, times: StageTimes) -> list[TrainRow]:
-    rows = []
+# --------------------------------------------------------------------------- train
+
+
+def _train_config(p: Preset, model: str, n: int, train_seed: int):
+    from bilateral_il.training.trainer import TrainConfig
+
+    cfg = TrainConfig(model=model, autoregression=n, seed=train_seed, progress=False, device="cpu")
+    if p.epochs is not None:
+        cfg = replace(cfg, epochs=p.epochs[n])
+    if p.hidden_size is not None:
+        cfg = replace(cfg, hidden_size=p.hidden_size)
+    return cfg
+
+
+def _train_job(job: dict) -> dict:
+    """Train one (configuration, seed); runs in a worker process."""
+    _one_thread()
+    from bilateral_il.training.trainer import TrainConfig, train
+
+    res = train(TrainConfig(**job["config"]), job["data"], job["run_dir"], overwrite=True)
+    return {
+        "epochs": res.epochs,
+        "wall_time_s": res.wall_time_s,
+        "best_val_loss": res.best_val_loss,
+        "trivial_val_loss": res.trivial_val_loss,
+        "val_loss_teacher_forced": res.best_val_loss_teacher_forced,
+        "trivial_val_loss_one_step": res.trivial_val_loss_one_step,
+    }
+
+
+def checkpoint_hash(run_dir: Path) -> str:
+    """sha256 of a trained model's checkpoint folder (config.json and weights)."""
+    return tree_hash(run_dir / "checkpoint")
+
+
+def _stage_train(
+    out: Path, data: Path, data_hash: str, p: Preset, times: StageTimes, workers: int
+) -> tuple[list[TrainRow], dict[str, str]]:
+    """Train every (configuration, seed); returns Table I rows and checkpoint hashes by name."""
     t0 = time.perf_counter()
-    all_reused = True
+    plan, jobs = [], []
     for model, n in p.configs:
-        run_dir = out / "models" / config_name(model, n)
-        result_file = run_dir / "result.json"
-        cfg = TrainConfig(model=model, autoregression=n, seed=p.seed, progress=True)
-        if p.epochs is not None:
-            cfg = replace(cfg, epochs=p.epochs[n])
-        if p.hidden_size is not None:
-            cfg = replace(cfg, hidden_size=p.hidden_size)
-        wanted = json.loads(json.dumps({"train_config": asdict(cfg)}))
-        if result_file.is_file() and json.loads(result_file.read_text()).get("wanted") == wanted:
-            r = json.loads(result_file.read_text())["result"]
+        for s in range(p.train_seeds):
+            name = model_name(model, n, s)
+            run_dir = out / "models" / name
+            cfg = _train_config(p, model, n, s)
+            cfg_dict = asdict(cfg)
+            key = content_key(
+                {"dataset": data_hash, "train_config": {k: v for k, v in cfg_dict.items() if k != "progress"}}
+            )
+            old_key, payload = _read_key(run_dir / "result.json")
+            ok = old_key == key and (run_dir / "checkpoint" / "model.safetensors").is_file()
+            plan.append((model, n, s, name, run_dir, key, payload if ok else None))
+            if not ok:
+                jobs.append({"config": cfg_dict, "data": str(data), "run_dir": str(run_dir), "name": name})
+    done = dict(zip([j["name"] for j in jobs], _map(_train_job, jobs, workers, "train"), strict=True))
+    rows, hashes = [], {}
+    for model, n, s, name, run_dir, key, payload in plan:
+        if payload is None:
+            r = done[name]
+            write_json_atomic(run_dir / "result.json", {"key": key, "result": r})
         else:
-            all_reused = False
-            tqdm.write(f"training {config_name(model, n)}")
-            res = train(cfg, data, run_dir, overwrite=True)
-            r = {"epochs": res.epochs, "wall_time_s": res.wall_time_s,
-                 "best_val_loss": res.best_val_loss, "trivial_val_loss": res.trivial_val_loss,
-                 "val_loss_teacher_forced": res.best_val_loss_teacher_forced,
-                 "trivial_val_loss_one_step": res.trivial_val_loss_one_step}  # fmt: skip
-            write_json_atomic(result_file, {"wanted": wanted, "result": r})
+            r = payload["result"]
+        hashes[name] = checkpoint_hash(run_dir)
         rows.append(
-            TrainRow(model, None if model == "s2m" else n, r["epochs"], r["wall_time_s"],
-                     r["best_val_loss"], r["trivial_val_loss"], r.get("val_loss_teacher_forced"),
-                     r.get("trivial_val_loss_one_step"))
-        )  # fmt: skip
-    times.reused["train"] = all_reused
-    times.seconds["train"] = time.perf_counter() - t0
-    return rows
+            TrainRow(
+                model,
+                None if model == "s2m" else n,
+                r["epochs"],
+                r["wall_time_s"],
+                r["best_val_loss"],
+                r["trivial_val_loss"],
+                r.get("val_loss_teacher_forced"),
+                r.get("trivial_val_loss_one_step"),
+                train_seed=s,
+            )
+        )
+    times.reused["train"] = not jobs
+    if jobs:
+        times.seconds["train"] = time.perf_counter() - t0
+    return rows, hashes
+
+
+# --------------------------------------------------------------------------- runs
 
 
 def _run_jobs(p: Preset) -> list[tuple[str, int, str]]:
@@ -167,112 +360,189 @@ def _run_jobs(p: Preset) -> list[tuple[str, int, str]]:
     return jobs
 
 
-def _stage_run(out: Path, p: Preset, times: StageTimes) -> list[RunCell]:
-    cells: list[RunCell] = []
-    t0 = time.perf_counter()
-    task = DrawingTask()
-    all_reused = True
-    jobs = _run_jobs(p)
-    seeds = [1000 + k for k in range(p.run_seeds)]
-    envs = [(h, s) for h in p.test_heights_mm for s in seeds]
-    steps = int(round(p.run_duration_s * 1000))
-    for model, n, command in jobs:
-        name = f"{config_name(model, n)}-{command}"
-        folder = out / "runs" / name
-        results_file = folder / "results.json"
-        if results_file.is_file():
-            rows = json.loads(results_file.read_text())
-            if not all(r.get("metrics_version") == METRICS_VERSION for r in rows):
-                rows = _recompute_metrics(folder, rows, task)
-                write_json_atomic(results_file, rows)
-        else:
-            all_reused = False
-            policy = load_policy(out / "models" / config_name(model, n))
-            settings = RunSettings(duration_s=p.run_duration_s, command=command)
-            with tqdm(total=steps, unit="ms", desc=f"run {name} ({len(envs)} envs)", leave=False) as bar:
-                results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
-                                         [s for _, s in envs], settings, bar.update)  # fmt: skip
-            rows = []
-            with atomic_dir(folder) as tmp:
-                for (h, s), res in zip(envs, results, strict=False):
-                    m = run_metrics(res, task)
-                    label = f"{name} {h:g} mm seed {s}"
-                    write_run_outputs(res, m, tmp / f"h{h:g}-seed{s}", label, task, p.plots_per_run)
-                    rows.append({"height_mm": h, "seed": s, "metrics_version": METRICS_VERSION, **m})
-                write_json_atomic(tmp / "results.json", rows)
-            n_ok = sum(r["success"] for r in rows)
-            tqdm.write(f"  {name}: {n_ok}/{len(rows)} runs succeeded")
-        for r in rows:
-            skip = ("height_mm", "seed", "success", "reason", "metrics_version")
-            metrics = {k: v for k, v in r.items() if k not in skip}
-            cells.append(RunCell(model, None if model == "s2m" else n, command, r["height_mm"],
-                                 r["seed"], r["success"], r["reason"], metrics))  # fmt: skip
-    times.reused["run"] = all_reused
-    times.seconds["run"] = time.perf_counter() - t0
-    return cells
+def _env_dir(env: dict) -> str:
+    return f"{env['protocol']}-h{env['schedule'].replace(',', '_').replace('@', 'at')}-seed{env['seed']}"
 
 
-def _stage_sudden(out: Path, p: Preset, times: StageTimes) -> list[SuddenChangeRow]:
-    """Every configuration and command under each sudden height change, ``run_seeds`` seeds."""
-    rows: list[SuddenChangeRow] = []
-    if not p.sudden_schedules:
-        return rows
-    t0 = time.perf_counter()
+def _run_job(job: dict) -> list[dict]:
+    """Run one batch of environments with one policy and command; runs in a worker process."""
+    _one_thread()
+    from bilateral_il.execution.outputs import run_metrics, write_run_outputs
+    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.policies.policy import load_policy
+    from bilateral_il.task import HeightSchedule
+
     task = DrawingTask()
-    all_reused = True
-    seeds = [2000 + k for k in range(p.run_seeds)]
-    envs = [(sc, s) for sc in p.sudden_schedules for s in seeds]
-    steps = int(round(p.run_duration_s * 1000))
-    for model, n, command in _run_jobs(p):
-        name = f"{config_name(model, n)}-{command}"
-        results_file = out / "runs-sudden" / name / "results.json"
-        res_rows = json.loads(results_file.read_text()) if results_file.is_file() else []
-        if sorted({r["schedule"] for r in res_rows}) != sorted(p.sudden_schedules) or len(res_rows) != len(
-            envs
-        ):
-            all_reused = False
-            policy = load_policy(out / "models" / config_name(model, n))
-            settings = RunSettings(duration_s=p.run_duration_s, command=command)
-            scheds = [HeightSchedule.parse(sc) for sc, _ in envs]
-            with tqdm(total=steps, unit="ms", desc=f"sudden {name}", leave=False) as bar:
-                results = run_autonomous(policy, scheds, [s for _, s in envs], settings, bar.update)
-            res_rows = []
-            for (sc, s), res in zip(envs, results, strict=True):
-                m = run_metrics(res, task)
-                res_rows.append({"schedule": sc, "seed": s, "success": m["success"], "reason": m["reason"]})
-            write_json_atomic(results_file, res_rows)
-        for sc in p.sudden_schedules:
-            mine = [r for r in res_rows if r["schedule"] == sc]
-            rows.append(SuddenChangeRow(
-                model, None if model == "s2m" else n, command, sc, sum(r["success"] for r in mine),
-                len(mine), tuple(r["reason"] for r in mine if not r["success"])))  # fmt: skip
-    times.reused["sudden"] = all_reused
-    times.seconds["sudden"] = time.perf_counter() - t0
+    policy = load_policy(job["model_dir"])
+    settings = RunSettings(duration_s=job["duration_s"], command=job["command"])
+    envs = job["envs"]
+    results = run_autonomous(
+        policy, [HeightSchedule.parse(e["schedule"]) for e in envs], [e["seed"] for e in envs], settings
+    )
+    refs = policy.references
+    rows = []
+    first_seen: set[tuple[str, str]] = set()
+    with atomic_dir(Path(job["folder"])) as tmp:
+        for env, res in zip(envs, results, strict=True):
+            m = run_metrics(res, task, refs)
+            group = (env["protocol"], env["schedule"])
+            if job["keep_records"] == "all" or group not in first_seen:
+                label = f"{job['name']} {env['schedule']} mm seed {env['seed']} ({env['protocol']})"
+                write_run_outputs(res, m, tmp / _env_dir(env), label, task, plots=False)
+            first_seen.add(group)
+            rows.append({**env, "stop_reason": res.stop_reason, **m})
+        write_json_atomic(tmp / "results.json", {"key": job["key"], "rows": rows})
     return rows
 
 
-def _recompute_metrics(folder: Path, rows: list[dict], task: DrawingTask) -> list[dict]:
-    """Recompute run metrics from the saved records (after a change of the metrics)."""
-    out = []
-    for r in rows:
-        run_dir = folder / f"h{r['height_mm']:g}-seed{r['seed']}"
-        meta = json.loads((run_dir / "meta.json").read_text())
-        res = RunResult(_load_record(run_dir / "record.npz"), meta, meta.get("stop_reason") or "")
-        m = run_metrics(res, task)
-        write_json_atomic(run_dir / "summary.json", {"label": f"{folder.name} {r['height_mm']:g} mm", **m})
-        out.append({"height_mm": r["height_mm"], "seed": r["seed"], "metrics_version": METRICS_VERSION, **m})
-    return out
+def _run_stage(
+    out: Path,
+    sub: str,
+    p: Preset,
+    hashes: dict[str, str],
+    envs: list[dict],
+    times: StageTimes,
+    stage: str,
+    workers: int,
+) -> list[tuple[str, int, int, str, list[dict]]]:
+    """Every (configuration, seed, command) over ``envs``; returns the rows per batch."""
+    from bilateral_il.execution.outputs import METRICS_VERSION
+    from bilateral_il.execution.runner import RunSettings
+
+    t0 = time.perf_counter()
+    plan, jobs = [], []
+    for model, n, command in _run_jobs(p):
+        for s in range(p.train_seeds):
+            name = model_name(model, n, s)
+            folder = out / sub / f"{name}-{command}"
+            settings = RunSettings(duration_s=p.run_duration_s, command=command)
+            key = content_key(
+                {
+                    "checkpoint": hashes[name],
+                    "settings": asdict(settings),
+                    "envs": envs,
+                    "metrics_version": METRICS_VERSION,
+                    "keep_records": p.keep_records,
+                }
+            )
+            old_key, payload = _read_key(folder / "results.json")
+            ok = old_key == key
+            plan.append((model, n, s, command, f"{name}-{command}", payload["rows"] if ok else None))
+            if not ok:
+                jobs.append(
+                    {
+                        "name": f"{name}-{command}",
+                        "model_dir": str(out / "models" / name),
+                        "command": command,
+                        "duration_s": p.run_duration_s,
+                        "envs": envs,
+                        "folder": str(folder),
+                        "key": key,
+                        "keep_records": p.keep_records,
+                    }
+                )
+    done = dict(zip([j["name"] for j in jobs], _map(_run_job, jobs, workers, stage), strict=True))
+    batches = []
+    for model, n, s, command, name, rows in plan:
+        rows = done[name] if rows is None else rows
+        batches.append((model, n, s, command, rows))
+        if name in done:
+            n_ok = sum(r["success"] for r in rows)
+            tqdm.write(f"  {stage} {name}: {n_ok}/{len(rows)} strictly successful")
+    times.reused[stage] = not jobs
+    if jobs:
+        times.seconds[stage] = time.perf_counter() - t0
+    return batches
 
 
-def _variance_table(cells: list[RunCell]) -> dict:
-    """S2SM conv/fb variance ratios per (N, height), from the mean variances over seeds."""
+def _stage_run(
+    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, workers: int
+) -> list[RunCell]:
+    proto = p.protocol()
+    envs = [
+        {"protocol": "test", "schedule": f"{h:g}", "seed": s}
+        for h in p.test_heights_mm
+        for s in proto["test_seeds"]
+    ]
+    envs += [
+        {"protocol": "dev", "schedule": f"{h:g}", "seed": s}
+        for h in p.dev_heights_mm
+        for s in proto["dev_seeds"]
+    ]
+    cells = []
+    for model, n, s, command, rows in _run_stage(out, "runs", p, hashes, envs, times, "run", workers):
+        for r in rows:
+            skip = ("protocol", "schedule", "seed", "success", "reason")
+            cells.append(
+                RunCell(
+                    model,
+                    None if model == "s2m" else n,
+                    command,
+                    float(r["schedule"]),
+                    r["seed"],
+                    bool(r["success"]),
+                    r["reason"],
+                    {k: v for k, v in r.items() if k not in skip},
+                    train_seed=s,
+                    protocol=r["protocol"],
+                    loose=bool(r["loose"]["success"]),
+                )
+            )
+    return cells
+
+
+def _stage_sudden(
+    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, workers: int
+) -> list[SuddenChangeRow]:
+    """Every configuration and command under each sudden height change."""
+    if not p.sudden_schedules:
+        return []
+    envs = [
+        {"protocol": "sudden", "schedule": sc, "seed": s}
+        for sc in p.sudden_schedules
+        for s in p.protocol()["sudden_seeds"]
+    ]
+    grouped: dict[tuple[str, int, str, str], list[dict]] = {}
+    for model, n, _s, command, rows in _run_stage(
+        out, "runs-sudden", p, hashes, envs, times, "sudden", workers
+    ):
+        for r in rows:
+            grouped.setdefault((model, n, command, r["schedule"]), []).append(r)
+    out_rows = []
+    for (model, n, command, sc), rows in grouped.items():
+        out_rows.append(
+            SuddenChangeRow(
+                model,
+                None if model == "s2m" else n,
+                command,
+                sc,
+                sum(bool(r["success"]) for r in rows),
+                len(rows),
+                tuple(r["reason"] for r in rows if not r["success"]),
+                loose_successes=sum(bool(r["loose"]["success"]) for r in rows),
+            )
+        )
+    return out_rows
+
+
+# --------------------------------------------------------------------------- tables and figures
+
+
+def variance_table(cells: Iterable[RunCell]) -> dict:
+    """S2SM conv/fb variance ratios per (N, height) on the test protocol (Table III).
+
+    For each (N, height) and command, the per-channel variances of eqs. 16–18 (aligned
+    pairs Ŝ[t]–S_res[t], up to a stop) are averaged over every run of the cell (all run and
+    training seeds); the ratios conv/fb of eqs. 19–22 are taken of those means.
+    """
+    cells = [c for c in cells if c.model == "s2sm" and c.protocol == "test"]
     table = {}
-    keys = {(c.n, c.height_mm) for c in cells if c.model == "s2sm"}
-    for n, h in sorted(keys):
+    for n, h in sorted({(c.n, c.height_mm) for c in cells}):
         v = {}
         for command in ("conv", "fb"):
-            vs = [c.metrics.get("variances") for c in cells
-                  if (c.model, c.n, c.height_mm, c.command) == ("s2sm", n, h, command)]  # fmt: skip
+            vs = [
+                c.metrics.get("variances") for c in cells if (c.n, c.height_mm, c.command) == (n, h, command)
+            ]
             vs = [x for x in vs if x is not None]
             v[command] = np.mean(np.asarray(vs), axis=0) if vs else None
         if v["conv"] is not None and v["fb"] is not None:
@@ -285,99 +555,149 @@ def _load_record(path: Path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
-def _amplitudes(out: Path, data: Path, p: Preset) -> list[AmplitudeRow]:
-    """|amplitude difference| of θ1 and τ1 at 45 mm, N = 5, against the 45 mm demonstrations."""
+def _demos_at(data: Path, height_mm: float) -> list[dict[str, np.ndarray]]:
+    from bilateral_il.datasets import load_dataset
+
     ds = load_dataset(data)
-    train45 = [e.columns for e in ds.episodes if abs(e.meta.get("paper_height_mm", -1) - 45) < 1e-6]
+    return [e.columns for e in ds.episodes if abs(e.meta.get("paper_height_mm", -1) - height_mm) < 1e-6]
+
+
+def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRow]:
+    """|amplitude difference| of θ1 and τ1 at 45 mm, N = 5, against the 45 mm demonstrations.
+
+    The slave's ``observation.state`` from the first touchdown, as the paper's figure
+    ``fig:integ``; every test run at 45 mm (all seeds) against the mean of the demonstrations'.
+    """
+    train45 = _demos_at(data, 45.0)
     if not train45 or 45.0 not in p.test_heights_mm:
         return []
+    task = DrawingTask()
+    train = {}
+    for name, col in (("theta1", 0), ("tau1", 6)):
+        vals = [
+            amplitude_and_mean(r["observation.state"][first_touchdown_index(r, task) or 0 :, col])[0]
+            for r in train45
+        ]
+        train[name] = float(np.mean(vals))
     rows = []
     for model, n, command in _run_jobs(p):
         if n != 5 and model != "s2m":
             continue
-        name = f"{config_name(model, n)}-{command}"
-        d_theta, d_tau = [], []
-        for run_dir in sorted((out / "runs" / name).glob("h45-seed*")):
-            rec = _load_record(run_dir / "record.npz")
-            d_theta.append(amplitude_difference(train45, rec, "theta1").amplitude_abs_diff)
-            d_tau.append(amplitude_difference(train45, rec, "tau1").amplitude_abs_diff)
-        if d_theta:
-            rows.append(AmplitudeRow(model, command, float(np.mean(d_theta)), float(np.mean(d_tau))))
+        mine = [
+            c
+            for c in cells
+            if (c.model, c.command, c.protocol, c.height_mm) == (model, command, "test", 45.0)
+            and (model == "s2m" or c.n == 5)
+        ]
+        d = {
+            k: [
+                abs(c.metrics[f"{k}_amplitude_drawing"] - train[k])
+                for c in mine
+                if c.metrics.get(f"{k}_amplitude_drawing") is not None
+            ]
+            for k in train
+        }
+        if d["theta1"]:
+            rows.append(AmplitudeRow(model, command, float(np.mean(d["theta1"])), float(np.mean(d["tau1"]))))
     return rows
 
 
 def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
-    """θ1/τ1 and pen traces at 45 mm: a demonstration beside S2SM and SM2SM (N = 5) runs."""
-    from bilateral_il.plots import plot_pen_trace, plot_theta1_tau1
+    """θ1/τ1, pen traces and cycles at each test height: a demonstration beside N = 5 runs."""
+    from bilateral_il import plots
+    from bilateral_il.evaluation.fidelity import references_by_height
 
     figs: dict[str, Path] = {}
     fig_dir = (out / "report" / "figures").resolve()  # absolute: the report links relative to itself
-    ds = load_dataset(data)
-    demo = next((e.columns for e in ds.episodes if abs(e.meta.get("paper_height_mm", -1) - 45) < 1e-6), None)
+    seed0 = TEST_SEED0
+    demos = {h: _demos_at(data, h) for h in p.train_heights_mm}
+    refs = references_by_height([r for h in demos for r in demos[h]], [h for h in demos for _ in demos[h]])
     for h in p.test_heights_mm:
+        href = min(p.train_heights_mm, key=lambda t: (abs(t - h), t))
         recs, labels = [], []
-        if demo is not None and h == 45.0:
-            recs.append(demo)
-            labels.append("demonstration 45 mm")
+        if demos.get(h):
+            recs.append(demos[h][0])
+            labels.append(f"demonstration {h:g} mm")
         for model, n, command in _run_jobs(p):
             if n != 5:
                 continue
-            name = f"{config_name(model, n)}-{command}"
-            f = out / "runs" / name / f"h{h:g}-seed1000" / "record.npz"
+            name = f"{model_name(model, n, 0)}-{command}"
+            f = (
+                out
+                / "runs"
+                / name
+                / _env_dir({"protocol": "test", "schedule": f"{h:g}", "seed": seed0})
+                / "record.npz"
+            )
             if f.is_file():
                 recs.append(_load_record(f))
-                labels.append(name)
+                labels.append(f"{config_name(model, n)} {command}")
         if not recs:
             continue
-        figs[f"θ1 and τ1 at {h:g} mm (N = 5, seed 1000)"] = plot_theta1_tau1(
+        tag = f"{h:g} mm (N = 5, training seed 0, run seed {seed0})"
+        figs[f"θ1 and τ1 at {tag}"] = plots.plot_theta1_tau1(
             recs, labels, fig_dir / f"theta1_tau1_h{h:g}.png", title=f"{h:g} mm"
         )
-        figs[f"Pen traces at {h:g} mm (N = 5, seed 1000)"] = plot_pen_trace(
+        figs[f"Pen traces at {tag}"] = plots.plot_pen_trace(
             recs, labels, fig_dir / f"pen_h{h:g}.png", task=DrawingTask(), title=f"{h:g} mm"
         )
+        runs = [(r, lab) for r, lab in zip(recs, labels, strict=True) if not lab.startswith("demonstration")]
+        if runs and hasattr(plots, "plot_cycles") and demos.get(href):
+            figs[f"Cycles at {tag} over the {href:g} mm demonstrations"] = plots.plot_cycles(
+                [r for r, _ in runs],
+                [lab for _, lab in runs],
+                refs[href].cycle_array,
+                demos[href],
+                fig_dir / f"cycles_h{h:g}.png",
+                title=f"{h:g} mm against the {href:g} mm demonstrations",
+            )
     return figs
 
 
-def reproduce(out_dir: str, preset: Preset) -> tuple[Path, Path, StageTimes]:
+# --------------------------------------------------------------------------- driver
+
+
+def default_workers() -> int:
+    """Worker processes: one per CPU core, at most 2 unless asked (memory of run batches)."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple[Path, Path, StageTimes]:
     """Run every stage into ``out_dir``; returns (report.md, report.html, stage times)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    workers = default_workers() if workers is None else max(1, int(workers))
     times = StageTimes()
-    settings_file = out / "preset.json"
-    wanted = json.loads(json.dumps(preset.to_dict()))  # as it reads back from JSON
-
-    def runs_part(d: dict) -> dict:  # the settings the Table II runs depend on
-        return {k: v for k, v in d.items() if k not in ("sudden_schedules", "plots_per_run")}
-
-    if settings_file.is_file() and runs_part(json.loads(settings_file.read_text())) != runs_part(wanted):
-        # another preset was run here before: its run results no longer match
-        for stale in (out / "runs").glob("*/results.json"):
-            stale.unlink()
-    write_json_atomic(settings_file, preset.to_dict())
-    data = _stage_collect(out, preset, times)
-    rows = _stage_train(out, data, preset, times)
-    cells = _stage_run(out, preset, times)
-    sudden = _stage_sudden(out, preset, times)
+    write_json_atomic(out / "preset.json", preset.to_dict())
+    data, data_hash = _stage_collect(out, preset, times, workers)
+    rows, hashes = _stage_train(out, data, data_hash, preset, times, workers)
+    cells = _stage_run(out, preset, hashes, times, workers)
+    sudden = _stage_sudden(out, preset, hashes, times, workers)
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
-    computed = json.loads(timings_file.read_text()).get("computed", {}) if timings_file.is_file() else {}
+    try:
+        computed = json.loads(timings_file.read_text()).get("computed", {})
+    except (OSError, ValueError):
+        computed = {}
     computed.update({k: v for k, v in times.seconds.items() if not times.reused.get(k)})
     t0 = time.perf_counter()
     results = ReproductionResults(
         train_rows=rows,
         run_cells=cells,
-        variance_ratios=_variance_table(cells),
-        amplitude_differences=_amplitudes(out, data, preset),
+        variance_ratios=variance_table(cells),
+        amplitude_differences=_amplitudes(cells, data, preset),
         figure_paths=_figures(out, data, preset),
         sudden_changes=sudden,
         settings={
             "preset": preset.to_dict(),
+            "protocol": preset.protocol(),
             "package_version": __version__,
             "machine": f"{platform.processor() or platform.machine()}, "
-            f"{__import__('os').cpu_count()} CPU cores, {platform.system()}",
+            f"{os.cpu_count()} CPU cores, {platform.system()}",
+            "workers": workers,
             "stage_seconds_when_run": computed,
             "stage_reused": times.reused,
-        },  # fmt: skip
+        },
     )
     md, html_path = write_report(out / "report", results)
     write_json_atomic(out / "report" / "results.json", results.to_dict())

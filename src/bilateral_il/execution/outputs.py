@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from bilateral_il.evaluation.fidelity import Reference, nearest_reference, strict_success
-from bilateral_il.evaluation.metrics import amplitude_and_mean, success, variances
+from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, success, variances
 from bilateral_il.execution.runner import RunResult
 from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
 from bilateral_il.task import DrawingTask
@@ -74,11 +74,17 @@ def run_metrics(
     else:
         out["variances"] = None
     s = rec["observation.state"]
+    td = first_touchdown_index(rec, task) or 0
     for name, col in (("theta1", 0), ("tau1", 6)):
         x = s[:, col]
         x = x[np.isfinite(x)]
         amp, mean = amplitude_and_mean(x) if x.size else (None, None)
         out[f"{name}_amplitude"], out[f"{name}_mean"] = amp, mean
+        # from the first touchdown on, as amplitude_difference reads the training data
+        x = s[td:, col]
+        x = x[np.isfinite(x)]
+        amp, mean = amplitude_and_mean(x) if x.size else (None, None)
+        out[f"{name}_amplitude_drawing"], out[f"{name}_mean_drawing"] = amp, mean
     return out
 
 

@@ -218,8 +218,11 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
     from bilateral_il.evaluation.fidelity import references_by_height
 
     need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
-    usable = [e for e in episodes
-              if all(c in e.columns for c in need) and "paper_height_mm" in getattr(e, "meta", {})]  # fmt: skip
+    usable = [
+        e
+        for e in episodes
+        if all(c in e.columns for c in need) and "paper_height_mm" in getattr(e, "meta", {})
+    ]
     if not usable:
         return None
     try:
