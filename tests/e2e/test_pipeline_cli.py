@@ -84,9 +84,35 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     assert (out / "report" / "report.html").is_file()
     results = json.loads((out / "report" / "results.json").read_text())
     assert len(results["train_rows"]) == 3
-    assert len(results["run_cells"]) == 5 * 2  # 5 (model, command) jobs x 2 heights x 1 seed
+    # 5 (model, command) jobs x (2 test heights + 1 dev height) x 1 seed
+    assert len(results["run_cells"]) == 5 * 3
+    assert sum(c["protocol"] == "dev" for c in results["run_cells"]) == 5
+    assert {c["seed"] for c in results["run_cells"] if c["protocol"] == "test"} == {7000}
+    assert all(c["metrics"]["strict"] is not None for c in results["run_cells"])
     again = cli("reproduce", "--preset", "tiny", "--out", str(out))
     assert again.returncode == 0
     timings = json.loads((out / "timings.json").read_text())
     assert timings["reused"] == {"collect": True, "train": True, "run": True, "sudden": True}
     assert len(results["sudden_changes"]) == 5  # 5 (model, command) jobs x 1 schedule
+
+    # Perturb one checkpoint: its runs (and only its) are redone, and its rows change.
+    from safetensors.torch import load_file, save_file
+
+    weights = out / "models" / "s2sm-n5-s0" / "checkpoint" / "model.safetensors"
+    tensors = load_file(str(weights))
+    key = next(k for k in tensors if "head" in k and "weight" in k)
+    tensors[key] = tensors[key] * 3.0
+    save_file(tensors, str(weights), metadata={"format": "bilateral-il-policy", "kind": "s2sm"})
+    third = cli("reproduce", "--preset", "tiny", "--out", str(out))
+    assert third.returncode == 0, third.stderr[-2000:]
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["reused"] == {"collect": True, "train": True, "run": False, "sudden": False}
+    after = json.loads((out / "report" / "results.json").read_text())
+
+    def rows(res, model):
+        return [(c["command"], c["height_mm"], c["metrics"]["variances"]) for c in res["run_cells"]
+                if c["model"] == model]  # fmt: skip
+
+    assert rows(after, "s2sm") != rows(results, "s2sm")  # the perturbed model's tables changed
+    assert rows(after, "sm2sm") == rows(results, "sm2sm")  # the others were reused as they were
+    assert rows(after, "s2m") == rows(results, "s2m")

@@ -128,3 +128,42 @@ def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate):
         if lpf_rate == "control":
             y = x if y is None else k_lpf * y + (1 - k_lpf) * x  # eq. 15 every 1 ms
         np.testing.assert_allclose(rec["command.state"][k], y, rtol=0, atol=1e-12)
+
+
+class _CopyInputOverReplay:
+    """Ŝ = the input S_res (a "next = current" slave predictor); M̂ replays a demonstration."""
+
+    kind = "s2sm"
+
+    def __init__(self, replay):
+        self.replay = replay
+
+    def reset(self, batch_size):
+        self.replay.reset(batch_size)
+
+    def step(self, s_res, m_prev=None):
+        _, m_hat = self.replay.step(s_res, m_prev)
+        return s_res.copy(), m_hat
+
+
+def test_prediction_is_recorded_for_its_own_instant_so_a_copying_policy_scores_persistence(demo):
+    # Issue 8: prediction.slave at frame t is the Ŝ made one policy step earlier FOR t. A
+    # policy that copies its input predicts S[t] = S_res[t - 20 ms], so eqs. 16-18 must give
+    # the 20 ms persistence error, not ~0 (which pairing Ŝ[t + 20 ms] with frame t gives).
+    from bilateral_il.execution.outputs import policy_ticks, run_metrics
+
+    policy = _CopyInputOverReplay(ReplayPolicy(demo["observation.state"], demo["action"]))
+    (res,) = run_autonomous(policy, [HeightSchedule.constant(45)], [3], RunSettings(duration_s=3.0))
+    rec = res.record
+    s, s_hat = rec["observation.state"], rec["prediction.slave"]
+    ticks = policy_ticks(rec)
+    assert ticks[0] == 19 and np.all(np.diff(ticks) == 20)
+    later = ticks[1:]  # the first prediction was made from the rest state, not a recorded frame
+    np.testing.assert_array_equal(s_hat[later], s[later - 20])
+    v = np.asarray(run_metrics(res, DrawingTask())["variances"])
+    persistence = np.mean((s[later] - s[later - 20]) ** 2, axis=0)
+    np.testing.assert_allclose(v, np.mean((s[ticks] - s_hat[ticks]) ** 2, axis=0))
+    assert np.all(v[:3] > 0.5 * persistence[:3])  # the θ channels: the persistence error, not 0
+    # the old pairing (the prediction at the frame it was made) scores only 1 ms of motion
+    old = np.mean((s[later - 19, 0] - s_hat[later, 0]) ** 2)
+    assert v[0] > 50 * old > 0
