@@ -8,6 +8,7 @@ import time
 from tqdm import tqdm
 
 from bilateral_il.commands._common import check_output_dir, nonneg_int, positive_float, positive_int
+from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics, write_run_outputs
 from bilateral_il.execution.runner import RunSettings, run_autonomous
@@ -68,13 +69,22 @@ def run(args: argparse.Namespace) -> int:
             target = tmp if len(seeds) == 1 else tmp / f"seed-{seed}"
             write_run_outputs(res, metrics, target, label, settings.task)
             rows.append({"seed": seed, **{k: metrics[k] for k in ("success", "reason", "loose")}})
+        n_ok = sum(r["success"] for r in rows)
+        n_loose = sum(r["loose"]["success"] for r in rows)
+        lo, hi = wilson_interval(n_ok, len(rows))
         if len(seeds) > 1:
-            n_ok = sum(r["success"] for r in rows)
-            write_json_atomic(tmp / "summary.json", {"trials": rows, "success_fraction": n_ok / len(rows)})
+            write_json_atomic(tmp / "summary.json", {
+                "trials": rows, "success_fraction": n_ok / len(rows), "success_wilson95": [lo, hi],
+                "loose_success_fraction": n_loose / len(rows),
+                "rule": "strict" if policy.references else "loose"})  # fmt: skip
     if not policy.references:
         print("note: the checkpoint holds no demonstration references; success is the loose rule")
     for r in rows:
         loose = "" if not policy.references else f" (loose: {'✓' if r['loose']['success'] else '✗'})"
         print(f"seed {r['seed']}: {'success' if r['success'] else 'failure'}{loose} — {r['reason']}")
+    if len(seeds) > 1:
+        rule = "strict" if policy.references else "loose"
+        print(f"{rule}: {n_ok}/{len(rows)} succeeded (95 % interval {lo:.2f}-{hi:.2f}); "
+              f"loose: {n_loose}/{len(rows)}")  # fmt: skip
     print(f"wrote {out}/ in {wall_s:.1f} s ({len(seeds) * args.duration_s / wall_s:.1f}x real time)")
     return 0
