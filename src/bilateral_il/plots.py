@@ -217,3 +217,103 @@ def plot_pen_trace(
     ax.legend(fontsize=8, loc="best")
     ax.set_title(title or "pen trace on the paper (solid: in contact)")
     return _save(fig, path)
+
+
+def _drawing_cycles(record: dict, task: DrawingTask) -> np.ndarray:
+    """Whole cycles of ``truth.theta_s`` from the first touchdown, θ2 and θ3 about each cycle's
+    mean (as the fidelity comparison has them): ``(C, CYCLE_POINTS, 3)``."""
+    from bilateral_il.evaluation.fidelity import CYCLE_POINTS, cycles
+    from bilateral_il.evaluation.metrics import first_touchdown_index
+
+    if "truth.theta_s" not in record:
+        return np.zeros((0, CYCLE_POINTS, 3))
+    theta = np.asarray(record["truth.theta_s"], dtype=np.float64)
+    td = first_touchdown_index(record, task) if "truth.contact_force_n" in record else 0
+    if td is None:
+        return np.zeros((0, CYCLE_POINTS, 3))
+    cyc = cycles(theta[td:])
+    if len(cyc):
+        cyc[..., 1:] -= cyc[..., 1:].mean(axis=-2, keepdims=True)
+    return cyc
+
+
+def plot_cycles(
+    run_records: Sequence[dict],
+    labels: Sequence[str],
+    reference_cycle: np.ndarray | None,
+    demo_records: Sequence[dict] | None,
+    path: str | os.PathLike[str],
+    title: str = "",
+    task: DrawingTask | None = None,
+) -> Path:
+    """θ1, θ2, θ3 over the normalised cycle phase: demonstrations against autonomous runs.
+
+    Every whole cycle from the first touchdown on (cut where θ1 rises through its median,
+    :func:`bilateral_il.evaluation.fidelity.cycles` on ``truth.theta_s``): the demonstrated
+    cycles thin grey, their mean black, each run's cycles thin in its colour with their mean
+    dashed. θ2 and θ3 are drawn about each cycle's mean (their level follows the paper height),
+    as the strict rule's cycle RMS compares them; θ1 as is.
+
+    Parameters
+    ----------
+    run_records, labels
+        Autonomous runs and one legend label each.
+    reference_cycle : ndarray, shape (P, 3), optional
+        The demonstrations' mean cycle (``Reference.cycle_array``); None or empty: the mean
+        of the cycles of ``demo_records``.
+    demo_records : list of dict, optional
+        Demonstrations at the reference height (drawn grey).
+    path, title
+        PNG to write (atomically) and the figure title.
+    task : DrawingTask, optional
+        Contact threshold for the touchdown; ``DrawingTask()`` by default.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    _check(run_records, labels)
+    task = task or DrawingTask()
+    fig = Figure(figsize=(9, 8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    demo_cycles = [c for c in (_drawing_cycles(r, task) for r in (demo_records or ())) if len(c)]
+    n_demo = sum(len(c) for c in demo_cycles)
+    for k, cyc in enumerate(demo_cycles):
+        phase = np.linspace(0.0, 1.0, cyc.shape[1])
+        for ci, c in enumerate(cyc):
+            for j, ax in enumerate(axes):
+                first = k == 0 and ci == 0 and j == 0
+                ax.plot(phase, c[:, j], color="0.6", linewidth=0.5, alpha=0.5,
+                        label=f"demonstrated cycles ({n_demo})" if first else None)  # fmt: skip
+    ref = None if reference_cycle is None else np.asarray(reference_cycle, dtype=np.float64).reshape(-1, 3)
+    if (ref is None or not len(ref)) and demo_cycles:
+        ref = np.concatenate(demo_cycles).mean(axis=0)
+    if ref is not None and len(ref):
+        phase = np.linspace(0.0, 1.0, len(ref))
+        for j, ax in enumerate(axes):
+            ax.plot(phase, ref[:, j], color="black", linewidth=2.2,
+                    label="demonstrations' mean cycle" if j == 0 else None)  # fmt: skip
+    for i, (rec, label) in enumerate(zip(run_records, labels, strict=True)):
+        cyc = _drawing_cycles(rec, task)
+        if not len(cyc):
+            axes[0].plot([], [], color=_colour(i), label=f"{label} (no whole cycle)")
+            continue
+        phase = np.linspace(0.0, 1.0, cyc.shape[1])
+        for ci, c in enumerate(cyc):
+            for j, ax in enumerate(axes):
+                ax.plot(phase, c[:, j], color=_colour(i), linewidth=0.7, alpha=0.45,
+                        label=f"{label} ({len(cyc)} cycles)" if ci == 0 and j == 0 else None)  # fmt: skip
+        mean = cyc.mean(axis=0)
+        for j, ax in enumerate(axes):
+            ax.plot(phase, mean[:, j], color=_colour(i), linewidth=1.8, linestyle="--")
+    axes[0].set_ylabel("θ1 [rad]")
+    axes[1].set_ylabel("θ2 − cycle mean [rad]")
+    axes[2].set_ylabel("θ3 − cycle mean [rad]")
+    axes[2].set_xlabel("cycle phase (0 and 1: θ1 rising through its median)")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.set_xlim(0.0, 1.0)
+    fig.suptitle(title or "cycles of the slave's joint angles")
+    _legend(fig, axes[0])
+    return _save(fig, path)

@@ -3,20 +3,25 @@
 :func:`write_report` writes ``report.md``, ``report.html`` (self-contained apart from
 relative links to PNG files) and ``amplitude_difference.png`` into a folder, each
 atomically. Both documents are rendered from one list of blocks, so they always say the
-same thing. The "Agreement with the paper" section is generated from the numbers.
+same thing; the HTML adds a colour scale to the success tables and a small script that
+marks images that did not load (``data-broken-images`` on ``<body>``).
 
-A Table II cell of ours (several seeds per cell) counts as a success when at least half of
-its runs succeeded (:data:`CELL_SUCCESS_FRACTION`); that is what is compared with the
-paper's single ✓ or −.
+It opens with headline findings and the "Agreement with the paper" section, both generated
+from the numbers. Success is the strict rule (the run drew like the demonstrations,
+:mod:`bilateral_il.evaluation.fidelity`); the paper's looser reading (passes A and B) is
+shown beside it. A Table II cell of ours (several seeds and training seeds) counts as ✓
+when at least :data:`CELL_SUCCESS_RATE` (80 %) of its runs succeeded; rates carry 95 %
+Wilson intervals. Table II and III use the test protocol only (``RunCell.protocol ==
+"test"``); the dev protocol, where every choice was made, has its own section.
 """
 
 from __future__ import annotations
 
 import html
-import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,27 +29,35 @@ from typing import Any
 import numpy as np
 
 from bilateral_il.evaluation import paper
-from bilateral_il.evaluation.metrics import VarianceRatios
+from bilateral_il.evaluation.metrics import VarianceRatios, variance_ratios
+from bilateral_il.evaluation.stats import CELL_SUCCESS_RATE, wilson_interval
 from bilateral_il.io import atomic_path, write_bytes_atomic
 
 __all__ = [
     "AmplitudeRow",
-    "CELL_SUCCESS_FRACTION",
+    "CELL_SUCCESS_RATE",
     "ReproductionResults",
     "RunCell",
     "SuddenChangeRow",
     "TrainRow",
     "agreement_statements",
+    "headline_findings",
     "plot_amplitude_differences",
     "write_report",
 ]
 
-#: A cell of ours counts as ✓ when at least this fraction of its runs succeeded.
-CELL_SUCCESS_FRACTION = 0.5
 MODEL_LABEL = {"s2m": "S2M", "s2sm": "S2SM", "sm2sm": "SM2SM"}
 MARK = {True: "✓", False: "−", None: "n/a"}
 #: At most this many failed runs are listed with their reasons.
 MAX_FAILURES_LISTED = 60
+#: Fidelity figures shown per cell: (key of ``Fidelity.to_dict()``, header, digits).
+FIDELITY_COLUMNS = (
+    ("theta1_amplitude_ratio", "θ1 amplitude ratio", 2),
+    ("theta1_period_ratio", "θ1 period ratio", 2),
+    ("stroke_ratio", "stroke ratio", 2),
+    ("force_mean_n", "mean force (N)", 2),
+    ("cycle_rms_rad", "cycle RMS (rad)", 3),
+)
 
 
 # --------------------------------------------------------------------------- results
@@ -154,7 +167,12 @@ class ReproductionResults:
 
 
 def _ok(x: Any) -> bool:
-    return x is not None and not (isinstance(x, float) and not math.isfinite(x))
+    return (
+        x is not None
+        and not isinstance(x, bool)
+        and isinstance(x, int | float | np.integer | np.floating)
+        and math.isfinite(float(x))
+    )
 
 
 def _f(x: Any, digits: int = 2) -> str:
@@ -169,22 +187,72 @@ def _time(seconds: float | None) -> str:
     if not _ok(seconds):
         return "—"
     m, s = divmod(round(float(seconds)), 60)
+    h, m = divmod(m, 60)
+    if h:
+        return f"{h} h {m:02d} min"
     return f"{m} min {s:02d} s" if m else f"{float(seconds):.1f} s"
 
 
 def _col_label(model: str, n: int | None, command: str) -> str:
-    return MODEL_LABEL.get(model, model) + ("" if n is None else f" N={n}") + f" {command}"
+    return (MODEL_LABEL.get(model, model) + ("" if n is None else f" N={n}") + f" {command}").strip()
 
 
 def _heights(hs: Iterable[float]) -> str:
     return ", ".join(f"{h:g}" for h in hs) + " mm"
 
 
-def _pct(k: int, n: int) -> str:
-    return f"{k}/{n} ({100 * k / n:.1f} %)" if n else "—"
+def _interval(k: int, n: int) -> str:
+    lo, hi = wilson_interval(k, n)
+    return f"[{lo:.2f}–{hi:.2f}]"
+
+
+def _rate(k: int, n: int) -> str:
+    """``"9/10 [0.60–0.98]"``: successes, runs and the 95 % Wilson interval."""
+    return f"{k}/{n} {_interval(k, n)}" if n else "—"
+
+
+def _rate_pct(k: int, n: int) -> str:
+    """``"9/10 (90 %, 95 % CI 60–98 %)"``, for sentences."""
+    if not n:
+        return "no runs"
+    lo, hi = wilson_interval(k, n)
+    return f"{k}/{n} ({100 * k / n:.0f} %, 95 % CI {100 * lo:.0f}–{100 * hi:.0f} %)"
+
+
+def _is_ok_rate(k: int, n: int) -> bool:
+    """A cell of ours is ✓ when at least CELL_SUCCESS_RATE of its runs succeeded."""
+    return n > 0 and k / n >= CELL_SUCCESS_RATE - 1e-12
+
+
+def _rate_class(k: int, n: int) -> str:
+    """CSS class of a rate cell: ``rate r0`` (0 %) … ``rate r10`` (100 %), ``rate rnone``."""
+    return f"rate r{int(math.floor(10 * k / n + 1e-9))}" if n else "rate rnone"
+
+
+def _num(x: float) -> str:
+    """A number for people: integers as such, else 4 significant digits."""
+    x = float(x)
+    if not math.isfinite(x):
+        return "—"
+    if x == round(x) and abs(x) < 1e9:
+        return f"{x:.0f}" if abs(x) >= 1 or x == 0 else f"{x:g}"
+    return f"{x:.4g}"
 
 
 # --------------------------------------------------------------------------- the document
+
+
+@dataclass(frozen=True)
+class _Cell:
+    """A table cell with an HTML class (colour) and tooltip; Markdown shows the text only."""
+
+    text: str
+    cls: str = ""
+    title: str = ""
+
+
+def _text(c: str | _Cell) -> str:
+    return c.text if isinstance(c, _Cell) else c
 
 
 class _Doc:
@@ -202,11 +270,22 @@ class _Doc:
     def ul(self, items: Sequence[str]) -> None:
         self.blocks.append(("ul", list(items)))
 
-    def table(self, header: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
-        self.blocks.append(("table", (list(header), [list(r) for r in rows])))
+    def table(self, header: Sequence[str], rows: Sequence[Sequence[str | _Cell]], cls: str = "") -> None:
+        self.blocks.append(("table", (list(header), [list(r) for r in rows], cls)))
 
     def img(self, src: str, caption: str) -> None:
         self.blocks.append(("img", (src, caption)))
+
+    def legend(self) -> None:
+        """The colour scale of rate cells (HTML only; Markdown cells carry ✓/− and k/n)."""
+        self.blocks.append(("legend", None))
+
+    def details(self, summary: str) -> None:
+        """Start a collapsible part (HTML ``<details>``; Markdown: a bold line); end with :meth:`end`."""
+        self.blocks.append(("details", summary))
+
+    def end(self) -> None:
+        self.blocks.append(("end", None))
 
     def markdown(self) -> str:
         out: list[str] = []
@@ -218,10 +297,10 @@ class _Doc:
             elif kind == "ul":
                 out.append("\n".join(f"- {item}" for item in v))
             elif kind == "table":
-                header, rows = v
+                header, rows, _ = v
 
-                def esc(c: str) -> str:
-                    return c.replace("|", "\\|")
+                def esc(c: str | _Cell) -> str:
+                    return _text(c).replace("|", "\\|")
 
                 lines = ["| " + " | ".join(map(esc, header)) + " |",
                          "|" + "|".join("---" for _ in header) + "|"]  # fmt: skip
@@ -229,6 +308,8 @@ class _Doc:
                 out.append("\n".join(lines))
             elif kind == "img":
                 out.append(f"![{v[1]}]({v[0]})\n\n*{v[1]}*")
+            elif kind == "details":
+                out.append(f"**{v}**")
         return "\n\n".join(out) + "\n"
 
     def html(self, title: str) -> str:
@@ -242,24 +323,63 @@ class _Doc:
             elif kind == "ul":
                 body.append("<ul>" + "".join(f"<li>{e(i)}</li>" for i in v) + "</ul>")
             elif kind == "table":
-                header, rows = v
+                header, rows, cls = v
                 head = "".join(f"<th>{e(c)}</th>" for c in header)
-                trs = "".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in r) + "</tr>" for r in rows)
-                body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{trs}</tbody></table>")
+
+                def td(c: str | _Cell) -> str:
+                    if not isinstance(c, _Cell):
+                        return f"<td>{e(c)}</td>"
+                    attrs = f' class="{e(c.cls, quote=True)}"' if c.cls else ""
+                    attrs += f' title="{e(c.title, quote=True)}"' if c.title else ""
+                    return f"<td{attrs}>{e(c.text)}</td>"
+
+                trs = "".join("<tr>" + "".join(td(c) for c in r) + "</tr>" for r in rows)
+                tcls = f' class="{e(cls, quote=True)}"' if cls else ""
+                body.append(f"<table{tcls}><thead><tr>{head}</tr></thead><tbody>{trs}</tbody></table>")
             elif kind == "img":
                 body.append(
                     f'<figure><img src="{e(v[0], quote=True)}" alt="{e(v[1], quote=True)}">'
                     f"<figcaption>{e(v[1])}</figcaption></figure>"
                 )
+            elif kind == "legend":
+                swatches = (
+                    "".join(f'<span class="rate r{i}">{10 * i} %</span>' for i in range(0, 11, 2))
+                    + '<span class="rate rnone">no runs</span>'
+                )
+                body.append(
+                    f'<p class="legend">Share of runs that succeeded: {swatches} '
+                    f"(✓ at ≥ {100 * CELL_SUCCESS_RATE:.0f} %; a thick border marks a cell where our mark "
+                    "differs from the paper's)</p>"
+                )
+            elif kind == "details":
+                body.append(f"<details><summary>{e(v)}</summary>")
+            elif kind == "end":
+                body.append("</details>")
+        # red (0 %) → yellow → green (100 %) backgrounds for rate cells
+        scale = "".join(f".r{i}{{background:hsl({12 * i},75%,{80 + (i % 2)}%)}}" for i in range(11))
         css = (
-            "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;"
-            "line-height:1.4}table{border-collapse:collapse;margin:1em 0;font-size:0.9em}"
-            "th,td{border:1px solid #bbb;padding:3px 7px;text-align:left}"
+            "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;"
+            "line-height:1.4}table{border-collapse:collapse;margin:1em 0;font-size:0.85em}"
+            "th,td{border:1px solid #bbb;padding:3px 7px;text-align:left;vertical-align:top}"
             "th{background:#eee}img{max-width:100%}figcaption{font-style:italic}"
+            ".rate{white-space:nowrap}.rnone{background:#f4f4f4;color:#888}"
+            "td.differs{outline:3px solid #333;outline-offset:-3px}"
+            ".legend span{display:inline-block;padding:1px 8px;margin:0 2px;border:1px solid #bbb}"
+            "details{margin:1em 0}summary{cursor:pointer;font-weight:bold}"
+            "img.broken{outline:3px dashed red;min-width:60px;min-height:20px}" + scale
+        )
+        # Marks images that did not load (also read by the headless-browser test).
+        script = (
+            "<script>window.addEventListener('load',function(){var bad=[];"
+            "Array.prototype.forEach.call(document.images,function(i){"
+            "if(!(i.complete&&i.naturalWidth>0)){bad.push(i);i.classList.add('broken');"
+            "i.insertAdjacentText('afterend',' [image did not load: '+i.getAttribute('src')+']');}});"
+            "document.body.setAttribute('data-images',String(document.images.length));"
+            "document.body.setAttribute('data-broken-images',String(bad.length));});</script>"
         )
         return (
             '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-            f"<title>{e(title)}</title><style>{css}</style></head><body>\n"
+            f"<title>{e(title)}</title><style>{css}</style>{script}</head><body>\n"
             + "\n".join(body)
             + "\n</body></html>\n"
         )
@@ -268,45 +388,205 @@ class _Doc:
 # --------------------------------------------------------------------------- aggregation
 
 
-def _cells(results: ReproductionResults) -> dict[tuple[str, int | None, str, float], list[bool]]:
-    """Run outcomes per (model, n, command, height)."""
-    out: dict[tuple[str, int | None, str, float], list[bool]] = {}
-    for c in results.run_cells:
-        n = None if c.model == "s2m" else c.n
-        out.setdefault((c.model, n, c.command, float(c.height_mm)), []).append(bool(c.success))
+def _n_of(model: str, n: int | None) -> int | None:
+    return None if model == "s2m" else n
+
+
+def _loose_of(c: RunCell) -> bool | None:
+    if c.loose is not None:
+        return bool(c.loose)
+    loose = c.metrics.get("loose") if isinstance(c.metrics, Mapping) else None
+    if isinstance(loose, Mapping) and loose.get("success") is not None:
+        return bool(loose["success"])
+    return None
+
+
+def _protocol_cells(results: ReproductionResults, protocol: str) -> list[RunCell]:
+    return [c for c in results.run_cells if (c.protocol or "test") == protocol]
+
+
+@dataclass
+class _Tally:
+    """Strict and loose outcomes of a group of runs."""
+
+    strict: list[bool] = field(default_factory=list)
+    loose: list[bool] = field(default_factory=list)
+    """Only runs whose loose verdict is known."""
+    cells: list[RunCell] = field(default_factory=list)
+
+    def add(self, c: RunCell) -> None:
+        self.cells.append(c)
+        self.strict.append(bool(c.success))
+        lo = _loose_of(c)
+        if lo is not None:
+            self.loose.append(lo)
+
+    @property
+    def k(self) -> int:
+        return sum(self.strict)
+
+    @property
+    def n(self) -> int:
+        return len(self.strict)
+
+    @property
+    def k_loose(self) -> int:
+        return sum(self.loose)
+
+    @property
+    def n_loose(self) -> int:
+        return len(self.loose)
+
+    @property
+    def ok(self) -> bool:
+        return _is_ok_rate(self.k, self.n)
+
+    @property
+    def ok_loose(self) -> bool | None:
+        return _is_ok_rate(self.k_loose, self.n_loose) if self.n_loose else None
+
+
+def _tally(cells: Iterable[RunCell], key) -> dict[Any, _Tally]:
+    out: dict[Any, _Tally] = {}
+    for c in cells:
+        out.setdefault(key(c), _Tally()).add(c)
     return out
 
 
-def _cell_ok(runs: list[bool]) -> bool:
-    return sum(runs) >= CELL_SUCCESS_FRACTION * len(runs)
+def _cell_key(c: RunCell) -> tuple[str, int | None, str, float]:
+    return (c.model, _n_of(c.model, c.n), c.command, float(c.height_mm))
 
 
-def _columns(results: ReproductionResults) -> list[tuple[str, int | None, str]]:
-    """Table II's columns, then any extra columns we ran, in a stable order."""
-    cols = list(paper.TABLE_II_COLUMNS)
-    for model, n, cmd, _ in _cells(results):
-        if (model, n, cmd) not in cols:
-            cols.append((model, n, cmd))
-    return cols
+def _col_key(c: RunCell) -> tuple[str, int | None, str]:
+    return (c.model, _n_of(c.model, c.n), c.command)
 
 
-def _heights_run(results: ReproductionResults) -> list[float]:
-    hs = {float(c.height_mm) for c in results.run_cells}
+def _columns(cells: Iterable[RunCell]) -> list[tuple[str, int | None, str]]:
+    """Table II's columns that we ran, then any extra columns, in a stable order."""
+    ran = {_col_key(c) for c in cells}
+    cols = [c for c in paper.TABLE_II_COLUMNS if c in ran]
+    extra = sorted(ran - set(cols), key=lambda k: (k[0], k[1] or 0, k[2]))
+    return cols + extra
+
+
+def _heights_of(cells: Iterable[RunCell]) -> list[float]:
+    hs = {float(c.height_mm) for c in cells}
     ordered = [h for h in paper.HEIGHTS_MM if h in hs]
     return ordered + sorted(hs - set(ordered), reverse=True)
+
+
+def _table_iii(results: ReproductionResults) -> dict[tuple[int, float], VarianceRatios]:
+    """S2SM conv/fb ratios per (N, height) from the aligned Ŝ[t]–S_res[t] variances.
+
+    ``results.variance_ratios`` when given (minus dev heights); otherwise computed here from
+    the test runs' ``metrics["variances"]``: mean variances over all runs of a cell (seeds and
+    training seeds), then the ratios of eqs. 19–22.
+    """
+    dev_h = {float(c.height_mm) for c in _protocol_cells(results, "dev")} - {
+        float(c.height_mm) for c in _protocol_cells(results, "test")
+    }
+    if results.variance_ratios:
+        return {k: v for k, v in results.variance_ratios.items() if float(k[1]) not in dev_h}
+    groups: dict[tuple[int, float, str], list[np.ndarray]] = {}
+    for c in _protocol_cells(results, "test"):
+        v = c.metrics.get("variances") if isinstance(c.metrics, Mapping) else None
+        if c.model != "s2sm" or v is None or c.n is None:
+            continue
+        arr = np.asarray(v, dtype=np.float64).reshape(-1)
+        if arr.size == 9:
+            groups.setdefault((c.n, float(c.height_mm), c.command), []).append(arr)
+    out = {}
+    for n, h in sorted({(n, h) for n, h, _ in groups}, key=lambda k: (k[0], -k[1])):
+        conv, fb = groups.get((n, h, "conv")), groups.get((n, h, "fb"))
+        if conv and fb:
+            out[(n, h)] = variance_ratios(np.nanmean(conv, axis=0), np.nanmean(fb, axis=0))
+    return out
+
+
+def _pair_signs(results: ReproductionResults) -> dict[tuple[int, float], tuple[int, int]]:
+    """Per (N, height): of the conv/fb pairs run with the same training seed and seed, how many
+    had V_total (mean of the three ratios) ≥ 1, and how many pairs there were."""
+    runs: dict[tuple[int, float, int, int, str], np.ndarray] = {}
+    for c in _protocol_cells(results, "test"):
+        v = c.metrics.get("variances") if isinstance(c.metrics, Mapping) else None
+        if c.model == "s2sm" and v is not None and c.n is not None and len(v) == 9:
+            runs[(c.n, float(c.height_mm), c.train_seed, c.seed, c.command)] = np.asarray(v, float)
+    out: dict[tuple[int, float], tuple[int, int]] = {}
+    for (n, h, ts, s, cmd), v_conv in runs.items():
+        if cmd != "conv" or (n, h, ts, s, "fb") not in runs:
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = variance_ratios(v_conv, runs[(n, h, ts, s, "fb")]).mean
+        if not _ok(r):
+            continue
+        k, m = out.get((n, h), (0, 0))
+        out[(n, h)] = (k + int(round(r, 2) >= 1.0), m + 1)
+    return out
+
+
+def _paper_better(n: int, h: float) -> bool | None:
+    pr = paper.TABLE_III.get((n, h))
+    return None if pr is None else round(pr.mean, 2) >= 1.0
+
+
+def _ours_better(r: VarianceRatios) -> bool | None:
+    return round(r.mean, 2) >= 1.0 if _ok(r.mean) else None
+
+
+def _train_groups(results: ReproductionResults) -> dict[tuple[str, int | None], list[TrainRow]]:
+    out: dict[tuple[str, int | None], list[TrainRow]] = {}
+    for r in results.train_rows:
+        out.setdefault((r.model, _n_of(r.model, r.n)), []).append(r)
+    order = {(r.model, r.n): i for i, r in enumerate(paper.TABLE_I)}
+    return dict(sorted(out.items(), key=lambda kv: (order.get(kv[0], 99), kv[0][0], kv[0][1] or 0)))
+
+
+def _mean_range(values: Sequence[Any], fmt=_g) -> str:
+    vals = [float(v) for v in values if _ok(v)]
+    if not vals:
+        return "—"
+    if len(vals) == 1 or min(vals) == max(vals):
+        return fmt(vals[0])
+    return f"{fmt(float(np.mean(vals)))} ({fmt(min(vals))}–{fmt(max(vals))})"
+
+
+def _fid_values(cells: Iterable[RunCell], key: str) -> list[float]:
+    out = []
+    for c in cells:
+        fid = c.metrics.get("fidelity") if isinstance(c.metrics, Mapping) else None
+        if isinstance(fid, Mapping) and _ok(fid.get(key)):
+            out.append(float(fid[key]))
+    return out
+
+
+def _failed_criteria(cells: Iterable[RunCell]) -> Counter:
+    """How many runs failed each strict criterion."""
+    count: Counter = Counter()
+    for c in cells:
+        strict = c.metrics.get("strict") if isinstance(c.metrics, Mapping) else None
+        if isinstance(strict, Mapping) and not strict.get("success", True):
+            count.update(set(strict.get("failed") or ()))
+    return count
+
+
+def _top_failure(cells: Sequence[RunCell]) -> str:
+    count = _failed_criteria(cells)
+    if not count:
+        return "none" if any(isinstance(c.metrics.get("strict"), Mapping) for c in cells) else "—"
+    name, k = max(count.items(), key=lambda kv: (kv[1], kv[0]))
+    return f"{name} ({k}/{len(cells)})"
 
 
 # --------------------------------------------------------------------------- agreement
 
 
 def _table_ii_statements(results: ReproductionResults) -> list[str]:
-    cells = _cells(results)
+    test = _protocol_cells(results, "test")
+    cells = _tally(test, _cell_key)
     out = []
-    for model, n, cmd in _columns(results):
-        ran = [h for h in _heights_run(results) if (model, n, cmd, h) in cells]
-        if not ran:
-            continue
-        ours = {h: _cell_ok(cells[(model, n, cmd, h)]) for h in ran}
+    for model, n, cmd in _columns(test):
+        ran = [h for h in _heights_of(test) if (model, n, cmd, h) in cells]
+        ours = {h: cells[(model, n, cmd, h)].ok for h in ran}
         theirs = {h: paper.paper_cell(h, model, n, cmd) for h in ran}
         label = _col_label(model, n, cmd)
         ok_h = [h for h in ran if ours[h]]
@@ -336,65 +616,66 @@ def _table_ii_statements(results: ReproductionResults) -> list[str]:
     return out
 
 
-def _rates(results: ReproductionResults) -> dict[str, tuple[int, int]]:
-    rates: dict[str, tuple[int, int]] = {}
-    for c in results.run_cells:
-        k, n = rates.get(c.model, (0, 0))
-        rates[c.model] = (k + int(bool(c.success)), n + 1)
-    return rates
+def _model_rates(cells: Iterable[RunCell]) -> dict[str, _Tally]:
+    return _tally(cells, lambda c: c.model)
 
 
 def _rate_statements(results: ReproductionResults) -> list[str]:
-    rates = _rates(results)
+    rates = _model_rates(_protocol_cells(results, "test"))
     out = []
     for model in paper.MODELS:
         if model not in rates:
             continue
-        k, n = rates[model]
+        t = rates[model]
         pk, pn = paper.table_ii_success_rate(model)
+        loose = f"; loose rule {_rate_pct(t.k_loose, t.n_loose)}" if t.n_loose else ""
         out.append(
-            f"{MODEL_LABEL[model]} succeeded in {_pct(k, n)} of its runs (paper: "
-            f"{100 * paper.SUCCESS_RATE_TEXT[model]:.1f} % in the text, {pk}/{pn} cells ✓ "
-            "in Table II)."
+            f"{MODEL_LABEL[model]} succeeded (strict) in {_rate_pct(t.k, t.n)} of its test runs"
+            f"{loose} (paper: {100 * paper.SUCCESS_RATE_TEXT[model]:.1f} % in the text, "
+            f"{pk}/{pn} cells ✓ in Table II, one trial per cell)."
         )
-    if "s2sm" in rates and "sm2sm" in rates and rates["s2sm"][1] and rates["sm2sm"][1]:
-        r_s2sm = rates["s2sm"][0] / rates["s2sm"][1]
-        r_sm2sm = rates["sm2sm"][0] / rates["sm2sm"][1]
-        if r_s2sm > r_sm2sm:
-            verdict = "agrees"
-        elif r_s2sm == r_sm2sm:
+    if "s2sm" in rates and "sm2sm" in rates and rates["s2sm"].n and rates["sm2sm"].n:
+        a, b = rates["s2sm"], rates["sm2sm"]
+        r_a, r_b = a.k / a.n, b.k / b.n
+        lo_a, hi_a = wilson_interval(a.k, a.n)
+        lo_b, hi_b = wilson_interval(b.k, b.n)
+        separated = lo_a > hi_b or lo_b > hi_a
+        if r_a > r_b:
+            verdict = "agrees" + ("" if separated else " in direction, but the 95 % intervals overlap")
+        elif r_a == r_b:
             verdict = "does not reproduce the difference"
         else:
-            verdict = "disagrees"
+            verdict = "disagrees" + ("" if separated else " (the 95 % intervals overlap)")
         out.append(
-            f"S2SM's success rate ({100 * r_s2sm:.1f} %) is "
-            f"{'higher than' if r_s2sm > r_sm2sm else 'not higher than'} SM2SM's "
-            f"({100 * r_sm2sm:.1f} %) (paper: S2SM higher, 100 % vs 76.7 %) — {verdict}."
+            f"S2SM's strict success rate ({100 * r_a:.1f} %) is "
+            f"{'higher than' if r_a > r_b else 'not higher than'} SM2SM's "
+            f"({100 * r_b:.1f} %) (paper: S2SM higher, 100 % vs 76.7 %) — {verdict}."
         )
     return out
 
 
 def _variance_statements(results: ReproductionResults) -> list[str]:
+    table = _table_iii(results)
     out = []
     medians: dict[int, float] = {}
     for n in paper.N_VALUES:
-        ours = {h: r for (nn, h), r in results.variance_ratios.items() if nn == n}
+        ours = {h: r for (nn, h), r in table.items() if nn == n}
         if not ours:
             continue
         hs = [h for h in paper.HEIGHTS_MM if h in ours] + sorted(
             set(ours) - set(paper.HEIGHTS_MM), reverse=True
         )
         # Same test for both sides, at the paper's printed precision: V_total >= 1.00.
-        ours_better = [h for h in hs if _ok(ours[h].mean) and round(ours[h].mean, 2) >= 1.0]
+        ours_better = [h for h in hs if _ours_better(ours[h])]
         known = [h for h in hs if (n, h) in paper.TABLE_III]
-        paper_better = [h for h in known if round(paper.TABLE_III[(n, h)].mean, 2) >= 1.0]
+        paper_better = [h for h in known if _paper_better(n, h)]
         differ = [h for h in known if (h in ours_better) != (h in paper_better)]
         finite = [ours[h].mean for h in hs if _ok(ours[h].mean)]
         if finite:
             medians[n] = float(np.median(finite))
         verdict = "agrees" if not differ else f"disagrees at {_heights(differ)}"
         out.append(
-            f"N={n}: command feedback reduced the Ŝ–S_res difference "
+            f"N={n}: command feedback reduced the aligned Ŝ–S_res difference "
             f"(V_total ≥ 1.00) at {len(ours_better)} of {len(hs)} heights (paper: "
             f"{len(paper_better)} of {len(known)}) — {verdict}."
         )
@@ -438,30 +719,46 @@ def _amplitude_statements(results: ReproductionResults) -> list[str]:
 
 def _train_statements(results: ReproductionResults) -> list[str]:
     out = []
-    by = {(r.model, r.n): r for r in results.train_rows}
+    groups = _train_groups(results)
+
+    def mean_time(key: tuple[str, int | None]) -> float:
+        return float(np.mean([r.wall_time_s for r in groups[key] if _ok(r.wall_time_s)] or [np.nan]))
+
     for model in ("sm2sm", "s2sm"):
-        times = [by[(model, n)].wall_time_s for n in paper.N_VALUES if (model, n) in by]
+        times = [mean_time((model, n)) for n in paper.N_VALUES if (model, n) in groups]
+        times = [t for t in times if _ok(t)]
         if len(times) < 2:
             continue
         grows = all(b > a for a, b in zip(times, times[1:], strict=False))
         out.append(
             f"{MODEL_LABEL[model]} training time {'grows' if grows else 'does not grow'} with N "
-            f"({', '.join(_time(t) for t in times)}) (paper: grows, with 1000/3000/4000 epochs) "
-            f"— {'agrees' if grows else 'disagrees'}."
+            f"({', '.join(_time(t) for t in times)}, mean over training seeds) (paper: grows, "
+            f"with 1000/3000/4000 epochs) — {'agrees' if grows else 'disagrees'}."
         )
-    learned = [r for r in results.train_rows if _ok(r.best_val_loss) and _ok(r.trivial_val_loss)]
-    if learned:
-        worse = [r for r in learned if r.best_val_loss >= r.trivial_val_loss]
-        if worse:
-            names = ", ".join(_col_label(r.model, r.n, "").strip() for r in worse)
-            out.append(f"Not better than the trivial predictor on validation data: {names}.")
-        else:
-            out.append("Every trained model beats the trivial predictor on validation data.")
+    worse = []
+    learned = 0
+    for (model, n), rows in groups.items():
+        pairs = [(r.best_val_loss, r.trivial_val_loss) for r in rows
+                 if _ok(r.best_val_loss) and _ok(r.trivial_val_loss)]  # fmt: skip
+        if not pairs:
+            continue
+        learned += 1
+        bad = sum(b >= t for b, t in pairs)
+        if bad:
+            worse.append(f"{_col_label(model, n, '')} ({bad} of {len(pairs)} training seeds)")
+    if worse:
+        out.append(f"Not better than the trivial predictor on validation data: {', '.join(worse)}.")
+    elif learned:
+        out.append("Every trained model beats the trivial predictor on validation data.")
     return out
 
 
 def agreement_statements(results: ReproductionResults) -> list[str]:
-    """Sentences, computed from the numbers, saying where we agree with the paper and where not."""
+    """Sentences, computed from the numbers, saying where we agree with the paper and where not.
+
+    Table II and III use the test protocol only; a cell of ours is ✓ at a strict success rate
+    of at least :data:`CELL_SUCCESS_RATE`.
+    """
     return (
         _table_ii_statements(results)
         + _rate_statements(results)
@@ -471,19 +768,92 @@ def agreement_statements(results: ReproductionResults) -> list[str]:
     )
 
 
+def _cell_agreement(results: ReproductionResults, loose: bool) -> tuple[int, int]:
+    """(cells whose mark equals the paper's, cells the paper has) over the test protocol."""
+    agree = total = 0
+    for (model, n, cmd, h), t in _tally(_protocol_cells(results, "test"), _cell_key).items():
+        theirs = paper.paper_cell(h, model, n, cmd)
+        ours = t.ok_loose if loose else t.ok
+        if theirs is None or ours is None:
+            continue
+        total += 1
+        agree += int(ours == theirs)
+    return agree, total
+
+
+def headline_findings(results: ReproductionResults) -> list[str]:
+    """The few numbers a reader needs first, each generated from the results."""
+    out = []
+    test = _protocol_cells(results, "test")
+    rates = _model_rates(test)
+    if rates:
+        parts = [f"{MODEL_LABEL.get(m, m)} {_rate_pct(rates[m].k, rates[m].n)}"
+                 for m in ("s2sm", "sm2sm", "s2m") if m in rates]  # fmt: skip
+        text = ", ".join(f"{100 * paper.SUCCESS_RATE_TEXT[m]:.1f} %" for m in ("s2sm", "sm2sm", "s2m"))
+        out.append(
+            f"Strict success on the test protocol: {'; '.join(parts)} (paper, S2SM/SM2SM/S2M: {text})."
+        )
+        ranking = [s for s in _rate_statements(results) if s.startswith("S2SM's strict")]
+        out += ranking
+    else:
+        out.append("No test-protocol runs.")
+    table = _table_iii(results)
+    if table:
+        better = [k for k, r in table.items() if _ours_better(r)]
+        known = [k for k in table if k in paper.TABLE_III and _ours_better(table[k]) is not None]
+        same = sum(_ours_better(table[k]) == _paper_better(*k) for k in known)
+        p_better = sum(bool(_paper_better(*k)) for k in known)
+        out.append(
+            f"Command feedback lowered the aligned Ŝ–S_res variances (Table III, V_total ≥ 1.00) in "
+            f"{len(better)} of {len(table)} S2SM (N, height) cells (paper: {p_better} of {len(known)} "
+            f"of the same cells); the sign agrees with the paper in {same} of {len(known)}."
+        )
+    else:
+        out.append("Table III: no S2SM conv/fb pairs with aligned variances.")
+    agree, total = _cell_agreement(results, loose=False)
+    if total:
+        la, lt = _cell_agreement(results, loose=True)
+        loose_txt = f"; under the loose rule {la} of {lt}" if lt else ""
+        out.append(
+            f"{agree} of {total} Table II cells agree with the paper's ✓/− under the strict rule "
+            f"(✓ at ≥ {100 * CELL_SUCCESS_RATE:.0f} % of runs){loose_txt}."
+        )
+    all_t = _tally(test, lambda c: 0).get(0)
+    if all_t is not None and all_t.n_loose:
+        gap = sum(1 for c in test if _loose_of(c) and not c.success)
+        crit = _failed_criteria(c for c in test if _loose_of(c) and not c.success)
+        why = ""
+        if crit:
+            name, k = crit.most_common(1)[0]
+            why = f", most often for {name} ({k} runs)"
+        out.append(
+            f"Strict vs loose: {_rate_pct(all_t.k, all_t.n)} of all test runs drew like the "
+            f"demonstrations, {_rate_pct(all_t.k_loose, all_t.n_loose)} passed A and B; {gap} runs "
+            f"passed A and B without drawing like the demonstrations{why}."
+        )
+    dev = _protocol_cells(results, "dev")
+    if dev:
+        d = _model_rates(dev)
+        parts = [
+            f"{MODEL_LABEL.get(m, m)} {_rate_pct(d[m].k, d[m].n)}" for m in ("s2sm", "sm2sm", "s2m") if m in d
+        ]
+        out.append(f"Dev protocol ({_heights(_heights_of(dev))}), strict: {'; '.join(parts)}.")
+    else:
+        out.append("No dev-protocol runs in these results.")
+    return out
+
+
 # --------------------------------------------------------------------------- figure
 
 
 def plot_amplitude_differences(rows: Sequence[AmplitudeRow], path: str | os.PathLike[str]) -> Path:
     """Bar figure of |amplitude difference| of θ1 and τ1 at 45 mm, N = 5; PNG written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     labels = [_col_label(r.model, None, r.command) for r in rows]
     colors = ["tab:blue" if r.command == "conv" else "tab:orange" for r in rows]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
+    fig = Figure(figsize=(10, 3.8), layout="constrained")
+    axes = fig.subplots(1, 2)
     for ax, attr, title, unit in (
         (axes[0], "theta1_rad", "θ1", "rad"),
         (axes[1], "tau1_nm", "τ1", "N m"),
@@ -498,128 +868,357 @@ def plot_amplitude_differences(rows: Sequence[AmplitudeRow], path: str | os.Path
         ax.set_title(f"{title}: autonomous vs. training, 45 mm, N = 5")
         ax.grid(axis="y", alpha=0.3)
     path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=110)
-    finally:
-        plt.close(fig)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
     return path
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def _compress_ints(values: Sequence[int]) -> str:
+    """``[1000, 1001, 1002, 1003, 1005]`` → ``"1000–1003, 1005"``."""
+    parts, i = [], 0
+    while i < len(values):
+        j = i
+        while j + 1 < len(values) and values[j + 1] == values[j] + 1:
+            j += 1
+        parts.append(f"{values[i]}–{values[j]}" if j - i >= 3 else ", ".join(map(str, values[i : j + 1])))
+        i = j + 1
+    return ", ".join(parts)
+
+
+def _setting_value(v: Any, unit: str = "") -> str:
+    """A setting for people: numbers rounded, lists joined, times as minutes and seconds."""
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, int | float | np.integer | np.floating):
+        if unit == "s":
+            return _time(float(v))
+        return _num(float(v)) + (f" {unit}" if unit else "")
+    if isinstance(v, str):
+        return v
+    if isinstance(v, Mapping):
+        return ", ".join(f"{k}: {_setting_value(x, unit)}" for k, x in v.items()) or "—"
+    if isinstance(v, Sequence | set | frozenset | np.ndarray):
+        items = list(v)
+        if not items:
+            return "—"
+        if all(isinstance(x, int | np.integer) and not isinstance(x, bool) for x in items):
+            return _compress_ints([int(x) for x in items]) + (f" {unit}" if unit else "")
+        if all(isinstance(x, int | float | np.integer | np.floating) for x in items):
+            return ", ".join(_num(float(x)) for x in items) + (f" {unit}" if unit and unit != "s" else "")
+        nested = any(isinstance(x, Sequence | Mapping) and not isinstance(x, str) for x in items)
+        if nested:
+            return "; ".join(
+                " ".join(map(str, x)) if isinstance(x, Sequence) and not isinstance(x, str)
+                else _setting_value(x, unit)
+                for x in items
+            )  # fmt: skip
+        return ", ".join(_setting_value(x, unit) for x in items)
+    return str(v)
+
+
+def _unit_of(key: str, parent: str = "") -> str:
+    key = key.lower()
+    if key.endswith("_mm"):
+        return "mm"
+    if key.endswith("_s") or "seconds" in key:
+        return "s"
+    return parent
+
+
+def _setting_rows(settings: Mapping[str, Any]) -> list[list[str]]:
+    """Nested settings flattened to ``name | value`` rows (``preset.run_seeds | 3``)."""
+    rows: list[list[str]] = []
+
+    def walk(prefix: str, v: Any, unit: str) -> None:
+        if isinstance(v, Mapping) and v:
+            for k, x in v.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), x, _unit_of(str(k), unit))
+        else:
+            rows.append([prefix, _setting_value(v, unit)])
+
+    for k, v in settings.items():
+        walk(str(k), v, _unit_of(str(k)))
+    return rows
 
 
 # --------------------------------------------------------------------------- report
 
 
+def _rate_cell(k: int, n: int, paper_mark: bool | None) -> _Cell:
+    if not n:
+        return _Cell(f"— (paper {MARK[paper_mark]})", "rate rnone")
+    ok = _is_ok_rate(k, n)
+    cls = _rate_class(k, n) + (" differs" if paper_mark is not None and ok != paper_mark else "")
+    return _Cell(f"{_rate(k, n)} {MARK[ok]} · paper {MARK[paper_mark]}", cls, f"{100 * k / n:.0f} %")
+
+
+def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool = True) -> None:
+    """Columns (model, N, command) × heights; each cell k/n [interval], our mark, the paper's."""
+    tallies = _tally(cells, _cell_key)
+    heights = _heights_of(cells)
+    rows = []
+    for model, n, cmd in _columns(cells):
+        row: list[str | _Cell] = [_col_label(model, n, cmd)]
+        tot_k = tot_n = 0
+        for h in heights:
+            t = tallies.get((model, n, cmd, h))
+            mark = paper.paper_cell(h, model, n, cmd) if with_paper else None
+            k, m = (0, 0) if t is None else ((t.k_loose, t.n_loose) if loose else (t.k, t.n))
+            tot_k, tot_n = tot_k + k, tot_n + m
+            cell = _rate_cell(k, m, mark)
+            if not with_paper:
+                cell = _Cell(cell.text.replace(" · paper n/a", "").replace(" (paper n/a)", ""),
+                             cell.cls, cell.title)  # fmt: skip
+            row.append(cell)
+        row.append(_Cell(_rate(tot_k, tot_n), _rate_class(tot_k, tot_n)))
+        rows.append(row)
+    doc.table(["model / N / command"] + [f"{h:g} mm" for h in heights] + ["all heights"], rows, "rates")
+
+
+def _model_totals(doc: _Doc, cells: list[RunCell], with_paper: bool = True) -> None:
+    rates = _model_rates(cells)
+    tallies = _tally(cells, _cell_key)
+    rows = []
+    for model in [m for m in paper.MODELS if m in rates] + sorted(set(rates) - set(paper.MODELS)):
+        t = rates[model]
+        mine = [v for k, v in tallies.items() if k[0] == model]
+        row: list[str | _Cell] = [
+            MODEL_LABEL.get(model, model),
+            _Cell(_rate(t.k, t.n), _rate_class(t.k, t.n)),
+            _Cell(_rate(t.k_loose, t.n_loose), _rate_class(t.k_loose, t.n_loose)),
+            f"{sum(v.ok for v in mine)}/{len(mine)}",
+            f"{sum(bool(v.ok_loose) for v in mine)}/{sum(v.ok_loose is not None for v in mine)}",
+        ]
+        if with_paper:
+            pk, pn = paper.table_ii_success_rate(model) if model in paper.MODELS else (0, 0)
+            text = paper.SUCCESS_RATE_TEXT.get(model)
+            row += [f"{100 * text:.1f} %" if text is not None else "—", f"{pk}/{pn}" if pn else "—"]
+        rows.append(row)
+    header = ["model", "strict runs", "loose runs", "cells ✓ (strict)", "cells ✓ (loose)"]
+    if with_paper:
+        header += ["paper (text)", "paper cells ✓"]
+    if rows:
+        doc.table(header, rows, "rates")
+
+
+def _fidelity_rows(groups: Mapping[Any, _Tally], label) -> list[list[str]]:
+    rows = []
+    for key, t in groups.items():
+        row = [*label(key), str(t.n)]
+        for name, _, digits in FIDELITY_COLUMNS:
+            vals = _fid_values(t.cells, name)
+            row.append(_f(float(np.median(vals)), digits) if vals else "—")
+        row.append(_top_failure(t.cells))
+        rows.append(row)
+    return rows
+
+
+def _section_fidelity(doc: _Doc, test: list[RunCell]) -> None:
+    doc.h(2, "Fidelity to the demonstrations (test protocol)")
+    if not any(isinstance(c.metrics.get("fidelity"), Mapping) for c in test):
+        doc.p("No fidelity figures in these results (they need the demonstrations' references).")
+        return
+    doc.p(
+        "Medians over each cell's test runs, against the demonstrations at the nearest training "
+        "height (1.00 = as demonstrated; the strict rule asks amplitude ±15 %, period ±10 %, "
+        "stroke ratio ≥ 0.80). Cycle RMS: distance of the run's (θ1, θ2, θ3) cycles from the "
+        "demonstrations' mean cycle. Last column: the strict criterion failed most often "
+        "(runs failing it / runs)."
+    )
+    header = [h for _, h, _ in FIDELITY_COLUMNS]
+    cols = _columns(test)
+    by_col = _tally(test, _col_key)
+    groups = {k: by_col[k] for k in cols if k in by_col}
+    doc.table(
+        ["model / N / command", "runs", *header, "most common failure"],
+        _fidelity_rows(groups, lambda k: [_col_label(*k)]),
+    )
+    by_cell = _tally(test, _cell_key)
+    order = {c: i for i, c in enumerate(cols)}
+    heights = _heights_of(test)
+    keys = sorted(by_cell, key=lambda k: (order.get(k[:3], 99), heights.index(k[3])))
+    doc.details("Per height")
+    doc.table(
+        ["model / N / command", "height", "runs", *header, "most common failure"],
+        _fidelity_rows({k: by_cell[k] for k in keys}, lambda k: [_col_label(*k[:3]), f"{k[3]:g} mm"]),
+    )
+    doc.end()
+
+
+def _section_table_iii(doc: _Doc, results: ReproductionResults) -> None:
+    doc.h(2, "Table III: variance ratios conv/fb, S2SM (test protocol)")
+    table = _table_iii(results)
+    if not table:
+        doc.p("No variance ratios (needs S2SM test runs with both conv and fb).")
+        return
+    doc.p(
+        "V of eqs. 16–18 pairs each prediction Ŝ[t], made one policy step earlier, with the "
+        "response S_res[t] at the same instant t (aligned pairs), up to the end of the run or "
+        "its safety stop; per cell the variances are averaged over all runs (seeds and "
+        "training seeds) before the ratios conv/fb are taken. A ratio above 1 means command "
+        "feedback brought Ŝ and S_res closer. V_total is the mean of the three ratios, as "
+        'Table III prints it (eq. 22\'s sum / 3). "pairs fb better": conv and fb runs with the '
+        "same training seed and seed whose own V_total ≥ 1.00."
+    )
+    pairs = _pair_signs(results)
+    rows = []
+    for n, h in sorted(table, key=lambda k: (k[0], -k[1])):
+        r = table[(n, h)]
+        pr = paper.TABLE_III.get((n, h))
+        row: list[str | _Cell] = [str(n), f"{h:g}"]
+        for attr in ("theta", "omega", "tau", "mean"):
+            row += [_f(getattr(r, attr)), _f(getattr(pr, attr)) if pr else "—"]
+        ours, theirs = _ours_better(r), _paper_better(n, h)
+        same = "—" if ours is None or theirs is None else ("yes" if ours == theirs else "no")
+        row.append(_Cell(same, "" if same != "no" else "differs"))
+        k, m = pairs.get((n, h), (0, 0))
+        row.append(f"{k}/{m}" if m else "—")
+        rows.append(row)
+    doc.table(
+        ["N", "height (mm)", "V_θ ours", "V_θ paper", "V_ω ours", "V_ω paper", "V_τ ours",
+         "V_τ paper", "V_total ours", "V_total paper", "same sign as paper", "pairs fb better"],
+        rows,
+    )  # fmt: skip
+    known = [k for k in table if k in paper.TABLE_III and _ours_better(table[k]) is not None]
+    same = sum(_ours_better(table[k]) == _paper_better(*k) for k in known)
+    if known:
+        helped = sum(bool(_ours_better(table[k])) for k in known)
+        doc.p(
+            f"The sign of V_total − 1 (does feedback help?) agrees with the paper in {same} of "
+            f"{len(known)} cells; ours: feedback helped in {helped}, paper: in "
+            f"{sum(bool(_paper_better(*k)) for k in known)}."
+        )
+
+
+def _section_dev(doc: _Doc, results: ReproductionResults) -> None:
+    doc.h(2, "Dev protocol")
+    dev = _protocol_cells(results, "dev")
+    proto = results.settings.get("protocol") if isinstance(results.settings, Mapping) else None
+    proto = proto if isinstance(proto, Mapping) else {}
+    hs = proto.get("dev_heights_mm") or _heights_of(dev)
+    seeds = proto.get("dev_seeds")
+    test_seeds = proto.get("test_seeds")
+    where = f"dev heights {_heights(hs)}" if hs else "the dev heights"
+    if seeds:
+        where += f", dev seeds {_setting_value(list(seeds))}"
+    test_txt = f" (test seeds {_setting_value(list(test_seeds))})" if test_seeds else ""
+    doc.p(
+        f"Every choice (recipe, hyperparameters, readings of the paper) was made on the dev "
+        f"protocol: {where}, validation demonstrations. Table II and III above use the paper's "
+        f"test heights with fresh seeds{test_txt} that no choice looked at."
+    )
+    if not dev:
+        doc.p("No dev-protocol runs in these results.")
+        return
+    doc.p("Strict success k/n [95 % Wilson interval], our mark; loose rule in the second table.")
+    _rate_table(doc, dev, loose=False, with_paper=False)
+    if any(_loose_of(c) is not None for c in dev):
+        _rate_table(doc, dev, loose=True, with_paper=False)
+    _model_totals(doc, dev, with_paper=False)
+
+
+def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
+    doc.h(2, "Table I: training time and epochs")
+    groups = _train_groups(results)
+    paper_rows = {(r.model, r.n): r for r in paper.TABLE_I}
+    rows = []
+    for (model, n), trs in groups.items():
+        pr = paper_rows.get((model, n))
+        seeds = sorted({r.train_seed for r in trs})
+        rows.append([
+            MODEL_LABEL.get(model, model), "—" if n is None else str(n),
+            f"{len(trs)} ({_setting_value(seeds)})",
+            _mean_range([r.epochs for r in trs], _num), _mean_range([r.wall_time_s for r in trs], _time),
+            _mean_range([r.best_val_loss for r in trs]), _mean_range([r.trivial_val_loss for r in trs]),
+            _mean_range([r.val_loss_teacher_forced for r in trs]),
+            _mean_range([r.trivial_val_loss_one_step for r in trs]),
+            str(pr.epochs) if pr else "—", _time(pr.time_s) if pr else "—",
+        ])  # fmt: skip
+    if not rows:
+        doc.p("No training runs.")
+        return
+    doc.table(
+        ["model", "N", "training seeds", "epochs", "time", "best val loss (N)", "trivial (N)",
+         "val loss (1 step)", "trivial (1 step)", "paper epochs", "paper time"], rows,
+    )  # fmt: skip
+    doc.p("Per configuration: mean over training seeds, (min–max) when they differ. Validation "
+          "losses are weighted normalised MSE on held-out episodes. \"(N)\": free-running windows "
+          "of N steps, against holding each window's first state; \"(1 step)\": teacher forced, "
+          "against \"next = current\".")  # fmt: skip
+    machine = results.settings.get("machine")
+    if machine:
+        doc.p(f"Our machine: {machine}. Paper: Ryzen 7 3700X, RTX 2080.")
+
+
+def _section_sudden(doc: _Doc, results: ReproductionResults) -> None:
+    if not results.sudden_changes:
+        return
+    doc.h(2, "Sudden change of the paper height")
+    doc.p("Not a table of the paper, which motivates S2SM by stability under sudden "
+          "environmental changes: the paper height changes during the run (schedule "
+          "`H0,H1@t`: H0 mm, then H1 mm from t s). Each cell: strict successes k/n [95 % Wilson "
+          "interval]; loose successes k/n.")  # fmt: skip
+    schedules = sorted({r.schedule for r in results.sudden_changes})
+    by_key: dict[tuple, list[SuddenChangeRow]] = {}
+    for r in results.sudden_changes:
+        by_key.setdefault((r.model, _n_of(r.model, r.n), r.command, r.schedule), []).append(r)
+    keys = sorted({k[:3] for k in by_key}, key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))
+    rows = []
+    for model, n, cmd in keys:
+        row: list[str | _Cell] = [_col_label(model, n, cmd)]
+        for sc in schedules:
+            rs = by_key.get((model, n, cmd, sc), [])
+            if not rs:
+                row.append(_Cell("—", "rate rnone"))
+                continue
+            k, m = sum(r.successes for r in rs), sum(r.runs for r in rs)
+            lk = [r.loose_successes for r in rs]
+            loose = f" · loose {sum(lk)}/{m}" if all(x is not None for x in lk) else ""
+            row.append(_Cell(f"{_rate(k, m)}{loose}", _rate_class(k, m)))
+        rows.append(row)
+    doc.table(["model / N / command"] + [f"{sc} mm@s" for sc in schedules], rows, "rates")
+
+
 def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) -> _Doc:
     doc = _Doc()
+    test = _protocol_cells(results, "test")
     doc.h(1, "Reproduction of Hayashi et al., S2SM with command feedback")
     doc.p(
         "Our results beside the paper's Tables I–III and its amplitude-difference figure. "
-        "Success is decided from the simulator's ground truth; a cell of ours counts as ✓ "
-        f"when at least {CELL_SUCCESS_FRACTION:.0%} of its runs succeeded."
+        "Success is decided from the simulator's ground truth. Strict success: the run drew "
+        "like the demonstrations (strokes ≥ 80 % of the demonstrated rate, θ1 amplitude "
+        "±15 %, period ±10 %, in contact ≥ 90 % of the time, force ≤ 1.5× the demonstrations' "
+        "range, no safety stop). Loose success, the paper's reading: the pen passed A and B "
+        f"alternately. A cell of ours counts as ✓ when at least {100 * CELL_SUCCESS_RATE:.0f} % of its "
+        "runs succeeded; rates are shown as k/n [95 % Wilson interval]. The paper ran one "
+        "trial per cell."
     )
-    if results.settings:
-        doc.h(2, "Settings")
-        doc.table(
-            ["setting", "value"],
-            [[k, v if isinstance(v, str) else json.dumps(v, default=str)]
-             for k, v in results.settings.items()],
-        )  # fmt: skip
+    doc.h(2, "Headline findings")
+    doc.ul(headline_findings(results))
 
-    doc.h(2, "Agreement with the paper")
-    statements = agreement_statements(results)
-    doc.ul(statements or ["No results to compare yet."])
-    doc.p(
-        "Two numbers inside the paper disagree with each other and are shown as printed: "
-        "the text gives SM2SM 76.7 % (23/30) but Table II marks 22 of its 30 cells ✓ "
-        "(73.3 %); eq. 22 defines V_total as the sum of the three ratios but Table III "
-        "prints their mean, so the V_total compared below is the mean."
-    )
-
-    doc.h(2, "Table I: training time and epochs")
-    paper_rows = {(r.model, r.n): r for r in paper.TABLE_I}
-    rows = []
-    for r in results.train_rows:
-        pr = paper_rows.get((r.model, None if r.model == "s2m" else r.n))
-        rows.append([
-            MODEL_LABEL.get(r.model, r.model), "—" if r.n is None or r.model == "s2m" else str(r.n),
-            str(r.epochs), _time(r.wall_time_s), _g(r.best_val_loss), _g(r.trivial_val_loss),
-            _g(r.val_loss_teacher_forced), _g(r.trivial_val_loss_one_step),
-            str(pr.epochs) if pr else "—", _time(pr.time_s) if pr else "—",
-        ])  # fmt: skip
-    if rows:
-        doc.table(
-            ["model", "N", "epochs", "time", "best val loss (N)", "trivial (N)",
-             "val loss (1 step)", "trivial (1 step)", "paper epochs", "paper time"], rows,
-        )  # fmt: skip
-        doc.p("Validation losses are weighted normalised MSE on held-out episodes. \"(N)\": "
-              "free-running windows of N steps, against holding each window's first state; "
-              "\"(1 step)\": teacher forced, against \"next = current\".")  # fmt: skip
-    else:
-        doc.p("No training runs.")
-    if results.settings.get("machine"):
-        doc.p(f"Our machine: {results.settings['machine']}. Paper: Ryzen 7 3700X, RTX 2080.")
-
-    doc.h(2, "Table II: success per model, N, command and paper height")
-    cells = _cells(results)
-    heights = _heights_run(results) or list(paper.HEIGHTS_MM)
-    rows = []
-    for model, n, cmd in _columns(results):
-        runs_row = [cells.get((model, n, cmd, h)) for h in heights]
-        if not any(runs_row):
-            continue
-        row = [_col_label(model, n, cmd)]
-        for h, runs in zip(heights, runs_row, strict=True):
-            mark = MARK[paper.paper_cell(h, model, n, cmd)]
-            row.append(f"{sum(runs)}/{len(runs)} (paper {mark})" if runs else f"— (paper {mark})")
-        rows.append(row)
-    if rows:
-        doc.table(["model / N / command"] + [f"{h:g} mm" for h in heights], rows)
+    doc.h(2, "Table II: success per model, N, command and paper height (test protocol)")
+    if test:
+        doc.p(
+            "Strict success k/n [95 % Wilson interval], our mark (✓ at ≥ "
+            f"{100 * CELL_SUCCESS_RATE:.0f} %), and the paper's mark from its single trial."
+        )
+        doc.legend()
+        _rate_table(doc, test, loose=False)
+        if any(_loose_of(c) is not None for c in test):
+            doc.p("The same cells under the loose rule (passes A and B), closest to the paper's ✓:")
+            _rate_table(doc, test, loose=True)
+        doc.p("Per model, all test runs of all cells:")
+        _model_totals(doc, test)
     else:
         doc.p("No autonomous runs.")
-    rates = _rates(results)
-    rate_rows = []
-    for model in paper.MODELS:
-        if model in rates:
-            pk, pn = paper.table_ii_success_rate(model)
-            rate_rows.append([
-                MODEL_LABEL[model], _pct(*rates[model]),
-                f"{100 * paper.SUCCESS_RATE_TEXT[model]:.1f} %", _pct(pk, pn),
-            ])  # fmt: skip
-    if rate_rows:
-        doc.p("Success rate per model (all runs of all cells):")
-        doc.table(["model", "ours", "paper (text)", "paper (Table II cells)"], rate_rows)
 
-    failed = [c for c in results.run_cells if not c.success]
-    if failed:
-        doc.p(f"Failed runs ({len(failed)}), with the reason each was judged a failure:")
-        shown = failed[:MAX_FAILURES_LISTED]
-        items = [
-            f"{_col_label(c.model, None if c.model == 's2m' else c.n, c.command)}, "
-            f"{c.height_mm:g} mm, seed {c.seed}: {c.reason}"
-            for c in shown
-        ]
-        if len(failed) > len(shown):
-            items.append(f"… and {len(failed) - len(shown)} more")
-        doc.ul(items)
-
-    doc.h(2, "Table III: variance ratios conv/fb, S2SM")
-    if results.variance_ratios:
-        rows = []
-        keys = sorted(results.variance_ratios, key=lambda k: (k[0], -k[1]))
-        for n, h in keys:
-            r = results.variance_ratios[(n, h)]
-            pr = paper.TABLE_III.get((n, h))
-            row = [str(n), f"{h:g}"]
-            for attr in ("theta", "omega", "tau", "mean"):
-                row += [_f(getattr(r, attr)), _f(getattr(pr, attr)) if pr else "—"]
-            rows.append(row)
-        doc.table(
-            ["N", "height (mm)", "V_θ ours", "V_θ paper", "V_ω ours", "V_ω paper",
-             "V_τ ours", "V_τ paper", "V_total ours", "V_total paper"], rows,
-        )  # fmt: skip
-        doc.p("V_total is the mean of the three ratios, as Table III prints it (eq. 22's sum / 3).")
-    else:
-        doc.p("No variance ratios (needs S2SM runs with both conv and fb).")
+    _section_fidelity(doc, test)
+    _section_table_iii(doc, results)
 
     doc.h(2, "Amplitude difference of θ1 and τ1 at 45 mm, N = 5")
     if results.amplitude_differences:
@@ -630,37 +1229,54 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
         )  # fmt: skip
         if amp_png is not None:
             doc.img(
-                os.path.relpath(amp_png, out_dir),
+                Path(os.path.relpath(amp_png, out_dir)).as_posix(),
                 "Absolute amplitude difference between autonomous and training data "
                 "(paper's figure fig:integ); amplitude = (P95 − P5) / 2.",
             )
     else:
         doc.p("No amplitude data.")
 
-    if results.sudden_changes:
-        doc.h(2, "Sudden change of the paper height")
-        doc.p("Not a table of the paper, which motivates S2SM by stability under sudden "
-              "environmental changes: the paper height changes during the run (schedule "
-              "`H0,H1@t`: H0 mm, then H1 mm from t s). Success as in Table II.")  # fmt: skip
-        schedules = sorted({r.schedule for r in results.sudden_changes})
-        by_key = {(r.model, r.n, r.command, r.schedule): r for r in results.sudden_changes}
-        keys = sorted({(r.model, r.n, r.command) for r in results.sudden_changes},
-                      key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))  # fmt: skip
-        rows = []
-        for model, n, cmd in keys:
-            row = [_col_label(model, n, cmd)]
-            for sc in schedules:
-                r = by_key.get((model, n, cmd, sc))
-                row.append(f"{r.successes}/{r.runs}" if r else "—")
-            rows.append(row)
-        doc.table(["model / N / command"] + [f"{sc} mm@s" for sc in schedules], rows)
+    _section_dev(doc, results)
+    _section_table_i(doc, results)
+    _section_sudden(doc, results)
+
+    doc.h(2, "Agreement with the paper")
+    doc.p(
+        f"Generated from the numbers above (test protocol; a cell of ours is ✓ at a strict "
+        f"success rate ≥ {100 * CELL_SUCCESS_RATE:.0f} %)."
+    )
+    doc.ul(agreement_statements(results) or ["No results to compare yet."])
+    doc.p(
+        "Two numbers inside the paper disagree with each other and are shown as printed: "
+        "the text gives SM2SM 76.7 % (23/30) but Table II marks 22 of its 30 cells ✓ "
+        "(73.3 %); eq. 22 defines V_total as the sum of the three ratios but Table III "
+        "prints their mean, so the V_total compared here is the mean."
+    )
 
     if results.figure_paths:
-        doc.h(2, "Trajectories")
+        doc.h(2, "Figures")
         for caption, p in results.figure_paths.items():
             p = Path(p)
             rel = os.path.relpath(p if p.is_absolute() else out_dir / p, out_dir)
             doc.img(Path(rel).as_posix(), caption)
+
+    failed = [c for c in test if not c.success]
+    if failed:
+        doc.h(2, "Failed runs (test protocol)")
+        doc.p(f"{len(failed)} runs failed the strict rule; the reason each was judged a failure:")
+        shown = failed[:MAX_FAILURES_LISTED]
+        items = [
+            f"{_col_label(c.model, _n_of(c.model, c.n), c.command)}, {c.height_mm:g} mm, "
+            f"training seed {c.train_seed}, seed {c.seed}: {c.reason}"
+            for c in shown
+        ]
+        if len(failed) > len(shown):
+            items.append(f"… and {len(failed) - len(shown)} more")
+        doc.ul(items)
+
+    if results.settings:
+        doc.h(2, "Settings")
+        doc.table(["setting", "value"], _setting_rows(results.settings))
     return doc
 
 
