@@ -307,6 +307,10 @@ def plot_cycles(
         mean = cyc.mean(axis=0)
         for j, ax in enumerate(axes):
             ax.plot(phase, mean[:, j], color=_colour(i), linewidth=1.8, linestyle="--")
+    if not any(line.get_xydata().size for ax in axes for line in ax.get_lines()):
+        for ax in axes:
+            ax.text(0.5, 0.5, "no whole cycle in these records", ha="center", va="center",
+                    transform=ax.transAxes, color="0.4")  # fmt: skip
     axes[0].set_ylabel("θ1 [rad]")
     axes[1].set_ylabel("θ2 − cycle mean [rad]")
     axes[2].set_ylabel("θ3 − cycle mean [rad]")

@@ -249,6 +249,8 @@ class _Cell:
     text: str
     cls: str = ""
     title: str = ""
+    lines: tuple[str, ...] = ()
+    """HTML only: the cell as these lines (shorter than ``text`` on one line)."""
 
 
 def _text(c: str | _Cell) -> str:
@@ -331,11 +333,15 @@ class _Doc:
                         return f"<td>{e(c)}</td>"
                     attrs = f' class="{e(c.cls, quote=True)}"' if c.cls else ""
                     attrs += f' title="{e(c.title, quote=True)}"' if c.title else ""
-                    return f"<td{attrs}>{e(c.text)}</td>"
+                    inner = "<br>".join(map(e, c.lines)) if c.lines else e(c.text)
+                    return f"<td{attrs}>{inner}</td>"
 
                 trs = "".join("<tr>" + "".join(td(c) for c in r) + "</tr>" for r in rows)
                 tcls = f' class="{e(cls, quote=True)}"' if cls else ""
-                body.append(f"<table{tcls}><thead><tr>{head}</tr></thead><tbody>{trs}</tbody></table>")
+                body.append(
+                    f'<div class="scroll"><table{tcls}><thead><tr>{head}</tr></thead>'
+                    f"<tbody>{trs}</tbody></table></div>"
+                )
             elif kind == "img":
                 body.append(
                     f'<figure><img src="{e(v[0], quote=True)}" alt="{e(v[1], quote=True)}">'
@@ -355,13 +361,15 @@ class _Doc:
                 body.append(f"<details><summary>{e(v)}</summary>")
             elif kind == "end":
                 body.append("</details>")
-        # red (0 %) → yellow → green (100 %) backgrounds for rate cells
-        scale = "".join(f".r{i}{{background:hsl({12 * i},75%,{80 + (i % 2)}%)}}" for i in range(11))
+        # rate cells: red (0 %) → orange → yellow (70 %) below the ✓ threshold, greens from 80 %
+        hues = [0, 8, 16, 24, 32, 40, 48, 56, 100, 112, 125]
+        scale = "".join(f".r{i}{{background:hsl({hue},75%,80%)}}" for i, hue in enumerate(hues))
         css = (
             "body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;"
             "line-height:1.4}table{border-collapse:collapse;margin:1em 0;font-size:0.85em}"
             "th,td{border:1px solid #bbb;padding:3px 7px;text-align:left;vertical-align:top}"
             "th{background:#eee}img{max-width:100%}figcaption{font-style:italic}"
+            ".scroll{overflow-x:auto}td:first-child{white-space:nowrap}"
             ".rate{white-space:nowrap}.rnone{background:#f4f4f4;color:#888}"
             "td.differs{outline:3px solid #333;outline-offset:-3px}"
             ".legend span{display:inline-block;padding:1px 8px;margin:0 2px;border:1px solid #bbb}"
@@ -954,7 +962,8 @@ def _rate_cell(k: int, n: int, paper_mark: bool | None) -> _Cell:
         return _Cell(f"— (paper {MARK[paper_mark]})", "rate rnone")
     ok = _is_ok_rate(k, n)
     cls = _rate_class(k, n) + (" differs" if paper_mark is not None and ok != paper_mark else "")
-    return _Cell(f"{_rate(k, n)} {MARK[ok]} · paper {MARK[paper_mark]}", cls, f"{100 * k / n:.0f} %")
+    marks = f"{MARK[ok]} · paper {MARK[paper_mark]}"
+    return _Cell(f"{_rate(k, n)} {marks}", cls, f"{100 * k / n:.0f} %", (f"{k}/{n} {marks}", _interval(k, n)))
 
 
 def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool = True) -> None:
@@ -972,8 +981,8 @@ def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool =
             tot_k, tot_n = tot_k + k, tot_n + m
             cell = _rate_cell(k, m, mark)
             if not with_paper:
-                cell = _Cell(cell.text.replace(" · paper n/a", "").replace(" (paper n/a)", ""),
-                             cell.cls, cell.title)  # fmt: skip
+                strip = lambda t: t.replace(" · paper n/a", "").replace(" (paper n/a)", "")  # noqa: E731
+                cell = _Cell(strip(cell.text), cell.cls, cell.title, tuple(map(strip, cell.lines)))
             row.append(cell)
         row.append(_Cell(_rate(tot_k, tot_n), _rate_class(tot_k, tot_n)))
         rows.append(row)
@@ -1115,10 +1124,12 @@ def _section_dev(doc: _Doc, results: ReproductionResults) -> None:
     if not dev:
         doc.p("No dev-protocol runs in these results.")
         return
-    doc.p("Strict success k/n [95 % Wilson interval], our mark; loose rule in the second table.")
+    doc.p("Strict success k/n [95 % Wilson interval] and our mark (the paper has no dev runs):")
     _rate_table(doc, dev, loose=False, with_paper=False)
     if any(_loose_of(c) is not None for c in dev):
+        doc.p("Loose rule (passes A and B):")
         _rate_table(doc, dev, loose=True, with_paper=False)
+    doc.p("Per model, all dev runs:")
     _model_totals(doc, dev, with_paper=False)
 
 
