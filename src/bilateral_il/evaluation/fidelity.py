@@ -438,6 +438,9 @@ def strict_success(
     def bad(x: float, ok: bool) -> bool:
         return not (np.isfinite(x) and ok)
 
+    def times(x: float) -> str:  # a ratio in words; undefined where the run or the demos lack it
+        return f"{x:.2f}×" if np.isfinite(x) else "undefined"
+
     if fid.contact_fraction < c.min_contact_fraction:
         fails.append(
             (
@@ -458,7 +461,7 @@ def strict_success(
         fails.append(
             (
                 "gap",
-                f"stopped drawing through A and B for {fid.max_gap_periods:.2f} "
+                f"stopped drawing through A and B for {times(fid.max_gap_periods).rstrip('×')} "
                 f"periods (at most {c.max_gap_periods:g})",
             )
         )
@@ -475,7 +478,7 @@ def strict_success(
         fails.append(
             (
                 "force",
-                f"P99 force {fid.force_p99_n:.2f} N, {r:.2f}× the top of the "
+                f"P99 force {fid.force_p99_n:.2f} N, {times(r)} the top of the "
                 f"demonstrations' range (at most {c.max_force_ratio:g}×)",
             )
         )
