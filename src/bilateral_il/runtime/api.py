@@ -1,0 +1,148 @@
+"""Real-time teleoperation and autonomous runs on ``touch`` or ``sim-realtime``, and their outputs."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from bilateral_il import __version__
+from bilateral_il.devices import hdapi
+from bilateral_il.errors import UserError
+from bilateral_il.runtime.handoff import PolicyWorker
+from bilateral_il.runtime.plants import SimSlavePlant, SimTeleopPlant, TouchPlant
+from bilateral_il.runtime.session import Session, SessionResult, SessionSettings
+from bilateral_il.runtime.steps import AutonomousStep, TeleopStep
+from bilateral_il.signals import COLUMNS, CONTROL_PERIOD_S
+from bilateral_il.task import HeightSchedule
+
+REALTIME_DEVICES = ("sim-realtime", "touch")
+#: Touch limits [N m] in our joints; device units are checked separately (devices/touch.py).
+TOUCH_TORQUE_LIMIT_NM = 0.35
+
+
+def default_session(device: str, duration_s: float) -> SessionSettings:
+    """Touch: 100 ms priming with force off, 0.5 s ramp. Sim: start as the batch runners do."""
+    if device == "touch":
+        return SessionSettings(duration_s=duration_s)
+    return SessionSettings(duration_s=duration_s, prime_ticks=1, ramp_s=0.0)
+
+
+def _touch_plant(names: list[str | None], libhd: str | None) -> TouchPlant:
+    if any(not n for n in names):
+        raise UserError("--device touch needs the device names: --master NAME --slave NAME (run: --slave NAME)")
+    if len(set(names)) != len(names):
+        raise UserError(f"--master and --slave must name two different devices, got {names[0]!r} twice")
+    return TouchPlant(list(names), hdapi.HDLibrary(libhd), TOUCH_TORQUE_LIMIT_NM)
+
+
+def _touch_controller(controller):
+    return replace(controller, torque_limit_nm=(TOUCH_TORQUE_LIMIT_NM,) * 3)
+
+
+def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, master: str | None = None,
+                    slave: str | None = None, libhd: str | None = None,
+                    session: SessionSettings | None = None) -> tuple[SessionResult, dict]:  # fmt: skip
+    """4ch teleoperation in real time; ``settings`` a :class:`~bilateral_il.teleop.loop.TeleopSettings`."""
+    ss = session or default_session(device, settings.duration_s)
+    steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
+    controller = settings.controller
+    meta: dict = {"device": device, "duration_s": ss.duration_s, "package_version": __version__}
+    if device == "touch":
+        plant = _touch_plant([master, slave], libhd)
+        controller = _touch_controller(controller)
+        meta.update(master=master, slave=slave, libhd=plant.lib.path)
+    else:
+        plant = SimTeleopPlant(schedule, seed, settings, steps)
+        meta.update(paper_height_mm=schedule.initial_mm, height_schedule=schedule.label(), seed=int(seed),
+                    operator=plant.trial, sim=settings.sim.to_dict(), task=settings.task.to_dict())  # fmt: skip
+    from bilateral_il.execution.watchdog import WatchdogConfig
+
+    wd = WatchdogConfig(torque_limit_nm=controller.torque_limit_nm)
+    step = TeleopStep(controller, wd, steps)
+    result = Session(plant, step, ss).run()
+    meta.update(controller=controller.to_dict(), session=vars(ss).copy(), ended_by=result.ended_by,
+                stop_reason=result.stop_reason, stop_time_s=result.stop_time_s)  # fmt: skip
+    return result, meta
+
+
+def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: int, slave: str | None = None,
+                 libhd: str | None = None, session: SessionSettings | None = None):  # fmt: skip
+    """Autonomous execution in real time; ``settings`` a :class:`~bilateral_il.execution.runner.RunSettings`.
+
+    Returns ``(RunResult, SessionResult)``; the RunResult's meta matches the batch runner's.
+    """
+    from bilateral_il.execution.command import check_compatible
+    from bilateral_il.execution.runner import RunResult
+
+    check_compatible(settings.command, policy.kind)
+    ss = session or default_session(device, settings.duration_s)
+    steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
+    if device == "touch":
+        plant = _touch_plant([slave], libhd)
+        settings = replace(settings, controller=_touch_controller(settings.controller))
+    else:
+        plant = SimSlavePlant(schedule, seed, settings, steps)
+    worker = PolicyWorker(policy)
+    step = AutonomousStep(settings, worker, steps)
+    res = Session(plant, step, ss, worker).run()
+    meta = {
+        "device": device, "paper_height_mm": schedule.initial_mm, "height_schedule": schedule.label(),
+        "duration_s": ss.duration_s, "seed": int(seed), "command": settings.command, "lpf_k": settings.lpf_k,
+        "lpf_rate": settings.lpf_rate, "policy_kind": policy.kind, "stop_reason": res.stop_reason,
+        "stop_time_s": res.stop_time_s, "ended_by": res.ended_by, "controller": settings.controller.to_dict(),
+        "sim": settings.sim.to_dict(), "task": settings.task.to_dict(), "watchdog": settings.watchdog.to_dict(),
+        "session": vars(ss).copy(), "policy_requests": step.policy_requests,
+        "policy_misses": step.policy_misses, "package_version": __version__,
+    }  # fmt: skip
+    if device == "touch":
+        meta.update(slave=slave, libhd=plant.lib.path)
+        del meta["sim"]
+    res.realtime["policy_misses"] = step.policy_misses
+    res.realtime["policy_requests"] = step.policy_requests
+    return RunResult(res.record, meta, res.stop_reason), res
+
+
+def hardware_run_metrics(result, task, references) -> dict:
+    """run_metrics without ground truth: success needs truth.*, so it is left out (None)."""
+    from bilateral_il.execution.outputs import run_metrics
+
+    n = len(result.record["observation.state"])
+    rec = dict(result.record)
+    for c in ("truth.pen_tip_m", "truth.contact_force_n", "truth.theta_s", "truth.tau_paper_s",
+              "truth.paper_height_m"):  # fmt: skip
+        rec[c] = np.full((n,) + COLUMNS[c].shape, np.nan)
+    m = run_metrics(type(result)(rec, result.meta, result.stop_reason), task, None)
+    for k in ("success", "reason", "loose", "strict", "fidelity", "passes_a", "passes_b", "strokes"):
+        if k in m:
+            m[k] = None
+    m["success_note"] = ("strict and loose success need the simulator's ground truth (truth.*), "
+                         "which hardware does not have; judge the drawing on the paper")  # fmt: skip
+    return m
+
+
+def hardware_teleop_summary(record: dict[str, np.ndarray]) -> dict:
+    """4ch figures that need no ground truth: θ_m − θ_s RMS (eq. 1), τ_m + τ_s RMS (eq. 2)."""
+    m, s = record["action"], record["observation.state"]
+
+    def rms(x: np.ndarray) -> float | None:
+        return float(np.sqrt(np.mean(x**2))) if x.size else None
+
+    return {
+        "metrics": {
+            "sync_position_rms_rad": rms(m[:, :3] - s[:, :3]),
+            "force_sum_rms_nm": rms(m[:, 6:] + s[:, 6:]),
+        },
+        "success": None,
+        "reason": "success needs the simulator's ground truth (truth.*), which hardware does not have",
+    }
+
+
+def write_timing(result: SessionResult, out_dir: Path, label: str) -> Path:
+    """``timing.png``: histograms of tick period and policy latency."""
+    from bilateral_il.runtime.plots import plot_timing
+
+    lat_ms = np.asarray(result.extra.get("latencies_s", []), dtype=float) * 1e3
+    return plot_timing(result.periods_us, lat_ms, result.realtime,
+                       Path(out_dir) / "timing.png", title=f"{label}: real-time timing")  # fmt: skip

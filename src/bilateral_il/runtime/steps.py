@@ -1,0 +1,165 @@
+"""The 1 kHz steps the runtime calls: 4ch teleoperation and the autonomous slave.
+
+Both reuse the control code of the batch runners (:class:`FourChannelBilateral`,
+:class:`CommandFollower`, the command generators of ``execution/command.py`` with the
+1 ms LPF, the :class:`Watchdog`); only the source of the policy's predictions differs:
+here they come from :class:`~bilateral_il.runtime.handoff.PolicyWorker` whenever they
+are ready. A step is split in two so that the clock can put the device in between:
+``compute`` (angles → motor torque) and ``commit`` (torque really applied → record).
+Records are ``{column: (T, k)}`` as in ``signals.COLUMNS``, preallocated (NaN).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bilateral_il.control import CommandFollower, ControllerConfig, FourChannelBilateral
+from bilateral_il.execution.command import make_command
+from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
+from bilateral_il.runtime.handoff import PolicyWorker
+from bilateral_il.signals import COLUMNS, STEPS_PER_POLICY
+
+TELEOP_COLUMNS = (
+    "observation.state", "action", "control.tau_ref_m", "control.tau_ref_s",
+    "control.tau_motor_m", "control.tau_motor_s", "control.tau_dis_m", "control.tau_dis_s",
+)  # fmt: skip
+RUN_COLUMNS = (
+    "observation.state", "command.state", "prediction.slave", "prediction.master",
+    "control.tau_ref_s", "control.tau_motor_s", "control.tau_dis_s",
+)  # fmt: skip
+
+
+def _allocate(columns: tuple[str, ...], steps: int) -> dict[str, np.ndarray]:
+    return {c: np.full((steps,) + COLUMNS[c].shape, np.nan) for c in columns}
+
+
+class TeleopStep:
+    """4ch bilateral control of one master/slave pair; robots ``(2, 3)``: master, slave."""
+
+    n_robots = 2
+
+    def __init__(self, controller: ControllerConfig, watchdog: WatchdogConfig, steps: int) -> None:
+        self.ctrl = FourChannelBilateral(controller, 1)
+        self.watchdog = Watchdog(watchdog, 2)
+        self.record = _allocate(TELEOP_COLUMNS, steps)
+        self.tau_applied = np.zeros((2, 3))
+
+    def reset(self, theta: np.ndarray) -> None:
+        self.ctrl.reset(theta[0:1], theta[1:2])
+        self.tau_applied = self.ctrl.tau_rest[0]  # (2, 3)
+        self.watchdog.reset()
+
+    @property
+    def stop_reason(self) -> str:
+        for role, r in zip(("master", "slave"), self.watchdog.reasons, strict=True):
+            if r:
+                return f"{role}: {r}"
+        return ""
+
+    def compute(self, j: int, theta: np.ndarray) -> np.ndarray:
+        motor = self.ctrl.advance(theta[None], self.tau_applied[None])[0]  # (2, 3)
+        th, om = self.ctrl.state[0][:, 0], self.ctrl.state[1][:, 0]  # (2, 3) each
+        self.watchdog.check(th, om, motor, self.ctrl.limit)
+        return self.watchdog.safe_torque(motor, om)
+
+    def commit(self, j: int, applied: np.ndarray) -> None:
+        self.tau_applied = np.asarray(applied, dtype=float).reshape(2, 3)
+        st = self.ctrl.state  # (3, 2, 1, 3)
+        r = self.record
+        r["action"][j] = st[:, 0, 0].reshape(9)
+        r["observation.state"][j] = st[:, 1, 0].reshape(9)
+        r["control.tau_ref_m"][j], r["control.tau_ref_s"][j] = self.ctrl.tau_ref[:, 0]
+        r["control.tau_dis_m"][j], r["control.tau_dis_s"][j] = self.ctrl.tau_dis[:, 0]
+        r["control.tau_motor_m"][j], r["control.tau_motor_s"][j] = self.tau_applied
+
+
+class AutonomousStep:
+    """The slave alone following the policy's command (conv or fb), batch runner's semantics.
+
+    Every 20 ticks the measured S_res is posted to the policy thread; a prediction that
+    arrives before the next post updates the command (fb: eqs. 12–14, LPF eq. 15 at 1 ms
+    or per policy step as ``lpf_rate`` says); one still missing at the next post is a
+    *policy miss*: the last command is kept, and the next fb correction is skipped (its
+    Ŝ would be for another instant). A policy that raised stops the slave (watchdog).
+    """
+
+    n_robots = 1
+
+    def __init__(self, settings, worker: PolicyWorker, steps: int) -> None:
+        self.s = settings  # execution.runner.RunSettings
+        if settings.lpf_rate not in ("control", "policy"):
+            raise ValueError(f"lpf_rate must be 'control' or 'policy', got {settings.lpf_rate!r}")
+        self.lpf_per_ms = settings.command == "fb" and settings.lpf_rate == "control"
+        self.command = make_command(settings.command, 1, 0.0 if self.lpf_per_ms else settings.lpf_k)
+        self.follower = CommandFollower(settings.controller, 1)
+        self.watchdog = Watchdog(settings.watchdog, 1)
+        self.worker = worker
+        self.record = _allocate(RUN_COLUMNS, steps)
+        self.policy_misses = 0
+        self.policy_requests = 0
+
+    def reset(self, theta: np.ndarray) -> None:
+        theta = np.asarray(theta, dtype=float).reshape(1, 3)
+        self.follower.reset(theta)
+        self.watchdog.reset()
+        self.tau_applied = self.follower.tau_rest
+        self.s_res = np.concatenate([theta, np.zeros((1, 6))], axis=1)  # at rest
+        self.cmd = np.concatenate([theta, np.zeros((1, 6))], axis=1)  # hold until the first prediction
+        self.cmd_x: np.ndarray | None = None
+        self.pending: tuple[int, np.ndarray] | None = None  # (seq, S_res it was asked with)
+        self.s_hat_corr = None  # Ŝ for the instant of the next post (fb's correction)
+        self.s_hat_now = self.m_hat_now = None
+        self.s_hat_rec = self.m_hat_rec = None
+        self.out = None
+
+    @property
+    def stop_reason(self) -> str:
+        return str(self.watchdog.reasons[0])
+
+    def compute(self, j: int, theta: np.ndarray) -> np.ndarray:
+        if j % STEPS_PER_POLICY == 0 and not self.watchdog.stopped[0]:
+            if self.pending is not None:  # the last request's answer did not come in time
+                self.policy_misses += 1
+                self.s_hat_corr = None
+            self.worker.post(j, self.s_res)
+            self.pending = (j, self.s_res)
+            self.policy_requests += 1
+        prediction = None
+        pred = self.worker.take()
+        fresh = False
+        if pred is not None and pred.error:
+            self.watchdog.stop(np.ones(1, bool), f"policy raised {pred.error}")
+            prediction = pred.m_hat
+        elif pred is not None and self.pending is not None and pred.seq == self.pending[0]:
+            first = self.cmd_x is None
+            self.cmd_x = self.command.update(pred.m_hat, self.s_hat_corr, self.pending[1])
+            if not self.lpf_per_ms or first:
+                self.cmd = self.cmd_x.copy()
+                fresh = True
+            self.s_hat_corr = pred.s_hat
+            self.s_hat_now, self.m_hat_now = pred.s_hat, pred.m_hat
+            self.pending = None
+            prediction = pred.m_hat if pred.s_hat is None else np.hstack([pred.s_hat, pred.m_hat])
+        if self.lpf_per_ms and self.cmd_x is not None and not fresh:
+            self.cmd = self.s.lpf_k * self.cmd + (1.0 - self.s.lpf_k) * self.cmd_x  # eq. 15 at 1 ms
+        out = self.follower.step(np.asarray(theta, dtype=float).reshape(1, 3), self.cmd, self.tau_applied)
+        self.watchdog.check(out.theta, out.omega, out.tau_motor, self.follower.limit, self.cmd, prediction)
+        self.out = out
+        return self.watchdog.safe_torque(out.tau_motor, out.omega)
+
+    def commit(self, j: int, applied: np.ndarray) -> None:
+        out = self.out
+        self.tau_applied = np.asarray(applied, dtype=float).reshape(1, 3)
+        self.s_res = np.concatenate([out.theta, out.omega, out.tau_res], axis=1)
+        r = self.record
+        r["observation.state"][j] = self.s_res[0]
+        r["command.state"][j] = self.cmd[0]
+        if j % STEPS_PER_POLICY == STEPS_PER_POLICY - 1:
+            self.s_hat_rec, self.m_hat_rec = self.s_hat_now, self.m_hat_now
+        if self.s_hat_rec is not None:
+            r["prediction.slave"][j] = self.s_hat_rec[0]
+        if self.m_hat_rec is not None:
+            r["prediction.master"][j] = self.m_hat_rec[0]
+        r["control.tau_ref_s"][j] = out.tau_ref[0]
+        r["control.tau_motor_s"][j] = self.tau_applied[0]
+        r["control.tau_dis_s"][j] = out.tau_dis[0]
