@@ -55,3 +55,25 @@ def check_output_dir(path: str | os.PathLike[str], overwrite: bool, what: str = 
     if not os.access(parent, os.W_OK):
         raise UserError(f"cannot write {what} {out}: {parent} is not writable")
     return out
+
+
+def add_device_arguments(p: argparse.ArgumentParser, master: bool, realtime_only: bool = False) -> None:
+    """``--device`` (sim, sim-realtime, touch) and the Touch options (docs/hardware.md)."""
+    choices = ["sim", "touch"] if realtime_only else ["sim", "sim-realtime", "touch"]
+    p.add_argument("--device", choices=choices, default="sim",
+                   help="sim: batch simulator (default); sim-realtime: the simulator paced by the wall "
+                   "clock through the real-time runtime; touch: Touch devices through OpenHaptics")  # fmt: skip
+    if master:
+        p.add_argument("--master", metavar="NAME", help="Touch device name of the master (--device touch)")
+    p.add_argument("--slave", metavar="NAME", help="Touch device name of the slave (--device touch)")
+    p.add_argument("--libhd", metavar="PATH", default=None,
+                   help="libHD.so to load (default: $BILATERAL_IL_LIBHD, else libHD.so by name)")  # fmt: skip
+
+
+#: Exit codes of a real-time session that did not complete: Ctrl-C and SIGTERM as a shell has them.
+_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
+
+
+def exit_code(ended_by: str) -> int:
+    """0 when the session completed or the watchdog stopped it (recorded), 130/143 for signals."""
+    return _SIGNAL_EXIT.get(ended_by, 0)

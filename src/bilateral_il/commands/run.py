@@ -1,17 +1,25 @@
-"""``bilateral-il run``: a trained policy drives the simulated slave alone (paper Sec. III-C)."""
+"""``bilateral-il run``: a trained policy drives the slave alone (paper Sec. III-C).
+
+``--device sim`` (default): the batch simulator, fast, ``--trials`` seeds at once.
+``--device sim-realtime``: one seed, the simulator paced by the wall clock, the policy in
+its own 50 Hz thread (the real-time runtime). ``--device touch --slave NAME``: a Touch.
+"""
 
 from __future__ import annotations
 
 import argparse
 import time
 
+import numpy as np
+
 from tqdm import tqdm
 
-from bilateral_il.commands._common import check_output_dir, nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import add_device_arguments, check_output_dir, exit_code, nonneg_int, positive_float, positive_int
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics, write_run_outputs
 from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import HeightSchedule
@@ -20,7 +28,7 @@ from bilateral_il.task import HeightSchedule
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "run",
-        help="autonomous execution of a trained policy in the simulator",
+        help="autonomous execution of a trained policy (simulator or Touch)",
         description="Every 20 ms the policy predicts the next slave and master states from "
         "the measured slave state; the slave follows the command (conv: M̂, paper eqs. 3-5; "
         "fb: command feedback, eqs. 12-15) under its 1 kHz controller. With --trials N, N "
@@ -42,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    add_device_arguments(p, master=False)
     p.set_defaults(func=run)
 
 
@@ -53,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     settings = RunSettings(
         duration_s=args.duration_s, command=args.command, lpf_k=args.lpf_k, lpf_rate=args.lpf_rate
     )
+    if args.device != "sim":
+        return _run_realtime(args, policy, schedule, out, settings)
     seeds = [args.seed + i for i in range(args.trials)]
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
@@ -88,3 +99,42 @@ def run(args: argparse.Namespace) -> int:
               f"loose: {n_loose}/{len(rows)}")  # fmt: skip
     print(f"wrote {out}/ in {wall_s:.1f} s ({len(seeds) * args.duration_s / wall_s:.1f}x real time)")
     return 0
+
+
+def _run_realtime(args: argparse.Namespace, policy, schedule: HeightSchedule, out, settings: RunSettings) -> int:
+    from bilateral_il.runtime.api import hardware_run_metrics, realtime_run, write_timing
+
+    if args.trials != 1:
+        raise UserError(f"--device {args.device} runs one trial at a time; drop --trials {args.trials}")
+    hardware = args.device == "touch"
+    res, session = realtime_run(policy, args.device, settings, schedule, args.seed, args.slave, args.libhd)
+    res.meta["model"] = str(args.model)
+    if hardware:
+        metrics = hardware_run_metrics(res, settings.task, policy.references)
+        label = f"{policy.kind} {args.command} touch {args.slave}"
+    else:
+        metrics = run_metrics(res, settings.task, policy.references)
+        label = f"{policy.kind} {args.command} {schedule.label()} mm seed {args.seed} (sim-realtime)"
+    metrics.update(device=args.device, ended_by=session.ended_by, realtime=session.realtime)
+    with atomic_dir(out) as tmp:
+        if hardware:
+            from bilateral_il.plots import plot_joints, plot_theta1_tau1
+
+            np.savez_compressed(tmp / "record.npz", **res.record)
+            write_json_atomic(tmp / "meta.json", res.meta)
+            write_json_atomic(tmp / "summary.json", {"label": label, **metrics})
+            if session.ticks:
+                plot_theta1_tau1([res.record], [label], tmp / "theta1_tau1.png", title=label)
+                plot_joints([res.record], [label], tmp / "joints.png", title=label)
+        else:
+            write_run_outputs(res, metrics, tmp, label, settings.task, plots=session.ticks > 0)
+        write_timing(session, tmp, label)
+    rt = session.realtime
+    verdict = "n/a (no ground truth)" if metrics["success"] is None else (
+        "success" if metrics["success"] else "failure")  # fmt: skip
+    print(f"{label}: {session.ended_by}; {verdict}{' — ' + metrics['reason'] if metrics.get('reason') else ''}")
+    print(f"  {rt['ticks']} ticks, period p50 {rt['period_p50_us'] or 0:.0f} µs / p99 {rt['period_p99_us'] or 0:.0f} "
+          f"µs, {rt['deadline_misses']} deadline misses; policy p99 {rt['policy_latency_p99_ms'] or 0:.2f} ms, "
+          f"{rt['policy_misses']} late predictions of {rt['policy_requests']}")  # fmt: skip
+    print(f"wrote {out}/")
+    return exit_code(session.ended_by)

@@ -1,4 +1,9 @@
-"""``bilateral-il teleop``: one simulated 4ch bilateral episode with its record, summary and plots."""
+"""``bilateral-il teleop``: one 4ch bilateral episode with its record, summary and plots.
+
+``--device sim`` (default) runs the batch simulator as fast as it can; ``--device
+sim-realtime`` runs the same world paced by the wall clock through the real-time runtime;
+``--device touch --master NAME --slave NAME`` drives two Touch devices (docs/hardware.md).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +13,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from bilateral_il.commands._common import check_output_dir, nonneg_int, positive_float
+from bilateral_il.commands._common import add_device_arguments, exit_code, check_output_dir, nonneg_int, positive_float
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.task import HeightSchedule
 from bilateral_il.teleop.episode import summarize, write_plots
@@ -29,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    add_device_arguments(p, master=True)
     p.set_defaults(func=run)
 
 
@@ -36,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
     schedule = HeightSchedule.parse(args.height_mm)
     out = check_output_dir(args.out, args.overwrite)
     settings = TeleopSettings(duration_s=args.duration_s)
+    if args.device != "sim":
+        return _run_realtime(args, schedule, out, settings)
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
     with tqdm(total=steps, unit="ms", desc=f"teleop {schedule.label()} mm", leave=False) as bar:
@@ -65,3 +73,39 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"wrote {out}/ (record.npz, summary.json, PNGs) in {wall_s:.1f} s")
     return 0
+
+
+def _run_realtime(args: argparse.Namespace, schedule: HeightSchedule, out, settings: TeleopSettings) -> int:
+    from bilateral_il.runtime.api import hardware_teleop_summary, realtime_teleop, write_timing
+    from bilateral_il.teleop.episode import write_plots
+
+    result, meta = realtime_teleop(args.device, settings, schedule, args.seed, args.master, args.slave,
+                                   args.libhd)  # fmt: skip
+    record = result.record
+    hardware = args.device == "touch"
+    summary = hardware_teleop_summary(record) if hardware else summarize(record, settings.task)
+    label = f"teleop {args.device}" + ("" if hardware else f" {schedule.label()} mm, seed {args.seed}")
+    summary.update(device=args.device, duration_s=args.duration_s, ended_by=result.ended_by,
+                   stop_reason=result.stop_reason, realtime=result.realtime)  # fmt: skip
+    if not hardware:
+        summary.update(height_schedule_mm=schedule.label(), seed=args.seed)
+    with atomic_dir(out) as tmp:
+        np.savez_compressed(tmp / "record.npz", **record)
+        write_json_atomic(tmp / "meta.json", meta)
+        write_json_atomic(tmp / "summary.json", summary)
+        if len(record["action"]):
+            if hardware:
+                from bilateral_il.plots import plot_joints, plot_theta1_tau1
+
+                plot_theta1_tau1([record], [label], tmp / "theta1_tau1.png", title=label)
+                plot_joints([record], [label], tmp / "joints.png", title=label)
+            else:
+                write_plots(record, tmp, label, settings.task)
+        write_timing(result, tmp, label)
+    rt = result.realtime
+    sync = summary["metrics"].get("sync_position_rms_rad")
+    print(f"{label}: {result.ended_by}{' (' + result.stop_reason + ')' if result.stop_reason else ''}; "
+          f"sync {'n/a' if sync is None else format(sync, '.4f')} rad; {rt['ticks']} ticks, period p99 "
+          f"{rt['period_p99_us'] or 0:.0f} µs, {rt['deadline_misses']} deadline misses")  # fmt: skip
+    print(f"wrote {out}/ (record.npz, summary.json, PNGs)")
+    return exit_code(result.ended_by)

@@ -7,6 +7,7 @@ Both call ``tick() -> bool`` once per period until it returns False (or raises),
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -26,8 +27,13 @@ class PacedLoop:
 
     absolute_schedule = True
 
-    def __init__(self, period_s: float = 0.001) -> None:
+    def __init__(self, period_s: float = 0.001, fifo_priority: int = 50) -> None:
         self.period_s = period_s
+        self.fifo_priority = fifo_priority
+        """SCHED_FIFO priority asked for the loop thread (0: don't ask). Granted only where
+        the process may (root or CAP_SYS_NICE / rtprio limits); else the thread stays
+        SCHED_OTHER and :attr:`scheduling` says so. OpenHaptics' own servo thread does the same."""
+        self.scheduling = "SCHED_OTHER"
         self.done = threading.Event()
         self.exception: BaseException | None = None
         self._thread: threading.Thread | None = None
@@ -37,6 +43,12 @@ class PacedLoop:
         self._thread.start()
 
     def _run(self, tick: Tick) -> None:
+        if self.fifo_priority > 0 and hasattr(os, "sched_setscheduler"):
+            try:  # pid 0: this thread
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
+                self.scheduling = f"SCHED_FIFO {self.fifo_priority}"
+            except OSError:
+                pass
         t0 = time.perf_counter()
         k = 0
         try:
@@ -69,6 +81,7 @@ class ServoLoop:
     """
 
     absolute_schedule = False
+    scheduling = "HD servo thread (HD_MAX_SCHEDULER_PRIORITY)"
 
     def __init__(self, lib: hdapi.HDLibrary, devices: Sequence[TouchDevice]) -> None:
         self.lib = lib

@@ -71,8 +71,9 @@ class Session:
         self.steps = max(1, int(round(settings.duration_s / CONTROL_PERIOD_S)))
         self.hold_ticks = max(1, int(round(settings.hold_s / CONTROL_PERIOD_S)))
         self.ramp_ticks = max(0, int(round(settings.ramp_s / CONTROL_PERIOD_S)))
-        self.timer = TickTimer(settings.prime_ticks + self.steps + 16)
+        self.timer = None
         self.stop_request = ""
+        self.scheduling = ""
         self.problem = ""
         self.j = 0  # controlled ticks done
         self.stop_at: int | None = None
@@ -138,6 +139,8 @@ class Session:
             sys.setswitchinterval(self.s.switch_interval_s)
             self.plant.connect()
             loop = self.plant.make_loop()
+            self.timer = TickTimer(self.s.prime_ticks + self.steps + 16, CONTROL_PERIOD_S,
+                                   absolute=loop.absolute_schedule)  # fmt: skip
             if self.worker is not None:
                 self.worker.start()
             loop.start(self.tick)
@@ -173,6 +176,7 @@ class Session:
 
     def _shutdown(self, loop) -> None:
         if loop is not None:
+            self.scheduling = loop.scheduling
             loop.done.wait(0.5)  # the last tick switches force off in the loop itself
             loop.stop()
         try:
@@ -191,8 +195,10 @@ class Session:
         stopped = [int(k) for k in wd.stop_step if k >= 0]
         stop_time = min(stopped) * CONTROL_PERIOD_S if stopped else None
         latencies = self.worker.latencies_s if self.worker is not None else []
+        realtime = self.timer.stats(latencies)
+        realtime["scheduling"] = self.scheduling
         return SessionResult(
             record=record, ended_by=ended_by, stop_reason=reason or ("" if ended_by == "completed" else ended_by),
-            stop_time_s=stop_time, ticks=n, realtime=self.timer.stats(latencies),
+            stop_time_s=stop_time, ticks=n, realtime=realtime,
             periods_us=self.timer.periods_us(), extra={"latencies_s": list(latencies)},
         )  # fmt: skip

@@ -11,6 +11,8 @@ Records are ``{column: (T, k)}`` as in ``signals.COLUMNS``, preallocated (NaN).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bilateral_il.control import CommandFollower, ControllerConfig, FourChannelBilateral
@@ -29,6 +31,38 @@ RUN_COLUMNS = (
 )  # fmt: skip
 
 
+class RealtimeWatchdog(Watchdog):
+    """:class:`Watchdog` with a fast path for the usual all-clear tick (same decisions).
+
+    The base check costs ~150 µs at B = 1 (object arrays, many small numpy calls); here a
+    tick with finite values inside the joint limits and no sustained saturation only
+    updates the saturation counters. Anything else (even a possibly non-finite sum)
+    defers, with no state touched, to the base check, so the stops are the same.
+    """
+
+    def check(self, theta, omega, tau_motor, tau_limit=None, command=None, prediction=None):
+        total = theta.sum() + omega.sum() + tau_motor.sum()
+        for x in (command, prediction):
+            if x is not None:
+                total += x.sum()
+        if (
+            not math.isfinite(total)
+            or self.stop_step.max() >= 0  # something stopped already: the base check handles it
+            or (theta > self._hi).any()
+            or (theta < self._lo).any()
+        ):
+            return super().check(theta, omega, tau_motor, tau_limit, command, prediction)
+        cfg = self.config
+        limit = cfg.torque_limit_nm if tau_limit is None else tau_limit
+        saturated = np.abs(tau_motor) >= np.multiply(cfg.saturation_fraction, limit)
+        count = np.where(saturated, self._sat_count + 1, 0)
+        if count.max() >= cfg.saturation_steps:
+            return super().check(theta, omega, tau_motor, tau_limit, command, prediction)
+        self._sat_count = count
+        self._step += 1
+        return self.reasons
+
+
 def _allocate(columns: tuple[str, ...], steps: int) -> dict[str, np.ndarray]:
     return {c: np.full((steps,) + COLUMNS[c].shape, np.nan) for c in columns}
 
@@ -40,7 +74,7 @@ class TeleopStep:
 
     def __init__(self, controller: ControllerConfig, watchdog: WatchdogConfig, steps: int) -> None:
         self.ctrl = FourChannelBilateral(controller, 1)
-        self.watchdog = Watchdog(watchdog, 2)
+        self.watchdog = RealtimeWatchdog(watchdog, 2)
         self.record = _allocate(TELEOP_COLUMNS, steps)
         self.tau_applied = np.zeros((2, 3))
 
@@ -92,7 +126,7 @@ class AutonomousStep:
         self.lpf_per_ms = settings.command == "fb" and settings.lpf_rate == "control"
         self.command = make_command(settings.command, 1, 0.0 if self.lpf_per_ms else settings.lpf_k)
         self.follower = CommandFollower(settings.controller, 1)
-        self.watchdog = Watchdog(settings.watchdog, 1)
+        self.watchdog = RealtimeWatchdog(settings.watchdog, 1)
         self.worker = worker
         self.record = _allocate(RUN_COLUMNS, steps)
         self.policy_misses = 0
