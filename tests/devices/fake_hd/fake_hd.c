@@ -4,11 +4,16 @@
  *
  *     J q'' = tau_motor (only while HD_FORCE_OUTPUT is enabled) - b q' + tau_hand
  *
- * in HD joints, tau in N m (HD_CURRENT_JOINT_TORQUE is in mN m). Devices are named by the
+ * in HD joints, tau in N m (HD_CURRENT_JOINT_TORQUE is in mN m), plus gravity on the shoulder
+ * and elbow, -a cos q2 and -b cos q3 (FAKE_HD_GRAVITY="a,b", default the controllers' nominal
+ * 0.0731,0.0241 N m: in HD joints our model tau_g2 = a cos th2 + b cos(th2+th3), tau_g3 =
+ * b cos(th2+th3) becomes exactly this, since th2 = q2, th2 + th3 = q3), and rest stops
+ * q2 >= 0.3, q3 >= -0.5 rad (the arm rests there with force off; it starts there). Devices are named by the
  * environment variable FAKE_HD_DEVICES ("master,slave"; default "Default Device").
  * FAKE_HD_UNCALIBRATED names devices whose hdCheckCalibration says they need an update.
  * FAKE_HD_HAND="name,joint,amp_rad,freq_hz,k_nm_rad,d_nms" adds a hand on one HD joint: a
- * spring-damper towards amp*sin(2 pi f t) (the operator, for teleop tests).
+ * spring-damper towards amp*sin(2 pi f (t - 0.2 s)) from t = 0.2 s on (the operator, for teleop
+ * tests; still before, so the devices are at rest while the runtime primes its controller).
  * FAKE_HD_MOVING names devices that drift at 0.5 rad/s on joint 1 (not at rest).
  * FAKE_HD_STATE=path: on hdDisableDevice and at exit, each device's final state is written
  * there, one line per device: "name force_enabled t1 t2 t3 frames errors" (t = last
@@ -18,6 +23,7 @@
 #define _GNU_SOURCE
 #include <math.h>
 #include <pthread.h>
+#include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -78,7 +84,8 @@ static void *cb_data[MAX_CB];
 static int n_cb = 0, running = 0;
 static pthread_t thread;
 static double sim_t = 0.0;
-static double inertia = 1.0e-3, damping = 2.0e-3;
+static double inertia = 1.0e-3, damping = 2.0e-3, grav_a = 0.0731, grav_b = 0.0241;
+static const double q_stop[3] = {-10.0, 0.3, -0.5}; /* lower rest stops (base: none) */
 static long ticks = 0;
 
 static void set_error(HDerror code) {
@@ -113,7 +120,10 @@ static void load_devices(void) {
     for (int i = 0; i < n_dev; i++) {
         dev[i].calibrated = !listed("FAKE_HD_UNCALIBRATED", dev[i].name);
         dev[i].moving = listed("FAKE_HD_MOVING", dev[i].name);
+        for (int j = 0; j < 3; j++) dev[i].q[j] = j ? q_stop[j] : 0.0;
     }
+    const char *g = getenv("FAKE_HD_GRAVITY");
+    if (g) sscanf(g, "%lf,%lf", &grav_a, &grav_b);
     const char *h = getenv("FAKE_HD_HAND");
     if (h) {
         char name[64];
@@ -155,12 +165,15 @@ static void physics(void) {
         for (int j = 0; j < 3; j++) {
             double tau = d->force ? d->tau_mnm[j] / 1000.0 : 0.0;
             if (d->has_hand && d->hand_joint == j) {
-                double target = d->hand[0] * sin(2.0 * M_PI * d->hand[1] * sim_t);
+                double t = sim_t - 0.2, target = t > 0 ? d->hand[0] * sin(2.0 * M_PI * d->hand[1] * t) : 0.0;
                 tau += d->hand[2] * (target - d->q[j]) - d->hand[3] * d->qd[j];
             }
+            if (j == 1) tau -= grav_a * cos(d->q[1]);
+            if (j == 2) tau -= grav_b * cos(d->q[2]);
             d->qd[j] += DT * (tau - damping * d->qd[j]) / inertia;
             if (d->moving && j == 0) d->qd[j] = 0.5;
             d->q[j] += DT * d->qd[j];
+            if (d->q[j] < q_stop[j]) d->q[j] = q_stop[j], d->qd[j] = d->qd[j] > 0 ? d->qd[j] : 0.0;
         }
     }
     sim_t += DT;
@@ -168,6 +181,8 @@ static void physics(void) {
 
 static void *scheduler(void *arg) {
     (void)arg;
+    struct sched_param sp = {.sched_priority = 50}; /* as OpenHaptics' servo thread; ignored if not allowed */
+    pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp);
     struct timespec next;
     clock_gettime(CLOCK_MONOTONIC, &next);
     while (1) {

@@ -1,0 +1,161 @@
+"""Teleop and autonomous runs on two Touch devices through the stand-in's servo loop.
+
+Every exit path must leave both devices with force output off and zero torque. Timing
+asserts are generous: the test machine is shared and loaded.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from bilateral_il.devices import hdapi
+from bilateral_il.devices.touch import TouchDevice
+from bilateral_il.errors import UserError
+from bilateral_il.execution.runner import RunSettings
+from bilateral_il.execution.watchdog import WatchdogConfig
+from bilateral_il.runtime.api import realtime_run, realtime_teleop
+from bilateral_il.runtime.plants import TouchPlant
+from bilateral_il.runtime.session import Session, SessionSettings
+from bilateral_il.runtime.steps import TeleopStep
+from bilateral_il.task import HeightSchedule
+from bilateral_il.teleop.loop import TeleopSettings
+
+H45 = HeightSchedule.constant(45)
+
+
+def _teleop(fake_hd, duration_s=2.0, **session):
+    ss = SessionSettings(duration_s=duration_s, **session)
+    return realtime_teleop("touch", TeleopSettings(duration_s=duration_s), H45, 0, "master", "slave",
+                           fake_hd.path, ss)  # fmt: skip
+
+
+def test_4ch_teleop_keeps_the_slave_with_the_master_and_ends_with_force_off(fake_hd, monkeypatch):
+    enabled_at = []
+    orig = TouchDevice.enable_force
+
+    def spy(self):
+        enabled_at.append(fake_hd.frames(self.name))
+        orig(self)
+
+    monkeypatch.setattr(TouchDevice, "enable_force", spy)
+    res, meta = _teleop(fake_hd, 3.0)
+    assert res.ended_by == "completed" and res.stop_reason == ""
+    m, s = res.record["action"], res.record["observation.state"]
+    assert len(m) == 3000
+    assert np.ptp(m[:, 0]) > 0.3  # the hand really moved the master
+    assert np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)) < 0.02  # the issue's goal: 0.02 rad RMS
+    # force output only once the controller was primed (100 ticks with force off)
+    assert enabled_at == [99, 99]
+    # ramp-in: the first applied torque is at most 1/500 of the limit
+    assert np.abs(res.record["control.tau_motor_m"][0]).max() <= 0.35 / 500 + 1e-12
+    fake_hd.assert_off("master", "slave")
+    assert fake_hd.errors("master") == fake_hd.errors("slave") == 0
+    rt = res.realtime
+    assert rt["ticks"] == 3000 + 100 + 1
+    assert 900 < rt["period_p50_us"] < 1100
+    assert "truth.pen_tip_m" not in res.record and meta["master"] == "master"
+
+
+def test_an_exception_in_the_step_switches_both_devices_off(fake_hd, monkeypatch):
+    orig = TeleopStep.compute
+
+    def boom(self, j, theta):
+        if j == 200:
+            raise RuntimeError("injected")
+        return orig(self, j, theta)
+
+    monkeypatch.setattr(TeleopStep, "compute", boom)
+    with pytest.raises(RuntimeError, match="injected"):
+        _teleop(fake_hd, 1.0)
+    fake_hd.assert_off("master", "slave")
+
+
+def test_a_watchdog_stop_holds_then_switches_off(fake_hd):
+    lib = hdapi.HDLibrary(fake_hd.path)
+    plant = TouchPlant(["master", "slave"], lib)
+    wd = WatchdogConfig(joint_min_rad=(-0.1, -0.6, -2.7), joint_max_rad=(0.1, 1.6, 0.3))
+    from bilateral_il.control import ControllerConfig
+
+    step = TeleopStep(ControllerConfig(torque_limit_nm=(0.35,) * 3), wd, 3000)
+    res = Session(plant, step, SessionSettings(duration_s=3.0)).run()
+    assert res.ended_by == "watchdog"
+    assert "joint 1 limit exceeded" in res.stop_reason
+    assert res.ticks < 3000 and res.ticks == int(round(res.stop_time_s * 1000)) + 200 + 1
+    fake_hd.assert_off("master", "slave")
+
+
+@pytest.mark.parametrize("problem, match", [("FAKE_HD_UNCALIBRATED", "not calibrated"),
+                                            ("FAKE_HD_MOVING", "hold both still")])  # fmt: skip
+def test_checks_before_start_refuse_with_one_line(fake_hd, monkeypatch, problem, match):
+    monkeypatch.setenv(problem, "slave")
+    fake_hd.reset()
+    with pytest.raises(UserError, match=match) as exc:
+        _teleop(fake_hd, 1.0)
+    assert "\n" not in str(exc.value)
+    assert fake_hd.frames("master") == 100  # it never left the priming phase
+    fake_hd.assert_off("master", "slave")
+
+
+def test_a_missing_device_is_refused_before_anything_moves(fake_hd):
+    with pytest.raises(UserError, match="'other' not found"):
+        realtime_teleop("touch", TeleopSettings(duration_s=1.0), H45, 0, "master", "other", fake_hd.path)
+    fake_hd.assert_off("master")
+
+
+class _HoldPolicy:
+    """Predicts the slave stays where it is (M̂ = S_res with τ mirrored); optionally slow or failing."""
+
+    kind = "s2sm"
+
+    def __init__(self, sleep_s: float = 0.0, fail_at: int = -1) -> None:
+        self.sleep_s, self.fail_at = sleep_s, fail_at
+
+    def reset(self, batch_size):
+        self.k = 0
+
+    def step(self, s_res, m_prev=None):
+        self.k += 1
+        if self.k == self.fail_at:
+            raise ValueError("broken model")
+        if self.sleep_s:
+            time.sleep(self.sleep_s)
+        m_hat = s_res.copy()
+        m_hat[:, 6:] *= -1
+        return s_res.copy(), m_hat
+
+
+def _run(fake_hd, policy, duration_s=1.5):
+    settings = RunSettings(duration_s=duration_s, command="fb")
+    ss = SessionSettings(duration_s=duration_s)
+    return realtime_run(policy, "touch", settings, H45, 0, "slave", fake_hd.path, ss)
+
+
+def test_autonomous_run_on_the_slave_and_its_timing(fake_hd):
+    rr, res = _run(fake_hd, _HoldPolicy())
+    assert res.ended_by == "completed"
+    assert res.realtime["policy_misses"] == 0 and res.realtime["policy_requests"] == 75
+    assert res.realtime["policy_latency_p99_ms"] < 20
+    assert np.all(np.isfinite(rr.record["prediction.slave"][19:]))
+    assert rr.meta["device"] == "touch" and "sim" not in rr.meta
+    fake_hd.assert_off("slave")
+
+
+def test_a_failing_policy_stops_the_slave_and_switches_it_off(fake_hd):
+    rr, res = _run(fake_hd, _HoldPolicy(fail_at=5))
+    assert res.ended_by == "policy failure"
+    assert rr.stop_reason == "policy raised ValueError: broken model"
+    assert res.ticks < 1500
+    fake_hd.assert_off("slave")
+
+
+def test_a_slow_policy_counts_misses_while_the_servo_loop_keeps_its_period(fake_hd):
+    rr, res = _run(fake_hd, _HoldPolicy(sleep_s=0.03), duration_s=2.0)  # 30 ms > the 20 ms policy period
+    rt = res.realtime
+    assert res.ended_by == "completed"
+    assert rt["policy_misses"] >= 20  # about every other request is late
+    assert 900 < rt["period_p50_us"] < 1100  # the 1 kHz loop never waited for the policy
+    assert rt["deadline_misses"] < 0.05 * rt["ticks"]
+    fake_hd.assert_off("slave")
