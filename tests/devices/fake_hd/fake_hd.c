@@ -15,7 +15,7 @@
  * spring-damper towards amp*sin(2 pi f (t - 0.2 s)) from t = 0.2 s on (the operator, for teleop
  * tests; still before, so the devices are at rest while the runtime primes its controller).
  * FAKE_HD_MOVING names devices that drift at 0.5 rad/s on joint 1 (not at rest).
- * FAKE_HD_STATE=path: on hdDisableDevice and at exit, each device's final state is written
+ * FAKE_HD_STATE=path: on hdStartScheduler, hdDisableDevice and at exit, each device's final state is written
  * there, one line per device: "name force_enabled t1 t2 t3 frames errors" (t = last
  * commanded torque, mN m). Tests in the same process read the state with fakehd_*().
  * Build: gcc -shared -fPIC -O2 -o libHD.so fake_hd.c -lpthread -lm
@@ -306,6 +306,7 @@ void hdStartScheduler(void) {
     running = 1;
     pthread_mutex_unlock(&mu);
     if (!was) pthread_create(&thread, NULL, scheduler, NULL);
+    write_state();
 }
 
 void hdStopScheduler(void) {

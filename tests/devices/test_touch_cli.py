@@ -1,0 +1,79 @@
+"""The commands on two Touch devices through the stand-in, in subprocesses: libHD.so found by
+name on LD_LIBRARY_PATH, outputs written, force off after Ctrl-C (SIGINT) and SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fake_hd_helpers import DEVICES, HAND, read_state
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _env(fake_hd_dir: Path, state: Path, **extra: str) -> dict:
+    env = dict(os.environ)
+    env.pop("BILATERAL_IL_LIBHD", None)
+    env.update(LD_LIBRARY_PATH=str(fake_hd_dir), FAKE_HD_DEVICES=DEVICES, FAKE_HD_HAND=HAND,
+               FAKE_HD_STATE=str(state), PYTHONPATH=str(ROOT / "src"), **extra)  # fmt: skip
+    return env
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "bilateral_il.cli", *args]
+
+
+def test_teleop_on_two_touch_devices_writes_the_outputs(fake_hd_dir, tmp_path):
+    state = tmp_path / "state.txt"
+    out = tmp_path / "teleop"
+    cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "slave",
+               "--duration-s", "1.5", "--out", str(out))  # fmt: skip
+    p = subprocess.run(cmd, env=_env(fake_hd_dir, state), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert {"record.npz", "summary.json", "meta.json", "timing.png", "joints.png"} <= {f.name for f in out.iterdir()}
+    summary = json.loads((out / "summary.json").read_text())
+    rt = summary["realtime"]
+    assert set(rt) >= {"ticks", "period_p50_us", "period_p99_us", "period_max_us", "deadline_misses",
+                       "policy_latency_p50_ms", "policy_latency_p99_ms"}  # fmt: skip
+    assert summary["metrics"]["sync_position_rms_rad"] < 0.02 and summary["success"] is None
+    rec = np.load(out / "record.npz")
+    assert not [k for k in rec.files if k.startswith("truth.")]
+    dev = read_state(state)
+    assert all(d["force"] == 0 and d["torque_mnm"] == [0, 0, 0] for d in dev.values()), dev
+
+
+def test_missing_device_exits_2_with_one_line(fake_hd_dir, tmp_path):
+    cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "nope", "--out",
+               str(tmp_path / "o"))  # fmt: skip
+    p = subprocess.run(cmd, env=_env(fake_hd_dir, tmp_path / "s"), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2
+    assert p.stderr.count("\n") == 1 and "'nope' not found" in p.stderr
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, tmp_path, sig, code):
+    state = tmp_path / "state.txt"
+    out = tmp_path / "teleop"
+    cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "slave",
+               "--duration-s", "30", "--out", str(out))  # fmt: skip
+    p = subprocess.Popen(cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not state.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # the stand-in writes its state when the scheduler starts
+    time.sleep(0.5)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == code, err
+    dev = read_state(state)
+    assert set(dev) == {"master", "slave"}
+    assert all(d["force"] == 0 and d["torque_mnm"] == [0, 0, 0] for d in dev.values()), dev
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ended_by"] == sig.name
