@@ -159,3 +159,24 @@ def test_a_slow_policy_counts_misses_while_the_servo_loop_keeps_its_period(fake_
     assert 900 < rt["period_p50_us"] < 1100  # the 1 kHz loop never waited for the policy
     assert rt["deadline_misses"] < 0.05 * rt["ticks"]
     fake_hd.assert_off("slave")
+
+
+def test_collect_on_two_touch_devices_commits_one_prompted_episode_per_trial(fake_hd, tmp_path, monkeypatch):
+    from bilateral_il.cli import main
+    from bilateral_il.datasets import load_dataset
+
+    answers = iter(["", "", "q"])
+    prompts = []
+    monkeypatch.setattr("builtins.input", lambda text: prompts.append(text) or next(answers))
+    out = tmp_path / "data"
+    code = main(["collect", "--device", "touch", "--master", "master", "--slave", "slave", "--libhd",
+                 fake_hd.path, "--heights-mm", "45", "--trials-per-height", "3", "--duration-s", "0.5",
+                 "--out", str(out)])  # fmt: skip
+    assert code == 0
+    assert len(prompts) == 3 and "paper at 45 mm" in prompts[0]
+    ds = load_dataset(out)
+    assert len(ds.episodes) == 2
+    ep = ds.episodes[1]
+    assert ep.meta["paper_height_mm"] == 45 and ep.meta["device"] == "touch"
+    assert ep.length == 500 and not [c for c in ep.columns if c.startswith("truth.")]
+    fake_hd.assert_off("master", "slave")

@@ -1,5 +1,8 @@
 """``bilateral-il collect``: the paper's demonstrations (Sec. IV-A) as a LeRobot v3 dataset.
 
+With ``--device touch --master NAME --slave NAME`` a person demonstrates on two Touch
+devices instead: one prompted trial per paper height and trial (docs/hardware.md).
+
 Defaults follow the paper: paper heights 70, 45 and 19 mm, 5 trials each, 13 s per trial
 at 1 kHz. Episode ``i`` (in height-major order) uses seed ``seed * 10000 + i``, so a
 trial's demonstration depends only on ``--seed`` and its index. Trials run as simulated
@@ -12,9 +15,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import add_device_arguments, nonneg_int, positive_float, positive_int
 from bilateral_il.task import TRAIN_HEIGHTS_MM
-from bilateral_il.teleop.collect import TASK_TEXT, collect, episode_seed
+from bilateral_il.teleop.collect import TASK_TEXT, collect, collect_touch, episode_seed
 
 __all__ = ["TASK_TEXT", "collect", "episode_seed", "register", "run"]
 
@@ -35,11 +38,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
+    add_device_arguments(p, master=True, realtime_only=True)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
+    if args.device == "touch":
+        summaries = collect_touch(
+            args.out, args.master, args.slave, args.heights_mm, args.trials_per_height, args.duration_s,
+            args.libhd, args.overwrite, args.append,
+        )  # fmt: skip
+        print(f"collected {len(summaries)} episodes on Touch devices into {args.out} "
+              f"in {time.perf_counter() - t0:.1f} s")  # fmt: skip
+        return 0
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,
         args.batch_size, args.overwrite, args.append,

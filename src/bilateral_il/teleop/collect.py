@@ -8,10 +8,13 @@ one (atomically), so an interruption keeps every committed episode.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from tqdm import tqdm
 
 from bilateral_il.datasets import DatasetWriter, load_dataset
 from bilateral_il.errors import UserError
+from bilateral_il.runtime.session import SessionSettings
 from bilateral_il.task import HeightSchedule, check_height_mm
 from bilateral_il.teleop.episode import summarize
 from bilateral_il.teleop.loop import TeleopSettings, run_teleop
@@ -64,4 +67,47 @@ def collect(
                         f"{summary['passes_a']}/{summary['passes_b']}"
                         f"{'' if summary['all_goals_met'] else '  (goal missed: ' + summary['reason'] + ')'}"
                     )
+    return summaries
+
+
+def collect_touch(
+    out: str, master: str, slave: str, heights_mm: list[float], trials_per_height: int, duration_s: float,
+    libhd: str | None = None, overwrite: bool = False, append: bool = False,
+    prompt: Callable[[str], str] = input, session: SessionSettings | None = None,
+) -> list[dict]:  # fmt: skip
+    """Demonstrations on two Touch devices: one prompted real-time 4ch episode per trial.
+
+    Before each trial the operator is asked to set the paper at the height and hold both
+    devices still; Enter starts it, ``q`` ends the collection (every committed episode is
+    kept). Each episode is committed atomically as soon as it ends; an episode that did
+    not complete (watchdog, Ctrl-C) is not committed. Records hold no ``truth.*``.
+    """
+    from bilateral_il.runtime.api import hardware_teleop_summary, realtime_teleop
+
+    for h in heights_mm:
+        check_height_mm(h)
+    settings = TeleopSettings(duration_s=duration_s)
+    jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
+    summaries: list[dict] = []
+    with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
+        for i, (h, k) in enumerate(jobs):
+            answer = prompt(f"trial {i + 1}/{len(jobs)}: paper at {h:g} mm, hold both devices still, "
+                            "then press Enter (q to stop) ")  # fmt: skip
+            if answer.strip().lower() == "q":
+                break
+            result, meta = realtime_teleop("touch", settings, HeightSchedule.constant(h), 0, master, slave,
+                                           libhd, session)  # fmt: skip
+            summary = hardware_teleop_summary(result.record)
+            if result.ended_by != "completed":
+                print(f"  trial {i + 1}: {result.ended_by} ({result.stop_reason}); not committed")
+                if result.ended_by in ("SIGINT", "SIGTERM"):
+                    break
+                continue
+            meta.update(paper_height_mm=h, height_schedule=f"{h:g}", trial=k, metrics=summary["metrics"],
+                        realtime=result.realtime)  # fmt: skip
+            writer.add_episode(result.record, meta, task=TASK_TEXT)
+            summaries.append(meta)
+            m = summary["metrics"]
+            print(f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad']:.4f} rad, force-sum "
+                  f"{m['force_sum_rms_nm']:.4f} N m, {result.realtime['deadline_misses']} deadline misses")  # fmt: skip
     return summaries

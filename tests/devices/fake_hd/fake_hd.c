@@ -210,7 +210,8 @@ HHD hdInitDevice(HDstring name) {
     load_devices();
     const char *want = name ? name : "Default Device";
     for (int i = 0; i < n_dev; i++)
-        if (strcmp(dev[i].name, want) == 0) {
+        if (strcmp(dev[i].name, want) == 0) { /* opened at rest on its stops (stylus in the inkwell) */
+            for (int j = 0; j < 3; j++) dev[i].q[j] = j ? q_stop[j] : 0.0, dev[i].qd[j] = 0.0;
             dev[i].open = 1;
             current = (HHD)i;
             return (HHD)i;
@@ -304,6 +305,7 @@ void hdStartScheduler(void) {
     pthread_mutex_lock(&mu);
     int was = running;
     running = 1;
+    if (!was) sim_t = 0.0; /* the hand's clock starts with the scheduler */
     pthread_mutex_unlock(&mu);
     if (!was) pthread_create(&thread, NULL, scheduler, NULL);
     write_state();
