@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from fake_hd_helpers import DEVICES, HAND, read_state
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -38,7 +37,9 @@ def test_teleop_on_two_touch_devices_writes_the_outputs(fake_hd_dir, tmp_path):
                "--duration-s", "1.5", "--out", str(out))  # fmt: skip
     p = subprocess.run(cmd, env=_env(fake_hd_dir, state), capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
-    assert {"record.npz", "summary.json", "meta.json", "timing.png", "joints.png"} <= {f.name for f in out.iterdir()}
+    assert {"record.npz", "summary.json", "meta.json", "timing.png", "joints.png"} <= {
+        f.name for f in out.iterdir()
+    }
     summary = json.loads((out / "summary.json").read_text())
     rt = summary["realtime"]
     assert set(rt) >= {"ticks", "period_p50_us", "period_p99_us", "period_max_us", "deadline_misses",
@@ -64,7 +65,9 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     out = tmp_path / "teleop"
     cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "slave",
                "--duration-s", "30", "--out", str(out))  # fmt: skip
-    p = subprocess.Popen(cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 30
     while not state.exists() and p.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)  # the stand-in writes its state when the scheduler starts

@@ -61,8 +61,8 @@ def add_device_arguments(p: argparse.ArgumentParser, master: bool, realtime_only
     """``--device`` (sim, sim-realtime, touch) and the Touch options (docs/hardware.md)."""
     choices = ["sim", "touch"] if realtime_only else ["sim", "sim-realtime", "touch"]
     p.add_argument("--device", choices=choices, default="sim",
-                   help="sim: batch simulator (default); sim-realtime: the simulator paced by the wall "
-                   "clock through the real-time runtime; touch: Touch devices through OpenHaptics")  # fmt: skip
+                   help="sim: batch simulator (default); sim-realtime: the simulator paced by the "
+                   "wall clock through the real-time runtime; touch: Touch devices")  # fmt: skip
     if master:
         p.add_argument("--master", metavar="NAME", help="Touch device name of the master (--device touch)")
     p.add_argument("--slave", metavar="NAME", help="Touch device name of the slave (--device touch)")

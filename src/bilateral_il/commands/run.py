@@ -11,15 +11,21 @@ import argparse
 import time
 
 import numpy as np
-
 from tqdm import tqdm
 
-from bilateral_il.commands._common import add_device_arguments, check_output_dir, exit_code, nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import (
+    add_device_arguments,
+    check_output_dir,
+    exit_code,
+    nonneg_int,
+    positive_float,
+    positive_int,
+)
+from bilateral_il.errors import UserError
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics, write_run_outputs
 from bilateral_il.execution.runner import RunSettings, run_autonomous
-from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import HeightSchedule
@@ -101,7 +107,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_realtime(args: argparse.Namespace, policy, schedule: HeightSchedule, out, settings: RunSettings) -> int:
+def _run_realtime(
+    args: argparse.Namespace, policy, schedule: HeightSchedule, out, settings: RunSettings
+) -> int:
     from bilateral_il.runtime.api import hardware_run_metrics, realtime_run, write_timing
 
     if args.trials != 1:
@@ -132,9 +140,12 @@ def _run_realtime(args: argparse.Namespace, policy, schedule: HeightSchedule, ou
     rt = session.realtime
     verdict = "n/a (no ground truth)" if metrics["success"] is None else (
         "success" if metrics["success"] else "failure")  # fmt: skip
-    print(f"{label}: {session.ended_by}; {verdict}{' — ' + metrics['reason'] if metrics.get('reason') else ''}")
-    print(f"  {rt['ticks']} ticks, period p50 {rt['period_p50_us'] or 0:.0f} µs / p99 {rt['period_p99_us'] or 0:.0f} "
-          f"µs, {rt['deadline_misses']} deadline misses; policy p99 {rt['policy_latency_p99_ms'] or 0:.2f} ms, "
+    print(
+        f"{label}: {session.ended_by}; {verdict}{' — ' + metrics['reason'] if metrics.get('reason') else ''}"
+    )
+    print(f"  {rt['ticks']} ticks, period p50 {rt['period_p50_us'] or 0:.0f} µs / p99 "
+          f"{rt['period_p99_us'] or 0:.0f} µs, {rt['deadline_misses']} deadline misses; policy p99 "
+          f"{rt['policy_latency_p99_ms'] or 0:.2f} ms, "
           f"{rt['policy_misses']} late predictions of {rt['policy_requests']}")  # fmt: skip
     print(f"wrote {out}/")
     return exit_code(session.ended_by)

@@ -13,7 +13,13 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from bilateral_il.commands._common import add_device_arguments, exit_code, check_output_dir, nonneg_int, positive_float
+from bilateral_il.commands._common import (
+    add_device_arguments,
+    check_output_dir,
+    exit_code,
+    nonneg_int,
+    positive_float,
+)
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.task import HeightSchedule
 from bilateral_il.teleop.episode import summarize, write_plots

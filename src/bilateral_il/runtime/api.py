@@ -31,7 +31,9 @@ def default_session(device: str, duration_s: float) -> SessionSettings:
 
 def _touch_plant(names: list[str | None], libhd: str | None) -> TouchPlant:
     if any(not n for n in names):
-        raise UserError("--device touch needs the device names: --master NAME --slave NAME (run: --slave NAME)")
+        raise UserError(
+            "--device touch needs the device names: --master NAME --slave NAME (run: --slave NAME)"
+        )
     if len(set(names)) != len(names):
         raise UserError(f"--master and --slave must name two different devices, got {names[0]!r} twice")
     return TouchPlant(list(names), hdapi.HDLibrary(libhd), TOUCH_TORQUE_LIMIT_NM)
@@ -56,7 +58,8 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
     else:
         plant = SimTeleopPlant(schedule, seed, settings, steps)
         meta.update(paper_height_mm=schedule.initial_mm, height_schedule=schedule.label(), seed=int(seed),
-                    operator=plant.trial, sim=settings.sim.to_dict(), task=settings.task.to_dict())  # fmt: skip
+                    operator=plant.trial, sim=settings.sim.to_dict(),
+                    task=settings.task.to_dict())  # fmt: skip
     from bilateral_il.execution.watchdog import WatchdogConfig
 
     wd = WatchdogConfig(torque_limit_nm=controller.torque_limit_nm)
@@ -92,7 +95,8 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
         "duration_s": ss.duration_s, "seed": int(seed), "command": settings.command, "lpf_k": settings.lpf_k,
         "lpf_rate": settings.lpf_rate, "policy_kind": policy.kind, "stop_reason": res.stop_reason,
         "stop_time_s": res.stop_time_s, "ended_by": res.ended_by, "controller": settings.controller.to_dict(),
-        "sim": settings.sim.to_dict(), "task": settings.task.to_dict(), "watchdog": settings.watchdog.to_dict(),
+        "sim": settings.sim.to_dict(), "task": settings.task.to_dict(),
+        "watchdog": settings.watchdog.to_dict(),
         "session": vars(ss).copy(), "policy_requests": step.policy_requests,
         "policy_misses": step.policy_misses, "package_version": __version__,
     }  # fmt: skip

@@ -14,7 +14,7 @@ import numpy as np
 from bilateral_il.devices import hdapi
 from bilateral_il.devices.touch import TouchDevice
 from bilateral_il.runtime.clocks import PacedLoop, ServoLoop
-from bilateral_il.signals import CONTROL_PERIOD_S, COLUMNS
+from bilateral_il.signals import COLUMNS, CONTROL_PERIOD_S
 from bilateral_il.task import HeightSchedule
 
 

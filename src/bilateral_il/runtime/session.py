@@ -112,7 +112,8 @@ class Session:
         problems = self.plant.calibration_problems()
         if self._motion > self.s.rest_tolerance_rad:
             problems.append(
-                f"a device moved {self._motion:.3f} rad while priming; hold both still (at rest) and start again"
+                f"a device moved {self._motion:.3f} rad while priming; "
+                "hold both still (at rest) and start again"
             )
         if problems:
             self.problem = problems[0]
@@ -198,7 +199,8 @@ class Session:
         realtime = self.timer.stats(latencies)
         realtime["scheduling"] = self.scheduling
         return SessionResult(
-            record=record, ended_by=ended_by, stop_reason=reason or ("" if ended_by == "completed" else ended_by),
+            record=record, ended_by=ended_by,
+            stop_reason=reason or ("" if ended_by == "completed" else ended_by),
             stop_time_s=stop_time, ticks=n, realtime=realtime,
             periods_us=self.timer.periods_us(), extra={"latencies_s": list(latencies)},
         )  # fmt: skip

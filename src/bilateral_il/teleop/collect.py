@@ -109,5 +109,6 @@ def collect_touch(
             summaries.append(meta)
             m = summary["metrics"]
             print(f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad']:.4f} rad, force-sum "
-                  f"{m['force_sum_rms_nm']:.4f} N m, {result.realtime['deadline_misses']} deadline misses")  # fmt: skip
+                  f"{m['force_sum_rms_nm']:.4f} N m, {result.realtime['deadline_misses']} "
+                  "deadline misses")  # fmt: skip
     return summaries
