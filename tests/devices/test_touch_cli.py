@@ -51,12 +51,16 @@ def test_teleop_on_two_touch_devices_writes_the_outputs(fake_hd_dir, tmp_path):
     assert all(d["force"] == 0 and d["torque_mnm"] == [0, 0, 0] for d in dev.values()), dev
 
 
-def test_missing_device_exits_2_with_one_line(fake_hd_dir, tmp_path):
-    cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "nope", "--out",
-               str(tmp_path / "o"))  # fmt: skip
-    p = subprocess.run(cmd, env=_env(fake_hd_dir, tmp_path / "s"), capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2
-    assert p.stderr.count("\n") == 1 and "'nope' not found" in p.stderr
+def test_missing_device_exits_2_with_one_line(fake_hd, tmp_path, capsys):
+    from bilateral_il.cli import main
+
+    code = main(["teleop", "--device", "touch", "--master", "master", "--slave", "nope",
+                 "--libhd", fake_hd.path, "--out", str(tmp_path / "o")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "'nope' not found" in err
+    assert main(["teleop", "--device", "touch", "--master", "master", "--out", str(tmp_path / "o")]) == 2
+    assert "--master NAME --slave NAME" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
