@@ -84,3 +84,30 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     assert all(d["force"] == 0 and d["torque_mnm"] == [0, 0, 0] for d in dev.values()), dev
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ended_by"] == sig.name
+
+
+def test_run_on_the_touch_slave_keeps_run_metrics_without_success(fake_hd, tmp_path, capsys):
+    import torch
+
+    from bilateral_il.cli import main
+    from bilateral_il.policies import make_config, make_model
+    from bilateral_il.training.checkpoint import save_checkpoint
+    from bilateral_il.training.normalization import NormStats
+
+    torch.manual_seed(0)
+    # a residual model starts with a zero head: it predicts that the slave stays where it is
+    model = make_model(make_config("s2sm", hidden_size=8, num_layers=1, autoregression=1))
+    norm = NormStats(np.zeros(9), np.ones(9), np.zeros(9), np.ones(9))
+    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
+    ckpt = save_checkpoint(tmp_path / "ckpt", model, norm, {"results": {"epochs": 0}})
+    out = tmp_path / "run"
+    code = main(["run", "--model", str(ckpt), "--device", "touch", "--slave", "slave",
+                 "--libhd", fake_hd.path, "--command", "fb", "--duration-s", "1",
+                 "--out", str(out)])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["success"] is None and summary["loose"] is None and "success_note" in summary
+    assert summary["device"] == "touch" and summary["ended_by"] == "completed"
+    assert summary["variances"] is not None and summary["realtime"]["policy_requests"] == 50
+    assert {"timing.png", "joints.png", "record.npz"} <= {p.name for p in out.iterdir()}
+    fake_hd.assert_off("slave")

@@ -118,7 +118,21 @@ def hardware_run_metrics(result, task, references) -> dict:
               "truth.paper_height_m"):  # fmt: skip
         rec[c] = np.full((n,) + COLUMNS[c].shape, np.nan)
     m = run_metrics(type(result)(rec, result.meta, result.stop_reason), task, None)
-    for k in ("success", "reason", "loose", "strict", "fidelity", "passes_a", "passes_b", "strokes"):
+    for k in (
+        "success",
+        "reason",
+        "loose",
+        "strict",
+        "fidelity",
+        "passes_a",
+        "passes_b",
+        "strokes",
+        "contact_fraction",
+        "theta1_amplitude_drawing",
+        "theta1_mean_drawing",
+        "tau1_amplitude_drawing",
+        "tau1_mean_drawing",
+    ):  # these need truth.* (contact, touchdown)
         if k in m:
             m[k] = None
     m["success_note"] = ("strict and loose success need the simulator's ground truth (truth.*), "
