@@ -10,6 +10,7 @@ overwritten before the worker picked it up is simply skipped (latest wins).
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -38,8 +39,12 @@ class PolicyWorker:
         (:class:`bilateral_il.policies.policy.Policy` or a test double).
     """
 
-    def __init__(self, policy) -> None:
+    def __init__(self, policy, fifo_priority: int = 40) -> None:
         self.policy = policy
+        self.fifo_priority = fifo_priority
+        """SCHED_FIFO priority asked for the policy thread (below the control loop's 50; 0:
+        don't ask); granted only where the process may. :attr:`scheduling` says what it got."""
+        self.scheduling = "SCHED_OTHER"
         self._request: tuple[int, np.ndarray, float] | None = None
         self._result: Prediction | None = None
         self._wake = threading.Event()
@@ -72,6 +77,12 @@ class PolicyWorker:
         return r
 
     def _run(self) -> None:
+        if self.fifo_priority > 0 and hasattr(os, "sched_setscheduler"):
+            try:  # pid 0: this thread
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
+                self.scheduling = f"SCHED_FIFO {self.fifo_priority}"
+            except OSError:
+                pass
         try:  # one intra-op thread: the 1 kHz loop needs the other core
             import torch
 

@@ -198,6 +198,8 @@ class Session:
         latencies = self.worker.latencies_s if self.worker is not None else []
         realtime = self.timer.stats(latencies)
         realtime["scheduling"] = self.scheduling
+        if self.worker is not None:
+            realtime["policy_scheduling"] = self.worker.scheduling
         return SessionResult(
             record=record, ended_by=ended_by,
             stop_reason=reason or ("" if ended_by == "completed" else ended_by),
