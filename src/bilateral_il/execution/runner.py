@@ -60,6 +60,12 @@ class RunSettings:
     """Where the fb command's LPF (eq. 15) steps: "control" (every 1 ms, on the command
     held between policy steps, smoothing its 20 ms staircase: the paper's "to avoid
     chattering"), or "policy" (once per 20 ms policy step). See docs/execution.md."""
+    command_hold: str = "zoh"
+    """How the 20 ms command reaches the 1 ms controller between policy steps: "zoh" (the
+    prediction for t + 20 ms is held from t on) or "linear" (first-order hold: the command
+    of frame t + j moves linearly from the previous prediction, for t − 1, to the new one,
+    for t + 19, so every frame gets the command *for its own instant*, as the slave got
+    M[t] at frame t in the demonstrations). See docs/execution.md."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     task: DrawingTask = field(default_factory=DrawingTask)
@@ -108,6 +114,8 @@ def run_autonomous(
     follower = CommandFollower(s.controller, b)
     if s.lpf_rate not in ("control", "policy"):
         raise ValueError(f"lpf_rate must be 'control' or 'policy', got {s.lpf_rate!r}")
+    if s.command_hold not in ("zoh", "linear"):
+        raise ValueError(f"command_hold must be 'zoh' or 'linear', got {s.command_hold!r}")
     lpf_per_ms = s.command == "fb" and s.lpf_rate == "control"
     # with the 1 ms LPF the generator gives the unfiltered x of eqs. 12-14 (K = 0 there)
     command = make_command(s.command, batch_size=b, lpf_k=0.0 if lpf_per_ms else s.lpf_k)
@@ -123,6 +131,9 @@ def run_autonomous(
     s_hat_now = m_hat_now = None  # predictions for the current policy tick (fed to fb, SM2SM)
     s_hat_rec = m_hat_rec = None  # the latest predictions whose target frame has come
     cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
+    linear = s.command_hold == "linear"
+    x_prev = cmd.copy()  # the command for the frame before the current policy step (linear hold)
+    x_next = cmd.copy()
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
         if changes and t >= changes[0] - 1e-12:
@@ -137,14 +148,22 @@ def run_autonomous(
                 s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
                 m_hat_next = np.full((b, 9), np.nan)
             cmd_x = command.update(m_hat_next, s_hat_now, s_res)
+            if linear:
+                x_prev, x_next = x_next, cmd_x  # commands for frames k - 1 and k + 19
             if not lpf_per_ms:
                 cmd = cmd_x
             elif k == 0:
                 cmd = cmd_x.copy()  # the LPF starts at its first input
             s_hat_now, m_hat_now = s_hat_next, m_hat_next
             prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
+        x_now = cmd_x
+        if linear:
+            w = (k % STEPS_PER_POLICY + 1) / STEPS_PER_POLICY
+            x_now = x_prev + w * (x_next - x_prev)
+            if not lpf_per_ms or k == 0:
+                cmd = x_now.copy()  # (with the 1 ms LPF: it starts at its first input)
         if lpf_per_ms and k > 0:
-            cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * cmd_x  # eq. 15 at the control period
+            cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * x_now  # eq. 15 at the control period
         enc = device.get_observation()
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
@@ -180,6 +199,7 @@ def run_autonomous(
             "command": s.command,
             "lpf_k": s.lpf_k,
             "lpf_rate": s.lpf_rate,
+            "command_hold": s.command_hold,
             "policy_kind": policy.kind,
             "stop_reason": str(reasons[i]),
             "stop_time_s": (
