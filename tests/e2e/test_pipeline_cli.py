@@ -47,6 +47,24 @@ def test_run_writes_record_summary_and_plots(tiny, tmp_path):
         assert (out / name).is_file()
 
 
+def test_evaluate_scores_the_dev_protocol_strict_and_loose(tiny, tmp_path):
+    out = tmp_path / "ev"
+    r = cli("evaluate", "--model", str(tiny["s2sm"]), "--seeds", "1", "--duration-s", "1",
+            "--out", str(out))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "results.json").read_text())
+    rows = res["rows"]
+    # dev heights only (never a Table II height), dev seeds, both commands
+    assert {x["height_mm"] for x in rows} == {62.0, 38.0, 25.0}
+    assert {x["seed"] for x in rows} == {5000}
+    assert sorted({x["command"] for x in rows}) == ["conv", "fb"]
+    assert all(x["strict"] is not None and "success" in x["loose"] for x in rows)
+    assert "strict" in r.stdout and "25 mm" in r.stdout
+    # a checkpoint trained on a dataset: references were stored, and a synthetic one has none
+    cfg = json.loads((tiny["s2sm"] / "checkpoint" / "config.json").read_text())
+    assert set(cfg["references"]) == {"45", "19"}
+
+
 def test_s2m_with_fb_is_refused_with_one_line(tiny, tmp_path):
     r = cli("run", "--model", str(tiny["s2m"]), "--command", "fb", "--out", str(tmp_path / "x"))
     assert r.returncode == 2

@@ -40,6 +40,7 @@ from tqdm import tqdm
 
 from bilateral_il import __version__
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, variance_ratios
+from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
 from bilateral_il.evaluation.report import (
     AmplitudeRow,
     ReproductionResults,
@@ -53,12 +54,6 @@ from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
 #: The paper's seven configurations (Table I): (model, N).
 CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
-#: Dev paper heights: between the training heights, none of them a Table II height.
-DEV_HEIGHTS_MM = (62.0, 38.0, 25.0)
-#: First run seed of each protocol; seed k of a protocol is ``first + k``.
-DEV_SEED0 = 5000
-TEST_SEED0 = 7000
-SUDDEN_SEED0 = 8000
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,104 @@
+"""``bilateral-il evaluate``: one checkpoint on the dev or test protocol, strict and loose.
+
+Runs the policy at every height of the protocol (dev: 62, 38, 25 mm; test: the paper's
+70, 55, 45, 31, 19 mm) with ``--seeds`` run seeds of that protocol, as one simulated batch
+per command, and prints per height and command the strict success with its 95 % Wilson
+interval, the loose success and the median fidelity ratios. This is the closed-loop score
+that every choice (recipe, epochs, checkpoint, LPF reading) is made on; see
+docs/evaluation.md. Writes ``OUT/results.json`` (one row per run, every metric).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from bilateral_il.commands._common import check_output_dir, positive_int
+from bilateral_il.errors import UserError
+from bilateral_il.evaluation.protocols import PROTOCOLS
+from bilateral_il.evaluation.stats import wilson_interval
+from bilateral_il.execution.command import check_compatible
+from bilateral_il.execution.outputs import run_metrics
+from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.io import write_json_atomic
+from bilateral_il.policies.policy import load_policy
+from bilateral_il.task import HeightSchedule
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "evaluate",
+        help="score a checkpoint on the dev (or test) protocol: strict and loose success",
+        description=__doc__.splitlines()[0].split(": ", 1)[1],
+    )
+    p.add_argument("--model", required=True, metavar="DIR", help="checkpoint (train's --out)")
+    p.add_argument("--protocol", choices=sorted(PROTOCOLS), default="dev",
+                   help="dev (default; where choices are made) or test (for reporting only)")  # fmt: skip
+    p.add_argument("--seeds", type=positive_int, default=3, help="run seeds per height (default 3)")
+    p.add_argument("--command", choices=["conv", "fb", "both"], default="both")
+    p.add_argument("--duration-s", type=float, default=13.0)
+    p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
+    p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _median(rows: list[dict], key: str) -> str:
+    vals = [r["fidelity"][key] for r in rows if r.get("fidelity") and r["fidelity"].get(key) is not None]
+    return f"{np.median(vals):.2f}" if vals else "—"
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (args.duration_s > 0 and np.isfinite(args.duration_s)):
+        raise UserError(f"--duration-s must be a positive number, got {args.duration_s}")
+    policy = load_policy(args.model)
+    if not policy.references:
+        raise UserError(
+            f"{args.model} holds no demonstration references (trained on data without ground truth); "
+            "strict success cannot be judged"
+        )
+    commands = ["conv", "fb"] if args.command == "both" else [args.command]
+    if policy.kind == "s2m":
+        commands = [c for c in commands if c == "conv"]
+    for c in commands:
+        check_compatible(c, policy.kind)
+    out = check_output_dir(args.out, args.overwrite)
+    proto = PROTOCOLS[args.protocol]
+    envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    for c in commands:
+        settings = RunSettings(duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
+                               command_hold=args.command_hold)  # fmt: skip
+        steps = int(round(args.duration_s * 1000))
+        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {c} ({len(envs)} runs)", leave=False) as bar:
+            results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
+                                     [s for _, s in envs], settings, bar.update)  # fmt: skip
+        for (h, s), res in zip(envs, results, strict=True):
+            m = run_metrics(res, settings.task, policy.references)
+            rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "results.json", {
+        "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
+        "command_hold": args.command_hold, "rows": rows})  # fmt: skip
+    lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
+    print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
+          f"hold {args.command_hold}, LPF every {lpf}):")  # fmt: skip
+    print(f"{'command':8s} {'height':>7s}  {'strict':>18s}  {'loose':>6s}  amp   period strokes")
+    for c in commands:
+        for h in [*proto.heights_mm, None]:
+            mine = [r for r in rows if r["command"] == c and (h is None or r["height_mm"] == h)]
+            k = sum(r["success"] for r in mine)
+            lo, hi = wilson_interval(k, len(mine))
+            loose = sum(r["loose"]["success"] for r in mine)
+            where = "all" if h is None else f"{h:g} mm"
+            amp, per = _median(mine, "theta1_amplitude_ratio"), _median(mine, "theta1_period_ratio")
+            strokes = _median(mine, "stroke_ratio")
+            print(f"{c:8s} {where:>7s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
+                  f"{loose:3d}/{len(mine):<3d} {amp:>5s} {per:>5s} {strokes:>5s}")  # fmt: skip
+    print(f"wrote {out}/results.json in {time.perf_counter() - t0:.1f} s")
+    return 0
