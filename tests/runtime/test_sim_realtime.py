@@ -23,8 +23,9 @@ def demo():
     return recs[0]
 
 
-def test_realtime_run_follows_the_batch_runner(demo):
-    settings = RunSettings(duration_s=3.0, command="fb")
+@pytest.mark.parametrize("hold", ["zoh", "linear"])
+def test_realtime_run_follows_the_batch_runner(demo, hold):
+    settings = RunSettings(duration_s=3.0, command="fb", command_hold=hold)
     batch = run_autonomous(ReplayPolicy(demo["observation.state"], demo["action"]), [H45], [3], settings)[0]
     rr, res = realtime_run(ReplayPolicy(demo["observation.state"], demo["action"]), "sim-realtime", settings,
                            H45, 3)  # fmt: skip

@@ -93,7 +93,8 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     meta = {
         "device": device, "paper_height_mm": schedule.initial_mm, "height_schedule": schedule.label(),
         "duration_s": ss.duration_s, "seed": int(seed), "command": settings.command, "lpf_k": settings.lpf_k,
-        "lpf_rate": settings.lpf_rate, "policy_kind": policy.kind, "stop_reason": res.stop_reason,
+        "lpf_rate": settings.lpf_rate, "command_hold": settings.command_hold,
+        "policy_kind": policy.kind, "stop_reason": res.stop_reason,
         "stop_time_s": res.stop_time_s, "ended_by": res.ended_by, "controller": settings.controller.to_dict(),
         "sim": settings.sim.to_dict(), "task": settings.task.to_dict(),
         "watchdog": settings.watchdog.to_dict(),

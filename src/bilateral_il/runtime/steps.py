@@ -112,9 +112,11 @@ class AutonomousStep:
 
     Every 20 ticks the measured S_res is posted to the policy thread; a prediction that
     arrives before the next post updates the command (fb: eqs. 12–14, LPF eq. 15 at 1 ms
-    or per policy step as ``lpf_rate`` says); one still missing at the next post is a
-    *policy miss*: the last command is kept, and the next fb correction is skipped (its
-    Ŝ would be for another instant). A policy that raised stops the slave (watchdog).
+    or per policy step as ``lpf_rate`` says; ``command_hold`` "zoh" or "linear" as in the
+    batch runner, the linear ramp counted from the tick the request was posted); one still
+    missing at the next post is a *policy miss*: the last command is kept, and the next fb
+    correction is skipped (its Ŝ would be for another instant). A policy that raised stops
+    the slave (watchdog).
     """
 
     n_robots = 1
@@ -124,6 +126,10 @@ class AutonomousStep:
         if settings.lpf_rate not in ("control", "policy"):
             raise ValueError(f"lpf_rate must be 'control' or 'policy', got {settings.lpf_rate!r}")
         self.lpf_per_ms = settings.command == "fb" and settings.lpf_rate == "control"
+        hold = settings.command_hold
+        if hold not in ("zoh", "linear"):
+            raise ValueError(f"command_hold must be 'zoh' or 'linear', got {hold!r}")
+        self.linear = hold == "linear"
         self.command = make_command(settings.command, 1, 0.0 if self.lpf_per_ms else settings.lpf_k)
         self.follower = CommandFollower(settings.controller, 1)
         self.watchdog = RealtimeWatchdog(settings.watchdog, 1)
@@ -140,6 +146,8 @@ class AutonomousStep:
         self.s_res = np.concatenate([theta, np.zeros((1, 6))], axis=1)  # at rest
         self.cmd = np.concatenate([theta, np.zeros((1, 6))], axis=1)  # hold until the first prediction
         self.cmd_x: np.ndarray | None = None
+        self.x_prev = self.x_next = self.cmd.copy()  # linear hold: commands for t − 1 and t + 19
+        self.j_pair = 0
         self.pending: tuple[int, np.ndarray] | None = None  # (seq, S_res it was asked with)
         self.s_hat_corr = None  # Ŝ for the instant of the next post (fb's correction)
         self.s_hat_now = self.m_hat_now = None
@@ -160,22 +168,27 @@ class AutonomousStep:
             self.policy_requests += 1
         prediction = None
         pred = self.worker.take()
-        fresh = False
+        first = False
         if pred is not None and pred.error:
             self.watchdog.stop(np.ones(1, bool), f"policy raised {pred.error}")
             prediction = pred.m_hat
         elif pred is not None and self.pending is not None and pred.seq == self.pending[0]:
             first = self.cmd_x is None
             self.cmd_x = self.command.update(pred.m_hat, self.s_hat_corr, self.pending[1])
-            if not self.lpf_per_ms or first:
-                self.cmd = self.cmd_x.copy()
-                fresh = True
+            self.x_prev, self.x_next, self.j_pair = self.x_next, self.cmd_x, pred.seq
             self.s_hat_corr = pred.s_hat
             self.s_hat_now, self.m_hat_now = pred.s_hat, pred.m_hat
             self.pending = None
             prediction = pred.m_hat if pred.s_hat is None else np.hstack([pred.s_hat, pred.m_hat])
-        if self.lpf_per_ms and self.cmd_x is not None and not fresh:
-            self.cmd = self.s.lpf_k * self.cmd + (1.0 - self.s.lpf_k) * self.cmd_x  # eq. 15 at 1 ms
+        if self.cmd_x is not None:
+            x_now = self.cmd_x
+            if self.linear:  # first-order hold from the command for t − 1 to the one for t + 19
+                w = min(1.0, (j - self.j_pair + 1) / STEPS_PER_POLICY)  # held at 1 while one is late
+                x_now = self.x_prev + w * (self.x_next - self.x_prev)
+            if not self.lpf_per_ms or first:
+                self.cmd = x_now.copy()  # (with the 1 ms LPF: it starts at its first input)
+            else:
+                self.cmd = self.s.lpf_k * self.cmd + (1.0 - self.s.lpf_k) * x_now  # eq. 15 at 1 ms
         out = self.follower.step(np.asarray(theta, dtype=float).reshape(1, 3), self.cmd, self.tau_applied)
         self.watchdog.check(out.theta, out.omega, out.tau_motor, self.follower.limit, self.cmd, prediction)
         self.out = out
