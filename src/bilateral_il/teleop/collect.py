@@ -73,7 +73,7 @@ def collect(
 def collect_touch(
     out: str, master: str, slave: str, heights_mm: list[float], trials_per_height: int, duration_s: float,
     libhd: str | None = None, overwrite: bool = False, append: bool = False,
-    prompt: Callable[[str], str] = input, session: SessionSettings | None = None,
+    prompt: Callable[[str], str] | None = None, session: SessionSettings | None = None,
 ) -> list[dict]:  # fmt: skip
     """Demonstrations on two Touch devices: one prompted real-time 4ch episode per trial.
 
@@ -86,6 +86,7 @@ def collect_touch(
 
     for h in heights_mm:
         check_height_mm(h)
+    prompt = prompt or input  # looked up at call time
     settings = TeleopSettings(duration_s=duration_s)
     jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
     summaries: list[dict] = []
