@@ -146,7 +146,7 @@ class Session:
                 self.worker.start()
             loop.start(self.tick)
             try:
-                while not loop.done.wait(0.05):
+                while not loop.done.wait(0.5):  # rare wakes: each one takes the GIL
                     pass
             except KeyboardInterrupt:
                 self.stop_request = ended_by = "SIGINT"
