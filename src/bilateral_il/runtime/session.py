@@ -93,7 +93,7 @@ class Session:
                 self._theta0 = theta.copy()
             self._motion = max(self._motion, float(np.max(np.abs(theta - self._theta0))))
             if k == self.s.prime_ticks - 1:
-                return self._go()
+                return self._go(theta)
             return True
         j = self.j
         if j >= self.steps or (self.stop_at is not None and j >= self.stop_at):
@@ -108,7 +108,7 @@ class Session:
             self.stop_at = self.j + self.hold_ticks
         return True
 
-    def _go(self) -> bool:
+    def _go(self, theta: np.ndarray) -> bool:
         problems = self.plant.calibration_problems()
         if self._motion > self.s.rest_tolerance_rad:
             problems.append(
@@ -118,7 +118,7 @@ class Session:
         if problems:
             self.problem = problems[0]
             return self._last_tick()
-        self.step.reset(self._theta0)
+        self.step.reset(theta)  # the latest reading: no velocity kick at the first step
         self.plant.enable_force()  # only now that the controller is primed
         return True
 
