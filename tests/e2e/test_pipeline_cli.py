@@ -110,7 +110,7 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     again = cli("reproduce", "--preset", "tiny", "--out", str(out))
     assert again.returncode == 0
     timings = json.loads((out / "timings.json").read_text())
-    assert timings["reused"] == {"collect": True, "train": True, "run": True, "sudden": True}
+    assert timings["reused"] == {"collect": True, "train": True, "run": True}
     assert len(results["sudden_changes"]) == 5  # 5 (model, command) jobs x 1 schedule
 
     # Perturb one checkpoint: its runs (and only its) are redone, and its rows change.
@@ -124,7 +124,7 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     third = cli("reproduce", "--preset", "tiny", "--out", str(out))
     assert third.returncode == 0, third.stderr[-2000:]
     timings = json.loads((out / "timings.json").read_text())
-    assert timings["reused"] == {"collect": True, "train": True, "run": False, "sudden": False}
+    assert timings["reused"] == {"collect": True, "train": True, "run": False}
     after = json.loads((out / "report" / "results.json").read_text())
 
     def rows(res, model):

@@ -11,8 +11,9 @@ key is unchanged):
    paper's five heights, fresh seeds that no choice looked at) and the *dev* protocol (dev
    heights and seeds, where choices are made), ``OUT/runs/<config>-s<seed>-<command>/``;
    key: the checkpoint's bytes, the run settings, the environments and the metrics version.
-4. **sudden** — the same under sudden height changes (``OUT/runs-sudden/``), keyed alike.
-5. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
+   The runs under sudden height changes (the paper's motivation for S2SM) share these
+   batches (``sudden-*`` folders inside them).
+4. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
    intervals, fidelity per cell, the amplitude-difference figure (``OUT/report/``).
 
 Jobs of a stage (one training, or one batch of runs) run in ``workers`` processes, each
@@ -452,72 +453,40 @@ def _run_stage(
 
 def _stage_run(
     out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, workers: int
-) -> list[RunCell]:
+) -> tuple[list[RunCell], list[SuddenChangeRow]]:
+    """Test, dev and sudden-change runs of every (configuration, seed, command).
+
+    All three protocols of one policy and command share one simulated batch (a batch of
+    B environments costs little more than one: the 1 kHz loop's Python overhead dominates),
+    so one content key covers them; ``OUT/runs/<config>-s<seed>-<command>/``.
+    """
     proto = p.protocol()
-    envs = [
-        {"protocol": "test", "schedule": f"{h:g}", "seed": s}
-        for h in p.test_heights_mm
-        for s in proto["test_seeds"]
-    ]
-    envs += [
-        {"protocol": "dev", "schedule": f"{h:g}", "seed": s}
-        for h in p.dev_heights_mm
-        for s in proto["dev_seeds"]
-    ]
-    cells = []
+    envs = [{"protocol": "test", "schedule": f"{h:g}", "seed": s}
+            for h in p.test_heights_mm for s in proto["test_seeds"]]  # fmt: skip
+    envs += [{"protocol": "dev", "schedule": f"{h:g}", "seed": s}
+             for h in p.dev_heights_mm for s in proto["dev_seeds"]]  # fmt: skip
+    envs += [{"protocol": "sudden", "schedule": sc, "seed": s}
+             for sc in p.sudden_schedules for s in proto["sudden_seeds"]]  # fmt: skip
+    cells: list[RunCell] = []
+    grouped: dict[tuple[str, int, str, str], list[dict]] = {}
     for model, n, s, command, rows in _run_stage(out, "runs", p, hashes, envs, times, "run", workers):
         for r in rows:
+            if r["protocol"] == "sudden":
+                grouped.setdefault((model, n, command, r["schedule"]), []).append(r)
+                continue
             skip = ("protocol", "schedule", "seed", "success", "reason")
-            cells.append(
-                RunCell(
-                    model,
-                    None if model == "s2m" else n,
-                    command,
-                    float(r["schedule"]),
-                    r["seed"],
-                    bool(r["success"]),
-                    r["reason"],
-                    {k: v for k, v in r.items() if k not in skip},
-                    train_seed=s,
-                    protocol=r["protocol"],
-                    loose=bool(r["loose"]["success"]),
-                )
-            )
-    return cells
-
-
-def _stage_sudden(
-    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, workers: int
-) -> list[SuddenChangeRow]:
-    """Every configuration and command under each sudden height change."""
-    if not p.sudden_schedules:
-        return []
-    envs = [
-        {"protocol": "sudden", "schedule": sc, "seed": s}
-        for sc in p.sudden_schedules
-        for s in p.protocol()["sudden_seeds"]
-    ]
-    grouped: dict[tuple[str, int, str, str], list[dict]] = {}
-    for model, n, _s, command, rows in _run_stage(
-        out, "runs-sudden", p, hashes, envs, times, "sudden", workers
-    ):
-        for r in rows:
-            grouped.setdefault((model, n, command, r["schedule"]), []).append(r)
-    out_rows = []
-    for (model, n, command, sc), rows in grouped.items():
-        out_rows.append(
-            SuddenChangeRow(
-                model,
-                None if model == "s2m" else n,
-                command,
-                sc,
-                sum(bool(r["success"]) for r in rows),
-                len(rows),
-                tuple(r["reason"] for r in rows if not r["success"]),
-                loose_successes=sum(bool(r["loose"]["success"]) for r in rows),
-            )
-        )
-    return out_rows
+            cells.append(RunCell(
+                model, None if model == "s2m" else n, command, float(r["schedule"]), r["seed"],
+                bool(r["success"]), r["reason"], {k: v for k, v in r.items() if k not in skip},
+                train_seed=s, protocol=r["protocol"], loose=bool(r["loose"]["success"])))  # fmt: skip
+    sudden = [
+        SuddenChangeRow(model, None if model == "s2m" else n, command, sc,
+                        sum(bool(r["success"]) for r in rows), len(rows),
+                        tuple(r["reason"] for r in rows if not r["success"]),
+                        loose_successes=sum(bool(r["loose"]["success"]) for r in rows))
+        for (model, n, command, sc), rows in grouped.items()
+    ]  # fmt: skip
+    return cells, sudden
 
 
 # --------------------------------------------------------------------------- tables and figures
@@ -666,8 +635,7 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
     write_json_atomic(out / "preset.json", preset.to_dict())
     data, data_hash = _stage_collect(out, preset, times, workers)
     rows, hashes = _stage_train(out, data, data_hash, preset, times, workers)
-    cells = _stage_run(out, preset, hashes, times, workers)
-    sudden = _stage_sudden(out, preset, hashes, times, workers)
+    cells, sudden = _stage_run(out, preset, hashes, times, workers)
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:

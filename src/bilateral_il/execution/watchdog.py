@@ -191,8 +191,27 @@ class Watchdog:
         limit = np.asarray(cfg.torque_limit_nm if tau_limit is None else tau_limit, np.float64)
         limit = np.broadcast_to(limit, (b, N_JOINTS))
 
-        new = np.full(b, "", dtype=object)
         running = ~self.stopped  # (B,) computed once per check: this runs every 1 ms
+        saturated = np.abs(tau_motor) >= cfg.saturation_fraction * limit  # (B, 3)
+        self._sat_count = np.where(
+            running[:, None], np.where(saturated, self._sat_count + 1, 0), self._sat_count
+        )
+        sustained = self._sat_count >= cfg.saturation_steps  # (B, 3)
+        over = theta > self._hi  # (B, 3)
+        under = theta < self._lo
+        # Fast path, the usual case: nothing is wrong anywhere in the batch.
+        if (
+            not (sustained.any() or over.any() or under.any())
+            and np.isfinite(theta).all()
+            and np.isfinite(omega).all()
+            and np.isfinite(tau_motor).all()
+            and (command is None or np.isfinite(command).all())
+            and (prediction is None or np.isfinite(prediction).all())
+        ):
+            self._step += 1
+            return self.reasons.copy()
+
+        new = np.full(b, "", dtype=object)
 
         def flag(mask: np.ndarray, reason_of: object) -> None:
             # Only the first reason of this step counts, and only for running envs.
@@ -211,21 +230,12 @@ class Watchdog:
         flag(~np.all(np.isfinite(theta) & np.isfinite(omega), axis=1), "non-finite joint state")
         flag(~np.all(np.isfinite(tau_motor), axis=1), "non-finite motor torque")
 
-        over = theta > self._hi  # (B, 3)
-        under = theta < self._lo
-
         def limit_reason(i: int) -> str:
             j = int(np.flatnonzero(over[i] | under[i])[0])
             rel, bound = (">", self._hi[j]) if over[i, j] else ("<", self._lo[j])
             return f"joint {j + 1} limit exceeded ({theta[i, j]:.2f} rad {rel} {bound:.2f} rad)"
 
         flag(np.any(over | under, axis=1), limit_reason)
-
-        saturated = np.abs(tau_motor) >= cfg.saturation_fraction * limit  # (B, 3)
-        self._sat_count = np.where(
-            running[:, None], np.where(saturated, self._sat_count + 1, 0), self._sat_count
-        )
-        sustained = self._sat_count >= cfg.saturation_steps  # (B, 3)
 
         def saturation_reason(i: int) -> str:
             j = int(np.flatnonzero(sustained[i])[0])
