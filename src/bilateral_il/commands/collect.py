@@ -10,6 +10,7 @@ one by one (atomically), so an interruption keeps every committed episode.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 from tqdm import tqdm
@@ -37,10 +38,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--batch-size", type=positive_int, default=8,
                    help="trials simulated together (default 8)")  # fmt: skip
+    p.add_argument("--operator-option", action="append", default=[], metavar="NAME=VALUE",
+                   help="set an OperatorConfig field, e.g. modulation_frac=0.05 (JSON value; repeatable)")
+    p.add_argument("--sim-option", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a SimConfig field, e.g. contact_solref=[0.1,1] (JSON value; repeatable)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
     p.set_defaults(func=run)
+
+
+def parse_options(items: list[str], cls: type) -> dict:
+    """``["name=json", ...]`` as keyword arguments of dataclass ``cls`` (lists become tuples)."""
+    import dataclasses
+    import json
+
+    known = {f.name for f in dataclasses.fields(cls)}
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in known:
+            raise UserError(f"{cls.__name__} option {item!r}: write NAME=VALUE with NAME one of {sorted(known)}")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out[name] = tuple(value) if isinstance(value, list) else value
+    return out
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -50,6 +74,7 @@ def episode_seed(seed: int, index: int) -> int:
 def collect(
     out: str, heights_mm: list[float], trials_per_height: int, duration_s: float, seed: int,
     batch_size: int = 8, overwrite: bool = False, append: bool = False, quiet: bool = False,
+    settings: TeleopSettings | None = None,
 ) -> list[dict]:  # fmt: skip
     """Collect demonstrations into ``out``; returns each episode's summary."""
     for h in heights_mm:
@@ -61,7 +86,10 @@ def collect(
         except UserError:
             start = 0
     jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
-    settings = TeleopSettings(duration_s=duration_s)
+    if settings is None:
+        settings = TeleopSettings(duration_s=duration_s)
+    else:
+        settings = dataclasses.replace(settings, duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
     with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
@@ -92,10 +120,18 @@ def collect(
 
 
 def run(args: argparse.Namespace) -> int:
+    from bilateral_il.operator.virtual_operator import OperatorConfig
+    from bilateral_il.sim.world import SimConfig
+
     t0 = time.perf_counter()
+    settings = TeleopSettings(
+        duration_s=args.duration_s,
+        operator=OperatorConfig(**parse_options(args.operator_option, OperatorConfig)),
+        sim=SimConfig(**parse_options(args.sim_option, SimConfig)),
+    )
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,
-        args.batch_size, args.overwrite, args.append,
+        args.batch_size, args.overwrite, args.append, settings=settings,
     )  # fmt: skip
     ok = sum(s["all_goals_met"] for s in summaries)
     print(

@@ -13,7 +13,27 @@ The hand is an impedance that pulls the stylus tip toward an intended point
 
 Per-trial variation (period, amplitude, pressing force, radius offset, start pose,
 reaction delay, tremor) is drawn from a seeded Generator. The operator reads the master's
-true stylus position and velocity (a hand feels where it is) and never the slave.
+true stylus position and velocity (a hand feels where it is).
+
+Options for more human-like demonstrations (all off by default; docs/demonstrations.md):
+
+- ``modulation_frac``: the period and amplitude drift slowly inside a trial (a sum of three
+  low-frequency sines per quantity, random frequencies in ``modulation_hz``, unit RMS,
+  scaled by the fraction). The swing is driven by a phase ``ψ`` integrated at the current
+  rate ``2π/P(t)``, so a changing period never makes the phase jump.
+- ``correction_phase_gain_1_s`` / ``correction_amp_gain_1_s``: the person *watches the pen*
+  (``correction_source`` "slave": the slave's pen tip; "master": their own stylus), with
+  their reaction delay, and corrects toward the orbit that passes through A and B: the
+  intended phase is pulled toward the observed pen's phase (estimated in the phase plane
+  of yaw and yaw rate), and the intended amplitude is integrated so that the observed
+  swing amplitude reaches the trial's target. A perturbed pen is then led back to the
+  orbit from where it is, not yanked back to a clock.
+- ``dart_force_n``: DART-style noise: a band-limited tangential force (RMS in newtons,
+  frequencies in ``dart_hz``) added to the hand force, which the correcting operator then
+  has to recover from; the recorded master and slave show the corrected behaviour.
+
+The extra per-trial draws come from their own stream, so the classic draws (and the start
+poses the runner uses) do not change when an option is turned on.
 """
 
 from __future__ import annotations
@@ -47,6 +67,20 @@ class OperatorConfig:
     """k_i: how fast the intended height moves per newton of pressing error [m/(N s)]."""
     settle_s: float = 0.3
     """Pause between feeling contact and starting to draw."""
+    modulation_frac: float = 0.0
+    """RMS of the slow relative drift of period and amplitude inside a trial (0: exact sine)."""
+    modulation_hz: tuple[float, float] = (0.05, 0.3)
+    """Frequency range of the drift's components [Hz]."""
+    correction_source: str = "slave"
+    """What the person watches for corrections: "slave" (pen tip) or "master" (stylus)."""
+    correction_phase_gain_1_s: float = 0.0
+    """Rate [1/s] at which the intended phase follows the observed pen's phase (0: off)."""
+    correction_amp_gain_1_s: float = 0.0
+    """Rate [1/s] of the integral correction of the intended amplitude (0: off)."""
+    dart_force_n: float = 0.0
+    """RMS [N] of the tangential perturbation force added to the hand (0: off)."""
+    dart_hz: tuple[float, float] = (0.5, 3.0)
+    """Frequency range of the perturbation's components [Hz]."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -66,10 +100,19 @@ class TrialParams:
     tremor_hz: np.ndarray
     tremor_phase: np.ndarray
     start_height_above_paper_m: np.ndarray
+    mod_hz: np.ndarray | None = None
+    """(B, 2, 3) frequencies of the period (0) and amplitude (1) drift components [Hz]."""
+    mod_phase: np.ndarray | None = None
+    mod_coef: np.ndarray | None = None
+    """(B, 2, 3) component weights; sum of c² / 2 = 1 (unit RMS)."""
+    dart_hz: np.ndarray | None = None
+    """(B, 4) frequencies of the perturbation force components [Hz]."""
+    dart_phase: np.ndarray | None = None
+    dart_coef: np.ndarray | None = None
 
     def episode(self, i: int) -> dict:
         """The parameters of env ``i`` as a JSON-able dict (for episode metadata)."""
-        return {k: np.asarray(v)[i].tolist() for k, v in asdict(self).items()}
+        return {k: np.asarray(v)[i].tolist() for k, v in asdict(self).items() if v is not None}
 
 
 def draw_trials(config: OperatorConfig, seeds: list[int] | np.ndarray) -> TrialParams:
@@ -92,7 +135,32 @@ def draw_trials(config: OperatorConfig, seeds: list[int] | np.ndarray) -> TrialP
                 start_height_above_paper_m=u(config.start_height_above_paper_m),
             )
         )
-    return TrialParams(**{k: np.array([r[k] for r in rows]) for k in rows[0]})
+    extra = _draw_extra(config, seeds)
+    return TrialParams(**{k: np.array([r[k] for r in rows]) for k in rows[0]}, **extra)
+
+
+def _sines(rng: np.random.Generator, shape: tuple[int, ...], hz: tuple[float, float]):
+    """Frequencies, phases and unit-RMS weights of a random sum of sines over the last axis."""
+    f = rng.uniform(hz[0], hz[1], shape)
+    ph = rng.uniform(0, 2 * np.pi, shape)
+    c = rng.uniform(0.5, 1.0, shape)
+    c = c / np.sqrt((c * c).sum(axis=-1, keepdims=True) / 2)
+    return f, ph, c
+
+
+def _draw_extra(config: OperatorConfig, seeds) -> dict:
+    """Draws of the optional behaviours (own stream 0x0DF), only for options that are on."""
+    out: dict = {}
+    rngs = [np.random.default_rng([int(s), 0x0DF]) for s in seeds]
+    if config.modulation_frac > 0:
+        m = [_sines(g, (2, 3), config.modulation_hz) for g in rngs]
+        out.update(mod_hz=np.stack([x[0] for x in m]), mod_phase=np.stack([x[1] for x in m]),
+                   mod_coef=np.stack([x[2] for x in m]))  # fmt: skip
+    if config.dart_force_n > 0:
+        d = [_sines(g, (4,), config.dart_hz) for g in rngs]
+        out.update(dart_hz=np.stack([x[0] for x in d]), dart_phase=np.stack([x[1] for x in d]),
+                   dart_coef=np.stack([x[2] for x in d]))  # fmt: skip
+    return out
 
 
 class VirtualOperator:
@@ -139,13 +207,31 @@ class VirtualOperator:
         k = np.arange(depth)[:, None]
         self._read_at = ((k - trials.reaction_delay_steps) % depth) * b + self._env
         self._force = np.zeros((b, 3))
+        cfg = self.config
+        if cfg.correction_source not in ("slave", "master"):
+            raise ValueError(f"correction_source must be 'slave' or 'master', got {cfg.correction_source!r}")
+        self._human = (cfg.modulation_frac > 0 or cfg.correction_phase_gain_1_s > 0
+                       or cfg.correction_amp_gain_1_s > 0 or cfg.dart_force_n > 0)  # fmt: skip
+        if self._human:
+            self.psi = np.zeros(b)  # intended swing phase [rad]
+            self.amp_cmd = trials.amplitude_rad.copy()  # intended amplitude after correction
+            self._seen = np.zeros((depth, b, 3))  # ring buffer of the watched tip position
+            self._yaw_prev = None
+            self._yaw_rate = np.zeros(b)
+            self._lag = np.zeros(b)  # slow mean of the phase error (the usual lag)
+            self._amp_seen = trials.amplitude_rad.copy()
 
     def start_theta(self) -> np.ndarray:
         """Joint angles ``(B, 3)`` of the start pose (both devices start there)."""
         return kinematics.inverse(self.start_point)
 
-    def hand_force(self, tip_m: np.ndarray, tip_vel_m_s: np.ndarray) -> np.ndarray:
-        """Force ``(B, 3)`` [N] of the hand on the stylus, given the tip state; advances time."""
+    def hand_force(self, tip_m: np.ndarray, tip_vel_m_s: np.ndarray,
+                   pen_tip_m: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        """Force ``(B, 3)`` [N] of the hand on the stylus, given the tip state; advances time.
+
+        ``pen_tip_m`` ``(B, 3)``: the slave's pen tip, which the person sees (used only by the
+        corrective behaviour with ``correction_source="slave"``).
+        """
         cfg, tr = self.config, self.trials
         t = self.time_s
         # what the person feels now is what the hand sensed reaction_delay ago
@@ -175,7 +261,11 @@ class VirtualOperator:
             ramp = ramp * ramp * (3 - 2 * ramp)
             amp = ramp * tr.amplitude_rad
             self._ramped = self._drawing and bool(np.all(ramp == 1.0))
-        phi = tr.center_rad + amp * np.sin(2 * np.pi * tau / tr.period_s)
+        if self._human:
+            phi = self._human_phi(t, tau, amp, tip_m if pen_tip_m is None or
+                                  cfg.correction_source == "master" else pen_tip_m)  # fmt: skip
+        else:
+            phi = tr.center_rad + amp * np.sin(2 * np.pi * tau / tr.period_s)
         p_int = self.intended = np.empty((self.batch_size, 3))
         np.multiply(self.radius, np.cos(phi), out=p_int[:, 0])
         np.multiply(self.radius, np.sin(phi), out=p_int[:, 1])
@@ -184,7 +274,53 @@ class VirtualOperator:
         force = np.subtract(p_int, tip_m, out=self._force)
         force *= cfg.hand_stiffness_n_m
         force -= cfg.hand_damping_ns_m * tip_vel_m_s
+        if cfg.dart_force_n > 0:
+            drawing = (tau > 0)[:, None]
+            w = (tr.dart_coef * np.sin(2 * np.pi * tr.dart_hz * t + tr.dart_phase)).sum(axis=1)
+            yaw = np.arctan2(tip_m[:, 1], tip_m[:, 0])
+            tangent = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
+            force += drawing * (cfg.dart_force_n * w)[:, None] * tangent
         self._k = (self._k + 1) % depth
         self._felt[self._k] = force[:, 2]
         self.time_s += self.dt
         return force.copy()
+
+    # -- the optional human-like behaviours ---------------------------------------------------
+    def _human_phi(self, t: float, tau: np.ndarray, amp_ramp: np.ndarray,
+                   seen_now: np.ndarray) -> np.ndarray:  # fmt: skip
+        """Intended yaw ``(B,)`` with drift, phase/amplitude correction on the watched tip."""
+        cfg, tr, dt = self.config, self.trials, self.dt
+        drawing = tau > 0
+        if cfg.modulation_frac > 0:
+            x = (tr.mod_coef * np.sin(2 * np.pi * tr.mod_hz * t + tr.mod_phase)).sum(axis=-1)
+            period = tr.period_s * (1 + cfg.modulation_frac * x[:, 0])
+            amp_target = tr.amplitude_rad * (1 + cfg.modulation_frac * x[:, 1])
+        else:
+            period, amp_target = tr.period_s, tr.amplitude_rad
+        w0 = 2 * np.pi / period
+        # what the person sees now is the tip reaction_delay ago
+        depth = self._seen.shape[0]
+        self._seen[self._k] = seen_now
+        seen = self._seen.reshape(depth * self.batch_size, 3)[self._read_at[self._k]]
+        yaw = np.arctan2(seen[:, 1], seen[:, 0])
+        if self._yaw_prev is not None:  # yaw rate, first-order filtered at 20 rad/s
+            self._yaw_rate += (20 * dt) * ((yaw - self._yaw_prev) / dt - self._yaw_rate)
+        self._yaw_prev = yaw
+        # observed phase and amplitude in the phase plane of (yaw - centre, rate / ω0)
+        u, v = yaw - tr.center_rad, self._yaw_rate / w0
+        self._amp_seen += (dt / 0.5) * (np.hypot(u, v) - self._amp_seen)
+        psi_seen = np.arctan2(u, v)
+        active = drawing & (tau > tr.period_s)  # corrections once the swing is established
+        err = np.angle(np.exp(1j * (psi_seen - self.psi)))
+        self._lag += np.where(active, (dt / 2.0) * (err - self._lag), 0.0)
+        dpsi = w0 + np.where(active, cfg.correction_phase_gain_1_s * (err - self._lag), 0.0)
+        self.psi += np.where(drawing, dpsi * dt, 0.0)
+        if cfg.correction_amp_gain_1_s > 0:
+            self.amp_cmd += np.where(active, cfg.correction_amp_gain_1_s * dt
+                                     * (amp_target - self._amp_seen), 0.0)  # fmt: skip
+            self.amp_cmd = np.clip(self.amp_cmd, 0.5 * amp_target, 1.5 * amp_target)
+            amp = self.amp_cmd
+        else:
+            amp = amp_target
+        ramp = amp_ramp / tr.amplitude_rad
+        return tr.center_rad + ramp * amp * np.sin(self.psi)

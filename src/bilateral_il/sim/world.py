@@ -37,6 +37,15 @@ class SimConfig:
     """True Coulomb joint friction [N m], smoothed over ``coulomb_smoothing_rad_s``."""
     coulomb_smoothing_rad_s: float = 0.02
     torque_limit_nm: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    contact_solref: tuple[float, float] | None = None
+    """Pen-paper contact ``solref`` (time constant [s], damping ratio) for both geoms;
+    None keeps touch_pair.xml's (0.02, 1). See docs/demonstrations.md (contact chatter)."""
+    contact_solimp: tuple[float, float, float] | None = None
+    """Pen-paper contact ``solimp`` (d0, dwidth, width [m]); None keeps (0.9, 0.95, 0.001)."""
+    contact_friction: tuple[float, float, float] | None = None
+    """Pen-paper friction (sliding, torsional, rolling); None keeps (0.15, 0.005, 0.0001)."""
+    integrator: str | None = None
+    """MuJoCo integrator ("Euler", "implicitfast", "RK4"); None keeps the MJCF's Euler."""
 
     def __post_init__(self) -> None:
         from bilateral_il.errors import UserError
@@ -70,6 +79,16 @@ def build_model(batch_size: int, config: SimConfig) -> mujoco.MjModel:
             frame = spec.worldbody.add_frame(pos=[0.0, ENV_SPACING_M * i, 0.0])
             spec.attach(mujoco.MjSpec.from_file(str(MJCF_PATH)), prefix=f"e{i}/", frame=frame)
     spec.option.timestep = config.physics_dt_s
+    for geom in spec.geoms:
+        if geom.name.endswith("paper") or geom.name.endswith("slave_pen_tip"):
+            if config.contact_solref is not None:
+                geom.solref = list(config.contact_solref)
+            if config.contact_solimp is not None:
+                geom.solimp = list(config.contact_solimp) + list(geom.solimp[3:])
+            if config.contact_friction is not None:
+                geom.friction = list(config.contact_friction)
+    if config.integrator is not None:
+        spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{config.integrator.upper()}")
     lim = np.asarray(config.torque_limit_nm)
     for act in spec.actuators:
         j = int(act.name[-1]) - 1

@@ -142,7 +142,7 @@ def run_teleop(
         buf["tau_paper"][k] = world.contact_torque_slave()
         buf["contact"][k] = world.contact_normal_force()
         buf["height"][k] = world.paper_height_m
-        hand = op.hand_force(tips[:, 0], world.master_tip_velocity())
+        hand = op.hand_force(tips[:, 0], world.master_tip_velocity(), tips[:, 1])
         tau_applied = world.step(motor, hand)
         buf["tau_motor"][k] = tau_applied
         if progress is not None and (k + 1) % 100 == 0:
