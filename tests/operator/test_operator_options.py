@@ -49,7 +49,7 @@ def test_options_are_seeded_and_leave_the_classic_draws_alone():
     again = draw_trials(cfg, seeds)
     np.testing.assert_array_equal(human.mod_hz, again.mod_hz)
     meta = human.episode(1)
-    assert len(meta["mod_hz"]) == 2 and len(meta["dart_coef"]) == 4
+    assert len(meta["mod_hz"]) == 2 and np.shape(meta["dart_coef"]) == (2, 4)
     assert "mod_hz" not in plain.episode(1)  # off: nothing extra in the metadata
     # unit RMS of each drift: sum of c^2 / 2 = 1
     np.testing.assert_allclose((human.mod_coef**2).sum(axis=-1) / 2, 1.0)

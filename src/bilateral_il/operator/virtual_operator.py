@@ -81,6 +81,9 @@ class OperatorConfig:
     """RMS [N] of the tangential perturbation force added to the hand (0: off)."""
     dart_hz: tuple[float, float] = (0.5, 3.0)
     """Frequency range of the perturbation's components [Hz]."""
+    dart_slave_torque_nm: float = 0.0
+    """RMS [N m] of a yaw torque pushing the *slave* (a bump on the pen) while drawing, same
+    band as ``dart_force_n``, own phases; the operator feels it through 4ch control (0: off)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -106,7 +109,7 @@ class TrialParams:
     mod_coef: np.ndarray | None = None
     """(B, 2, 3) component weights; sum of c² / 2 = 1 (unit RMS)."""
     dart_hz: np.ndarray | None = None
-    """(B, 4) frequencies of the perturbation force components [Hz]."""
+    """(B, 2, 4) frequencies of the perturbation components [Hz]: hand force (0), slave torque (1)."""
     dart_phase: np.ndarray | None = None
     dart_coef: np.ndarray | None = None
 
@@ -156,8 +159,8 @@ def _draw_extra(config: OperatorConfig, seeds) -> dict:
         m = [_sines(g, (2, 3), config.modulation_hz) for g in rngs]
         out.update(mod_hz=np.stack([x[0] for x in m]), mod_phase=np.stack([x[1] for x in m]),
                    mod_coef=np.stack([x[2] for x in m]))  # fmt: skip
-    if config.dart_force_n > 0:
-        d = [_sines(g, (4,), config.dart_hz) for g in rngs]
+    if config.dart_force_n > 0 or config.dart_slave_torque_nm > 0:
+        d = [_sines(g, (2, 4), config.dart_hz) for g in rngs]
         out.update(dart_hz=np.stack([x[0] for x in d]), dart_phase=np.stack([x[1] for x in d]),
                    dart_coef=np.stack([x[2] for x in d]))  # fmt: skip
     return out
@@ -211,7 +214,8 @@ class VirtualOperator:
         if cfg.correction_source not in ("slave", "master"):
             raise ValueError(f"correction_source must be 'slave' or 'master', got {cfg.correction_source!r}")
         self._human = (cfg.modulation_frac > 0 or cfg.correction_phase_gain_1_s > 0
-                       or cfg.correction_amp_gain_1_s > 0 or cfg.dart_force_n > 0)  # fmt: skip
+                       or cfg.correction_amp_gain_1_s > 0 or cfg.dart_force_n > 0
+                       or cfg.dart_slave_torque_nm > 0)  # fmt: skip
         if self._human:
             self.psi = np.zeros(b)  # intended swing phase [rad]
             self.amp_cmd = trials.amplitude_rad.copy()  # intended amplitude after correction
@@ -276,7 +280,7 @@ class VirtualOperator:
         force -= cfg.hand_damping_ns_m * tip_vel_m_s
         if cfg.dart_force_n > 0:
             drawing = (tau > 0)[:, None]
-            w = (tr.dart_coef * np.sin(2 * np.pi * tr.dart_hz * t + tr.dart_phase)).sum(axis=1)
+            w = (tr.dart_coef[:, 0] * np.sin(2 * np.pi * tr.dart_hz[:, 0] * t + tr.dart_phase[:, 0])).sum(axis=1)
             yaw = np.arctan2(tip_m[:, 1], tip_m[:, 0])
             tangent = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
             force += drawing * (cfg.dart_force_n * w)[:, None] * tangent
@@ -284,6 +288,17 @@ class VirtualOperator:
         self._felt[self._k] = force[:, 2]
         self.time_s += self.dt
         return force.copy()
+
+    def slave_disturbance(self) -> np.ndarray | None:
+        """Joint torque ``(B, 3)`` [N m] pushing the slave's yaw now (DART on the slave), or None."""
+        cfg, tr = self.config, self.trials
+        if cfg.dart_slave_torque_nm <= 0:
+            return None
+        t = self.time_s
+        w = (tr.dart_coef[:, 1] * np.sin(2 * np.pi * tr.dart_hz[:, 1] * t + tr.dart_phase[:, 1])).sum(axis=1)
+        out = np.zeros((self.batch_size, 3))
+        out[:, 0] = np.where(t > self.draw_start_s, cfg.dart_slave_torque_nm * w, 0.0)
+        return out
 
     # -- the optional human-like behaviours ---------------------------------------------------
     def _human_phi(self, t: float, tau: np.ndarray, amp_ramp: np.ndarray,

@@ -142,8 +142,14 @@ def run_teleop(
         buf["tau_paper"][k] = world.contact_torque_slave()
         buf["contact"][k] = world.contact_normal_force()
         buf["height"][k] = world.paper_height_m
+        bump = op.slave_disturbance()  # DART on the slave (None unless enabled)
         hand = op.hand_force(tips[:, 0], world.master_tip_velocity(), tips[:, 1])
-        tau_applied = world.step(motor, hand)
+        if bump is None:
+            tau_applied = world.step(motor, hand)
+        else:
+            external = np.zeros((b, 2, 3))
+            external[:, 1] = bump
+            tau_applied = world.step(motor, hand, external)
         buf["tau_motor"][k] = tau_applied
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
