@@ -24,7 +24,7 @@ def _swing(config: OperatorConfig, gain: float, seconds: float = 12.0) -> tuple[
         pen = np.array([[r * np.cos(yaw), r * np.sin(yaw), p[2]]])
         op.hand_force(op.intended.copy(), np.zeros((1, 3)), pen)
         yaws.append(yaw)
-    last = np.asarray(yaws[-int(3 * trials.period_s[0] / op.dt):])
+    last = np.asarray(yaws[-int(3 * trials.period_s[0] / op.dt) :])
     return float(trials.amplitude_rad[0]), float((last.max() - last.min()) / 2)
 
 

@@ -280,7 +280,8 @@ class VirtualOperator:
         force -= cfg.hand_damping_ns_m * tip_vel_m_s
         if cfg.dart_force_n > 0:
             drawing = (tau > 0)[:, None]
-            w = (tr.dart_coef[:, 0] * np.sin(2 * np.pi * tr.dart_hz[:, 0] * t + tr.dart_phase[:, 0])).sum(axis=1)
+            arg = 2 * np.pi * tr.dart_hz[:, 0] * t + tr.dart_phase[:, 0]
+            w = (tr.dart_coef[:, 0] * np.sin(arg)).sum(axis=1)
             yaw = np.arctan2(tip_m[:, 1], tip_m[:, 0])
             tangent = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
             force += drawing * (cfg.dart_force_n * w)[:, None] * tangent

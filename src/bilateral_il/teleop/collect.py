@@ -30,7 +30,9 @@ def parse_options(items: list[str], cls: type) -> dict:
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or name not in known:
-            raise UserError(f"{cls.__name__} option {item!r}: write NAME=VALUE with NAME one of {sorted(known)}")
+            raise UserError(
+                f"{cls.__name__} option {item!r}: write NAME=VALUE with NAME one of {sorted(known)}"
+            )
         try:
             value = json.loads(text)
         except json.JSONDecodeError:
