@@ -14,7 +14,7 @@ import time
 
 from bilateral_il.commands._common import nonneg_int, positive_float, positive_int
 from bilateral_il.task import TRAIN_HEIGHTS_MM
-from bilateral_il.teleop.collect import TASK_TEXT, collect, episode_seed
+from bilateral_il.teleop.collect import TASK_TEXT, collect, episode_seed, parse_options
 
 __all__ = ["TASK_TEXT", "collect", "episode_seed", "register", "run"]
 
@@ -32,6 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--batch-size", type=positive_int, default=8,
                    help="trials simulated together (default 8)")  # fmt: skip
+    p.add_argument("--operator-option", action="append", default=[], metavar="NAME=VALUE",
+                   help="set an OperatorConfig field, e.g. modulation_frac=0.05 (JSON value; repeatable)")
+    p.add_argument("--sim-option", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a SimConfig field, e.g. contact_solref=[0.1,1] (JSON value; repeatable)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
@@ -39,10 +43,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bilateral_il.operator.virtual_operator import OperatorConfig
+    from bilateral_il.sim.world import SimConfig
+    from bilateral_il.teleop.loop import TeleopSettings
+
     t0 = time.perf_counter()
+    settings = TeleopSettings(
+        duration_s=args.duration_s,
+        operator=OperatorConfig(**parse_options(args.operator_option, OperatorConfig)),
+        sim=SimConfig(**parse_options(args.sim_option, SimConfig)),
+    )
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,
-        args.batch_size, args.overwrite, args.append,
+        args.batch_size, args.overwrite, args.append, settings=settings,
     )  # fmt: skip
     ok = sum(s["all_goals_met"] for s in summaries)
     print(

@@ -8,6 +8,8 @@ one (atomically), so an interruption keeps every committed episode.
 
 from __future__ import annotations
 
+import dataclasses
+
 from tqdm import tqdm
 
 from bilateral_il.datasets import DatasetWriter, load_dataset
@@ -19,6 +21,26 @@ from bilateral_il.teleop.loop import TeleopSettings, run_teleop
 TASK_TEXT = "draw arcs through A and B"
 
 
+def parse_options(items: list[str], cls: type) -> dict:
+    """``["name=json", ...]`` as keyword arguments of dataclass ``cls`` (lists become tuples)."""
+    import json
+
+    known = {f.name for f in dataclasses.fields(cls)}
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in known:
+            raise UserError(
+                f"{cls.__name__} option {item!r}: write NAME=VALUE with NAME one of {sorted(known)}"
+            )
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        out[name] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
 def episode_seed(seed: int, index: int) -> int:
     return seed * 10_000 + index
 
@@ -26,8 +48,13 @@ def episode_seed(seed: int, index: int) -> int:
 def collect(
     out: str, heights_mm: list[float], trials_per_height: int, duration_s: float, seed: int,
     batch_size: int = 8, overwrite: bool = False, append: bool = False, quiet: bool = False,
+    settings: TeleopSettings | None = None,
 ) -> list[dict]:  # fmt: skip
-    """Collect demonstrations into ``out``; returns each episode's summary."""
+    """Collect demonstrations into ``out``; returns each episode's summary.
+
+    ``settings`` (operator, sim, controller options; its duration is replaced by
+    ``duration_s``) defaults to ``TeleopSettings()``.
+    """
     for h in heights_mm:
         check_height_mm(h)
     start = 0
@@ -37,7 +64,7 @@ def collect(
         except UserError:
             start = 0
     jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
-    settings = TeleopSettings(duration_s=duration_s)
+    settings = dataclasses.replace(settings or TeleopSettings(), duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
     with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
