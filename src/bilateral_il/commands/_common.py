@@ -19,6 +19,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def lpf_coefficient(text: str) -> float:
+    """K of the LPF of eq. 15, in [0, 1): K = 1 would never move."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return value
+
+
 def nonneg_int(text: str) -> int:
     try:
         value = int(text)

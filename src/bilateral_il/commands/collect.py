@@ -32,10 +32,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--batch-size", type=positive_int, default=8,
                    help="trials simulated together (default 8)")  # fmt: skip
-    p.add_argument("--operator-option", action="append", default=[], metavar="NAME=VALUE",
-                   help="set an OperatorConfig field, e.g. modulation_frac=0.05 (JSON value; repeatable)")
-    p.add_argument("--sim-option", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a SimConfig field, e.g. contact_solref=[0.1,1] (JSON value; repeatable)")
+    p.add_argument(
+        "--operator-option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set an OperatorConfig field, e.g. modulation_frac=0.05 (JSON value; repeatable)",
+    )
+    p.add_argument(
+        "--sim-option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a SimConfig field, e.g. contact_solref=[0.1,1] (JSON value; repeatable)",
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")

@@ -7,7 +7,13 @@ import time
 
 from tqdm import tqdm
 
-from bilateral_il.commands._common import check_output_dir, nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import (
+    check_output_dir,
+    lpf_coefficient,
+    nonneg_int,
+    positive_float,
+    positive_int,
+)
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics, write_run_outputs
@@ -33,12 +39,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--trials", type=positive_int, default=1, help="seeds run as one batch")
-    p.add_argument("--lpf-k", type=float, default=0.5, help="LPF coefficient K of eq. 15")
+    p.add_argument("--lpf-k", type=lpf_coefficient, default=0.5, help="LPF coefficient K of eq. 15")
     p.add_argument(
         "--lpf-rate",
         choices=["control", "policy"],
         default="control",
         help="step eq. 15's LPF every 1 ms (default) or every 20 ms policy step",
+    )
+    p.add_argument(
+        "--command-hold",
+        choices=["zoh", "linear"],
+        default=RunSettings.command_hold,
+        help=f"how the 20 ms command reaches the 1 ms controller (default {RunSettings.command_hold}; "
+        "docs/execution.md)",
     )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
@@ -51,7 +64,11 @@ def run(args: argparse.Namespace) -> int:
     check_compatible(args.command, policy.kind)
     out = check_output_dir(args.out, args.overwrite)
     settings = RunSettings(
-        duration_s=args.duration_s, command=args.command, lpf_k=args.lpf_k, lpf_rate=args.lpf_rate
+        duration_s=args.duration_s,
+        command=args.command,
+        lpf_k=args.lpf_k,
+        lpf_rate=args.lpf_rate,
+        command_hold=args.command_hold,
     )
     seeds = [args.seed + i for i in range(args.trials)]
     steps = int(round(args.duration_s * 1000))
