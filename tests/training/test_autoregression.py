@@ -87,3 +87,16 @@ def test_chunked_rollout_equals_full_rollout(n: int) -> None:
     torch.testing.assert_close(torch.cat([a, b], dim=1), full)
     with pytest.raises(ValueError, match="multiple"):
         model.rollout(x_rec[:, 3:], 4, t0=3)
+
+
+def test_feedback_noise_touches_only_the_fed_back_inputs() -> None:
+    model, calls = instrumented("s2sm", 3)
+    x_rec = torch.randn(2, 6, 9)
+    y, _ = model.rollout(x_rec, 3, feedback_noise_std=0.1, generator=torch.Generator().manual_seed(0))
+    for t, call in enumerate(calls):
+        x_t = call["x"][:, 0]
+        if t % 3 == 0:
+            assert torch.equal(x_t, x_rec[:, t])  # recorded window start: no feedback noise
+        else:
+            diff = x_t - y[:, t - 1, :9]
+            assert 0 < diff.abs().max() < 1.0  # own prediction plus noise

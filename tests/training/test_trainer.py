@@ -122,3 +122,38 @@ def test_device_auto_falls_back_to_cpu_and_missing_cuda_is_a_user_error() -> Non
             trainer.resolve_device("cuda")
     with pytest.raises(UserError, match="unknown device"):
         trainer.resolve_device("tpu9")
+
+
+def test_snapshots_are_loadable_checkpoints(tiny_episodes, tmp_path) -> None:
+    cfg = TrainConfig(model="s2sm", autoregression=2, epochs=4, snapshot_every=2, feedback_noise_std=0.05, **TINY)
+    fit(cfg, tiny_episodes, tmp_path / "run")
+    snaps = sorted(p.name for p in (tmp_path / "run" / trainer.SNAPSHOT_DIR).iterdir())
+    assert snaps == ["epoch_0002", "epoch_0004"]
+    assert load_policy(tmp_path / "run" / trainer.SNAPSHOT_DIR / "epoch_0002").kind == "s2sm"
+
+
+def test_new_options_are_validated() -> None:
+    for kw in (dict(feedback_noise_std=-0.1), dict(snapshot_every=-1), dict(snapshot_every=1.5),
+               dict(detach_feedback="yes")):  # fmt: skip
+        with pytest.raises(UserError):
+            TrainConfig(**kw)
+
+
+def test_input_jitter_picks_frames_within_j_ms_of_each_input() -> None:
+    stride, t, e = 4, 6, 2
+    frame = torch.arange(t)[None, :] * stride + torch.arange(stride)[:, None]  # (stride, T)
+    x = torch.stack([frame + 1000 * i for i in range(e)]).reshape(e * stride, t, 1).float()
+    g = torch.Generator().manual_seed(0)
+    assert torch.equal(trainer.jitter_inputs(x, stride, 0, g), x)
+    y = trainer.jitter_inputs(x, stride, 2, g)
+    shift = y - x
+    assert shift.abs().max() <= 2 and (shift != 0).any()
+    assert ((y // 1000) == (x // 1000)).all()  # never another episode's frames
+
+
+def test_input_jitter_trains_with_and_without_segments(tiny_episodes, tmp_path) -> None:
+    for seg in (None, 5):
+        cfg = TrainConfig(model="s2sm", autoregression=2, epochs=2, input_jitter_ms=5, segment_steps=seg, **TINY)
+        assert fit(cfg, tiny_episodes, tmp_path / f"run{seg}").epochs == 2
+    with pytest.raises(UserError):
+        TrainConfig(input_jitter_ms=20)

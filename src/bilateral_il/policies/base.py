@@ -201,6 +201,8 @@ class BilateralModel(nn.Module):
         *,
         t0: int = 0,
         detach_feedback: bool = False,
+        feedback_noise_std: float = 0.0,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
         """Autoregressive rollout in normalised units (DESIGN.md §7).
 
@@ -222,6 +224,11 @@ class BilateralModel(nn.Module):
             If True, fed-back predictions are detached. The default keeps the gradient
             through them (backpropagation through the feedback loop, as an unrolled
             recurrent net), which is what makes the model learn to correct its own errors.
+        feedback_noise_std : float
+            Std of Gaussian noise (normalised units) added to every fed-back prediction
+            (training only; ``generator`` seeds it). 0 = none.
+        generator : torch.Generator, optional
+            Random generator for ``feedback_noise_std``.
 
         Returns
         -------
@@ -245,6 +252,9 @@ class BilateralModel(nn.Module):
                 x_t = x_rec[:, t : t + 1]  # (B, 1, d_in) recorded state at a window start
             else:
                 x_t = self.feedback(y_prev)  # (B, 1, d_in) own prediction of step t
+                if feedback_noise_std > 0:
+                    noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype)
+                    x_t = x_t + feedback_noise_std * noise.to(x_t.device)
             y_t, state = self.predict(x_t, state)  # (B, 1, d_out)
             outputs.append(y_t)
             y_prev = y_t.detach() if detach_feedback else y_t

@@ -38,6 +38,8 @@ from bilateral_il.training.sequences import (
 )
 
 METRICS_FILE = "metrics.jsonl"
+#: Folder of the per-epoch checkpoints written with ``TrainConfig.snapshot_every``.
+SNAPSHOT_DIR = "snapshots"
 
 #: Default epochs per autoregression number N, chosen so every one of the paper's seven
 #: configurations trains in under 3 minutes on a 2-core CPU (docs/training.md). The paper
@@ -99,6 +101,16 @@ class TrainConfig:
     loss_weighting: str = "delta"
     #: Detach the fed-back predictions (default False: gradients flow through them).
     detach_feedback: bool = False
+    #: Std of Gaussian noise added to every fed-back prediction in training (normalised
+    #: units; N > 1 only; 0 = off), so the model learns to pull its own errors back.
+    feedback_noise_std: float = 0.0
+    #: Also write a complete checkpoint ``snapshots/epoch_NNNN/`` every this many epochs
+    #: (0 = off), to select among epochs by the closed-loop dev score (docs/training.md).
+    snapshot_every: int = 0
+    #: Shift every recorded input by a random whole number of 1 ms frames in
+    #: ``[-J, +J]`` against its target (fresh each epoch; 0 = off), so the model sees a
+    #: measured state that leads or lags the demonstration as it does in closed loop.
+    input_jitter_ms: int = 0
     #: "auto" (CUDA when present, else CPU), "cpu", "cuda", "cuda:1", …
     device: str = "auto"
     #: Show a tqdm progress bar (train and validation loss) on stderr.
@@ -119,7 +131,8 @@ class TrainConfig:
         )
         for name in ("lr", "stride", "eval_every", "std_floor", "val_per_height"):
             positive(name)
-        for name in ("weight_decay", "grad_clip", "input_noise_std", "patience", "lr_final_ratio"):
+        for name in ("weight_decay", "grad_clip", "input_noise_std", "patience", "lr_final_ratio",
+                     "feedback_noise_std", "snapshot_every"):
             positive(name, allow_zero=True)
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
         if self.epochs is not None:
@@ -133,6 +146,19 @@ class TrainConfig:
         )
         if self.segment_steps is not None:
             require(self.segment_steps >= 1, f"segment_steps must be >= 1, got {self.segment_steps!r}")
+        require(
+            isinstance(self.input_jitter_ms, int)
+            and not isinstance(self.input_jitter_ms, bool)
+            and 0 <= self.input_jitter_ms < self.stride,
+            f"input_jitter_ms must be an integer in [0, stride), got {self.input_jitter_ms!r}",
+        )
+        require(
+            isinstance(self.snapshot_every, int) and not isinstance(self.snapshot_every, bool),
+            f"snapshot_every must be an integer >= 0, got {self.snapshot_every!r}",
+        )
+        require(
+            isinstance(self.detach_feedback, bool), f"detach_feedback must be a bool, got {self.detach_feedback!r}"
+        )
         if self.tbptt_steps is not None:
             require(self.tbptt_steps >= 1, f"tbptt_steps must be >= 1, got {self.tbptt_steps!r}")
         self.policy_config()  # validates model, sizes and N
@@ -224,6 +250,7 @@ class _Batch:
     y_trivial: torch.Tensor  # (B, T-1, d_out): the current state as the prediction
     mask: torch.Tensor  # (B, T-1)
     weight: torch.Tensor | None = None  # (d_out,) loss weights per channel (None = equal)
+    segment: int | None = None  # cut into segments of this many steps after jittering
 
     def trivial_loss(self, autoregression: int = 1) -> float:
         """Loss of the trivial predictor matched to N: every prediction of a window of N
@@ -265,6 +292,24 @@ def _segment(batch: _Batch, steps: int) -> _Batch:
     return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight)
 
 
+def jitter_inputs(x: torch.Tensor, stride: int, jitter: int, generator: torch.Generator) -> torch.Tensor:
+    """Inputs shifted by a random ``δ ∈ [-jitter, jitter]`` 1 ms frames, per row and step.
+
+    ``x`` is ``(E·stride, T, d)``: every episode's ``stride`` phases in phase order (as
+    :func:`make_sequences` gives them), so phase ``p``, step ``k`` is frame ``k·stride + p``
+    of its episode; the shifted input is that episode's frame ``k·stride + p + δ``
+    (clamped to the episode).
+    """
+    b, t, d = x.shape
+    e = b // stride
+    full = x.reshape(e, stride, t, d).transpose(1, 2).reshape(e, t * stride, d)  # 1 kHz
+    frame = torch.arange(t)[None, :] * stride + torch.arange(stride)[:, None]  # (stride, T)
+    delta = torch.randint(-jitter, jitter + 1, (e, stride, t), generator=generator)
+    idx = (frame[None] + delta).clamp(0, t * stride - 1).reshape(e, stride * t)
+    out = torch.gather(full, 1, idx.to(x.device)[..., None].expand(-1, -1, d))
+    return out.reshape(b, t, d)
+
+
 def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.device) -> _Batch:
     s_np, m_np, mask_np = stack_sequences(sequences)
     s = torch.as_tensor(s_np, dtype=torch.float32, device=device)  # (B, T, 9)
@@ -296,6 +341,11 @@ def _train_epoch(
     model.train()
     n = cfg.autoregression
     x = batch.x
+    if cfg.input_jitter_ms > 0:
+        x = jitter_inputs(x, cfg.stride, cfg.input_jitter_ms, generator)
+    if batch.segment is not None:  # cut (the jittered) rows into segments
+        seg = _segment(_Batch(x, batch.y, batch.y_trivial, batch.mask, batch.weight), batch.segment)
+        batch, x = seg, seg.x
     if cfg.input_noise_std > 0:  # sensor-like noise on the recorded inputs only
         noise = torch.randn(x.shape, generator=generator, dtype=x.dtype)
         x = x + cfg.input_noise_std * noise.to(x.device)
@@ -305,7 +355,15 @@ def _train_epoch(
     losses = []
     for t0 in range(0, t_total, chunk):
         sl = slice(t0, t0 + chunk)
-        y, state = model.rollout(x[:, sl], n, state, t0=t0, detach_feedback=cfg.detach_feedback)
+        y, state = model.rollout(
+            x[:, sl],
+            n,
+            state,
+            t0=t0,
+            detach_feedback=cfg.detach_feedback,
+            feedback_noise_std=cfg.feedback_noise_std,
+            generator=generator,
+        )
         loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl], batch.weight)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -315,6 +373,15 @@ def _train_epoch(
         state = (state[0].detach(), state[1].detach())  # truncated BPTT: cut the graph here
         losses.append(float(loss.detach()))
     return float(np.mean(losses))
+
+
+def _save_snapshot(
+    out: Path, model: BilateralModel, norm: Any, cfg: TrainConfig, epoch: int, row: dict[str, Any]
+) -> Path:
+    """Write the current weights as a complete checkpoint ``out/snapshots/epoch_NNNN/``."""
+    snap = copy.deepcopy(model).to("cpu")
+    info = {"training": asdict(cfg), "results": {"epochs": epoch, "snapshot": True, **row}}
+    return save_checkpoint(out / SNAPSHOT_DIR / f"epoch_{epoch:04d}", snap, norm, info)
 
 
 def train(
@@ -400,9 +467,19 @@ def fit(
     trivial = val_batch.trivial_loss(cfg.autoregression)  # compared with the AR val loss
     trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
     if cfg.segment_steps is not None:
-        train_batch = _segment(
-            train_batch, cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
-        )
+        steps = cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
+        if cfg.input_jitter_ms > 0:
+            n_ep = len(train_seq) // cfg.stride
+            require(
+                len(train_seq) == n_ep * cfg.stride
+                and all(q.phase == i % cfg.stride for i, q in enumerate(train_seq)),
+                "input_jitter_ms needs every phase of every training episode",
+            )
+            train_batch.segment = steps  # segmented each epoch, after jittering
+        else:
+            train_batch = _segment(train_batch, steps)
+    elif cfg.input_jitter_ms > 0:
+        require(len(train_seq) % cfg.stride == 0, "input_jitter_ms needs every phase of every episode")
 
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     max_epochs = cfg.max_epochs
@@ -450,6 +527,8 @@ def fit(
                         best = {"val": val, "val_tf": val_tf, "epoch": epoch}
                         best_state = copy.deepcopy(model.state_dict())
                     last_val = f"{val:.4f}"
+                if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
+                    _save_snapshot(out, model, norm, cfg, epoch, row)
                 bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
                 epochs_done = epoch
                 row["time_s"] = time.perf_counter() - t_start
