@@ -157,3 +157,12 @@ def test_input_jitter_trains_with_and_without_segments(tiny_episodes, tmp_path) 
         assert fit(cfg, tiny_episodes, tmp_path / f"run{seg}").epochs == 2
     with pytest.raises(UserError):
         TrainConfig(input_jitter_ms=20)
+
+
+def test_select_last_keeps_the_last_epoch(tiny_episodes, tmp_path) -> None:
+    kw = dict(model="s2sm", autoregression=1, epochs=6, patience=0, **TINY)
+    last = fit(TrainConfig(select="last", **kw), tiny_episodes, tmp_path / "last")
+    rows = [json.loads(line) for line in last.metrics_path.read_text().splitlines()]
+    assert last.best_epoch == 6 and last.best_val_loss == rows[-1]["val_loss"]
+    with pytest.raises(UserError, match="select"):
+        TrainConfig(select="best")

@@ -111,6 +111,9 @@ class TrainConfig:
     #: ``[-J, +J]`` against its target (fresh each epoch; 0 = off), so the model sees a
     #: measured state that leads or lags the demonstration as it does in closed loop.
     input_jitter_ms: int = 0
+    #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
+    #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour).
+    select: str = "val"
     #: "auto" (CUDA when present, else CPU), "cpu", "cuda", "cuda:1", …
     device: str = "auto"
     #: Show a tqdm progress bar (train and validation loss) on stderr.
@@ -140,6 +143,7 @@ class TrainConfig:
                 isinstance(self.epochs, int) and self.epochs >= 1,
                 f"epochs must be >= 1, got {self.epochs!r}",
             )
+        require(self.select in ("val", "last"), f"select must be 'val' or 'last', got {self.select!r}")
         require(
             self.loss_weighting in ("delta", "none"),
             f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}",
@@ -520,6 +524,7 @@ def fit(
     metrics_path = out / METRICS_FILE
     best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
     best_state = copy.deepcopy(model.state_dict())
+    latest, latest_state = best, best_state
     epochs_done = 0
     last_val = "-"
     stopped_early = interrupted = False
@@ -552,6 +557,9 @@ def fit(
                     if val < best["val"]:
                         best = {"val": val, "val_tf": val_tf, "epoch": epoch}
                         best_state = copy.deepcopy(model.state_dict())
+                    if cfg.select == "last":
+                        latest = {"val": val, "val_tf": val_tf, "epoch": epoch}
+                        latest_state = copy.deepcopy(model.state_dict())
                     last_val = f"{val:.4f}"
                 if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
                     _save_snapshot(out, model, norm, cfg, epoch, row)
@@ -574,6 +582,8 @@ def fit(
     # -- checkpoint ----------------------------------------------------------------------
     if interrupted and best["epoch"] == 0:
         raise KeyboardInterrupt  # nothing evaluated yet: leave no checkpoint
+    if cfg.select == "last":  # the last evaluated epoch instead of the lowest validation loss
+        best, best_state = latest, latest_state
     model.load_state_dict(best_state)
     train_cfg = asdict(cfg)
     info = {
