@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--epochs",
         type=int,
         default=None,
-        help=f"maximum epochs (default by N: {DEFAULT_EPOCHS})",
+        help=f"maximum epochs (default by N: {DEFAULT_EPOCHS}; S2SM N >= 2: 60)",
     )
     p.add_argument("--seed", type=int, default=_DEFAULTS.seed)
     p.add_argument("--hidden-size", type=int, default=_DEFAULTS.hidden_size)
@@ -46,8 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--segment-steps",
         type=int,
-        default=_DEFAULTS.segment_steps,
-        help="train on zero-state segments of this many 20 ms steps (0 = whole sequences)",
+        default=None,
+        help="train on zero-state segments of this many 20 ms steps (0 = whole sequences; "
+        "default by N: 100 for N = 1, whole sequences for N >= 2)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         device=args.device,
         input_noise_std=args.input_noise,
-        segment_steps=args.segment_steps or None,
+        segment_steps="auto" if args.segment_steps is None else (args.segment_steps or None),
         progress=not args.no_progress,
     )
     result = train(config, args.data, args.out, overwrite=args.overwrite)

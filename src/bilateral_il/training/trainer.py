@@ -46,6 +46,22 @@ SNAPSHOT_DIR = "snapshots"
 #: trained 1000 / 3000 / 4000 epochs for N = 1 / 5 / 10 on an RTX 2080 (Table I).
 DEFAULT_EPOCHS = {1: 400, 2: 300}
 
+#: The recipe chosen on the closed-loop dev protocol for S2SM with N >= 2 (docs/training.md,
+#: "Dev study"): whole sequences (the LSTM state runs on, DESIGN.md §7), 100-step truncated
+#: BPTT, 60 epochs, keep the last epoch. Every other configuration keeps the recipe below
+#: (100-step zero-state segments, lowest validation loss), where whole sequences were worse.
+S2SM_AR_RECIPE: dict[str, Any] = {"segment_steps": None, "tbptt_steps": 100, "select": "last", "epochs": 60}
+#: Recipe of every other configuration (the fields a TrainConfig left at "auto" take).
+BASE_RECIPE: dict[str, Any] = {"segment_steps": 100, "tbptt_steps": None, "select": "val", "epochs": None}
+
+#: Marks a field whose default depends on the model and N (resolved in ``__post_init__``).
+AUTO = "auto"
+
+
+def default_recipe(model: str, autoregression: int) -> dict[str, Any]:
+    """The dev-chosen defaults of ``segment_steps, tbptt_steps, select, epochs``."""
+    return dict(S2SM_AR_RECIPE if model == "s2sm" and autoregression >= 2 else BASE_RECIPE)
+
 
 def default_epochs(autoregression: int) -> int:
     """Default epoch budget for N (the nearest tabulated N at or below it)."""
@@ -65,8 +81,9 @@ class TrainConfig:
     hidden_size: int = 32
     #: Stacked LSTM layers.
     num_layers: int = 1
-    #: Maximum epochs (full-batch steps); None = :data:`DEFAULT_EPOCHS` for N.
-    epochs: int | None = None
+    #: Maximum epochs (full-batch steps); None = :data:`DEFAULT_EPOCHS` for N; "auto" =
+    #: :func:`default_recipe` (60 for S2SM with N >= 2, else None).
+    epochs: int | None | str = AUTO
     #: Adam learning rate at the start of the cosine schedule.
     lr: float = 1e-2
     #: The cosine schedule ends at ``lr * lr_final_ratio``.
@@ -91,11 +108,13 @@ class TrainConfig:
     val_fraction: float = 0.2
     #: Floor on each channel's std for normalisation, in the channel's unit.
     std_floor: float = STD_FLOOR
-    #: Truncated BPTT chunk length in steps (rounded up to a multiple of N); None = full.
-    tbptt_steps: int | None = None
+    #: Truncated BPTT chunk length in steps (rounded up to a multiple of N); None = full;
+    #: "auto" = :func:`default_recipe`.
+    tbptt_steps: int | None | str = AUTO
     #: Train on segments of this many steps (each from a zero LSTM state; rounded up to a
-    #: multiple of N); None = whole sequences. Validation always runs whole sequences.
-    segment_steps: int | None = 100
+    #: multiple of N); None = whole sequences; "auto" = :func:`default_recipe`.
+    #: Validation always runs whole sequences.
+    segment_steps: int | None | str = AUTO
     #: Loss weights per channel: "delta" (1 / variance of the one-step change, see
     #: :func:`delta_weights`) or "none" (plain normalised MSE).
     loss_weighting: str = "delta"
@@ -112,14 +131,26 @@ class TrainConfig:
     #: measured state that leads or lags the demonstration as it does in closed loop.
     input_jitter_ms: int = 0
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
-    #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour).
-    select: str = "val"
+    #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
+    #: "auto" = :func:`default_recipe`.
+    select: str = AUTO
     #: "auto" (CUDA when present, else CPU), "cpu", "cuda", "cuda:1", …
     device: str = "auto"
     #: Show a tqdm progress bar (train and validation loss) on stderr.
     progress: bool = True
 
     def __post_init__(self) -> None:
+        n = self.autoregression if isinstance(self.autoregression, int) else 1
+        recipe = default_recipe(self.model, n)
+        for name in ("segment_steps", "tbptt_steps", "select", "epochs"):
+            if getattr(self, name) == AUTO:  # the dev-chosen default for this model and N
+                setattr(self, name, recipe[name])
+        for name in ("segment_steps", "tbptt_steps"):
+            v = getattr(self, name)
+            require(
+                v is None or (isinstance(v, int) and not isinstance(v, bool)),
+                f"{name} must be an integer, None or 'auto', got {v!r}",
+            )
         def positive(name: str, allow_zero: bool = False) -> None:
             v = getattr(self, name)
             ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
