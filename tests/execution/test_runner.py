@@ -104,8 +104,9 @@ class _Offset:
         return np.tile(self.c, (self.b, 1)), np.tile(self.m0, (self.b, 1))
 
 
+@pytest.mark.parametrize("hold", ["linear", "zoh"])
 @pytest.mark.parametrize("lpf_rate", ["control", "policy"])
-def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate):
+def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate, hold):
     from bilateral_il.execution.runner import start_theta
     from bilateral_il.operator.virtual_operator import OperatorConfig
 
@@ -113,20 +114,28 @@ def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate):
     m0 = np.concatenate([theta0 + [0.01, 0.0, 0.0], np.zeros(3), [0.0, -0.02, 0.0]])
     c = np.concatenate([theta0 + [0.005, 0.0, 0.0], np.zeros(3), [0.0, 0.03, 0.0]])
     k_lpf = 0.5
-    settings = RunSettings(duration_s=0.2, command="fb", lpf_k=k_lpf, lpf_rate=lpf_rate)
+    settings = RunSettings(duration_s=0.2, command="fb", lpf_k=k_lpf, lpf_rate=lpf_rate, command_hold=hold)
     (res,) = run_autonomous(_Offset(c, m0), [HeightSchedule.constant(45)], [5], settings)
     rec = res.record
     s_meas = rec["observation.state"]
     d = np.concatenate([np.ones(6), -np.ones(3)])  # + for θ, ω (eqs. 12, 13), − for τ (eq. 14)
-    y = None
+    rest = np.concatenate([theta0, np.zeros(6)])  # the command before the first policy step
+    y = y_policy = None
+    target = prev = rest
     for k in range(len(s_meas)):
         if k % 20 == 0:
-            s_res = np.concatenate([theta0, np.zeros(6)]) if k == 0 else s_meas[k - 1]
+            s_res = rest if k == 0 else s_meas[k - 1]
             x = m0 + (d * (c - s_res) if k > 0 else 0.0)  # no Ŝ[t] yet at the first tick
             if lpf_rate == "policy":
-                y = x if y is None else k_lpf * y + (1 - k_lpf) * x
+                y_policy = x if y_policy is None else k_lpf * y_policy + (1 - k_lpf) * x
+                x = y_policy
+            prev, target = target, x  # the commands for frames k - 1 and k + 19
+        # linear: frame k + j gets the command for its own instant; zoh: the target from k on
+        x_now = prev + (k % 20 + 1) / 20 * (target - prev) if hold == "linear" else target
         if lpf_rate == "control":
-            y = x if y is None else k_lpf * y + (1 - k_lpf) * x  # eq. 15 every 1 ms
+            y = x_now if y is None else k_lpf * y + (1 - k_lpf) * x_now  # eq. 15 every 1 ms
+        else:
+            y = x_now
         np.testing.assert_allclose(rec["command.state"][k], y, rtol=0, atol=1e-12)
 
 

@@ -317,6 +317,8 @@ def _stage_train(
             plan.append((model, n, s, name, run_dir, key, payload if ok else None))
             if not ok:
                 jobs.append({"config": cfg_dict, "data": str(data), "run_dir": str(run_dir), "name": name})
+    # the longest trainings first (SM2SM rolls out both states), so the workers finish together
+    jobs.sort(key=lambda j: (j["config"]["model"] != "sm2sm", -j["config"]["autoregression"]))
     done = dict(zip([j["name"] for j in jobs], _map(_train_job, jobs, workers, "train"), strict=True))
     rows, hashes = [], {}
     for model, n, s, name, run_dir, key, payload in plan:

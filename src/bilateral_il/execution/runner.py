@@ -60,12 +60,13 @@ class RunSettings:
     """Where the fb command's LPF (eq. 15) steps: "control" (every 1 ms, on the command
     held between policy steps, smoothing its 20 ms staircase: the paper's "to avoid
     chattering"), or "policy" (once per 20 ms policy step). See docs/execution.md."""
-    command_hold: str = "zoh"
-    """How the 20 ms command reaches the 1 ms controller between policy steps: "zoh" (the
-    prediction for t + 20 ms is held from t on) or "linear" (first-order hold: the command
-    of frame t + j moves linearly from the previous prediction, for t − 1, to the new one,
-    for t + 19, so every frame gets the command *for its own instant*, as the slave got
-    M[t] at frame t in the demonstrations). See docs/execution.md."""
+    command_hold: str = "linear"
+    """How the 20 ms command reaches the 1 ms controller between policy steps: "linear"
+    (default; first-order hold: the command of frame t + j moves linearly from the previous
+    prediction, for t − 1, to the new one, for t + 19, so every frame gets the command *for
+    its own instant*, as the slave got M[t] at frame t in the demonstrations) or "zoh" (the
+    prediction for t + 20 ms is held from t on, a lead of 0–19 ms). Chosen on the dev
+    protocol; see docs/execution.md."""
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     task: DrawingTask = field(default_factory=DrawingTask)
