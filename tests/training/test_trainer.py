@@ -125,7 +125,9 @@ def test_device_auto_falls_back_to_cpu_and_missing_cuda_is_a_user_error() -> Non
 
 
 def test_snapshots_are_loadable_checkpoints(tiny_episodes, tmp_path) -> None:
-    cfg = TrainConfig(model="s2sm", autoregression=2, epochs=4, snapshot_every=2, feedback_noise_std=0.05, **TINY)
+    cfg = TrainConfig(
+        model="s2sm", autoregression=2, epochs=4, snapshot_every=2, feedback_noise_std=0.05, **TINY
+    )
     fit(cfg, tiny_episodes, tmp_path / "run")
     snaps = sorted(p.name for p in (tmp_path / "run" / trainer.SNAPSHOT_DIR).iterdir())
     assert snaps == ["epoch_0002", "epoch_0004"]
@@ -153,7 +155,9 @@ def test_input_jitter_picks_frames_within_j_ms_of_each_input() -> None:
 
 def test_input_jitter_trains_with_and_without_segments(tiny_episodes, tmp_path) -> None:
     for seg in (None, 5):
-        cfg = TrainConfig(model="s2sm", autoregression=2, epochs=2, input_jitter_ms=5, segment_steps=seg, **TINY)
+        cfg = TrainConfig(
+            model="s2sm", autoregression=2, epochs=2, input_jitter_ms=5, segment_steps=seg, **TINY
+        )
         assert fit(cfg, tiny_episodes, tmp_path / f"run{seg}").epochs == 2
     with pytest.raises(UserError):
         TrainConfig(input_jitter_ms=20)

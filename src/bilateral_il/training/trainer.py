@@ -192,7 +192,8 @@ class TrainConfig:
             f"snapshot_every must be an integer >= 0, got {self.snapshot_every!r}",
         )
         require(
-            isinstance(self.detach_feedback, bool), f"detach_feedback must be a bool, got {self.detach_feedback!r}"
+            isinstance(self.detach_feedback, bool),
+            f"detach_feedback must be a bool, got {self.detach_feedback!r}",
         )
         if self.tbptt_steps is not None:
             require(self.tbptt_steps >= 1, f"tbptt_steps must be >= 1, got {self.tbptt_steps!r}")
