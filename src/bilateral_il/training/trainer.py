@@ -151,6 +151,7 @@ class TrainConfig:
                 v is None or (isinstance(v, int) and not isinstance(v, bool)),
                 f"{name} must be an integer, None or 'auto', got {v!r}",
             )
+
         def positive(name: str, allow_zero: bool = False) -> None:
             v = getattr(self, name)
             ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
@@ -165,8 +166,15 @@ class TrainConfig:
         )
         for name in ("lr", "stride", "eval_every", "std_floor", "val_per_height"):
             positive(name)
-        for name in ("weight_decay", "grad_clip", "input_noise_std", "patience", "lr_final_ratio",
-                     "feedback_noise_std", "snapshot_every"):
+        for name in (
+            "weight_decay",
+            "grad_clip",
+            "input_noise_std",
+            "patience",
+            "lr_final_ratio",
+            "feedback_noise_std",
+            "snapshot_every",
+        ):
             positive(name, allow_zero=True)
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
         if self.epochs is not None:
