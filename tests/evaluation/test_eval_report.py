@@ -371,3 +371,15 @@ def test_report_html_in_headless_chromium(tmp_path):
     dom = _dump_dom(page, tmp_path / "profile")
     assert re.search(r'<body[^>]*data-broken-images="1"', dom)
     assert "image did not load: ../figs/cycles_h45.png" in dom
+
+
+def test_per_training_seed_table_splits_each_column_by_seed(tmp_path):
+    res = synthetic_results()
+    md = write_report(tmp_path, res)[0].read_text()
+    sec = _section(md, "Per training seed")
+    row = _row(sec, "S2SM N=5 conv")
+    assert len(row) == 1 + 2  # two training seeds
+    test = [int(cell.split("·")[1].split("/")[0]) for cell in row[1:]]
+    cells = [c for c in res.run_cells if (c.model, c.n, c.command, c.protocol) == ("s2sm", 5, "conv", "test")]
+    assert sum(test) == sum(c.success for c in cells)  # every test success counted once
+    assert test[0] > test[1]  # the synthetic runs succeed on training seed 0 first

@@ -1133,6 +1133,37 @@ def _section_dev(doc: _Doc, results: ReproductionResults) -> None:
     _model_totals(doc, dev, with_paper=False)
 
 
+def _section_seeds(doc: _Doc, results: ReproductionResults) -> None:
+    """Strict success per training seed, dev beside test: how much the seed decides."""
+    seeds = sorted({c.train_seed for c in results.run_cells})
+    if len(seeds) < 2:
+        return
+    doc.h(2, "Per training seed")
+    doc.p(
+        "Strict successes of each trained policy (configuration × training seed) on the dev "
+        "protocol beside the test protocol (all heights). A large spread between seeds means "
+        "a cell's rate says as much about the seeds drawn as about the configuration; the dev "
+        "column shows whether the dev protocol would have picked the seed that does well on test."
+    )
+    header = ["model / N / command"] + [f"seed {s}: dev · test" for s in seeds]
+    rows = []
+    for key in _columns(results.run_cells):
+        mine = [c for c in results.run_cells if _col_key(c) == key]
+        model, n, cmd = key
+        if not mine:
+            continue
+        row = [_col_label(model, n, cmd)]
+        for s in seeds:
+            parts = []
+            for proto in ("dev", "test"):
+                runs = [bool(c.success) for c in mine
+                        if c.train_seed == s and (c.protocol or "test") == proto]  # fmt: skip
+                parts.append(f"{sum(runs)}/{len(runs)}" if runs else "—")
+            row.append(" · ".join(parts))
+        rows.append(row)
+    doc.table(header, rows)
+
+
 def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
     doc.h(2, "Table I: training time and epochs")
     groups = _train_groups(results)
@@ -1248,6 +1279,7 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
         doc.p("No amplitude data.")
 
     _section_dev(doc, results)
+    _section_seeds(doc, results)
     _section_table_i(doc, results)
     _section_sudden(doc, results)
 
