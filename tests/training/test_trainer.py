@@ -175,7 +175,7 @@ def test_select_last_keeps_the_last_epoch(tiny_episodes, tmp_path) -> None:
 def test_auto_recipe_depends_on_n() -> None:
     one, five = TrainConfig(autoregression=1), TrainConfig(autoregression=5)
     assert (one.segment_steps, one.tbptt_steps, one.select, one.max_epochs) == (100, None, "val", 400)
-    assert (five.segment_steps, five.tbptt_steps, five.select, five.max_epochs) == (None, 100, "last", 60)
+    assert (five.segment_steps, five.tbptt_steps, five.select, five.max_epochs) == (None, 100, "val", 60)
     assert TrainConfig(autoregression=5, segment_steps=100, select="val").segment_steps == 100
     with pytest.raises(UserError, match="segment_steps"):
         TrainConfig(segment_steps="whole")

@@ -48,9 +48,11 @@ DEFAULT_EPOCHS = {1: 400, 2: 300}
 
 #: The recipe chosen on the closed-loop dev protocol for S2SM with N >= 2 (docs/training.md,
 #: "Dev study"): whole sequences (the LSTM state runs on, DESIGN.md §7), 100-step truncated
-#: BPTT, 60 epochs, keep the last epoch. Every other configuration keeps the recipe below
-#: (100-step zero-state segments, lowest validation loss), where whole sequences were worse.
-S2SM_AR_RECIPE: dict[str, Any] = {"segment_steps": None, "tbptt_steps": 100, "select": "last", "epochs": 60}
+#: BPTT, 60 epochs, keep the lowest-validation-loss epoch (under the linear command hold
+#: this beat keeping the last epoch: 34/108 against 4/108 strict dev runs over 3 seeds, N = 5
+#: and 10). Every other configuration keeps the recipe below (100-step zero-state
+#: segments, lowest validation loss), where whole sequences were worse.
+S2SM_AR_RECIPE: dict[str, Any] = {"segment_steps": None, "tbptt_steps": 100, "select": "val", "epochs": 60}
 #: Recipe of every other configuration (the fields a TrainConfig left at "auto" take).
 BASE_RECIPE: dict[str, Any] = {"segment_steps": 100, "tbptt_steps": None, "select": "val", "epochs": None}
 
