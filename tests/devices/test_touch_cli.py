@@ -73,9 +73,19 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
         cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
     deadline = time.monotonic() + 30
-    while not state.exists() and p.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)  # the stand-in writes its state when the scheduler starts
-    time.sleep(0.5)
+
+    def forces_on() -> bool:  # the stand-in writes its state while its scheduler runs
+        try:
+            dev = read_state(state)
+        except (OSError, ValueError):
+            return False
+        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
+
+    # signal once the session is running (primed, force on), so the test is of the running
+    # loop's exit path whatever the machine's speed
+    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
     p.send_signal(sig)
     _, err = p.communicate(timeout=30)
     assert p.returncode == code, err

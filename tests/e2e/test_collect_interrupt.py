@@ -17,7 +17,7 @@ from bilateral_il.errors import UserError
 def _start(out) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(out), "--heights-mm", "45",
-         "19", "--trials-per-height", "3", "--duration-s", "1", "--batch-size", "1"],
+         "19", "--trials-per-height", "10", "--duration-s", "1", "--batch-size", "1"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
 
@@ -43,7 +43,7 @@ def test_killed_collect_keeps_its_committed_episodes(tmp_path, sig):
     proc.send_signal(sig)
     proc.wait(timeout=60)
     ds = load_dataset(out)  # valid: validation raises on any damage
-    assert 2 <= len(ds.episodes) < 6
+    assert 2 <= len(ds.episodes) < 20  # interrupted well before the 20th episode
     assert all(e.length == 1000 for e in ds.episodes)
     if sig == signal.SIGINT:
         assert proc.returncode == 130  # Ctrl-C: one line, finished work kept
