@@ -70,8 +70,9 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "slave",
                "--duration-s", "30", "--out", str(out))  # fmt: skip
     p = subprocess.Popen(
-        cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+        cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # not ignored, as in a shell's
+    )  # fmt: skip
     deadline = time.monotonic() + 30
 
     def forces_on() -> bool:  # the stand-in writes its state while its scheduler runs

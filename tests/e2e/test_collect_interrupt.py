@@ -18,8 +18,14 @@ def _start(out) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(out), "--heights-mm", "45",
          "19", "--trials-per-height", "10", "--duration-s", "1", "--batch-size", "1"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
     )  # fmt: skip
+
+
+def _default_sigint() -> None:
+    # A shell's background job starts with SIGINT ignored, and Python then never turns it
+    # into KeyboardInterrupt: give the child the default, as a terminal's Ctrl-C would find.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_episodes(out, proc, n: int, timeout_s: float = 120.0) -> int:
