@@ -18,6 +18,17 @@ from bilateral_il.devices.touch import TouchDevice
 Tick = Callable[[], bool]
 
 
+def request_fifo(priority: int) -> str | None:
+    """Ask for SCHED_FIFO ``priority`` for the calling thread; its label, or None if refused."""
+    if priority > 0 and hasattr(os, "sched_setscheduler"):
+        try:  # pid 0: this thread
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            return f"SCHED_FIFO {priority}"
+        except OSError:
+            return None
+    return None
+
+
 class PacedLoop:
     """A thread that calls ``tick`` at ``t0 + k·period_s`` (absolute schedule, no drift).
 
@@ -43,12 +54,7 @@ class PacedLoop:
         self._thread.start()
 
     def _run(self, tick: Tick) -> None:
-        if self.fifo_priority > 0 and hasattr(os, "sched_setscheduler"):
-            try:  # pid 0: this thread
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
-                self.scheduling = f"SCHED_FIFO {self.fifo_priority}"
-            except OSError:
-                pass
+        self.scheduling = request_fifo(self.fifo_priority) or self.scheduling
         t0 = time.perf_counter()
         k = 0
         try:

@@ -10,7 +10,6 @@ overwritten before the worker picked it up is simply skipped (latest wins).
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -77,12 +76,9 @@ class PolicyWorker:
         return r
 
     def _run(self) -> None:
-        if self.fifo_priority > 0 and hasattr(os, "sched_setscheduler"):
-            try:  # pid 0: this thread
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.fifo_priority))
-                self.scheduling = f"SCHED_FIFO {self.fifo_priority}"
-            except OSError:
-                pass
+        from bilateral_il.runtime.clocks import request_fifo
+
+        self.scheduling = request_fifo(self.fifo_priority) or self.scheduling
         try:  # one intra-op thread: the 1 kHz loop needs the other core
             import torch
 
