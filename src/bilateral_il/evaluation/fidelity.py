@@ -32,7 +32,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from bilateral_il.evaluation.metrics import contact_mask, first_touchdown_index, stroke_passes
+from bilateral_il.evaluation.metrics import (
+    amplitude_and_mean,
+    contact_mask,
+    first_touchdown_index,
+    stroke_passes,
+)
 from bilateral_il.signals import CONTROL_PERIOD_S
 from bilateral_il.task import DrawingTask
 
@@ -122,14 +127,6 @@ def _centre_pitch(cyc: np.ndarray) -> np.ndarray:
     return out
 
 
-def _amplitude(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return float("nan")
-    lo, hi = np.percentile(x, (5.0, 95.0))
-    return float((hi - lo) / 2.0)
-
-
 @dataclass
 class _Drawing:
     """The drawing phase of one record: from touchdown to the end (or the stop)."""
@@ -154,14 +151,7 @@ def _drawing(record: Mapping[str, np.ndarray], task: DrawingTask, end: int | Non
         z = np.zeros(0)
         return _Drawing(theta[:0], z, z.astype(bool), 0, z.astype(np.int64), 0.0, False)
     sl = slice(td, end)
-    passes = stroke_passes(tip[sl, :2], contact[sl], task)
-    events = sorted([(int(i), "A") for i in passes.a_index] + [(int(i), "B") for i in passes.b_index])
-    seq_idx: list[int] = []
-    last = ""
-    for i, label in events:
-        if label != last:
-            seq_idx.append(i)
-            last = label
+    seq_idx = [i for i, _ in stroke_passes(tip[sl, :2], contact[sl], task).alternating_passes()]
     return _Drawing(
         theta[sl],
         force[sl],
@@ -224,7 +214,7 @@ def reference_from_records(
         d = _drawing(rec, task)
         if not d.touched:
             continue
-        amps.append(_amplitude(d.theta[:, 0]))
+        amps.append(amplitude_and_mean(d.theta[:, 0])[0])
         periods.append(period_s(d.theta[:, 0]))
         rates.append(d.strokes / d.duration_s if d.duration_s > 0 else np.nan)
         f = d.force[d.contact]
@@ -329,7 +319,7 @@ def fidelity(
         return Fidelity(
             reference.height_mm, nan, nan, nan, nan, 0, nan, nan, nan, 0.0, nan, nan, nan, nan, nan, 0, 0.0
         )
-    amp = _amplitude(d.theta[:, 0])
+    amp = amplitude_and_mean(d.theta[:, 0])[0]
     per = period_s(d.theta[:, 0])
     expected = reference.stroke_rate_hz * d.duration_s
     # gaps: between consecutive alternating passes and from the last one to the end

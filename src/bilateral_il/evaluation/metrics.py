@@ -86,14 +86,18 @@ class StrokePasses:
         """Times of the passes through B (s)."""
         return self.b_index * self.dt_s
 
+    def alternating_passes(self) -> list[tuple[int, str]]:
+        """``(frame, "A" | "B")`` in time order, repeats of the same point merged (first kept)."""
+        events = sorted([(int(i), "A") for i in self.a_index] + [(int(i), "B") for i in self.b_index])
+        seq: list[tuple[int, str]] = []
+        for i, label in events:
+            if not seq or seq[-1][1] != label:
+                seq.append((i, label))
+        return seq
+
     def alternating(self) -> str:
         """Pass sequence in time order with repeats of the same point merged, e.g. ``"ABAB"``."""
-        events = sorted([(int(i), "A") for i in self.a_index] + [(int(i), "B") for i in self.b_index])
-        seq: list[str] = []
-        for _, label in events:
-            if not seq or seq[-1] != label:
-                seq.append(label)
-        return "".join(seq)
+        return "".join(label for _, label in self.alternating_passes())
 
 
 def _passes(near: np.ndarray, dist: np.ndarray) -> np.ndarray:

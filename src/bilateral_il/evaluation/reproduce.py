@@ -223,7 +223,7 @@ def _one_thread() -> None:
 # --------------------------------------------------------------------------- collect
 
 
-def _stage_collect(out: Path, p: Preset, times: StageTimes, workers: int) -> tuple[Path, str]:
+def _stage_collect(out: Path, p: Preset, times: StageTimes) -> tuple[Path, str]:
     """Demonstrations; returns the dataset folder and the hash of its files."""
     from bilateral_il.datasets import is_dataset
     from bilateral_il.teleop.collect import collect
@@ -635,7 +635,7 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
     workers = default_workers() if workers is None else max(1, int(workers))
     times = StageTimes()
     write_json_atomic(out / "preset.json", preset.to_dict())
-    data, data_hash = _stage_collect(out, preset, times, workers)
+    data, data_hash = _stage_collect(out, preset, times)
     rows, hashes = _stage_train(out, data, data_hash, preset, times, workers)
     cells, sudden = _stage_run(out, preset, hashes, times, workers)
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)

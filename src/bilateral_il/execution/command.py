@@ -28,11 +28,12 @@ the form the paper uses and the one whose effect Table III measures, a reduced
 
 Timing. ``Ŝ`` in eqs. 12–14 is the slave prediction *for the current time* ``t``, i.e. the
 ``Ŝ[t]`` the policy made one policy step earlier, compared with the slave state ``S_res[t]``
-measured now; ``M̂`` is the fresh prediction ``M̂[t+1]``. The LPF index ``t`` in eq. 15 counts
-policy steps: the filter is updated once per policy step (every 20 ms), not every 1 ms
-control step, so ``K = 0.5`` means a time constant of about 29 ms
-(``−0.02 s / ln 0.5``). The filter state is initialised with the first input, so there is
-no start-up transient from zero.
+measured now; ``M̂`` is the fresh prediction ``M̂[t+1]``. A generator's LPF (eq. 15) is
+updated once per call, i.e. once per policy step, so ``K = 0.5`` means a time constant of
+about 29 ms (``−0.02 s / ln 0.5``); this is the runner's ``lpf_rate="policy"``. The
+runner's default, ``lpf_rate="control"``, builds the generator with ``K = 0`` and filters
+every 1 ms itself (docs/execution.md). The filter state is initialised with the first
+input, so there is no start-up transient from zero.
 """
 
 from __future__ import annotations

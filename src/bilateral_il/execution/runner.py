@@ -133,8 +133,7 @@ def run_autonomous(
     s_hat_rec = m_hat_rec = None  # the latest predictions whose target frame has come
     cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
     linear = s.command_hold == "linear"
-    x_prev = cmd.copy()  # the command for the frame before the current policy step (linear hold)
-    x_next = cmd.copy()
+    x_next = cmd.copy()  # the latest command from the policy: for the frame 19 ahead of its step
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
         if changes and t >= changes[0] - 1e-12:
@@ -149,22 +148,17 @@ def run_autonomous(
                 s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
                 m_hat_next = np.full((b, 9), np.nan)
             cmd_x = command.update(m_hat_next, s_hat_now, s_res)
-            if linear:
-                x_prev, x_next = x_next, cmd_x  # commands for frames k - 1 and k + 19
-            if not lpf_per_ms:
-                cmd = cmd_x
-            elif k == 0:
-                cmd = cmd_x.copy()  # the LPF starts at its first input
+            x_prev, x_next = x_next, cmd_x  # the commands for frames k - 1 and k + 19
             s_hat_now, m_hat_now = s_hat_next, m_hat_next
             prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
-        x_now = cmd_x
-        if linear:
-            w = (k % STEPS_PER_POLICY + 1) / STEPS_PER_POLICY
-            x_now = x_prev + w * (x_next - x_prev)
-            if not lpf_per_ms or k == 0:
-                cmd = x_now.copy()  # (with the 1 ms LPF: it starts at its first input)
+        if linear:  # this frame's own instant, between the commands for k - 1 and k + 19
+            x_now = x_prev + (k % STEPS_PER_POLICY + 1) / STEPS_PER_POLICY * (x_next - x_prev)
+        else:
+            x_now = x_next
         if lpf_per_ms and k > 0:
             cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * x_now  # eq. 15 at the control period
+        else:
+            cmd = x_now.copy()  # no 1 ms LPF, or its first input
         enc = device.get_observation()
         out = follower.step(enc, cmd, tau_applied)
         reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
