@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bilateral_il.evaluation.reproduce import PRESETS, reproduce
+from bilateral_il.experiments.reproduce import PRESETS, reproduce
 
 GOAL_S = {"quick": 180.0, "paper": 1500.0, "tiny": 60.0}
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 N_JOINTS = 3
 STATE_DIM = 9
 JOINT_NAMES = ("j1_base_yaw", "j2_shoulder_pitch", "j3_elbow_pitch")
@@ -83,3 +85,12 @@ DEMO_COLUMNS = (
     "truth.theta_m", "truth.theta_s", "truth.tau_hand_m", "truth.tau_paper_s",
     "truth.contact_force_n", "truth.pen_tip_m", "truth.paper_height_m", "truth.stylus_tip_m",
 )  # fmt: skip
+
+
+def allocate(columns: tuple[str, ...], steps: int, batch_size: int | None = None) -> dict[str, np.ndarray]:
+    """Preallocated, NaN-filled record arrays for the named columns.
+
+    ``(steps, k)`` per column, or ``(batch_size, steps, k)`` when ``batch_size`` is given.
+    """
+    lead = (steps,) if batch_size is None else (batch_size, steps)
+    return {c: np.full(lead + COLUMNS[c].shape, np.nan) for c in columns}

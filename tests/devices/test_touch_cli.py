@@ -102,8 +102,8 @@ def test_run_on_the_touch_slave_keeps_run_metrics_without_success(fake_hd, tmp_p
 
     from bilateral_il.cli import main
     from bilateral_il.policies import make_config, make_model
-    from bilateral_il.training.checkpoint import save_checkpoint
-    from bilateral_il.training.normalization import NormStats
+    from bilateral_il.policies.checkpoint import save_checkpoint
+    from bilateral_il.policies.normalization import NormStats
 
     torch.manual_seed(0)
     # a residual model starts with a zero head: it predicts that the slave stays where it is

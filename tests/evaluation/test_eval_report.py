@@ -14,7 +14,7 @@ import pytest
 
 from bilateral_il.evaluation import paper
 from bilateral_il.evaluation.metrics import VarianceRatios
-from bilateral_il.evaluation.report import (
+from bilateral_il.experiments.report import (
     CELL_SUCCESS_RATE,
     AmplitudeRow,
     ReproductionResults,

@@ -11,8 +11,8 @@ import torch
 
 from bilateral_il.errors import UserError
 from bilateral_il.policies import load_policy, make_config, make_model
-from bilateral_il.training.checkpoint import load_checkpoint, save_checkpoint
-from bilateral_il.training.normalization import NormStats
+from bilateral_il.policies.checkpoint import load_checkpoint, save_checkpoint
+from bilateral_il.policies.normalization import NormStats
 
 
 def saved(tmp_path, kind: str = "s2sm"):

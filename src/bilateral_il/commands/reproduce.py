@@ -9,7 +9,7 @@ from bilateral_il.commands._common import check_output_dir, positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from bilateral_il.evaluation.reproduce import PRESETS
+    from bilateral_il.experiments.reproduce import PRESETS
 
     p = subparsers.add_parser(
         "reproduce",
@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bilateral_il.evaluation.reproduce import PRESETS, reproduce
+    from bilateral_il.experiments.reproduce import PRESETS, reproduce
 
     check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
     t0 = time.perf_counter()

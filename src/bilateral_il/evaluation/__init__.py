@@ -1,6 +1,7 @@
-"""Evaluation: metrics (success, variances, amplitudes), the paper's numbers, the report.
+"""Evaluation: metrics (success, variances, amplitudes, fidelity), statistics, protocols, the paper's numbers.
 
-``metrics`` and ``paper`` are pure numpy; ``report`` imports matplotlib only when it draws.
+Everything here is pure numpy and sits below teleop and execution, which use the metrics.
+The experiment that uses them (reproduce, report) is :mod:`bilateral_il.experiments`.
 """
 
 from bilateral_il.evaluation.metrics import (
@@ -17,22 +18,11 @@ from bilateral_il.evaluation.metrics import (
     variance_ratios,
     variances,
 )
-from bilateral_il.evaluation.report import (
-    AmplitudeRow,
-    ReproductionResults,
-    RunCell,
-    TrainRow,
-    write_report,
-)
 
 __all__ = [
     "AmplitudeDifference",
-    "AmplitudeRow",
-    "ReproductionResults",
-    "RunCell",
     "StrokePasses",
     "SuccessResult",
-    "TrainRow",
     "VarianceRatios",
     "amplitude_and_mean",
     "amplitude_difference",
@@ -42,5 +32,4 @@ __all__ = [
     "success",
     "variance_ratios",
     "variances",
-    "write_report",
 ]

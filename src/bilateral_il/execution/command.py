@@ -145,7 +145,9 @@ class FeedbackCommand(CommandGenerator):
 
     ``x = M̂[t+1] + D ⊙ (Ŝ[t] − S_res[t])`` with ``D = +1`` for θ and ω and ``D = −1`` for τ;
     ``y = K·y_prev + (1 − K)·x``, ``y`` initialised with the first ``x``. The filter is
-    stepped once per call, i.e. once per policy step (20 ms).
+    stepped once per call. Called once per policy step, that is the 20 ms LPF reading; the
+    runner's default (``RunSettings.lpf_rate="control"``) steps the same filter every 1 ms
+    itself instead (docs/execution.md).
 
     Non-finite inputs are not masked: a NaN prediction gives a NaN command, which the
     :class:`~bilateral_il.execution.watchdog.Watchdog` turns into a safe stop.

@@ -25,11 +25,10 @@ from bilateral_il.control import CommandFollower, ControllerConfig
 from bilateral_il.execution.command import check_compatible, make_command
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
-from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
+from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY, allocate
 from bilateral_il.sim.device import SimSlaveDevice
 from bilateral_il.sim.world import SimConfig, TouchWorld
 from bilateral_il.task import DrawingTask, HeightSchedule
-from bilateral_il.teleop.loop import allocate
 
 RUN_COLUMNS = (
     "observation.state", "command.state", "prediction.slave", "prediction.master",
@@ -125,7 +124,7 @@ def run_autonomous(
     world.reset(theta0, [sc.height_m_at(0.0) for sc in schedules], seeds=seeds)
     follower.reset(theta0)
     policy.reset(b)
-    rec = allocate(RUN_COLUMNS, b, steps)
+    rec = allocate(RUN_COLUMNS, steps, batch_size=b)
     changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
     tau_applied = follower.tau_rest
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest

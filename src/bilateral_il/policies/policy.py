@@ -117,7 +117,7 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
     Never unpickles; a checkpoint of another format version or a damaged file is refused
     with :class:`~bilateral_il.errors.UserError`.
     """
-    from bilateral_il.training.checkpoint import load_checkpoint
+    from bilateral_il.policies.checkpoint import load_checkpoint
 
     model, config = load_checkpoint(path)
     return Policy(model, config)

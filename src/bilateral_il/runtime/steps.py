@@ -19,7 +19,7 @@ from bilateral_il.control import CommandFollower, ControllerConfig, FourChannelB
 from bilateral_il.execution.command import make_command
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.runtime.handoff import PolicyWorker
-from bilateral_il.signals import COLUMNS, STEPS_PER_POLICY
+from bilateral_il.signals import STEPS_PER_POLICY, allocate
 
 TELEOP_COLUMNS = (
     "observation.state", "action", "control.tau_ref_m", "control.tau_ref_s",
@@ -63,10 +63,6 @@ class RealtimeWatchdog(Watchdog):
         return self.reasons
 
 
-def _allocate(columns: tuple[str, ...], steps: int) -> dict[str, np.ndarray]:
-    return {c: np.full((steps,) + COLUMNS[c].shape, np.nan) for c in columns}
-
-
 class TeleopStep:
     """4ch bilateral control of one master/slave pair; robots ``(2, 3)``: master, slave."""
 
@@ -75,7 +71,7 @@ class TeleopStep:
     def __init__(self, controller: ControllerConfig, watchdog: WatchdogConfig, steps: int) -> None:
         self.ctrl = FourChannelBilateral(controller, 1)
         self.watchdog = RealtimeWatchdog(watchdog, 2)
-        self.record = _allocate(TELEOP_COLUMNS, steps)
+        self.record = allocate(TELEOP_COLUMNS, steps)
         self.tau_applied = np.zeros((2, 3))
 
     def reset(self, theta: np.ndarray) -> None:
@@ -134,7 +130,7 @@ class AutonomousStep:
         self.follower = CommandFollower(settings.controller, 1)
         self.watchdog = RealtimeWatchdog(settings.watchdog, 1)
         self.worker = worker
-        self.record = _allocate(RUN_COLUMNS, steps)
+        self.record = allocate(RUN_COLUMNS, steps)
         self.policy_misses = 0
         self.policy_requests = 0
 

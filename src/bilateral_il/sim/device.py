@@ -26,6 +26,6 @@ class SimSlaveDevice(Device):
 
     def send_action(self, tau_motor_nm: np.ndarray) -> np.ndarray:
         self._motor[:, 1] = tau_motor_nm
-        # the idle master holds still against gravity by a damped hold (not recorded)
+        # the idle master is only damped (0.05 N m s/rad, not recorded); nothing holds it against gravity
         self._motor[:, 0] = -0.05 * self.world.qvel[:, 0]
         return self.world.step(self._motor)[:, 1]

@@ -32,13 +32,6 @@ class TeleopSettings:
     task: DrawingTask = field(default_factory=DrawingTask)
 
 
-def allocate(columns: tuple[str, ...], batch_size: int, steps: int) -> dict[str, np.ndarray]:
-    """Preallocated ``(B, T, k)`` arrays for the named columns (NaN filled)."""
-    from bilateral_il.signals import COLUMNS
-
-    return {c: np.full((batch_size, steps) + COLUMNS[c].shape, np.nan) for c in columns}
-
-
 def _time_or_none(t_s: float) -> float | None:
     """A time for JSON metadata: None where it never happened (NaN)."""
     return float(t_s) if np.isfinite(t_s) else None

@@ -1,12 +1,18 @@
 """Training: config, data, model, loop, checkpoint, top to bottom (paper Sec. III-B, DESIGN.md §7).
 
-All 20-phase sequences of the training episodes form one batch (B = 20 × episodes,
-T = 650 steps for 13 s); each epoch is one full-batch Adam step (or one per chunk with
-truncated BPTT). The loss is the MSE in normalised units over every prediction of the
-autoregressive rollout (:meth:`BilateralModel.rollout`). Validation runs on held-out
-episodes in the model's own autoregressive mode (N) and, for reference, teacher-forced;
-the best validation checkpoint is kept and training stops early after ``patience``
-epochs without improvement.
+The training episodes are cut into their 20 phase-shifted 20 ms sequences (T = 650 steps for
+13 s). What one batch row is depends on the recipe (:func:`default_recipe`, chosen on the
+dev protocol): S2SM with N >= 2 trains on whole sequences (B = 20 × episodes, the LSTM state
+running on) with 100-step truncated BPTT and 60 epochs; every other configuration cuts the
+sequences into 100-step segments, each its own row starting from a zero LSTM state, for
+:data:`DEFAULT_EPOCHS`. An epoch is one Adam step per truncated-BPTT chunk of the whole
+batch (one full-batch step without TBPTT). The loss is the MSE in normalised units over
+every prediction of the autoregressive rollout (:meth:`BilateralModel.rollout`), each
+channel weighted by 1 / variance of its one-step change (``loss_weighting="delta"``,
+:func:`delta_weights`). Validation runs on held-out episodes (whole sequences) in the
+model's own autoregressive mode (N) and, for reference, teacher-forced; the checkpoint keeps
+the lowest-validation-loss epoch (``select="val"``), and training stops early after
+``patience`` epochs without improvement.
 """
 
 from __future__ import annotations
@@ -28,8 +34,9 @@ from tqdm import tqdm
 
 from bilateral_il.errors import UserError, require
 from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
-from bilateral_il.training.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
-from bilateral_il.training.normalization import STD_FLOOR, compute_norm_stats
+from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
+from bilateral_il.policies.normalization import STD_FLOOR
+from bilateral_il.training.normalization import compute_norm_stats
 from bilateral_il.training.sequences import (
     EpisodeLike,
     make_sequences,

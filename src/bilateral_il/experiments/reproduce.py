@@ -42,7 +42,7 @@ from tqdm import tqdm
 from bilateral_il import __version__
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, variance_ratios
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
-from bilateral_il.evaluation.report import (
+from bilateral_il.experiments.report import (
     AmplitudeRow,
     ReproductionResults,
     RunCell,

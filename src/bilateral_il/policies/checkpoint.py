@@ -21,8 +21,8 @@ from safetensors.torch import load_file, save_file
 from bilateral_il import __version__
 from bilateral_il.errors import UserError, require
 from bilateral_il.io import atomic_dir, write_json_atomic
-from bilateral_il.policies import BilateralModel, make_config, make_model
-from bilateral_il.training.normalization import NormStats
+from bilateral_il.policies.base import BilateralModel, make_config, make_model
+from bilateral_il.policies.normalization import NormStats
 
 FORMAT = "bilateral-il-policy"
 FORMAT_VERSION = 1
