@@ -32,8 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(f"bilateral_il.commands.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"bilateral_il.commands.{name}":
-                continue  # not built yet
+            if exc.name == f"bilateral_il.commands.{name}":  # a broken install, not a user error
+                raise RuntimeError(
+                    f"bilateral-il is incomplete: command module {exc.name} is missing"
+                ) from exc
             raise
         module.register(sub)
     return parser

@@ -60,18 +60,22 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
 
 
 @contextlib.contextmanager
-def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
+def atomic_dir(path: str | os.PathLike[str], marker: str | None = None) -> Iterator[Path]:
     """Yield a temporary folder beside ``path``; on success it replaces ``path``.
 
     Used for artefacts made of several files (a checkpoint, an episode's outputs):
     either the complete folder appears or nothing does. An existing ``path`` is
-    removed only after the new one is complete.
+    removed only after the new one is complete. ``marker`` (a kind such as ``"run"``)
+    marks the new folder as this tool's (:func:`write_marker`), so a later ``--overwrite``
+    may replace it.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp
+        if marker is not None:
+            write_marker(tmp, marker)
         if path.exists():
             old = path.with_name(f".{path.name}.old")
             if old.exists():
@@ -84,3 +88,38 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+#: File that marks a folder as made by this tool; ``--overwrite`` replaces only such folders.
+MARKER_FILE = ".bilateral-il.json"
+
+
+def write_marker(folder: str | os.PathLike[str], kind: str) -> None:
+    """Mark ``folder`` as a ``kind`` output of bilateral-il (teleop, run, train, dataset, …)."""
+    from bilateral_il import __version__
+
+    path = Path(folder) / MARKER_FILE
+    if not path.is_file():
+        write_json_atomic(path, {"tool": "bilateral-il", "kind": kind, "version": __version__})
+
+
+def read_marker(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The marker of ``folder`` (``{"tool", "kind", "version"}``), or None if it has none."""
+    path = Path(folder) / MARKER_FILE
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get("tool") == "bilateral-il" else None
+
+
+def check_replaceable(folder: str | os.PathLike[str], what: str = "output") -> None:
+    """Refuse (UserError) to replace a non-empty ``folder`` that this tool did not make."""
+    from bilateral_il.errors import UserError
+
+    folder = Path(folder)
+    if folder.is_dir() and any(folder.iterdir()) and read_marker(folder) is None:
+        raise UserError(
+            f"{what} {folder} was not made by bilateral-il (no {MARKER_FILE}); refusing to replace it, "
+            "choose another folder or remove it yourself"
+        )

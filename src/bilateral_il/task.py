@@ -82,10 +82,14 @@ class HeightSchedule:
     def __post_init__(self) -> None:
         if len(self.heights_mm) != len(self.times_s) or not self.heights_mm:
             raise UserError("a height schedule needs one start time per height")
-        if self.times_s[0] != 0.0 or any(
-            b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False)
+        if (
+            not all(np.isfinite(self.times_s))
+            or self.times_s[0] != 0.0
+            or any(b <= a for a, b in zip(self.times_s, self.times_s[1:], strict=False))
         ):
-            raise UserError(f"height change times must start at 0 and increase, got {self.times_s}")
+            raise UserError(
+                f"height change times must be finite, start at 0 and increase, got {self.times_s}"
+            )
         for h in self.heights_mm:
             check_height_mm(h)
 

@@ -3,61 +3,91 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from bilateral_il.errors import UserError
+from bilateral_il.io import check_replaceable
+from bilateral_il.task import MAX_HEIGHT_MM, MIN_HEIGHT_MM, HeightSchedule
 
 
-def positive_float(text: str) -> float:
+@dataclass(frozen=True)
+class Number:
+    """An argparse ``type`` for a finite number in a range: one clear line for anything else.
+
+    ``Number(float, low=0, low_open=True)`` accepts finite numbers > 0. The range is data
+    (:meth:`accepts`, :meth:`describe`), so the tests can check every option against it.
+    """
+
+    kind: type = float
+    low: float | None = None
+    low_open: bool = False
+    high: float | None = None
+    high_open: bool = False
+
+    @property
+    def __name__(self) -> str:  # argparse names the type in some messages
+        return self.describe()
+
+    def describe(self) -> str:
+        what = "a whole number" if self.kind is int else "a number"
+        parts = []
+        if self.low is not None:
+            parts.append(f"{'>' if self.low_open else '>='} {self.low:g}")
+        if self.high is not None:
+            parts.append(f"{'<' if self.high_open else '<='} {self.high:g}")
+        return f"{what} {' and '.join(parts)}".strip()
+
+    def accepts(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return self.high is None or (value < self.high if self.high_open else value <= self.high)
+
+    def __call__(self, text: str) -> int | float:
+        try:
+            value = int(text) if self.kind is int else float(text)
+        except (ValueError, OverflowError):
+            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text!r}") from None
+        if not self.accepts(value):
+            raise argparse.ArgumentTypeError(f"must be {self.describe()}, got {text}")
+        return value
+
+
+positive_float = Number(float, low=0.0, low_open=True)
+nonneg_float = Number(float, low=0.0)
+positive_int = Number(int, low=1)
+nonneg_int = Number(int, low=0)
+#: K of the LPF of eq. 15, in [0, 1): K = 1 would never move.
+lpf_coefficient = Number(float, low=0.0, high=1.0, high_open=True)
+#: A paper height in mm, within the range the simulated desk can place the sheet.
+height_mm = Number(float, low=MIN_HEIGHT_MM, high=MAX_HEIGHT_MM)
+
+
+def height_schedule(text: str) -> HeightSchedule:
+    """``45`` or ``45,31@6`` (31 mm from 6 s), each height in range (argparse ``type``)."""
     try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value > 0 or value != value or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
-
-
-def lpf_coefficient(text: str) -> float:
-    """K of the LPF of eq. 15, in [0, 1): K = 1 would never move."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
-    return value
-
-
-def nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    value = nonneg_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
+        return HeightSchedule.parse(text)
+    except UserError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def check_output_dir(path: str | os.PathLike[str], overwrite: bool, what: str = "output") -> Path:
     """Check that ``path`` can be written and holds nothing we would lose.
 
-    An existing non-empty folder is refused without ``overwrite``; a path whose parent
-    cannot be created or written is refused with one line.
+    An existing non-empty folder is refused without ``overwrite``, and with it unless this
+    tool made the folder (its marker file, :data:`bilateral_il.io.MARKER_FILE`); a path whose
+    parent cannot be created or written is refused with one line.
     """
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise UserError(f"{what} {out} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise UserError(f"{what} {out} already exists and is not empty; pass --overwrite to replace it")
+    check_replaceable(out, what)
     parent = out.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)

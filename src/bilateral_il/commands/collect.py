@@ -15,7 +15,13 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import add_device_arguments, nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import (
+    add_device_arguments,
+    height_mm,
+    nonneg_int,
+    positive_float,
+    positive_int,
+)
 from bilateral_il.task import TRAIN_HEIGHTS_MM
 from bilateral_il.teleop.collect import TASK_TEXT, collect, collect_touch, episode_seed, parse_options
 
@@ -29,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__.splitlines()[0].split(": ", 1)[1],
     )
     p.add_argument("--out", required=True, help="dataset folder (LeRobot v3 layout)")
-    p.add_argument("--heights-mm", type=float, nargs="+", default=list(TRAIN_HEIGHTS_MM))
+    p.add_argument("--heights-mm", type=height_mm, nargs="+", default=list(TRAIN_HEIGHTS_MM))
     p.add_argument("--trials-per-height", type=positive_int, default=5)
     p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)

@@ -16,14 +16,14 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from bilateral_il.commands._common import check_output_dir, positive_int
+from bilateral_il.commands._common import check_output_dir, positive_float, positive_int
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.protocols import PROTOCOLS
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics
 from bilateral_il.execution.runner import RunSettings, run_autonomous
-from bilateral_il.io import write_json_atomic
+from bilateral_il.io import write_json_atomic, write_marker
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import HeightSchedule
 
@@ -39,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="dev (default; where choices are made) or test (for reporting only)")  # fmt: skip
     p.add_argument("--seeds", type=positive_int, default=3, help="run seeds per height (default 3)")
     p.add_argument("--command", choices=["conv", "fb", "both"], default="both")
-    p.add_argument("--duration-s", type=float, default=13.0)
+    p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
     p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
     p.add_argument("--out", required=True)
@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
             m = run_metrics(res, settings.task, policy.references)
             rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
     out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "evaluate")
     write_json_atomic(out / "results.json", {
         "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
         "command_hold": args.command_hold, "rows": rows})  # fmt: skip

@@ -31,7 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.experiments.reproduce import PRESETS, reproduce
 
-    check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
+    # Reusing a previous run's stages is the point, so an existing folder is fine, but only
+    # one this tool made (its marker file): nothing else in it could be told from our own.
+    check_output_dir(args.out, overwrite=True)
     t0 = time.perf_counter()
     md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers)
     for stage, sec in times.seconds.items():

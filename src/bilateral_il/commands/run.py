@@ -17,6 +17,7 @@ from bilateral_il.commands._common import (
     add_device_arguments,
     check_output_dir,
     exit_code,
+    height_schedule,
     lpf_coefficient,
     nonneg_int,
     positive_float,
@@ -42,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "seeds (S, S+1, ...) run as one batch, each in OUT/seed-K/.",
     )
     p.add_argument("--model", required=True, metavar="DIR", help="checkpoint (train's --out)")
-    p.add_argument("--height-mm", default="45", metavar="H",
+    p.add_argument("--height-mm", type=height_schedule, default="45", metavar="H",
                    help="paper height in mm, or a schedule such as 45,31@6 (31 mm from 6 s)")  # fmt: skip
     p.add_argument("--command", choices=["conv", "fb"], default="conv")
     p.add_argument("--duration-s", type=positive_float, default=13.0)
@@ -69,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    schedule = HeightSchedule.parse(args.height_mm)
+    schedule = args.height_mm
     policy = load_policy(args.model)
     check_compatible(args.command, policy.kind)
     out = check_output_dir(args.out, args.overwrite)
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         results = run_autonomous(policy, [schedule] * len(seeds), seeds, settings, bar.update)
     wall_s = time.perf_counter() - t0
     rows = []
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, marker="run") as tmp:
         for seed, res in zip(seeds, results, strict=False):
             res.meta["model"] = str(args.model)
             metrics = run_metrics(res, settings.task, policy.references)
@@ -136,7 +137,7 @@ def _run_realtime(
         metrics = run_metrics(res, settings.task, policy.references)
         label = f"{policy.kind} {args.command} {schedule.label()} mm seed {args.seed} (sim-realtime)"
     metrics.update(device=args.device, ended_by=session.ended_by, realtime=session.realtime)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, marker="run") as tmp:
         if hardware:
             from bilateral_il.plots import plot_joints, plot_theta1_tau1
 

@@ -17,6 +17,7 @@ from bilateral_il.commands._common import (
     add_device_arguments,
     check_output_dir,
     exit_code,
+    height_schedule,
     nonneg_int,
     positive_float,
 )
@@ -34,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "slave follows under 4ch bilateral control at 1 kHz. Writes record.npz (every "
         "signal at 1 kHz), summary.json (4ch figures, success) and PNG plots.",
     )
-    p.add_argument("--height-mm", default="45", metavar="H",
+    p.add_argument("--height-mm", type=height_schedule, default="45", metavar="H",
                    help="paper height in mm (10-80), or a schedule such as 45,31@6")  # fmt: skip
     p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
@@ -45,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    schedule = HeightSchedule.parse(args.height_mm)
+    schedule = args.height_mm
     out = check_output_dir(args.out, args.overwrite)
     settings = TeleopSettings(duration_s=args.duration_s)
     if args.device != "sim":
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         height_schedule_mm=schedule.label(), duration_s=args.duration_s, seed=args.seed,
         wall_time_s=wall_s, real_time_factor=args.duration_s / wall_s,
     )  # fmt: skip
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, marker="teleop") as tmp:
         np.savez_compressed(tmp / "record.npz", **record)
         write_json_atomic(tmp / "meta.json", meta)
         write_json_atomic(tmp / "summary.json", summary)
@@ -95,7 +96,7 @@ def _run_realtime(args: argparse.Namespace, schedule: HeightSchedule, out, setti
                    stop_reason=result.stop_reason, realtime=result.realtime)  # fmt: skip
     if not hardware:
         summary.update(height_schedule_mm=schedule.label(), seed=args.seed)
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, marker="teleop") as tmp:
         np.savez_compressed(tmp / "record.npz", **record)
         write_json_atomic(tmp / "meta.json", meta)
         write_json_atomic(tmp / "summary.json", summary)

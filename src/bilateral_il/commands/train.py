@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from bilateral_il.commands._common import nonneg_float, nonneg_int, positive_float, positive_int
 from bilateral_il.training.trainer import DEFAULT_EPOCHS, TrainConfig, train
 
 _DEFAULTS = TrainConfig()
@@ -21,31 +22,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=_DEFAULTS.model, help="s2m, sm2sm or s2sm")
     p.add_argument(
         "--autoregression",
-        type=int,
+        type=positive_int,
         default=_DEFAULTS.autoregression,
         metavar="N",
         help="autoregression number N (1 = teacher forcing; s2m needs 1)",
     )
     p.add_argument(
         "--epochs",
-        type=int,
+        type=positive_int,
         default=None,
         help=f"maximum epochs (default by N: {DEFAULT_EPOCHS}; S2SM N >= 2: 60)",
     )
-    p.add_argument("--seed", type=int, default=_DEFAULTS.seed)
-    p.add_argument("--hidden-size", type=int, default=_DEFAULTS.hidden_size)
-    p.add_argument("--layers", type=int, default=_DEFAULTS.num_layers, help="LSTM layers")
-    p.add_argument("--lr", type=float, default=_DEFAULTS.lr, help="Adam learning rate")
+    p.add_argument("--seed", type=nonneg_int, default=_DEFAULTS.seed)
+    p.add_argument("--hidden-size", type=positive_int, default=_DEFAULTS.hidden_size)
+    p.add_argument("--layers", type=positive_int, default=_DEFAULTS.num_layers, help="LSTM layers")
+    p.add_argument("--lr", type=positive_float, default=_DEFAULTS.lr, help="Adam learning rate")
     p.add_argument("--device", default=_DEFAULTS.device, help="auto, cpu or cuda")
     p.add_argument(
         "--input-noise",
-        type=float,
+        type=nonneg_float,
         default=_DEFAULTS.input_noise_std,
         help="std of Gaussian noise on the recorded inputs, normalised units",
     )
     p.add_argument(
         "--segment-steps",
-        type=int,
+        type=nonneg_int,
         default=None,
         help="train on zero-state segments of this many 20 ms steps (0 = whole sequences; "
         "default by N: 100 for N = 1, whole sequences for N >= 2)",

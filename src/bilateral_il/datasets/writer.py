@@ -34,7 +34,7 @@ from bilateral_il import __version__
 from bilateral_il.datasets import lerobot_v3 as v3
 from bilateral_il.datasets.reader import is_dataset, read_index
 from bilateral_il.errors import UserError
-from bilateral_il.io import atomic_path, write_json_atomic
+from bilateral_il.io import atomic_path, check_replaceable, write_json_atomic, write_marker
 from bilateral_il.signals import COLUMNS
 
 _HINT = "pass --overwrite to replace it or --append to add episodes to it"
@@ -187,6 +187,8 @@ class DatasetWriter:
                 self._repair()
             elif not self.overwrite:
                 raise UserError(f"{root}: a dataset already exists; {_HINT}")
+            else:
+                check_replaceable(root, "dataset")
             return
         if root.is_dir() and any(root.iterdir()):
             raise UserError(
@@ -323,6 +325,7 @@ class DatasetWriter:
         staging = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.staging-", dir=parent))
         try:
             self._write_episode_files(staging, table, rows, stats, True)
+            write_marker(staging, "dataset")
             _fsync_dir(staging)
             if self.root.is_dir() and is_dataset(self.root):  # overwrite: swap folders
                 old = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.old-", dir=parent))

@@ -50,7 +50,7 @@ from bilateral_il.experiments.report import (
     TrainRow,
     write_report,
 )
-from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.io import atomic_dir, check_replaceable, write_json_atomic, write_marker
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
 #: The paper's seven configurations (Table I): (model, N).
@@ -631,7 +631,9 @@ def default_workers() -> int:
 def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple[Path, Path, StageTimes]:
     """Run every stage into ``out_dir``; returns (report.md, report.html, stage times)."""
     out = Path(out_dir)
+    check_replaceable(out, "reproduce folder")
     out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "reproduce")
     workers = default_workers() if workers is None else max(1, int(workers))
     times = StageTimes()
     write_json_atomic(out / "preset.json", preset.to_dict())
