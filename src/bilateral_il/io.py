@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import shutil
@@ -59,25 +60,56 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
     write_bytes_atomic(path, (text + "\n").encode())
 
 
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux ``renameat2(RENAME_EXCHANGE)``); False where unsupported."""
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def _old_of(path: Path) -> Path:
+    return path.with_name(f".{path.name}.old")
+
+
+def recover_dir(path: str | os.PathLike[str]) -> Path:
+    """Put back a folder that a kill between the two renames of :func:`atomic_dir` left aside.
+
+    Only where ``renameat2`` is missing does :func:`atomic_dir` replace a folder in two steps
+    (old aside, new in); a SIGKILL between them leaves ``.NAME.old`` and no ``NAME``. This
+    renames it back; it is called before every replacement and by readers of checkpoints.
+    """
+    path = Path(path)
+    old = _old_of(path)
+    if old.is_dir() and not path.exists():
+        os.replace(old, path)
+    return path
+
+
 @contextlib.contextmanager
 def atomic_dir(path: str | os.PathLike[str], marker: str | None = None) -> Iterator[Path]:
     """Yield a temporary folder beside ``path``; on success it replaces ``path``.
 
     Used for artefacts made of several files (a checkpoint, an episode's outputs):
-    either the complete folder appears or nothing does. An existing ``path`` is
-    removed only after the new one is complete. ``marker`` (a kind such as ``"run"``)
-    marks the new folder as this tool's (:func:`write_marker`), so a later ``--overwrite``
-    may replace it.
+    either the complete folder appears or nothing does. An existing ``path`` is swapped
+    with the new folder in one atomic step (``renameat2(RENAME_EXCHANGE)`` on Linux) and
+    removed only after that, so a reader or a SIGKILL at any moment finds the old folder
+    or the new one, complete. ``marker`` (a kind such as ``"run"``) marks the new folder as
+    this tool's (:func:`write_marker`), so a later ``--overwrite`` may replace it.
     """
-    path = Path(path)
+    path = recover_dir(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
     try:
         yield tmp
         if marker is not None:
             write_marker(tmp, marker)
-        if path.exists():
-            old = path.with_name(f".{path.name}.old")
+        if path.exists() and _exchange(tmp, path):
+            shutil.rmtree(tmp)  # tmp now holds the old folder
+        elif path.exists():
+            old = _old_of(path)
             if old.exists():
                 shutil.rmtree(old)
             os.replace(path, old)

@@ -106,10 +106,9 @@ def test_each_option_accepts_exactly_its_range(key, text):
 def test_an_out_of_range_value_is_one_line_and_exit_2_before_any_work(key, tmp_path, capsys):
     command, option = key
     out = tmp_path / "out"
-    with pytest.raises(SystemExit) as info:
-        cli.main([command, f"{option}=-1e9", "--out", str(out)])
+    code = cli.main([command, f"{option}=-1e9", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
-    assert info.value.code == 2
+    assert code == 2
     assert len(err) == 1 and option in err[0] and "must be" in err[0], err
     assert not out.exists()
 

@@ -9,6 +9,7 @@ import torch
 from safetensors.torch import load_file
 
 from bilateral_il.errors import UserError
+from bilateral_il.io import MARKER_FILE
 from bilateral_il.policies import load_policy
 from bilateral_il.training import trainer
 from bilateral_il.training.trainer import TrainConfig, fit
@@ -103,7 +104,9 @@ def test_ctrl_c_leaves_a_complete_checkpoint_or_none(tiny_episodes, tmp_path, mo
     config = json.loads((tmp_path / "late" / "checkpoint" / "config.json").read_text())
     assert config["results"]["interrupted"] is True and config["results"]["epochs"] == 3
     load_policy(tmp_path / "late")
-    leftovers = [p.name for p in (tmp_path / "late").iterdir() if p.name.startswith(".")]
+    leftovers = [
+        p.name for p in (tmp_path / "late").iterdir() if p.name.startswith(".") and p.name != MARKER_FILE
+    ]
     assert leftovers == []
 
 

@@ -75,6 +75,28 @@ def height_schedule(text: str) -> HeightSchedule:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+_GIVEN = "_given_options"
+
+
+def record_given_options(parser: argparse.ArgumentParser) -> None:
+    """Make ``parser`` note which options the command line gave (see :func:`given_options`)."""
+    for action in parser._actions:
+        if not action.option_strings or action.nargs == 0:
+            continue
+        base = type(action)
+
+        def call(self, p, namespace, values, option_string=None, _base=base):
+            _base.__call__(self, p, namespace, values, option_string)
+            setattr(namespace, _GIVEN, getattr(namespace, _GIVEN, frozenset()) | {self.dest})
+
+        action.__class__ = type("Given" + base.__name__, (base,), {"__call__": call})
+
+
+def given_options(args: argparse.Namespace) -> frozenset[str]:
+    """The ``dest`` of every option given on the command line (after :func:`record_given_options`)."""
+    return getattr(args, _GIVEN, frozenset())
+
+
 def check_output_dir(path: str | os.PathLike[str], overwrite: bool, what: str = "output") -> Path:
     """Check that ``path`` can be written and holds nothing we would lose.
 

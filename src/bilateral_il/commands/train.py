@@ -3,8 +3,19 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import asdict
+from pathlib import Path
 
-from bilateral_il.commands._common import nonneg_float, nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import (
+    given_options,
+    nonneg_float,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    record_given_options,
+)
+from bilateral_il.errors import UserError
+from bilateral_il.training.resume import read_state_meta
 from bilateral_il.training.trainer import DEFAULT_EPOCHS, TrainConfig, train
 
 _DEFAULTS = TrainConfig()
@@ -51,19 +62,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train on zero-state segments of this many 20 ms steps (0 = whole sequences; "
         "default by N: 100 for N = 1, whole sequences for N >= 2)",
     )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
+    mode.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in OUT from its last saved epoch (OUT/resume/), with its saved "
+        "training settings; an option given here must equal the saved one",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    record_given_options(p)
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Train and print a one-line summary; UserError → exit 2 (handled by the CLI)."""
-    config = TrainConfig(
+def _config_from_args(args: argparse.Namespace) -> TrainConfig:
+    return TrainConfig(
         model=args.model,
         autoregression=args.autoregression,
         hidden_size=args.hidden_size,
         num_layers=args.layers,
-        epochs=args.epochs,
+        epochs="auto" if args.epochs is None else args.epochs,
         lr=args.lr,
         seed=args.seed,
         device=args.device,
@@ -71,7 +89,32 @@ def run(args: argparse.Namespace) -> int:
         segment_steps="auto" if args.segment_steps is None else (args.segment_steps or None),
         progress=not args.no_progress,
     )
-    result = train(config, args.data, args.out, overwrite=args.overwrite)
+
+
+def _resumed_config(args: argparse.Namespace, argv_given: set[str]) -> TrainConfig:
+    """The saved run's settings; an option given on the command line must agree with them."""
+    saved = read_state_meta(Path(args.out))["training"]
+    mine = asdict(_config_from_args(args))
+    fields = {"model": "model", "autoregression": "autoregression", "epochs": "epochs", "seed": "seed",
+              "hidden_size": "hidden_size", "layers": "num_layers", "lr": "lr",
+              "input_noise": "input_noise_std", "segment_steps": "segment_steps"}  # fmt: skip
+    for dest, field in fields.items():
+        if dest in argv_given and mine[field] != saved[field]:
+            raise UserError(
+                f"--{dest.replace('_', '-')} {getattr(args, dest)} differs from the saved run's "
+                f"{saved[field]!r}; drop it to resume, or start a new run"
+            )
+    saved.update(progress=not args.no_progress, device=args.device)
+    return TrainConfig(**saved)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train and print a one-line summary; UserError → exit 2 (handled by the CLI)."""
+    if args.resume:
+        config = _resumed_config(args, given_options(args))
+    else:
+        config = _config_from_args(args)
+    result = train(config, args.data, args.out, overwrite=args.overwrite, resume=args.resume)
     print(
         f"trained {config.model} N={config.autoregression}: {result.epochs} epochs in "
         f"{result.wall_time_s:.1f} s; best val loss {result.best_val_loss:.5f} "

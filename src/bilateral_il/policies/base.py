@@ -15,6 +15,7 @@ that the loss is the MSE in normalised units (DESIGN.md §6).
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
@@ -109,6 +110,26 @@ class BilateralModel(nn.Module):
         for part in ("s", "m"):
             self.register_buffer(f"{part}_mean", torch.zeros(STATE_DIM))
             self.register_buffer(f"{part}_std", torch.ones(STATE_DIM))
+
+    @torch.no_grad()
+    def init_weights(self, generator: torch.Generator) -> None:
+        """Draw every weight from ``generator``, with PyTorch's default distributions.
+
+        LSTM and linear layers alike: ``U(-1/sqrt(fan), 1/sqrt(fan))`` with ``fan`` the
+        hidden size (LSTM) or the input width (linear weight and bias), as
+        ``nn.LSTM.reset_parameters`` and ``nn.Linear.reset_parameters`` draw them. A
+        residual model's head starts at zero (the "next = current" guess).
+        """
+        lstm, head = self.backbone.lstm, self.backbone.head
+        k = 1.0 / math.sqrt(lstm.hidden_size)
+        for w in lstm.parameters():
+            w.uniform_(-k, k, generator=generator)
+        k = 1.0 / math.sqrt(head.in_features)
+        head.weight.uniform_(-k, k, generator=generator)
+        head.bias.uniform_(-k, k, generator=generator)
+        if self.config.residual:
+            head.weight.zero_()
+            head.bias.zero_()
 
     # -- normalisation -------------------------------------------------------------------
     def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:
@@ -279,10 +300,17 @@ class BilateralModel(nn.Module):
         return s_hat, m_hat, state
 
 
-def make_model(config: PolicyConfig) -> BilateralModel:
-    """Build the registered model for ``config.kind``."""
+def make_model(config: PolicyConfig, generator: torch.Generator | None = None) -> BilateralModel:
+    """Build the registered model for ``config.kind``.
+
+    With ``generator`` the initial weights are drawn from it (:meth:`BilateralModel.init_weights`),
+    so a run's weights depend on its own seed only, never on the global torch RNG.
+    """
     cls = POLICIES.get(config.kind)
-    return cls(config)
+    model = cls(config)
+    if generator is not None:
+        model.init_weights(generator)
+    return model
 
 
 def make_config(kind: str, **fields: int | bool) -> PolicyConfig:

@@ -20,7 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from bilateral_il import __version__
 from bilateral_il.errors import UserError, require
-from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.io import atomic_dir, recover_dir, write_json_atomic
 from bilateral_il.policies.base import BilateralModel, make_config, make_model
 from bilateral_il.policies.normalization import NormStats
 
@@ -60,6 +60,7 @@ def checkpoint_dir(path: str | os.PathLike[str]) -> Path:
     """The checkpoint folder for ``path``: the folder itself or ``path/checkpoint``."""
     path = Path(path)
     for d in (path, path / RUN_CHECKPOINT_DIR):
+        recover_dir(d)
         if (d / CONFIG_FILE).is_file():
             return d
     raise UserError(f"no checkpoint at {path} (expected {CONFIG_FILE} there or in {RUN_CHECKPOINT_DIR}/)")

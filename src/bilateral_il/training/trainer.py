@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -33,10 +34,12 @@ import torch
 from tqdm import tqdm
 
 from bilateral_il.errors import UserError, require
+from bilateral_il.io import check_replaceable, write_bytes_atomic, write_marker
 from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
 from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
 from bilateral_il.policies.normalization import STD_FLOOR
 from bilateral_il.training.normalization import compute_norm_stats
+from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
 from bilateral_il.training.sequences import (
     EpisodeLike,
     make_sequences,
@@ -469,15 +472,18 @@ def train(
     out_dir: str | os.PathLike[str],
     *,
     overwrite: bool = False,
+    resume: bool = False,
 ) -> TrainResult:
     """Train on the dataset at ``dataset_root``; write ``out_dir/checkpoint/`` and metrics.
 
     Raises :class:`~bilateral_il.errors.UserError` (before any work) for a missing dataset
-    or an existing checkpoint without ``overwrite``.
+    or an existing checkpoint without ``overwrite``. ``resume`` continues the run saved in
+    ``out_dir/resume/`` (:mod:`bilateral_il.training.resume`) instead.
     """
     root = Path(dataset_root)
     require(root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect")
-    _check_out_dir(Path(out_dir), overwrite)
+    if not resume:
+        _check_out_dir(Path(out_dir), overwrite)
     from bilateral_il.datasets import load_dataset
 
     dataset = load_dataset(root)
@@ -488,9 +494,17 @@ def train(
         dataset.episodes,
         out_dir,
         overwrite=overwrite,
+        resume=resume,
         fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
         dataset_root=str(root),
     )
+
+
+def _truncate_metrics(path: Path, epoch: int) -> None:
+    """Keep the rows of ``metrics.jsonl`` up to ``epoch`` (a resumed run appends after them)."""
+    rows = path.read_text().splitlines(keepends=True) if path.is_file() else []
+    kept = [r for r in rows if r.strip() and json.loads(r)["epoch"] <= epoch]
+    write_bytes_atomic(path, "".join(kept).encode())
 
 
 def _check_out_dir(out: Path, overwrite: bool) -> None:
@@ -499,6 +513,8 @@ def _check_out_dir(out: Path, overwrite: bool) -> None:
         overwrite or not ckpt.exists(),
         f"checkpoint {ckpt} already exists; pass --overwrite to replace it or choose another --out",
     )
+    if ckpt.exists() or (out / METRICS_FILE).exists():
+        check_replaceable(out, "training run folder")
 
 
 def fit(
@@ -507,17 +523,25 @@ def fit(
     out_dir: str | os.PathLike[str],
     *,
     overwrite: bool = False,
+    resume: bool = False,
     fingerprint: str | None = None,
     dataset_root: str | None = None,
 ) -> TrainResult:
     """Train on in-memory episodes (objects with ``.index``, ``.columns``, ``.meta``).
 
-    On Ctrl-C the best weights so far are written as a complete checkpoint marked
-    ``"interrupted": true`` and the KeyboardInterrupt propagates.
+    The training state is saved to ``out_dir/resume/`` after every validation; ``resume``
+    continues from it (same settings and data, or UserError) and ends with the weights an
+    uninterrupted run would have. A SIGKILL leaves the previous checkpoint intact (the new
+    one replaces it atomically at the end). On Ctrl-C the best weights so far are written
+    as a complete checkpoint marked ``"interrupted": true`` and the KeyboardInterrupt
+    propagates.
     """
     cfg = config
     out = Path(out_dir)
-    _check_out_dir(out, overwrite)
+    if resume:
+        read_state_meta(out)  # UserError before any work when there is nothing to resume
+    else:
+        _check_out_dir(out, overwrite)
     require(len(episodes) > 0, "the dataset has no episodes")
     device = resolve_device(cfg.device)
     fingerprint = fingerprint or dataset_fingerprint(episodes)
@@ -532,9 +556,10 @@ def fit(
     norm = compute_norm_stats(train_seq, cfg.std_floor)
 
     # -- model ---------------------------------------------------------------------------
-    torch.manual_seed(cfg.seed)
+    # One generator per run (never the global seed): initial weights, then input noise
+    # and jitter, in that order.
     generator = torch.Generator().manual_seed(cfg.seed)
-    model = make_model(cfg.policy_config())
+    model = make_model(cfg.policy_config(), generator=generator)
     model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
     model.to(device)
     train_batch = _make_batch(model, train_seq, device)
@@ -570,22 +595,33 @@ def fit(
 
     # -- loop ----------------------------------------------------------------------------
     out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "train")
     metrics_path = out / METRICS_FILE
     best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
     best_state = copy.deepcopy(model.state_dict())
     latest, latest_state = best, best_state
     epochs_done = 0
     last_val = "-"
+    elapsed_before = 0.0
+    training_dict = asdict(cfg)
+    if resume:
+        st = load_state(out, model=model, optimizer=optimizer, scheduler=scheduler, generator=generator,
+                        training=training_dict, fingerprint=fingerprint)  # fmt: skip
+        best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
+        epochs_done, last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
+        _truncate_metrics(metrics_path, st.epoch)
     stopped_early = interrupted = False
-    t_start = time.perf_counter()
+    t_start = time.perf_counter() - elapsed_before
     bar = tqdm(
-        range(1, max_epochs + 1),
+        range(epochs_done + 1, max_epochs + 1),
         desc=f"{cfg.model} N={cfg.autoregression}",
         disable=not cfg.progress,
         leave=False,
+        initial=epochs_done,
+        total=max_epochs,
     )
     try:
-        with open(metrics_path, "w") as log:
+        with open(metrics_path, "a" if resume else "w") as log:
             for epoch in bar:
                 train_loss = _train_epoch(model, train_batch, cfg, optimizer, generator)
                 scheduler.step()
@@ -622,6 +658,11 @@ def fit(
                 if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
                     stopped_early = True
                     break
+                if "val_loss" in row and epoch < max_epochs:
+                    state = TrainState(epoch, row["time_s"], best, best_state, latest, latest_state, last_val)
+                    save_state(out, model=model, optimizer=optimizer, scheduler=scheduler,
+                               generator=generator, state=state, training=training_dict,
+                               fingerprint=fingerprint)  # fmt: skip
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -634,9 +675,8 @@ def fit(
     if cfg.select == "last":  # the last evaluated epoch instead of the lowest validation loss
         best, best_state = latest, latest_state
     model.load_state_dict(best_state)
-    train_cfg = asdict(cfg)
     info = {
-        "training": train_cfg,
+        "training": training_dict,
         "device": str(device),
         "dataset": {
             "fingerprint": fingerprint,
@@ -664,6 +704,7 @@ def fit(
     ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)
     if interrupted:
         raise KeyboardInterrupt
+    shutil.rmtree(out / RESUME_DIR, ignore_errors=True)  # complete: nothing left to resume
     return TrainResult(
         best_val_loss=best["val"],
         trivial_val_loss=trivial,
