@@ -5,6 +5,10 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# LeRobot 0.4.4's own reader, in a venv of its own (its pins clash with ours), for the
+# dataset compatibility test; see tests/datasets/lerobot-requirements.txt.
+LEROBOT_VENV  := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 
 .PHONY: venv demo test lint bench clean
 
@@ -16,10 +20,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+$(LEROBOT_STAMP): tests/datasets/lerobot-requirements.txt
+	$(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/pip install -q torch==2.13.0
+	$(LEROBOT_VENV)/bin/pip install -q --no-deps -r tests/datasets/lerobot-requirements.txt
+	touch $(LEROBOT_STAMP)
+
 demo: $(STAMP)
 	$(BIN)/bilateral-il reproduce --preset quick --out runs/demo
 
-test: $(STAMP)
+test: $(STAMP) $(LEROBOT_STAMP)
 	$(BIN)/pytest
 
 lint: $(STAMP)
@@ -30,4 +40,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_speed.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(LEROBOT_VENV) build *.egg-info

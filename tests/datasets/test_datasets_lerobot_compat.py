@@ -1,9 +1,13 @@
-"""LeRobot's own ``LeRobotDataset`` opens what ``DatasetWriter`` writes (skipped without lerobot).
+"""LeRobot 0.4.4's own ``LeRobotDataset`` opens what ``DatasetWriter`` writes.
 
-lerobot is not a dependency. To run this check (docs/datasets.md tells how the venv was
-made)::
+lerobot is not a dependency of the package: its pins clash with ours. ``make test`` builds
+``.venv-lerobot`` (tests/datasets/lerobot-requirements.txt: lerobot 0.4.4 and its reader's
+dependencies on the CPU torch 2.13.0, torchvision replaced by a stand-in that raises on any
+use) and the test runs this file there in a subprocess. In CI (``CI`` set) a missing venv is
+a failure, elsewhere a skip. By hand::
 
-    PYTHONPATH=src /tmp/lerobot-venv/bin/python tests/datasets/test_datasets_lerobot_compat.py
+    export PYTHONPATH=src:tests/datasets/lerobot_standins
+    .venv-lerobot/bin/python tests/datasets/test_datasets_lerobot_compat.py
 """
 
 from __future__ import annotations
@@ -90,11 +94,26 @@ def check_lerobot_reads(tmp: Path) -> list[str]:
     return done
 
 
+REPO = Path(__file__).resolve().parents[2]
+LEROBOT_PYTHON = REPO / ".venv-lerobot" / "bin" / "python"
+STANDINS = Path(__file__).resolve().parent / "lerobot_standins"
+
+
 def test_lerobot_dataset_reads_our_files(tmp_path: Path) -> None:
+    import subprocess
+
     import pytest
 
-    pytest.importorskip("lerobot.datasets.lerobot_dataset")
-    check_lerobot_reads(tmp_path)
+    if not LEROBOT_PYTHON.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"{LEROBOT_PYTHON} is missing: make test builds it")
+        pytest.skip("LeRobot venv not built (make test builds .venv-lerobot)")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO / "src"), str(STANDINS)]),
+           "HF_HUB_OFFLINE": "1", "HF_HOME": str(tmp_path / "hf")}  # fmt: skip
+    cmd = [str(LEROBOT_PYTHON), __file__]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "lerobot check passed" in proc.stderr, proc.stdout + proc.stderr
+    assert "LeRobotDataset len=120" in proc.stdout
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -9,7 +10,11 @@ import pytest
 
 from bilateral_il.evaluation import paper
 
-SEED = Path(__file__).resolve().parents[3] / "shared" / "seed" / "000_02577cb3329aebc4.txt"
+#: The repository's root; the paper's text lies beside it, in ``../shared/seed/`` (as in the
+#: team's checkout), unless ``BILATERAL_IL_PAPER_TEXT`` names the file.
+REPO = Path(__file__).resolve().parents[2]
+_DEFAULT_SEED = REPO.parent / "shared" / "seed" / "000_02577cb3329aebc4.txt"
+SEED = Path(os.environ.get("BILATERAL_IL_PAPER_TEXT", _DEFAULT_SEED))
 
 
 def test_table_i():

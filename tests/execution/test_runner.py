@@ -176,3 +176,31 @@ def test_prediction_is_recorded_for_its_own_instant_so_a_copying_policy_scores_p
     # the old pairing (the prediction at the frame it was made) scores only 1 ms of motion
     old = np.mean((s[later - 19, 0] - s_hat[later, 0]) ** 2)
     assert v[0] > 50 * old > 0
+
+
+def _random_policy(seed: int):
+    import torch
+
+    from bilateral_il.policies import Policy, make_config, make_model
+
+    model = make_model(
+        make_config("s2sm", hidden_size=8, autoregression=1), torch.Generator().manual_seed(seed)
+    )
+    return Policy(model, {})
+
+
+def test_equal_seeds_give_bit_identical_runs_and_the_seed_matters():
+    """The runner with a real (untrained) LSTM policy: same seeds, same records, bit for bit."""
+    import torch
+
+    settings = RunSettings(duration_s=0.6, command="fb")
+    runs = []
+    for seeds in ([4, 9], [4, 9], [5, 9]):
+        torch.manual_seed(len(runs))  # the global torch seed must not matter
+        runs.append(run_autonomous(_random_policy(0), [HeightSchedule.constant(45)] * 2, seeds, settings))
+    (a0, a1), (b0, b1), (c0, c1) = runs
+    for x, y in ((a0, b0), (a1, b1), (a1, c1)):  # env 1 has seed 9 in every batch
+        assert x.record.keys() == y.record.keys()
+        for k in x.record:
+            assert np.array_equal(x.record[k], y.record[k], equal_nan=True), k
+    assert not np.array_equal(a0.record["truth.theta_s"], c0.record["truth.theta_s"])  # seed 4 vs 5

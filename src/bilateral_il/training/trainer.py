@@ -17,6 +17,7 @@ the lowest-validation-loss epoch (``select="val"``), and training stops early af
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import hashlib
 import json
@@ -24,7 +25,7 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -544,6 +545,43 @@ def fit(
         _check_out_dir(out, overwrite)
     require(len(episodes) > 0, "the dataset has no episodes")
     device = resolve_device(cfg.device)
+    with deterministic_algorithms(device):
+        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root)
+
+
+@contextlib.contextmanager
+def deterministic_algorithms(device: torch.device) -> Iterator[None]:
+    """On CUDA, deterministic kernels only (restored afterwards); on the CPU nothing to do.
+
+    cuDNN's autotuner is off and ``torch.use_deterministic_algorithms(True)``; cuBLAS needs
+    ``CUBLAS_WORKSPACE_CONFIG=:4096:8``, set here unless already set (it takes effect only if
+    this process has not used cuBLAS yet, so set it yourself before anything else runs on the GPU).
+    """
+    if device.type != "cuda":
+        yield
+        return
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    before = (torch.are_deterministic_algorithms_enabled(), torch.backends.cudnn.deterministic,
+              torch.backends.cudnn.benchmark)  # fmt: skip
+    torch.use_deterministic_algorithms(True)
+    torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before[0])
+        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = before[1], before[2]
+
+
+def _fit(
+    cfg: TrainConfig,
+    episodes: Sequence[EpisodeLike],
+    out: Path,
+    device: torch.device,
+    resume: bool,
+    fingerprint: str | None,
+    dataset_root: str | None,
+) -> TrainResult:
+    """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
     fingerprint = fingerprint or dataset_fingerprint(episodes)
 
     # -- data ----------------------------------------------------------------------------
