@@ -75,4 +75,4 @@ def test_collect_refuses_to_overwrite_without_the_flag(tmp_path, capsys):
 
 def test_collect_rejects_bad_heights(capsys, tmp_path):
     assert main(["collect", "--out", str(tmp_path / "d"), "--heights-mm", "5"]) == 2
-    assert "out of range" in capsys.readouterr().err
+    assert "must be a number >= 10 and <= 80" in capsys.readouterr().err

@@ -25,8 +25,8 @@ def _main_exit_code(argv) -> int:
 @pytest.mark.parametrize(
     ("args", "needle"),
     [(["--height-mm", "200"], "out of range"), (["--height-mm", "5"], "out of range"),
-     (["--height-mm", "45,abc"], "height schedule"), (["--duration-s", "-1"], "positive"),
-     (["--duration-s", "0"], "positive")],
+     (["--height-mm", "45,abc"], "height schedule"), (["--duration-s", "-1"], "must be a number > 0"),
+     (["--duration-s", "0"], "must be a number > 0")],
 )  # fmt: skip
 def test_bad_numbers_are_one_line_and_exit_2(tmp_path, capsys, args, needle):
     code = _main_exit_code(["teleop", "--out", str(tmp_path / "run"), *args])
