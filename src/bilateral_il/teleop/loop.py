@@ -81,6 +81,8 @@ def run_teleop(
     seeds: list[int],
     settings: TeleopSettings | None = None,
     progress: Callable[[int], None] | None = None,
+    engine: str = "auto",
+    threads: int | None = None,
 ) -> tuple[list[dict[str, np.ndarray]], list[dict]]:
     """Run ``len(seeds)`` demonstrations as one batch.
 
@@ -89,7 +91,15 @@ def run_teleop(
     schedules : paper height over time, one per env.
     seeds : one per env; the operator's draw and the encoder noise depend only on it.
     settings : durations and configs.
-    progress : called with the number of control steps done, every 100 steps.
+    progress : called with a number of control steps done (a batch's total is the
+        episode's steps): every 100 steps (Python path) or as each env finishes (C path).
+    engine : "c" (the compiled loop, :mod:`bilateral_il.sim.fastloop`: each env alone on
+        its own MuJoCo data, on ``threads`` threads), "python" (this module's loop: one
+        MuJoCo model for the whole batch) or "auto" (C where it supports the settings and
+        builds, else Python). Per env, "c" equals "python" run with that env alone, bit for
+        bit; so with "c" (and "python" at B = 1) a trial's record does not depend on the
+        batch it ran in (docs/performance.md).
+    threads : threads of the C path (default: the CPUs this process may use).
 
     Returns
     -------
@@ -101,6 +111,17 @@ def run_teleop(
     if len(schedules) != b:
         raise ValueError("one height schedule per seed")
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
+    if engine not in ("auto", "c", "python"):
+        raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
+    if engine != "python":
+        from bilateral_il.sim import fastloop
+
+        why = fastloop.unsupported_reason(s, schedules)
+        if why is None:
+            out, op, contact_time = fastloop.run_teleop_c(schedules, seeds, s, steps, progress, threads)
+            return _records_c(out), _metas(schedules, seeds, s, op.trials, contact_time)
+        if engine == "c":
+            raise ValueError(f"the compiled loop cannot run these settings: {why}")
     world = TouchWorld(b, s.sim)
     ctrl = FourChannelBilateral(s.controller, b)
     trials = draw_trials(s.operator, seeds)
@@ -154,8 +175,29 @@ def run_teleop(
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     buf["tau_paper"] *= -1.0  # the torque the slave exerts on the paper
-    records = _split(buf)
-    metas = [
+    return _split(buf), _metas(schedules, seeds, s, trials, op.contact_time_s)
+
+
+def _records_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """Per-env records from the C loop's ``(B, T, k)`` outputs (C-contiguous ``(T, k)`` views)."""
+    names = {
+        "observation.state": "obs", "action": "act_rec",
+        "control.tau_ref_m": "ref_m", "control.tau_ref_s": "ref_s",
+        "control.tau_motor_m": "mot_m", "control.tau_motor_s": "mot_s",
+        "control.tau_dis_m": "dis_m", "control.tau_dis_s": "dis_s",
+        "truth.theta_m": "th_m", "truth.theta_s": "th_s",
+        "truth.tau_hand_m": "hand", "truth.tau_paper_s": "paper",
+        "truth.contact_force_n": "contact", "truth.pen_tip_m": "pen_tip",
+        "truth.paper_height_m": "height", "truth.stylus_tip_m": "stylus_tip",
+    }  # fmt: skip
+    b = len(out["obs"])
+    return [{c: out[names[c]][i] for c in DEMO_COLUMNS} for i in range(b)]
+
+
+def _metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSettings, trials,
+           contact_time_s: np.ndarray) -> list[dict]:  # fmt: skip
+    """Per-env episode metadata (heights, seed, operator draw, configs)."""
+    return [
         {
             "paper_height_mm": schedules[i].initial_mm,
             "height_schedule": schedules[i].label(),
@@ -163,12 +205,11 @@ def run_teleop(
             "seed": int(seeds[i]),
             "operator": trials.episode(i),
             "operator_config": s.operator.to_dict(),
-            "operator_contact_time_s": _time_or_none(op.contact_time_s[i]),
+            "operator_contact_time_s": _time_or_none(contact_time_s[i]),
             "controller": s.controller.to_dict(),
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),
             "package_version": __version__,
         }
-        for i in range(b)
+        for i in range(len(seeds))
     ]
-    return records, metas

@@ -1,0 +1,350 @@
+/* The 1 kHz bilateral teleoperation loop in C (bilateral_il.sim.fastloop compiles and loads it).
+
+   One call runs whole demonstrations: for every env, 13 000 control periods of encoder
+   reading, pseudo-derivative, DOB/RFOB, 4ch law, virtual operator (default behaviour),
+   friction and hand torques, mj_step substeps and recording, with no Python in between.
+   Each env has its own mjData on one shared (read-only) single-env mjModel, so an env's
+   trajectory never depends on the others (no shared constraint solve) and the envs of a
+   call can run on several threads; fl_run_envs(first, count) is called from Python
+   threads over blocks of envs (ctypes releases the GIL).
+
+   It is the same computation as the Python reference path (teleop/loop.py with a
+   single-env TouchWorld, control/*.py, operator/virtual_operator.py), operation for
+   operation, so records are equal bit for bit: every transcendental goes through numpy's
+   own ufunc inner loop (numpy's tanh differs from libm's in the last bit), the code is
+   compiled without FMA contraction, and sums keep numpy's order. tests/sim/test_fastloop.py
+   pins that equality. Keep the two in step when either changes. */
+
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include <mujoco/mujoco.h>
+
+typedef void (*ufunc_loop)(char **args, const intptr_t *dims, const intptr_t *steps, void *data);
+
+typedef struct {
+  /* numpy inner loops (double -> double) and their data pointers */
+  ufunc_loop f_tanh, f_sin, f_cos;
+  void *d_tanh, *d_sin, *d_cos;
+  /* model and per-env data */
+  const mjModel *m;
+  mjData **d;
+  int nenv, nsteps, substeps;
+  int qadr[2][3], vadr[2][3], act[2][3]; /* role 0 master, 1 slave */
+  int tip_site[2], paper_mocap;
+  double base_offset[2][3];
+  /* simulator (true) properties */
+  double quantum, sim_coulomb[3], coulomb_smoothing, sim_limit[3];
+  /* controller */
+  double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s;
+  double half_jkp[3], half_jkd[3], half_kf, ctrl_limit[3];
+  /* kinematics */
+  double l1, l2;
+  /* operator: config scalars */
+  double dt, hand_k, hand_d, force_gain, descend_speed, settle_s;
+  /* operator: per env (nenv,) or (nenv, 3) */
+  const double *period, *amplitude, *center, *press, *radius, *z_int0, *tremor_m;
+  const double *two_pi_hz;    /* (nenv,) 2π·tremor frequency */
+  const double *tremor_phase; /* (nenv, 3) */
+  const int64_t *delay_steps;
+  /* inputs */
+  const double *theta0;    /* (nenv, 3) controller start */
+  const double *lpf_y0;    /* (nenv, 2, 3) DOB low-pass state after reset */
+  const double *tau_rest;  /* (nenv, 2, 3) motor torque at rest after reset */
+  const double *noise;     /* (nenv, nsteps, 2, 3) encoder noise */
+  int nev;
+  const int64_t *ev_step;  /* (nev,) control step of each paper-height change */
+  const double *ev_height; /* (nev, nenv) */
+  /* outputs, env-major (nenv, nsteps, k) */
+  double *obs, *act_rec, *ref_m, *ref_s, *mot_m, *mot_s, *dis_m, *dis_s;
+  double *th_m, *th_s, *hand, *paper, *contact, *pen_tip, *height, *stylus_tip;
+  double *contact_time; /* (nenv,) NaN if never */
+  double *felt;         /* (nenv, maxdepth) scratch ring buffers */
+  int maxdepth;
+} FlJob;
+
+static const intptr_t STEP8[2] = {8, 8};
+
+static inline void npy1(ufunc_loop f, void *data, double *x, double *y, intptr_t n, intptr_t stride) {
+  char *args[2] = {(char *)x, (char *)y};
+  intptr_t steps[2] = {stride, stride};
+  intptr_t dims[1] = {n};
+  f(args, dims, steps, data);
+}
+
+static inline double npy_scalar(ufunc_loop f, void *data, double x) {
+  double y;
+  char *args[2] = {(char *)&x, (char *)&y};
+  intptr_t dims[1] = {1};
+  f(args, dims, STEP8, data);
+  return y;
+}
+
+/* np.minimum / np.maximum semantics (NaN propagates) */
+static inline double clip(double x, double lim) {
+  if (x > lim) x = lim;
+  if (x < -lim) x = -lim;
+  return x;
+}
+
+/* kinematics.jacobian for one master angle vector */
+static void jacobian(const FlJob *j, const double th[3], double jac[3][3]) {
+  double t23 = th[1] + th[2];
+  double l1c2 = j->l1 * npy_scalar(j->f_cos, j->d_cos, th[1]);
+  double l2c23 = j->l2 * npy_scalar(j->f_cos, j->d_cos, t23);
+  double drho3 = -j->l2 * npy_scalar(j->f_sin, j->d_sin, t23);
+  double drho2 = -j->l1 * npy_scalar(j->f_sin, j->d_sin, th[1]) + drho3;
+  double rho = l1c2 + l2c23;
+  double c1 = npy_scalar(j->f_cos, j->d_cos, th[0]), s1 = npy_scalar(j->f_sin, j->d_sin, th[0]);
+  jac[0][0] = -rho * s1;
+  jac[0][1] = drho2 * c1;
+  jac[0][2] = drho3 * c1;
+  jac[1][0] = rho * c1;
+  jac[1][1] = drho2 * s1;
+  jac[1][2] = drho3 * s1;
+  jac[2][0] = 0.0;
+  jac[2][1] = rho;
+  jac[2][2] = l2c23;
+}
+
+static void run_env(const FlJob *j, int e) {
+  const mjModel *m = j->m;
+  mjData *d = j->d[e];
+  const int T = j->nsteps;
+  /* controller state: rows 0 master, 1 slave */
+  double theta[2][3], omega[2][3], tau_res[2][3], theta_prev[2][3], lpf_y[2][3], tau_dis[2][3];
+  double tau_ref[2][3], tau_motor[2][3], tau_in[2][3], applied[2][3];
+  double tmp[2][3], jgw[2][3], g[2][3], f[2][3];
+  double hand_force[3] = {0.0, 0.0, 0.0}, jac[3][3];
+  int jac_valid = 0;
+  /* operator */
+  const int delay = (int)j->delay_steps[e];
+  const int depth = delay + 1;
+  double *felt = j->felt + (size_t)e * j->maxdepth;
+  int ring_k = 0, phase = 0, drawing = 0, ramped = 0; /* 0 DESCEND, 1 SETTLE, 2 DRAW */
+  double z_int = j->z_int0[e], draw_start = INFINITY, op_t = 0.0;
+  const double period = j->period[e], amplitude = j->amplitude[e], center = j->center[e];
+  const double press = j->press[e], radius = j->radius[e], tremor_m = j->tremor_m[e];
+  const double two_pi_hz = j->two_pi_hz[e], *tremor_phase = j->tremor_phase + 3 * e;
+  int ev = 0;
+  double cur_height = d->mocap_pos[3 * j->paper_mocap + 2];
+  j->contact_time[e] = NAN;
+  for (int i = 0; i < depth; i++) felt[i] = 0.0;
+  /* ctrl.reset: estimator at theta0, DOB primed with the nominal gravity; tau_applied = tau_rest */
+  for (int r = 0; r < 2; r++)
+    for (int q = 0; q < 3; q++) {
+      theta[r][q] = j->theta0[3 * e + q];
+      theta_prev[r][q] = theta[r][q];
+      omega[r][q] = 0.0;
+      tau_res[r][q] = 0.0;
+      applied[r][q] = j->tau_rest[6 * e + 3 * r + q];
+    }
+  for (int r = 0; r < 2; r++)
+    for (int q = 0; q < 3; q++) lpf_y[r][q] = j->lpf_y0[6 * e + 3 * r + q];
+  const double *noise = j->noise + (size_t)e * T * 6;
+  for (int k = 0; k < T; k++) {
+    if (ev < j->nev && j->ev_step[ev] == k) {
+      cur_height = j->ev_height[(size_t)ev * j->nenv + e];
+      d->mocap_pos[3 * j->paper_mocap + 2] = cur_height;
+      ev++;
+    }
+    /* world.read_encoders */
+    double enc[2][3];
+    for (int r = 0; r < 2; r++)
+      for (int q = 0; q < 3; q++) {
+        double x = d->qpos[j->qadr[r][q]] + noise[(size_t)k * 6 + 3 * r + q];
+        x = x / j->quantum;
+        x = rint(x);
+        enc[r][q] = x * j->quantum;
+      }
+    /* ctrl.advance: estimator.update */
+    for (int r = 0; r < 2; r++)
+      for (int q = 0; q < 3; q++) {
+        tau_in[r][q] = applied[r][q];
+        theta[r][q] = enc[r][q];
+        /* pseudo-derivative */
+        double dd = theta[r][q] - theta_prev[r][q];
+        dd = dd * j->pd_g;
+        omega[r][q] = omega[r][q] * j->pd_a;
+        omega[r][q] = omega[r][q] + dd;
+        theta_prev[r][q] = theta[r][q];
+        /* DOB */
+        jgw[r][q] = omega[r][q] * j->j_n_g[q];
+        double u = tau_in[r][q] + jgw[r][q];
+        double bu = u * j->lp_b;
+        lpf_y[r][q] = lpf_y[r][q] * j->lp_a;
+        lpf_y[r][q] = lpf_y[r][q] + bu;
+        tau_dis[r][q] = lpf_y[r][q] - jgw[r][q];
+      }
+    /* RFOB: nominal gravity (column-wise numpy calls) and friction (one call on (2, 3)) */
+    {
+      double c23[2] = {theta[0][1] + theta[0][2], theta[1][1] + theta[1][2]};
+      double c2[2] = {theta[0][1], theta[1][1]};
+      npy1(j->f_cos, j->d_cos, c23, c23, 2, 8);
+      npy1(j->f_cos, j->d_cos, c2, c2, 2, 8);
+      for (int r = 0; r < 2; r++) {
+        g[r][0] = 0.0;
+        g[r][2] = c23[r] * j->grav_b;
+        g[r][1] = c2[r] * j->grav_a;
+        g[r][1] = g[r][1] + g[r][2];
+      }
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) {
+          tau_res[r][q] = tau_dis[r][q] - g[r][q];
+          f[r][q] = omega[r][q] / j->omega_s;
+        }
+      npy1(j->f_tanh, j->d_tanh, &f[0][0], &f[0][0], 6, 8);
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) {
+          f[r][q] = f[r][q] * j->nom_coulomb[q];
+          f[r][q] = f[r][q] + j->viscous[q] * omega[r][q];
+          tau_res[r][q] = tau_res[r][q] - f[r][q];
+        }
+    }
+    /* 4ch law */
+    for (int q = 0; q < 3; q++) {
+      double dth = theta[1][q] - theta[0][q];
+      dth = dth * j->half_jkp[q];
+      double dom = omega[1][q] - omega[0][q];
+      dom = dom * j->half_jkd[q];
+      double pos = dth + dom;
+      double force = tau_res[0][q] + tau_res[1][q];
+      force = force * j->half_kf;
+      tau_ref[0][q] = pos - force;
+      tau_ref[1][q] = -pos;
+      tau_ref[1][q] = tau_ref[1][q] - force;
+      for (int r = 0; r < 2; r++) tau_motor[r][q] = clip(tau_ref[r][q] + tau_dis[r][q], j->ctrl_limit[q]);
+    }
+    /* recording (teleop/loop.py) */
+    const size_t o3 = ((size_t)e * T + k) * 3, o9 = ((size_t)e * T + k) * 9, o1 = (size_t)e * T + k;
+    for (int q = 0; q < 3; q++) {
+      j->act_rec[o9 + q] = theta[0][q];
+      j->act_rec[o9 + 3 + q] = omega[0][q];
+      j->act_rec[o9 + 6 + q] = tau_res[0][q];
+      j->obs[o9 + q] = theta[1][q];
+      j->obs[o9 + 3 + q] = omega[1][q];
+      j->obs[o9 + 6 + q] = tau_res[1][q];
+      j->ref_m[o3 + q] = tau_ref[0][q];
+      j->ref_s[o3 + q] = tau_ref[1][q];
+      j->dis_m[o3 + q] = tau_dis[0][q];
+      j->dis_s[o3 + q] = tau_dis[1][q];
+      j->th_m[o3 + q] = d->qpos[j->qadr[0][q]];
+      j->th_s[o3 + q] = d->qpos[j->qadr[1][q]];
+    }
+    double tips[2][3];
+    for (int r = 0; r < 2; r++)
+      for (int q = 0; q < 3; q++) tips[r][q] = d->site_xpos[3 * j->tip_site[r] + q] - j->base_offset[r][q];
+    for (int q = 0; q < 3; q++) {
+      j->stylus_tip[o3 + q] = tips[0][q];
+      j->pen_tip[o3 + q] = tips[1][q];
+    }
+    if (!jac_valid) {
+      double thm[3] = {d->qpos[j->qadr[0][0]], d->qpos[j->qadr[0][1]], d->qpos[j->qadr[0][2]]};
+      jacobian(j, thm, jac);
+      jac_valid = 1;
+    }
+    for (int q = 0; q < 3; q++) { /* -einsum("bij,bi->bj", J, F) */
+      double s = (jac[0][q] * hand_force[0] + jac[1][q] * hand_force[1]) + jac[2][q] * hand_force[2];
+      j->hand[o3 + q] = -s;
+      j->paper[o3 + q] = -d->qfrc_constraint[j->vadr[1][q]]; /* loop.py negates at the end */
+    }
+    {
+      double cf = 0.0;
+      for (int c = 0; c < d->ncon; c++) {
+        const double *ef = d->efc_force + d->contact[c].efc_address;
+        cf += ef[0] + ef[1] + ef[2] + ef[3];
+      }
+      j->contact[o1] = cf;
+    }
+    j->height[o1] = cur_height;
+    /* virtual operator: hand_force(tips[0], master_tip_velocity(), tips[1]) */
+    double vel[3];
+    for (int i = 0; i < 3; i++) { /* einsum("bij,bj->bi", J, v_m): numpy pairs terms 0 and 2 first */
+      vel[i] = (jac[i][0] * d->qvel[j->vadr[0][0]] + jac[i][2] * d->qvel[j->vadr[0][2]]) +
+               jac[i][1] * d->qvel[j->vadr[0][1]];
+    }
+    {
+      const double ot = op_t;
+      const double delayed = felt[((ring_k - delay) % depth + depth) % depth];
+      const double press_error = -delayed - press;
+      const double rise = j->force_gain * press_error * j->dt;
+      if (drawing) {
+        z_int += rise;
+      } else {
+        int descend = phase == 0;
+        if (descend && (-delayed > 0.5 * press)) {
+          j->contact_time[e] = ot;
+          draw_start = ot + j->settle_s;
+          phase = 1;
+        }
+        if (phase == 1 && ot >= draw_start) phase = 2;
+        descend = phase == 0;
+        z_int = descend ? z_int - j->descend_speed * j->dt : z_int + rise;
+        drawing = phase == 2;
+      }
+      double tau = ot - draw_start;
+      if (!(tau >= 0.0)) tau = (tau != tau) ? tau : 0.0; /* np.maximum(x, 0.0) */
+      double amp;
+      if (ramped) {
+        amp = amplitude;
+      } else {
+        double ramp = tau / period;
+        if (ramp > 1.0) ramp = 1.0;
+        ramp = ramp * ramp * (3 - 2 * ramp);
+        amp = ramp * amplitude;
+        ramped = drawing && ramp == 1.0;
+      }
+      double phi = center + amp * npy_scalar(j->f_sin, j->d_sin, 2 * M_PI * tau / period);
+      double p_int[3];
+      p_int[0] = radius * npy_scalar(j->f_cos, j->d_cos, phi);
+      p_int[1] = radius * npy_scalar(j->f_sin, j->d_sin, phi);
+      p_int[2] = z_int;
+      double arg[3];
+      for (int q = 0; q < 3; q++) arg[q] = two_pi_hz * ot + tremor_phase[q];
+      npy1(j->f_sin, j->d_sin, arg, arg, 3, 8);
+      for (int q = 0; q < 3; q++) {
+        p_int[q] = p_int[q] + tremor_m * arg[q];
+        double fq = p_int[q] - tips[0][q];
+        fq = fq * j->hand_k;
+        fq = fq - j->hand_d * vel[q];
+        hand_force[q] = fq;
+      }
+      ring_k = (ring_k + 1) % depth;
+      felt[ring_k] = hand_force[2];
+      op_t = ot + j->dt;
+    }
+    /* world.step(motor, hand) */
+    {
+      double qfrc[2][3];
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) {
+          applied[r][q] = clip(tau_motor[r][q], j->sim_limit[q]);
+          d->ctrl[j->act[r][q]] = applied[r][q];
+          qfrc[r][q] = d->qvel[j->vadr[r][q]] / j->coulomb_smoothing;
+        }
+      npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -j->sim_coulomb[q];
+      for (int q = 0; q < 3; q++) /* J^T F */
+        qfrc[0][q] += (jac[0][q] * hand_force[0] + jac[1][q] * hand_force[1]) + jac[2][q] * hand_force[2];
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q];
+      for (int s = 0; s < j->substeps; s++) mj_step(m, d);
+      jac_valid = 0;
+    }
+    for (int q = 0; q < 3; q++) {
+      j->mot_m[o3 + q] = applied[0][q];
+      j->mot_s[o3 + q] = applied[1][q];
+    }
+  }
+}
+
+/* Run envs [first, first + count) one after the other; returns 0. */
+int fl_run_envs(const FlJob *job, int first, int count) {
+  for (int e = first; e < first + count && e < job->nenv; e++) run_env(job, e);
+  return 0;
+}
+
+size_t fl_job_size(void) { return sizeof(FlJob); }

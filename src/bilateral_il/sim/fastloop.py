@@ -1,0 +1,370 @@
+"""The compiled 1 kHz teleoperation loop (``fastloop.c``): whole demonstrations in C, on threads.
+
+:func:`run_teleop_c` computes exactly what :func:`bilateral_il.teleop.loop.run_teleop`'s
+Python reference path computes for each env *alone* (a single-env :class:`TouchWorld`),
+bit for bit, but with no Python in the 1 kHz loop and with the envs spread over threads:
+every env has its own ``MjData`` on one shared single-env ``MjModel``, so a trial's record
+never depends on the batch it ran in. See docs/performance.md for the measurements and the
+choice, and tests/sim/test_fastloop.py for the equality it keeps.
+
+The C source is compiled at first use with the system C compiler into a cache folder
+(``$BILATERAL_IL_CACHE``, default ``~/.cache/bilateral-il``), keyed by the source, MuJoCo and
+numpy versions; without a compiler :func:`unsupported_reason` says so and the caller keeps
+the Python path. Options the C loop does not implement (the operator's human-like
+behaviours, DART, any simulator, controller or operator field it does not know that is set
+away from its default) also send the caller to the Python path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from bilateral_il import kinematics
+from bilateral_il.control import ControllerConfig, FourChannelBilateral
+from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
+from bilateral_il.signals import CONTROL_PERIOD_S
+from bilateral_il.sim.world import SimConfig, TouchWorld
+
+SOURCE = Path(__file__).with_name("fastloop.c")
+
+#: Fields the C loop reads (or that do not enter the loop); any other field of these
+#: configs must keep its default, or the Python path runs (e.g. options added later).
+_KNOWN = {
+    SimConfig: {
+        "physics_dt_s", "control_period_s", "encoder_counts_per_rev", "encoder_noise_rad",
+        "coulomb_nm", "coulomb_smoothing_rad_s", "torque_limit_nm", "contact_solref",
+        "contact_solimp", "contact_friction", "integrator",
+    },
+    ControllerConfig: {
+        "control_period_s", "inertia_nominal_kgm2", "velocity_cutoff_rad_s", "dob_cutoff_rad_s",
+        "kp", "kd", "kf", "gravity_coeff_nm", "coulomb_nm", "viscous_nms",
+        "friction_smoothing_rad_s", "torque_limit_nm",
+    },
+    OperatorConfig: {
+        "hand_stiffness_n_m", "hand_damping_ns_m", "period_s", "amplitude_rad", "center_rad",
+        "press_force_n", "radius_offset_m", "reaction_delay_s", "tremor_m", "tremor_hz",
+        "start_height_above_paper_m", "descend_speed_m_s", "force_gain_m_ns", "settle_s",
+        "modulation_hz", "correction_source", "dart_hz",
+    },
+}  # fmt: skip
+
+_D = ctypes.POINTER(ctypes.c_double)
+_I64 = ctypes.POINTER(ctypes.c_int64)
+_LOOP = ctypes.c_void_p
+
+
+class _Job(ctypes.Structure):
+    """Mirror of ``FlJob`` in fastloop.c (same order; checked against ``fl_job_size``)."""
+
+    _fields_ = [
+        ("f_tanh", _LOOP), ("f_sin", _LOOP), ("f_cos", _LOOP),
+        ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
+        ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
+        ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
+        ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
+        ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
+        ("base_offset", (ctypes.c_double * 3) * 2),
+        ("quantum", ctypes.c_double), ("sim_coulomb", ctypes.c_double * 3),
+        ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
+        ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
+        ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
+        ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
+        ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
+        ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
+        ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
+        ("l1", ctypes.c_double), ("l2", ctypes.c_double),
+        ("dt", ctypes.c_double), ("hand_k", ctypes.c_double), ("hand_d", ctypes.c_double),
+        ("force_gain", ctypes.c_double), ("descend_speed", ctypes.c_double), ("settle_s", ctypes.c_double),
+        ("period", _D), ("amplitude", _D), ("center", _D), ("press", _D), ("radius", _D),
+        ("z_int0", _D), ("tremor_m", _D), ("two_pi_hz", _D), ("tremor_phase", _D),
+        ("delay_steps", _I64),
+        ("theta0", _D), ("lpf_y0", _D), ("tau_rest", _D), ("noise", _D),
+        ("nev", ctypes.c_int), ("ev_step", _I64), ("ev_height", _D),
+        ("obs", _D), ("act_rec", _D), ("ref_m", _D), ("ref_s", _D), ("mot_m", _D), ("mot_s", _D),
+        ("dis_m", _D), ("dis_s", _D), ("th_m", _D), ("th_s", _D), ("hand", _D), ("paper", _D),
+        ("contact", _D), ("pen_tip", _D), ("height", _D), ("stylus_tip", _D),
+        ("contact_time", _D), ("felt", _D), ("maxdepth", ctypes.c_int),
+    ]  # fmt: skip
+
+
+# -- building ---------------------------------------------------------------------------------
+_lock = threading.Lock()
+_lib: ctypes.CDLL | None = None
+_lib_error: str | None = None
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("BILATERAL_IL_CACHE") or Path.home() / ".cache" / "bilateral-il")
+
+
+def _mujoco_lib() -> Path:
+    pkg = Path(mujoco.__file__).parent
+    libs = sorted(pkg.glob("libmujoco.so*"))
+    if not libs:
+        raise OSError(f"no libmujoco.so in {pkg}")
+    return libs[0]
+
+
+def library() -> ctypes.CDLL:
+    """The compiled loop, built on first use (atomically) into the cache folder; raises OSError."""
+    global _lib, _lib_error
+    with _lock:
+        if _lib is not None:
+            return _lib
+        if _lib_error is not None:
+            raise OSError(_lib_error)
+        try:
+            _lib = _build()
+        except (OSError, subprocess.CalledProcessError) as exc:
+            _lib_error = f"cannot build the compiled loop: {exc}"
+            raise OSError(_lib_error) from exc
+        return _lib
+
+
+def _build() -> ctypes.CDLL:
+    src = SOURCE.read_bytes()
+    mjlib = _mujoco_lib()
+    key = hashlib.sha256(src + mujoco.__version__.encode() + np.__version__.encode() + str(mjlib).encode())
+    out = _cache_dir() / f"fastloop-{key.hexdigest()[:16]}.so"
+    if not out.exists():
+        cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+        if cc is None:
+            raise OSError("no C compiler (cc or gcc) on PATH")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        include = Path(mujoco.__file__).parent / "include"
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+        os.close(fd)
+        try:
+            # no FMA contraction and no fast-math: every operation rounds as numpy's does
+            cmd = [cc, "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", f"-I{include}",
+                   "-o", tmp, str(SOURCE), str(mjlib), f"-Wl,-rpath,{mjlib.parent}", "-lm"]  # fmt: skip
+            subprocess.run(cmd, check=True, capture_output=True, text=True)
+            os.replace(tmp, out)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    lib = ctypes.CDLL(str(out))
+    lib.fl_run_envs.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
+    lib.fl_run_envs.restype = ctypes.c_int
+    lib.fl_job_size.restype = ctypes.c_size_t
+    if lib.fl_job_size() != ctypes.sizeof(_Job):
+        raise OSError(f"FlJob layout mismatch ({lib.fl_job_size()} != {ctypes.sizeof(_Job)} bytes)")
+    return lib
+
+
+class _UFunc(ctypes.Structure):
+    """The head of numpy's ``PyUFuncObject`` (numpy/ufuncobject.h), to reach its inner loops."""
+
+    _fields_ = [
+        ("ob_refcnt", ctypes.c_ssize_t), ("ob_type", ctypes.c_void_p), ("nin", ctypes.c_int),
+        ("nout", ctypes.c_int), ("nargs", ctypes.c_int), ("identity", ctypes.c_int),
+        ("functions", ctypes.POINTER(ctypes.c_void_p)), ("data", ctypes.POINTER(ctypes.c_void_p)),
+        ("ntypes", ctypes.c_int), ("reserved1", ctypes.c_int), ("name", ctypes.c_char_p),
+        ("types", ctypes.POINTER(ctypes.c_char)),
+    ]  # fmt: skip
+
+
+def numpy_loop(ufunc: np.ufunc) -> tuple[int, int]:
+    """Address of ``ufunc``'s float64 → float64 inner loop and its data pointer.
+
+    The C loop calls numpy's own implementation so its results equal numpy's bit for bit
+    (numpy's SIMD tanh differs from libm's). Checked against the ufunc on sample values.
+    """
+    u = _UFunc.from_address(id(ufunc))
+    if u.nin != 1 or u.nout != 1 or u.name != ufunc.__name__.encode():
+        raise OSError(f"unexpected numpy ufunc layout for {ufunc.__name__}")
+    dnum = np.dtype(np.float64).num
+    for i in range(u.ntypes):
+        if u.types[2 * i][0] == dnum and u.types[2 * i + 1][0] == dnum and u.functions[i]:
+            fn, data = u.functions[i], u.data[i] or 0
+            _check_loop(ufunc, fn, data)
+            return fn, data
+    raise OSError(f"numpy {ufunc.__name__} has no float64 loop")
+
+
+def _check_loop(ufunc: np.ufunc, fn: int, data: int) -> None:
+    proto = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_void_p), ctypes.POINTER(ctypes.c_ssize_t),
+                             ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_void_p)  # fmt: skip
+    x = np.linspace(-4.0, 4.0, 1001)
+    y = np.empty_like(x)
+    args = (ctypes.c_void_p * 2)(x.ctypes.data, y.ctypes.data)
+    proto(fn)(args, (ctypes.c_ssize_t * 1)(x.size), (ctypes.c_ssize_t * 2)(8, 8), data)
+    if not np.array_equal(y, ufunc(x)):
+        raise OSError(f"numpy {ufunc.__name__} inner loop does not reproduce the ufunc")
+
+
+# -- what it supports -------------------------------------------------------------------------
+def unsupported_reason(settings, schedules) -> str | None:
+    """Why the compiled loop cannot run these settings (None: it can)."""
+    op = settings.operator
+    if op.modulation_frac > 0 or op.correction_phase_gain_1_s > 0 or op.correction_amp_gain_1_s > 0:
+        return "human-like operator options"
+    if op.dart_force_n > 0 or op.dart_slave_torque_nm > 0:
+        return "DART perturbations"
+    for cfg in (settings.sim, settings.controller, settings.operator):
+        default = type(cfg)()
+        for f in dataclasses.fields(cfg):
+            if f.name not in _KNOWN[type(cfg)] and getattr(cfg, f.name) != getattr(default, f.name):
+                return f"{type(cfg).__name__}.{f.name} is not implemented in the compiled loop"
+    if abs(settings.controller.control_period_s - CONTROL_PERIOD_S) > 1e-15:
+        return "a control period other than 1 ms"
+    if abs(settings.sim.control_period_s - CONTROL_PERIOD_S) > 1e-15:
+        return "a control period other than 1 ms"
+    try:
+        library()
+    except OSError as exc:
+        return str(exc)
+    return None
+
+
+# -- running ----------------------------------------------------------------------------------
+def _arr(a: np.ndarray, dtype=np.float64) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
+def _ptr(a: np.ndarray, kind=_D):
+    return a.ctypes.data_as(kind)
+
+
+def height_events(schedules, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The control steps at which the loop moves the papers, and the heights ``(nev, B)``.
+
+    The same rule as the Python loop: at most one change is applied per step, at the first
+    step whose time reaches it.
+    """
+    changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
+    ev_step, ev_h = [], []
+    for k in range(steps):
+        if not changes:
+            break
+        t = k * CONTROL_PERIOD_S
+        if t >= changes[0] - 1e-12:
+            changes.pop(0)
+            ev_step.append(k)
+            ev_h.append([sc.height_m_at(t) for sc in schedules])
+    return np.array(ev_step, dtype=np.int64), np.array(ev_h, dtype=float).reshape(len(ev_step), len(schedules))
+
+
+def run_teleop_c(
+    schedules, seeds: list[int], settings, steps: int,
+    progress: Callable[[int], None] | None = None, threads: int | None = None,
+) -> tuple[dict[str, np.ndarray], VirtualOperator, np.ndarray]:  # fmt: skip
+    """Run the batch in C; returns ``(B, T, k)`` column arrays, the operator and contact times.
+
+    ``threads`` (default: the CPUs this process may use, at most B) run blocks of envs.
+    """
+    lib = library()
+    s = settings
+    b = len(seeds)
+    sim, cc, oc = s.sim, s.controller, s.operator
+    world = TouchWorld(1, sim)  # the single-env model every env's MjData shares
+    trials = draw_trials(oc, seeds)
+    heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
+    op = VirtualOperator(trials, heights0, oc, s.task, CONTROL_PERIOD_S)
+    theta0 = op.start_theta()  # (B, 3)
+    ctrl = FourChannelBilateral(cc, b)
+    ctrl.reset(theta0, theta0)
+    lpf_y0 = ctrl.estimator.dob._lpf.y.reshape(2, b, 3).transpose(1, 0, 2)  # (B, 2, 3)
+    tau_rest = ctrl.tau_rest  # (B, 2, 3)
+    datas, noise = [], np.empty((b, steps, 2, 3))
+    nblocks = -(-steps // TouchWorld._NOISE_BLOCK)
+    for i in range(b):
+        world.reset(theta0[i : i + 1], heights0[i], seeds=[seeds[i]])
+        datas.append(mujoco.MjData(world.model))
+        mujoco.mj_copyData(datas[-1], world.model, world.data)
+        # the world's noise stream: blocks of _NOISE_BLOCK draws from the env's generator
+        g = world._rngs[0]
+        z = np.concatenate([g.standard_normal((TouchWorld._NOISE_BLOCK, 2, 3)) for _ in range(nblocks)])
+        noise[i] = sim.encoder_noise_rad * z[:steps]
+    ev_step, ev_h = height_events(schedules, steps)
+    cols = {
+        "obs": (9,), "act_rec": (9,), "ref_m": (3,), "ref_s": (3,), "mot_m": (3,), "mot_s": (3,),
+        "dis_m": (3,), "dis_s": (3,), "th_m": (3,), "th_s": (3,), "hand": (3,), "paper": (3,),
+        "contact": (1,), "pen_tip": (3,), "height": (1,), "stylus_tip": (3,),
+    }  # fmt: skip
+    out = {k: np.empty((b, steps) + shape) for k, shape in cols.items()}
+    contact_time = np.full(b, np.nan)
+    maxdepth = int(trials.reaction_delay_steps.max()) + 1
+    felt = np.zeros((b, maxdepth))
+    # per-env operator parameters, as the Python operator holds them
+    per_env = dict(
+        period=_arr(trials.period_s), amplitude=_arr(trials.amplitude_rad), center=_arr(trials.center_rad),
+        press=_arr(trials.press_force_n), radius=_arr(op.radius), z_int0=_arr(op.z_int),
+        tremor_m=_arr(op._tremor_m[:, 0]), two_pi_hz=_arr(op._two_pi_hz[:, 0]),
+        tremor_phase=_arr(trials.tremor_phase),
+    )  # fmt: skip
+    delay = _arr(trials.reaction_delay_steps, np.int64)
+    theta0, lpf_y0, tau_rest, ev_h = _arr(theta0), _arr(lpf_y0), _arr(tau_rest), _arr(ev_h)
+    data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in datas])
+    job = _Job()
+    for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
+        fn, data = numpy_loop(ufunc)
+        setattr(job, f"f_{name}", fn)
+        setattr(job, f"d_{name}", data)
+    job.m, job.d = world.model._address, data_ptrs
+    job.nenv, job.nsteps, job.substeps = b, steps, sim.substeps
+    for r in range(2):
+        for q in range(3):
+            job.qadr[r][q] = int(world._qadr[0, r, q])
+            job.vadr[r][q] = int(world._vadr[0, r, q])
+            job.act[r][q] = int(world._act[0, r, q])
+            job.base_offset[r][q] = float(world._base_offset[0, r, q])
+        job.tip_site[r] = int(world._tip_site[0, r])
+    job.paper_mocap = int(world._paper_mocap[0])
+    job.quantum = world._quantum
+    job.sim_coulomb[:] = [float(v) for v in world._coulomb]
+    job.coulomb_smoothing = sim.coulomb_smoothing_rad_s
+    job.sim_limit[:] = [float(v) for v in world._limit]
+    est = ctrl.estimator
+    job.pd_a, job.pd_g = est.velocity._a, est.velocity._g
+    job.lp_a, job.lp_b = est.dob._lpf._a, est.dob._lpf._b
+    job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
+    nominal = est.rfob.model
+    job.grav_a, job.grav_b = nominal.a, nominal.b
+    job.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
+    job.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
+    job.omega_s = nominal.omega_s
+    job.half_jkp[:] = [float(v) for v in ctrl.half_jkp]
+    job.half_jkd[:] = [float(v) for v in ctrl.half_jkd]
+    job.half_kf = float(ctrl.half_kf)
+    job.ctrl_limit[:] = [float(v) for v in ctrl.limit]
+    job.l1, job.l2 = kinematics.GEOMETRY.link1_m, kinematics.GEOMETRY.link2_m
+    job.dt = op.dt
+    job.hand_k, job.hand_d = oc.hand_stiffness_n_m, oc.hand_damping_ns_m
+    job.force_gain, job.descend_speed, job.settle_s = oc.force_gain_m_ns, oc.descend_speed_m_s, oc.settle_s
+    for name, a in per_env.items():
+        setattr(job, name, _ptr(a))
+    job.delay_steps = _ptr(delay, _I64)
+    job.theta0, job.lpf_y0, job.tau_rest, job.noise = (_ptr(a) for a in (theta0, lpf_y0, tau_rest, noise))
+    job.nev, job.ev_step, job.ev_height = len(ev_step), _ptr(ev_step, _I64), _ptr(ev_h)
+    for name, a in out.items():
+        setattr(job, name, _ptr(a))
+    job.contact_time, job.felt, job.maxdepth = _ptr(contact_time), _ptr(felt), maxdepth
+    n_threads = max(1, min(b, threads or len(os.sched_getaffinity(0))))
+
+    def one(i: int) -> None:
+        lib.fl_run_envs(ctypes.byref(job), i, 1)
+        if progress is not None:
+            progress(steps // b if i < b - 1 else steps - (b - 1) * (steps // b))
+
+    if n_threads == 1:
+        for i in range(b):
+            one(i)
+    else:
+        with ThreadPoolExecutor(n_threads) as pool:
+            list(pool.map(one, range(b)))
+    del datas  # after the C loop: the job points into these and the arrays above
+    return out, op, contact_time
