@@ -34,7 +34,8 @@ def _assert_records_equal(a: dict, b: dict) -> None:
 @needs_c
 def test_compiled_batch_equals_python_loop_for_each_env_alone():
     """Three envs (a height change in one) in C, each equal to the Python loop run alone."""
-    schedules = [HeightSchedule.constant(19.0), HeightSchedule.parse("45,40@1.8"), HeightSchedule.constant(70.0)]
+    schedules = [HeightSchedule.constant(19.0), HeightSchedule.parse("45,40@1.8"),
+                 HeightSchedule.constant(70.0)]  # fmt: skip
     seeds = [3, 11, 5]
     records, metas = run_teleop(schedules, seeds, SETTINGS, engine="c", threads=2)
     for i in range(3):

@@ -6,8 +6,9 @@ devices instead: one prompted trial per paper height and trial (docs/hardware.md
 Defaults follow the paper: paper heights 70, 45 and 19 mm, 5 trials each, 13 s per trial
 at 1 kHz. Episode ``i`` (in height-major order) uses seed ``seed * 10000 + i``, so a
 trial's demonstration depends only on ``--seed`` and its index. Trials run as simulated
-batches of ``--batch-size``; each finished batch's episodes are committed to the dataset
-one by one (atomically), so an interruption keeps every committed episode.
+batches of ``--batch-size`` (default: 2 per CPU on the compiled loop, else 8); while the next
+batch simulates, each finished batch's episodes are committed to the dataset one by one
+(atomically), so an interruption keeps every committed episode.
 """
 
 from __future__ import annotations
@@ -33,8 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--trials-per-height", type=positive_int, default=5)
     p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--batch-size", type=positive_int, default=8,
-                   help="trials simulated together (default 8)")  # fmt: skip
+    p.add_argument("--batch-size", type=positive_int, default=None,
+                   help="trials simulated together (default: 2 per CPU on the compiled loop, "
+                        "else 8)")  # fmt: skip
     p.add_argument(
         "--operator-option",
         action="append",

@@ -181,7 +181,8 @@ def _nan_stats(values: np.ndarray) -> dict[str, np.ndarray]:
         if np.isnan(values).any():
             quantiles = {k: np.nanquantile(values, q, axis=0) for k, q in QUANTILES.items()}
         else:  # the same values as nanquantile (one partition per column), 10x faster
-            quantiles = dict(zip(QUANTILES, np.quantile(values, list(QUANTILES.values()), axis=0)))
+            q = np.quantile(values, list(QUANTILES.values()), axis=0)  # (5, k)
+            quantiles = dict(zip(QUANTILES, q, strict=True))
         return {
             "min": np.nanmin(values, axis=0),
             "max": np.nanmax(values, axis=0),

@@ -54,6 +54,13 @@ def _write_parquet_atomic(path: Path, table: pa.Table) -> None:
         pq.write_table(table, tmp, compression="snappy")
 
 
+def _write_frames_atomic(path: Path, table: pa.Table) -> None:
+    """An episode's data file, without dictionary encoding: float signals rarely repeat, so
+    trying it costs 4x the write time and makes the file larger (docs/performance.md)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="snappy", use_dictionary=False)
+
+
 def _episodes_schema(stat_names: list[str]) -> pa.Schema:
     fields = [
         pa.field("episode_index", pa.int64()),
@@ -340,7 +347,7 @@ class DatasetWriter:
     def _write_episode_files(
         self, root: Path, table: pa.Table, rows: pa.Table, stats: list[dict], new_task: bool
     ) -> None:
-        _write_parquet_atomic(root / v3.data_path(self._next_file), table)
+        _write_frames_atomic(root / v3.data_path(self._next_file), table)
         if new_task:
             _write_parquet_atomic(root / v3.TASKS_PATH, v3.tasks_table(self._tasks))
         _write_parquet_atomic(root / v3.EPISODES_PATH, rows)  # the commit

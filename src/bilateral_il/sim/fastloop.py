@@ -255,7 +255,8 @@ def height_events(schedules, steps: int) -> tuple[np.ndarray, np.ndarray]:
             changes.pop(0)
             ev_step.append(k)
             ev_h.append([sc.height_m_at(t) for sc in schedules])
-    return np.array(ev_step, dtype=np.int64), np.array(ev_h, dtype=float).reshape(len(ev_step), len(schedules))
+    heights = np.array(ev_h, dtype=float).reshape(len(ev_step), len(schedules))
+    return np.array(ev_step, dtype=np.int64), heights
 
 
 def run_teleop_c(

@@ -1,9 +1,12 @@
 """Collecting demonstrations: batches of teleoperated trials committed to a dataset.
 
 Episode ``i`` (in height-major order) uses seed ``seed * 10000 + i``, so a trial's
-demonstration depends only on the collection seed and its index. Trials run as simulated
-batches of ``batch_size``; each finished batch's episodes are committed to the dataset one by
-one (atomically), so an interruption keeps every committed episode.
+demonstration depends only on the collection seed and its index (and, on the compiled loop,
+not on the batch it ran in). Trials run as simulated batches of ``batch_size`` (default
+:func:`default_batch_size`); while one batch is simulated (in a background thread: the
+compiled loop releases the GIL), the previous batch's episodes are summarised and committed
+to the dataset one by one (atomically), so the writer keeps up and an interruption keeps
+every committed episode.
 
 :func:`collect_touch` does the same on two Touch devices, one prompted trial at a time.
 """
@@ -11,7 +14,9 @@ one (atomically), so an interruption keeps every committed episode.
 from __future__ import annotations
 
 import dataclasses
+import os
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 from tqdm import tqdm
 
@@ -49,15 +54,31 @@ def episode_seed(seed: int, index: int) -> int:
     return seed * 10_000 + index
 
 
+def default_batch_size(settings: TeleopSettings, schedules: list[HeightSchedule] | None = None) -> int:
+    """Trials per simulated batch: 2 per CPU on the compiled loop, else 8.
+
+    The compiled loop runs each trial alone on a thread, so a batch only needs enough
+    trials to keep every CPU busy (2 per CPU balance uneven trials) while memory stays small
+    (about 6 MB per 13 s trial, two batches in flight). The Python loop steps one MuJoCo
+    model for the whole batch; 8 amortises its per-step overhead (docs/performance.md).
+    """
+    from bilateral_il.sim import fastloop
+
+    if fastloop.unsupported_reason(settings, schedules or [HeightSchedule.constant(45.0)]) is None:
+        return 2 * max(1, len(os.sched_getaffinity(0)))
+    return 8
+
+
 def collect(
     out: str, heights_mm: list[float], trials_per_height: int, duration_s: float, seed: int,
-    batch_size: int = 8, overwrite: bool = False, append: bool = False, quiet: bool = False,
+    batch_size: int | None = None, overwrite: bool = False, append: bool = False, quiet: bool = False,
     settings: TeleopSettings | None = None,
 ) -> list[dict]:  # fmt: skip
     """Collect demonstrations into ``out``; returns each episode's summary.
 
     ``settings`` (operator, sim, controller options; its duration is replaced by
-    ``duration_s``) defaults to ``TeleopSettings()``.
+    ``duration_s``) defaults to ``TeleopSettings()``; ``batch_size`` to
+    :func:`default_batch_size`.
     """
     for h in heights_mm:
         check_height_mm(h)
@@ -71,14 +92,25 @@ def collect(
     settings = dataclasses.replace(settings or TeleopSettings(), duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
-    with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
-        for b0 in range(0, len(jobs), batch_size):
+    if batch_size is None:
+        batch_size = default_batch_size(settings, [HeightSchedule.constant(h) for h in heights_mm])
+    starts = list(range(0, len(jobs), batch_size))
+
+    def simulate(b0: int) -> tuple[list[dict], list[dict]]:
+        batch = jobs[b0 : b0 + batch_size]
+        seeds = [episode_seed(seed, start + b0 + i) for i in range(len(batch))]
+        schedules = [HeightSchedule.constant(h) for h, _ in batch]
+        desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
+        with tqdm(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
+            return run_teleop(schedules, seeds, settings, progress=bar.update)
+
+    with DatasetWriter(out, overwrite=overwrite, append=append) as writer, ThreadPoolExecutor(1) as sim:
+        pending = sim.submit(simulate, starts[0]) if starts else None
+        for n, b0 in enumerate(starts):
+            records, metas = pending.result()
+            # the next batch simulates while this one is summarised and written
+            pending = sim.submit(simulate, starts[n + 1]) if n + 1 < len(starts) else None
             batch = jobs[b0 : b0 + batch_size]
-            seeds = [episode_seed(seed, start + b0 + i) for i in range(len(batch))]
-            schedules = [HeightSchedule.constant(h) for h, _ in batch]
-            desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
-            with tqdm(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
-                records, metas = run_teleop(schedules, seeds, settings, progress=bar.update)
             for (h, k), record, meta in zip(batch, records, metas, strict=False):
                 summary = summarize(record, settings.task)
                 meta.update(trial=k, metrics=summary["metrics"], success=summary["success"],
@@ -95,6 +127,9 @@ def collect(
                         f"{summary['passes_a']}/{summary['passes_b']}"
                         f"{'' if summary['all_goals_met'] else '  (goal missed: ' + summary['reason'] + ')'}"
                     )
+            del records, metas
+        if pending is not None:
+            pending.cancel()
     return summaries
 
 
