@@ -23,6 +23,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 import threading
 from collections.abc import Callable
@@ -129,7 +130,9 @@ def library() -> ctypes.CDLL:
         try:
             _lib = _build()
         except (OSError, subprocess.CalledProcessError) as exc:
-            _lib_error = f"cannot build the compiled loop: {exc}"
+            detail = getattr(exc, "stderr", None) or exc
+            _lib_error = f"cannot build the compiled loop: {str(detail).strip().splitlines()[-1]}"
+            print(f"note: {_lib_error}; the Python loop runs instead (slower)", file=sys.stderr)
             raise OSError(_lib_error) from exc
         return _lib
 
