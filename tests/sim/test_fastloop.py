@@ -85,3 +85,15 @@ def test_height_events_follow_the_python_rule():
     # two changes inside one period: one per step, each to the height of that step's time
     steps, heights = fastloop.height_events([HeightSchedule.parse("45,31@0.0105,40@0.0106")], 30)
     assert steps.tolist() == [11, 12] and heights[:, 0] == pytest.approx([0.040, 0.040])
+
+
+@dataclasses.dataclass
+class _SettingsWithDelay(TeleopSettings):
+    link_delay_ms: float = 0.0
+
+
+def test_a_settings_option_added_later_takes_the_python_path_unless_off():
+    sched = [HeightSchedule.constant(45.0)]
+    assert "link_delay_ms" in fastloop.unsupported_reason(_SettingsWithDelay(link_delay_ms=2.0), sched)
+    if HAVE_C:
+        assert fastloop.unsupported_reason(_SettingsWithDelay(), sched) is None

@@ -217,6 +217,13 @@ def unsupported_reason(settings, schedules) -> str | None:
         return "human-like operator options"
     if op.dart_force_n > 0 or op.dart_slave_torque_nm > 0:
         return "DART perturbations"
+    # the settings' own fields: anything beyond these (an option added later) must be at
+    # its default; DrawingTask enters only through the operator's arc radius
+    known_settings = {"duration_s", "controller", "sim", "operator", "task"}
+    default_settings = type(settings)()
+    for f in dataclasses.fields(settings):
+        if f.name not in known_settings and getattr(settings, f.name) != getattr(default_settings, f.name):
+            return f"{type(settings).__name__}.{f.name} is not implemented in the compiled loop"
     for cfg in (settings.sim, settings.controller, settings.operator):
         default = type(cfg)()
         for f in dataclasses.fields(cfg):
