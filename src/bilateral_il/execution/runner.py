@@ -100,23 +100,40 @@ def run_autonomous(
     seeds: list[int],
     settings: RunSettings | None = None,
     progress: Callable[[int], None] | None = None,
+    engine: str = "auto",
+    threads: int | None = None,
 ) -> list[RunResult]:
     """Run one autonomous episode per (schedule, seed) as one simulated batch.
 
     Returns one :class:`RunResult` per environment; never raises for a misbehaving
     policy (non-finite outputs end that environment's episode through the watchdog).
+    ``engine``: "c" (the 1 ms periods between policy steps compiled,
+    :mod:`bilateral_il.sim.fastrun`: each env alone on its own MuJoCo data, on ``threads``
+    threads), "python" (this loop, one MuJoCo model for the batch) or "auto" (C where it
+    supports the settings, else Python). Per env, "c" equals "python" run with that env
+    alone, bit for bit (docs/performance.md).
     """
     s = settings or RunSettings()
     check_compatible(s.command, policy.kind)
     b = len(seeds)
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
-    world = TouchWorld(b, s.sim)
-    device = SimSlaveDevice(world)  # the slave through the device interface (DESIGN.md §10)
-    follower = CommandFollower(s.controller, b)
+    if engine not in ("auto", "c", "python"):
+        raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
     if s.lpf_rate not in ("control", "policy"):
         raise ValueError(f"lpf_rate must be 'control' or 'policy', got {s.lpf_rate!r}")
     if s.command_hold not in ("zoh", "linear"):
         raise ValueError(f"command_hold must be 'zoh' or 'linear', got {s.command_hold!r}")
+    if engine != "python":
+        from bilateral_il.sim import fastrun
+
+        why = fastrun.unsupported_reason(s, schedules)
+        if why is None:
+            return _run_compiled(policy, schedules, seeds, s, steps, progress, threads)
+        if engine == "c":
+            raise ValueError(f"the compiled loop cannot run these settings: {why}")
+    world = TouchWorld(b, s.sim)
+    device = SimSlaveDevice(world)  # the slave through the device interface (DESIGN.md §10)
+    follower = CommandFollower(s.controller, b)
     lpf_per_ms = s.command == "fb" and s.lpf_rate == "control"
     # with the 1 ms LPF the generator gives the unfiltered x of eqs. 12-14 (K = 0 there)
     command = make_command(s.command, batch_size=b, lpf_k=0.0 if lpf_per_ms else s.lpf_k)
@@ -184,8 +201,13 @@ def run_autonomous(
             rec[name][:, k] = truth[name]
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
+    return _results(schedules, seeds, s, policy.kind, rec, [str(r) for r in reasons], watchdog.stop_step)
+
+
+def _results(schedules, seeds, s: RunSettings, kind: str, rec: dict[str, np.ndarray], reasons: list[str],
+             stop_step: np.ndarray) -> list[RunResult]:  # fmt: skip
     results = []
-    for i in range(b):
+    for i in range(len(seeds)):
         meta = {
             "paper_height_mm": schedules[i].initial_mm,
             "height_schedule": schedules[i].label(),
@@ -195,11 +217,9 @@ def run_autonomous(
             "lpf_k": s.lpf_k,
             "lpf_rate": s.lpf_rate,
             "command_hold": s.command_hold,
-            "policy_kind": policy.kind,
+            "policy_kind": kind,
             "stop_reason": str(reasons[i]),
-            "stop_time_s": (
-                float(watchdog.stop_step[i] * CONTROL_PERIOD_S) if watchdog.stop_step[i] >= 0 else None
-            ),  # fmt: skip
+            "stop_time_s": float(stop_step[i] * CONTROL_PERIOD_S) if stop_step[i] >= 0 else None,
             "controller": s.controller.to_dict(),
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),
@@ -208,3 +228,69 @@ def run_autonomous(
         }
         results.append(RunResult({c: rec[c][i] for c in RUN_COLUMNS}, meta, str(reasons[i])))
     return results
+
+
+def _run_compiled(
+    policy: PolicyLike, schedules: list[HeightSchedule], seeds: list[int], s: RunSettings, steps: int,
+    progress: Callable[[int], None] | None, threads: int | None,
+) -> list[RunResult]:  # fmt: skip
+    """:func:`run_autonomous` with the periods between policy steps in C (same records, per env)."""
+    from bilateral_il.sim.fastrun import CompiledSlaves
+
+    b = len(seeds)
+    lpf_per_ms = s.command == "fb" and s.lpf_rate == "control"
+    command = make_command(s.command, batch_size=b, lpf_k=0.0 if lpf_per_ms else s.lpf_k)
+    theta0 = start_theta(schedules, seeds, s.start, s.task)
+    slaves = CompiledSlaves(s, schedules, seeds, theta0, steps, lpf_per_ms, threads)
+    policy.reset(b)
+    rec = allocate(RUN_COLUMNS, b, steps)
+    s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
+    s_hat_now = m_hat_now = None
+    s_hat_rec = m_hat_rec = None
+    x_next = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
+    external: dict[int, str] = {}  # stops decided here (a policy that raised), by env
+    try:
+        for k in range(0, steps, STEPS_PER_POLICY):
+            try:
+                s_hat_next, m_hat_next = policy.step(s_res, m_hat_now)
+            except Exception as exc:  # a broken policy must not crash the batch
+                for i in np.flatnonzero(~slaves.stopped()):
+                    external[int(i)] = f"policy raised {type(exc).__name__}: {exc}"
+                slaves.stop(np.ones(b, bool), k)
+                s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
+                m_hat_next = np.full((b, 9), np.nan)
+            cmd_x = command.update(m_hat_next, s_hat_now, s_res)
+            x_prev, x_next = x_next, cmd_x
+            s_hat_now, m_hat_now = s_hat_next, m_hat_next
+            prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
+            slaves.run(k, x_prev, x_next, prediction)
+            end = min(k + STEPS_PER_POLICY, steps)
+            s_res = slaves.out["obs"][:, end - 1].copy()
+            for name, held in (("prediction.slave", s_hat_rec), ("prediction.master", m_hat_rec)):
+                if held is not None:
+                    rec[name][:, k:end] = held[:, None]
+            if k + STEPS_PER_POLICY - 1 < steps:  # the prediction for frame k + 19 has come
+                s_hat_rec, m_hat_rec = s_hat_now, m_hat_now
+                last = k + STEPS_PER_POLICY - 1
+                if s_hat_rec is not None:
+                    rec["prediction.slave"][:, last] = s_hat_rec
+                if m_hat_rec is not None:
+                    rec["prediction.master"][:, last] = m_hat_rec
+            if progress is not None:
+                for done in range(k + 1, end + 1):
+                    if done % 100 == 0:
+                        progress(100)
+    finally:
+        slaves.close()
+    out = slaves.out
+    names = {
+        "observation.state": "obs", "command.state": "cmd_rec", "control.tau_ref_s": "ref",
+        "control.tau_motor_s": "mot", "control.tau_dis_s": "dis", "truth.theta_s": "th",
+        "truth.tau_paper_s": "paper", "truth.contact_force_n": "contact", "truth.pen_tip_m": "pen_tip",
+        "truth.paper_height_m": "height",
+    }  # fmt: skip
+    for col, key in names.items():
+        rec[col] = out[key]
+    reasons = [external.get(i) or slaves.reason(i) for i in range(b)]
+    stop_step = np.array([e.stop_step for e in slaves.envs], dtype=np.int64)
+    return _results(schedules, seeds, s, policy.kind, rec, reasons, stop_step)

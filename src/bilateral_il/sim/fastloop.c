@@ -348,3 +348,241 @@ int fl_run_envs(const FlJob *job, int first, int count) {
 }
 
 size_t fl_job_size(void) { return sizeof(FlJob); }
+
+/* ---- autonomous execution: the slave following the command, 1 ms periods between policy steps ----
+
+   The same computation as execution/runner.py with a single-env TouchWorld (SimSlaveDevice:
+   the idle master held by -0.05·ω), control/CommandFollower and execution/watchdog.py, for
+   the periods between two policy steps; the policy and the command generator stay in Python.
+   Watchdog reasons come back as codes that Python words as the watchdog does. */
+
+typedef struct {
+  double theta[3], omega[3], tau_res[3], theta_prev[3], lpf_y[3];
+  double applied[3]; /* slave torque applied over the last period */
+  double cmd[9];
+  int64_t sat_count[3];
+  int64_t stop_step;
+  int stopped, reason, reason_joint, ev;
+  double reason_value;
+  double cur_height;
+} FrEnv;
+
+enum { WD_NONE = 0, WD_CMD = 1, WD_PRED = 2, WD_STATE = 3, WD_TORQUE = 4, WD_OVER = 5, WD_UNDER = 6, WD_SAT = 7 };
+
+typedef struct {
+  ufunc_loop f_tanh, f_sin, f_cos;
+  void *d_tanh, *d_sin, *d_cos;
+  const mjModel *m;
+  mjData **d;
+  int nenv, nsteps, substeps;
+  int qadr[2][3], vadr[2][3], act[2][3];
+  int tip_site[2], paper_mocap;
+  double base_offset[2][3];
+  double quantum, sim_coulomb[3], coulomb_smoothing, sim_limit[3];
+  double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s;
+  double half_jkp[3], half_jkd[3], half_kf, ctrl_limit[3];
+  /* command hold and 1 ms LPF */
+  int linear, lpf_per_ms;
+  double lpf_k;
+  /* watchdog */
+  double wd_lo[3], wd_hi[3], wd_sat_level[3], wd_damping;
+  int64_t wd_sat_steps;
+  /* this segment */
+  int k0, nseg, npred;
+  const double *x_prev, *x_next; /* (nenv, 9) */
+  const double *pred;            /* (nenv, npred), checked at step k0 when npred > 0 */
+  const double *noise;           /* (nenv, nsteps, 2, 3) */
+  int nev;
+  const int64_t *ev_step;
+  const double *ev_height; /* (nev, nenv) */
+  FrEnv *env;
+  /* outputs (nenv, nsteps, k) */
+  double *obs, *cmd_rec, *ref, *mot, *dis, *th, *paper, *contact, *pen_tip, *height;
+} FrJob;
+
+static int all_finite(const double *x, int n) {
+  for (int i = 0; i < n; i++)
+    if (!isfinite(x[i])) return 0;
+  return 1;
+}
+
+static void run_segment(const FrJob *j, int e) {
+  const mjModel *m = j->m;
+  mjData *d = j->d[e];
+  FrEnv *s = j->env + e;
+  const int T = j->nsteps;
+  const double *xp = j->x_prev + 9 * e, *xn = j->x_next + 9 * e;
+  for (int k = j->k0; k < j->k0 + j->nseg && k < T; k++) {
+    if (s->ev < j->nev && j->ev_step[s->ev] == k) {
+      s->cur_height = j->ev_height[(size_t)s->ev * j->nenv + e];
+      d->mocap_pos[3 * j->paper_mocap + 2] = s->cur_height;
+      s->ev++;
+    }
+    /* the command of this frame */
+    double x_now[9];
+    if (j->linear) {
+      const double w = (double)(k % 20 + 1) / 20; /* STEPS_PER_POLICY */
+      for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
+    } else {
+      for (int i = 0; i < 9; i++) x_now[i] = xn[i];
+    }
+    if (j->lpf_per_ms && k > 0) {
+      for (int i = 0; i < 9; i++) s->cmd[i] = j->lpf_k * s->cmd[i] + (1.0 - j->lpf_k) * x_now[i];
+    } else {
+      for (int i = 0; i < 9; i++) s->cmd[i] = x_now[i];
+    }
+    /* device.get_observation: the slave's encoders */
+    const double *nz = j->noise + ((size_t)e * T + k) * 6 + 3;
+    double theta[3];
+    for (int q = 0; q < 3; q++) {
+      double x = d->qpos[j->qadr[1][q]] + nz[q];
+      x = x / j->quantum;
+      x = rint(x);
+      theta[q] = x * j->quantum;
+    }
+    /* follower.step: estimator.update, then the slave law */
+    double jgw[3], tau_dis[3], g[3], f[3], tau_ref[3], tau_motor[3];
+    for (int q = 0; q < 3; q++) {
+      s->theta[q] = theta[q];
+      double dd = s->theta[q] - s->theta_prev[q];
+      dd = dd * j->pd_g;
+      s->omega[q] = s->omega[q] * j->pd_a;
+      s->omega[q] = s->omega[q] + dd;
+      s->theta_prev[q] = s->theta[q];
+      jgw[q] = s->omega[q] * j->j_n_g[q];
+      double u = s->applied[q] + jgw[q];
+      double bu = u * j->lp_b;
+      s->lpf_y[q] = s->lpf_y[q] * j->lp_a;
+      s->lpf_y[q] = s->lpf_y[q] + bu;
+      tau_dis[q] = s->lpf_y[q] - jgw[q];
+    }
+    {
+      double c23 = s->theta[1] + s->theta[2], c2 = s->theta[1];
+      npy1(j->f_cos, j->d_cos, &c23, &c23, 1, 8);
+      npy1(j->f_cos, j->d_cos, &c2, &c2, 1, 8);
+      g[0] = 0.0;
+      g[2] = c23 * j->grav_b;
+      g[1] = c2 * j->grav_a;
+      g[1] = g[1] + g[2];
+      for (int q = 0; q < 3; q++) {
+        s->tau_res[q] = tau_dis[q] - g[q];
+        f[q] = s->omega[q] / j->omega_s;
+      }
+      npy1(j->f_tanh, j->d_tanh, f, f, 3, 8);
+      for (int q = 0; q < 3; q++) {
+        f[q] = f[q] * j->nom_coulomb[q];
+        f[q] = f[q] + j->viscous[q] * s->omega[q];
+        s->tau_res[q] = s->tau_res[q] - f[q];
+      }
+    }
+    for (int q = 0; q < 3; q++) {
+      tau_ref[q] = j->half_jkp[q] * (s->cmd[q] - s->theta[q]) + j->half_jkd[q] * (s->cmd[3 + q] - s->omega[q]) -
+                   j->half_kf * (s->cmd[6 + q] + s->tau_res[q]);
+      tau_motor[q] = clip(tau_ref[q] + tau_dis[q], j->ctrl_limit[q]);
+    }
+    /* watchdog.check */
+    {
+      const int running = !s->stopped;
+      int sustained[3], over[3], under[3], bad = 0;
+      for (int q = 0; q < 3; q++) {
+        const int saturated = fabs(tau_motor[q]) >= j->wd_sat_level[q];
+        if (running) s->sat_count[q] = saturated ? s->sat_count[q] + 1 : 0;
+        sustained[q] = s->sat_count[q] >= j->wd_sat_steps;
+        over[q] = s->theta[q] > j->wd_hi[q];
+        under[q] = s->theta[q] < j->wd_lo[q];
+        bad |= sustained[q] | over[q] | under[q];
+      }
+      const int check_pred = k == j->k0 && j->npred > 0;
+      const double *pred = j->pred + (size_t)e * (j->npred > 0 ? j->npred : 0);
+      const int cmd_ok = all_finite(s->cmd, 9), pred_ok = !check_pred || all_finite(pred, j->npred);
+      const int state_ok = all_finite(s->theta, 3) && all_finite(s->omega, 3);
+      const int torque_ok = all_finite(tau_motor, 3);
+      bad |= !cmd_ok | !pred_ok | !state_ok | !torque_ok;
+      if (bad && running) {
+        int reason = WD_NONE, joint = 0;
+        double value = 0.0;
+        if (!cmd_ok) {
+          reason = WD_CMD;
+        } else if (!pred_ok) {
+          reason = WD_PRED;
+        } else if (!state_ok) {
+          reason = WD_STATE;
+        } else if (!torque_ok) {
+          reason = WD_TORQUE;
+        } else if (over[0] | under[0] | over[1] | under[1] | over[2] | under[2]) {
+          for (joint = 0; !(over[joint] | under[joint]); joint++) {
+          }
+          reason = over[joint] ? WD_OVER : WD_UNDER;
+          value = s->theta[joint];
+        } else if (sustained[0] | sustained[1] | sustained[2]) {
+          for (joint = 0; !sustained[joint]; joint++) {
+          }
+          reason = WD_SAT;
+          value = (double)s->sat_count[joint];
+        }
+        if (reason != WD_NONE) {
+          s->stopped = 1;
+          s->stop_step = k;
+          s->reason = reason;
+          s->reason_joint = joint;
+          s->reason_value = value;
+        }
+      }
+    }
+    /* world.truth() before the step */
+    const size_t o3 = ((size_t)e * T + k) * 3, o9 = ((size_t)e * T + k) * 9, o1 = (size_t)e * T + k;
+    for (int q = 0; q < 3; q++) {
+      j->th[o3 + q] = d->qpos[j->qadr[1][q]];
+      j->paper[o3 + q] = -d->qfrc_constraint[j->vadr[1][q]];
+      j->pen_tip[o3 + q] = d->site_xpos[3 * j->tip_site[1] + q] - j->base_offset[1][q];
+    }
+    {
+      double cf = 0.0;
+      for (int c = 0; c < d->ncon; c++) {
+        const double *ef = d->efc_force + d->contact[c].efc_address;
+        cf += ef[0] + ef[1] + ef[2] + ef[3];
+      }
+      j->contact[o1] = cf;
+    }
+    j->height[o1] = s->cur_height;
+    /* device.send_action(watchdog.safe_torque(...)): the world steps both devices */
+    {
+      double motor[2][3], qfrc[2][3];
+      for (int q = 0; q < 3; q++) {
+        double hold = -j->wd_damping * s->omega[q];
+        if (!isfinite(hold)) hold = 0.0;
+        motor[1][q] = s->stopped ? hold : tau_motor[q];
+        motor[0][q] = -0.05 * d->qvel[j->vadr[0][q]];
+      }
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) {
+          double a = clip(motor[r][q], j->sim_limit[q]);
+          if (r == 1) s->applied[q] = a;
+          d->ctrl[j->act[r][q]] = a;
+          qfrc[r][q] = d->qvel[j->vadr[r][q]] / j->coulomb_smoothing;
+        }
+      npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
+      for (int r = 0; r < 2; r++)
+        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q] * -j->sim_coulomb[q];
+      for (int st = 0; st < j->substeps; st++) mj_step(m, d);
+    }
+    /* recording */
+    for (int q = 0; q < 3; q++) {
+      j->obs[o9 + q] = s->theta[q];
+      j->obs[o9 + 3 + q] = s->omega[q];
+      j->obs[o9 + 6 + q] = s->tau_res[q];
+      j->ref[o3 + q] = tau_ref[q];
+      j->mot[o3 + q] = s->applied[q];
+      j->dis[o3 + q] = tau_dis[q];
+    }
+    for (int i = 0; i < 9; i++) j->cmd_rec[o9 + i] = s->cmd[i];
+  }
+}
+
+int fr_run_segment(const FrJob *job, int first, int count) {
+  for (int e = first; e < first + count && e < job->nenv; e++) run_segment(job, e);
+  return 0;
+}
+
+size_t fr_job_size(void) { return sizeof(FrJob); }
+size_t fr_env_size(void) { return sizeof(FrEnv); }

@@ -219,16 +219,11 @@ def unsupported_reason(settings, schedules) -> str | None:
         return "DART perturbations"
     # the settings' own fields: anything beyond these (an option added later) must be at
     # its default; DrawingTask enters only through the operator's arc radius
-    known_settings = {"duration_s", "controller", "sim", "operator", "task"}
-    default_settings = type(settings)()
-    for f in dataclasses.fields(settings):
-        if f.name not in known_settings and getattr(settings, f.name) != getattr(default_settings, f.name):
-            return f"{type(settings).__name__}.{f.name} is not implemented in the compiled loop"
+    why = unknown_field(settings, {"duration_s", "controller", "sim", "operator", "task"})
     for cfg in (settings.sim, settings.controller, settings.operator):
-        default = type(cfg)()
-        for f in dataclasses.fields(cfg):
-            if f.name not in _KNOWN[type(cfg)] and getattr(cfg, f.name) != getattr(default, f.name):
-                return f"{type(cfg).__name__}.{f.name} is not implemented in the compiled loop"
+        why = why or unknown_field(cfg, _KNOWN[type(cfg)])
+    if why:
+        return why
     if abs(settings.controller.control_period_s - CONTROL_PERIOD_S) > 1e-15:
         return "a control period other than 1 ms"
     if abs(settings.sim.control_period_s - CONTROL_PERIOD_S) > 1e-15:
@@ -237,6 +232,15 @@ def unsupported_reason(settings, schedules) -> str | None:
         library()
     except OSError as exc:
         return str(exc)
+    return None
+
+
+def unknown_field(cfg, known: set[str]) -> str | None:
+    """The first field of dataclass ``cfg`` outside ``known`` that is away from its default."""
+    default = type(cfg)()
+    for f in dataclasses.fields(cfg):
+        if f.name not in known and getattr(cfg, f.name) != getattr(default, f.name):
+            return f"{type(cfg).__name__}.{f.name} is not implemented in the compiled loop"
     return None
 
 

@@ -1,0 +1,261 @@
+"""The compiled slave loop of autonomous execution: the 1 ms periods between policy steps in C.
+
+:class:`CompiledSlaves` runs, for B envs each on its own ``MjData`` of the single-env model,
+the periods of :func:`bilateral_il.execution.runner.run_autonomous` between two policy steps:
+the command hold and 1 ms LPF, the slave's encoders, :class:`~bilateral_il.control.CommandFollower`,
+the watchdog, the ground truth, the world step with the idle master's damped hold, and the
+recording. The policy and the command generator stay in Python. Bit for bit the Python path
+run with each env alone (tests/execution/test_runner_compiled.py); see docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import mujoco
+import numpy as np
+
+from bilateral_il.control import CommandFollower
+from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
+from bilateral_il.sim import fastloop
+from bilateral_il.sim.world import TouchWorld
+
+_D = ctypes.POINTER(ctypes.c_double)
+_I64 = ctypes.POINTER(ctypes.c_int64)
+_KNOWN_RUN = {"duration_s", "command", "lpf_k", "lpf_rate", "command_hold", "controller", "sim", "task",
+              "watchdog", "start"}  # fmt: skip
+_KNOWN_WATCHDOG = {"joint_min_rad", "joint_max_rad", "torque_limit_nm", "saturation_fraction",
+                   "saturation_duration_s", "control_period_s", "damping_nms"}  # fmt: skip
+
+
+class _Env(ctypes.Structure):
+    """Mirror of ``FrEnv`` in fastloop.c."""
+
+    _fields_ = [
+        ("theta", ctypes.c_double * 3), ("omega", ctypes.c_double * 3), ("tau_res", ctypes.c_double * 3),
+        ("theta_prev", ctypes.c_double * 3), ("lpf_y", ctypes.c_double * 3), ("applied", ctypes.c_double * 3),
+        ("cmd", ctypes.c_double * 9), ("sat_count", ctypes.c_int64 * 3), ("stop_step", ctypes.c_int64),
+        ("stopped", ctypes.c_int), ("reason", ctypes.c_int), ("reason_joint", ctypes.c_int),
+        ("ev", ctypes.c_int), ("reason_value", ctypes.c_double), ("cur_height", ctypes.c_double),
+    ]  # fmt: skip
+
+
+class _Job(ctypes.Structure):
+    """Mirror of ``FrJob`` in fastloop.c."""
+
+    _fields_ = [
+        ("f_tanh", ctypes.c_void_p), ("f_sin", ctypes.c_void_p), ("f_cos", ctypes.c_void_p),
+        ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
+        ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
+        ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
+        ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
+        ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
+        ("base_offset", (ctypes.c_double * 3) * 2),
+        ("quantum", ctypes.c_double), ("sim_coulomb", ctypes.c_double * 3),
+        ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
+        ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
+        ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
+        ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
+        ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
+        ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
+        ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
+        ("linear", ctypes.c_int), ("lpf_per_ms", ctypes.c_int), ("lpf_k", ctypes.c_double),
+        ("wd_lo", ctypes.c_double * 3), ("wd_hi", ctypes.c_double * 3), ("wd_sat_level", ctypes.c_double * 3),
+        ("wd_damping", ctypes.c_double), ("wd_sat_steps", ctypes.c_int64),
+        ("k0", ctypes.c_int), ("nseg", ctypes.c_int), ("npred", ctypes.c_int),
+        ("x_prev", _D), ("x_next", _D), ("pred", _D), ("noise", _D),
+        ("nev", ctypes.c_int), ("ev_step", _I64), ("ev_height", _D), ("env", ctypes.POINTER(_Env)),
+        ("obs", _D), ("cmd_rec", _D), ("ref", _D), ("mot", _D), ("dis", _D), ("th", _D), ("paper", _D),
+        ("contact", _D), ("pen_tip", _D), ("height", _D),
+    ]  # fmt: skip
+
+
+def unsupported_reason(settings, schedules) -> str | None:
+    """Why the compiled slave loop cannot run these :class:`RunSettings` (None: it can)."""
+    why = fastloop.unknown_field(settings, _KNOWN_RUN)
+    why = why or fastloop.unknown_field(settings.watchdog, _KNOWN_WATCHDOG)
+    for cfg in (settings.sim, settings.controller):
+        why = why or fastloop.unknown_field(cfg, fastloop._KNOWN[type(cfg)])
+    if why:
+        return why
+    if abs(settings.watchdog.control_period_s - CONTROL_PERIOD_S) > 1e-15:
+        return "a watchdog period other than 1 ms"
+    for period in (settings.controller.control_period_s, settings.sim.control_period_s):
+        if abs(period - CONTROL_PERIOD_S) > 1e-15:
+            return "a control period other than 1 ms"
+    try:
+        lib = fastloop.library()
+    except OSError as exc:
+        return str(exc)
+    if lib.fr_job_size() != ctypes.sizeof(_Job) or lib.fr_env_size() != ctypes.sizeof(_Env):
+        return "FrJob/FrEnv layout mismatch"
+    return None
+
+
+class CompiledSlaves:
+    """B slave envs of an autonomous run, stepped in C between policy steps.
+
+    Parameters
+    ----------
+    settings : the run's :class:`~bilateral_il.execution.runner.RunSettings`.
+    schedules, seeds : one per env.
+    theta0 : start poses ``(B, 3)``.
+    steps : control periods of the episode.
+    lpf_per_ms : whether the fb command's LPF runs at the control period.
+    threads : threads over envs (default: the CPUs this process may use).
+    """
+
+    def __init__(self, settings, schedules, seeds, theta0: np.ndarray, steps: int, lpf_per_ms: bool,
+                 threads: int | None = None) -> None:  # fmt: skip
+        lib = fastloop.library()
+        lib.fr_run_segment.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
+        self._lib = lib
+        s = settings
+        b = self.batch_size = len(seeds)
+        self.steps = steps
+        self.world = world = TouchWorld(1, s.sim)
+        follower = CommandFollower(s.controller, b)
+        follower.reset(theta0)
+        heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
+        self._datas, self._noise = [], np.empty((b, steps, 2, 3))
+        nblocks = -(-steps // TouchWorld._NOISE_BLOCK)
+        for i in range(b):
+            world.reset(theta0[i : i + 1], heights0[i], seeds=[seeds[i]])
+            self._datas.append(mujoco.MjData(world.model))
+            mujoco.mj_copyData(self._datas[-1], world.model, world.data)
+            g = world._rngs[0]
+            z = np.concatenate([g.standard_normal((TouchWorld._NOISE_BLOCK, 2, 3)) for _ in range(nblocks)])
+            self._noise[i] = s.sim.encoder_noise_rad * z[:steps]
+        self._ev_step, ev_h = fastloop.height_events(schedules, steps)
+        self._ev_h = np.ascontiguousarray(ev_h)
+        self.envs = (_Env * b)()
+        est = follower.estimator
+        for i, env in enumerate(self.envs):
+            env.theta[:] = est.theta[i].tolist()
+            env.theta_prev[:] = est.velocity._theta_prev[i].tolist()
+            env.omega[:] = est.omega[i].tolist()
+            env.tau_res[:] = est.tau_res[i].tolist()
+            env.lpf_y[:] = est.dob._lpf.y[i].tolist()
+            env.applied[:] = follower.tau_rest[i].tolist()
+            env.cmd[:] = np.concatenate([theta0[i], np.zeros(6)]).tolist()
+            env.stop_step, env.stopped, env.reason, env.ev = -1, 0, 0, 0
+            env.cur_height = float(heights0[i])
+        cols = {"obs": 9, "cmd_rec": 9, "ref": 3, "mot": 3, "dis": 3, "th": 3, "paper": 3, "contact": 1,
+                "pen_tip": 3, "height": 1}  # fmt: skip
+        self.out = {k: np.full((b, steps, n), np.nan) for k, n in cols.items()}
+        self._x_prev = np.zeros((b, 9))
+        self._x_next = np.zeros((b, 9))
+        self._pred = np.zeros((b, 1))
+        job = self._job = _Job()
+        for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
+            fn, data = fastloop.numpy_loop(ufunc)
+            setattr(job, f"f_{name}", fn)
+            setattr(job, f"d_{name}", data)
+        self._data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in self._datas])
+        job.m, job.d = world.model._address, self._data_ptrs
+        job.nenv, job.nsteps, job.substeps = b, steps, s.sim.substeps
+        for r in range(2):
+            for q in range(3):
+                job.qadr[r][q] = int(world._qadr[0, r, q])
+                job.vadr[r][q] = int(world._vadr[0, r, q])
+                job.act[r][q] = int(world._act[0, r, q])
+                job.base_offset[r][q] = float(world._base_offset[0, r, q])
+            job.tip_site[r] = int(world._tip_site[0, r])
+        job.paper_mocap = int(world._paper_mocap[0])
+        job.quantum = world._quantum
+        job.sim_coulomb[:] = [float(v) for v in world._coulomb]
+        job.coulomb_smoothing = s.sim.coulomb_smoothing_rad_s
+        job.sim_limit[:] = [float(v) for v in world._limit]
+        job.pd_a, job.pd_g = est.velocity._a, est.velocity._g
+        job.lp_a, job.lp_b = est.dob._lpf._a, est.dob._lpf._b
+        job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
+        nominal = est.rfob.model
+        job.grav_a, job.grav_b = nominal.a, nominal.b
+        job.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
+        job.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
+        job.omega_s = nominal.omega_s
+        job.half_jkp[:] = [float(v) for v in follower.half_jkp]
+        job.half_jkd[:] = [float(v) for v in follower.half_jkd]
+        job.half_kf = float(follower.half_kf)
+        job.ctrl_limit[:] = [float(v) for v in follower.limit]
+        job.linear, job.lpf_per_ms, job.lpf_k = (
+            int(s.command_hold == "linear"),
+            int(lpf_per_ms),
+            float(s.lpf_k),
+        )
+        wd = s.watchdog
+        job.wd_lo[:] = [float(v) for v in wd.joint_min_rad]
+        job.wd_hi[:] = [float(v) for v in wd.joint_max_rad]
+        sat_level = wd.saturation_fraction * np.asarray(wd.torque_limit_nm, dtype=np.float64)
+        job.wd_sat_level[:] = [float(v) for v in sat_level]
+        job.wd_damping, job.wd_sat_steps = float(wd.damping_nms), wd.saturation_steps
+        self._wd = wd
+        job.x_prev, job.x_next = self._x_prev.ctypes.data_as(_D), self._x_next.ctypes.data_as(_D)
+        job.noise = self._noise.ctypes.data_as(_D)
+        job.nev = len(self._ev_step)
+        job.ev_step = self._ev_step.ctypes.data_as(_I64)
+        job.ev_height = self._ev_h.ctypes.data_as(_D)
+        job.env = self.envs
+        for name, a in self.out.items():
+            setattr(job, name, a.ctypes.data_as(_D))
+        self._threads = max(1, min(b, threads or len(os.sched_getaffinity(0))))
+        self._pool = ThreadPoolExecutor(self._threads) if self._threads > 1 else None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+    def stopped(self) -> np.ndarray:
+        return np.array([bool(e.stopped) for e in self.envs])
+
+    def stop(self, mask: np.ndarray, k: int) -> None:
+        """Stop the running envs in ``mask`` at step ``k`` (a reason given by the caller)."""
+        for i in np.flatnonzero(mask):
+            env = self.envs[i]
+            if not env.stopped:
+                env.stopped, env.stop_step, env.reason = 1, k, 0
+
+    def run(self, k0: int, x_prev: np.ndarray, x_next: np.ndarray, prediction: np.ndarray | None) -> None:
+        """Periods ``k0 .. k0 + 19`` (or to the end) for every env."""
+        self._x_prev[...] = x_prev
+        self._x_next[...] = x_next
+        job = self._job
+        if prediction is None:
+            job.npred = 0
+        else:
+            self._pred = np.ascontiguousarray(prediction, dtype=np.float64)
+            job.npred = self._pred.shape[1]
+            job.pred = self._pred.ctypes.data_as(_D)
+        job.k0, job.nseg = k0, STEPS_PER_POLICY
+        if self._pool is None:
+            self._lib.fr_run_segment(ctypes.byref(job), 0, self.batch_size)
+        else:
+            n = self.batch_size
+            chunk = -(-n // self._threads)
+            futures = [self._pool.submit(self._lib.fr_run_segment, ctypes.byref(job), i, chunk)
+                       for i in range(0, n, chunk)]  # fmt: skip
+            for f in futures:
+                f.result()
+
+    def s_res(self) -> np.ndarray:
+        """The measured slave state ``(B, 9)`` of the last period run."""
+        return np.array([list(e.theta) + list(e.omega) + list(e.tau_res) for e in self.envs])
+
+    def reason(self, i: int) -> str:
+        """Env ``i``'s stop reason in the watchdog's words ("" while it runs; 0: set by the caller)."""
+        env, wd = self.envs[i], self._wd
+        j = env.reason_joint
+        words = {
+            1: "non-finite command", 2: "non-finite prediction", 3: "non-finite joint state",
+            4: "non-finite motor torque",
+        }  # fmt: skip
+        if env.reason in words:
+            return words[env.reason]
+        if env.reason in (5, 6):
+            rel, bound = (">", wd.joint_max_rad[j]) if env.reason == 5 else ("<", wd.joint_min_rad[j])
+            return f"joint {j + 1} limit exceeded ({env.reason_value:.2f} rad {rel} {float(bound):.2f} rad)"
+        if env.reason == 7:
+            return f"torque saturation on joint {j + 1} for {env.reason_value * wd.control_period_s:.2f} s"
+        return ""
