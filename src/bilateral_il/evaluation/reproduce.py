@@ -375,7 +375,10 @@ def _run_job(job: dict) -> list[dict]:
     settings = RunSettings(duration_s=job["duration_s"], command=job["command"])
     envs = job["envs"]
     results = run_autonomous(  # one thread: the workers are already one process per core
-        policy, [HeightSchedule.parse(e["schedule"]) for e in envs], [e["seed"] for e in envs], settings,
+        policy,
+        [HeightSchedule.parse(e["schedule"]) for e in envs],
+        [e["seed"] for e in envs],
+        settings,
         threads=1,
     )
     refs = policy.references
