@@ -10,6 +10,9 @@ previous control tick (a 1 ms computation delay, as on a real controller).
 A watchdog stops an environment safely (damped hold) on non-finite values, joint limits or
 sustained torque saturation; the episode is then recorded to the end as a failure with
 its reason, and the other environments of the batch run on.
+
+This module's loop is the reference; by default the 1 ms periods between policy steps
+run compiled (:mod:`bilateral_il.sim.fastrun`, docs/performance.md).
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@ dm_control's three layers: the *world* (:class:`~bilateral_il.sim.world.TouchWor
 the physics, the *controller* (:class:`~bilateral_il.control.FourChannelBilateral`) sees only
 encoder angles, and this loop owns time: every 1 ms it reads the encoders, runs the 4ch
 law, lets the virtual operator's hand act on the master, steps the physics and records.
+This module's loop is the reference; by default :func:`run_teleop` runs the same
+computation compiled (:mod:`bilateral_il.sim.fastloop`, docs/performance.md).
 """
 
 from __future__ import annotations
