@@ -128,7 +128,10 @@ def library() -> ctypes.CDLL:
         if _lib_error is not None:
             raise OSError(_lib_error)
         try:
-            _lib = _build()
+            lib = _build()
+            for ufunc in (np.tanh, np.sin, np.cos):  # numpy's loops must be reachable too
+                numpy_loop(ufunc)
+            _lib = lib
         except (OSError, subprocess.CalledProcessError) as exc:
             detail = getattr(exc, "stderr", None) or exc
             _lib_error = f"cannot build the compiled loop: {str(detail).strip().splitlines()[-1]}"
@@ -180,12 +183,18 @@ class _UFunc(ctypes.Structure):
     ]  # fmt: skip
 
 
+_loops: dict[str, tuple[int, int]] = {}
+
+
 def numpy_loop(ufunc: np.ufunc) -> tuple[int, int]:
     """Address of ``ufunc``'s float64 → float64 inner loop and its data pointer.
 
     The C loop calls numpy's own implementation so its results equal numpy's bit for bit
-    (numpy's SIMD tanh differs from libm's). Checked against the ufunc on sample values.
+    (numpy's SIMD tanh differs from libm's). Checked against the ufunc on sample values
+    once per process; raises OSError where numpy's ufunc layout is not the expected one.
     """
+    if ufunc.__name__ in _loops:
+        return _loops[ufunc.__name__]
     u = _UFunc.from_address(id(ufunc))
     if u.nin != 1 or u.nout != 1 or u.name != ufunc.__name__.encode():
         raise OSError(f"unexpected numpy ufunc layout for {ufunc.__name__}")
@@ -194,6 +203,7 @@ def numpy_loop(ufunc: np.ufunc) -> tuple[int, int]:
         if u.types[2 * i][0] == dnum and u.types[2 * i + 1][0] == dnum and u.functions[i]:
             fn, data = u.functions[i], u.data[i] or 0
             _check_loop(ufunc, fn, data)
+            _loops[ufunc.__name__] = (fn, data)
             return fn, data
     raise OSError(f"numpy {ufunc.__name__} has no float64 loop")
 
