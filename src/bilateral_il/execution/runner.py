@@ -245,7 +245,7 @@ def _run_compiled(
     theta0 = start_theta(schedules, seeds, s.start, s.task)
     slaves = CompiledSlaves(s, schedules, seeds, theta0, steps, lpf_per_ms, threads)
     policy.reset(b)
-    rec = allocate(RUN_COLUMNS, b, steps)
+    rec = allocate(RUN_COLUMNS, steps, batch_size=b)
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
     s_hat_now = m_hat_now = None
     s_hat_rec = m_hat_rec = None
