@@ -13,7 +13,9 @@
 -->
 <mujoco model="touch_pair">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.0005" integrator="Euler" cone="pyramidal" gravity="0 0 -9.81"/>
+  <!-- elliptic friction cone: the pyramidal one couples the pen's sliding velocity into its
+       normal force and makes it chatter (docs/simulation.md) -->
+  <option timestep="0.0005" integrator="Euler" cone="elliptic" gravity="0 0 -9.81"/>
 
   <default>
     <geom contype="0" conaffinity="0" rgba="0.75 0.75 0.78 1"/>
@@ -37,10 +39,12 @@
     <light pos="0.1 0.25 1.0" dir="0 0 -1"/>
     <geom name="desk" type="box" pos="0.15 0.25 -0.01" size="0.35 0.5 0.01" material="desk"/>
 
-    <!-- an A4 sheet (210 x 297 mm) on a stack; its top is at the paper height (mocap z) -->
+    <!-- an A4 sheet (210 x 297 mm) on a stack; its top is at the paper height (mocap z).
+         Pen-paper contact: a stack of paper that gives under the pen and stiffens as it is
+         pressed (impedance 0.5 at the surface, 0.95 from 0.2 mm in): 0.13-0.15 mm at about 1 N -->
     <body name="paper" mocap="true" pos="0.16 0 0.045">
       <geom name="paper" type="box" pos="0 0 -0.005" size="0.105 0.1485 0.005" rgba="0.97 0.97 0.95 1"
-            contype="1" conaffinity="1" friction="0.15 0.005 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001"/>
+            contype="1" conaffinity="1" friction="0.15 0.005 0.0001" solref="0.02 1" solimp="0.5 0.95 0.0002"/>
       <site name="mark_a" pos="-0.0071 0.0473 0.0001" size="0.002" rgba="1 0 0 1"/>
       <site name="mark_b" pos="-0.0071 -0.0473 0.0001" size="0.002" rgba="0 0 1 1"/>
     </body>
@@ -58,7 +62,8 @@
             <joint name="slave_j3" axis="0 -1 0"/>
             <geom class="link" fromto="0 0 0 0.133 0 0" mass="0.035"/>
             <geom name="slave_pen_tip" type="sphere" pos="0.133 0 0" size="0.001" mass="0.001"
-                  contype="1" conaffinity="1" rgba="0.1 0.1 0.6 1" friction="0.15 0.005 0.0001"/>
+                  contype="1" conaffinity="1" rgba="0.1 0.1 0.6 1" friction="0.15 0.005 0.0001"
+                  solref="0.02 1" solimp="0.5 0.95 0.0002"/>
             <site name="slave_tip" pos="0.133 0 0" size="0.0015"/>
           </body>
         </body>

@@ -21,6 +21,18 @@ MJCF_PATH = Path(__file__).with_name("touch_pair.xml")
 ENV_SPACING_M = 1.0
 ROLES = ("master", "slave")
 
+#: Relative error of the simulator's true parameters against the controller's nominal ones at
+#: ``SimConfig.mismatch = 1``: true = nominal × (1 + mismatch × error), per role, per joint
+#: (masses: turret, upper arm, forearm). Signs differ between the two robots, so the errors do
+#: not cancel in the 4ch loop. Magnitudes and sources: docs/simulation.md ("Model error").
+TRUE_PARAMETER_ERROR: dict[str, dict[str, tuple[float, float, float]]] = {
+    "link_mass": {"master": (0.05, 0.05, -0.05), "slave": (-0.05, -0.05, 0.05)},
+    "rotor_inertia": {"master": (0.10, -0.10, 0.10), "slave": (-0.10, 0.10, -0.10)},
+    "viscous": {"master": (0.30, -0.30, 0.30), "slave": (-0.30, 0.30, -0.30)},
+    "coulomb": {"master": (-0.30, 0.30, 0.30), "slave": (0.30, -0.30, -0.30)},
+}
+_LINK_BODIES = ("turret", "upper", "fore")
+
 
 @dataclass(frozen=True)
 class SimConfig:
@@ -34,21 +46,42 @@ class SimConfig:
     encoder_noise_rad: float = 5e-5
     """Gaussian angle noise before quantisation [rad]."""
     coulomb_nm: tuple[float, float, float] = (0.003, 0.003, 0.003)
-    """True Coulomb joint friction [N m], smoothed over ``coulomb_smoothing_rad_s``."""
+    """Coulomb joint friction [N m] at ``mismatch`` 0 (the nominal value), smoothed over
+    ``coulomb_smoothing_rad_s``; the true one is scaled as the other parameters (``mismatch``)."""
     coulomb_smoothing_rad_s: float = 0.02
     torque_limit_nm: tuple[float, float, float] = (0.5, 0.5, 0.5)
     contact_solref: tuple[float, float] | None = None
     """Pen-paper contact ``solref`` (time constant [s], damping ratio) for both geoms;
-    None keeps touch_pair.xml's (0.02, 1). See docs/demonstrations.md (contact chatter)."""
+    None keeps touch_pair.xml's (0.02, 1). See docs/simulation.md (contact)."""
     contact_solimp: tuple[float, float, float] | None = None
-    """Pen-paper contact ``solimp`` (d0, dwidth, width [m]); None keeps (0.9, 0.95, 0.001)."""
+    """Pen-paper contact ``solimp`` (d0, dwidth, width [m]); None keeps (0.5, 0.95, 0.0002)."""
     contact_friction: tuple[float, float, float] | None = None
     """Pen-paper friction (sliding, torsional, rolling); None keeps (0.15, 0.005, 0.0001)."""
     integrator: str | None = None
     """MuJoCo integrator ("Euler", "implicitfast", "RK4"); None keeps the MJCF's Euler."""
+    cone: str | None = None
+    """Friction cone ("elliptic", "pyramidal"); None keeps the MJCF's elliptic (the pyramidal
+    cone makes the sliding pen's normal force chatter, docs/simulation.md)."""
+    mismatch: float = 1.0
+    """Scale of the identification error: the true link masses, rotor inertias and joint
+    friction differ from the controller's nominal ones by ``mismatch`` × :data:`TRUE_PARAMETER_ERROR`
+    (0 = the exact model). See docs/simulation.md for the magnitudes and their sources."""
+    torque_noise_nm: float = 0.0
+    """Gaussian noise [N m] on the applied motor torque the device *reports* (the current
+    sensing that the DOB reads); the physics gets the noise-free torque. 0 = off."""
 
     def __post_init__(self) -> None:
         from bilateral_il.errors import UserError
+
+        if self.cone is not None and self.cone not in ("elliptic", "pyramidal"):
+            raise UserError(f"SimConfig.cone must be 'elliptic' or 'pyramidal', got {self.cone!r}")
+        for name in ("mismatch", "torque_noise_nm", "encoder_noise_rad"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise UserError(f"SimConfig.{name} must be a finite number >= 0, got {value}")
+        if self.mismatch > 3:
+            raise UserError(f"SimConfig.mismatch must be <= 3 (3 × the typical identification error), "
+                            f"got {self.mismatch}")  # fmt: skip
 
         ratio = self.control_period_s / self.physics_dt_s if self.physics_dt_s > 0 else 0.0
         if self.physics_dt_s <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -89,11 +122,42 @@ def build_model(batch_size: int, config: SimConfig) -> mujoco.MjModel:
                 geom.friction = list(config.contact_friction)
     if config.integrator is not None:
         spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{config.integrator.upper()}")
+    if config.cone is not None:
+        spec.option.cone = getattr(mujoco.mjtCone, f"mjCONE_{config.cone.upper()}")
+    if config.mismatch:
+        _apply_mismatch(spec, config.mismatch)
     lim = np.asarray(config.torque_limit_nm)
     for act in spec.actuators:
         j = int(act.name[-1]) - 1
         act.ctrlrange = [-lim[j], lim[j]]
     return spec.compile()
+
+
+def _apply_mismatch(spec: mujoco.MjSpec, scale: float) -> None:
+    """Scale the true link masses (so gravity and inertia), rotor inertias (armature) and
+    viscous joint friction (damping) by ``1 + scale × TRUE_PARAMETER_ERROR`` (every env alike)."""
+    err = TRUE_PARAMETER_ERROR
+    for body in spec.bodies:
+        for role in ROLES:
+            for j, link in enumerate(_LINK_BODIES):
+                if body.name.endswith(f"{role}_{link}"):
+                    for geom in body.geoms:
+                        if geom.mass > 0 and not geom.name.endswith("pen_tip"):
+                            geom.mass = geom.mass * (1.0 + scale * err["link_mass"][role][j])
+    for joint in spec.joints:
+        for role in ROLES:
+            for j in range(3):
+                if joint.name.endswith(f"{role}_j{j + 1}"):
+                    joint.armature = joint.armature * (1.0 + scale * err["rotor_inertia"][role][j])
+                    damping = list(joint.damping)
+                    damping[0] *= 1.0 + scale * err["viscous"][role][j]
+                    joint.damping = damping
+
+
+def true_coulomb_nm(config: SimConfig) -> np.ndarray:
+    """True Coulomb friction ``(2, 3)`` (master, slave) [N m] under ``config.mismatch``."""
+    err = np.array([TRUE_PARAMETER_ERROR["coulomb"][r] for r in ROLES])
+    return np.asarray(config.coulomb_nm, dtype=float) * (1.0 + config.mismatch * err)
 
 
 class TouchWorld:
@@ -144,7 +208,9 @@ class TouchWorld:
         self._base_offset[:, :, 1] = ENV_SPACING_M * np.arange(batch_size)[:, None]
         self._base_offset[:, 0, 1] += 0.5  # the master stands 0.5 m along +y
         self._quantum = 2 * np.pi / self.config.encoder_counts_per_rev
-        self._coulomb = np.asarray(self.config.coulomb_nm)
+        self._coulomb = (
+            true_coulomb_nm(self.config) if self.config.mismatch else np.asarray(self.config.coulomb_nm)
+        )  # (2, 3) or (3,)
         self.paper_height_m = np.zeros(batch_size)
         self._hand_force = np.zeros((batch_size, 3))
         self.tau_applied = np.zeros((batch_size, 2, 3))
@@ -166,6 +232,7 @@ class TouchWorld:
         self._jac_m = np.zeros((batch_size, 3, 3))
         self._jac_valid = False
         self._edge = np.arange(4)
+        self._pyramidal = m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
 
     # -- state ---------------------------------------------------------------------------
     _NOISE_BLOCK = 1000
@@ -183,6 +250,10 @@ class TouchWorld:
         self._rngs = [np.random.default_rng([int(s), 0x5E4]) for s in seeds]  # stream: sensors
         self._noise = np.zeros((0, self.batch_size, 2, 3))
         self._noise_k = 0
+        # torque-sensing noise has its own stream, so turning it on leaves the encoders' alone
+        self._torque_rngs = [np.random.default_rng([int(s), 0x7A0]) for s in seeds]
+        self._torque_noise = np.zeros((0, self.batch_size, 2, 3))
+        self._torque_noise_k = 0
         mujoco.mj_resetData(self.model, self.data)
         theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.batch_size, 3))
         self.data.qpos[self._qadr] = theta[:, None, :]
@@ -226,10 +297,19 @@ class TouchWorld:
         return noisy * self._quantum
 
     def _refill_noise(self) -> None:
-        # one generator per env, so an env's noise depends only on its own seed
-        block = [g.standard_normal((self._NOISE_BLOCK, 2, 3)) for g in self._rngs]
-        self._noise = self.config.encoder_noise_rad * np.stack(block, axis=1)  # (K, B, 2, 3)
+        self._noise = self.config.encoder_noise_rad * _noise_block(self._rngs, self._NOISE_BLOCK)
         self._noise_k = 0
+
+    def _reported_torque(self, applied: np.ndarray) -> np.ndarray:
+        """The applied torque as the device reports it: + Gaussian sensing noise when set."""
+        if not self.config.torque_noise_nm:
+            return applied.copy()
+        if self._torque_noise_k == len(self._torque_noise):
+            block = _noise_block(self._torque_rngs, self._NOISE_BLOCK)
+            self._torque_noise = self.config.torque_noise_nm * block
+            self._torque_noise_k = 0
+        self._torque_noise_k += 1
+        return applied + self._torque_noise[self._torque_noise_k - 1]
 
     def master_jacobian(self) -> np.ndarray:
         """Jacobian ``(B, 3, 3)`` of the master's stylus tip at the present true angles.
@@ -265,7 +345,8 @@ class TouchWorld:
 
         Returns
         -------
-        The motor torques really applied ``(B, 2, 3)`` (a new array).
+        The motor torques really applied ``(B, 2, 3)`` (a new array), as the device reports
+        them: with ``SimConfig.torque_noise_nm`` > 0, plus that sensing noise.
         """
         applied = self.tau_applied
         np.minimum(tau_motor, self._limit, out=applied)
@@ -293,7 +374,7 @@ class TouchWorld:
             mujoco.mj_step(self.model, d)
         self._jac_valid = False
         self.time_s += self.config.control_period_s
-        return applied.copy()
+        return self._reported_torque(applied)
 
     # -- ground truth (tests and evaluation only) -------------------------------------------
     def tip_positions(self) -> np.ndarray:
@@ -307,16 +388,19 @@ class TouchWorld:
         return self._qcon_v[:, 1].copy()
 
     def contact_normal_force(self) -> np.ndarray:
-        """Normal force of the paper on each pen ``(B,)`` [N] (pyramidal cone: sum of edges)."""
+        """Normal force of the paper on each pen ``(B,)`` [N]."""
         out = np.zeros(self.batch_size)
         ncon = self.data.ncon
         if ncon:
             con = self.data.contact
             env = self._geom_env[con.geom[:ncon, 0]]
             adr = con.efc_address[:ncon]
-            # every contact here is pen-on-paper, condim 3: 4 pyramid edges whose forces sum
-            # to the normal force
-            forces = self.data.efc_force[adr[:, None] + self._edge].sum(axis=1)
+            if self._pyramidal:
+                # every contact here is pen-on-paper, condim 3: 4 pyramid edges whose forces
+                # sum to the normal force
+                forces = self.data.efc_force[adr[:, None] + self._edge].sum(axis=1)
+            else:  # elliptic: the first row of a contact is its normal force
+                forces = self.data.efc_force[adr]
             np.add.at(out, env, forces)
         return out
 
@@ -341,6 +425,12 @@ class TouchWorld:
     def hand_torque(self) -> np.ndarray:
         """Joint torque ``(B, 3)`` the master exerts on the hand, ``−J^T F_hand`` (last force)."""
         return -np.einsum("bij,bi->bj", self.master_jacobian(), self._hand_force)
+
+
+def _noise_block(rngs: list[np.random.Generator], steps: int) -> np.ndarray:
+    """Standard normal draws ``(steps, B, 2, 3)``, one generator per env (an env's noise
+    depends only on its own seed)."""
+    return np.stack([g.standard_normal((steps, 2, 3)) for g in rngs], axis=1)
 
 
 def _block_view(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
