@@ -26,7 +26,11 @@ def _main_exit_code(argv) -> int:
     ("args", "needle"),
     [(["--height-mm", "200"], "out of range"), (["--height-mm", "5"], "out of range"),
      (["--height-mm", "45,abc"], "height schedule"), (["--duration-s", "-1"], "positive"),
-     (["--duration-s", "0"], "positive")],
+     (["--duration-s", "0"], "positive"), (["--delay-ms", "1.5"], "whole number"),
+     (["--delay-ms", "-2"], ">= 0"), (["--mismatch", "7"], "mismatch"),
+     (["--torque-noise-nm", "x"], "not a number"),
+     (["--device", "touch", "--mismatch", "2"], "not to Touch"),
+     (["--device", "sim-realtime", "--delay-ms", "2"], "--device sim")],
 )  # fmt: skip
 def test_bad_numbers_are_one_line_and_exit_2(tmp_path, capsys, args, needle):
     code = _main_exit_code(["teleop", "--out", str(tmp_path / "run"), *args])

@@ -88,3 +88,52 @@ _SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
 def exit_code(ended_by: str) -> int:
     """0 when the session completed or the watchdog stopped it (recorded), 130/143 for signals."""
     return _SIGNAL_EXIT.get(ended_by, 0)
+
+
+def nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
+    return value
+
+
+def add_realism_arguments(p: argparse.ArgumentParser) -> None:
+    """``--mismatch``, ``--delay-ms``, ``--encoder-noise-rad``, ``--torque-noise-nm`` (docs/simulation.md)."""
+    g = p.add_argument_group("simulated imperfections (docs/simulation.md)")
+    g.add_argument("--mismatch", type=nonneg_float, default=None, metavar="SCALE",
+                   help="identification error of the nominal model, in units of a typical one "
+                   "(default 1; 0 = the controller knows the simulator's exact parameters)")  # fmt: skip
+    g.add_argument("--delay-ms", type=nonneg_float, default=None, metavar="MS",
+                   help="communication delay, both directions, whole ms (default 0): master-slave "
+                   "in teleop/collect, policy-slave in run")  # fmt: skip
+    g.add_argument("--encoder-noise-rad", type=nonneg_float, default=None, metavar="RAD",
+                   help="Gaussian encoder noise before quantisation (default 5e-5 rad)")  # fmt: skip
+    g.add_argument("--torque-noise-nm", type=nonneg_float, default=None, metavar="NM",
+                   help="Gaussian noise on the reported motor torque that the observers read "
+                   "(default 0)")  # fmt: skip
+
+
+def realism_settings(args: argparse.Namespace, sim, link=None):
+    """``(sim, link)`` with the realism options of ``args`` applied to ``sim`` (a SimConfig)
+    and ``link`` (a LinkConfig, default none); options not given keep the configs' values.
+    On ``--device touch`` (the real world) any of them is refused with one line."""
+    from dataclasses import replace
+
+    from bilateral_il.control import LinkConfig
+
+    given = {name: getattr(args, name, None) for name in
+             ("mismatch", "delay_ms", "encoder_noise_rad", "torque_noise_nm")}  # fmt: skip
+    given = {k: v for k, v in given.items() if v is not None}
+    device = getattr(args, "device", "sim")
+    if given and device == "touch":
+        flags = ", ".join("--" + k.replace("_", "-") for k in given)
+        raise UserError(f"{flags}: simulated imperfections apply to --device sim, not to Touch devices")
+    if "delay_ms" in given and given["delay_ms"] and device != "sim":
+        raise UserError(f"--delay-ms applies to --device sim (the batch simulator), not --device {device}")
+    link = link or LinkConfig()
+    if "delay_ms" in given:
+        link = replace(link, delay_ms=given.pop("delay_ms"))
+    return replace(sim, **given), link

@@ -15,7 +15,14 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import add_device_arguments, nonneg_int, positive_float, positive_int
+from bilateral_il.commands._common import (
+    add_device_arguments,
+    add_realism_arguments,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    realism_settings,
+)
 from bilateral_il.task import TRAIN_HEIGHTS_MM
 from bilateral_il.teleop.collect import TASK_TEXT, collect, collect_touch, episode_seed, parse_options
 
@@ -53,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
     add_device_arguments(p, master=True, realtime_only=True)
+    add_realism_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -62,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from bilateral_il.teleop.loop import TeleopSettings
 
     t0 = time.perf_counter()
+    sim, link = realism_settings(args, SimConfig(**parse_options(args.sim_option, SimConfig)))
     if args.device == "touch":
         summaries = collect_touch(
             args.out, args.master, args.slave, args.heights_mm, args.trials_per_height, args.duration_s,
@@ -73,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     settings = TeleopSettings(
         duration_s=args.duration_s,
         operator=OperatorConfig(**parse_options(args.operator_option, OperatorConfig)),
-        sim=SimConfig(**parse_options(args.sim_option, SimConfig)),
+        sim=sim,
+        link=link,
     )
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,

@@ -15,12 +15,14 @@ from tqdm import tqdm
 
 from bilateral_il.commands._common import (
     add_device_arguments,
+    add_realism_arguments,
     check_output_dir,
     exit_code,
     lpf_coefficient,
     nonneg_int,
     positive_float,
     positive_int,
+    realism_settings,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.stats import wilson_interval
@@ -65,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     add_device_arguments(p, master=False)
+    add_realism_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -72,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     schedule = HeightSchedule.parse(args.height_mm)
     policy = load_policy(args.model)
     check_compatible(args.command, policy.kind)
+    sim, link = realism_settings(args, RunSettings().sim)
     out = check_output_dir(args.out, args.overwrite)
     settings = RunSettings(
         duration_s=args.duration_s,
@@ -79,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         lpf_k=args.lpf_k,
         lpf_rate=args.lpf_rate,
         command_hold=args.command_hold,
+        sim=sim,
+        link=link,
     )
     if args.device != "sim":
         return _run_realtime(args, policy, schedule, out, settings)

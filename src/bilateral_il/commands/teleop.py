@@ -15,10 +15,12 @@ from tqdm import tqdm
 
 from bilateral_il.commands._common import (
     add_device_arguments,
+    add_realism_arguments,
     check_output_dir,
     exit_code,
     nonneg_int,
     positive_float,
+    realism_settings,
 )
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.task import HeightSchedule
@@ -41,13 +43,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     add_device_arguments(p, master=True)
+    add_realism_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     schedule = HeightSchedule.parse(args.height_mm)
     out = check_output_dir(args.out, args.overwrite)
-    settings = TeleopSettings(duration_s=args.duration_s)
+    from bilateral_il.sim.world import SimConfig
+
+    sim, link = realism_settings(args, SimConfig())
+    settings = TeleopSettings(duration_s=args.duration_s, sim=sim, link=link)
     if args.device != "sim":
         return _run_realtime(args, schedule, out, settings)
     steps = int(round(args.duration_s * 1000))

@@ -11,10 +11,11 @@ from bilateral_il.control.bilateral import (
 )
 from bilateral_il.control.config import ControllerConfig, ModelMismatch
 from bilateral_il.control.filters import LowPass, PseudoDerivative
+from bilateral_il.control.link import DelayLine, LinkConfig
 from bilateral_il.control.observers import DisturbanceObserver, NominalModel, ReactionForceObserver
 
 __all__ = [
-    "BilateralStep", "CommandFollower", "ControllerConfig", "DisturbanceObserver",
-    "ForceController", "FourChannelBilateral", "JointEstimator", "LowPass", "ModelMismatch",
+    "BilateralStep", "CommandFollower", "ControllerConfig", "DelayLine", "DisturbanceObserver",
+    "ForceController", "FourChannelBilateral", "JointEstimator", "LinkConfig", "LowPass", "ModelMismatch",
     "NominalModel", "PositionController", "PseudoDerivative", "ReactionForceObserver", "SlaveStep",
 ]  # fmt: skip

@@ -22,6 +22,7 @@ import numpy as np
 
 from bilateral_il.control.config import ControllerConfig
 from bilateral_il.control.filters import PseudoDerivative
+from bilateral_il.control.link import DelayLine, LinkConfig
 from bilateral_il.control.observers import DisturbanceObserver, ReactionForceObserver
 
 
@@ -116,9 +117,13 @@ class FourChannelBilateral(_Law):
     returns the ``(B, 2, 3)`` layout of a simulated world (role 0 master, 1 slave). After
     either, :attr:`state` ``(3, 2, B, 3)`` (quantity θ/ω/τ_res, role, pair, joint),
     :attr:`tau_dis`, :attr:`tau_ref` and :attr:`tau_motor` ``(2, B, 3)`` hold this period.
+
+    With a ``link`` delay of d periods each side computes its own law from the other side's
+    state as sent d periods ago (``θ_s[k−d]`` etc. in the master's law, ``θ_m[k−d]`` in the
+    slave's): the time-delayed 4ch loop of a real pair. d = 0 (default) is the law above.
     """
 
-    def __init__(self, config: ControllerConfig, batch_size: int) -> None:
+    def __init__(self, config: ControllerConfig, batch_size: int, link: LinkConfig | None = None) -> None:
         super().__init__(config)
         self.batch_size = b = batch_size
         self.estimator = est = JointEstimator(config, 2 * b)
@@ -136,12 +141,16 @@ class FourChannelBilateral(_Law):
         self._d_omega = np.zeros((b, 3))
         self._pos = np.zeros((b, 3))
         self._force = np.zeros((b, 3))
+        steps = 0 if link is None else link.delay_steps
+        self._line = DelayLine(steps, self.state.shape) if steps else None
 
     def reset(self, theta_m: np.ndarray, theta_s: np.ndarray) -> None:
         self._theta_in[0], self._theta_in[1] = theta_m, theta_s
         self.estimator.reset(self._theta_in.reshape(-1, 3))
         self.tau_ref[...] = 0.0
         self.tau_motor[...] = self.tau_dis
+        if self._line is not None:
+            self._line.reset(self.state)
 
     @property
     def tau_rest(self) -> np.ndarray:
@@ -162,6 +171,9 @@ class FourChannelBilateral(_Law):
     def _law(self) -> None:
         b2 = 2 * self.batch_size
         self.estimator.update(self._theta_in.reshape(b2, 3), self._tau_in.reshape(b2, 3))
+        if self._line is not None:
+            self._delayed_law(self._line.push(self.state))
+            return
         d_theta = np.subtract(self._th_s, self._th_m, out=self._d_theta)  # θ_s − θ_m
         d_theta *= self.half_jkp
         d_omega = np.subtract(self._om_s, self._om_m, out=self._d_omega)
@@ -172,6 +184,16 @@ class FourChannelBilateral(_Law):
         np.subtract(pos, force, out=self.tau_ref[0])
         ref_s = np.negative(pos, out=self.tau_ref[1])
         ref_s -= force
+        self.motor(self.tau_ref, self.tau_dis, out=self.tau_motor)
+
+    def _delayed_law(self, remote: np.ndarray) -> None:
+        """Each side's law with the other side's state ``remote`` ``(3, 2, B, 3)`` from the link."""
+        (th_m, th_s), (om_m, om_s), (tr_m, tr_s) = self.state
+        (th_md, th_sd), (om_md, om_sd), (tr_md, tr_sd) = remote
+        self.tau_ref[0] = self.half_jkp * (th_sd - th_m) + self.half_jkd * (om_sd - om_m)
+        self.tau_ref[0] -= self.half_kf * (tr_m + tr_sd)
+        self.tau_ref[1] = self.half_jkp * (th_md - th_s) + self.half_jkd * (om_md - om_s)
+        self.tau_ref[1] -= self.half_kf * (tr_md + tr_s)
         self.motor(self.tau_ref, self.tau_dis, out=self.tau_motor)
 
     def step(

@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from bilateral_il import __version__, kinematics
-from bilateral_il.control import CommandFollower, ControllerConfig
+from bilateral_il.control import CommandFollower, ControllerConfig, DelayLine, LinkConfig
 from bilateral_il.execution.command import check_compatible, make_command
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
@@ -73,6 +73,10 @@ class RunSettings:
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     start: OperatorConfig = field(default_factory=OperatorConfig)
     """Start poses are drawn like the demonstrations' (same ranges), per seed."""
+    link: LinkConfig = field(default_factory=LinkConfig)
+    """Delay between the policy's computer and the slave's controller, both ways: the slave
+    gets each 1 ms command and the policy side (policy and command generator) each measured
+    S_res this late (0 = none; docs/simulation.md)."""
 
 
 @dataclass
@@ -134,6 +138,13 @@ def run_autonomous(
     cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
     linear = s.command_hold == "linear"
     x_next = cmd.copy()  # the latest command from the policy: for the frame 19 ahead of its step
+    d = s.link.delay_steps
+    cmd_line = DelayLine(d, cmd.shape) if d else None  # policy side -> slave
+    state_line = DelayLine(d, s_res.shape) if d else None  # slave -> policy side
+    if d:
+        cmd_line.reset(cmd)
+        state_line.reset(s_res)
+    s_seen = s_res  # S_res as the policy side has it
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
         if changes and t >= changes[0] - 1e-12:
@@ -142,12 +153,12 @@ def run_autonomous(
         prediction = None
         if k % STEPS_PER_POLICY == 0:
             try:
-                s_hat_next, m_hat_next = policy.step(s_res, m_hat_now)
+                s_hat_next, m_hat_next = policy.step(s_seen, m_hat_now)
             except Exception as exc:  # a broken policy must not crash the batch
                 watchdog.stop(np.ones(b, bool), f"policy raised {type(exc).__name__}: {exc}")
                 s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
                 m_hat_next = np.full((b, 9), np.nan)
-            cmd_x = command.update(m_hat_next, s_hat_now, s_res)
+            cmd_x = command.update(m_hat_next, s_hat_now, s_seen)
             x_prev, x_next = x_next, cmd_x  # the commands for frames k - 1 and k + 19
             s_hat_now, m_hat_now = s_hat_next, m_hat_next
             prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
@@ -159,15 +170,17 @@ def run_autonomous(
             cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * x_now  # eq. 15 at the control period
         else:
             cmd = x_now.copy()  # no 1 ms LPF, or its first input
+        cmd_slave = cmd if cmd_line is None else cmd_line.push(cmd).copy()  # as the slave gets it
         enc = device.get_observation()
-        out = follower.step(enc, cmd, tau_applied)
-        reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd, prediction)
+        out = follower.step(enc, cmd_slave, tau_applied)
+        reasons = watchdog.check(out.theta, out.omega, out.tau_motor, None, cmd_slave, prediction)
         truth = world.truth()  # ground truth of this instant, before the step
         # damped hold once stopped
         tau_applied = device.send_action(watchdog.safe_torque(out.tau_motor, out.omega))
         s_res = np.concatenate([out.theta, out.omega, out.tau_res], axis=1)
+        s_seen = s_res if state_line is None else state_line.push(s_res).copy()
         rec["observation.state"][:, k] = s_res
-        rec["command.state"][:, k] = cmd
+        rec["command.state"][:, k] = cmd_slave
         if k % STEPS_PER_POLICY == STEPS_PER_POLICY - 1:
             # The prediction made at tick k - 19 from S_res of frame k - 20 is for frame k:
             # the S_res the next tick reads, and compares with it in eqs. 12-14.
@@ -204,6 +217,7 @@ def run_autonomous(
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),
             "watchdog": s.watchdog.to_dict(),
+            "link": s.link.to_dict(),
             "package_version": __version__,
         }
         results.append(RunResult({c: rec[c][i] for c in RUN_COLUMNS}, meta, str(reasons[i])))

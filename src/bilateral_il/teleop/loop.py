@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bilateral_il import __version__
-from bilateral_il.control import ControllerConfig, FourChannelBilateral
+from bilateral_il.control import ControllerConfig, FourChannelBilateral, LinkConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS
 from bilateral_il.sim.world import SimConfig, TouchWorld
@@ -30,6 +30,8 @@ class TeleopSettings:
     sim: SimConfig = field(default_factory=SimConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     task: DrawingTask = field(default_factory=DrawingTask)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    """Master-slave communication delay (0 = none; docs/simulation.md)."""
 
 
 def allocate(columns: tuple[str, ...], batch_size: int, steps: int) -> dict[str, np.ndarray]:
@@ -102,7 +104,7 @@ def run_teleop(
         raise ValueError("one height schedule per seed")
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     world = TouchWorld(b, s.sim)
-    ctrl = FourChannelBilateral(s.controller, b)
+    ctrl = FourChannelBilateral(s.controller, b, s.link)
     trials = draw_trials(s.operator, seeds)
     heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
     op = VirtualOperator(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
@@ -167,6 +169,7 @@ def run_teleop(
             "controller": s.controller.to_dict(),
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),
+            "link": s.link.to_dict(),
             "package_version": __version__,
         }
         for i in range(b)
