@@ -25,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=None,
                    help="processes for training and run batches (default: min(2, CPU cores)); "
                    "results do not depend on it")  # fmt: skip
+    p.add_argument("--robustness", action="store_true",
+                   help="also run every model under model error (mismatch 0/1/2), link delay "
+                   "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -33,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
     t0 = time.perf_counter()
-    md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers)
+    preset = PRESETS[args.preset]
+    md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness)
     for stage, sec in times.seconds.items():
         print(f"  {stage:8s} {sec:7.1f} s")
     for stage, reused in times.reused.items():

@@ -20,6 +20,7 @@ from bilateral_il.evaluation.metrics import (
 from bilateral_il.evaluation.report import (
     AmplitudeRow,
     ReproductionResults,
+    RobustnessRow,
     RunCell,
     TrainRow,
     write_report,
@@ -29,6 +30,7 @@ __all__ = [
     "AmplitudeDifference",
     "AmplitudeRow",
     "ReproductionResults",
+    "RobustnessRow",
     "RunCell",
     "StrokePasses",
     "SuccessResult",

@@ -134,6 +134,26 @@ class SuddenChangeRow:
     """Successes by the loose rule."""
 
 
+@dataclass(frozen=True)
+class RobustnessRow:
+    """One (configuration, command) under one robustness condition (``reproduce --robustness``)."""
+
+    model: str
+    n: int | None
+    command: str
+    condition: str
+    """Key of :data:`bilateral_il.evaluation.reproduce.ROBUSTNESS_CONDITIONS`."""
+    label: str
+    successes: int
+    """Strict successes (all training seeds, heights and run seeds)."""
+    runs: int
+    loose_successes: int | None = None
+    amplitude_ratio: float | None = None
+    """Median θ1 amplitude ratio against the demonstrations (1 = as demonstrated)."""
+    period_ratio: float | None = None
+    cycle_rms_rad: float | None = None
+
+
 @dataclass
 class ReproductionResults:
     """Everything the report shows. Heights in mm, times in s."""
@@ -147,6 +167,8 @@ class ReproductionResults:
     """Caption → PNG path of trajectory figures to embed."""
     sudden_changes: list[SuddenChangeRow] = field(default_factory=list)
     """Success under a sudden change of the paper height (no table in the paper)."""
+    robustness: list[RobustnessRow] = field(default_factory=list)
+    """Success and fidelity under model error, link delay, softer and stiffer paper."""
     settings: dict[str, Any] = field(default_factory=dict)
     """Preset, seeds, machine, ..."""
 
@@ -159,6 +181,7 @@ class ReproductionResults:
             "amplitude_differences": [asdict(r) for r in self.amplitude_differences],
             "figure_paths": {k: str(v) for k, v in self.figure_paths.items()},
             "sudden_changes": [asdict(r) for r in self.sudden_changes],
+            "robustness": [asdict(r) for r in self.robustness],
             "settings": self.settings,
         }
 
@@ -1226,6 +1249,44 @@ def _section_sudden(doc: _Doc, results: ReproductionResults) -> None:
     doc.table(["model / N / command"] + [f"{sc} mm@s" for sc in schedules], rows, "rates")
 
 
+def _section_robustness(doc: _Doc, results: ReproductionResults) -> None:
+    if not results.robustness:
+        return
+    doc.h(2, "Robustness")
+    doc.p("Not a table of the paper. The policies, trained on the default world, run under "
+          "other worlds (docs/simulation.md): model error of the simulated devices (mismatch, "
+          "in units of a typical identification error), a policy-slave link delay, a softer and "
+          "a stiffer paper; the last columns are the sudden height changes above. Each cell: "
+          "strict successes k/n [95 % Wilson interval]; below it the median θ1 amplitude and "
+          "period ratios against the demonstrations (1.00 = as demonstrated).")  # fmt: skip
+    conditions: dict[str, str] = {}
+    for r in results.robustness:
+        conditions.setdefault(r.condition, r.label)
+    by_key = {(r.model, _n_of(r.model, r.n), r.command, r.condition): r for r in results.robustness}
+    sudden: dict[tuple, list[SuddenChangeRow]] = {}
+    for r in results.sudden_changes:
+        sudden.setdefault((r.model, _n_of(r.model, r.n), r.command, r.schedule), []).append(r)
+    schedules = sorted({r.schedule for r in results.sudden_changes})
+    keys = sorted({k[:3] for k in by_key}, key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))
+    rows = []
+    for model, n, cmd in keys:
+        row: list[str | _Cell] = [_col_label(model, n, cmd)]
+        for cond in conditions:
+            r = by_key.get((model, n, cmd, cond))
+            if r is None:
+                row.append(_Cell("—", "rate rnone"))
+                continue
+            fid = f" · amp {_f(r.amplitude_ratio)} · period {_f(r.period_ratio)}"
+            row.append(_Cell(f"{_rate(r.successes, r.runs)}{fid}", _rate_class(r.successes, r.runs)))
+        for sc in schedules:
+            rs = sudden.get((model, n, cmd, sc), [])
+            k, m = sum(r.successes for r in rs), sum(r.runs for r in rs)
+            row.append(_Cell(_rate(k, m), _rate_class(k, m)) if m else _Cell("—", "rate rnone"))
+        rows.append(row)
+    header = ["model / N / command", *conditions.values(), *[f"sudden {sc} mm@s" for sc in schedules]]
+    doc.table(header, rows, "rates")
+
+
 def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) -> _Doc:
     doc = _Doc()
     test = _protocol_cells(results, "test")
@@ -1282,6 +1343,7 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
     _section_seeds(doc, results)
     _section_table_i(doc, results)
     _section_sudden(doc, results)
+    _section_robustness(doc, results)
 
     doc.h(2, "Agreement with the paper")
     doc.p(

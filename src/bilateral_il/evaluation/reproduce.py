@@ -13,8 +13,13 @@ key is unchanged):
    key: the checkpoint's bytes, the run settings, the environments and the metrics version.
    The runs under sudden height changes (the paper's motivation for S2SM) share these
    batches (``sudden-*`` folders inside them).
-4. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
-   intervals, fidelity per cell, the amplitude-difference figure (``OUT/report/``).
+4. **robustness** (``--robustness`` only) — every model with conv and fb under each of
+   :data:`ROBUSTNESS_CONDITIONS` (model error, link delay, softer and stiffer paper) at the
+   test heights and seeds, ``OUT/robustness/<condition>/<config>-s<seed>-<command>/``; key
+   as for the runs (the condition is part of the run settings).
+5. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
+   intervals, fidelity per cell, the amplitude-difference figure, the robustness table
+   (``OUT/report/``).
 
 Jobs of a stage (one training, or one batch of runs) run in ``workers`` processes, each
 with one torch thread, so the results do not depend on how many workers there are. Every
@@ -45,6 +50,7 @@ from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_
 from bilateral_il.evaluation.report import (
     AmplitudeRow,
     ReproductionResults,
+    RobustnessRow,
     RunCell,
     SuddenChangeRow,
     TrainRow,
@@ -55,6 +61,33 @@ from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
 #: The paper's seven configurations (Table I): (model, N).
 CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
+
+#: The conditions of the robustness table: name -> (label, changes to the default run
+#: settings: SimConfig fields, and ``delay_ms`` for the policy-slave link). The policies
+#: were trained on the default world (mismatch 1, no delay, default paper). See
+#: docs/simulation.md for what each one models.
+ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
+    "default": ("default (mismatch 1, no delay)", {}),
+    "mismatch0": ("mismatch 0 (exact model)", {"mismatch": 0.0}),
+    "mismatch2": ("mismatch 2", {"mismatch": 2.0}),
+    "delay2ms": ("delay 2 ms", {"delay_ms": 2.0}),
+    "delay5ms": ("delay 5 ms", {"delay_ms": 5.0}),
+    "softer": ("softer paper", {"contact_solimp": (0.3, 0.95, 0.0005)}),
+    "stiffer": ("stiffer paper", {"contact_solimp": (0.9, 0.95, 0.0002)}),
+}
+
+
+def run_settings(duration_s: float, command: str, condition: dict[str, Any] | None = None):
+    """The reproduction's :class:`RunSettings` for ``command``, changed by a robustness condition."""
+    from bilateral_il.control import LinkConfig
+    from bilateral_il.execution.runner import RunSettings
+
+    s = RunSettings(duration_s=duration_s, command=command)
+    if not condition:
+        return s
+    sim_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in condition.items() if k != "delay_ms"}
+    link = LinkConfig(delay_ms=condition.get("delay_ms", 0.0))
+    return replace(s, sim=replace(s.sim, **sim_fields), link=link)
 
 
 @dataclass(frozen=True)
@@ -85,8 +118,18 @@ class Preset:
     keep_records: str = "first"
     """Which runs keep their 1 kHz record.npz: "first" (the first seed of every cell and
     protocol, for figures; the others keep metrics only) or "all"."""
+    robustness_heights_mm: tuple[float, ...] = TEST_HEIGHTS_MM
+    """Heights of the robustness runs (``--robustness``), with the first test seeds."""
+    robustness_seeds: int = 2
+    """Run seeds per robustness height, condition and training seed."""
+    robustness_conditions: tuple[str, ...] = tuple(ROBUSTNESS_CONDITIONS)
+    """Which of :data:`ROBUSTNESS_CONDITIONS` the robustness stage runs."""
 
     def __post_init__(self) -> None:
+        unknown = set(self.robustness_conditions) - set(ROBUSTNESS_CONDITIONS)
+        if unknown:
+            known = list(ROBUSTNESS_CONDITIONS)
+            raise ValueError(f"unknown robustness conditions {sorted(unknown)}; known: {known}")
         if self.keep_records not in ("first", "all"):
             raise ValueError(f"keep_records must be 'first' or 'all', got {self.keep_records!r}")
         for name in ("trials_per_height", "test_seeds", "train_seeds"):
@@ -122,6 +165,7 @@ PRESETS = {
         epochs={1: 120, 5: 70, 10: 70},
         sudden_schedules=("45,31@6",),
         sudden_seeds=1,
+        robustness_seeds=1,
     ),
     "tiny": Preset(
         "tiny",
@@ -138,6 +182,8 @@ PRESETS = {
         configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5)),
         sudden_schedules=("45,31@1.5",),
         sudden_seeds=1,
+        robustness_heights_mm=(45.0,),
+        robustness_seeds=1,
     ),
 }
 
@@ -366,13 +412,13 @@ def _run_job(job: dict) -> list[dict]:
     """Run one batch of environments with one policy and command; runs in a worker process."""
     _one_thread()
     from bilateral_il.execution.outputs import run_metrics, write_run_outputs
-    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.execution.runner import run_autonomous
     from bilateral_il.policies.policy import load_policy
     from bilateral_il.task import HeightSchedule
 
     task = DrawingTask()
     policy = load_policy(job["model_dir"])
-    settings = RunSettings(duration_s=job["duration_s"], command=job["command"])
+    settings = run_settings(job["duration_s"], job["command"], job.get("condition"))
     envs = job["envs"]
     results = run_autonomous(
         policy, [HeightSchedule.parse(e["schedule"]) for e in envs], [e["seed"] for e in envs], settings
@@ -395,62 +441,74 @@ def _run_job(job: dict) -> list[dict]:
 
 def _run_stage(
     out: Path,
-    sub: str,
     p: Preset,
     hashes: dict[str, str],
-    envs: list[dict],
     times: StageTimes,
     stage: str,
     workers: int,
-) -> list[tuple[str, int, int, str, list[dict]]]:
-    """Every (configuration, seed, command) over ``envs``; returns the rows per batch."""
+    groups: list[tuple[str, list[dict], dict[str, Any] | None]],
+) -> list[list[tuple[str, int, int, str, list[dict]]]]:
+    """Every (configuration, seed, command) over each group's environments, all in one pool.
+
+    A group is ``(sub, envs, condition)``: the folder below ``out``, the environments, and
+    the change to the run settings (None, or a robustness condition, :func:`run_settings`).
+    Returns, per group, the rows per batch.
+    """
     from bilateral_il.execution.outputs import METRICS_VERSION
-    from bilateral_il.execution.runner import RunSettings
 
     t0 = time.perf_counter()
-    plan, jobs = [], []
-    for model, n, command in _run_jobs(p):
-        for s in range(p.train_seeds):
-            name = model_name(model, n, s)
-            folder = out / sub / f"{name}-{command}"
-            settings = RunSettings(duration_s=p.run_duration_s, command=command)
-            key = content_key(
-                {
-                    "checkpoint": hashes[name],
-                    "settings": asdict(settings),
-                    "envs": envs,
-                    "metrics_version": METRICS_VERSION,
-                    "keep_records": p.keep_records,
-                }
-            )
-            old_key, payload = _read_key(folder / "results.json")
-            ok = old_key == key
-            plan.append((model, n, s, command, f"{name}-{command}", payload["rows"] if ok else None))
-            if not ok:
-                jobs.append(
+    plans, jobs = [], []
+    for sub, envs, condition in groups:
+        plan = []
+        for model, n, command in _run_jobs(p):
+            for s in range(p.train_seeds):
+                name = model_name(model, n, s)
+                folder = out / sub / f"{name}-{command}"
+                settings = run_settings(p.run_duration_s, command, condition)
+                key = content_key(
                     {
-                        "name": f"{name}-{command}",
-                        "model_dir": str(out / "models" / name),
-                        "command": command,
-                        "duration_s": p.run_duration_s,
+                        "checkpoint": hashes[name],
+                        "settings": asdict(settings),
                         "envs": envs,
-                        "folder": str(folder),
-                        "key": key,
+                        "metrics_version": METRICS_VERSION,
                         "keep_records": p.keep_records,
                     }
                 )
-    done = dict(zip([j["name"] for j in jobs], _map(_run_job, jobs, workers, stage), strict=True))
-    batches = []
-    for model, n, s, command, name, rows in plan:
-        rows = done[name] if rows is None else rows
-        batches.append((model, n, s, command, rows))
-        if name in done:
-            n_ok = sum(r["success"] for r in rows)
-            tqdm.write(f"  {stage} {name}: {n_ok}/{len(rows)} strictly successful")
+                old_key, payload = _read_key(folder / "results.json")
+                ok = old_key == key
+                job_id = f"{sub}/{name}-{command}"
+                plan.append((model, n, s, command, job_id, payload["rows"] if ok else None))
+                if not ok:
+                    jobs.append(
+                        {
+                            "name": f"{name}-{command}",
+                            "id": job_id,
+                            "model_dir": str(out / "models" / name),
+                            "command": command,
+                            "duration_s": p.run_duration_s,
+                            "envs": envs,
+                            "folder": str(folder),
+                            "key": key,
+                            "keep_records": p.keep_records,
+                            "condition": condition,
+                        }
+                    )
+        plans.append(plan)
+    done = dict(zip([j["id"] for j in jobs], _map(_run_job, jobs, workers, stage), strict=True))
+    out_groups = []
+    for plan in plans:
+        batches = []
+        for model, n, s, command, job_id, rows in plan:
+            rows = done[job_id] if rows is None else rows
+            batches.append((model, n, s, command, rows))
+            if job_id in done:
+                n_ok = sum(r["success"] for r in rows)
+                tqdm.write(f"  {stage} {job_id}: {n_ok}/{len(rows)} strictly successful")
+        out_groups.append(batches)
     times.reused[stage] = not jobs
     if jobs:
         times.seconds[stage] = time.perf_counter() - t0
-    return batches
+    return out_groups
 
 
 def _stage_run(
@@ -471,7 +529,8 @@ def _stage_run(
              for sc in p.sudden_schedules for s in proto["sudden_seeds"]]  # fmt: skip
     cells: list[RunCell] = []
     grouped: dict[tuple[str, int, str, str], list[dict]] = {}
-    for model, n, s, command, rows in _run_stage(out, "runs", p, hashes, envs, times, "run", workers):
+    (batches,) = _run_stage(out, p, hashes, times, "run", workers, [("runs", envs, None)])
+    for model, n, s, command, rows in batches:
         for r in rows:
             if r["protocol"] == "sudden":
                 grouped.setdefault((model, n, command, r["schedule"]), []).append(r)
@@ -489,6 +548,39 @@ def _stage_run(
         for (model, n, command, sc), rows in grouped.items()
     ]  # fmt: skip
     return cells, sudden
+
+
+def _stage_robustness(
+    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, workers: int
+) -> list[RobustnessRow]:
+    """Every (configuration, seed, command) under each robustness condition (test heights
+    and the first test seeds); one row per (configuration, command, condition)."""
+    seeds = [TEST_SEED0 + k for k in range(p.robustness_seeds)]
+    envs = [{"protocol": "robustness", "schedule": f"{h:g}", "seed": s}
+            for h in p.robustness_heights_mm for s in seeds]  # fmt: skip
+    names = list(p.robustness_conditions)
+    groups = [(f"robustness/{name}", envs, ROBUSTNESS_CONDITIONS[name][1]) for name in names]
+    rows = []
+    per_group = _run_stage(out, p, hashes, times, "robustness", workers, groups)
+    for name, batches in zip(names, per_group, strict=True):
+        label = ROBUSTNESS_CONDITIONS[name][0]
+        grouped: dict[tuple[str, int, str], list[dict]] = {}
+        for model, n, _, command, batch in batches:
+            grouped.setdefault((model, n, command), []).extend(batch)
+        for (model, n, command), runs in grouped.items():
+            fid = [r.get("fidelity") or {} for r in runs]
+
+            def median(key: str, fid: list[dict] = fid) -> float | None:
+                vals = [f[key] for f in fid if isinstance(f.get(key), (int, float)) and np.isfinite(f[key])]
+                return float(np.median(vals)) if vals else None
+
+            rows.append(RobustnessRow(
+                model, None if model == "s2m" else n, command, name, label,
+                successes=sum(bool(r["success"]) for r in runs), runs=len(runs),
+                loose_successes=sum(bool(r["loose"]["success"]) for r in runs),
+                amplitude_ratio=median("theta1_amplitude_ratio"), period_ratio=median("theta1_period_ratio"),
+                cycle_rms_rad=median("cycle_rms_rad")))  # fmt: skip
+    return rows
 
 
 # --------------------------------------------------------------------------- tables and figures
@@ -628,8 +720,13 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple[Path, Path, StageTimes]:
-    """Run every stage into ``out_dir``; returns (report.md, report.html, stage times)."""
+def reproduce(
+    out_dir: str, preset: Preset, workers: int | None = None, robustness: bool = False
+) -> tuple[Path, Path, StageTimes]:
+    """Run every stage into ``out_dir``; returns (report.md, report.html, stage times).
+
+    ``robustness`` adds the robustness stage and its table to the report.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     workers = default_workers() if workers is None else max(1, int(workers))
@@ -638,6 +735,7 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
     data, data_hash = _stage_collect(out, preset, times)
     rows, hashes = _stage_train(out, data, data_hash, preset, times, workers)
     cells, sudden = _stage_run(out, preset, hashes, times, workers)
+    robust = _stage_robustness(out, preset, hashes, times, workers) if robustness else []
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -653,6 +751,7 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
         amplitude_differences=_amplitudes(cells, data, preset),
         figure_paths=_figures(out, data, preset),
         sudden_changes=sudden,
+        robustness=robust,
         settings={
             "preset": preset.to_dict(),
             "protocol": preset.protocol(),
