@@ -1257,7 +1257,7 @@ def _section_robustness(doc: _Doc, results: ReproductionResults) -> None:
           "other worlds (docs/simulation.md): model error of the simulated devices (mismatch, "
           "in units of a typical identification error), a policy-slave link delay, a softer and "
           "a stiffer paper; the last columns are the sudden height changes above. Each cell: "
-          "strict successes k/n [95 % Wilson interval]; below it the median θ1 amplitude and "
+          "strict successes k/n [95 % Wilson interval], then the median θ1 amplitude and "
           "period ratios against the demonstrations (1.00 = as demonstrated).")  # fmt: skip
     conditions: dict[str, str] = {}
     for r in results.robustness:
