@@ -46,6 +46,11 @@ EXPECTED = {
     ("evaluate", "--duration-s"): (float, POSITIVE),
     ("reproduce", "--workers"): (int, AT_LEAST_1),
 }
+for _cmd in ("teleop", "collect", "run"):  # the simulated imperfections (docs/simulation.md)
+    EXPECTED[(_cmd, "--mismatch")] = (float, lambda v: 0 <= v <= 3)
+    EXPECTED[(_cmd, "--delay-ms")] = (int, lambda v: 0 <= v <= 1000)
+    EXPECTED[(_cmd, "--encoder-noise-rad")] = (float, NONNEG)
+    EXPECTED[(_cmd, "--torque-noise-nm")] = (float, NONNEG)
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:

@@ -97,3 +97,14 @@ def test_a_settings_option_added_later_takes_the_python_path_unless_off():
     assert "link_delay_ms" in fastloop.unsupported_reason(_SettingsWithDelay(link_delay_ms=2.0), sched)
     if HAVE_C:
         assert fastloop.unsupported_reason(_SettingsWithDelay(), sched) is None
+
+
+@needs_c
+@pytest.mark.parametrize("sim", [SimConfig(mismatch=2.0, cone="pyramidal"), SimConfig(mismatch=0.0)])
+def test_compiled_loop_follows_the_model_error_and_the_friction_cone(sim):
+    """Per-role true Coulomb friction (mismatch) and the cone's contact-force rule, in C too."""
+    settings = dataclasses.replace(SETTINGS, sim=sim)
+    (a,), _ = run_teleop([HeightSchedule.constant(45.0)], [3], settings, engine="c")
+    (b,), _ = run_teleop([HeightSchedule.constant(45.0)], [3], settings, engine="python")
+    assert np.nanmax(a["truth.contact_force_n"]) > 0.3  # the pen is on the paper
+    _assert_records_equal(a, b)

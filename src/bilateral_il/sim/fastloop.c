@@ -31,12 +31,12 @@ typedef struct {
   /* model and per-env data */
   const mjModel *m;
   mjData **d;
-  int nenv, nsteps, substeps;
+  int nenv, nsteps, substeps, pyramidal;
   int qadr[2][3], vadr[2][3], act[2][3]; /* role 0 master, 1 slave */
   int tip_site[2], paper_mocap;
   double base_offset[2][3];
   /* simulator (true) properties */
-  double quantum, sim_coulomb[3], coulomb_smoothing, sim_limit[3];
+  double quantum, sim_coulomb[2][3], coulomb_smoothing, sim_limit[3];
   /* controller */
   double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s;
   double half_jkp[3], half_jkd[3], half_kf, ctrl_limit[3];
@@ -254,7 +254,8 @@ static void run_env(const FlJob *j, int e) {
       double cf = 0.0;
       for (int c = 0; c < d->ncon; c++) {
         const double *ef = d->efc_force + d->contact[c].efc_address;
-        cf += ef[0] + ef[1] + ef[2] + ef[3];
+        /* pyramidal cone: 4 edges sum to the normal force; elliptic: row 0 is the normal force */
+        cf += j->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
       }
       j->contact[o1] = cf;
     }
@@ -326,7 +327,7 @@ static void run_env(const FlJob *j, int e) {
         }
       npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
       for (int r = 0; r < 2; r++)
-        for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -j->sim_coulomb[q];
+        for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -j->sim_coulomb[r][q];
       for (int q = 0; q < 3; q++) /* J^T F */
         qfrc[0][q] += (jac[0][q] * hand_force[0] + jac[1][q] * hand_force[1]) + jac[2][q] * hand_force[2];
       for (int r = 0; r < 2; r++)
@@ -374,11 +375,11 @@ typedef struct {
   void *d_tanh, *d_sin, *d_cos;
   const mjModel *m;
   mjData **d;
-  int nenv, nsteps, substeps;
+  int nenv, nsteps, substeps, pyramidal;
   int qadr[2][3], vadr[2][3], act[2][3];
   int tip_site[2], paper_mocap;
   double base_offset[2][3];
-  double quantum, sim_coulomb[3], coulomb_smoothing, sim_limit[3];
+  double quantum, sim_coulomb[2][3], coulomb_smoothing, sim_limit[3];
   double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s;
   double half_jkp[3], half_jkd[3], half_kf, ctrl_limit[3];
   /* command hold and 1 ms LPF */
@@ -540,7 +541,8 @@ static void run_segment(const FrJob *j, int e) {
       double cf = 0.0;
       for (int c = 0; c < d->ncon; c++) {
         const double *ef = d->efc_force + d->contact[c].efc_address;
-        cf += ef[0] + ef[1] + ef[2] + ef[3];
+        /* pyramidal cone: 4 edges sum to the normal force; elliptic: row 0 is the normal force */
+        cf += j->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
       }
       j->contact[o1] = cf;
     }
@@ -563,7 +565,7 @@ static void run_segment(const FrJob *j, int e) {
         }
       npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
       for (int r = 0; r < 2; r++)
-        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q] * -j->sim_coulomb[q];
+        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q] * -j->sim_coulomb[r][q];
       for (int st = 0; st < j->substeps; st++) mj_step(m, d);
     }
     /* recording */

@@ -48,6 +48,9 @@ _KNOWN = {
         "physics_dt_s", "control_period_s", "encoder_counts_per_rev", "encoder_noise_rad",
         "coulomb_nm", "coulomb_smoothing_rad_s", "torque_limit_nm", "contact_solref",
         "contact_solimp", "contact_friction", "integrator",
+        # handled through the model (masses, armature, damping, cone) and the per-role Coulomb
+        # friction and contact-force rule the job carries
+        "mismatch", "cone",
     },
     ControllerConfig: {
         "control_period_s", "inertia_nominal_kgm2", "velocity_cutoff_rad_s", "dob_cutoff_rad_s",
@@ -75,10 +78,11 @@ class _Job(ctypes.Structure):
         ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
         ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
         ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
+        ("pyramidal", ctypes.c_int),
         ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
         ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
         ("base_offset", (ctypes.c_double * 3) * 2),
-        ("quantum", ctypes.c_double), ("sim_coulomb", ctypes.c_double * 3),
+        ("quantum", ctypes.c_double), ("sim_coulomb", (ctypes.c_double * 3) * 2),
         ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
         ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
         ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
@@ -341,6 +345,7 @@ def run_teleop_c(
         setattr(job, f"d_{name}", data)
     job.m, job.d = world.model._address, data_ptrs
     job.nenv, job.nsteps, job.substeps = b, steps, sim.substeps
+    job.pyramidal = int(world._pyramidal)
     for r in range(2):
         for q in range(3):
             job.qadr[r][q] = int(world._qadr[0, r, q])
@@ -350,7 +355,8 @@ def run_teleop_c(
         job.tip_site[r] = int(world._tip_site[0, r])
     job.paper_mocap = int(world._paper_mocap[0])
     job.quantum = world._quantum
-    job.sim_coulomb[:] = [float(v) for v in world._coulomb]
+    for r, row in enumerate(np.broadcast_to(world._coulomb, (2, 3))):  # per role under mismatch
+        job.sim_coulomb[r][:] = [float(v) for v in row]
     job.coulomb_smoothing = sim.coulomb_smoothing_rad_s
     job.sim_limit[:] = [float(v) for v in world._limit]
     est = ctrl.estimator

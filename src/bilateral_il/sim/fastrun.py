@@ -50,10 +50,11 @@ class _Job(ctypes.Structure):
         ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
         ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
         ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
+        ("pyramidal", ctypes.c_int),
         ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
         ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
         ("base_offset", (ctypes.c_double * 3) * 2),
-        ("quantum", ctypes.c_double), ("sim_coulomb", ctypes.c_double * 3),
+        ("quantum", ctypes.c_double), ("sim_coulomb", (ctypes.c_double * 3) * 2),
         ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
         ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
         ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
@@ -156,6 +157,7 @@ class CompiledSlaves:
         self._data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in self._datas])
         job.m, job.d = world.model._address, self._data_ptrs
         job.nenv, job.nsteps, job.substeps = b, steps, s.sim.substeps
+        job.pyramidal = int(world._pyramidal)
         for r in range(2):
             for q in range(3):
                 job.qadr[r][q] = int(world._qadr[0, r, q])
@@ -165,7 +167,8 @@ class CompiledSlaves:
             job.tip_site[r] = int(world._tip_site[0, r])
         job.paper_mocap = int(world._paper_mocap[0])
         job.quantum = world._quantum
-        job.sim_coulomb[:] = [float(v) for v in world._coulomb]
+        for r, row in enumerate(np.broadcast_to(world._coulomb, (2, 3))):  # per role under mismatch
+            job.sim_coulomb[r][:] = [float(v) for v in row]
         job.coulomb_smoothing = s.sim.coulomb_smoothing_rad_s
         job.sim_limit[:] = [float(v) for v in world._limit]
         job.pd_a, job.pd_g = est.velocity._a, est.velocity._g

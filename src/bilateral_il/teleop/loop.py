@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bilateral_il import __version__
-from bilateral_il.control import ControllerConfig, FourChannelBilateral
+from bilateral_il.control import ControllerConfig, FourChannelBilateral, LinkConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS
 from bilateral_il.sim.world import SimConfig, TouchWorld
@@ -32,6 +32,8 @@ class TeleopSettings:
     sim: SimConfig = field(default_factory=SimConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     task: DrawingTask = field(default_factory=DrawingTask)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    """Master-slave communication delay (0 = none; docs/simulation.md)."""
 
 
 def _time_or_none(t_s: float) -> float | None:
@@ -118,7 +120,7 @@ def run_teleop(
         if engine == "c":
             raise ValueError(f"the compiled loop cannot run these settings: {why}")
     world = TouchWorld(b, s.sim)
-    ctrl = FourChannelBilateral(s.controller, b)
+    ctrl = FourChannelBilateral(s.controller, b, s.link)
     trials = draw_trials(s.operator, seeds)
     heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
     op = VirtualOperator(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
@@ -204,6 +206,7 @@ def _metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSettings,
             "controller": s.controller.to_dict(),
             "sim": s.sim.to_dict(),
             "task": s.task.to_dict(),
+            "link": s.link.to_dict(),
             "package_version": __version__,
         }
         for i in range(len(seeds))
