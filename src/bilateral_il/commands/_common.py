@@ -81,6 +81,18 @@ def add_device_arguments(p: argparse.ArgumentParser, master: bool, realtime_only
                    help="libHD.so to load (default: $BILATERAL_IL_LIBHD, else libHD.so by name)")  # fmt: skip
 
 
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--executor local|ray``, ``--ray-address`` and ``--ray-shared-fs`` (docs/scaling.md)."""
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local: worker processes on this machine (default); ray: Ray tasks "
+                   "(a local Ray instance unless --ray-address names a cluster)")  # fmt: skip
+    p.add_argument("--ray-address", metavar="ADDR", default=None,
+                   help="a running Ray cluster (head host:port, or 'auto'); for --executor ray")  # fmt: skip
+    p.add_argument("--ray-shared-fs", action="store_true",
+                   help="every Ray node sees --out at the same path: tasks read and write it "
+                   "directly instead of shipping folders through the driver")  # fmt: skip
+
+
 #: Exit codes of a real-time session that did not complete: Ctrl-C and SIGTERM as a shell has them.
 _SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
 

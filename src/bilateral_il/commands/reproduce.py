@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import check_output_dir, positive_int
+from bilateral_il.commands._common import add_executor_arguments, check_output_dir, positive_int
+from bilateral_il.errors import UserError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,15 +26,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=None,
                    help="processes for training and run batches (default: min(2, CPU cores)); "
                    "results do not depend on it")  # fmt: skip
+    add_executor_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.evaluation.reproduce import PRESETS, reproduce
+    from bilateral_il.scaling import make_executor
 
     check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
+    if args.executor == "ray" and args.workers is not None:
+        raise UserError("--workers is for --executor local; Ray runs as many jobs as the cluster has CPUs")
+    executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
+                             shared_fs=args.ray_shared_fs)  # fmt: skip
     t0 = time.perf_counter()
-    md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers)
+    try:
+        md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers, executor=
+                                    None if args.executor == "local" else executor)  # fmt: skip
+    finally:
+        executor.close()
     for stage, sec in times.seconds.items():
         print(f"  {stage:8s} {sec:7.1f} s")
     for stage, reused in times.reused.items():

@@ -16,22 +16,22 @@ key is unchanged):
 4. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
    intervals, fidelity per cell, the amplitude-difference figure (``OUT/report/``).
 
-Jobs of a stage (one training, or one batch of runs) run in ``workers`` processes, each
-with one torch thread, so the results do not depend on how many workers there are. Every
-job writes its folder atomically: a killed ``reproduce`` resumes from the finished jobs.
-See docs/evaluation.md for the protocols.
+Jobs of a stage (one training, or one batch of runs) run on an executor
+(:mod:`bilateral_il.scaling`): ``workers`` local processes, or Ray tasks on a local instance
+or a cluster (docs/scaling.md), each with one torch thread, so the results do not depend on
+where or in how many processes they ran. Each job's folder and result file are written
+(atomically) as soon as it finishes: a killed ``reproduce`` resumes from the finished jobs,
+whichever executor ran them. See docs/evaluation.md for the protocols.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing
 import os
 import platform
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -51,6 +51,7 @@ from bilateral_il.evaluation.report import (
     write_report,
 )
 from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.scaling.executors import Executor, LocalExecutor
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
 #: The paper's seven configurations (Table I): (model, N).
@@ -190,28 +191,15 @@ def _read_key(path: Path) -> tuple[str | None, Any]:
 # --------------------------------------------------------------------------- job pool
 
 
-def _map(fn: Callable[[dict], Any], jobs: list[dict], workers: int, desc: str) -> list[Any]:
-    """``[fn(job) for job in jobs]``, in ``workers`` processes (spawned), in job order."""
-    results: list[Any] = [None] * len(jobs)
-    if not jobs:
-        return results
-    with tqdm(total=len(jobs), desc=desc, unit="job", leave=False) as bar:
-        if workers <= 1 or len(jobs) == 1:
-            for i, job in enumerate(jobs):
-                results[i] = fn(job)
-                bar.update(1)
-            return results
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
-            futures = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
-            try:
-                for fut in as_completed(futures):
-                    results[futures[fut]] = fut.result()
-                    bar.update(1)
-            except BaseException:
-                pool.shutdown(wait=False, cancel_futures=True)
-                raise
-    return results
+def _map(
+    fn: Callable[[dict], Any],
+    jobs: list[dict],
+    executor: Executor,
+    desc: str,
+    on_done: Callable[[int, Any], None] | None = None,
+) -> list[Any]:
+    """``[fn(job) for job in jobs]`` on ``executor``, in job order (see bilateral_il.scaling)."""
+    return executor.map(fn, jobs, desc, on_done)
 
 
 def _one_thread() -> None:
@@ -281,7 +269,8 @@ def _train_job(job: dict) -> dict:
     _one_thread()
     from bilateral_il.training.trainer import TrainConfig, train
 
-    res = train(TrainConfig(**job["config"]), job["data"], job["run_dir"], overwrite=True)
+    res = train(TrainConfig(**job["config"]), job["data"], job["run_dir"], overwrite=True,
+                dataset_label=job["data_label"])  # fmt: skip
     return {
         "epochs": res.epochs,
         "wall_time_s": res.wall_time_s,
@@ -298,7 +287,7 @@ def checkpoint_hash(run_dir: Path) -> str:
 
 
 def _stage_train(
-    out: Path, data: Path, data_hash: str, p: Preset, times: StageTimes, workers: int
+    out: Path, data: Path, data_hash: str, p: Preset, times: StageTimes, executor: Executor
 ) -> tuple[list[TrainRow], dict[str, str]]:
     """Train every (configuration, seed); returns Table I rows and checkpoint hashes by name."""
     t0 = time.perf_counter()
@@ -316,15 +305,22 @@ def _stage_train(
             ok = old_key == key and (run_dir / "checkpoint" / "model.safetensors").is_file()
             plan.append((model, n, s, name, run_dir, key, payload if ok else None))
             if not ok:
-                jobs.append({"config": cfg_dict, "data": str(data), "run_dir": str(run_dir), "name": name})
+                jobs.append({"config": cfg_dict, "data": str(data), "data_label": str(data),
+                             "run_dir": str(run_dir), "name": name, "key": key,
+                             "_inputs": ["data"], "_output": "run_dir"})  # fmt: skip
     # the longest trainings first (SM2SM rolls out both states), so the workers finish together
     jobs.sort(key=lambda j: (j["config"]["model"] != "sm2sm", -j["config"]["autoregression"]))
-    done = dict(zip([j["name"] for j in jobs], _map(_train_job, jobs, workers, "train"), strict=True))
+
+    def finished(i: int, r: dict) -> None:  # as each training ends: a killed run keeps it
+        write_json_atomic(Path(jobs[i]["run_dir"]) / "result.json", {"key": jobs[i]["key"], "result": r})
+
+    done = dict(
+        zip([j["name"] for j in jobs], _map(_train_job, jobs, executor, "train", finished), strict=True)
+    )
     rows, hashes = [], {}
-    for model, n, s, name, run_dir, key, payload in plan:
+    for model, n, s, name, run_dir, _key, payload in plan:
         if payload is None:
             r = done[name]
-            write_json_atomic(run_dir / "result.json", {"key": key, "result": r})
         else:
             r = payload["result"]
         hashes[name] = checkpoint_hash(run_dir)
@@ -401,7 +397,7 @@ def _run_stage(
     envs: list[dict],
     times: StageTimes,
     stage: str,
-    workers: int,
+    executor: Executor,
 ) -> list[tuple[str, int, int, str, list[dict]]]:
     """Every (configuration, seed, command) over ``envs``; returns the rows per batch."""
     from bilateral_il.execution.outputs import METRICS_VERSION
@@ -437,9 +433,11 @@ def _run_stage(
                         "folder": str(folder),
                         "key": key,
                         "keep_records": p.keep_records,
+                        "_inputs": ["model_dir"],
+                        "_output": "folder",
                     }
                 )
-    done = dict(zip([j["name"] for j in jobs], _map(_run_job, jobs, workers, stage), strict=True))
+    done = dict(zip([j["name"] for j in jobs], _map(_run_job, jobs, executor, stage), strict=True))
     batches = []
     for model, n, s, command, name, rows in plan:
         rows = done[name] if rows is None else rows
@@ -454,7 +452,7 @@ def _run_stage(
 
 
 def _stage_run(
-    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, workers: int
+    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, executor: Executor
 ) -> tuple[list[RunCell], list[SuddenChangeRow]]:
     """Test, dev and sudden-change runs of every (configuration, seed, command).
 
@@ -471,7 +469,7 @@ def _stage_run(
              for sc in p.sudden_schedules for s in proto["sudden_seeds"]]  # fmt: skip
     cells: list[RunCell] = []
     grouped: dict[tuple[str, int, str, str], list[dict]] = {}
-    for model, n, s, command, rows in _run_stage(out, "runs", p, hashes, envs, times, "run", workers):
+    for model, n, s, command, rows in _run_stage(out, "runs", p, hashes, envs, times, "run", executor):
         for r in rows:
             if r["protocol"] == "sudden":
                 grouped.setdefault((model, n, command, r["schedule"]), []).append(r)
@@ -628,16 +626,23 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple[Path, Path, StageTimes]:
-    """Run every stage into ``out_dir``; returns (report.md, report.html, stage times)."""
+def reproduce(
+    out_dir: str, preset: Preset, workers: int | None = None, executor: Executor | None = None
+) -> tuple[Path, Path, StageTimes]:
+    """Run every stage into ``out_dir``; returns (report.md, report.html, stage times).
+
+    ``executor`` runs the training and run jobs (default: a :class:`LocalExecutor` with
+    ``workers`` processes, default :func:`default_workers`); the caller closes it.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     workers = default_workers() if workers is None else max(1, int(workers))
+    executor = executor or LocalExecutor(workers)
     times = StageTimes()
     write_json_atomic(out / "preset.json", preset.to_dict())
     data, data_hash = _stage_collect(out, preset, times)
-    rows, hashes = _stage_train(out, data, data_hash, preset, times, workers)
-    cells, sudden = _stage_run(out, preset, hashes, times, workers)
+    rows, hashes = _stage_train(out, data, data_hash, preset, times, executor)
+    cells, sudden = _stage_run(out, preset, hashes, times, executor)
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -659,7 +664,8 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
             "package_version": __version__,
             "machine": f"{platform.processor() or platform.machine()}, "
             f"{os.cpu_count()} CPU cores, {platform.system()}",
-            "workers": workers,
+            "executor": executor.name,
+            "workers": workers if executor.name == "local" else None,
             "stage_seconds_when_run": computed,
             "stage_reused": times.reused,
         },

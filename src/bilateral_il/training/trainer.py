@@ -462,10 +462,13 @@ def train(
     out_dir: str | os.PathLike[str],
     *,
     overwrite: bool = False,
+    dataset_label: str | None = None,
 ) -> TrainResult:
     """Train on the dataset at ``dataset_root``; write ``out_dir/checkpoint/`` and metrics.
 
-    Raises :class:`~bilateral_il.errors.UserError` (before any work) for a missing dataset
+    ``dataset_label`` is the dataset path the checkpoint records (default ``dataset_root``;
+    a Ray task reads a node-local copy but records the driver's path). Raises
+    :class:`~bilateral_il.errors.UserError` (before any work) for a missing dataset
     or an existing checkpoint without ``overwrite``.
     """
     root = Path(dataset_root)
@@ -482,7 +485,7 @@ def train(
         out_dir,
         overwrite=overwrite,
         fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
-        dataset_root=str(root),
+        dataset_root=dataset_label or str(root),
     )
 
 

@@ -1,0 +1,297 @@
+"""Executors: run a list of independent jobs, locally or as Ray tasks, in job order.
+
+A *job* is a JSON-like dict handed to a module-level function ``fn(job) -> result``. Two
+optional keys tell an executor which of the job's paths are folders it reads and which
+one it writes, so that a job can run on a machine that does not share the driver's disk:
+
+- ``"_inputs"``: names of job keys holding folders the job reads (a dataset, a checkpoint);
+- ``"_output"``: the name of the job key holding the folder the job writes.
+
+:class:`LocalExecutor` runs ``fn`` in spawned worker processes on this machine (the paths
+are used as they are). :class:`RayExecutor` runs every job as a Ray task declaring
+``job["_num_cpus"]`` CPUs (default 1). Unless told that every node sees the driver's output
+folder at the same path (``shared_fs=True``), the driver sends each input folder once
+(``ray.put`` of its files' bytes; a node unpacks it into a cache under its temporary folder,
+keyed by the folder's content hash), the task writes its output into a temporary folder on
+its node and returns the files' bytes with its result, and the driver writes that folder
+(atomically, :func:`bilateral_il.io.atomic_dir`). Either way ``on_done(index, result)`` is
+called in the driver as each job finishes, so a killed driver keeps every finished job.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any, Protocol
+
+from tqdm import tqdm
+
+from bilateral_il.errors import UserError
+from bilateral_il.io import atomic_dir
+
+Job = dict[str, Any]
+OnDone = Callable[[int, Any], None]
+JobFn = Callable[[Job], Any]
+
+#: The environment Ray should see: no usage reporting (no network here), no import warning.
+RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_DISABLE_IMPORT_WARNING": "1"}
+
+
+class Executor(Protocol):
+    """Runs jobs; ``name`` is recorded in the report's settings."""
+
+    name: str
+
+    def map(
+        self, fn: Callable[[Job], Any], jobs: list[Job], desc: str, on_done: OnDone | None = None
+    ) -> list:
+        """``[fn(job) for job in jobs]`` in job order; ``on_done(i, result)`` as each finishes."""
+        ...
+
+    def close(self) -> None:
+        """Release what the executor started."""
+        ...
+
+
+def _strip(job: Job) -> Job:
+    return {k: v for k, v in job.items() if not k.startswith("_")}
+
+
+# --------------------------------------------------------------------------- local
+
+
+class LocalExecutor:
+    """``workers`` spawned processes on this machine (1 = in this process)."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 1) -> None:
+        self.workers = max(1, int(workers))
+
+    def map(
+        self, fn: Callable[[Job], Any], jobs: list[Job], desc: str, on_done: OnDone | None = None
+    ) -> list:
+        results: list[Any] = [None] * len(jobs)
+        if not jobs:
+            return results
+        with tqdm(total=len(jobs), desc=desc, unit="job", leave=False) as bar:
+            if self.workers <= 1 or len(jobs) == 1:
+                for i, job in enumerate(jobs):
+                    results[i] = fn(_strip(job))
+                    if on_done:
+                        on_done(i, results[i])
+                    bar.update(1)
+                return results
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx) as pool:
+                futures = {pool.submit(fn, _strip(job)): i for i, job in enumerate(jobs)}
+                try:
+                    for fut in as_completed(futures):
+                        i = futures[fut]
+                        results[i] = fut.result()
+                        if on_done:
+                            on_done(i, results[i])
+                        bar.update(1)
+                except BaseException:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+        return results
+
+    def close(self) -> None:
+        pass
+
+
+# --------------------------------------------------------------------------- folders as bytes
+
+
+def pack_dir(root: str | os.PathLike[str]) -> dict[str, bytes]:
+    """Every file below ``root`` (relative POSIX path -> bytes), skipping temporary dot files."""
+    root = Path(root)
+    return {
+        f.relative_to(root).as_posix(): f.read_bytes()
+        for f in sorted(root.rglob("*"))
+        if f.is_file() and not any(part.startswith(".") for part in f.relative_to(root).parts)
+    }
+
+
+def unpack_dir(files: dict[str, bytes], dest: str | os.PathLike[str]) -> None:
+    """Write ``files`` (from :func:`pack_dir`) below ``dest``."""
+    dest = Path(dest)
+    for rel, data in files.items():
+        path = dest / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(data)
+
+
+def files_hash(files: dict[str, bytes]) -> str:
+    """sha256 over relative paths and bytes, in sorted order."""
+    h = hashlib.sha256()
+    for rel in sorted(files):
+        h.update(rel.encode() + b"\0")
+        h.update(hashlib.sha256(files[rel]).digest())
+    return h.hexdigest()
+
+
+def _node_cache(digest: str, files: dict[str, bytes]) -> Path:
+    """The folder ``files`` unpacked on this node, shared by the tasks that read it."""
+    folder = Path(tempfile.gettempdir()) / "bilateral-il-ray" / "inputs" / digest
+    if not folder.is_dir():
+        try:
+            with atomic_dir(folder) as tmp:
+                unpack_dir(files, tmp)
+        except OSError:
+            if not folder.is_dir():  # another task on this node finished it first: fine
+                raise
+    return folder
+
+
+def _ray_task(fn: Callable[[Job], Any], job: Job, shared_fs: bool, *inputs: Any) -> tuple[Any, Any]:
+    """Runs on a Ray worker: stage the inputs, run ``fn``, return (result, output files or None)."""
+    import torch
+
+    torch.set_num_threads(1)  # the task declared its CPUs; equal results whatever the node
+    job = dict(job)
+    if shared_fs:
+        return fn(_strip(job)), None
+    for key, (digest, files) in zip(job.get("_inputs", ()), inputs, strict=True):
+        job[key] = str(_node_cache(digest, files))
+    out_key = job.get("_output")
+    work = Path(tempfile.mkdtemp(prefix="bilateral-il-ray-job-"))
+    try:
+        if out_key:
+            job[out_key] = str(work / "out")
+        result = fn(_strip(job))
+        files = pack_dir(work / "out") if out_key and (work / "out").is_dir() else None
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return result, files
+
+
+# --------------------------------------------------------------------------- ray
+
+
+def require_ray():
+    """Import Ray (with :data:`RAY_ENV`), or raise a one-line :class:`UserError`."""
+    for k, v in RAY_ENV.items():
+        os.environ.setdefault(k, v)
+    try:
+        import ray
+    except ImportError:
+        raise UserError(
+            "--executor ray needs Ray, which is not installed; pip install -e '.[ray]' (ray[tune]) "
+            "or use --executor local"
+        ) from None
+    return ray
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
+    """Connect to the cluster at ``address``, or start a local instance; True if we started it.
+
+    An already initialised Ray (a test's session, a notebook) is used as it is. The local
+    instance declares ``num_cpus`` (default: this machine's cores) and no dashboard.
+    """
+    ray = require_ray()
+    if ray.is_initialized():
+        return False
+    # workers import this package from the same place as the driver
+    src = str(Path(__file__).resolve().parents[2])
+    path = os.pathsep.join([src, *[p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]])
+    runtime_env = {"env_vars": {"PYTHONPATH": path, **RAY_ENV}}
+    kwargs: dict[str, Any] = {"include_dashboard": False, "runtime_env": runtime_env, "log_to_driver": False}
+    if address:
+        try:
+            ray.init(address=address, **{k: v for k, v in kwargs.items() if k != "include_dashboard"})
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise UserError(
+                f"cannot connect to the Ray cluster at --ray-address {address}: {first}"
+            ) from None
+    else:
+        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
+    return True
+
+
+class RayExecutor:
+    """Every job a Ray task on the cluster at ``address`` (None: a local instance)."""
+
+    name = "ray"
+
+    def __init__(
+        self, address: str | None = None, shared_fs: bool = False, num_cpus: int | None = None
+    ) -> None:
+        self._ray = require_ray()
+        self._started = init_ray(address, num_cpus)
+        self.address = address
+        self.shared_fs = shared_fs
+        self._remote = self._ray.remote(_ray_task)
+        self._inputs: dict[str, tuple[str, Any]] = {}  # driver path -> (digest, object ref)
+
+    def _input_ref(self, path: str) -> tuple[str, Any]:
+        if path not in self._inputs:
+            files = pack_dir(path)
+            digest = files_hash(files)
+            self._inputs[path] = (digest, self._ray.put((digest, files)))
+        return self._inputs[path]
+
+    def map(
+        self, fn: Callable[[Job], Any], jobs: list[Job], desc: str, on_done: OnDone | None = None
+    ) -> list:
+        ray = self._ray
+        results: list[Any] = [None] * len(jobs)
+        if not jobs:
+            return results
+        refs = {}
+        for i, job in enumerate(jobs):
+            inputs = [] if self.shared_fs else [self._input_ref(job[k])[1] for k in job.get("_inputs", ())]
+            task = self._remote.options(num_cpus=job.get("_num_cpus", 1), max_retries=0)
+            refs[task.remote(fn, job, self.shared_fs, *inputs)] = i
+        pending = list(refs)
+        try:
+            with tqdm(total=len(jobs), desc=f"{desc} (ray)", unit="job", leave=False) as bar:
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    i = refs[ready[0]]
+                    try:
+                        result, files = ray.get(ready[0])
+                    except ray.exceptions.RayTaskError as exc:
+                        cause = exc.as_instanceof_cause()
+                        if isinstance(cause, UserError):
+                            raise UserError(str(cause).strip().splitlines()[-1]) from None
+                        raise
+                    out_key = jobs[i].get("_output")
+                    if files is not None and out_key:
+                        with atomic_dir(jobs[i][out_key]) as tmp:
+                            unpack_dir(files, tmp)
+                    results[i] = result
+                    if on_done:
+                        on_done(i, result)
+                    bar.update(1)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+        return results
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+
+def make_executor(
+    kind: str, workers: int = 1, address: str | None = None, shared_fs: bool = False
+) -> LocalExecutor | RayExecutor:
+    """``local`` (``workers`` processes) or ``ray`` (``address``: a running cluster, else local)."""
+    if kind == "local":
+        if address:
+            raise UserError("--ray-address needs --executor ray")
+        return LocalExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(address, shared_fs=shared_fs)
+    raise UserError(f"unknown executor {kind!r}; use local or ray")
