@@ -16,7 +16,7 @@ from bilateral_il import __version__
 from bilateral_il.errors import UserError
 
 #: Subcommand modules, in the order the pipeline runs them.
-COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "evaluate", "reproduce")
+COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "evaluate", "reproduce", "sweep")
 
 
 class _Parser(argparse.ArgumentParser):
