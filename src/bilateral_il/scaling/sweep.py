@@ -458,7 +458,10 @@ def plot_scores(rows: list[dict], names: list[str], path: Path) -> Path:
         if numeric:
             pos = np.asarray(xs, dtype=float)
             if name == "lr" or (pos.min() > 0 and pos.max() / pos.min() > 20):
+                from matplotlib.ticker import NullFormatter
+
                 ax.set_xscale("log")
+                ax.xaxis.set_minor_formatter(NullFormatter())  # minor labels overlap
         else:
             cats = sorted({str(x) for x in xs})
             pos = np.asarray([cats.index(str(x)) for x in xs], dtype=float)
