@@ -1,0 +1,148 @@
+"""Executors, search spaces and the dev score, without Ray; and the one-line errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+import pytest
+
+from bilateral_il.errors import UserError
+from bilateral_il.scaling.executors import LocalExecutor, files_hash, pack_dir, unpack_dir
+from bilateral_il.scaling.sweep import PRESETS, check_space, closeness, dev_score, sample_trials
+
+
+def _square(job: dict) -> dict:
+    assert not any(k.startswith("_") for k in job)  # the executor's keys never reach the job
+    return {"x": job["x"], "y": job["x"] ** 2}
+
+
+def test_local_executor_keeps_job_order_and_reports_each_job_once():
+    jobs = [{"x": x, "_num_cpus": 1} for x in (3, 1, 2)]
+    seen = []
+    out = LocalExecutor(2).map(_square, jobs, "test", lambda i, r: seen.append((i, r["y"])))
+    assert [r["y"] for r in out] == [9, 1, 4]
+    assert sorted(seen) == [(0, 9), (1, 1), (2, 4)]
+
+
+def test_pack_and_unpack_give_the_same_folder_and_hash(tmp_path):
+    src = tmp_path / "a"
+    (src / "meta").mkdir(parents=True)
+    (src / "meta" / "info.json").write_text('{"fps": 1000}')
+    (src / "w.bin").write_bytes(bytes(range(256)))
+    (src / ".w.bin.123.tmp").write_bytes(b"half-written")  # an atomic write in progress: skipped
+    files = pack_dir(src)
+    assert sorted(files) == ["meta/info.json", "w.bin"]
+    unpack_dir(files, tmp_path / "b")
+    assert pack_dir(tmp_path / "b") == files and files_hash(pack_dir(tmp_path / "b")) == files_hash(files)
+    files["w.bin"] = files["w.bin"][:-1] + b"\x00"
+    assert files_hash(files) != files_hash(pack_dir(src))
+
+
+def test_trials_are_drawn_from_the_space_with_the_seed():
+    space = {"hidden_size": {"choice": [8, 16, 32]}, "lr": {"loguniform": [1e-3, 1e-1]},
+             "input_noise_std": {"uniform": [0.0, 0.1]}, "segment_steps": {"randint": [10, 12]},
+             "num_layers": 2}  # fmt: skip
+    a, b = sample_trials(space, 40, seed=1), sample_trials(space, 40, seed=1)
+    assert a == b and a != sample_trials(space, 40, seed=2)
+    assert sample_trials(space, 3, seed=1) == a[:3]  # more samples extend, never reshuffle
+    assert {t["hidden_size"] for t in a} == {8, 16, 32} and {t["segment_steps"] for t in a} == {10, 11, 12}
+    assert all(
+        1e-3 <= t["lr"] <= 1e-1 and 0 <= t["input_noise_std"] <= 0.1 and t["num_layers"] == 2 for t in a
+    )
+    # log-uniform: about half of the draws below the geometric middle (1e-2)
+    assert 10 <= sum(t["lr"] < 1e-2 for t in a) <= 30
+
+
+@pytest.mark.parametrize(
+    "space, words",
+    [({"hiden_size": 8}, "hiden_size"), ({"lr": {"normal": [0, 1]}}, "lr"),
+     ({"lr": {"loguniform": [0, 1]}}, "loguniform"), ({"epochs": {"uniform": [5, 1]}}, "epochs"),
+     ([], "JSON")],
+)  # fmt: skip
+def test_a_bad_space_is_refused_naming_the_entry(space, words):
+    with pytest.raises(UserError, match=words):
+        check_space(space)
+
+
+def _row(success: bool, amp: float | None, per: float | None = 1.0, strokes: float | None = 1.0, stop=False):
+    fid = {"theta1_amplitude_ratio": amp, "theta1_period_ratio": per, "stroke_ratio": strokes}
+    return {"success": success, "fidelity": fid, "strict": {"failed": ["safety_stop"] if stop else []}}
+
+
+def test_dev_score_ranks_strict_success_first_then_fidelity():
+    assert closeness(_row(True, 1.0)) == pytest.approx(1.0)
+    assert closeness(_row(False, 2.0)) == pytest.approx((0.5 + 1 + 1) / 3)  # exp(-|ln 2|) = 1/2
+    assert closeness(_row(False, 0.5)) == closeness(_row(False, 2.0))  # too small = too large
+    assert closeness(_row(False, 1.0, per=None)) == pytest.approx(2 / 3)  # no period: that part 0
+    assert closeness(_row(False, 1.0, stop=True)) == 0.0  # a safety stop earns nothing
+    faithful_failures = dev_score([_row(False, 1.0), _row(False, 1.0), _row(False, 1.0)])
+    one_success = dev_score([_row(True, 1.0), _row(False, None), _row(False, None, stop=True)])
+    assert one_success["score"] > faithful_failures["score"]
+    assert one_success["strict_successes"] == 1 and faithful_failures["closeness"] == pytest.approx(1.0)
+    assert dev_score([_row(False, 1.2)])["score"] > dev_score([_row(False, 1.5)])["score"]
+    assert math.isclose(dev_score([_row(True, 1.0)])["score"], 1 + 1 / 2)
+
+
+def test_presets_draw_valid_training_configs():
+    from bilateral_il.training.trainer import TrainConfig
+
+    for p in PRESETS.values():
+        for params in sample_trials(p.space, p.samples, p.seed):
+            TrainConfig(**{**p.base, **params, "model": "s2sm", "autoregression": 5})
+
+
+@pytest.fixture
+def cli_without_ray(monkeypatch, capsys):
+    """``bilateral-il ARGS`` in this process as if Ray were not installed: (code, stdout, stderr)."""
+    from bilateral_il.cli import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
+
+    def run(*args: str) -> tuple[int, str, str]:
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # --help
+            code = exc.code
+        out = capsys.readouterr()
+        return code, out.out, out.err
+
+    return run
+
+
+@pytest.mark.parametrize("command", ["reproduce", "sweep"])
+def test_executor_ray_without_ray_is_one_line_and_writes_nothing(command, cli_without_ray, tmp_path):
+    out = tmp_path / "out"
+    code, _, err = cli_without_ray(command, "--preset", "tiny", "--executor", "ray", "--out", str(out))
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Ray" in err and "[ray]" in err
+    assert not out.exists()
+    code, text, _ = cli_without_ray(command, "--help")  # everything else works without Ray
+    assert code == 0 and "--executor" in text
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [(["reproduce", "--ray-address", "127.0.0.1:6379"], "--executor ray"),
+     (["sweep", "--executor", "ray", "--workers", "2"], "--workers"),
+     (["sweep", "--model", "s2m", "--autoregression", "5"], "autoregression"),
+     (["sweep", "--model", "s2m", "--command", "fb"], "fb")],
+)  # fmt: skip
+def test_contradictory_options_are_one_line(args, words, cli_without_ray, tmp_path):
+    out = tmp_path / "out"
+    code, _, err = cli_without_ray(*args, "--preset", "tiny", "--out", str(out))
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and words in err, err
+    assert not (out / "trials.csv").exists() and not (out / "data").exists()
+
+
+def test_a_bad_space_file_is_one_line_and_writes_nothing(cli_without_ray, tmp_path):
+    space = tmp_path / "space.json"
+    space.write_text(json.dumps({"space": {"lr": {"loguniform": [-1, 1]}}, "samples": 2}))
+    code, _, err = cli_without_ray("sweep", "--space", str(space), "--out", str(tmp_path / "out"))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "lr" in err
+    assert not (tmp_path / "out").exists()
+    space.write_text("{not json")
+    code, _, err = cli_without_ray("sweep", "--space", str(space), "--out", str(tmp_path / "out"))
+    assert code == 2 and "not valid JSON" in err
