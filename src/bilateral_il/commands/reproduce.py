@@ -18,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Reruns the paper's experiment (demonstrations, the seven trained "
         "configurations of Table I, autonomous runs at 70/55/45/31/19 mm with conv and fb) and "
         "writes OUT/report/report.md and report.html beside the paper's tables. Re-running with "
-        "the same --out reuses finished stages.",
+        "the same --out reuses finished stages (and jobs). --executor ray runs the jobs on Ray "
+        "(docs/scaling.md).",
     )
     p.add_argument("--out", required=True)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
