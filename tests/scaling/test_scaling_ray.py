@@ -124,3 +124,39 @@ def test_killed_ray_tune_sweep_resumes_from_tune_storage_and_matches_local_trial
     local = sweep(str(tmp_path / "local"), replace(preset, samples=1), executor="local", workers=1)
     keys = ("hidden_size", "lr", "epochs", "input_noise_std", "score")
     assert {k: local.rows[0][k] for k in keys} == {k: res.rows[0][k] for k in keys}
+
+
+def _copy_and_count(job: dict) -> dict:
+    """Reads its input folder, writes its output folder; a bad value is the user's error."""
+    from bilateral_il.errors import UserError
+
+    if job["x"] < 0:
+        raise UserError(f"x must be >= 0, got {job['x']}")
+    text = (Path(job["src"]) / "in.txt").read_text()
+    Path(job["dst"]).mkdir(parents=True, exist_ok=True)
+    (Path(job["dst"]) / "out.txt").write_text(text * job["x"])
+    return {"n": len(text) * job["x"], "src_was": job["src"]}
+
+
+@pytest.mark.parametrize("shared_fs", [False, True])
+def test_ray_executor_ships_folders_or_uses_the_shared_disk(ray_session, tmp_path, shared_fs):
+    from bilateral_il.errors import UserError
+    from bilateral_il.scaling import RayExecutor
+
+    from ray import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
+    (tmp_path / "in").mkdir()
+    (tmp_path / "in" / "in.txt").write_text("ab")
+    jobs = [{"x": x, "src": str(tmp_path / "in"), "dst": str(tmp_path / f"out{x}"),
+             "_inputs": ["src"], "_output": "dst"} for x in (1, 3)]  # fmt: skip
+    done = []
+    ex = RayExecutor(shared_fs=shared_fs)
+    res = ex.map(_copy_and_count, jobs, "test", lambda i, r: done.append(i))
+    assert [r["n"] for r in res] == [2, 6] and sorted(done) == [0, 1]
+    assert (tmp_path / "out3" / "out.txt").read_text() == "ababab"  # written by the driver, or the task
+    # a shipped input is read from the node's cache, keyed by its content; a shared one in place
+    assert (res[0]["src_was"] == str(tmp_path / "in")) == shared_fs
+    with pytest.raises(UserError, match="x must be >= 0, got -1"):
+        ex.map(_copy_and_count, [{**jobs[0], "x": -1}], "test")
+    ex.close()

@@ -213,7 +213,8 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
                 f"cannot connect to the Ray cluster at --ray-address {address}: {first}"
             ) from None
     else:
-        ray.init(num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
+        # "local": a new instance, even when `ray start` left a cluster on this machine
+        ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1, **kwargs)
     return True
 
 
