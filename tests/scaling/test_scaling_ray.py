@@ -140,10 +140,10 @@ def _copy_and_count(job: dict) -> dict:
 
 @pytest.mark.parametrize("shared_fs", [False, True])
 def test_ray_executor_ships_folders_or_uses_the_shared_disk(ray_session, tmp_path, shared_fs):
+    from ray import cloudpickle
+
     from bilateral_il.errors import UserError
     from bilateral_il.scaling import RayExecutor
-
-    from ray import cloudpickle
 
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     (tmp_path / "in").mkdir()
