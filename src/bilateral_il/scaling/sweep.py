@@ -320,7 +320,7 @@ def sweep(
         "command": command,
     }
     if executor == "ray":
-        results, resumed = _run_tune(out, job, trials)
+        results, resumed = _run_tune(out, job, trials, address)
     else:
         results, resumed = _run_local(out, job, trials, workers, data_hash)
     return _write_outputs(out, base, trials, results, resumed)
@@ -368,11 +368,11 @@ def _tune_trial(config: dict, ctx: dict) -> None:
     tune.report(trial_job(job) | {"trial": t["trial"]})
 
 
-def _run_tune(out: Path, job: dict, trials: list[dict]) -> tuple[list, int]:
+def _run_tune(out: Path, job: dict, trials: list[dict], address: str | None = None) -> tuple[list, int]:
     from bilateral_il.scaling.executors import files_hash, init_ray, pack_dir, require_ray
 
     ray = require_ray()
-    started = init_ray()
+    started = init_ray(address)
     try:
         from ray import tune
 
