@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bilateral_il.evaluation.reproduce import PRESETS, reproduce
+from bilateral_il.experiments.reproduce import PRESETS, reproduce
 from bilateral_il.scaling.executors import RAY_ENV, LocalExecutor, RayExecutor
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from scaling_helpers import MICRO_SRC
 
-from bilateral_il.evaluation.reproduce import Preset
+from bilateral_il.experiments.reproduce import Preset
 
 
 @pytest.fixture(scope="session")

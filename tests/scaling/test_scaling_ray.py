@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from scaling_helpers import MICRO_SRC, kill_session, wait_for
 
-from bilateral_il.evaluation.reproduce import reproduce
+from bilateral_il.experiments.reproduce import reproduce
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 SRC = str(Path(__file__).resolve().parents[2] / "src")
@@ -45,7 +45,7 @@ def test_killed_ray_reproduce_resumes_and_gives_the_local_tables_bit_for_bit(
 
     out = tmp_path / "rep"
     script = (
-        "from bilateral_il.evaluation.reproduce import Preset, reproduce\n"
+        "from bilateral_il.experiments.reproduce import Preset, reproduce\n"
         "from bilateral_il.scaling import RayExecutor\n"
         f"reproduce({str(out)!r}, {MICRO_SRC}, executor=RayExecutor())\n"
     )

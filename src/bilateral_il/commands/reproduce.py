@@ -10,7 +10,7 @@ from bilateral_il.errors import UserError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from bilateral_il.evaluation.reproduce import PRESETS
+    from bilateral_il.experiments.reproduce import PRESETS
 
     p = subparsers.add_parser(
         "reproduce",
@@ -32,12 +32,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bilateral_il.evaluation.reproduce import PRESETS, reproduce
-    from bilateral_il.scaling import make_executor
+    from bilateral_il.experiments.reproduce import PRESETS, reproduce
 
-    check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
+    # Reusing a previous run's stages is the point, so an existing folder is fine, but only
+    # one this tool made (its marker file): nothing else in it could be told from our own.
+    check_output_dir(args.out, overwrite=True)
     if args.executor == "ray" and args.workers is not None:
         raise UserError("--workers is for --executor local; Ray runs as many jobs as the cluster has CPUs")
+    from bilateral_il.scaling import make_executor
+
     executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
                              shared_fs=args.ray_shared_fs)  # fmt: skip
     t0 = time.perf_counter()

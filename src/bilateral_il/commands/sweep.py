@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.errors import UserError
-    from bilateral_il.evaluation.reproduce import default_workers
+    from bilateral_il.experiments.reproduce import default_workers
     from bilateral_il.scaling.sweep import PRESETS, preset_with, sweep
 
     n = args.autoregression or (1 if args.model == "s2m" else 5)

@@ -35,7 +35,7 @@ import numpy as np
 
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0
-from bilateral_il.io import write_bytes_atomic, write_json_atomic
+from bilateral_il.io import check_replaceable, write_bytes_atomic, write_json_atomic, write_marker
 
 #: Distributions a search-space entry may name, with their arguments.
 DISTRIBUTIONS = {"choice": "a list of values", "uniform": "[low, high]", "loguniform": "[low, high]",
@@ -262,8 +262,8 @@ class SweepResult:
 
 
 def _collect_data(out: Path, data_preset: str) -> tuple[Path, str]:
-    from bilateral_il.evaluation.reproduce import PRESETS as REPRODUCE_PRESETS
-    from bilateral_il.evaluation.reproduce import StageTimes, _stage_collect
+    from bilateral_il.experiments.reproduce import PRESETS as REPRODUCE_PRESETS
+    from bilateral_il.experiments.reproduce import StageTimes, _stage_collect
 
     return _stage_collect(out, REPRODUCE_PRESETS[data_preset], StageTimes())
 
@@ -279,8 +279,8 @@ def sweep(
     address: str | None = None,
 ) -> SweepResult:
     """Run (or resume) the sweep into ``out_dir``; see the module docstring."""
-    from bilateral_il.evaluation.reproduce import content_key
     from bilateral_il.execution.command import check_compatible
+    from bilateral_il.experiments.reproduce import content_key
     from bilateral_il.training.trainer import TrainConfig
 
     command = command or ("conv" if model == "s2m" else "fb")
@@ -294,7 +294,9 @@ def sweep(
         raise UserError(f"search space gives an invalid training config: {exc}") from None
     trials = sample_trials(preset.space, preset.samples, preset.seed)
     out = Path(out_dir)
+    check_replaceable(out, "sweep folder")
     out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "sweep")
     spec = {"preset": asdict(preset), "base": base, "command": command, "trials": trials}
     key = content_key(spec)
     spec_file = out / "sweep.json"
@@ -327,7 +329,7 @@ def sweep(
 
 
 def _run_local(out: Path, job: dict, trials: list[dict], workers: int, data_hash: str) -> tuple[list, int]:
-    from bilateral_il.evaluation.reproduce import content_key
+    from bilateral_il.experiments.reproduce import content_key
     from bilateral_il.scaling.executors import LocalExecutor
 
     folder = out / "trials"

@@ -42,7 +42,7 @@ from tqdm import tqdm
 from bilateral_il import __version__
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, variance_ratios
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
-from bilateral_il.evaluation.report import (
+from bilateral_il.experiments.report import (
     AmplitudeRow,
     ReproductionResults,
     RunCell,
@@ -50,7 +50,7 @@ from bilateral_il.evaluation.report import (
     TrainRow,
     write_report,
 )
-from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.io import atomic_dir, check_replaceable, write_json_atomic, write_marker
 from bilateral_il.scaling.executors import Executor, LocalExecutor
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
@@ -370,8 +370,12 @@ def _run_job(job: dict) -> list[dict]:
     policy = load_policy(job["model_dir"])
     settings = RunSettings(duration_s=job["duration_s"], command=job["command"])
     envs = job["envs"]
-    results = run_autonomous(
-        policy, [HeightSchedule.parse(e["schedule"]) for e in envs], [e["seed"] for e in envs], settings
+    results = run_autonomous(  # one thread: the workers are already one process per core
+        policy,
+        [HeightSchedule.parse(e["schedule"]) for e in envs],
+        [e["seed"] for e in envs],
+        settings,
+        threads=1,
     )
     refs = policy.references
     rows = []
@@ -635,7 +639,9 @@ def reproduce(
     ``workers`` processes, default :func:`default_workers`); the caller closes it.
     """
     out = Path(out_dir)
+    check_replaceable(out, "reproduce folder")
     out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "reproduce")
     workers = default_workers() if workers is None else max(1, int(workers))
     executor = executor or LocalExecutor(workers)
     times = StageTimes()
