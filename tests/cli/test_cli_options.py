@@ -45,6 +45,9 @@ EXPECTED = {
     ("evaluate", "--seeds"): (int, AT_LEAST_1),
     ("evaluate", "--duration-s"): (float, POSITIVE),
     ("reproduce", "--workers"): (int, AT_LEAST_1),
+    ("sweep", "--autoregression"): (int, AT_LEAST_1),
+    ("sweep", "--samples"): (int, AT_LEAST_1),
+    ("sweep", "--workers"): (int, AT_LEAST_1),
 }
 
 
