@@ -30,7 +30,7 @@ LAYERS: dict[str, int] = {
     # 5-7: the loops: autonomous execution, the two-rate runtime, teleoperation and collection
     "execution": 5, "runtime": 6, "teleop": 7,
     # 8: experiment orchestration; 9: the command line
-    "experiments": 8, "commands": 9, "cli": 9,
+    "experiments": 8, "scaling": 8, "commands": 9, "cli": 9,
 }  # fmt: skip
 
 

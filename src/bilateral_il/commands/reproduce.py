@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import check_output_dir, positive_int
+from bilateral_il.commands._common import add_executor_arguments, check_output_dir, positive_int
+from bilateral_il.errors import UserError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Reruns the paper's experiment (demonstrations, the seven trained "
         "configurations of Table I, autonomous runs at 70/55/45/31/19 mm with conv and fb) and "
         "writes OUT/report/report.md and report.html beside the paper's tables. Re-running with "
-        "the same --out reuses finished stages.",
+        "the same --out reuses finished stages (and jobs). --executor ray runs the jobs on Ray "
+        "(docs/scaling.md).",
     )
     p.add_argument("--out", required=True)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
@@ -28,6 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--robustness", action="store_true",
                    help="also run every model under model error (mismatch 0/1/2), link delay "
                    "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
+    add_executor_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -37,9 +40,19 @@ def run(args: argparse.Namespace) -> int:
     # Reusing a previous run's stages is the point, so an existing folder is fine, but only
     # one this tool made (its marker file): nothing else in it could be told from our own.
     check_output_dir(args.out, overwrite=True)
+    if args.executor == "ray" and args.workers is not None:
+        raise UserError("--workers is for --executor local; Ray runs as many jobs as the cluster has CPUs")
+    from bilateral_il.scaling import make_executor
+
+    executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
+                             shared_fs=args.ray_shared_fs)  # fmt: skip
     t0 = time.perf_counter()
     preset = PRESETS[args.preset]
-    md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness)
+    try:
+        md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness,
+                                    executor=None if args.executor == "local" else executor)  # fmt: skip
+    finally:
+        executor.close()
     for stage, sec in times.seconds.items():
         print(f"  {stage:8s} {sec:7.1f} s")
     for stage, reused in times.reused.items():

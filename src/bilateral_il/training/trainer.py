@@ -474,12 +474,15 @@ def train(
     *,
     overwrite: bool = False,
     resume: bool = False,
+    dataset_label: str | None = None,
 ) -> TrainResult:
     """Train on the dataset at ``dataset_root``; write ``out_dir/checkpoint/`` and metrics.
 
     Raises :class:`~bilateral_il.errors.UserError` (before any work) for a missing dataset
     or an existing checkpoint without ``overwrite``. ``resume`` continues the run saved in
-    ``out_dir/resume/`` (:mod:`bilateral_il.training.resume`) instead.
+    ``out_dir/resume/`` (:mod:`bilateral_il.training.resume`) instead. ``dataset_label`` is
+    the dataset path the checkpoint records (default ``dataset_root``; a Ray task reads a
+    node-local copy but records the driver's path).
     """
     root = Path(dataset_root)
     require(root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect")
@@ -497,7 +500,7 @@ def train(
         overwrite=overwrite,
         resume=resume,
         fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
-        dataset_root=str(root),
+        dataset_root=dataset_label or str(root),
     )
 
 
