@@ -16,7 +16,7 @@ from bilateral_il import __version__
 from bilateral_il.errors import UserError
 
 #: Subcommand modules, in the order the pipeline runs them.
-COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "evaluate", "reproduce")
+COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "evaluate", "render", "reproduce")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -40,6 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from bilateral_il.render.gl import check_backend_setting
+
+    try:  # before any command imports mujoco, which would fail on a bad MUJOCO_GL
+        check_backend_setting()
+    except UserError as exc:
+        print(f"bilateral-il: error: {exc}", file=sys.stderr)
+        return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
