@@ -167,3 +167,23 @@ class InkSheet:
     def inked(self) -> np.ndarray:
         """Mask ``(height, width)`` of the pixels that hold ink."""
         return np.all(self._pixels == INK_RGB, axis=-1)
+
+
+def project(scene: mujoco.MjvScene, points_m: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Pixel (column, row) ``(N, 2)`` where the last rendered ``scene`` shows world points ``(N, 3)``.
+
+    Pinhole projection with the scene's OpenGL camera (its frustum at the near plane); used
+    by the tests to find the pen in a frame.
+    """
+    c0, c1 = scene.camera[0], scene.camera[1]  # the two eyes coincide without stereo
+    pos = (np.array(c0.pos) + np.array(c1.pos)) / 2
+    fwd, up = np.array(c0.forward), np.array(c0.up)
+    right = np.cross(fwd, up)
+    rel = np.asarray(points_m, float) - pos
+    z = rel @ fwd
+    xs, ys = c0.frustum_near * (rel @ right) / z, c0.frustum_near * (rel @ up) / z
+    # frustum_width is 0 for a perspective camera: the renderer widens it by the aspect ratio
+    half = c0.frustum_width or (c0.frustum_top - c0.frustum_bottom) / 2 * width / height
+    col = (xs - (c0.frustum_center - half)) / (2 * half) * width
+    row = (c0.frustum_top - ys) / (c0.frustum_top - c0.frustum_bottom) * height
+    return np.stack([col, row], axis=1)
