@@ -107,10 +107,16 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     assert sum(c["protocol"] == "dev" for c in results["run_cells"]) == 5
     assert {c["seed"] for c in results["run_cells"] if c["protocol"] == "test"} == {7000}
     assert all(c["metrics"]["strict"] is not None for c in results["run_cells"])
+    # a clip per Table II row at 45 mm and per sudden-change row, linked from the tables
+    clips = {c["path"]: c for c in results["clips"]}
+    assert len(clips) == 5 + 5
+    for path in clips:
+        assert (out / "report" / path).stat().st_size > 1000
+        assert f"]({path})" in md
     again = cli("reproduce", "--preset", "tiny", "--out", str(out))
     assert again.returncode == 0
     timings = json.loads((out / "timings.json").read_text())
-    assert timings["reused"] == {"collect": True, "train": True, "run": True}
+    assert timings["reused"] == {"collect": True, "train": True, "run": True, "clips": True}
     assert len(results["sudden_changes"]) == 5  # 5 (model, command) jobs x 1 schedule
 
     # Perturb one checkpoint: its runs (and only its) are redone, and its rows change.
@@ -124,7 +130,7 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     third = cli("reproduce", "--preset", "tiny", "--out", str(out))
     assert third.returncode == 0, third.stderr[-2000:]
     timings = json.loads((out / "timings.json").read_text())
-    assert timings["reused"] == {"collect": True, "train": True, "run": False}
+    assert timings["reused"] == {"collect": True, "train": True, "run": False, "clips": False}
     after = json.loads((out / "report" / "results.json").read_text())
 
     def rows(res, model):

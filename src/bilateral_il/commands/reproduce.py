@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=None,
                    help="processes for training and run batches (default: min(2, CPU cores)); "
                    "results do not depend on it")  # fmt: skip
+    p.add_argument("--no-video", action="store_true",
+                   help="skip the report's clips (which need PyAV and OpenGL; docs/videos.md)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -32,8 +34,10 @@ def run(args: argparse.Namespace) -> int:
     from bilateral_il.evaluation.reproduce import PRESETS, reproduce
 
     check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
+    if not args.no_video:
+        _check_video()
     t0 = time.perf_counter()
-    md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers)
+    md, html, times = reproduce(args.out, PRESETS[args.preset], workers=args.workers, video=not args.no_video)
     for stage, sec in times.seconds.items():
         print(f"  {stage:8s} {sec:7.1f} s")
     for stage, reused in times.reused.items():
@@ -43,3 +47,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"report: {md}")
     print(f"        {html}")
     return 0
+
+
+def _check_video() -> None:
+    """Fail now, not after the runs, when the clips cannot be rendered (one line, exit 2)."""
+    from bilateral_il.errors import UserError
+
+    try:
+        from bilateral_il.render.clip import ClipRenderer, require_av
+
+        require_av()
+        ClipRenderer(16, 16).close()
+    except UserError as exc:
+        raise UserError(f"{exc}; or pass --no-video") from None

@@ -147,6 +147,9 @@ class ReproductionResults:
     """Caption → PNG path of trajectory figures to embed."""
     sudden_changes: list[SuddenChangeRow] = field(default_factory=list)
     """Success under a sudden change of the paper height (no table in the paper)."""
+    clips: list[Any] = field(default_factory=list)
+    """:class:`~bilateral_il.render.report_clips.ClipRow` s: videos linked from Table II
+    (45 mm) and the sudden-change table, paths relative to the report folder."""
     settings: dict[str, Any] = field(default_factory=dict)
     """Preset, seeds, machine, ..."""
 
@@ -159,6 +162,7 @@ class ReproductionResults:
             "amplitude_differences": [asdict(r) for r in self.amplitude_differences],
             "figure_paths": {k: str(v) for k, v in self.figure_paths.items()},
             "sudden_changes": [asdict(r) for r in self.sudden_changes],
+            "clips": [asdict(c) for c in self.clips],
             "settings": self.settings,
         }
 
@@ -251,6 +255,8 @@ class _Cell:
     title: str = ""
     lines: tuple[str, ...] = ()
     """HTML only: the cell as these lines (shorter than ``text`` on one line)."""
+    href: str = ""
+    """A link (relative to the report), e.g. a clip."""
 
 
 def _text(c: str | _Cell) -> str:
@@ -278,6 +284,10 @@ class _Doc:
     def img(self, src: str, caption: str) -> None:
         self.blocks.append(("img", (src, caption)))
 
+    def video(self, src: str, caption: str) -> None:
+        """A clip: HTML ``<video>`` (loaded when played), Markdown a link."""
+        self.blocks.append(("video", (src, caption)))
+
     def legend(self) -> None:
         """The colour scale of rate cells (HTML only; Markdown cells carry ✓/− and k/n)."""
         self.blocks.append(("legend", None))
@@ -302,7 +312,8 @@ class _Doc:
                 header, rows, _ = v
 
                 def esc(c: str | _Cell) -> str:
-                    return _text(c).replace("|", "\\|")
+                    text = _text(c).replace("|", "\\|")
+                    return f"[{text}]({c.href})" if isinstance(c, _Cell) and c.href else text
 
                 lines = ["| " + " | ".join(map(esc, header)) + " |",
                          "|" + "|".join("---" for _ in header) + "|"]  # fmt: skip
@@ -310,6 +321,8 @@ class _Doc:
                 out.append("\n".join(lines))
             elif kind == "img":
                 out.append(f"![{v[1]}]({v[0]})\n\n*{v[1]}*")
+            elif kind == "video":
+                out.append(f"[▶ {v[1]}]({v[0]})")
             elif kind == "details":
                 out.append(f"**{v}**")
         return "\n\n".join(out) + "\n"
@@ -334,6 +347,8 @@ class _Doc:
                     attrs = f' class="{e(c.cls, quote=True)}"' if c.cls else ""
                     attrs += f' title="{e(c.title, quote=True)}"' if c.title else ""
                     inner = "<br>".join(map(e, c.lines)) if c.lines else e(c.text)
+                    if c.href:
+                        inner = f'<a href="{e(c.href, quote=True)}">{inner}</a>'
                     return f"<td{attrs}>{inner}</td>"
 
                 trs = "".join("<tr>" + "".join(td(c) for c in r) + "</tr>" for r in rows)
@@ -345,6 +360,12 @@ class _Doc:
             elif kind == "img":
                 body.append(
                     f'<figure><img src="{e(v[0], quote=True)}" alt="{e(v[1], quote=True)}">'
+                    f"<figcaption>{e(v[1])}</figcaption></figure>"
+                )
+            elif kind == "video":
+                body.append(
+                    f'<figure><video controls preload="none" width="320" src="{e(v[0], quote=True)}">'
+                    f'<a href="{e(v[0], quote=True)}">{e(v[1])}</a></video>'
                     f"<figcaption>{e(v[1])}</figcaption></figure>"
                 )
             elif kind == "legend":
@@ -966,8 +987,18 @@ def _rate_cell(k: int, n: int, paper_mark: bool | None) -> _Cell:
     return _Cell(f"{_rate(k, n)} {marks}", cls, f"{100 * k / n:.0f} %", (f"{k}/{n} {marks}", _interval(k, n)))
 
 
-def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool = True) -> None:
-    """Columns (model, N, command) × heights; each cell k/n [interval], our mark, the paper's."""
+def _clip_links(results: ReproductionResults, protocol: str) -> dict[tuple, str]:
+    """Clip path by (model, N, command, schedule) for one protocol ("test" or "sudden")."""
+    return {(c.model, _n_of(c.model, c.n), c.command, c.schedule): c.path
+            for c in results.clips if c.protocol == protocol}  # fmt: skip
+
+
+def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool = True,
+                clips: Mapping[tuple, str] | None = None) -> None:  # fmt: skip
+    """Columns (model, N, command) × heights; each cell k/n [interval], our mark, the paper's.
+
+    ``clips`` (by (model, N, command, "45")) adds a last column linking each row's clip.
+    """
     tallies = _tally(cells, _cell_key)
     heights = _heights_of(cells)
     rows = []
@@ -985,8 +1016,12 @@ def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool =
                 cell = _Cell(strip(cell.text), cell.cls, cell.title, tuple(map(strip, cell.lines)))
             row.append(cell)
         row.append(_Cell(_rate(tot_k, tot_n), _rate_class(tot_k, tot_n)))
+        if clips:
+            path = clips.get((model, _n_of(model, n), cmd, "45"))
+            row.append(_Cell("▶ 45 mm", href=path) if path else "—")
         rows.append(row)
-    doc.table(["model / N / command"] + [f"{h:g} mm" for h in heights] + ["all heights"], rows, "rates")
+    header = ["model / N / command"] + [f"{h:g} mm" for h in heights] + ["all heights"]
+    doc.table(header + (["clip"] if clips else []), rows, "rates")
 
 
 def _model_totals(doc: _Doc, cells: list[RunCell], with_paper: bool = True) -> None:
@@ -1210,6 +1245,7 @@ def _section_sudden(doc: _Doc, results: ReproductionResults) -> None:
     for r in results.sudden_changes:
         by_key.setdefault((r.model, _n_of(r.model, r.n), r.command, r.schedule), []).append(r)
     keys = sorted({k[:3] for k in by_key}, key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))
+    clips = _clip_links(results, "sudden")
     rows = []
     for model, n, cmd in keys:
         row: list[str | _Cell] = [_col_label(model, n, cmd)]
@@ -1222,8 +1258,12 @@ def _section_sudden(doc: _Doc, results: ReproductionResults) -> None:
             lk = [r.loose_successes for r in rs]
             loose = f" · loose {sum(lk)}/{m}" if all(x is not None for x in lk) else ""
             row.append(_Cell(f"{_rate(k, m)}{loose}", _rate_class(k, m)))
+        for sc in schedules if clips else ():
+            path = clips.get((model, n, cmd, sc))
+            row.append(_Cell(f"▶ {sc}", href=path) if path else "—")
         rows.append(row)
-    doc.table(["model / N / command"] + [f"{sc} mm@s" for sc in schedules], rows, "rates")
+    header = ["model / N / command"] + [f"{sc} mm@s" for sc in schedules]
+    doc.table(header + ([f"clip {sc}" for sc in schedules] if clips else []), rows, "rates")
 
 
 def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) -> _Doc:
@@ -1250,7 +1290,11 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
             f"{100 * CELL_SUCCESS_RATE:.0f} %), and the paper's mark from its single trial."
         )
         doc.legend()
-        _rate_table(doc, test, loose=False)
+        clips = _clip_links(results, "test")
+        if clips:
+            doc.p("clip: a video of the first run of the row at 45 mm (training seed 0), the pen's "
+                  "ink on the paper, time, paper height and command overlaid.")  # fmt: skip
+        _rate_table(doc, test, loose=False, clips=clips)
         if any(_loose_of(c) is not None for c in test):
             doc.p("The same cells under the loose rule (passes A and B), closest to the paper's ✓:")
             _rate_table(doc, test, loose=True)
@@ -1295,6 +1339,17 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
         "(73.3 %); eq. 22 defines V_total as the sum of the three ratios but Table III "
         "prints their mean, so the V_total compared here is the mean."
     )
+
+    if results.clips:
+        doc.h(2, "Clips")
+        doc.p("One run per Table II row at 45 mm and per sudden-change row (training seed 0, the "
+              "first run seed), replayed from its 1 kHz record at 30 fps: the pen inks the paper "
+              "while it touches it; A is red, B blue. `bilateral-il render RUN --out clip.mp4` "
+              "renders any run in full (docs/videos.md).")  # fmt: skip
+        for c in results.clips:
+            where = f"{c.schedule} mm" if c.protocol == "test" else f"sudden change {c.schedule} mm@s"
+            doc.video(c.path, f"{_col_label(c.model, _n_of(c.model, c.n), c.command)}, {where}, "
+                              f"{c.start_s:g}-{c.end_s:g} s ({c.run})")  # fmt: skip
 
     if results.figure_paths:
         doc.h(2, "Figures")

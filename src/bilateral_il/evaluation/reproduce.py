@@ -13,8 +13,12 @@ key is unchanged):
    key: the checkpoint's bytes, the run settings, the environments and the metrics version.
    The runs under sudden height changes (the paper's motivation for S2SM) share these
    batches (``sudden-*`` folders inside them).
-4. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
-   intervals, fidelity per cell, the amplitude-difference figure (``OUT/report/``).
+4. **clips** — a short video of one run per Table II row at 45 mm and per sudden-change
+   row (``OUT/report/clips/``, :mod:`bilateral_il.render.report_clips`); key: the run's
+   record, the clip settings and the renderer's version. Skipped with ``video=False``.
+5. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
+   intervals, fidelity per cell, the amplitude-difference figure, links to the clips
+   (``OUT/report/``).
 
 Jobs of a stage (one training, or one batch of runs) run in ``workers`` processes, each
 with one torch thread, so the results do not depend on how many workers there are. Every
@@ -85,6 +89,8 @@ class Preset:
     keep_records: str = "first"
     """Which runs keep their 1 kHz record.npz: "first" (the first seed of every cell and
     protocol, for figures; the others keep metrics only) or "all"."""
+    clip_size: tuple[int, int] = (320, 240)
+    """Width and height [px] of the report's clips."""
 
     def __post_init__(self) -> None:
         if self.keep_records not in ("first", "all"):
@@ -138,6 +144,7 @@ PRESETS = {
         configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5)),
         sudden_schedules=("45,31@1.5",),
         sudden_seeds=1,
+        clip_size=(96, 72),
     ),
 }
 
@@ -491,6 +498,32 @@ def _stage_run(
     return cells, sudden
 
 
+# --------------------------------------------------------------------------- clips
+
+
+def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
+    """A clip of training seed 0's first run per Table II row at 45 mm and per sudden-change row."""
+    from bilateral_il.render.report_clips import ClipRequest, render_report_clips
+
+    requests = []
+    for model, n, command in _run_jobs(p):
+        name = f"{model_name(model, n, 0)}-{command}"
+        envs = [{"protocol": "test", "schedule": "45", "seed": TEST_SEED0}]
+        envs = envs if 45.0 in p.test_heights_mm else []
+        envs += [{"protocol": "sudden", "schedule": sc, "seed": SUDDEN_SEED0} for sc in p.sudden_schedules]
+        for env in envs:
+            run_dir = out / "runs" / name / _env_dir(env)
+            requests.append(ClipRequest(model, None if model == "s2m" else n, command, env["schedule"],
+                                        env["protocol"], run_dir, f"{name}-{_env_dir(env)}"))  # fmt: skip
+    rows, reused, seconds = render_report_clips(
+        out, out / "report", requests, p.run_duration_s, p.clip_size, workers, _map
+    )
+    times.reused["clips"] = reused
+    if not reused:
+        times.seconds["clips"] = seconds
+    return rows
+
+
 # --------------------------------------------------------------------------- tables and figures
 
 
@@ -628,8 +661,13 @@ def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
 
 
-def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple[Path, Path, StageTimes]:
-    """Run every stage into ``out_dir``; returns (report.md, report.html, stage times)."""
+def reproduce(
+    out_dir: str, preset: Preset, workers: int | None = None, video: bool = True
+) -> tuple[Path, Path, StageTimes]:
+    """Run every stage into ``out_dir``; returns (report.md, report.html, stage times).
+
+    ``video`` renders the report's clips (needs PyAV and OpenGL; docs/videos.md).
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     workers = default_workers() if workers is None else max(1, int(workers))
@@ -638,6 +676,7 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
     data, data_hash = _stage_collect(out, preset, times)
     rows, hashes = _stage_train(out, data, data_hash, preset, times, workers)
     cells, sudden = _stage_run(out, preset, hashes, times, workers)
+    clips = _stage_clips(out, preset, times, workers) if video else []
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -653,6 +692,7 @@ def reproduce(out_dir: str, preset: Preset, workers: int | None = None) -> tuple
         amplitude_differences=_amplitudes(cells, data, preset),
         figure_paths=_figures(out, data, preset),
         sudden_changes=sudden,
+        clips=clips,
         settings={
             "preset": preset.to_dict(),
             "protocol": preset.protocol(),
