@@ -204,3 +204,14 @@ def test_bad_mujoco_gl_is_refused_before_any_command(tmp_path):
     r = subprocess.run([sys.executable, "-m", "bilateral_il.cli", "info", str(tmp_path)],
                        capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
     assert r.returncode == 2 and "MUJOCO_GL" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_viewer_without_a_display_exits_2_before_running(tmp_path):
+    # the live viewer itself needs a display and is not tested here (docs/videos.md)
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out = tmp_path / "tele"
+    cmd = [sys.executable, "-m", "bilateral_il.cli", "teleop", "--viewer", "--duration-s", "0.1"]
+    cmd += ["--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 2 and "display" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()

@@ -88,3 +88,14 @@ _SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
 def exit_code(ended_by: str) -> int:
     """0 when the session completed or the watchdog stopped it (recorded), 130/143 for signals."""
     return _SIGNAL_EXIT.get(ended_by, 0)
+
+
+def open_viewer(args: argparse.Namespace):
+    """The live viewer hook for ``--viewer`` (None without it); refused off the batch simulator."""
+    if not getattr(args, "viewer", False):
+        return None
+    if args.device != "sim":
+        raise UserError(f"--viewer shows the batch simulator: use --device sim, not {args.device}")
+    from bilateral_il.render.viewer import LiveViewer
+
+    return LiveViewer()

@@ -40,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--start-s", type=_seconds, default=0.0, help="start of the clip in the record [s]")
     p.add_argument("--end-s", type=_seconds, default=None, help="end of the clip [s] (default: the end)")
     p.add_argument("--shadows", action="store_true", help="cast shadows (slower on a CPU renderer)")
+    p.add_argument("--antialias", action="store_true", help="4x multisampling (about 2x slower on a CPU)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=run)
 
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not args.overwrite:
         raise UserError(f"--out {out} already exists; pass --overwrite to replace it")
     settings = ClipSettings(width=args.width, height=args.height, fps=args.fps, start_s=args.start_s,
-                            end_s=args.end_s, shadows=args.shadows)  # fmt: skip
+                            end_s=args.end_s, shadows=args.shadows, antialias=args.antialias)  # fmt: skip
     require_av()
     if args.dataset is not None:
         replay = load_dataset_episode(args.dataset, args.episode)

@@ -19,6 +19,7 @@ from bilateral_il.commands._common import (
     exit_code,
     lpf_coefficient,
     nonneg_int,
+    open_viewer,
     positive_float,
     positive_int,
 )
@@ -64,6 +65,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="watch it live in MuJoCo's viewer at real time (--device sim; a display)",
+    )
     add_device_arguments(p, master=False)
     p.set_defaults(func=run)
 
@@ -80,14 +86,19 @@ def run(args: argparse.Namespace) -> int:
         lpf_rate=args.lpf_rate,
         command_hold=args.command_hold,
     )
+    viewer = open_viewer(args)
     if args.device != "sim":
         return _run_realtime(args, policy, schedule, out, settings)
     seeds = [args.seed + i for i in range(args.trials)]
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
-    with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
-              leave=False) as bar:  # fmt: skip
-        results = run_autonomous(policy, [schedule] * len(seeds), seeds, settings, bar.update)
+    try:
+        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
+                  leave=False) as bar:  # fmt: skip
+            results = run_autonomous(policy, [schedule] * len(seeds), seeds, settings, bar.update, viewer)
+    finally:
+        if viewer is not None:
+            viewer.close()
     wall_s = time.perf_counter() - t0
     rows = []
     with atomic_dir(out) as tmp:

@@ -18,6 +18,7 @@ from bilateral_il.commands._common import (
     check_output_dir,
     exit_code,
     nonneg_int,
+    open_viewer,
     positive_float,
 )
 from bilateral_il.io import atomic_dir, write_json_atomic
@@ -40,6 +41,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="watch it live in MuJoCo's viewer at real time (--device sim; a display)",
+    )
     add_device_arguments(p, master=True)
     p.set_defaults(func=run)
 
@@ -48,12 +54,17 @@ def run(args: argparse.Namespace) -> int:
     schedule = HeightSchedule.parse(args.height_mm)
     out = check_output_dir(args.out, args.overwrite)
     settings = TeleopSettings(duration_s=args.duration_s)
+    viewer = open_viewer(args)
     if args.device != "sim":
         return _run_realtime(args, schedule, out, settings)
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
-    with tqdm(total=steps, unit="ms", desc=f"teleop {schedule.label()} mm", leave=False) as bar:
-        records, metas = run_teleop([schedule], [args.seed], settings, progress=bar.update)
+    try:
+        with tqdm(total=steps, unit="ms", desc=f"teleop {schedule.label()} mm", leave=False) as bar:
+            records, metas = run_teleop([schedule], [args.seed], settings, bar.update, on_step=viewer)
+    finally:
+        if viewer is not None:
+            viewer.close()
     wall_s = time.perf_counter() - t0
     record, meta = records[0], metas[0]
     summary = summarize(record, settings.task)

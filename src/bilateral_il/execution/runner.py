@@ -100,11 +100,14 @@ def run_autonomous(
     seeds: list[int],
     settings: RunSettings | None = None,
     progress: Callable[[int], None] | None = None,
+    on_step: Callable[[TouchWorld, int], None] | None = None,
 ) -> list[RunResult]:
     """Run one autonomous episode per (schedule, seed) as one simulated batch.
 
     Returns one :class:`RunResult` per environment; never raises for a misbehaving
     policy (non-finite outputs end that environment's episode through the watchdog).
+    ``on_step(world, k)`` is called after every control step (the live viewer); it must not
+    change the world.
     """
     s = settings or RunSettings()
     check_compatible(s.command, policy.kind)
@@ -182,6 +185,8 @@ def run_autonomous(
         for name in ("truth.theta_s", "truth.tau_paper_s", "truth.contact_force_n",
                      "truth.pen_tip_m", "truth.paper_height_m"):  # fmt: skip
             rec[name][:, k] = truth[name]
+        if on_step is not None:
+            on_step(world, k)
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     results = []

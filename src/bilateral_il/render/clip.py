@@ -45,6 +45,9 @@ class ClipSettings:
     shadows: bool = False
     """Shadows cost about 6 ms a frame on a CPU renderer (llvmpipe) and show little under the
     overhead light; off by default."""
+    antialias: bool = False
+    """4x multisampling: smoother edges, about twice the cost a frame on llvmpipe; off by default
+    so that a 640 x 480 clip renders faster than real time on two CPU cores."""
     overlay: bool = True
 
     def __post_init__(self) -> None:
@@ -106,13 +109,14 @@ def require_av():
 class ClipRenderer:
     """One offscreen GL context and visual world, reused for every clip of a size."""
 
-    def __init__(self, width: int, height: int, shadows: bool = False) -> None:
+    def __init__(self, width: int, height: int, shadows: bool = False, antialias: bool = False) -> None:
         from bilateral_il.render.gl import open_renderer
         from bilateral_il.render.scene import MASTER_VIEW, SLAVE_VIEW, InkSheet, build_render_world
 
         self.world = build_render_world()
+        self.world.model.vis.quality.offsamples = 4 if antialias else 0  # read when the context opens
         self.ink = InkSheet(self.world)
-        self.width, self.height, self.shadows = width, height, shadows
+        self.width, self.height, self.shadows, self.antialias = width, height, shadows, antialias
         self._renderer = open_renderer(self.world.model, height, width)
         self._cams = {"slave": SLAVE_VIEW.camera(), "master": MASTER_VIEW.camera()}
 
@@ -226,9 +230,9 @@ def render_clip(
         )
     own = renderer is None
     if own:
-        renderer = ClipRenderer(s.width, s.height, s.shadows)
-    elif (renderer.width, renderer.height) != (s.width, s.height):
-        raise ValueError("renderer size differs from the clip settings")
+        renderer = ClipRenderer(s.width, s.height, s.shadows, s.antialias)
+    elif (renderer.width, renderer.height, renderer.antialias) != (s.width, s.height, s.antialias):
+        raise ValueError("renderer size or antialiasing differs from the clip settings")
     renderer.shadows = s.shadows
     width = s.width * (1 if replay.theta_m is None else 2)
     t0 = time.perf_counter()

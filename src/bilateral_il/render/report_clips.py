@@ -91,7 +91,7 @@ def _render_job(job: dict) -> list[dict]:
 
     base = ClipSettings(**job["settings"])
     out = []
-    with ClipRenderer(base.width, base.height, base.shadows) as renderer:
+    with ClipRenderer(base.width, base.height, base.shadows, base.antialias) as renderer:
         for c in job["clips"]:
             s = replace(base, start_s=c["start_s"], end_s=c["end_s"])
             stats = render_clip(load_run_folder(c["run_dir"]), c["file"], s, renderer)

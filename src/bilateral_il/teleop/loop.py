@@ -81,6 +81,7 @@ def run_teleop(
     seeds: list[int],
     settings: TeleopSettings | None = None,
     progress: Callable[[int], None] | None = None,
+    on_step: Callable[[TouchWorld, int], None] | None = None,
 ) -> tuple[list[dict[str, np.ndarray]], list[dict]]:
     """Run ``len(seeds)`` demonstrations as one batch.
 
@@ -90,6 +91,8 @@ def run_teleop(
     seeds : one per env; the operator's draw and the encoder noise depend only on it.
     settings : durations and configs.
     progress : called with the number of control steps done, every 100 steps.
+    on_step : called with the world and the step index after every control step (the live
+        viewer, :mod:`bilateral_il.render.viewer`); it must not change the world.
 
     Returns
     -------
@@ -151,6 +154,8 @@ def run_teleop(
             external[:, 1] = bump
             tau_applied = world.step(motor, hand, external)
         buf["tau_motor"][k] = tau_applied
+        if on_step is not None:
+            on_step(world, k)
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     buf["tau_paper"] *= -1.0  # the torque the slave exerts on the paper
