@@ -1,6 +1,8 @@
 # Two commands for a fresh machine: `make demo` and `make test`.
 # Both create .venv on first use. torch is installed first, pinned to the CPU
 # build 2.13.0 that this machine keeps on disk, so no CUDA build is downloaded.
+# The 'video' extra (PyAV) renders the report's clips; rendering also needs an OpenGL
+# backend (EGL or OSMesa, docs/videos.md); everything else runs without either.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -13,7 +15,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,video]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -15,7 +15,8 @@ from bilateral_il.cli import main
 from bilateral_il.render.clip import ClipSettings, frame_samples
 from bilateral_il.render.source import replay_from_record
 
-av = pytest.importorskip("av")
+# CI installs PyAV (the video extra) and EGL (.ci/run): there these tests run, never skip
+av = pytest.importorskip("av") if not os.environ.get("CI") else __import__("av")
 
 W, H = 160, 120
 
@@ -30,7 +31,9 @@ def _gl_available() -> bool:
     return True
 
 
-needs_gl = pytest.mark.skipif(not _gl_available(), reason="no OpenGL backend (MUJOCO_GL) opens here")
+needs_gl = pytest.mark.skipif(
+    not os.environ.get("CI") and not _gl_available(), reason="no OpenGL backend (MUJOCO_GL) opens here"
+)
 
 
 @pytest.fixture(scope="module")

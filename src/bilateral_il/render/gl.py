@@ -20,8 +20,8 @@ from bilateral_il.errors import UserError
 
 #: How to get a backend, for the one-line error (Debian/Ubuntu package names).
 INSTALL_HINT = (
-    "install EGL (apt-get install libegl1 libgl1-mesa-dri) or OSMesa (apt-get install libosmesa6, "
-    "then MUJOCO_GL=osmesa)"
+    "install EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) "
+    "or OSMesa (apt-get install libosmesa6, then MUJOCO_GL=osmesa)"
 )
 _VALID = ("egl", "osmesa", "glx", "glfw", "", "disable", "disabled", "off", "false", "0",
           "enable", "enabled", "on", "true", "1")  # fmt: skip
@@ -61,7 +61,7 @@ def check_backend_setting(environ: os._Environ | dict | None = None) -> None:
     if value not in _VALID and not (platform.system() != "Linux" and value in ("wgl", "cgl")):
         raise UserError(f"MUJOCO_GL={value!r} is not a backend MuJoCo knows; use egl, osmesa or glfw")
     if value == "egl" and ctypes.util.find_library("EGL") is None:
-        raise UserError("MUJOCO_GL=egl but libEGL is not installed (apt-get install libegl1 libgl1-mesa-dri)")
+        raise UserError("MUJOCO_GL=egl but libEGL is not installed (apt-get install libegl1 libegl-mesa0)")
     if value == "osmesa" and ctypes.util.find_library("OSMesa") is None:
         raise UserError("MUJOCO_GL=osmesa but libOSMesa is not installed (apt-get install libosmesa6), "
                         "or use MUJOCO_GL=egl")  # fmt: skip
