@@ -218,3 +218,16 @@ def test_viewer_without_a_display_exits_2_before_running(tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 2 and "display" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_on_step_hook_sees_every_step_and_changes_nothing():
+    from bilateral_il.task import HeightSchedule
+    from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+    args = ([HeightSchedule.constant(45.0)], [3], TeleopSettings(duration_s=0.2))
+    seen = []
+    hooked, _ = run_teleop(*args, on_step=lambda world, k: seen.append((k, world.time_s)))
+    plain, _ = run_teleop(*args)
+    assert [k for k, _ in seen] == list(range(200))
+    assert np.allclose([t for _, t in seen], 0.001 * np.arange(1, 201))  # after each step
+    assert all(np.array_equal(hooked[0][c], plain[0][c]) for c in plain[0])
