@@ -383,3 +383,28 @@ def test_per_training_seed_table_splits_each_column_by_seed(tmp_path):
     cells = [c for c in res.run_cells if (c.model, c.n, c.command, c.protocol) == ("s2sm", 5, "conv", "test")]
     assert sum(test) == sum(c.success for c in cells)  # every test success counted once
     assert test[0] > test[1]  # the synthetic runs succeed on training seed 0 first
+
+
+def test_clips_are_linked_from_table_ii_and_the_sudden_change_table(tmp_path):
+    from dataclasses import replace
+
+    from bilateral_il.render.report_clips import ClipRow
+
+    clips = [
+        ClipRow("s2sm", 5, "fb", "45", "test", "clips/s2sm-n5-s0-fb-test-h45-seed7000.mp4", 0.0, 6.0, "runs/a"),
+        ClipRow("sm2sm", 5, "fb", "45,31@6", "sudden", "clips/sm2sm-sudden.mp4", 4.0, 10.0, "runs/b"),
+    ]
+    md_path, html_path = write_report(tmp_path, replace(synthetic_results(), clips=clips))
+    md, page = md_path.read_text(), html_path.read_text()
+    table_ii = _section(md, "Table II")
+    assert _row(table_ii, "S2SM N=5 fb")[-1] == f"[▶ 45 mm]({clips[0].path})"
+    assert _row(table_ii, "S2SM N=5 conv")[-1] == "—"  # no clip for that row
+    sudden = _section(md, "Sudden change")
+    assert _row(sudden, "SM2SM N=5 fb")[-1] == f"[▶ 45,31@6]({clips[1].path})"
+    assert f'<a href="{clips[0].path}">' in page
+    assert page.count("<video ") == 2 and 'preload="none"' in page
+    # without clips, no clip column
+    md_plain = write_report(tmp_path / "plain", synthetic_results())[0].read_text()
+    header = next(ln for ln in _section(md_plain, "Table II").splitlines() if ln.startswith("| model / N"))
+    assert "clip" not in header and "clip" in next(
+        ln for ln in table_ii.splitlines() if ln.startswith("| model / N"))  # fmt: skip
