@@ -391,7 +391,7 @@ def test_clips_are_linked_from_table_ii_and_the_sudden_change_table(tmp_path):
     from bilateral_il.render.report_clips import ClipRow
 
     clips = [
-        ClipRow("s2sm", 5, "fb", "45", "test", "clips/s2sm-n5-s0-fb-test-h45-seed7000.mp4", 0.0, 6.0, "runs/a"),
+        ClipRow("s2sm", 5, "fb", "45", "test", "clips/s2sm-fb-h45.mp4", 0.0, 6.0, "runs/a"),
         ClipRow("sm2sm", 5, "fb", "45,31@6", "sudden", "clips/sm2sm-sudden.mp4", 4.0, 10.0, "runs/b"),
     ]
     md_path, html_path = write_report(tmp_path, replace(synthetic_results(), clips=clips))
