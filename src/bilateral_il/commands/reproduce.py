@@ -16,8 +16,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="collect, train the seven models, run them at five heights, write the report",
         description="Reruns the paper's experiment (demonstrations, the seven trained "
         "configurations of Table I, autonomous runs at 70/55/45/31/19 mm with conv and fb) and "
-        "writes OUT/report/report.md and report.html beside the paper's tables. Re-running with "
-        "the same --out reuses finished stages.",
+        "writes OUT/report/report.md and report.html beside the paper's tables, with a video clip "
+        "per Table II row at 45 mm and per sudden-change row (--no-video skips them). Re-running "
+        "with the same --out reuses finished stages.",
     )
     p.add_argument("--out", required=True)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
