@@ -175,26 +175,38 @@ class ClipRenderer:
 
 
 def overlay(frame: np.ndarray, replay: Replay, k: int, t_s: float, view_height: int) -> np.ndarray:
-    """Time, paper height and command in the top-left corner (and the views' names for teleop)."""
-    from PIL import Image, ImageDraw
+    """Time, paper height and command in the top-left corner (and the views' names for teleop).
 
+    Draws into ``frame`` (and returns it); only the text boxes pass through PIL.
+    """
     size = max(9, view_height // 26)
-    font = _font(size)
     command = "teleop (4ch bilateral)" if replay.command == "teleop" else f"command {replay.command}"
     lines = [replay.title, f"t {t_s:5.2f} s   paper {1e3 * replay.paper_height_m[k]:.1f} mm   {command}"]
     pad = max(2, size // 4)
-    box_h = len(lines) * (size + pad) + pad
-    box_w = min(frame.shape[1], int(0.62 * size * max(len(s) for s in lines)) + 2 * pad)
-    frame[:box_h, :box_w] = (frame[:box_h, :box_w] * 0.35).astype(np.uint8)
-    img = Image.fromarray(frame)
-    draw = ImageDraw.Draw(img)
-    for j, text in enumerate(lines):
-        draw.text((pad, pad + j * (size + pad)), text, fill=(255, 255, 255), font=font)
+    _text_box(frame, 0, 0, lines, size, pad, shade=True)
     if replay.theta_m is not None:
         half = frame.shape[1] // 2
-        for x, name in ((pad, "master"), (half + pad, "slave")):
-            draw.text((x, frame.shape[0] - size - 2 * pad), name, fill=(255, 255, 255), font=font)
-    return np.asarray(img)
+        bottom = frame.shape[0] - size - 2 * pad
+        for x, name in ((0, "master"), (half, "slave")):
+            _text_box(frame, bottom, x, [name], size, pad, shade=False)
+    return frame
+
+
+def _text_box(frame: np.ndarray, top: int, left: int, lines: list[str], size: int, pad: int,
+              shade: bool) -> None:  # fmt: skip
+    """White text on the frame region at (top, left), on a darkened box when ``shade``."""
+    from PIL import Image, ImageDraw
+
+    h = min(frame.shape[0] - top, len(lines) * (size + pad) + pad)
+    w = min(frame.shape[1] - left, int(0.62 * size * max(len(s) for s in lines)) + 2 * pad)
+    region = frame[top : top + h, left : left + w]
+    if shade:
+        region[...] = (region * 0.35).astype(np.uint8)
+    img = Image.fromarray(np.ascontiguousarray(region))
+    draw = ImageDraw.Draw(img)
+    for j, text in enumerate(lines):
+        draw.text((pad, pad + j * (size + pad)), text, fill=(255, 255, 255), font=_font(size))
+    region[...] = np.asarray(img)
 
 
 _FONTS: dict[int, object] = {}
