@@ -111,9 +111,15 @@ class ClipRenderer:
 
     def __init__(self, width: int, height: int, shadows: bool = False, antialias: bool = False) -> None:
         from bilateral_il.render.gl import open_renderer
-        from bilateral_il.render.scene import MASTER_VIEW, SLAVE_VIEW, InkSheet, build_render_world
+        from bilateral_il.render.scene import (
+            MASTER_VIEW,
+            SLAVE_VIEW,
+            InkSheet,
+            build_render_world,
+            ink_m_per_px,
+        )
 
-        self.world = build_render_world()
+        self.world = build_render_world(ink_m_per_px(width))
         self.world.model.vis.quality.offsamples = 4 if antialias else 0  # read when the context opens
         self.ink = InkSheet(self.world)
         self.width, self.height, self.shadows, self.antialias = width, height, shadows, antialias

@@ -6,8 +6,8 @@ settings and :data:`CLIP_VERSION`, kept in ``OUT/report/clips/clips.json``, and 
 again only when its key changed. The clips show the runs whose records ``reproduce`` keeps
 (training seed 0, the first run seed of the cell), over a window (:func:`clip_window`) so
 that the report stays light and ``make demo`` fast: the first :data:`TABLE_CLIP_S` seconds
-at 45 mm (touchdown and the first strokes), and from 2 s before a sudden change of height
-to :data:`SUDDEN_AFTER_S` after it.
+at 45 mm (touchdown and the first strokes), and from 1.5 s before a sudden change of height
+to :data:`SUDDEN_AFTER_S` after it (5 s each).
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ from bilateral_il.io import write_json_atomic
 from bilateral_il.task import HeightSchedule
 
 #: Bumped when the rendering changes, so the report's clips are rendered again.
-CLIP_VERSION = 1
-TABLE_CLIP_S = 6.0
-SUDDEN_BEFORE_S = 2.0
-SUDDEN_AFTER_S = 4.0
+CLIP_VERSION = 2
+TABLE_CLIP_S = 5.0
+SUDDEN_BEFORE_S = 1.5
+SUDDEN_AFTER_S = 3.5
 CLIPS_DIR = "clips"
 
 

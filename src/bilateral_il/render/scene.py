@@ -23,10 +23,21 @@ from bilateral_il.sim.world import MJCF_PATH
 
 #: The paper's half extents in x and y [m] (touch_pair.xml: an A4 sheet).
 PAPER_HALF_M = (0.105, 0.1485)
-INK_M_PER_PX = 0.0004
-"""Resolution of the ink texture: 0.4 mm per pixel (525 x 743 px)."""
-INK_RADIUS_PX = 2
-"""Stamp radius of the pen: a 5 px (2 mm) wide line, visible at 320 x 240."""
+INK_HALF_WIDTH_M = 0.0008
+"""Half the width of the pen's line: about 2 mm wide, so it shows at 320 x 240."""
+
+
+def ink_m_per_px(view_width_px: int) -> float:
+    """Resolution of the ink texture for a view: about one texture pixel per screen pixel
+    across the paper (which spans about 0.8 of the view's width), 0.4-2 mm per pixel.
+
+    The texture is uploaded every frame while the pen draws (4.5 ms CPU a frame at 0.4 mm
+    per pixel on llvmpipe, measured under load: nearly as much as rendering a 320 x 240
+    view; 0.7 ms at 320 x 240's 0.82 mm), so it is no finer than the view can show.
+    """
+    return float(np.clip(2 * PAPER_HALF_M[0] / (view_width_px * 0.8), 0.0004, 0.002))
+
+
 INK_RGB = (20, 30, 120)
 PAPER_RGB = (247, 247, 242)
 SHADOW_SIZE = 1024
@@ -76,13 +87,14 @@ class RenderWorld:
         mujoco.mj_kinematics(self.model, self.data)
 
 
-def build_render_world() -> RenderWorld:
-    """Compile ``touch_pair.xml`` with the ink sheet, marks, light and shadow settings."""
+def build_render_world(m_per_px: float = 0.0004) -> RenderWorld:
+    """Compile ``touch_pair.xml`` with the ink sheet (``m_per_px`` a texture pixel), marks,
+    light and shadow settings."""
     spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
     spec.visual.quality.shadowsize = SHADOW_SIZE
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
-    w, h = ink_texture_size()
+    w, h = ink_texture_size(m_per_px)
     tex = spec.add_texture(name="ink", type=mujoco.mjtTexture.mjTEXTURE_2D, width=w, height=h, nchannel=3)
     tex.data = np.broadcast_to(np.array(PAPER_RGB, np.uint8), (h, w, 3)).tobytes()
     mat = spec.add_material(name="ink")
@@ -113,16 +125,16 @@ def build_render_world() -> RenderWorld:
     return RenderWorld(model, data, qadr("slave"), qadr("master"), int(model.body_mocapid[body]), tex_id)
 
 
-def ink_texture_size() -> tuple[int, int]:
-    """(width, height) of the ink texture in pixels: the paper at :data:`INK_M_PER_PX`."""
-    return (int(round(2 * PAPER_HALF_M[0] / INK_M_PER_PX)), int(round(2 * PAPER_HALF_M[1] / INK_M_PER_PX)))
+def ink_texture_size(m_per_px: float) -> tuple[int, int]:
+    """(width, height) of the ink texture in pixels: the paper at ``m_per_px``."""
+    return (int(round(2 * PAPER_HALF_M[0] / m_per_px)), int(round(2 * PAPER_HALF_M[1] / m_per_px)))
 
 
 class InkSheet:
     """The pen's trail on the paper, drawn into the ink texture of a :class:`RenderWorld`.
 
     Points are in the slave's desk frame (x, y) [m]; the paper's centre is the paper body's
-    position in touch_pair.xml. :meth:`draw` stamps a disc of :data:`INK_RADIUS_PX` at every
+    position in touch_pair.xml. :meth:`draw` stamps a disc of :data:`INK_HALF_WIDTH_M` at every
     point (the record's 1 kHz samples are 0.1-0.2 mm apart while drawing, closer than a pixel).
     """
 
@@ -135,7 +147,8 @@ class InkSheet:
         self._pixels = m.tex_data[adr : adr + size].reshape(self.height, self.width, 3)  # a view
         body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "paper")
         self._centre = m.body_pos[body][:2].copy()
-        r = INK_RADIUS_PX
+        self.m_per_px = 2 * PAPER_HALF_M[0] / self.width
+        r = max(1, int(round(INK_HALF_WIDTH_M / self.m_per_px)))
         dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
         keep = dx**2 + dy**2 <= r * r + r  # a round stamp
         self._stamp = np.stack([dy[keep], dx[keep]], axis=1)
@@ -148,7 +161,7 @@ class InkSheet:
 
     def pixel_of(self, xy_m: np.ndarray) -> np.ndarray:
         """Texture pixel (row, column) ``(N, 2)`` of points ``(N, 2)`` [m] on the paper."""
-        rel = (np.asarray(xy_m, float) - self._centre) / INK_M_PER_PX
+        rel = (np.asarray(xy_m, float) - self._centre) / self.m_per_px
         # the plane's texture runs with +x along columns and +y against rows (checked in tests)
         col = np.floor(rel[:, 0] + self.width / 2).astype(int)
         row = np.floor(self.height / 2 - rel[:, 1]).astype(int)
