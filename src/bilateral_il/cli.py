@@ -32,15 +32,17 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(f"bilateral_il.commands.{name}")
         except ModuleNotFoundError as exc:
-            if exc.name == f"bilateral_il.commands.{name}":
-                continue  # not built yet
+            if exc.name == f"bilateral_il.commands.{name}":  # a broken install, not a user error
+                raise RuntimeError(
+                    f"bilateral-il is incomplete: command module {exc.name} is missing"
+                ) from exc
             raise
         module.register(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bilateral_il.render.gl import check_backend_setting
+    from bilateral_il.gl import check_backend_setting
 
     try:  # before any command imports mujoco, which would fail on a bad MUJOCO_GL
         check_backend_setting()
@@ -48,7 +50,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bilateral-il: error: {exc}", file=sys.stderr)
         return 2
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a bad option (one line, exit 2)
+        return exc.code if isinstance(exc.code, int) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

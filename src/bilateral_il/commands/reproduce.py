@@ -9,7 +9,7 @@ from bilateral_il.commands._common import check_output_dir, positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from bilateral_il.evaluation.reproduce import PRESETS
+    from bilateral_il.experiments.reproduce import PRESETS
 
     p = subparsers.add_parser(
         "reproduce",
@@ -32,9 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bilateral_il.evaluation.reproduce import PRESETS, reproduce
+    from bilateral_il.experiments.reproduce import PRESETS, reproduce
 
-    check_output_dir(args.out, overwrite=True)  # reusing a previous run's stages is the point
+    # Reusing a previous run's stages is the point, so an existing folder is fine, but only
+    # one this tool made (its marker file): nothing else in it could be told from our own.
+    check_output_dir(args.out, overwrite=True)
     if not args.no_video:
         _check_video()
     t0 = time.perf_counter()

@@ -34,7 +34,7 @@ from bilateral_il import __version__
 from bilateral_il.datasets import lerobot_v3 as v3
 from bilateral_il.datasets.reader import is_dataset, read_index
 from bilateral_il.errors import UserError
-from bilateral_il.io import atomic_path, write_json_atomic
+from bilateral_il.io import atomic_path, check_replaceable, write_json_atomic, write_marker
 from bilateral_il.signals import COLUMNS
 
 _HINT = "pass --overwrite to replace it or --append to add episodes to it"
@@ -52,6 +52,13 @@ def _fsync_dir(path: Path) -> None:
 def _write_parquet_atomic(path: Path, table: pa.Table) -> None:
     with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="snappy")
+
+
+def _write_frames_atomic(path: Path, table: pa.Table) -> None:
+    """An episode's data file, without dictionary encoding: float signals rarely repeat, so
+    trying it costs 4x the write time and makes the file larger (docs/performance.md)."""
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp, compression="snappy", use_dictionary=False)
 
 
 def _episodes_schema(stat_names: list[str]) -> pa.Schema:
@@ -187,6 +194,8 @@ class DatasetWriter:
                 self._repair()
             elif not self.overwrite:
                 raise UserError(f"{root}: a dataset already exists; {_HINT}")
+            else:
+                check_replaceable(root, "dataset")
             return
         if root.is_dir() and any(root.iterdir()):
             raise UserError(
@@ -323,6 +332,7 @@ class DatasetWriter:
         staging = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.staging-", dir=parent))
         try:
             self._write_episode_files(staging, table, rows, stats, True)
+            write_marker(staging, "dataset")
             _fsync_dir(staging)
             if self.root.is_dir() and is_dataset(self.root):  # overwrite: swap folders
                 old = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.old-", dir=parent))
@@ -340,7 +350,7 @@ class DatasetWriter:
     def _write_episode_files(
         self, root: Path, table: pa.Table, rows: pa.Table, stats: list[dict], new_task: bool
     ) -> None:
-        _write_parquet_atomic(root / v3.data_path(self._next_file), table)
+        _write_frames_atomic(root / v3.data_path(self._next_file), table)
         if new_task:
             _write_parquet_atomic(root / v3.TASKS_PATH, v3.tasks_table(self._tasks))
         _write_parquet_atomic(root / v3.EPISODES_PATH, rows)  # the commit

@@ -110,7 +110,7 @@ class ClipRenderer:
     """One offscreen GL context and visual world, reused for every clip of a size."""
 
     def __init__(self, width: int, height: int, shadows: bool = False, antialias: bool = False) -> None:
-        from bilateral_il.render.gl import open_renderer
+        from bilateral_il.gl import open_renderer
         from bilateral_il.render.scene import (
             MASTER_VIEW,
             SLAVE_VIEW,

@@ -1,6 +1,6 @@
 """The report's clips: one run per Table II row at 45 mm and one per sudden-change row.
 
-A stage of ``reproduce`` (:mod:`bilateral_il.evaluation.reproduce`) like the others: each
+A stage of ``reproduce`` (:mod:`bilateral_il.experiments.reproduce`) like the others: each
 clip is keyed by a content hash of the run's ``record.npz`` and ``summary.json``, the clip
 settings and :data:`CLIP_VERSION`, kept in ``OUT/report/clips/clips.json``, and rendered
 again only when its key changed. The clips show the runs whose records ``reproduce`` keeps
