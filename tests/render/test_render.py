@@ -231,3 +231,15 @@ def test_on_step_hook_sees_every_step_and_changes_nothing():
     assert [k for k, _ in seen] == list(range(200))
     assert np.allclose([t for _, t in seen], 0.001 * np.arange(1, 201))  # after each step
     assert all(np.array_equal(hooked[0][c], plain[0][c]) for c in plain[0])
+
+
+def test_a_record_without_ground_truth_replays_encoder_angles(demo):
+    """Hardware records hold no truth.*: encoder angles, and contact from the kinematics."""
+    rec = {k: v for k, v in demo["record"].items() if not k.startswith("truth.")}
+    replay = replay_from_record(rec, {"paper_height_mm": 45.0}, "touch")
+    truth = replay_from_record(demo["record"], demo["meta"], "sim")
+    assert replay.angles == "encoder" and replay.command == "teleop"
+    assert np.max(np.abs(replay.theta_s - truth.theta_s)) < 2e-3  # quantised, noisy encoders
+    assert np.allclose(replay.paper_height_m, 0.045)
+    agree = np.mean(replay.contact == truth.contact)
+    assert agree > 0.9 and replay.contact[-1] and not replay.contact[0]

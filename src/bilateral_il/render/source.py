@@ -19,8 +19,10 @@ from bilateral_il.errors import UserError
 from bilateral_il.signals import CONTROL_PERIOD_S
 from bilateral_il.task import DrawingTask, HeightSchedule
 
-#: Without a recorded contact force, the pen counts as touching within this of the paper [m].
-CONTACT_GAP_M = 0.0005
+#: Without a recorded contact force, the pen counts as touching when its tip (the centre of
+#: the 1 mm pen-tip sphere of touch_pair.xml) is within this of the paper [m]: the radius
+#: and 0.5 mm.
+CONTACT_GAP_M = 0.0015
 
 
 @dataclass
