@@ -45,6 +45,12 @@ EXPECTED = {
     ("evaluate", "--seeds"): (int, AT_LEAST_1),
     ("evaluate", "--duration-s"): (float, POSITIVE),
     ("reproduce", "--workers"): (int, AT_LEAST_1),
+    ("render", "--episode"): (int, NONNEG),
+    ("render", "--width"): (int, lambda v: 16 <= v <= 1280),
+    ("render", "--height"): (int, lambda v: 16 <= v <= 960),
+    ("render", "--fps"): (int, lambda v: 1 <= v <= 240),
+    ("render", "--start-s"): (float, NONNEG),
+    ("render", "--end-s"): (float, POSITIVE),
 }
 
 

@@ -5,18 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bilateral_il.commands._common import nonneg_int, positive_int
+from bilateral_il.commands._common import Number, nonneg_int
 from bilateral_il.errors import UserError
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not value >= 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a time >= 0 s, got {text}")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,11 +24,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dataset", metavar="DIR", help="a dataset (collect's --out) instead of RUN")
     p.add_argument("--episode", type=nonneg_int, metavar="K", help="episode index of --dataset")
     p.add_argument("--out", required=True, metavar="CLIP.mp4", help="the video file to write")
-    p.add_argument("--width", type=positive_int, default=640, help="width of one view [px] (default 640)")
-    p.add_argument("--height", type=positive_int, default=480, help="height in pixels (default 480)")
-    p.add_argument("--fps", type=positive_int, default=30, help="frames per second (default 30)")
-    p.add_argument("--start-s", type=_seconds, default=0.0, help="start of the clip in the record [s]")
-    p.add_argument("--end-s", type=_seconds, default=None, help="end of the clip [s] (default: the end)")
+    p.add_argument("--width", type=Number(int, low=16, high=1280), default=640,
+                   help="width of one view [px], even (default 640)")  # fmt: skip
+    p.add_argument("--height", type=Number(int, low=16, high=960), default=480,
+                   help="height [px], even (default 480)")  # fmt: skip
+    p.add_argument("--fps", type=Number(int, low=1, high=240), default=30,
+                   help="frames per second (default 30)")  # fmt: skip
+    p.add_argument("--start-s", type=Number(float, low=0.0), default=0.0,
+                   help="start of the clip in the record [s]")  # fmt: skip
+    p.add_argument("--end-s", type=Number(float, low=0.0, low_open=True), default=None,
+                   help="end of the clip [s] (default: the end)")  # fmt: skip
     p.add_argument("--shadows", action="store_true", help="cast shadows (slower on a CPU renderer)")
     p.add_argument("--antialias", action="store_true", help="4x multisampling (about 2x slower on a CPU)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
