@@ -21,12 +21,13 @@ PKG = ROOT / "src" / "bilateral_il"
 LAYERS: dict[str, int] = {
     # 0: vocabulary and small utilities
     "__init__": 0, "errors": 0, "io": 0, "registry": 0, "signals": 0, "task": 0, "kinematics": 0,
+    "gl": 0,
     # 1: pure numpy building blocks
     "control": 1, "devices": 1, "evaluation": 1,
     # 2: simulation, operator, data files, figures
     "sim": 2, "operator": 2, "datasets": 2, "plots": 2,
-    # 3-4: models, then their training
-    "policies": 3, "training": 4,
+    # 3-4: models and videos of records (render: sim, datasets), then training
+    "policies": 3, "render": 3, "training": 4,
     # 5-7: the loops: autonomous execution, the two-rate runtime, teleoperation and collection
     "execution": 5, "runtime": 6, "teleop": 7,
     # 8: experiment orchestration; 9: the command line

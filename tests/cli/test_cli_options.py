@@ -48,6 +48,12 @@ EXPECTED = {
     ("sweep", "--autoregression"): (int, AT_LEAST_1),
     ("sweep", "--samples"): (int, AT_LEAST_1),
     ("sweep", "--workers"): (int, AT_LEAST_1),
+    ("render", "--episode"): (int, NONNEG),
+    ("render", "--width"): (int, lambda v: 16 <= v <= 1280),
+    ("render", "--height"): (int, lambda v: 16 <= v <= 960),
+    ("render", "--fps"): (int, lambda v: 1 <= v <= 240),
+    ("render", "--start-s"): (float, NONNEG),
+    ("render", "--end-s"): (float, POSITIVE),
 }
 for _cmd in ("teleop", "collect", "run"):  # the simulated imperfections (docs/simulation.md)
     EXPECTED[(_cmd, "--mismatch")] = (float, lambda v: 0 <= v <= 3)

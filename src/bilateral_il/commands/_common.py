@@ -197,3 +197,14 @@ def realism_settings(args: argparse.Namespace, sim, link=None):
     if "delay_ms" in given:
         link = replace(link, delay_ms=given.pop("delay_ms"))
     return replace(sim, **given), link
+
+
+def open_viewer(args: argparse.Namespace):
+    """The live viewer hook for ``--viewer`` (None without it); refused off the batch simulator."""
+    if not getattr(args, "viewer", False):
+        return None
+    if args.device != "sim":
+        raise UserError(f"--viewer shows the batch simulator: use --device sim, not {args.device}")
+    from bilateral_il.render.viewer import LiveViewer
+
+    return LiveViewer()

@@ -17,8 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="collect, train the seven models, run them at five heights, write the report",
         description="Reruns the paper's experiment (demonstrations, the seven trained "
         "configurations of Table I, autonomous runs at 70/55/45/31/19 mm with conv and fb) and "
-        "writes OUT/report/report.md and report.html beside the paper's tables. Re-running with "
-        "the same --out reuses finished stages (and jobs). --executor ray runs the jobs on Ray "
+        "writes OUT/report/report.md and report.html beside the paper's tables, with a video clip "
+        "per Table II row at 45 mm and per sudden-change row (--no-video skips them). Re-running "
+        "with the same --out reuses finished stages (and jobs). --executor ray runs the jobs on Ray "
         "(docs/scaling.md).",
     )
     p.add_argument("--out", required=True)
@@ -31,6 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also run every model under model error (mismatch 0/1/2), link delay "
                    "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
     add_executor_arguments(p)
+    p.add_argument("--no-video", action="store_true",
+                   help="skip the report's clips (which need PyAV and OpenGL; docs/videos.md)")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -42,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, overwrite=True)
     if args.executor == "ray" and args.workers is not None:
         raise UserError("--workers is for --executor local; Ray runs as many jobs as the cluster has CPUs")
+    if not args.no_video:
+        _check_video()
     from bilateral_il.scaling import make_executor
 
     executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
@@ -50,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     preset = PRESETS[args.preset]
     try:
         md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness,
-                                    executor=None if args.executor == "local" else executor)  # fmt: skip
+                                    executor=None if args.executor == "local" else executor,
+                                    video=not args.no_video)  # fmt: skip
     finally:
         executor.close()
     for stage, sec in times.seconds.items():
@@ -62,3 +68,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"report: {md}")
     print(f"        {html}")
     return 0
+
+
+def _check_video() -> None:
+    """Fail now, not after the runs, when the clips cannot be rendered (one line, exit 2)."""
+    from bilateral_il.errors import UserError
+
+    try:
+        from bilateral_il.render.clip import ClipRenderer, require_av
+
+        require_av()
+        ClipRenderer(16, 16).close()
+    except UserError as exc:
+        raise UserError(f"{exc}; or pass --no-video") from None

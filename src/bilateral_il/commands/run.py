@@ -21,6 +21,7 @@ from bilateral_il.commands._common import (
     height_schedule,
     lpf_coefficient,
     nonneg_int,
+    open_viewer,
     positive_float,
     positive_int,
     realism_settings,
@@ -67,6 +68,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="watch it live in MuJoCo's viewer at real time (--device sim; a display)",
+    )
     add_device_arguments(p, master=False)
     add_realism_arguments(p)
     p.set_defaults(func=run)
@@ -87,14 +93,20 @@ def run(args: argparse.Namespace) -> int:
         sim=sim,
         link=link,
     )
+    viewer = open_viewer(args)
     if args.device != "sim":
         return _run_realtime(args, policy, schedule, out, settings)
     seeds = [args.seed + i for i in range(args.trials)]
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
-    with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
-              leave=False) as bar:  # fmt: skip
-        results = run_autonomous(policy, [schedule] * len(seeds), seeds, settings, bar.update)
+    try:
+        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
+                  leave=False) as bar:  # fmt: skip
+            schedules = [schedule] * len(seeds)
+            results = run_autonomous(policy, schedules, seeds, settings, bar.update, on_step=viewer)
+    finally:
+        if viewer is not None:
+            viewer.close()
     wall_s = time.perf_counter() - t0
     rows = []
     with atomic_dir(out, marker="run") as tmp:

@@ -108,6 +108,7 @@ def run_autonomous(
     progress: Callable[[int], None] | None = None,
     engine: str = "auto",
     threads: int | None = None,
+    on_step: Callable[[TouchWorld, int], None] | None = None,
 ) -> list[RunResult]:
     """Run one autonomous episode per (schedule, seed) as one simulated batch.
 
@@ -118,6 +119,8 @@ def run_autonomous(
     threads), "python" (this loop, one MuJoCo model for the batch) or "auto" (C where it
     supports the settings, else Python). Per env, "c" equals "python" run with that env
     alone, bit for bit (docs/performance.md).
+    ``on_step(world, k)`` is called after every control step (the live viewer); it must not
+    change the world. It needs the Python loop: with ``on_step``, "auto" runs "python".
     """
     s = settings or RunSettings()
     check_compatible(s.command, policy.kind)
@@ -129,7 +132,9 @@ def run_autonomous(
         raise ValueError(f"lpf_rate must be 'control' or 'policy', got {s.lpf_rate!r}")
     if s.command_hold not in ("zoh", "linear"):
         raise ValueError(f"command_hold must be 'zoh' or 'linear', got {s.command_hold!r}")
-    if engine != "python":
+    if on_step is not None and engine == "c":
+        raise ValueError("on_step needs the Python loop (engine 'python' or 'auto')")
+    if engine != "python" and on_step is None:
         from bilateral_il.sim import fastrun
 
         why = fastrun.unsupported_reason(s, schedules)
@@ -214,6 +219,8 @@ def run_autonomous(
         for name in ("truth.theta_s", "truth.tau_paper_s", "truth.contact_force_n",
                      "truth.pen_tip_m", "truth.paper_height_m"):  # fmt: skip
             rec[name][:, k] = truth[name]
+        if on_step is not None:
+            on_step(world, k)
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     return _results(schedules, seeds, s, policy.kind, rec, [str(r) for r in reasons], watchdog.stop_step)

@@ -13,13 +13,16 @@ key is unchanged):
    key: the checkpoint's bytes, the run settings, the environments and the metrics version.
    The runs under sudden height changes (the paper's motivation for S2SM) share these
    batches (``sudden-*`` folders inside them).
-4. **robustness** (``--robustness`` only) — every model with conv and fb under each of
+4. **clips** — a short video of one run per Table II row at 45 mm and per sudden-change
+   row (``OUT/report/clips/``, :mod:`bilateral_il.render.report_clips`); key: the run's
+   record, the clip settings and the renderer's version. Skipped with ``video=False``.
+5. **robustness** (``--robustness`` only) — every model with conv and fb under each of
    :data:`ROBUSTNESS_CONDITIONS` (model error, link delay, softer and stiffer paper) at the
    test heights and seeds, ``OUT/robustness/<condition>/<config>-s<seed>-<command>/``; key
    as for the runs (the condition is part of the run settings).
-5. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
-   intervals, fidelity per cell, the amplitude-difference figure, the robustness table
-   (``OUT/report/``).
+6. **report** — Tables I–III beside the paper's, strict and loose success with Wilson
+   intervals, fidelity per cell, the amplitude-difference figure, the robustness table and
+   links to the clips (``OUT/report/``).
 
 Jobs of a stage (one training, or one batch of runs) run on an executor
 (:mod:`bilateral_il.scaling`): ``workers`` local processes, or Ray tasks on a local instance
@@ -125,6 +128,8 @@ class Preset:
     """Run seeds per robustness height, condition and training seed."""
     robustness_conditions: tuple[str, ...] = tuple(ROBUSTNESS_CONDITIONS)
     """Which of :data:`ROBUSTNESS_CONDITIONS` the robustness stage runs."""
+    clip_size: tuple[int, int] = (320, 240)
+    """Width and height [px] of the report's clips."""
 
     def __post_init__(self) -> None:
         unknown = set(self.robustness_conditions) - set(ROBUSTNESS_CONDITIONS)
@@ -185,6 +190,7 @@ PRESETS = {
         sudden_seeds=1,
         robustness_heights_mm=(45.0,),
         robustness_seeds=1,
+        clip_size=(96, 72),
     ),
 }
 
@@ -582,6 +588,35 @@ def _stage_robustness(
                 loose_successes=sum(bool(r["loose"]["success"]) for r in runs),
                 amplitude_ratio=median("theta1_amplitude_ratio"), period_ratio=median("theta1_period_ratio"),
                 cycle_rms_rad=median("cycle_rms_rad")))  # fmt: skip
+
+
+# --------------------------------------------------------------------------- clips
+
+
+def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
+    """A clip of training seed 0's first run per Table II row at 45 mm and per sudden-change row."""
+    from bilateral_il.render.report_clips import ClipRequest, render_report_clips
+
+    requests = []
+    for model, n, command in _run_jobs(p):
+        name = f"{model_name(model, n, 0)}-{command}"
+        envs = [{"protocol": "test", "schedule": "45", "seed": TEST_SEED0}]
+        envs = envs if 45.0 in p.test_heights_mm else []
+        envs += [{"protocol": "sudden", "schedule": sc, "seed": SUDDEN_SEED0} for sc in p.sudden_schedules]
+        for env in envs:
+            run_dir = out / "runs" / name / _env_dir(env)
+            requests.append(ClipRequest(model, None if model == "s2m" else n, command, env["schedule"],
+                                        env["protocol"], run_dir, f"{name}-{_env_dir(env)}"))  # fmt: skip
+
+    def local_map(fn, jobs, k, desc):  # rendering needs this machine's GL: always local processes
+        return _map(fn, jobs, LocalExecutor(k), desc)
+
+    rows, reused, seconds = render_report_clips(
+        out, out / "report", requests, p.run_duration_s, p.clip_size, workers, local_map
+    )
+    times.reused["clips"] = reused
+    if not reused:
+        times.seconds["clips"] = seconds
     return rows
 
 
@@ -728,12 +763,14 @@ def reproduce(
     workers: int | None = None,
     robustness: bool = False,
     executor: Executor | None = None,
+    video: bool = True,
 ) -> tuple[Path, Path, StageTimes]:
     """Run every stage into ``out_dir``; returns (report.md, report.html, stage times).
 
     ``robustness`` adds the robustness stage and its table to the report. ``executor`` runs
     the training and run jobs (default: a :class:`LocalExecutor` with ``workers`` processes,
-    default :func:`default_workers`); the caller closes it.
+    default :func:`default_workers`); the caller closes it. ``video`` renders the report's
+    clips (needs PyAV and OpenGL; docs/videos.md).
     """
     out = Path(out_dir)
     check_replaceable(out, "reproduce folder")
@@ -747,6 +784,7 @@ def reproduce(
     rows, hashes = _stage_train(out, data, data_hash, preset, times, executor)
     cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
+    clips = _stage_clips(out, preset, times, workers) if video else []
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -763,6 +801,7 @@ def reproduce(
         figure_paths=_figures(out, data, preset),
         sudden_changes=sudden,
         robustness=robust,
+        clips=clips,
         settings={
             "preset": preset.to_dict(),
             "protocol": preset.protocol(),

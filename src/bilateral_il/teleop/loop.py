@@ -80,6 +80,7 @@ def run_teleop(
     progress: Callable[[int], None] | None = None,
     engine: str = "auto",
     threads: int | None = None,
+    on_step: Callable[[TouchWorld, int], None] | None = None,
 ) -> tuple[list[dict[str, np.ndarray]], list[dict]]:
     """Run ``len(seeds)`` demonstrations as one batch.
 
@@ -97,6 +98,9 @@ def run_teleop(
         bit; so with "c" (and "python" at B = 1) a trial's record does not depend on the
         batch it ran in (docs/performance.md).
     threads : threads of the C path (default: the CPUs this process may use).
+    on_step : called with the world and the step index after every control step (the live
+        viewer, :mod:`bilateral_il.render.viewer`); it must not change the world. It needs
+        the Python loop: with ``on_step``, "auto" runs "python".
 
     Returns
     -------
@@ -110,7 +114,9 @@ def run_teleop(
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     if engine not in ("auto", "c", "python"):
         raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
-    if engine != "python":
+    if on_step is not None and engine == "c":
+        raise ValueError("on_step needs the Python loop (engine 'python' or 'auto')")
+    if engine != "python" and on_step is None:
         from bilateral_il.sim import fastloop
 
         why = fastloop.unsupported_reason(s, schedules)
@@ -169,6 +175,8 @@ def run_teleop(
             external[:, 1] = bump
             tau_applied = world.step(motor, hand, external)
         buf["tau_motor"][k] = tau_applied
+        if on_step is not None:
+            on_step(world, k)
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     buf["tau_paper"] *= -1.0  # the torque the slave exerts on the paper
