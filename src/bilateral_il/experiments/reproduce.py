@@ -588,6 +588,7 @@ def _stage_robustness(
                 loose_successes=sum(bool(r["loose"]["success"]) for r in runs),
                 amplitude_ratio=median("theta1_amplitude_ratio"), period_ratio=median("theta1_period_ratio"),
                 cycle_rms_rad=median("cycle_rms_rad")))  # fmt: skip
+    return rows
 
 
 # --------------------------------------------------------------------------- clips
