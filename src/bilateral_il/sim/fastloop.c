@@ -24,22 +24,25 @@
 
 typedef void (*ufunc_loop)(char **args, const intptr_t *dims, const intptr_t *steps, void *data);
 
-typedef struct {
-  /* numpy inner loops (double -> double) and their data pointers */
-  ufunc_loop f_tanh, f_sin, f_cos;
-  void *d_tanh, *d_sin, *d_cos;
-  /* model and per-env data */
-  const mjModel *m;
-  mjData **d;
-  int nenv, nsteps, substeps, pyramidal;
-  int qadr[2][3], vadr[2][3], act[2][3]; /* role 0 master, 1 slave */
-  int tip_site[2], paper_mocap;
-  double base_offset[2][3];
-  /* simulator (true) properties */
-  double quantum, sim_coulomb[2][3], coulomb_smoothing, sim_limit[3];
-  /* controller */
-  double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s;
+/* The leading fields FlJob and FrJob share (fastloop.JOB_HEADER mirrors them, in order):
+ * numpy's inner loops (double -> double) and their data pointers; the model and per-env data;
+ * the world's layout (role 0 master, 1 slave); the simulator's true properties; the
+ * controller's constants. */
+#define JOB_HEADER                                                                              \
+  ufunc_loop f_tanh, f_sin, f_cos;                                                              \
+  void *d_tanh, *d_sin, *d_cos;                                                                 \
+  const mjModel *m;                                                                             \
+  mjData **d;                                                                                   \
+  int nenv, nsteps, substeps, pyramidal;                                                        \
+  int qadr[2][3], vadr[2][3], act[2][3];                                                        \
+  int tip_site[2], paper_mocap;                                                                 \
+  double base_offset[2][3];                                                                     \
+  double quantum, sim_coulomb[2][3], coulomb_smoothing, sim_limit[3];                           \
+  double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s; \
   double half_jkp[3], half_jkd[3], half_kf, ctrl_limit[3];
+
+typedef struct {
+  JOB_HEADER
   /* kinematics */
   double l1, l2;
   /* operator: config scalars */
@@ -371,17 +374,7 @@ typedef struct {
 enum { WD_NONE = 0, WD_CMD = 1, WD_PRED = 2, WD_STATE = 3, WD_TORQUE = 4, WD_OVER = 5, WD_UNDER = 6, WD_SAT = 7 };
 
 typedef struct {
-  ufunc_loop f_tanh, f_sin, f_cos;
-  void *d_tanh, *d_sin, *d_cos;
-  const mjModel *m;
-  mjData **d;
-  int nenv, nsteps, substeps, pyramidal;
-  int qadr[2][3], vadr[2][3], act[2][3];
-  int tip_site[2], paper_mocap;
-  double base_offset[2][3];
-  double quantum, sim_coulomb[2][3], coulomb_smoothing, sim_limit[3];
-  double pd_a, pd_g, lp_a, lp_b, j_n_g[3], grav_a, grav_b, nom_coulomb[3], viscous[3], omega_s;
-  double half_jkp[3], half_jkd[3], half_kf, ctrl_limit[3];
+  JOB_HEADER
   /* command hold and 1 ms LPF */
   int linear, lpf_per_ms;
   double lpf_k;

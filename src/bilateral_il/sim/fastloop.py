@@ -70,26 +70,32 @@ _I64 = ctypes.POINTER(ctypes.c_int64)
 _LOOP = ctypes.c_void_p
 
 
+#: The leading fields that ``FlJob`` and ``FrJob`` (fastloop.c) share, in their order: numpy's
+#: inner loops, the model and the env's data, the world's layout and the controller's constants.
+JOB_HEADER = [
+    ("f_tanh", _LOOP), ("f_sin", _LOOP), ("f_cos", _LOOP),
+    ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
+    ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
+    ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
+    ("pyramidal", ctypes.c_int),
+    ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
+    ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
+    ("base_offset", (ctypes.c_double * 3) * 2),
+    ("quantum", ctypes.c_double), ("sim_coulomb", (ctypes.c_double * 3) * 2),
+    ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
+    ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
+    ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
+    ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
+    ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
+    ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
+    ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
+]  # fmt: skip
+
+
 class _Job(ctypes.Structure):
     """Mirror of ``FlJob`` in fastloop.c (same order; checked against ``fl_job_size``)."""
 
-    _fields_ = [
-        ("f_tanh", _LOOP), ("f_sin", _LOOP), ("f_cos", _LOOP),
-        ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
-        ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
-        ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
-        ("pyramidal", ctypes.c_int),
-        ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
-        ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
-        ("base_offset", (ctypes.c_double * 3) * 2),
-        ("quantum", ctypes.c_double), ("sim_coulomb", (ctypes.c_double * 3) * 2),
-        ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
-        ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
-        ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
-        ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
-        ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
-        ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
-        ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
+    _fields_ = JOB_HEADER + [
         ("l1", ctypes.c_double), ("l2", ctypes.c_double),
         ("dt", ctypes.c_double), ("hand_k", ctypes.c_double), ("hand_d", ctypes.c_double),
         ("force_gain", ctypes.c_double), ("descend_speed", ctypes.c_double), ("settle_s", ctypes.c_double),

@@ -43,25 +43,9 @@ class _Env(ctypes.Structure):
 
 
 class _Job(ctypes.Structure):
-    """Mirror of ``FrJob`` in fastloop.c."""
+    """Mirror of ``FrJob`` in fastloop.c (its leading fields: :data:`fastloop.JOB_HEADER`)."""
 
-    _fields_ = [
-        ("f_tanh", ctypes.c_void_p), ("f_sin", ctypes.c_void_p), ("f_cos", ctypes.c_void_p),
-        ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
-        ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
-        ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
-        ("pyramidal", ctypes.c_int),
-        ("qadr", (ctypes.c_int * 3) * 2), ("vadr", (ctypes.c_int * 3) * 2),
-        ("act", (ctypes.c_int * 3) * 2), ("tip_site", ctypes.c_int * 2), ("paper_mocap", ctypes.c_int),
-        ("base_offset", (ctypes.c_double * 3) * 2),
-        ("quantum", ctypes.c_double), ("sim_coulomb", (ctypes.c_double * 3) * 2),
-        ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
-        ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
-        ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
-        ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
-        ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
-        ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
-        ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
+    _fields_ = fastloop.JOB_HEADER + [
         ("linear", ctypes.c_int), ("lpf_per_ms", ctypes.c_int), ("lpf_k", ctypes.c_double),
         ("wd_lo", ctypes.c_double * 3), ("wd_hi", ctypes.c_double * 3), ("wd_sat_level", ctypes.c_double * 3),
         ("wd_damping", ctypes.c_double), ("wd_sat_steps", ctypes.c_int64),
