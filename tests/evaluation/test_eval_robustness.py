@@ -1,4 +1,4 @@
-"""``reproduce --robustness`` (evaluation/reproduce.py): the conditions reach the runs, the
+"""``reproduce --robustness`` (experiments/reproduce.py): the conditions reach the runs, the
 table is written, and finished batches are reused by their content keys."""
 
 from __future__ import annotations
