@@ -57,7 +57,7 @@ EXPECTED = {
 }
 for _cmd in ("teleop", "collect", "run"):  # the simulated imperfections (docs/simulation.md)
     EXPECTED[(_cmd, "--mismatch")] = (float, lambda v: 0 <= v <= 3)
-    EXPECTED[(_cmd, "--delay-ms")] = (int, lambda v: 0 <= v <= 1000)
+    EXPECTED[(_cmd, "--delay-ms")] = (int, lambda v: 0 <= v <= 100)
     EXPECTED[(_cmd, "--encoder-noise-rad")] = (float, NONNEG)
     EXPECTED[(_cmd, "--torque-noise-nm")] = (float, NONNEG)
 

@@ -8,8 +8,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from bilateral_il.control.link import MAX_DELAY_MS
 from bilateral_il.errors import UserError
 from bilateral_il.io import check_replaceable
+from bilateral_il.sim.world import MAX_MISMATCH
 from bilateral_il.task import MAX_HEIGHT_MM, MIN_HEIGHT_MM, HeightSchedule
 
 
@@ -154,10 +156,10 @@ def exit_code(ended_by: str) -> int:
     return _SIGNAL_EXIT.get(ended_by, 0)
 
 
-#: ``--mismatch``: 0 (exact model) to 3 typical identification errors (SimConfig.mismatch).
-mismatch_scale = Number(float, low=0.0, high=3.0)
-#: ``--delay-ms``: whole milliseconds, at most 1 s (the delay line holds one entry per ms).
-link_delay_ms = Number(int, low=0, high=1000)
+#: ``--mismatch``: 0 (exact model) to MAX_MISMATCH typical identification errors (SimConfig.mismatch).
+mismatch_scale = Number(float, low=0.0, high=MAX_MISMATCH)
+#: ``--delay-ms``: whole milliseconds up to the link's MAX_DELAY_MS.
+link_delay_ms = Number(int, low=0, high=MAX_DELAY_MS)
 
 
 def add_realism_arguments(p: argparse.ArgumentParser) -> None:

@@ -293,6 +293,45 @@ def height_events(schedules, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(ev_step, dtype=np.int64), heights
 
 
+def fill_job_header(job, world: TouchWorld, sim: SimConfig, ctrl, data_ptrs, steps: int) -> None:
+    """Fill the :data:`JOB_HEADER` fields of a job (FlJob or FrJob) from the single-env world,
+    its config and a controller (``BilateralController`` or ``CommandFollower``: the same
+    estimator, gains and limits)."""
+    for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
+        fn, data = numpy_loop(ufunc)
+        setattr(job, f"f_{name}", fn)
+        setattr(job, f"d_{name}", data)
+    job.m, job.d = world.model._address, data_ptrs
+    job.nenv, job.nsteps, job.substeps = len(data_ptrs), steps, sim.substeps
+    job.pyramidal = int(world._pyramidal)
+    for r in range(2):
+        for q in range(3):
+            job.qadr[r][q] = int(world._qadr[0, r, q])
+            job.vadr[r][q] = int(world._vadr[0, r, q])
+            job.act[r][q] = int(world._act[0, r, q])
+            job.base_offset[r][q] = float(world._base_offset[0, r, q])
+        job.tip_site[r] = int(world._tip_site[0, r])
+    job.paper_mocap = int(world._paper_mocap[0])
+    job.quantum = world._quantum
+    for r, row in enumerate(np.broadcast_to(world._coulomb, (2, 3))):  # per role under mismatch
+        job.sim_coulomb[r][:] = [float(v) for v in row]
+    job.coulomb_smoothing = sim.coulomb_smoothing_rad_s
+    job.sim_limit[:] = [float(v) for v in world._limit]
+    est = ctrl.estimator
+    job.pd_a, job.pd_g = est.velocity._a, est.velocity._g
+    job.lp_a, job.lp_b = est.dob._lpf._a, est.dob._lpf._b
+    job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
+    nominal = est.rfob.model
+    job.grav_a, job.grav_b = nominal.a, nominal.b
+    job.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
+    job.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
+    job.omega_s = nominal.omega_s
+    job.half_jkp[:] = [float(v) for v in ctrl.half_jkp]
+    job.half_jkd[:] = [float(v) for v in ctrl.half_jkd]
+    job.half_kf = float(ctrl.half_kf)
+    job.ctrl_limit[:] = [float(v) for v in ctrl.limit]
+
+
 def run_teleop_c(
     schedules, seeds: list[int], settings, steps: int,
     progress: Callable[[int], None] | None = None, threads: int | None = None,
@@ -345,39 +384,7 @@ def run_teleop_c(
     theta0, lpf_y0, tau_rest, ev_h = _arr(theta0), _arr(lpf_y0), _arr(tau_rest), _arr(ev_h)
     data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in datas])
     job = _Job()
-    for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
-        fn, data = numpy_loop(ufunc)
-        setattr(job, f"f_{name}", fn)
-        setattr(job, f"d_{name}", data)
-    job.m, job.d = world.model._address, data_ptrs
-    job.nenv, job.nsteps, job.substeps = b, steps, sim.substeps
-    job.pyramidal = int(world._pyramidal)
-    for r in range(2):
-        for q in range(3):
-            job.qadr[r][q] = int(world._qadr[0, r, q])
-            job.vadr[r][q] = int(world._vadr[0, r, q])
-            job.act[r][q] = int(world._act[0, r, q])
-            job.base_offset[r][q] = float(world._base_offset[0, r, q])
-        job.tip_site[r] = int(world._tip_site[0, r])
-    job.paper_mocap = int(world._paper_mocap[0])
-    job.quantum = world._quantum
-    for r, row in enumerate(np.broadcast_to(world._coulomb, (2, 3))):  # per role under mismatch
-        job.sim_coulomb[r][:] = [float(v) for v in row]
-    job.coulomb_smoothing = sim.coulomb_smoothing_rad_s
-    job.sim_limit[:] = [float(v) for v in world._limit]
-    est = ctrl.estimator
-    job.pd_a, job.pd_g = est.velocity._a, est.velocity._g
-    job.lp_a, job.lp_b = est.dob._lpf._a, est.dob._lpf._b
-    job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
-    nominal = est.rfob.model
-    job.grav_a, job.grav_b = nominal.a, nominal.b
-    job.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
-    job.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
-    job.omega_s = nominal.omega_s
-    job.half_jkp[:] = [float(v) for v in ctrl.half_jkp]
-    job.half_jkd[:] = [float(v) for v in ctrl.half_jkd]
-    job.half_kf = float(ctrl.half_kf)
-    job.ctrl_limit[:] = [float(v) for v in ctrl.limit]
+    fill_job_header(job, world, sim, ctrl, data_ptrs, steps)
     job.l1, job.l2 = kinematics.GEOMETRY.link1_m, kinematics.GEOMETRY.link2_m
     job.dt = op.dt
     job.hand_k, job.hand_d = oc.hand_stiffness_n_m, oc.hand_damping_ns_m

@@ -134,39 +134,8 @@ class CompiledSlaves:
         self._x_next = np.zeros((b, 9))
         self._pred = np.zeros((b, 1))
         job = self._job = _Job()
-        for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
-            fn, data = fastloop.numpy_loop(ufunc)
-            setattr(job, f"f_{name}", fn)
-            setattr(job, f"d_{name}", data)
         self._data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in self._datas])
-        job.m, job.d = world.model._address, self._data_ptrs
-        job.nenv, job.nsteps, job.substeps = b, steps, s.sim.substeps
-        job.pyramidal = int(world._pyramidal)
-        for r in range(2):
-            for q in range(3):
-                job.qadr[r][q] = int(world._qadr[0, r, q])
-                job.vadr[r][q] = int(world._vadr[0, r, q])
-                job.act[r][q] = int(world._act[0, r, q])
-                job.base_offset[r][q] = float(world._base_offset[0, r, q])
-            job.tip_site[r] = int(world._tip_site[0, r])
-        job.paper_mocap = int(world._paper_mocap[0])
-        job.quantum = world._quantum
-        for r, row in enumerate(np.broadcast_to(world._coulomb, (2, 3))):  # per role under mismatch
-            job.sim_coulomb[r][:] = [float(v) for v in row]
-        job.coulomb_smoothing = s.sim.coulomb_smoothing_rad_s
-        job.sim_limit[:] = [float(v) for v in world._limit]
-        job.pd_a, job.pd_g = est.velocity._a, est.velocity._g
-        job.lp_a, job.lp_b = est.dob._lpf._a, est.dob._lpf._b
-        job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
-        nominal = est.rfob.model
-        job.grav_a, job.grav_b = nominal.a, nominal.b
-        job.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
-        job.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
-        job.omega_s = nominal.omega_s
-        job.half_jkp[:] = [float(v) for v in follower.half_jkp]
-        job.half_jkd[:] = [float(v) for v in follower.half_jkd]
-        job.half_kf = float(follower.half_kf)
-        job.ctrl_limit[:] = [float(v) for v in follower.limit]
+        fastloop.fill_job_header(job, world, s.sim, follower, self._data_ptrs, steps)
         job.linear, job.lpf_per_ms, job.lpf_k = (
             int(s.command_hold == "linear"),
             int(lpf_per_ms),

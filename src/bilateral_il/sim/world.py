@@ -32,6 +32,8 @@ TRUE_PARAMETER_ERROR: dict[str, dict[str, tuple[float, float, float]]] = {
     "coulomb": {"master": (-0.30, 0.30, 0.30), "slave": (0.30, -0.30, -0.30)},
 }
 _LINK_BODIES = ("turret", "upper", "fore")
+#: Largest ``SimConfig.mismatch`` (in units of the typical identification error).
+MAX_MISMATCH = 3.0
 
 
 @dataclass(frozen=True)
@@ -79,9 +81,9 @@ class SimConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise UserError(f"SimConfig.{name} must be a finite number >= 0, got {value}")
-        if self.mismatch > 3:
-            raise UserError(f"SimConfig.mismatch must be <= 3 (3 × the typical identification error), "
-                            f"got {self.mismatch}")  # fmt: skip
+        if self.mismatch > MAX_MISMATCH:
+            raise UserError(f"SimConfig.mismatch must be <= {MAX_MISMATCH:g} ({MAX_MISMATCH:g} × the typical "
+                            f"identification error), got {self.mismatch}")  # fmt: skip
 
         ratio = self.control_period_s / self.physics_dt_s if self.physics_dt_s > 0 else 0.0
         if self.physics_dt_s <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
