@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import hashlib
 import json
 import os
 import shutil
@@ -155,3 +156,56 @@ def check_replaceable(folder: str | os.PathLike[str], what: str = "output") -> N
             f"{what} {folder} was not made by bilateral-il (no {MARKER_FILE}); refusing to replace it, "
             "choose another folder or remove it yourself"
         )
+
+
+# --------------------------------------------------------------------------- content hashes
+
+
+def content_key(obj: Any) -> str:
+    """sha256 of the canonical JSON of ``obj``: the identity of a stage's inputs."""
+    text = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def folder_files(root: str | os.PathLike[str]) -> list[str]:
+    """The files of a folder that make its content: relative POSIX paths, sorted.
+
+    Every path with a part that starts with ``.`` is left out: the temporary files and
+    folders of an atomic write (``.name.*.tmp``) and :data:`MARKER_FILE`, which says who
+    made the folder, not what it holds. :func:`tree_hash`, :func:`files_hash` and
+    ``scaling.executors.pack_dir`` all use this one rule.
+    """
+    root = Path(root)
+    rels = (f.relative_to(root) for f in root.rglob("*") if f.is_file())
+    kept = (r.as_posix() for r in rels if not any(part.startswith(".") for part in r.parts))
+    return sorted(kept, key=_path_order)
+
+
+def _path_order(rel: str) -> list[str]:
+    """Sort key: folder by folder (``a/b`` before ``a.b``), as ``sorted()`` orders Paths."""
+    return rel.split("/")
+
+
+def tree_hash(root: str | os.PathLike[str]) -> str:
+    """sha256 over the :func:`folder_files` of ``root`` (relative path, NUL, bytes), in sorted order.
+
+    Read in blocks, so a large dataset is hashed without holding it in memory; equal to
+    :func:`files_hash` of the same folder packed into memory.
+    """
+    root = Path(root)
+    h = hashlib.sha256()
+    for rel in folder_files(root):
+        h.update(rel.encode() + b"\0")
+        with open(root / rel, "rb") as fh:
+            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def files_hash(files: dict[str, bytes]) -> str:
+    """:func:`tree_hash` of a folder held in memory (relative POSIX path -> bytes)."""
+    h = hashlib.sha256()
+    for rel in sorted(files, key=_path_order):
+        h.update(rel.encode() + b"\0")
+        h.update(files[rel])
+    return h.hexdigest()

@@ -9,7 +9,8 @@ import sys
 import pytest
 
 from bilateral_il.errors import UserError
-from bilateral_il.scaling.executors import LocalExecutor, files_hash, pack_dir, unpack_dir
+from bilateral_il.io import files_hash
+from bilateral_il.scaling.executors import LocalExecutor, pack_dir, unpack_dir
 from bilateral_il.scaling.sweep import PRESETS, check_space, closeness, dev_score, sample_trials
 
 

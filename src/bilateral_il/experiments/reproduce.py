@@ -34,12 +34,11 @@ whichever executor ran them. See docs/evaluation.md for the protocols.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -48,18 +47,26 @@ import numpy as np
 from tqdm import tqdm
 
 from bilateral_il import __version__
-from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, variance_ratios
+from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
-from bilateral_il.experiments.report import (
+from bilateral_il.experiments.report import write_report
+from bilateral_il.experiments.results import (
     AmplitudeRow,
     ReproductionResults,
     RobustnessRow,
     RunCell,
     SuddenChangeRow,
     TrainRow,
-    write_report,
 )
-from bilateral_il.io import atomic_dir, check_replaceable, write_json_atomic, write_marker
+from bilateral_il.experiments.tallies import table_iii
+from bilateral_il.io import (
+    atomic_dir,
+    check_replaceable,
+    content_key,
+    tree_hash,
+    write_json_atomic,
+    write_marker,
+)
 from bilateral_il.scaling.executors import Executor, LocalExecutor
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
@@ -210,25 +217,6 @@ class StageTimes:
 
 
 # --------------------------------------------------------------------------- content keys
-
-
-def content_key(obj: Any) -> str:
-    """sha256 of the canonical JSON of ``obj``: the identity of a stage's inputs."""
-    text = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def tree_hash(root: Path) -> str:
-    """sha256 over every file below ``root`` (relative path and bytes), in sorted order."""
-    h = hashlib.sha256()
-    for f in sorted(p for p in root.rglob("*") if p.is_file()):
-        if f.name.startswith("."):  # temporary files of an atomic write
-            continue
-        h.update(str(f.relative_to(root)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
 
 
 def _read_key(path: Path) -> tuple[str | None, Any]:
@@ -624,28 +612,6 @@ def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
 # --------------------------------------------------------------------------- tables and figures
 
 
-def variance_table(cells: Iterable[RunCell]) -> dict:
-    """S2SM conv/fb variance ratios per (N, height) on the test protocol (Table III).
-
-    For each (N, height) and command, the per-channel variances of eqs. 16–18 (aligned
-    pairs Ŝ[t]–S_res[t], up to a stop) are averaged over every run of the cell (all run and
-    training seeds); the ratios conv/fb of eqs. 19–22 are taken of those means.
-    """
-    cells = [c for c in cells if c.model == "s2sm" and c.protocol == "test"]
-    table = {}
-    for n, h in sorted({(c.n, c.height_mm) for c in cells}):
-        v = {}
-        for command in ("conv", "fb"):
-            vs = [
-                c.metrics.get("variances") for c in cells if (c.n, c.height_mm, c.command) == (n, h, command)
-            ]
-            vs = [x for x in vs if x is not None]
-            v[command] = np.mean(np.asarray(vs), axis=0) if vs else None
-        if v["conv"] is not None and v["fb"] is not None:
-            table[(n, h)] = variance_ratios(v["conv"], v["fb"])
-    return table
-
-
 def _load_record(path: Path) -> dict[str, np.ndarray]:
     with np.load(path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
@@ -797,7 +763,7 @@ def reproduce(
     results = ReproductionResults(
         train_rows=rows,
         run_cells=cells,
-        variance_ratios=variance_table(cells),
+        variance_ratios=table_iii(cells),
         amplitude_differences=_amplitudes(cells, data, preset),
         figure_paths=_figures(out, data, preset),
         sudden_changes=sudden,

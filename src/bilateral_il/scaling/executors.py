@@ -20,7 +20,6 @@ called in the driver as each job finishes, so a killed driver keeps every finish
 
 from __future__ import annotations
 
-import hashlib
 import multiprocessing
 import os
 import shutil
@@ -33,7 +32,7 @@ from typing import Any, Protocol
 from tqdm import tqdm
 
 from bilateral_il.errors import UserError
-from bilateral_il.io import atomic_dir
+from bilateral_il.io import atomic_dir, files_hash, folder_files
 
 Job = dict[str, Any]
 OnDone = Callable[[int, Any], None]
@@ -111,13 +110,9 @@ class LocalExecutor:
 
 
 def pack_dir(root: str | os.PathLike[str]) -> dict[str, bytes]:
-    """Every file below ``root`` (relative POSIX path -> bytes), skipping temporary dot files."""
+    """The :func:`~bilateral_il.io.folder_files` of ``root`` (relative POSIX path -> bytes)."""
     root = Path(root)
-    return {
-        f.relative_to(root).as_posix(): f.read_bytes()
-        for f in sorted(root.rglob("*"))
-        if f.is_file() and not any(part.startswith(".") for part in f.relative_to(root).parts)
-    }
+    return {rel: (root / rel).read_bytes() for rel in folder_files(root)}
 
 
 def unpack_dir(files: dict[str, bytes], dest: str | os.PathLike[str]) -> None:
@@ -127,15 +122,6 @@ def unpack_dir(files: dict[str, bytes], dest: str | os.PathLike[str]) -> None:
         path = dest / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
-
-
-def files_hash(files: dict[str, bytes]) -> str:
-    """sha256 over relative paths and bytes, in sorted order."""
-    h = hashlib.sha256()
-    for rel in sorted(files):
-        h.update(rel.encode() + b"\0")
-        h.update(hashlib.sha256(files[rel]).digest())
-    return h.hexdigest()
 
 
 def _node_cache(digest: str, files: dict[str, bytes]) -> Path:

@@ -280,7 +280,7 @@ def sweep(
 ) -> SweepResult:
     """Run (or resume) the sweep into ``out_dir``; see the module docstring."""
     from bilateral_il.execution.command import check_compatible
-    from bilateral_il.experiments.reproduce import content_key
+    from bilateral_il.io import content_key
     from bilateral_il.training.trainer import TrainConfig
 
     command = command or ("conv" if model == "s2m" else "fb")
@@ -329,7 +329,7 @@ def sweep(
 
 
 def _run_local(out: Path, job: dict, trials: list[dict], workers: int, data_hash: str) -> tuple[list, int]:
-    from bilateral_il.experiments.reproduce import content_key
+    from bilateral_il.io import content_key
     from bilateral_il.scaling.executors import LocalExecutor
 
     folder = out / "trials"
@@ -371,7 +371,8 @@ def _tune_trial(config: dict, ctx: dict) -> None:
 
 
 def _run_tune(out: Path, job: dict, trials: list[dict], address: str | None = None) -> tuple[list, int]:
-    from bilateral_il.scaling.executors import files_hash, init_ray, pack_dir, require_ray
+    from bilateral_il.io import files_hash
+    from bilateral_il.scaling.executors import init_ray, pack_dir, require_ray
 
     ray = require_ray()
     started = init_ray(address)
