@@ -60,6 +60,8 @@ for _cmd in ("teleop", "collect", "run"):  # the simulated imperfections (docs/s
     EXPECTED[(_cmd, "--delay-ms")] = (int, lambda v: 0 <= v <= 100)
     EXPECTED[(_cmd, "--encoder-noise-rad")] = (float, NONNEG)
     EXPECTED[(_cmd, "--torque-noise-nm")] = (float, NONNEG)
+for _cmd in ("run", "evaluate"):  # policy latency δ: whole ms below the 20 ms policy period
+    EXPECTED[(_cmd, "--policy-latency-ms")] = (int, lambda v: 0 <= v <= 19)
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:

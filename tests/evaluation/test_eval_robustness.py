@@ -13,6 +13,9 @@ def test_run_settings_carry_each_condition():
     assert run_settings(3.0, "fb", None) == run_settings(3.0, "fb", ROBUSTNESS_CONDITIONS["default"][1])
     assert run_settings(3.0, "fb", ROBUSTNESS_CONDITIONS["delay5ms"][1]).link.delay_steps == 5
     assert run_settings(3.0, "conv", ROBUSTNESS_CONDITIONS["mismatch2"][1]).sim.mismatch == 2.0
+    for name, ms in (("default", 0), ("latency2ms", 2), ("latency5ms", 5)):  # policy latency rows
+        s = run_settings(3.0, "fb", ROBUSTNESS_CONDITIONS[name][1])
+        assert s.policy_latency_ms == ms and s.link.delay_steps == 0
     soft = run_settings(3.0, "conv", ROBUSTNESS_CONDITIONS["softer"][1]).sim.contact_solimp
     stiff = run_settings(3.0, "conv", ROBUSTNESS_CONDITIONS["stiffer"][1]).sim.contact_solimp
     assert soft[0] < 0.5 < stiff[0]  # impedance at the surface: softer < default < stiffer

@@ -162,6 +162,16 @@ mismatch_scale = Number(float, low=0.0, high=MAX_MISMATCH)
 link_delay_ms = Number(int, low=0, high=MAX_DELAY_MS)
 
 
+def add_policy_latency_argument(p: argparse.ArgumentParser) -> None:
+    """``--policy-latency-ms MS``: RunSettings.policy_latency_ms (DESIGN.md §8)."""
+    from bilateral_il.execution.runner import MAX_POLICY_LATENCY_MS
+
+    p.add_argument("--policy-latency-ms", type=Number(int, low=0, high=MAX_POLICY_LATENCY_MS), default=0,
+                   metavar="MS", help="policy latency, whole ms (default 0): a prediction made from "
+                   "S_res of frame k reaches the slave's command from frame k + MS on; until then "
+                   "the previous command goes on (docs/execution.md)")  # fmt: skip
+
+
 def add_realism_arguments(p: argparse.ArgumentParser) -> None:
     """``--mismatch``, ``--delay-ms``, ``--encoder-noise-rad``, ``--torque-noise-nm`` (docs/simulation.md)."""
     g = p.add_argument_group("simulated imperfections (docs/simulation.md)")

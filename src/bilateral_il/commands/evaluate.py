@@ -16,7 +16,12 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from bilateral_il.commands._common import check_output_dir, positive_float, positive_int
+from bilateral_il.commands._common import (
+    add_policy_latency_argument,
+    check_output_dir,
+    positive_float,
+    positive_int,
+)
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.protocols import PROTOCOLS
 from bilateral_il.evaluation.stats import wilson_interval
@@ -42,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
     p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
+    add_policy_latency_argument(p)
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=run)
@@ -73,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     for c in commands:
         settings = RunSettings(duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
-                               command_hold=args.command_hold)  # fmt: skip
+                               command_hold=args.command_hold,
+                               policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))
         with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {c} ({len(envs)} runs)", leave=False) as bar:
             results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
@@ -85,10 +92,12 @@ def run(args: argparse.Namespace) -> int:
     write_marker(out, "evaluate")
     write_json_atomic(out / "results.json", {
         "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
-        "command_hold": args.command_hold, "rows": rows})  # fmt: skip
+        "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
+        "rows": rows})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
-          f"hold {args.command_hold}, LPF every {lpf}):")  # fmt: skip
+          f"hold {args.command_hold}, LPF every {lpf}, "
+          f"policy latency {args.policy_latency_ms} ms):")  # fmt: skip
     print(f"{'command':8s} {'height':>7s}  {'strict':>18s}  {'loose':>6s}  amp   period strokes")
     for c in commands:
         for h in [*proto.heights_mm, None]:

@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from bilateral_il.commands._common import (
     add_device_arguments,
+    add_policy_latency_argument,
     add_realism_arguments,
     check_output_dir,
     exit_code,
@@ -66,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"how the 20 ms command reaches the 1 ms controller (default {RunSettings.command_hold}; "
         "docs/execution.md)",
     )
+    add_policy_latency_argument(p)
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument(
@@ -92,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         command_hold=args.command_hold,
         sim=sim,
         link=link,
+        policy_latency_ms=args.policy_latency_ms,
     )
     viewer = open_viewer(args)
     if args.device != "sim":

@@ -25,13 +25,17 @@ import numpy as np
 
 from bilateral_il import __version__, kinematics
 from bilateral_il.control import CommandFollower, ControllerConfig, DelayLine, LinkConfig
-from bilateral_il.execution.command import check_compatible, make_command
+from bilateral_il.errors import UserError
+from bilateral_il.execution.command import COMMANDS, check_compatible, make_command
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY, allocate
 from bilateral_il.sim.device import SimSlaveDevice
 from bilateral_il.sim.world import SimConfig, TouchWorld
 from bilateral_il.task import DrawingTask, HeightSchedule
+
+#: The largest policy latency δ (ms) a :class:`RunSettings` accepts: one policy period less 1 ms.
+MAX_POLICY_LATENCY_MS = STEPS_PER_POLICY - 1
 
 RUN_COLUMNS = (
     "observation.state", "command.state", "prediction.slave", "prediction.master",
@@ -79,6 +83,37 @@ class RunSettings:
     """Delay between the policy's computer and the slave's controller, both ways: the slave
     gets each 1 ms command and the policy side (policy and command generator) each measured
     S_res this late (0 = none; docs/simulation.md)."""
+    policy_latency_ms: int = 0
+    """Policy latency δ, whole ms (0 .. policy period − 1; DESIGN.md §8): the prediction made
+    from S_res of frame k reaches the slave's command from frame k + δ on; until then the
+    previous command goes on. With the linear hold, frames k .. k + δ − 1 keep the previous
+    segment's last command, and from k + δ the ramp toward the new prediction goes on where
+    it would be without latency (docs/execution.md). 0 = the paper's idealisation."""
+
+    def __post_init__(self) -> None:
+        # checked once here, for every runner (batch, compiled, real-time)
+        COMMANDS.get(self.command)  # UserError for an unknown command
+        if not (0.0 <= self.lpf_k < 1.0):
+            raise UserError(f"lpf_k must be in [0, 1), got {self.lpf_k}")
+        if self.lpf_rate not in ("control", "policy"):
+            raise UserError(f"lpf_rate must be 'control' or 'policy', got {self.lpf_rate!r}")
+        if self.command_hold not in ("zoh", "linear"):
+            raise UserError(f"command_hold must be 'zoh' or 'linear', got {self.command_hold!r}")
+        lat = self.policy_latency_ms
+        whole = isinstance(lat, (int, np.integer)) and not isinstance(lat, bool)
+        if not whole or not 0 <= lat <= MAX_POLICY_LATENCY_MS:
+            raise UserError(
+                f"policy_latency_ms must be a whole number of ms in 0..{MAX_POLICY_LATENCY_MS}, got {lat!r}"
+            )
+        self.policy_latency_ms = int(lat)
+
+    def check_period(self, period_steps: int) -> None:
+        """Refuse a policy latency that is not shorter than the policy period (in 1 ms steps)."""
+        if self.policy_latency_ms >= period_steps:
+            raise UserError(
+                f"policy latency {self.policy_latency_ms} ms must be shorter than the policy period "
+                f"({period_steps} ms)"
+            )
 
 
 @dataclass
@@ -124,14 +159,11 @@ def run_autonomous(
     """
     s = settings or RunSettings()
     check_compatible(s.command, policy.kind)
+    s.check_period(STEPS_PER_POLICY)
     b = len(seeds)
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     if engine not in ("auto", "c", "python"):
         raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
-    if s.lpf_rate not in ("control", "policy"):
-        raise ValueError(f"lpf_rate must be 'control' or 'policy', got {s.lpf_rate!r}")
-    if s.command_hold not in ("zoh", "linear"):
-        raise ValueError(f"command_hold must be 'zoh' or 'linear', got {s.command_hold!r}")
     if on_step is not None and engine == "c":
         raise ValueError("on_step needs the Python loop (engine 'python' or 'auto')")
     if engine != "python" and on_step is None:
@@ -169,6 +201,8 @@ def run_autonomous(
         cmd_line.reset(cmd)
         state_line.reset(s_res)
     s_seen = s_res  # S_res as the policy side has it
+    lat = s.policy_latency_ms  # δ: frames k .. k + δ - 1 of a policy step keep the previous command
+    pending = None  # a prediction on its way to the command (δ > 0), checked when it arrives
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
         if changes and t >= changes[0] - 1e-12:
@@ -186,8 +220,16 @@ def run_autonomous(
             x_prev, x_next = x_next, cmd_x  # the commands for frames k - 1 and k + 19
             s_hat_now, m_hat_now = s_hat_next, m_hat_next
             prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
-        if linear:  # this frame's own instant, between the commands for k - 1 and k + 19
-            x_now = x_prev + (k % STEPS_PER_POLICY + 1) / STEPS_PER_POLICY * (x_next - x_prev)
+        j = k % STEPS_PER_POLICY
+        if lat:
+            if j == 0:
+                pending, prediction = prediction, None
+            elif j == lat:  # the prediction reaches the command now (and the watchdog's check)
+                pending, prediction = None, pending
+        if j < lat:  # the new prediction is not there yet: the previous segment's last command
+            x_now = x_prev
+        elif linear:  # this frame's own instant, between the commands for k - 1 and k + 19
+            x_now = x_prev + (j + 1) / STEPS_PER_POLICY * (x_next - x_prev)
         else:
             x_now = x_next
         if lpf_per_ms and k > 0:
@@ -239,6 +281,7 @@ def _results(schedules, seeds, s: RunSettings, kind: str, rec: dict[str, np.ndar
             "lpf_k": s.lpf_k,
             "lpf_rate": s.lpf_rate,
             "command_hold": s.command_hold,
+            "policy_latency_ms": s.policy_latency_ms,
             "policy_kind": kind,
             "stop_reason": str(reasons[i]),
             "stop_time_s": float(stop_step[i] * CONTROL_PERIOD_S) if stop_step[i] >= 0 else None,

@@ -67,7 +67,8 @@ from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
 
 #: The conditions of the robustness table: name -> (label, changes to the default run
-#: settings: SimConfig fields, and ``delay_ms`` for the policy-slave link). The policies
+#: settings: SimConfig fields, ``delay_ms`` for the policy-slave link and ``policy_latency_ms``
+#: for the policy's own computation time, RunSettings.policy_latency_ms). The policies
 #: were trained on the default world (mismatch 1, no delay, default paper). See
 #: docs/simulation.md for what each one models.
 ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -76,6 +77,8 @@ ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "mismatch2": ("mismatch 2", {"mismatch": 2.0}),
     "delay2ms": ("delay 2 ms", {"delay_ms": 2.0}),
     "delay5ms": ("delay 5 ms", {"delay_ms": 5.0}),
+    "latency2ms": ("policy latency 2 ms", {"policy_latency_ms": 2}),
+    "latency5ms": ("policy latency 5 ms", {"policy_latency_ms": 5}),
     "softer": ("softer paper", {"contact_solimp": (0.3, 0.95, 0.0005)}),
     "stiffer": ("stiffer paper", {"contact_solimp": (0.9, 0.95, 0.0002)}),
 }
@@ -89,9 +92,12 @@ def run_settings(duration_s: float, command: str, condition: dict[str, Any] | No
     s = RunSettings(duration_s=duration_s, command=command)
     if not condition:
         return s
-    sim_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in condition.items() if k != "delay_ms"}
+    run_keys = ("delay_ms", "policy_latency_ms")
+    sim_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in condition.items()
+                  if k not in run_keys}  # fmt: skip
     link = LinkConfig(delay_ms=condition.get("delay_ms", 0.0))
-    return replace(s, sim=replace(s.sim, **sim_fields), link=link)
+    latency = int(condition.get("policy_latency_ms", 0))
+    return replace(s, sim=replace(s.sim, **sim_fields), link=link, policy_latency_ms=latency)
 
 
 @dataclass(frozen=True)
@@ -470,11 +476,13 @@ def _run_stage(
             for s in range(p.train_seeds):
                 name = model_name(model, n, s)
                 folder = out / sub / f"{name}-{command}"
-                settings = run_settings(p.run_duration_s, command, condition)
+                settings = asdict(run_settings(p.run_duration_s, command, condition))
+                if settings["policy_latency_ms"] == 0:  # records at 0 are those made before the field
+                    del settings["policy_latency_ms"]  # existed: keep finished runs' keys valid
                 key = content_key(
                     {
                         "checkpoint": hashes[name],
-                        "settings": asdict(settings),
+                        "settings": settings,
                         "envs": envs,
                         "metrics_version": METRICS_VERSION,
                         "keep_records": p.keep_records,

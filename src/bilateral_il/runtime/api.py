@@ -94,18 +94,21 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
         "device": device, "paper_height_mm": schedule.initial_mm, "height_schedule": schedule.label(),
         "duration_s": ss.duration_s, "seed": int(seed), "command": settings.command, "lpf_k": settings.lpf_k,
         "lpf_rate": settings.lpf_rate, "command_hold": settings.command_hold,
-        "policy_kind": policy.kind, "stop_reason": res.stop_reason,
+        "policy_latency_ms": settings.policy_latency_ms, "policy_kind": policy.kind,
+        "stop_reason": res.stop_reason,
         "stop_time_s": res.stop_time_s, "ended_by": res.ended_by, "controller": settings.controller.to_dict(),
         "sim": settings.sim.to_dict(), "task": settings.task.to_dict(),
         "watchdog": settings.watchdog.to_dict(),
         "session": vars(ss).copy(), "policy_requests": step.policy_requests,
-        "policy_misses": step.policy_misses, "package_version": __version__,
+        "policy_misses": step.policy_misses, "late_predictions": step.late_predictions,
+        "package_version": __version__,
     }  # fmt: skip
     if device == "touch":
         meta.update(slave=slave, libhd=plant.lib.path)
         del meta["sim"]
     res.realtime["policy_misses"] = step.policy_misses
     res.realtime["policy_requests"] = step.policy_requests
+    res.realtime["late_predictions"] = step.late_predictions
     return RunResult(res.record, meta, res.stop_reason), res
 
 

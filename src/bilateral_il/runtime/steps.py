@@ -107,7 +107,9 @@ class AutonomousStep:
     """The slave alone following the policy's command (conv or fb), batch runner's semantics.
 
     Every 20 ticks the measured S_res is posted to the policy thread; a prediction that
-    arrives before the next post updates the command (fb: eqs. 12–14, LPF eq. 15 at 1 ms
+    arrives before the next post updates the command from post + δ on
+    (``policy_latency_ms``; one that comes later than that is applied when it comes and
+    counted in :attr:`late_predictions`) (fb: eqs. 12–14, LPF eq. 15 at 1 ms
     or per policy step as ``lpf_rate`` says; ``command_hold`` "zoh" or "linear" as in the
     batch runner, the linear ramp counted from the tick the request was posted); one still
     missing at the next post is a *policy miss*: the last command is kept, and the next fb
@@ -118,14 +120,11 @@ class AutonomousStep:
     n_robots = 1
 
     def __init__(self, settings, worker: PolicyWorker, steps: int) -> None:
-        self.s = settings  # execution.runner.RunSettings
-        if settings.lpf_rate not in ("control", "policy"):
-            raise ValueError(f"lpf_rate must be 'control' or 'policy', got {settings.lpf_rate!r}")
+        self.s = settings  # execution.runner.RunSettings (validated there)
+        settings.check_period(STEPS_PER_POLICY)
         self.lpf_per_ms = settings.command == "fb" and settings.lpf_rate == "control"
-        hold = settings.command_hold
-        if hold not in ("zoh", "linear"):
-            raise ValueError(f"command_hold must be 'zoh' or 'linear', got {hold!r}")
-        self.linear = hold == "linear"
+        self.linear = settings.command_hold == "linear"
+        self.latency = settings.policy_latency_ms  # δ: a prediction reaches the command at post + δ
         self.command = make_command(settings.command, 1, 0.0 if self.lpf_per_ms else settings.lpf_k)
         self.follower = CommandFollower(settings.controller, 1)
         self.watchdog = RealtimeWatchdog(settings.watchdog, 1)
@@ -133,6 +132,8 @@ class AutonomousStep:
         self.record = allocate(RUN_COLUMNS, steps)
         self.policy_misses = 0
         self.policy_requests = 0
+        self.late_predictions = 0
+        """Predictions that came after post + δ (applied when they came, not at post + δ)."""
 
     def reset(self, theta: np.ndarray) -> None:
         theta = np.asarray(theta, dtype=float).reshape(1, 3)
@@ -145,6 +146,7 @@ class AutonomousStep:
         self.x_prev = self.x_next = self.cmd.copy()  # linear hold: commands for t − 1 and t + 19
         self.j_pair = 0
         self.pending: tuple[int, np.ndarray] | None = None  # (seq, S_res it was asked with)
+        self.ready = None  # the pending request's prediction, come, waiting for post + δ
         self.s_hat_corr = None  # Ŝ for the instant of the next post (fb's correction)
         self.s_hat_now = self.m_hat_now = None
         self.s_hat_rec = self.m_hat_rec = None
@@ -169,6 +171,11 @@ class AutonomousStep:
             self.watchdog.stop(np.ones(1, bool), f"policy raised {pred.error}")
             prediction = pred.m_hat
         elif pred is not None and self.pending is not None and pred.seq == self.pending[0]:
+            self.ready = pred
+        if self.ready is not None and j >= self.ready.seq + self.latency:
+            pred, self.ready = self.ready, None
+            if j > pred.seq + self.latency:
+                self.late_predictions += 1
             first = self.cmd_x is None
             self.cmd_x = self.command.update(pred.m_hat, self.s_hat_corr, self.pending[1])
             self.x_prev, self.x_next, self.j_pair = self.x_next, self.cmd_x, pred.seq

@@ -381,8 +381,9 @@ typedef struct {
   /* watchdog */
   double wd_lo[3], wd_hi[3], wd_sat_level[3], wd_damping;
   int64_t wd_sat_steps;
-  /* this segment */
-  int k0, nseg, npred;
+  /* this segment: steps k0 .. k0 + nseg - 1; the new command (x_next) and its prediction
+     arrive at step k0 + delta (the policy latency); before it the command stays x_prev */
+  int k0, nseg, npred, delta;
   const double *x_prev, *x_next; /* (nenv, 9) */
   const double *pred;            /* (nenv, npred), checked at step k0 when npred > 0 */
   const double *noise;           /* (nenv, nsteps, 2, 3) */
@@ -414,7 +415,9 @@ static void run_segment(const FrJob *j, int e) {
     }
     /* the command of this frame */
     double x_now[9];
-    if (j->linear) {
+    if (k - j->k0 < j->delta) {
+      for (int i = 0; i < 9; i++) x_now[i] = xp[i];
+    } else if (j->linear) {
       const double w = (double)(k % 20 + 1) / 20; /* STEPS_PER_POLICY */
       for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
     } else {
@@ -486,7 +489,7 @@ static void run_segment(const FrJob *j, int e) {
         under[q] = s->theta[q] < j->wd_lo[q];
         bad |= sustained[q] | over[q] | under[q];
       }
-      const int check_pred = k == j->k0 && j->npred > 0;
+      const int check_pred = k == j->k0 + j->delta && j->npred > 0;
       const double *pred = j->pred + (size_t)e * (j->npred > 0 ? j->npred : 0);
       const int cmd_ok = all_finite(s->cmd, 9), pred_ok = !check_pred || all_finite(pred, j->npred);
       const int state_ok = all_finite(s->theta, 3) && all_finite(s->omega, 3);

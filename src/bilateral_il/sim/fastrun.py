@@ -25,7 +25,7 @@ from bilateral_il.sim.world import TouchWorld
 _D = ctypes.POINTER(ctypes.c_double)
 _I64 = ctypes.POINTER(ctypes.c_int64)
 _KNOWN_RUN = {"duration_s", "command", "lpf_k", "lpf_rate", "command_hold", "controller", "sim", "task",
-              "watchdog", "start"}  # fmt: skip
+              "watchdog", "start", "policy_latency_ms"}  # fmt: skip
 _KNOWN_WATCHDOG = {"joint_min_rad", "joint_max_rad", "torque_limit_nm", "saturation_fraction",
                    "saturation_duration_s", "control_period_s", "damping_nms"}  # fmt: skip
 
@@ -49,7 +49,7 @@ class _Job(ctypes.Structure):
         ("linear", ctypes.c_int), ("lpf_per_ms", ctypes.c_int), ("lpf_k", ctypes.c_double),
         ("wd_lo", ctypes.c_double * 3), ("wd_hi", ctypes.c_double * 3), ("wd_sat_level", ctypes.c_double * 3),
         ("wd_damping", ctypes.c_double), ("wd_sat_steps", ctypes.c_int64),
-        ("k0", ctypes.c_int), ("nseg", ctypes.c_int), ("npred", ctypes.c_int),
+        ("k0", ctypes.c_int), ("nseg", ctypes.c_int), ("npred", ctypes.c_int), ("delta", ctypes.c_int),
         ("x_prev", _D), ("x_next", _D), ("pred", _D), ("noise", _D),
         ("nev", ctypes.c_int), ("ev_step", _I64), ("ev_height", _D), ("env", ctypes.POINTER(_Env)),
         ("obs", _D), ("cmd_rec", _D), ("ref", _D), ("mot", _D), ("dis", _D), ("th", _D), ("paper", _D),
@@ -148,6 +148,7 @@ class CompiledSlaves:
         job.wd_sat_level[:] = [float(v) for v in sat_level]
         job.wd_damping, job.wd_sat_steps = float(wd.damping_nms), wd.saturation_steps
         self._wd = wd
+        self.latency_steps = int(s.policy_latency_ms)  # δ in control periods (1 ms)
         job.x_prev, job.x_next = self._x_prev.ctypes.data_as(_D), self._x_next.ctypes.data_as(_D)
         job.noise = self._noise.ctypes.data_as(_D)
         job.nev = len(self._ev_step)
@@ -184,7 +185,7 @@ class CompiledSlaves:
             self._pred = np.ascontiguousarray(prediction, dtype=np.float64)
             job.npred = self._pred.shape[1]
             job.pred = self._pred.ctypes.data_as(_D)
-        job.k0, job.nseg = k0, STEPS_PER_POLICY
+        job.k0, job.nseg, job.delta = k0, STEPS_PER_POLICY, self.latency_steps
         if self._pool is None:
             self._lib.fr_run_segment(ctypes.byref(job), 0, self.batch_size)
         else:
