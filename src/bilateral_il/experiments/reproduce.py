@@ -34,12 +34,11 @@ whichever executor ran them. See docs/evaluation.md for the protocols.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -48,18 +47,26 @@ import numpy as np
 from tqdm import tqdm
 
 from bilateral_il import __version__
-from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index, variance_ratios
+from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
-from bilateral_il.experiments.report import (
+from bilateral_il.experiments.report import write_report
+from bilateral_il.experiments.results import (
     AmplitudeRow,
     ReproductionResults,
     RobustnessRow,
     RunCell,
     SuddenChangeRow,
     TrainRow,
-    write_report,
 )
-from bilateral_il.io import atomic_dir, check_replaceable, write_json_atomic, write_marker
+from bilateral_il.experiments.tallies import table_iii
+from bilateral_il.io import (
+    atomic_dir,
+    check_replaceable,
+    content_key,
+    tree_hash,
+    write_json_atomic,
+    write_marker,
+)
 from bilateral_il.scaling.executors import Executor, LocalExecutor
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
@@ -67,7 +74,8 @@ from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
 
 #: The conditions of the robustness table: name -> (label, changes to the default run
-#: settings: SimConfig fields, and ``delay_ms`` for the policy-slave link). The policies
+#: settings: SimConfig fields, ``delay_ms`` for the policy-slave link and ``policy_latency_ms``
+#: for the policy's own computation time, RunSettings.policy_latency_ms). The policies
 #: were trained on the default world (mismatch 1, no delay, default paper). See
 #: docs/simulation.md for what each one models.
 ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -76,6 +84,8 @@ ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "mismatch2": ("mismatch 2", {"mismatch": 2.0}),
     "delay2ms": ("delay 2 ms", {"delay_ms": 2.0}),
     "delay5ms": ("delay 5 ms", {"delay_ms": 5.0}),
+    "latency2ms": ("policy latency 2 ms", {"policy_latency_ms": 2}),
+    "latency5ms": ("policy latency 5 ms", {"policy_latency_ms": 5}),
     "softer": ("softer paper", {"contact_solimp": (0.3, 0.95, 0.0005)}),
     "stiffer": ("stiffer paper", {"contact_solimp": (0.9, 0.95, 0.0002)}),
 }
@@ -89,9 +99,12 @@ def run_settings(duration_s: float, command: str, condition: dict[str, Any] | No
     s = RunSettings(duration_s=duration_s, command=command)
     if not condition:
         return s
-    sim_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in condition.items() if k != "delay_ms"}
+    run_keys = ("delay_ms", "policy_latency_ms")
+    sim_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in condition.items()
+                  if k not in run_keys}  # fmt: skip
     link = LinkConfig(delay_ms=condition.get("delay_ms", 0.0))
-    return replace(s, sim=replace(s.sim, **sim_fields), link=link)
+    latency = int(condition.get("policy_latency_ms", 0))
+    return replace(s, sim=replace(s.sim, **sim_fields), link=link, policy_latency_ms=latency)
 
 
 @dataclass(frozen=True)
@@ -210,25 +223,6 @@ class StageTimes:
 
 
 # --------------------------------------------------------------------------- content keys
-
-
-def content_key(obj: Any) -> str:
-    """sha256 of the canonical JSON of ``obj``: the identity of a stage's inputs."""
-    text = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def tree_hash(root: Path) -> str:
-    """sha256 over every file below ``root`` (relative path and bytes), in sorted order."""
-    h = hashlib.sha256()
-    for f in sorted(p for p in root.rglob("*") if p.is_file()):
-        if f.name.startswith("."):  # temporary files of an atomic write
-            continue
-        h.update(str(f.relative_to(root)).encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
 
 
 def _read_key(path: Path) -> tuple[str | None, Any]:
@@ -470,11 +464,13 @@ def _run_stage(
             for s in range(p.train_seeds):
                 name = model_name(model, n, s)
                 folder = out / sub / f"{name}-{command}"
-                settings = run_settings(p.run_duration_s, command, condition)
+                settings = asdict(run_settings(p.run_duration_s, command, condition))
+                if settings["policy_latency_ms"] == 0:  # records at 0 are those made before the field
+                    del settings["policy_latency_ms"]  # existed: keep finished runs' keys valid
                 key = content_key(
                     {
                         "checkpoint": hashes[name],
-                        "settings": asdict(settings),
+                        "settings": settings,
                         "envs": envs,
                         "metrics_version": METRICS_VERSION,
                         "keep_records": p.keep_records,
@@ -622,28 +618,6 @@ def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
 
 
 # --------------------------------------------------------------------------- tables and figures
-
-
-def variance_table(cells: Iterable[RunCell]) -> dict:
-    """S2SM conv/fb variance ratios per (N, height) on the test protocol (Table III).
-
-    For each (N, height) and command, the per-channel variances of eqs. 16–18 (aligned
-    pairs Ŝ[t]–S_res[t], up to a stop) are averaged over every run of the cell (all run and
-    training seeds); the ratios conv/fb of eqs. 19–22 are taken of those means.
-    """
-    cells = [c for c in cells if c.model == "s2sm" and c.protocol == "test"]
-    table = {}
-    for n, h in sorted({(c.n, c.height_mm) for c in cells}):
-        v = {}
-        for command in ("conv", "fb"):
-            vs = [
-                c.metrics.get("variances") for c in cells if (c.n, c.height_mm, c.command) == (n, h, command)
-            ]
-            vs = [x for x in vs if x is not None]
-            v[command] = np.mean(np.asarray(vs), axis=0) if vs else None
-        if v["conv"] is not None and v["fb"] is not None:
-            table[(n, h)] = variance_ratios(v["conv"], v["fb"])
-    return table
 
 
 def _load_record(path: Path) -> dict[str, np.ndarray]:
@@ -797,7 +771,7 @@ def reproduce(
     results = ReproductionResults(
         train_rows=rows,
         run_cells=cells,
-        variance_ratios=variance_table(cells),
+        variance_ratios=table_iii(cells),
         amplitude_differences=_amplitudes(cells, data, preset),
         figure_paths=_figures(out, data, preset),
         sudden_changes=sudden,
