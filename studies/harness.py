@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -124,22 +125,46 @@ def main() -> None:
     seeds = [int(s) for s in kv.pop("seeds", "0").split(",")]
     runs = int(kv.pop("runs", "5"))
     lat = [int(x) for x in kv.pop("latency", "0").split(",")]
+    reuse = kv.pop("reuse", "1") == "1"
+    dag = {k[len("dagger_"):]: parse(kv.pop(k)) for k in list(kv) if k.startswith("dagger_")}
     cfg_kw = {k: parse(v) for k, v in kv.items()}
-    ds = load_dataset(DATA)
+    ds = load_dataset(ROOT / "runs" / kv.pop("data") if "data" in kv else DATA)
+    cfg_kw = {k: parse(v) for k, v in kv.items()}
     torch.set_num_threads(1)
     for seed in seeds:
         out = OUT / f"{name}_s{seed}"
         t0 = time.perf_counter()
         cfg = TrainConfig(**{"model": "s2sm", "autoregression": 5, "progress": False, **cfg_kw, "seed": seed})
-        res = fit(cfg, ds.episodes, out, overwrite=True)
-        t_train = time.perf_counter() - t0
+        ck = out / "checkpoint" / "config.json"
+        if reuse and ck.is_file() and json.loads(ck.read_text())["training"] == json.loads(json.dumps(asdict(cfg))):
+            r = json.loads(ck.read_text())["results"]
+            res = type("R", (), {"epochs": r["epochs"], "best_val_loss": r["best_val_loss"]})
+            t_train = r["train_time_s"]
+        else:
+            if dag:
+                from bilateral_il.teleop.dagger import DaggerConfig, train_dagger
+                if "commands" in dag:
+                    dag["commands"] = tuple(str(dag["commands"]).split("+"))
+                res = train_dagger(cfg, ds.episodes, out, DaggerConfig(**dag), overwrite=True)
+            else:
+                res = fit(cfg, ds.episodes, out, overwrite=True)
+            t_train = time.perf_counter() - t0
         pol = load_policy(out)
         val_ids = set(json.loads((out / "checkpoint" / "config.json").read_text())["dataset"]["val_episodes"])
         val = [e for e in ds.episodes if e.index in val_ids]
-        row = {"name": name, "seed": seed, "cfg": cfg_kw, "train_s": round(t_train, 1),
+        row = {"name": name, "seed": seed, "cfg": cfg_kw, "dagger": dag, "train_s": round(t_train, 1),
                "epochs": res.epochs, "val": res.best_val_loss, "slopes": step_slopes(pol, val)}
         for L in lat:
             row[f"dev_lat{L}"] = dev_score(pol, runs, latency_ms=L)
+        if cfg.snapshot_every:
+            row["snapshots"] = {}
+            for snap in sorted((out / "snapshots").glob("epoch_*")):
+                sp = load_policy(snap)
+                sp.checkpoint_config["references"] = pol.checkpoint_config.get("references")
+                d = dev_score(sp, runs)
+                row["snapshots"][snap.name] = {"slopes": step_slopes(sp, val), "dev": d}
+                print(snap.name, {k: round(v, 3) for k, v in step_slopes(sp, val).items() if k in ("m_theta1", "m_theta1_rev")},
+                      " | ".join(f"{c}: {x['strict']}/{x['n']} per {x['period']} amp {x['amp']}" for c, x in d.items()), flush=True)
         with open(ROOT / "studies" / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         d0 = row[f"dev_lat{lat[0]}"]

@@ -48,9 +48,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
     p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
     add_policy_latency_argument(p)
+    p.add_argument("--data", metavar="DIR", default=None,
+                   help="the training dataset, for the diagnostics (step slopes on the validation "
+                        "demonstrations, the replay baseline); default: the one the checkpoint records")  # fmt: skip
+    p.add_argument("--no-diagnostics", action="store_true",
+                   help="skip the step slopes and the replay baseline")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=run)
+
+
+def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, commands: list[str]) -> dict | None:
+    """Step slopes on the validation demonstrations and the replay baseline (None: no dataset)."""
+    from pathlib import Path
+
+    from bilateral_il.datasets import is_dataset, load_dataset
+    from bilateral_il.execution.diagnostics import replay_baseline, step_slopes
+
+    cfg = policy.checkpoint_config or {}
+    root = args.data or (cfg.get("dataset") or {}).get("root")
+    if not root or not is_dataset(root):
+        if args.data:
+            raise UserError(f"--data {args.data} is not a dataset (the folder written by bilateral-il collect)")
+        print(f"diagnostics skipped: the training dataset {root!r} is not here; give it with --data DIR")
+        return None
+    ds = load_dataset(Path(root))
+    val_ids = set((cfg.get("dataset") or {}).get("val_episodes") or [])
+    val = [e for e in ds.episodes if e.index in val_ids] or list(ds.episodes)
+    slopes = step_slopes(policy, val)
+    replay = replay_baseline(ds.episodes, policy.references, commands, settings)
+    return {"dataset": str(root), "validation_episodes": sorted(val_ids),
+            "step_slopes": slopes.to_dict(), "replay": [r.to_dict() for r in replay]}  # fmt: skip
+
+
+def print_diagnostics(diag: dict) -> None:
+    """The step slopes and the replay rows, as ``evaluate`` prints them."""
+    sl = diag["step_slopes"]
+    m = " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["master"]))
+    line = f"open-loop step slope (validation demos, teacher forced; 1 = the demonstrated 20 ms step): M̂ {m}"
+    line += f" (θ1 calibration {sl['master_calibration'][0]:.2f})"
+    if sl["slave"] is not None:
+        line += "; Ŝ " + " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["slave"]))
+    print(line)
+    for r in diag["replay"]:
+        per = "—" if r["period_ratio"] is None else f"{r['period_ratio']:.2f}"
+        amp = "—" if r["amplitude_ratio"] is None else f"{r['amplitude_ratio']:.2f}"
+        print(f"replay baseline {r['command']:4s} (the demonstrations' own S and M, {r['n']} runs at their "
+              f"heights): strict {r['strict']}/{r['n']}, loose {r['loose']}/{r['n']}, amp {amp}, period {per}")
 
 
 def _median(rows: list[dict], key: str) -> str:
@@ -82,18 +127,20 @@ def run(args: argparse.Namespace) -> int:
                                command_hold=args.command_hold,
                                policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))
-        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {c} ({len(envs)} runs)", leave=False) as bar:
+        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {c} ({len(envs)} runs)", leave=False,
+                  disable=args.no_progress) as bar:  # fmt: skip
             results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
                                      [s for _, s in envs], settings, bar.update)  # fmt: skip
         for (h, s), res in zip(envs, results, strict=True):
             m = run_metrics(res, settings.task, policy.references)
             rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
+    diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands)
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, "evaluate")
     write_json_atomic(out / "results.json", {
         "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
         "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
-        "rows": rows})  # fmt: skip
+        "diagnostics": diag, "rows": rows})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
           f"hold {args.command_hold}, LPF every {lpf}, "
@@ -110,5 +157,7 @@ def run(args: argparse.Namespace) -> int:
             strokes = _median(mine, "stroke_ratio")
             print(f"{c:8s} {where:>7s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
                   f"{loose:3d}/{len(mine):<3d} {amp:>5s} {per:>5s} {strokes:>5s}")  # fmt: skip
+    if diag is not None:
+        print_diagnostics(diag)
     print(f"wrote {out}/results.json in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -225,6 +225,32 @@ class VirtualOperator:
             self._lag = np.zeros(b)  # slow mean of the phase error (the usual lag)
             self._amp_seen = trials.amplitude_rad.copy()
 
+    def take_over(self, yaw_rad: np.ndarray, yaw_rate_rad_s: np.ndarray, tip_z_m: np.ndarray) -> None:
+        """Draw at once from a pen that is already on the paper and swinging (a takeover).
+
+        For closed-loop data (DAgger, docs/training.md): the person takes the stylus over
+        from an autonomous run. The swing's phase is read in the phase plane of the yaw
+        (``sin ψ = (yaw − centre)/A``, ``cos ψ = rate/(ω0 A)``), so the intended swing goes
+        on from where the pen is, at this trial's own period and amplitude; the intended
+        height is set so that the hand already presses with the trial's force, and the
+        amplitude ramp is complete. Arrays ``(B,)``; call before the first
+        :meth:`hand_force`.
+        """
+        tr = self.trials
+        w0 = 2 * np.pi / tr.period_s
+        u = np.clip((np.asarray(yaw_rad) - tr.center_rad) / tr.amplitude_rad, -1.0, 1.0)
+        v = np.asarray(yaw_rate_rad_s) / (w0 * tr.amplitude_rad)
+        psi = np.arctan2(u, v)
+        tau = np.mod(psi, 2 * np.pi) / w0 + tr.period_s  # ramp complete (tau > one period)
+        self.draw_start_s = self.time_s - tau
+        self.contact_time_s = np.full(self.batch_size, self.time_s)
+        self.phase = np.full(self.batch_size, self.DRAW)
+        self._drawing = self._ramped = True
+        self.z_int = np.asarray(tip_z_m, dtype=float) - tr.press_force_n / self.config.hand_stiffness_n_m
+        self._felt[...] = -tr.press_force_n  # it has been pressing as intended
+        if self._human:
+            self.psi = psi.copy()  # the intended phase, integrated from here on
+
     def start_theta(self) -> np.ndarray:
         """Joint angles ``(B, 3)`` of the start pose (both devices start there)."""
         return kinematics.inverse(self.start_point)

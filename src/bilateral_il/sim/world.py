@@ -266,6 +266,12 @@ class TouchWorld:
         self._hand_force[...] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
+    def set_velocity(self, qvel: np.ndarray) -> None:
+        """Set the true joint velocities ``(B, 2, 3)`` (a start in motion, e.g. a takeover)."""
+        qvel = np.broadcast_to(np.asarray(qvel, dtype=float), (self.batch_size, 2, 3))
+        self.data.qvel[self._vadr] = qvel
+        mujoco.mj_forward(self.model, self.data)
+
     def set_paper_height(self, paper_height_m: np.ndarray | float) -> None:
         """Move each env's paper so its top is ``paper_height_m`` above the desk."""
         h = np.broadcast_to(np.asarray(paper_height_m, dtype=float), (self.batch_size,))

@@ -36,6 +36,21 @@ class TeleopSettings:
     """Master-slave communication delay (0 = none; docs/simulation.md)."""
 
 
+@dataclass(frozen=True)
+class TeleopStart:
+    """Start both devices of every env in motion, with the operator already drawing.
+
+    For closed-loop data (a takeover from an autonomous run, :mod:`bilateral_il.teleop.
+    dagger`): ``theta`` and ``qvel`` ``(B, 3)`` are the slave's true joint angles and
+    velocities at the takeover; the master starts at the same pose and velocity (as 4ch
+    control keeps them) and the operator goes on drawing from the pen's swing phase
+    (:meth:`~bilateral_il.operator.virtual_operator.VirtualOperator.take_over`).
+    """
+
+    theta: np.ndarray
+    qvel: np.ndarray
+
+
 def _time_or_none(t_s: float) -> float | None:
     """A time for JSON metadata: None where it never happened (NaN)."""
     return float(t_s) if np.isfinite(t_s) else None
@@ -81,6 +96,7 @@ def run_teleop(
     engine: str = "auto",
     threads: int | None = None,
     on_step: Callable[[TouchWorld, int], None] | None = None,
+    start: TeleopStart | None = None,
 ) -> tuple[list[dict[str, np.ndarray]], list[dict]]:
     """Run ``len(seeds)`` demonstrations as one batch.
 
@@ -101,6 +117,8 @@ def run_teleop(
     on_step : called with the world and the step index after every control step (the live
         viewer, :mod:`bilateral_il.render.viewer`); it must not change the world. It needs
         the Python loop: with ``on_step``, "auto" runs "python".
+    start : start in motion with the operator already drawing (:class:`TeleopStart`);
+        needs the Python loop: with ``start``, "auto" runs "python".
 
     Returns
     -------
@@ -114,9 +132,9 @@ def run_teleop(
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     if engine not in ("auto", "c", "python"):
         raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
-    if on_step is not None and engine == "c":
-        raise ValueError("on_step needs the Python loop (engine 'python' or 'auto')")
-    if engine != "python" and on_step is None:
+    if (on_step is not None or start is not None) and engine == "c":
+        raise ValueError("on_step and start need the Python loop (engine 'python' or 'auto')")
+    if engine != "python" and on_step is None and start is None:
         from bilateral_il.sim import fastloop
 
         why = fastloop.unsupported_reason(s, schedules)
@@ -130,9 +148,14 @@ def run_teleop(
     trials = draw_trials(s.operator, seeds)
     heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
     op = VirtualOperator(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
-    theta0 = op.start_theta()
+    theta0 = op.start_theta() if start is None else np.asarray(start.theta, dtype=float)
     world.reset(theta0, heights0, seeds=seeds)
     ctrl.reset(theta0, theta0)
+    if start is not None:
+        qvel = np.asarray(start.qvel, dtype=float)
+        world.set_velocity(np.stack([qvel, qvel], axis=1))
+        pen = world.tip_positions()[:, 1]  # (B, 3), the slave's pen tip in its desk frame
+        op.take_over(np.arctan2(pen[:, 1], pen[:, 0]), qvel[:, 0], pen[:, 2])
     changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
     # Recording: a few (T, B, ...) buffers, one copy each per step, split into the
     # signals.COLUMNS layout once at the end.

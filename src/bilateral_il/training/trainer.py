@@ -530,8 +530,13 @@ def fit(
     resume: bool = False,
     fingerprint: str | None = None,
     dataset_root: str | None = None,
+    extra_train: Sequence[EpisodeLike] = (),
 ) -> TrainResult:
     """Train on in-memory episodes (objects with ``.index``, ``.columns``, ``.meta``).
+
+    ``extra_train`` are further episodes for the training split only (never validation,
+    never in the split's draw): closed-loop data such as DAgger's takeovers
+    (:mod:`bilateral_il.teleop.dagger`). Their indices must differ from ``episodes``'.
 
     The training state is saved to ``out_dir/resume/`` after every validation; ``resume``
     continues from it (same settings and data, or UserError) and ends with the weights an
@@ -548,8 +553,10 @@ def fit(
         _check_out_dir(out, overwrite)
     require(len(episodes) > 0, "the dataset has no episodes")
     device = resolve_device(cfg.device)
+    ids = {int(e.index) for e in episodes}
+    require(not ids & {int(e.index) for e in extra_train}, "extra_train episodes need indices of their own")
     with deterministic_algorithms(device):
-        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root)
+        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root, tuple(extra_train))
 
 
 @contextlib.contextmanager
@@ -583,9 +590,12 @@ def _fit(
     resume: bool,
     fingerprint: str | None,
     dataset_root: str | None,
+    extra_train: tuple[EpisodeLike, ...] = (),
 ) -> TrainResult:
     """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
     fingerprint = fingerprint or dataset_fingerprint(episodes)
+    if extra_train:  # the closed-loop data are part of what the checkpoint was trained on
+        fingerprint = hashlib.sha256((fingerprint + dataset_fingerprint(extra_train)).encode()).hexdigest()
 
     # -- data ----------------------------------------------------------------------------
     sequences = make_sequences(episodes, cfg.stride)
@@ -593,6 +603,8 @@ def _fit(
         episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
     )
     train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
+    if extra_train:
+        train_seq += make_sequences(extra_train, cfg.stride)
     val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
     norm = compute_norm_stats(train_seq, cfg.std_floor)
 
@@ -723,6 +735,7 @@ def _fit(
             "fingerprint": fingerprint,
             "root": dataset_root,
             "n_episodes": len(episodes),
+            "n_extra_train_episodes": len(extra_train),
             "train_episodes": train_ids,
             "val_episodes": val_ids,
             "n_train_sequences": len(train_seq),
