@@ -209,3 +209,12 @@ def files_hash(files: dict[str, bytes]) -> str:
         h.update(rel.encode() + b"\0")
         h.update(files[rel])
     return h.hexdigest()
+
+
+def read_keyed_json(path: str | os.PathLike[str]) -> tuple[str | None, Any]:
+    """``(key, payload)`` of a stage's keyed result file; ``(None, None)`` if absent or unreadable."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None, None
+    return (d.get("key"), d) if isinstance(d, dict) else (None, None)

@@ -21,7 +21,9 @@ class _Ep:
 @pytest.fixture(scope="module")
 def demos():
     heights, seeds = [45.0, 45.0, 19.0], [3, 4, 5]
-    recs, metas = run_teleop([HeightSchedule.constant(h) for h in heights], seeds, TeleopSettings(duration_s=13.0))
+    recs, metas = run_teleop(
+        [HeightSchedule.constant(h) for h in heights], seeds, TeleopSettings(duration_s=13.0)
+    )
     return [_Ep(i, r, m) for i, (r, m) in enumerate(zip(recs, metas, strict=True))]
 
 
@@ -54,7 +56,9 @@ def test_step_slope_measures_a_shrunk_step(demos, monkeypatch):
     ep = demos[0]
     s = torch.as_tensor(ep.columns["observation.state"][: 650 * 20].reshape(650, 20, 9).transpose(1, 0, 2),
                         dtype=torch.float32)  # fmt: skip
-    m = torch.as_tensor(ep.columns["action"][: 650 * 20].reshape(650, 20, 9).transpose(1, 0, 2), dtype=torch.float32)
+    m = torch.as_tensor(
+        ep.columns["action"][: 650 * 20].reshape(650, 20, 9).transpose(1, 0, 2), dtype=torch.float32
+    )
     for g in (1.0, 0.8):
         oracle = _Oracle(s[:, 1:], m[:, 1:], g)
         sl = step_slopes(oracle, [ep])
@@ -73,7 +77,9 @@ def test_replaying_the_demonstrations_draws_like_them(demos):
 
 
 def test_batch_replay_gives_each_env_its_own_demonstration(demos):
-    p = BatchReplayPolicy([e.columns["observation.state"] for e in demos], [e.columns["action"] for e in demos])
+    p = BatchReplayPolicy(
+        [e.columns["observation.state"] for e in demos], [e.columns["action"] for e in demos]
+    )
     p.reset(3)
     s_hat, m_hat = p.step(np.zeros((3, 9)))
     for i, e in enumerate(demos):

@@ -28,7 +28,9 @@ def test_a_takeover_in_mid_swing_keeps_drawing_at_the_operators_period(demo):
     th = demo["truth.theta_s"][k][None]
     qvel = (demo["truth.theta_s"][k] - demo["truth.theta_s"][k - 1])[None] / 1e-3
     assert abs(qvel[0, 0]) > 0.05  # really in motion
-    recs, _ = run_teleop([H45], [11], TeleopSettings(duration_s=5.0), engine="python", start=TeleopStart(th, qvel))
+    recs, _ = run_teleop(
+        [H45], [11], TeleopSettings(duration_s=5.0), engine="python", start=TeleopStart(th, qvel)
+    )
     rec = recs[0]
     # the pen starts where it was and stays on the paper (no lift-off, no plunge)
     assert np.abs(rec["truth.theta_s"][0] - th[0]).max() < 1e-3

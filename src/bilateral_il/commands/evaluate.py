@@ -50,9 +50,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_policy_latency_argument(p)
     p.add_argument("--data", metavar="DIR", default=None,
                    help="the training dataset, for the diagnostics (step slopes on the validation "
-                        "demonstrations, the replay baseline); default: the one the checkpoint records")  # fmt: skip
-    p.add_argument("--no-diagnostics", action="store_true",
-                   help="skip the step slopes and the replay baseline")
+                        "demonstrations, the replay baseline); default: the one the checkpoint "
+                        "records")  # fmt: skip
+    p.add_argument(
+        "--no-diagnostics", action="store_true", help="skip the step slopes and the replay baseline"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
@@ -70,7 +72,9 @@ def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, comman
     root = args.data or (cfg.get("dataset") or {}).get("root")
     if not root or not is_dataset(root):
         if args.data:
-            raise UserError(f"--data {args.data} is not a dataset (the folder written by bilateral-il collect)")
+            raise UserError(
+                f"--data {args.data} is not a dataset (the folder written by bilateral-il collect)"
+            )
         print(f"diagnostics skipped: the training dataset {root!r} is not here; give it with --data DIR")
         return None
     ds = load_dataset(Path(root))
@@ -94,8 +98,10 @@ def print_diagnostics(diag: dict) -> None:
     for r in diag["replay"]:
         per = "—" if r["period_ratio"] is None else f"{r['period_ratio']:.2f}"
         amp = "—" if r["amplitude_ratio"] is None else f"{r['amplitude_ratio']:.2f}"
-        print(f"replay baseline {r['command']:4s} (the demonstrations' own S and M, {r['n']} runs at their "
-              f"heights): strict {r['strict']}/{r['n']}, loose {r['loose']}/{r['n']}, amp {amp}, period {per}")
+        print(
+            f"replay baseline {r['command']:4s} (the demonstrations' own S and M, {r['n']} runs at their "
+            f"heights): strict {r['strict']}/{r['n']}, loose {r['loose']}/{r['n']}, amp {amp}, period {per}"
+        )
 
 
 def _median(rows: list[dict], key: str) -> str:

@@ -57,7 +57,8 @@ class StepSlopes:
 
     def to_dict(self) -> dict[str, Any]:
         return {"master": list(self.master), "master_calibration": list(self.master_calibration),
-                "slave": None if self.slave is None else list(self.slave), "n_steps": self.n_steps}  # fmt: skip
+                "slave": None if self.slave is None else list(self.slave),
+                "n_steps": self.n_steps}  # fmt: skip
 
 
 def step_slopes(model: Any, episodes: Sequence[Any], stride: int = STEPS_PER_POLICY) -> StepSlopes:
@@ -115,7 +116,9 @@ class BatchReplayPolicy:
     def __init__(self, slaves: Sequence[np.ndarray], masters: Sequence[np.ndarray],
                  stride: int = STEPS_PER_POLICY) -> None:  # fmt: skip
         t = min(len(x) for x in slaves) // stride
-        self.slave = np.stack([np.asarray(x, dtype=float)[: t * stride : stride] for x in slaves])  # (B, T, 9)
+        self.slave = np.stack(
+            [np.asarray(x, dtype=float)[: t * stride : stride] for x in slaves]
+        )  # (B, T, 9)
         self.master = np.stack([np.asarray(x, dtype=float)[: t * stride : stride] for x in masters])
         self._k = 0
 
@@ -179,13 +182,16 @@ def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequenc
     out = []
     for c in commands:
         st = replace(base, command=c, duration_s=duration)
-        policy = BatchReplayPolicy([e.columns["observation.state"] for e in eps], [e.columns["action"] for e in eps])
+        policy = BatchReplayPolicy(
+            [e.columns["observation.state"] for e in eps], [e.columns["action"] for e in eps]
+        )
         res = run_autonomous(policy, [HeightSchedule.constant(float(e.meta["paper_height_mm"])) for e in eps],
                              [int(e.meta["seed"]) for e in eps], st)  # fmt: skip
         rows = [run_metrics(r, st.task, references) for r in res]
         out.append(ReplayRow(c, len(rows), int(sum(r["success"] for r in rows)),
                              int(sum(r["loose"]["success"] for r in rows)),
-                             _median_of(rows, "theta1_period_ratio"), _median_of(rows, "theta1_amplitude_ratio"),
+                             _median_of(rows, "theta1_period_ratio"),
+                             _median_of(rows, "theta1_amplitude_ratio"),
                              tuple(rows)))  # fmt: skip
     return out
 

@@ -30,7 +30,8 @@ def policy_ticks(record: dict[str, np.ndarray]) -> np.ndarray:
 
 #: Bumped when :func:`run_metrics` changes; reproduce recomputes older results from records.
 #: 3: Ŝ[t] paired with S_res[t] (was Ŝ[t + 20 ms]); strict success and fidelity.
-METRICS_VERSION = 3
+#: 4: ``variances_hold``: the same V for "S_res 20 ms earlier" as the prediction.
+METRICS_VERSION = 4
 
 
 def stop_index(result: RunResult) -> int | None:
@@ -71,8 +72,18 @@ def run_metrics(
         ticks = ticks[ticks < end]  # paper eqs. 16-18: T is the step the operation ended
     if len(ticks):
         out["variances"] = variances(rec["observation.state"][ticks], rec["prediction.slave"][ticks]).tolist()
+        # the V of "repeat the state one policy step earlier": near V, the model predicts the
+        # channel no better than holding its current value (docs/evaluation.md, Table III)
+        held = ticks[ticks >= STEPS_PER_POLICY]
+        out["variances_hold"] = (
+            variances(
+                rec["observation.state"][held], rec["observation.state"][held - STEPS_PER_POLICY]
+            ).tolist()
+            if len(held)
+            else None
+        )
     else:
-        out["variances"] = None
+        out["variances"] = out["variances_hold"] = None
     s = rec["observation.state"]
     td = first_touchdown_index(rec, task) or 0
     for name, col in (("theta1", 0), ("tau1", 6)):

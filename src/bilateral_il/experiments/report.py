@@ -28,6 +28,7 @@ from bilateral_il.evaluation import paper
 from bilateral_il.evaluation.stats import CELL_SUCCESS_RATE
 from bilateral_il.experiments.agreement import agreement_statements, headline_findings
 from bilateral_il.experiments.document import _Cell, _Doc
+from bilateral_il.experiments.report_diagnostics import hold_note, section_diagnostics
 from bilateral_il.experiments.results import (
     AmplitudeRow,
     ReproductionResults,
@@ -363,6 +364,9 @@ def _section_table_iii(doc: _Doc, results: ReproductionResults) -> None:
             f"{len(known)} cells; ours: feedback helped in {helped}, paper: in "
             f"{sum(bool(_paper_better(*k)) for k in known)}."
         )
+    note = hold_note(results.run_cells)
+    if note:
+        doc.p(note)
 
 
 def _section_dev(doc: _Doc, results: ReproductionResults) -> None:
@@ -588,6 +592,7 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
 
     _section_dev(doc, results)
     _section_seeds(doc, results)
+    section_diagnostics(doc, results)
     _section_table_i(doc, results)
     _section_sudden(doc, results)
     _section_robustness(doc, results)

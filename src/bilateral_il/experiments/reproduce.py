@@ -49,6 +49,7 @@ from tqdm import tqdm
 from bilateral_il import __version__
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
+from bilateral_il.experiments.diagnostics import stage_diagnostics
 from bilateral_il.experiments.report import write_report
 from bilateral_il.experiments.results import (
     AmplitudeRow,
@@ -760,6 +761,8 @@ def reproduce(
     cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
     clips = _stage_clips(out, preset, times, workers) if video else []
+    diagnostics = stage_diagnostics(out, data, data_hash, run_settings(preset.run_duration_s, "conv"),
+                                    sorted(hashes))  # fmt: skip
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -777,6 +780,7 @@ def reproduce(
         sudden_changes=sudden,
         robustness=robust,
         clips=clips,
+        diagnostics=diagnostics,
         settings={
             "preset": preset.to_dict(),
             "protocol": preset.protocol(),

@@ -134,6 +134,11 @@ class ReproductionResults:
     (45 mm) and the sudden-change table, paths relative to the report folder."""
     settings: dict[str, Any] = field(default_factory=dict)
     """Preset, seeds, machine, ..."""
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    """``"replay"``: the replay baseline rows (one per command,
+    :class:`~bilateral_il.execution.diagnostics.ReplayRow` as dicts); ``"step_slopes"``:
+    per trained model (``<config>-s<seed>``) its open-loop step slopes
+    (:class:`~bilateral_il.execution.diagnostics.StepSlopes` as a dict)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (tuple keys become ``"N=5,h=45"`` strings)."""
@@ -147,4 +152,5 @@ class ReproductionResults:
             "robustness": [asdict(r) for r in self.robustness],
             "clips": [asdict(c) for c in self.clips],
             "settings": self.settings,
+            "diagnostics": self.diagnostics,
         }

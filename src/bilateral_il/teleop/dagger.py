@@ -54,13 +54,18 @@ class DaggerConfig:
     commands: tuple[str, ...] = ("conv", "fb")
 
     def __post_init__(self) -> None:
-        require(isinstance(self.rounds, int) and self.rounds >= 0, f"dagger rounds must be >= 0, got {self.rounds!r}")
+        require(
+            isinstance(self.rounds, int) and self.rounds >= 0,
+            f"dagger rounds must be >= 0, got {self.rounds!r}",
+        )
         require(isinstance(self.runs_per_height, int) and self.runs_per_height >= 1,
                 f"dagger runs_per_height must be >= 1, got {self.runs_per_height!r}")  # fmt: skip
         lo, hi = self.switch_s
         require(0.5 <= lo <= hi, f"dagger switch_s must satisfy 0.5 <= lo <= hi, got {self.switch_s!r}")
         require(self.takeover_s > SETTLE_S + 0.2, f"dagger takeover_s must be > {SETTLE_S + 0.2} s")
-        require(set(self.commands) <= {"conv", "fb"} and self.commands, f"bad dagger commands {self.commands!r}")
+        require(
+            set(self.commands) <= {"conv", "fb"} and self.commands, f"bad dagger commands {self.commands!r}"
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -98,7 +103,9 @@ def takeover_episodes(policy: Any, cfg: DaggerConfig, round_index: int, first_in
         runs = run_autonomous(policy, [HeightSchedule.constant(h) for h in heights], seeds, st)
         keep = []
         for i, r in enumerate(runs):
-            stopped = r.stop_reason and r.meta.get("stop_time_s") is not None and r.meta["stop_time_s"] <= switch[i]
+            stopped = (
+                r.stop_reason and r.meta.get("stop_time_s") is not None and r.meta["stop_time_s"] <= switch[i]
+            )
             in_contact = float(r.record["truth.contact_force_n"][k_sw[i], 0]) > 0.05
             if not stopped and in_contact:
                 keep.append(i)
@@ -138,11 +145,14 @@ def train_dagger(config: TrainConfig, episodes: Sequence[Any], out_dir: str | Pa
 
     out = Path(out_dir)
     require(overwrite or not (out / RUN_CHECKPOINT_DIR).exists(),
-            f"checkpoint {out / RUN_CHECKPOINT_DIR} already exists; pass --overwrite to replace it or choose another --out")  # fmt: skip
+            f"checkpoint {out / RUN_CHECKPOINT_DIR} already exists; pass --overwrite to replace it "
+            "or choose another --out")  # fmt: skip
     t0 = time.perf_counter()
     cfg = config
     if dagger.rounds == 0:
-        return fit(cfg, episodes, out, overwrite=overwrite, fingerprint=fingerprint, dataset_root=dataset_root)
+        return fit(
+            cfg, episodes, out, overwrite=overwrite, fingerprint=fingerprint, dataset_root=dataset_root
+        )
     first = max(int(e.index) for e in episodes) + 1
     extra: list[TakeoverEpisode] = []
     ckpt_dir = out / "dagger" / "round_0"
@@ -152,8 +162,15 @@ def train_dagger(config: TrainConfig, episodes: Sequence[Any], out_dir: str | Pa
         extra += takeover_episodes(policy, dagger, r, first + len(extra))
         last = r == dagger.rounds - 1
         ckpt_dir = out if last else out / "dagger" / f"round_{r + 1}"
-        res = fit(cfg, episodes, ckpt_dir, overwrite=True, fingerprint=fingerprint, dataset_root=dataset_root,
-                  extra_train=extra)
+        res = fit(
+            cfg,
+            episodes,
+            ckpt_dir,
+            overwrite=True,
+            fingerprint=fingerprint,
+            dataset_root=dataset_root,
+            extra_train=extra,
+        )
     _annotate(out, dagger, extra)
     return replace(res, wall_time_s=time.perf_counter() - t0)
 
@@ -171,4 +188,3 @@ def _annotate(out: Path, dagger: DaggerConfig, extra: Sequence[TakeoverEpisode])
                      "segments_by_command": {c: sum(e.meta["dagger"]["command"] == c for e in extra)
                                              for c in dagger.commands}}  # fmt: skip
     write_json_atomic(path, cfg)
-
