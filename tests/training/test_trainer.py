@@ -156,6 +156,19 @@ def test_input_jitter_picks_frames_within_j_ms_of_each_input() -> None:
     assert ((y // 1000) == (x // 1000)).all()  # never another episode's frames
 
 
+def test_input_lag_only_takes_older_frames_of_the_same_episode() -> None:
+    stride, t, e = 4, 8, 2
+    frame = torch.arange(t)[None, :] * stride + torch.arange(stride)[:, None]  # (stride, T)
+    x = torch.stack([frame + 1000 * i for i in range(e)]).reshape(e * stride, t, 1).float()
+    g = torch.Generator().manual_seed(1)
+    y = trainer.jitter_inputs(x, stride, 0, g, lag=3)
+    shift = x - y  # how many ms older each input is
+    assert shift.min() >= 0 and shift.max() == 3  # never newer, never more than L ms older
+    assert ((y // 1000) == (x // 1000)).all()
+    with pytest.raises(UserError, match="input_lag_ms"):
+        TrainConfig(input_lag_ms=20)
+
+
 def test_input_jitter_trains_with_and_without_segments(tiny_episodes, tmp_path) -> None:
     for seg in (None, 5):
         cfg = TrainConfig(

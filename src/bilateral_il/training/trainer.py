@@ -143,6 +143,11 @@ class TrainConfig:
     #: ``[-J, +J]`` against its target (fresh each epoch; 0 = off), so the model sees a
     #: measured state that leads or lags the demonstration as it does in closed loop.
     input_jitter_ms: int = 0
+    #: Replace every recorded input by the state δ ms earlier, δ drawn uniformly from
+    #: ``[0, L]`` per row and step (fresh each epoch; 0 = off): the policy latency between
+    #: measuring S_res and the command (RunSettings.policy_latency_ms), so the model learns
+    #: to predict its 20 ms step ahead of a state that is up to L ms old.
+    input_lag_ms: int = 0
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
     #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
     #: "auto" = :func:`default_recipe`.
@@ -207,6 +212,12 @@ class TrainConfig:
             and not isinstance(self.input_jitter_ms, bool)
             and 0 <= self.input_jitter_ms < self.stride,
             f"input_jitter_ms must be an integer in [0, stride), got {self.input_jitter_ms!r}",
+        )
+        require(
+            isinstance(self.input_lag_ms, int)
+            and not isinstance(self.input_lag_ms, bool)
+            and 0 <= self.input_lag_ms < self.stride,
+            f"input_lag_ms must be an integer in [0, stride), got {self.input_lag_ms!r}",
         )
         require(
             isinstance(self.snapshot_every, int) and not isinstance(self.snapshot_every, bool),
@@ -375,8 +386,11 @@ def _segment(batch: _Batch, steps: int) -> _Batch:
     return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight)
 
 
-def jitter_inputs(x: torch.Tensor, stride: int, jitter: int, generator: torch.Generator) -> torch.Tensor:
-    """Inputs shifted by a random ``δ ∈ [-jitter, jitter]`` 1 ms frames, per row and step.
+def jitter_inputs(
+    x: torch.Tensor, stride: int, jitter: int, generator: torch.Generator, lag: int = 0
+) -> torch.Tensor:
+    """Inputs shifted by a random ``δ ∈ [-jitter, jitter]`` 1 ms frames, per row and step
+    (with ``lag``: ``δ ∈ [−max(jitter, lag), jitter]``, so inputs up to ``lag`` ms older).
 
     ``x`` is ``(E·stride, T, d)``: every episode's ``stride`` phases in phase order (as
     :func:`make_sequences` gives them), so phase ``p``, step ``k`` is frame ``k·stride + p``
@@ -387,7 +401,7 @@ def jitter_inputs(x: torch.Tensor, stride: int, jitter: int, generator: torch.Ge
     e = b // stride
     full = x.reshape(e, stride, t, d).transpose(1, 2).reshape(e, t * stride, d)  # 1 kHz
     frame = torch.arange(t)[None, :] * stride + torch.arange(stride)[:, None]  # (stride, T)
-    delta = torch.randint(-jitter, jitter + 1, (e, stride, t), generator=generator)
+    delta = torch.randint(-max(jitter, lag), jitter + 1, (e, stride, t), generator=generator)
     idx = (frame[None] + delta).clamp(0, t * stride - 1).reshape(e, stride * t)
     out = torch.gather(full, 1, idx.to(x.device)[..., None].expand(-1, -1, d))
     return out.reshape(b, t, d)
@@ -424,8 +438,8 @@ def _train_epoch(
     model.train()
     n = cfg.autoregression
     x = batch.x
-    if cfg.input_jitter_ms > 0:
-        x = jitter_inputs(x, cfg.stride, cfg.input_jitter_ms, generator)
+    if cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
+        x = jitter_inputs(x, cfg.stride, cfg.input_jitter_ms, generator, lag=cfg.input_lag_ms)
     if batch.segment is not None:  # cut (the jittered) rows into segments
         seg = _segment(_Batch(x, batch.y, batch.y_trivial, batch.mask, batch.weight), batch.segment)
         batch, x = seg, seg.x
@@ -625,7 +639,7 @@ def _fit(
     trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
     if cfg.segment_steps is not None:
         steps = cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
-        if cfg.input_jitter_ms > 0:
+        if cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
             n_ep = len(train_seq) // cfg.stride
             require(
                 len(train_seq) == n_ep * cfg.stride
@@ -635,8 +649,8 @@ def _fit(
             train_batch.segment = steps  # segmented each epoch, after jittering
         else:
             train_batch = _segment(train_batch, steps)
-    elif cfg.input_jitter_ms > 0:
-        require(len(train_seq) % cfg.stride == 0, "input_jitter_ms needs every phase of every episode")
+    elif cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
+        require(len(train_seq) % cfg.stride == 0, "input_jitter_ms/input_lag_ms need every phase of every episode")
 
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     max_epochs = cfg.max_epochs
