@@ -10,7 +10,7 @@ from safetensors.torch import load_file
 
 from bilateral_il.errors import UserError
 from bilateral_il.io import MARKER_FILE
-from bilateral_il.policies import load_policy
+from bilateral_il.policies import load_policy, make_model
 from bilateral_il.training import trainer
 from bilateral_il.training.trainer import TrainConfig, fit
 
@@ -167,6 +167,33 @@ def test_input_lag_only_takes_older_frames_of_the_same_episode() -> None:
     assert ((y // 1000) == (x // 1000)).all()
     with pytest.raises(UserError, match="input_lag_ms"):
         TrainConfig(input_lag_ms=20)
+
+
+def test_rollout_loss_adds_the_k_step_free_running_error(tiny_episodes, tmp_path) -> None:
+    # A residual model starts at its "next = current" guess whatever its LSTM weights, so its
+    # first-epoch loss is its own N-step rollout error plus w times its K-step one.
+    import json
+
+    kw = dict(model="s2sm", autoregression=2, epochs=1, input_noise_std=0.0, tbptt_steps=None, **TINY)
+    fit(TrainConfig(**kw), tiny_episodes, tmp_path / "plain")
+    fit(TrainConfig(rollout_steps=10, rollout_weight=0.5, **kw), tiny_episodes, tmp_path / "long")
+    plain = json.loads((tmp_path / "plain" / "metrics.jsonl").read_text().splitlines()[0])
+    long = json.loads((tmp_path / "long" / "metrics.jsonl").read_text().splitlines()[0])
+    model = make_model(TrainConfig(**kw).policy_config())
+    split = json.loads((tmp_path / "plain" / "checkpoint" / "config.json").read_text())["dataset"]
+    train_eps = [e for e in tiny_episodes if e.index in set(split["train_episodes"])]
+    model.set_normalization({k: v for k, v in load_policy(tmp_path / "plain").model.state_dict().items()
+                             if k in ("s_mean", "s_std", "m_mean", "m_std")})  # fmt: skip
+    batch = trainer._make_batch(model, trainer.make_sequences(train_eps, 20), torch.device("cpu"))
+    batch.weight = trainer.delta_weights(batch)
+    with torch.no_grad():
+        err_n, err_k = (float(trainer._masked_mse(model.rollout(batch.x, k)[0], batch.y, batch.mask, batch.weight))
+                        for k in (2, 10))  # fmt: skip
+    assert err_k > err_n  # holding a state for 10 steps is worse than for 2
+    assert plain["train_loss"] == pytest.approx(err_n, rel=1e-5)
+    assert long["train_loss"] == pytest.approx(err_n + 0.5 * err_k, rel=1e-5)
+    with pytest.raises(UserError, match="rollout_steps"):
+        TrainConfig(model="s2sm", autoregression=5, rollout_steps=5)
 
 
 def test_input_jitter_trains_with_and_without_segments(tiny_episodes, tmp_path) -> None:

@@ -148,6 +148,13 @@ class TrainConfig:
     #: measuring S_res and the command (RunSettings.policy_latency_ms), so the model learns
     #: to predict its 20 ms step ahead of a state that is up to L ms old.
     input_lag_ms: int = 0
+    #: Also roll the model out freely in windows of this many steps (> N; 0 = off) and add
+    #: that loss, weighted by ``rollout_weight``: the free-running rollout over a longer
+    #: horizon, where a step that is a few per cent short shows as a growing phase lag
+    #: (docs/training.md, "Closed-loop speed"). Needs a model that can feed back (S2SM, SM2SM).
+    rollout_steps: int = 0
+    #: Weight of the ``rollout_steps`` loss beside the loss of the model's own N.
+    rollout_weight: float = 1.0
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
     #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
     #: "auto" = :func:`default_recipe`.
@@ -192,6 +199,7 @@ class TrainConfig:
             "lr_final_ratio",
             "feedback_noise_std",
             "snapshot_every",
+            "rollout_weight",
         ):
             positive(name, allow_zero=True)
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
@@ -212,6 +220,12 @@ class TrainConfig:
             and not isinstance(self.input_jitter_ms, bool)
             and 0 <= self.input_jitter_ms < self.stride,
             f"input_jitter_ms must be an integer in [0, stride), got {self.input_jitter_ms!r}",
+        )
+        require(
+            isinstance(self.rollout_steps, int)
+            and not isinstance(self.rollout_steps, bool)
+            and (self.rollout_steps == 0 or self.rollout_steps > self.autoregression),
+            f"rollout_steps must be 0 or an integer > autoregression, got {self.rollout_steps!r}",
         )
         require(
             isinstance(self.input_lag_ms, int)
@@ -452,6 +466,7 @@ def _train_epoch(
     losses = []
     for t0 in range(0, t_total, chunk):
         sl = slice(t0, t0 + chunk)
+        state_in = state
         y, state = model.rollout(
             x[:, sl],
             n,
@@ -462,6 +477,11 @@ def _train_epoch(
             generator=generator,
         )
         loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl], batch.weight)
+        if cfg.rollout_steps:  # the longer free-running rollout, from the same state
+            y_k, _ = model.rollout(x[:, sl], cfg.rollout_steps, state_in, generator=generator)
+            loss = loss + cfg.rollout_weight * _masked_mse(
+                y_k, batch.y[:, sl], batch.mask[:, sl], batch.weight
+            )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
@@ -650,7 +670,9 @@ def _fit(
         else:
             train_batch = _segment(train_batch, steps)
     elif cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
-        require(len(train_seq) % cfg.stride == 0, "input_jitter_ms/input_lag_ms need every phase of every episode")
+        require(
+            len(train_seq) % cfg.stride == 0, "input_jitter_ms/input_lag_ms need every phase of every episode"
+        )
 
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     max_epochs = cfg.max_epochs
