@@ -187,8 +187,9 @@ def test_rollout_loss_adds_the_k_step_free_running_error(tiny_episodes, tmp_path
     batch = trainer._make_batch(model, trainer.make_sequences(train_eps, 20), torch.device("cpu"))
     batch.weight = trainer.delta_weights(batch)
     with torch.no_grad():
-        err_n, err_k = (float(trainer._masked_mse(model.rollout(batch.x, k)[0], batch.y, batch.mask, batch.weight))
-                        for k in (2, 10))  # fmt: skip
+        errs = [trainer._masked_mse(model.rollout(batch.x, k)[0], batch.y, batch.mask, batch.weight)
+                for k in (2, 10)]  # fmt: skip
+    err_n, err_k = (float(e) for e in errs)
     assert err_k > err_n  # holding a state for 10 steps is worse than for 2
     assert plain["train_loss"] == pytest.approx(err_n, rel=1e-5)
     assert long["train_loss"] == pytest.approx(err_n + 0.5 * err_k, rel=1e-5)
