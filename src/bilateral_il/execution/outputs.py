@@ -14,17 +14,18 @@ from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
 from bilateral_il.task import DrawingTask
 
 
-def policy_ticks(record: dict[str, np.ndarray]) -> np.ndarray:
+def policy_ticks(record: dict[str, np.ndarray], period_steps: int = STEPS_PER_POLICY) -> np.ndarray:
     """Frames at which a prediction Ŝ applies and both S_res and Ŝ exist (for eqs. 16–18).
 
-    The policy step at frame ``k`` (a multiple of 20) reads S_res of frame ``k − 1`` and
-    predicts the state 20 ms later, frame ``k + 19``; the runner records that prediction in
-    ``prediction.slave`` from frame ``k + 19`` on. These are the frames ``20 j + 19``: each
+    The policy step at frame ``k`` (a multiple of the policy period P, default 20) reads
+    S_res of frame ``k − 1`` and predicts the state P ms later, frame ``k + P − 1``; the
+    runner records that prediction in ``prediction.slave`` from frame ``k + P − 1`` on.
+    These are the frames ``P j + P − 1``: each
     pairs S_res[t] with the Ŝ made one policy step earlier for the same instant t, which
     is also the pair the fb command compares (eqs. 12–14).
     """
     s_hat = np.asarray(record["prediction.slave"])
-    idx = np.arange(STEPS_PER_POLICY - 1, len(s_hat), STEPS_PER_POLICY)
+    idx = np.arange(period_steps - 1, len(s_hat), period_steps)
     return idx[np.all(np.isfinite(s_hat[idx]), axis=1)]
 
 
@@ -66,7 +67,7 @@ def run_metrics(
         out["success"], out["reason"] = strict.success, strict.reason
     else:
         out["strict"] = out["fidelity"] = None
-    ticks = policy_ticks(rec)
+    ticks = policy_ticks(rec, int(result.meta.get("policy_period_steps", STEPS_PER_POLICY)))
     if end is not None:
         ticks = ticks[ticks < end]  # paper eqs. 16-18: T is the step the operation ended
     if len(ticks):

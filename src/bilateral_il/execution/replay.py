@@ -13,13 +13,16 @@ from bilateral_il.signals import STEPS_PER_POLICY
 
 
 class ReplayPolicy:
-    """Predicts ``Ŝ[t+1], M̂[t+1]`` as the recorded demonstration's next 20 ms sample."""
+    """Predicts ``Ŝ[t+1], M̂[t+1]`` as the recorded demonstration's next sample, one policy
+    period (``period_steps`` ms, default 20) later."""
 
     kind = "s2sm"
 
-    def __init__(self, slave: np.ndarray, master: np.ndarray, offset: int = 0) -> None:
-        self.slave = np.asarray(slave, dtype=float)[offset::STEPS_PER_POLICY]  # (T', 9)
-        self.master = np.asarray(master, dtype=float)[offset::STEPS_PER_POLICY]
+    def __init__(self, slave: np.ndarray, master: np.ndarray, offset: int = 0,
+                 period_steps: int = STEPS_PER_POLICY) -> None:  # fmt: skip
+        self.period_steps = int(period_steps)
+        self.slave = np.asarray(slave, dtype=float)[offset :: self.period_steps]  # (T', 9)
+        self.master = np.asarray(master, dtype=float)[offset :: self.period_steps]
         self._k = 0
         self._b = 1
 

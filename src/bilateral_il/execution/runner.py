@@ -23,10 +23,11 @@ from typing import Protocol
 
 import numpy as np
 
-from bilateral_il import __version__, kinematics
+from bilateral_il import kinematics
 from bilateral_il.control import CommandFollower, ControllerConfig, DelayLine, LinkConfig
 from bilateral_il.errors import UserError
-from bilateral_il.execution.command import COMMANDS, check_compatible, make_command
+from bilateral_il.execution.command import COMMANDS, check_compatible
+from bilateral_il.execution.kernel import PolicyKernel, policy_period_steps, run_meta
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY, allocate
@@ -159,7 +160,7 @@ def run_autonomous(
     """
     s = settings or RunSettings()
     check_compatible(s.command, policy.kind)
-    s.check_period(STEPS_PER_POLICY)
+    s.check_period(policy_period_steps(policy))
     b = len(seeds)
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     if engine not in ("auto", "c", "python"):
@@ -177,31 +178,25 @@ def run_autonomous(
     world = TouchWorld(b, s.sim)
     device = SimSlaveDevice(world)  # the slave through the device interface (DESIGN.md §10)
     follower = CommandFollower(s.controller, b)
-    lpf_per_ms = s.command == "fb" and s.lpf_rate == "control"
-    # with the 1 ms LPF the generator gives the unfiltered x of eqs. 12-14 (K = 0 there)
-    command = make_command(s.command, batch_size=b, lpf_k=0.0 if lpf_per_ms else s.lpf_k)
     watchdog = Watchdog(s.watchdog, b)
     theta0 = start_theta(schedules, seeds, s.start, s.task)
     world.reset(theta0, [sc.height_m_at(0.0) for sc in schedules], seeds=seeds)
     follower.reset(theta0)
     policy.reset(b)
+    kernel = PolicyKernel(policy, s, theta0)
+    period = kernel.period
     rec = allocate(RUN_COLUMNS, steps, batch_size=b)
     changes = sorted({t for sc in schedules for t in sc.times_s if t > 0})
     tau_applied = follower.tau_rest
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
-    s_hat_now = m_hat_now = None  # predictions for the current policy tick (fed to fb, SM2SM)
-    s_hat_rec = m_hat_rec = None  # the latest predictions whose target frame has come
-    cmd = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
-    linear = s.command_hold == "linear"
-    x_next = cmd.copy()  # the latest command from the policy: for the frame 19 ahead of its step
     d = s.link.delay_steps
-    cmd_line = DelayLine(d, cmd.shape) if d else None  # policy side -> slave
+    cmd_line = DelayLine(d, kernel.cmd.shape) if d else None  # policy side -> slave
     state_line = DelayLine(d, s_res.shape) if d else None  # slave -> policy side
     if d:
-        cmd_line.reset(cmd)
+        cmd_line.reset(kernel.cmd)
         state_line.reset(s_res)
     s_seen = s_res  # S_res as the policy side has it
-    lat = s.policy_latency_ms  # δ: frames k .. k + δ - 1 of a policy step keep the previous command
+    lat = kernel.latency  # δ: frames k .. k + δ - 1 of a policy step keep the previous command
     pending = None  # a prediction on its way to the command (δ > 0), checked when it arrives
     for k in range(steps):
         t = k * CONTROL_PERIOD_S
@@ -209,33 +204,18 @@ def run_autonomous(
             changes.pop(0)
             world.set_paper_height([sc.height_m_at(t) for sc in schedules])
         prediction = None
-        if k % STEPS_PER_POLICY == 0:
-            try:
-                s_hat_next, m_hat_next = policy.step(s_seen, m_hat_now)
-            except Exception as exc:  # a broken policy must not crash the batch
-                watchdog.stop(np.ones(b, bool), f"policy raised {type(exc).__name__}: {exc}")
-                s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
-                m_hat_next = np.full((b, 9), np.nan)
-            cmd_x = command.update(m_hat_next, s_hat_now, s_seen)
-            x_prev, x_next = x_next, cmd_x  # the commands for frames k - 1 and k + 19
-            s_hat_now, m_hat_now = s_hat_next, m_hat_next
-            prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
-        j = k % STEPS_PER_POLICY
+        j = k % period
+        if j == 0:
+            s_hat_next, m_hat_next, error = kernel.call(s_seen)
+            if error:
+                watchdog.stop(np.ones(b, bool), f"policy raised {error}")
+            prediction = kernel.update(s_hat_next, m_hat_next, s_seen)
         if lat:
             if j == 0:
                 pending, prediction = prediction, None
             elif j == lat:  # the prediction reaches the command now (and the watchdog's check)
                 pending, prediction = None, pending
-        if j < lat:  # the new prediction is not there yet: the previous segment's last command
-            x_now = x_prev
-        elif linear:  # this frame's own instant, between the commands for k - 1 and k + 19
-            x_now = x_prev + (j + 1) / STEPS_PER_POLICY * (x_next - x_prev)
-        else:
-            x_now = x_next
-        if lpf_per_ms and k > 0:
-            cmd = s.lpf_k * cmd + (1.0 - s.lpf_k) * x_now  # eq. 15 at the control period
-        else:
-            cmd = x_now.copy()  # no 1 ms LPF, or its first input
+        cmd = kernel.frame_command(j, first=k == 0)
         cmd_slave = cmd if cmd_line is None else cmd_line.push(cmd).copy()  # as the slave gets it
         enc = device.get_observation()
         out = follower.step(enc, cmd_slave, tau_applied)
@@ -247,14 +227,14 @@ def run_autonomous(
         s_seen = s_res if state_line is None else state_line.push(s_res).copy()
         rec["observation.state"][:, k] = s_res
         rec["command.state"][:, k] = cmd_slave
-        if k % STEPS_PER_POLICY == STEPS_PER_POLICY - 1:
-            # The prediction made at tick k - 19 from S_res of frame k - 20 is for frame k:
+        if j == period - 1:
+            # The prediction made at tick k - P + 1 from S_res of frame k - P is for frame k:
             # the S_res the next tick reads, and compares with it in eqs. 12-14.
-            s_hat_rec, m_hat_rec = s_hat_now, m_hat_now
-        if s_hat_rec is not None:
-            rec["prediction.slave"][:, k] = s_hat_rec
-        if m_hat_rec is not None:
-            rec["prediction.master"][:, k] = m_hat_rec
+            kernel.arrived()
+        if kernel.s_hat_rec is not None:
+            rec["prediction.slave"][:, k] = kernel.s_hat_rec
+        if kernel.m_hat_rec is not None:
+            rec["prediction.master"][:, k] = kernel.m_hat_rec
         rec["control.tau_ref_s"][:, k] = out.tau_ref
         rec["control.tau_motor_s"][:, k] = tau_applied
         rec["control.tau_dis_s"][:, k] = out.tau_dis
@@ -265,33 +245,16 @@ def run_autonomous(
             on_step(world, k)
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
-    return _results(schedules, seeds, s, policy.kind, rec, [str(r) for r in reasons], watchdog.stop_step)
+    reasons = [str(r) for r in reasons]
+    return _results(schedules, seeds, s, policy.kind, period, rec, reasons, watchdog.stop_step)
 
 
-def _results(schedules, seeds, s: RunSettings, kind: str, rec: dict[str, np.ndarray], reasons: list[str],
-             stop_step: np.ndarray) -> list[RunResult]:  # fmt: skip
+def _results(schedules, seeds, s: RunSettings, kind: str, period: int, rec: dict[str, np.ndarray],
+             reasons: list[str], stop_step: np.ndarray) -> list[RunResult]:  # fmt: skip
     results = []
     for i in range(len(seeds)):
-        meta = {
-            "paper_height_mm": schedules[i].initial_mm,
-            "height_schedule": schedules[i].label(),
-            "duration_s": s.duration_s,
-            "seed": int(seeds[i]),
-            "command": s.command,
-            "lpf_k": s.lpf_k,
-            "lpf_rate": s.lpf_rate,
-            "command_hold": s.command_hold,
-            "policy_latency_ms": s.policy_latency_ms,
-            "policy_kind": kind,
-            "stop_reason": str(reasons[i]),
-            "stop_time_s": float(stop_step[i] * CONTROL_PERIOD_S) if stop_step[i] >= 0 else None,
-            "controller": s.controller.to_dict(),
-            "sim": s.sim.to_dict(),
-            "task": s.task.to_dict(),
-            "watchdog": s.watchdog.to_dict(),
-            "link": s.link.to_dict(),
-            "package_version": __version__,
-        }
+        stop_s = float(stop_step[i] * CONTROL_PERIOD_S) if stop_step[i] >= 0 else None
+        meta = run_meta(s, schedules[i], seeds[i], kind, period, reasons[i], stop_s)
         results.append(RunResult({c: rec[c][i] for c in RUN_COLUMNS}, meta, str(reasons[i])))
     return results
 
@@ -304,44 +267,36 @@ def _run_compiled(
     from bilateral_il.sim.fastrun import CompiledSlaves
 
     b = len(seeds)
-    lpf_per_ms = s.command == "fb" and s.lpf_rate == "control"
-    command = make_command(s.command, batch_size=b, lpf_k=0.0 if lpf_per_ms else s.lpf_k)
     theta0 = start_theta(schedules, seeds, s.start, s.task)
-    slaves = CompiledSlaves(s, schedules, seeds, theta0, steps, lpf_per_ms, threads)
     policy.reset(b)
+    kernel = PolicyKernel(policy, s, theta0)
+    period = kernel.period
+    slaves = CompiledSlaves(s, schedules, seeds, theta0, steps, kernel.lpf_per_ms, threads, period)
     rec = allocate(RUN_COLUMNS, steps, batch_size=b)
     s_res = np.concatenate([theta0, np.zeros((b, 3)), np.zeros((b, 3))], axis=1)  # at rest
-    s_hat_now = m_hat_now = None
-    s_hat_rec = m_hat_rec = None
-    x_next = np.concatenate([theta0, np.zeros((b, 6))], axis=1)
     external: dict[int, str] = {}  # stops decided here (a policy that raised), by env
     try:
-        for k in range(0, steps, STEPS_PER_POLICY):
-            try:
-                s_hat_next, m_hat_next = policy.step(s_res, m_hat_now)
-            except Exception as exc:  # a broken policy must not crash the batch
+        for k in range(0, steps, period):
+            s_hat_next, m_hat_next, error = kernel.call(s_res)
+            if error:
                 for i in np.flatnonzero(~slaves.stopped()):
-                    external[int(i)] = f"policy raised {type(exc).__name__}: {exc}"
+                    external[int(i)] = f"policy raised {error}"
                 slaves.stop(np.ones(b, bool), k)
-                s_hat_next = np.full((b, 9), np.nan) if policy.kind != "s2m" else None
-                m_hat_next = np.full((b, 9), np.nan)
-            cmd_x = command.update(m_hat_next, s_hat_now, s_res)
-            x_prev, x_next = x_next, cmd_x
-            s_hat_now, m_hat_now = s_hat_next, m_hat_next
-            prediction = m_hat_next if s_hat_next is None else np.hstack([s_hat_next, m_hat_next])
-            slaves.run(k, x_prev, x_next, prediction)
-            end = min(k + STEPS_PER_POLICY, steps)
+            held = kernel.s_hat_rec, kernel.m_hat_rec  # recorded until this segment's last frame
+            prediction = kernel.update(s_hat_next, m_hat_next, s_res)
+            slaves.run(k, kernel.x_prev, kernel.x_next, prediction)
+            end = min(k + period, steps)
             s_res = slaves.out["obs"][:, end - 1].copy()
-            for name, held in (("prediction.slave", s_hat_rec), ("prediction.master", m_hat_rec)):
-                if held is not None:
-                    rec[name][:, k:end] = held[:, None]
-            if k + STEPS_PER_POLICY - 1 < steps:  # the prediction for frame k + 19 has come
-                s_hat_rec, m_hat_rec = s_hat_now, m_hat_now
-                last = k + STEPS_PER_POLICY - 1
-                if s_hat_rec is not None:
-                    rec["prediction.slave"][:, last] = s_hat_rec
-                if m_hat_rec is not None:
-                    rec["prediction.master"][:, last] = m_hat_rec
+            for name, h in zip(("prediction.slave", "prediction.master"), held, strict=True):
+                if h is not None:
+                    rec[name][:, k:end] = h[:, None]
+            if k + period - 1 < steps:  # the prediction for frame k + P - 1 has come
+                kernel.arrived()
+                last = k + period - 1
+                if kernel.s_hat_rec is not None:
+                    rec["prediction.slave"][:, last] = kernel.s_hat_rec
+                if kernel.m_hat_rec is not None:
+                    rec["prediction.master"][:, last] = kernel.m_hat_rec
             if progress is not None:
                 for done in range(k + 1, end + 1):
                     if done % 100 == 0:
@@ -359,4 +314,4 @@ def _run_compiled(
         rec[col] = out[key]
     reasons = [external.get(i) or slaves.reason(i) for i in range(b)]
     stop_step = np.array([e.stop_step for e in slaves.envs], dtype=np.int64)
-    return _results(schedules, seeds, s, policy.kind, rec, reasons, stop_step)
+    return _results(schedules, seeds, s, policy.kind, period, rec, reasons, stop_step)

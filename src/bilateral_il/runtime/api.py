@@ -77,6 +77,7 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     Returns ``(RunResult, SessionResult)``; the RunResult's meta matches the batch runner's.
     """
     from bilateral_il.execution.command import check_compatible
+    from bilateral_il.execution.kernel import run_meta
     from bilateral_il.execution.runner import RunResult
 
     check_compatible(settings.command, policy.kind)
@@ -90,19 +91,10 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     worker = PolicyWorker(policy)
     step = AutonomousStep(settings, worker, steps)
     res = Session(plant, step, ss, worker).run()
-    meta = {
-        "device": device, "paper_height_mm": schedule.initial_mm, "height_schedule": schedule.label(),
-        "duration_s": ss.duration_s, "seed": int(seed), "command": settings.command, "lpf_k": settings.lpf_k,
-        "lpf_rate": settings.lpf_rate, "command_hold": settings.command_hold,
-        "policy_latency_ms": settings.policy_latency_ms, "policy_kind": policy.kind,
-        "stop_reason": res.stop_reason,
-        "stop_time_s": res.stop_time_s, "ended_by": res.ended_by, "controller": settings.controller.to_dict(),
-        "sim": settings.sim.to_dict(), "task": settings.task.to_dict(),
-        "watchdog": settings.watchdog.to_dict(),
-        "session": vars(ss).copy(), "policy_requests": step.policy_requests,
-        "policy_misses": step.policy_misses, "late_predictions": step.late_predictions,
-        "package_version": __version__,
-    }  # fmt: skip
+    meta = {"device": device, **run_meta(settings, schedule, seed, policy.kind, step.period, res.stop_reason,
+                                          res.stop_time_s, duration_s=ss.duration_s)}  # fmt: skip
+    meta.update(ended_by=res.ended_by, session=vars(ss).copy(), policy_requests=step.policy_requests,
+                policy_misses=step.policy_misses, late_predictions=step.late_predictions)  # fmt: skip
     if device == "touch":
         meta.update(slave=slave, libhd=plant.lib.path)
         del meta["sim"]

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bilateral_il.execution.kernel import call_policy
+
 
 @dataclass(frozen=True)
 class Prediction:
@@ -95,11 +97,9 @@ class PolicyWorker:
                 continue
             seq, s_res, t_post = req
             done = seq
-            try:
-                s_hat, m_hat = self.policy.step(s_res, m_prev)
-            except Exception as exc:  # reported to the control step, which stops safely
-                self._result = Prediction(seq, None, np.full((1, 9), np.nan), 0.0,
-                                          f"{type(exc).__name__}: {exc}")  # fmt: skip
+            s_hat, m_hat, error = call_policy(self.policy, s_res, m_prev)
+            if error:  # reported to the control step, which stops safely
+                self._result = Prediction(seq, None, m_hat, 0.0, error)
                 return
             m_prev = m_hat
             latency = time.perf_counter() - t_post

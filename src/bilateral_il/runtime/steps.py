@@ -1,8 +1,8 @@
 """The 1 kHz steps the runtime calls: 4ch teleoperation and the autonomous slave.
 
 Both reuse the control code of the batch runners (:class:`FourChannelBilateral`,
-:class:`CommandFollower`, the command generators of ``execution/command.py`` with the
-1 ms LPF, the :class:`Watchdog`); only the source of the policy's predictions differs:
+:class:`CommandFollower`, the policy step of ``execution/kernel.py``, the :class:`Watchdog`);
+only the source of the policy's predictions differs:
 here they come from :class:`~bilateral_il.runtime.handoff.PolicyWorker` whenever they
 are ready. A step is split in two so that the clock can put the device in between:
 ``compute`` (angles → motor torque) and ``commit`` (torque really applied → record).
@@ -16,10 +16,11 @@ import math
 import numpy as np
 
 from bilateral_il.control import CommandFollower, ControllerConfig, FourChannelBilateral
-from bilateral_il.execution.command import make_command
+from bilateral_il.errors import UserError
+from bilateral_il.execution.kernel import PolicyKernel, policy_period_steps
 from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
 from bilateral_il.runtime.handoff import PolicyWorker
-from bilateral_il.signals import STEPS_PER_POLICY, allocate
+from bilateral_il.signals import allocate
 
 TELEOP_COLUMNS = (
     "observation.state", "action", "control.tau_ref_m", "control.tau_ref_s",
@@ -106,26 +107,28 @@ class TeleopStep:
 class AutonomousStep:
     """The slave alone following the policy's command (conv or fb), batch runner's semantics.
 
-    Every 20 ticks the measured S_res is posted to the policy thread; a prediction that
-    arrives before the next post updates the command from post + δ on
-    (``policy_latency_ms``; one that comes later than that is applied when it comes and
-    counted in :attr:`late_predictions`) (fb: eqs. 12–14, LPF eq. 15 at 1 ms
-    or per policy step as ``lpf_rate`` says; ``command_hold`` "zoh" or "linear" as in the
-    batch runner, the linear ramp counted from the tick the request was posted); one still
-    missing at the next post is a *policy miss*: the last command is kept, and the next fb
-    correction is skipped (its Ŝ would be for another instant). A policy that raised stops
-    the slave (watchdog).
+    The policy side is the batch runners' :class:`~bilateral_il.execution.kernel.PolicyKernel`
+    (command generator, hold, 1 ms LPF, recorded Ŝ/M̂); only the policy call runs in the
+    :class:`~bilateral_il.runtime.handoff.PolicyWorker` thread. Every P ticks (the policy's
+    ``period_steps``, default 20) the measured S_res is posted to it; a prediction that
+    arrives before the next post updates the command from post + δ on (``policy_latency_ms``;
+    one that comes later than that is applied when it comes and counted in
+    :attr:`late_predictions`), the linear ramp counted from the tick the request was posted;
+    one still missing at the next post is a *policy miss*: the last command is kept, and the
+    next fb correction is skipped (its Ŝ would be for another instant). A policy that raised
+    stops the slave (watchdog).
     """
 
     n_robots = 1
 
     def __init__(self, settings, worker: PolicyWorker, steps: int) -> None:
         self.s = settings  # execution.runner.RunSettings (validated there)
-        settings.check_period(STEPS_PER_POLICY)
-        self.lpf_per_ms = settings.command == "fb" and settings.lpf_rate == "control"
-        self.linear = settings.command_hold == "linear"
+        if settings.link.delay_steps:
+            raise UserError("the real-time runtime has no simulated policy-slave link delay "
+                            "(RunSettings.link); it is for the batch simulator (--device sim)")  # fmt: skip
+        self.period = policy_period_steps(worker.policy)
+        settings.check_period(self.period)
         self.latency = settings.policy_latency_ms  # δ: a prediction reaches the command at post + δ
-        self.command = make_command(settings.command, 1, 0.0 if self.lpf_per_ms else settings.lpf_k)
         self.follower = CommandFollower(settings.controller, 1)
         self.watchdog = RealtimeWatchdog(settings.watchdog, 1)
         self.worker = worker
@@ -141,32 +144,30 @@ class AutonomousStep:
         self.watchdog.reset()
         self.tau_applied = self.follower.tau_rest
         self.s_res = np.concatenate([theta, np.zeros((1, 6))], axis=1)  # at rest
-        self.cmd = np.concatenate([theta, np.zeros((1, 6))], axis=1)  # hold until the first prediction
-        self.cmd_x: np.ndarray | None = None
-        self.x_prev = self.x_next = self.cmd.copy()  # linear hold: commands for t − 1 and t + 19
-        self.j_pair = 0
+        self.kernel = PolicyKernel(self.worker.policy, self.s, theta)  # holds the start pose until then
+        self.j_pair = 0  # the tick the current predictions were asked at
         self.pending: tuple[int, np.ndarray] | None = None  # (seq, S_res it was asked with)
         self.ready = None  # the pending request's prediction, come, waiting for post + δ
-        self.s_hat_corr = None  # Ŝ for the instant of the next post (fb's correction)
-        self.s_hat_now = self.m_hat_now = None
-        self.s_hat_rec = self.m_hat_rec = None
         self.out = None
+
+    @property
+    def cmd(self) -> np.ndarray:
+        return self.kernel.cmd
 
     @property
     def stop_reason(self) -> str:
         return str(self.watchdog.reasons[0])
 
     def compute(self, j: int, theta: np.ndarray) -> np.ndarray:
-        if j % STEPS_PER_POLICY == 0 and not self.watchdog.stopped[0]:
+        if j % self.period == 0 and not self.watchdog.stopped[0]:
             if self.pending is not None:  # the last request's answer did not come in time
                 self.policy_misses += 1
-                self.s_hat_corr = None
+                self.kernel.forget_correction()
             self.worker.post(j, self.s_res)
             self.pending = (j, self.s_res)
             self.policy_requests += 1
         prediction = None
         pred = self.worker.take()
-        first = False
         if pred is not None and pred.error:
             self.watchdog.stop(np.ones(1, bool), f"policy raised {pred.error}")
             prediction = pred.m_hat
@@ -176,24 +177,12 @@ class AutonomousStep:
             pred, self.ready = self.ready, None
             if j > pred.seq + self.latency:
                 self.late_predictions += 1
-            first = self.cmd_x is None
-            self.cmd_x = self.command.update(pred.m_hat, self.s_hat_corr, self.pending[1])
-            self.x_prev, self.x_next, self.j_pair = self.x_next, self.cmd_x, pred.seq
-            self.s_hat_corr = pred.s_hat
-            self.s_hat_now, self.m_hat_now = pred.s_hat, pred.m_hat
+            prediction = self.kernel.update(pred.s_hat, pred.m_hat, self.pending[1])
+            self.j_pair = pred.seq
             self.pending = None
-            prediction = pred.m_hat if pred.s_hat is None else np.hstack([pred.s_hat, pred.m_hat])
-        if self.cmd_x is not None:
-            x_now = self.cmd_x
-            if self.linear:  # first-order hold from the command for t − 1 to the one for t + 19
-                w = min(1.0, (j - self.j_pair + 1) / STEPS_PER_POLICY)  # held at 1 while one is late
-                x_now = self.x_prev + w * (self.x_next - self.x_prev)
-            if not self.lpf_per_ms or first:
-                self.cmd = x_now.copy()  # (with the 1 ms LPF: it starts at its first input)
-            else:
-                self.cmd = self.s.lpf_k * self.cmd + (1.0 - self.s.lpf_k) * x_now  # eq. 15 at 1 ms
-        out = self.follower.step(np.asarray(theta, dtype=float).reshape(1, 3), self.cmd, self.tau_applied)
-        self.watchdog.check(out.theta, out.omega, out.tau_motor, self.follower.limit, self.cmd, prediction)
+        cmd = self.kernel.frame_command(j - self.j_pair, first=j == 0)
+        out = self.follower.step(np.asarray(theta, dtype=float).reshape(1, 3), cmd, self.tau_applied)
+        self.watchdog.check(out.theta, out.omega, out.tau_motor, self.follower.limit, cmd, prediction)
         self.out = out
         return self.watchdog.safe_torque(out.tau_motor, out.omega)
 
@@ -202,14 +191,15 @@ class AutonomousStep:
         self.tau_applied = np.asarray(applied, dtype=float).reshape(1, 3)
         self.s_res = np.concatenate([out.theta, out.omega, out.tau_res], axis=1)
         r = self.record
+        k = self.kernel
         r["observation.state"][j] = self.s_res[0]
-        r["command.state"][j] = self.cmd[0]
-        if j % STEPS_PER_POLICY == STEPS_PER_POLICY - 1:
-            self.s_hat_rec, self.m_hat_rec = self.s_hat_now, self.m_hat_now
-        if self.s_hat_rec is not None:
-            r["prediction.slave"][j] = self.s_hat_rec[0]
-        if self.m_hat_rec is not None:
-            r["prediction.master"][j] = self.m_hat_rec[0]
+        r["command.state"][j] = k.cmd[0]
+        if j % self.period == self.period - 1:
+            k.arrived()
+        if k.s_hat_rec is not None:
+            r["prediction.slave"][j] = k.s_hat_rec[0]
+        if k.m_hat_rec is not None:
+            r["prediction.master"][j] = k.m_hat_rec[0]
         r["control.tau_ref_s"][j] = out.tau_ref[0]
         r["control.tau_motor_s"][j] = self.tau_applied[0]
         r["control.tau_dis_s"][j] = out.tau_dis[0]

@@ -418,7 +418,7 @@ static void run_segment(const FrJob *j, int e) {
     if (k - j->k0 < j->delta) {
       for (int i = 0; i < 9; i++) x_now[i] = xp[i];
     } else if (j->linear) {
-      const double w = (double)(k % 20 + 1) / 20; /* STEPS_PER_POLICY */
+      const double w = (double)(k - j->k0 + 1) / j->nseg; /* (phase + 1) / policy period */
       for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
     } else {
       for (int i = 0; i < 9; i++) x_now[i] = xn[i];

@@ -90,10 +90,11 @@ class CompiledSlaves:
     steps : control periods of the episode.
     lpf_per_ms : whether the fb command's LPF runs at the control period.
     threads : threads over envs (default: the CPUs this process may use).
+    period_steps : control periods per policy step (the policy's, default 20).
     """
 
     def __init__(self, settings, schedules, seeds, theta0: np.ndarray, steps: int, lpf_per_ms: bool,
-                 threads: int | None = None) -> None:  # fmt: skip
+                 threads: int | None = None, period_steps: int = STEPS_PER_POLICY) -> None:  # fmt: skip
         lib = fastloop.library()
         lib.fr_run_segment.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
         self._lib = lib
@@ -149,6 +150,7 @@ class CompiledSlaves:
         job.wd_damping, job.wd_sat_steps = float(wd.damping_nms), wd.saturation_steps
         self._wd = wd
         self.latency_steps = int(s.policy_latency_ms)  # δ in control periods (1 ms)
+        self.period_steps = int(period_steps)
         job.x_prev, job.x_next = self._x_prev.ctypes.data_as(_D), self._x_next.ctypes.data_as(_D)
         job.noise = self._noise.ctypes.data_as(_D)
         job.nev = len(self._ev_step)
@@ -175,7 +177,7 @@ class CompiledSlaves:
                 env.stopped, env.stop_step, env.reason = 1, k, 0
 
     def run(self, k0: int, x_prev: np.ndarray, x_next: np.ndarray, prediction: np.ndarray | None) -> None:
-        """Periods ``k0 .. k0 + 19`` (or to the end) for every env."""
+        """Periods ``k0 .. k0 + P - 1`` (or to the end) for every env."""
         self._x_prev[...] = x_prev
         self._x_next[...] = x_next
         job = self._job
@@ -185,7 +187,7 @@ class CompiledSlaves:
             self._pred = np.ascontiguousarray(prediction, dtype=np.float64)
             job.npred = self._pred.shape[1]
             job.pred = self._pred.ctypes.data_as(_D)
-        job.k0, job.nseg, job.delta = k0, STEPS_PER_POLICY, self.latency_steps
+        job.k0, job.nseg, job.delta = k0, self.period_steps, self.latency_steps
         if self._pool is None:
             self._lib.fr_run_segment(ctypes.byref(job), 0, self.batch_size)
         else:
