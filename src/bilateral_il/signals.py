@@ -12,6 +12,7 @@ runners and the metrics all use these names.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 
@@ -94,3 +95,18 @@ def allocate(columns: tuple[str, ...], steps: int, batch_size: int | None = None
     """
     lead = (steps,) if batch_size is None else (batch_size, steps)
     return {c: np.full(lead + COLUMNS[c].shape, np.nan) for c in columns}
+
+
+class StopCode(IntEnum):
+    """Why the watchdog stopped an environment, as a code: the compiled loops' ``WD_*``
+    (sim/fastloop.c, checked by name when it loads); ``execution.watchdog.stop_text`` words
+    each as the :class:`~bilateral_il.execution.watchdog.Watchdog` reports it."""
+
+    NONE = 0
+    COMMAND = 1
+    PREDICTION = 2
+    STATE = 3
+    TORQUE = 4
+    OVER = 5
+    UNDER = 6
+    SATURATION = 7

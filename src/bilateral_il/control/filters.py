@@ -29,6 +29,11 @@ class LowPass:
         self.y = np.zeros(shape) if out is None else out
         self._tmp = np.zeros(shape)
 
+    @property
+    def coefficients(self) -> tuple[float, float]:
+        """``(a, b)`` of the discrete update ``y ← a·y + b·u`` (for the compiled loops)."""
+        return self._a, self._b
+
     def reset(self, value: np.ndarray | float = 0.0) -> None:
         self.y[...] = value
 
@@ -53,6 +58,16 @@ class PseudoDerivative:
         self.omega = np.zeros(shape) if out is None else out
         self._theta_prev = np.zeros(shape)
         self._tmp = np.zeros(shape)
+
+    @property
+    def coefficients(self) -> tuple[float, float]:
+        """``(a, g)`` of the discrete update ``ω ← a·ω + g·(θ − θ_prev)`` (for the compiled loops)."""
+        return self._a, self._g
+
+    @property
+    def theta_prev(self) -> np.ndarray:
+        """The last measured angle (a copy)."""
+        return self._theta_prev.copy()
 
     def reset(self, theta: np.ndarray) -> None:
         self._theta_prev[...] = theta

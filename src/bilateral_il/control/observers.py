@@ -66,6 +66,11 @@ class DisturbanceObserver:
         self._jgw = np.zeros((batch_size, 3))
         self._u = np.zeros((batch_size, 3))
 
+    @property
+    def lpf(self) -> LowPass:
+        """The low-pass filter of ``τ_motor + J_n g ω`` (its state ``y`` and coefficients)."""
+        return self._lpf
+
     def reset(self, tau_dis: np.ndarray | float = 0.0, omega: np.ndarray | float = 0.0) -> None:
         self._lpf.reset(np.asarray(tau_dis) + self.j_n_g * np.asarray(omega))
         self.tau_dis[...] = tau_dis

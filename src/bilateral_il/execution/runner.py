@@ -28,7 +28,7 @@ from bilateral_il.control import CommandFollower, ControllerConfig, DelayLine, L
 from bilateral_il.errors import UserError
 from bilateral_il.execution.command import COMMANDS, check_compatible
 from bilateral_il.execution.kernel import PolicyKernel, policy_period_steps, run_meta
-from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig
+from bilateral_il.execution.watchdog import Watchdog, WatchdogConfig, stop_text
 from bilateral_il.operator.virtual_operator import OperatorConfig, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY, allocate
 from bilateral_il.sim.device import SimSlaveDevice
@@ -312,6 +312,9 @@ def _run_compiled(
     }  # fmt: skip
     for col, key in names.items():
         rec[col] = out[key]
-    reasons = [external.get(i) or slaves.reason(i) for i in range(b)]
+    reasons = []
+    for i in range(b):
+        code, joint, value = slaves.stop_code(i)
+        reasons.append(external.get(i) or stop_text(code, s.watchdog, joint, value))
     stop_step = np.array([e.stop_step for e in slaves.envs], dtype=np.int64)
     return _results(schedules, seeds, s, policy.kind, period, rec, reasons, stop_step)

@@ -21,9 +21,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from bilateral_il.errors import UserError
-from bilateral_il.signals import CONTROL_PERIOD_S, N_JOINTS
+from bilateral_il.signals import CONTROL_PERIOD_S, N_JOINTS, StopCode
 
-__all__ = ["Watchdog", "WatchdogConfig", "damped_hold_torque"]
+__all__ = ["StopCode", "Watchdog", "WatchdogConfig", "damped_hold_torque", "stop_text"]
 
 
 def _triple(name: str, value: tuple[float, ...]) -> np.ndarray:
@@ -110,6 +110,25 @@ def damped_hold_torque(omega: np.ndarray, damping_nms: float | np.ndarray) -> np
     omega = np.asarray(omega, dtype=np.float64)  # (B, 3)
     tau = -np.asarray(damping_nms, dtype=np.float64) * omega
     return np.where(np.isfinite(tau), tau, 0.0)
+
+
+def stop_text(code: int, config: WatchdogConfig, joint: int = 0, value: float = 0.0) -> str:
+    """The stop reason of ``code`` in words; ``joint`` (0-based) and ``value`` (the angle for
+    a joint limit, the saturated steps for saturation) where the code has them ("" for NONE)."""
+    code = StopCode(code)
+    if code == StopCode.OVER or code == StopCode.UNDER:
+        over = code == StopCode.OVER
+        rel, bound = (">", config.joint_max_rad[joint]) if over else ("<", config.joint_min_rad[joint])
+        return f"joint {joint + 1} limit exceeded ({value:.2f} rad {rel} {float(bound):.2f} rad)"
+    if code == StopCode.SATURATION:
+        return f"torque saturation on joint {joint + 1} for {value * config.control_period_s:.2f} s"
+    return _STOP_WORDS[code]
+
+
+_STOP_WORDS = {
+    StopCode.NONE: "", StopCode.COMMAND: "non-finite command", StopCode.PREDICTION: "non-finite prediction",
+    StopCode.STATE: "non-finite joint state", StopCode.TORQUE: "non-finite motor torque",
+}  # fmt: skip
 
 
 class Watchdog:
@@ -223,24 +242,22 @@ class Watchdog:
 
         if command is not None:
             cmd = np.asarray(command, dtype=np.float64).reshape(b, -1)
-            flag(~np.all(np.isfinite(cmd), axis=1), "non-finite command")
+            flag(~np.all(np.isfinite(cmd), axis=1), stop_text(StopCode.COMMAND, cfg))
         if prediction is not None:
             pred = np.asarray(prediction, dtype=np.float64).reshape(b, -1)
-            flag(~np.all(np.isfinite(pred), axis=1), "non-finite prediction")
-        flag(~np.all(np.isfinite(theta) & np.isfinite(omega), axis=1), "non-finite joint state")
-        flag(~np.all(np.isfinite(tau_motor), axis=1), "non-finite motor torque")
+            flag(~np.all(np.isfinite(pred), axis=1), stop_text(StopCode.PREDICTION, cfg))
+        flag(~np.all(np.isfinite(theta) & np.isfinite(omega), axis=1), stop_text(StopCode.STATE, cfg))
+        flag(~np.all(np.isfinite(tau_motor), axis=1), stop_text(StopCode.TORQUE, cfg))
 
         def limit_reason(i: int) -> str:
             j = int(np.flatnonzero(over[i] | under[i])[0])
-            rel, bound = (">", self._hi[j]) if over[i, j] else ("<", self._lo[j])
-            return f"joint {j + 1} limit exceeded ({theta[i, j]:.2f} rad {rel} {bound:.2f} rad)"
+            return stop_text(StopCode.OVER if over[i, j] else StopCode.UNDER, cfg, j, theta[i, j])
 
         flag(np.any(over | under, axis=1), limit_reason)
 
         def saturation_reason(i: int) -> str:
             j = int(np.flatnonzero(sustained[i])[0])
-            duration_s = self._sat_count[i, j] * cfg.control_period_s
-            return f"torque saturation on joint {j + 1} for {duration_s:.2f} s"
+            return stop_text(StopCode.SATURATION, cfg, j, self._sat_count[i, j])
 
         flag(np.any(sustained, axis=1), saturation_reason)
 

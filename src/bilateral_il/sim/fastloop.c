@@ -92,6 +92,39 @@ static inline double clip(double x, double lim) {
   return x;
 }
 
+/* The fields every job starts with, as a struct of its own: the shared helpers below take it
+   (FlJob and FrJob both begin with JOB_HEADER, so a job's address is a JobHeader's). */
+typedef struct {
+  JOB_HEADER
+} JobHeader;
+
+/* world.read_encoders for one joint: the true angle plus noise, quantised to the counts */
+static inline double encoder(const JobHeader *h, double angle, double noise) {
+  double x = angle + noise;
+  x = x / h->quantum;
+  x = rint(x);
+  return x * h->quantum;
+}
+
+/* the pen's contact force: pyramidal cone, 4 edges sum to the normal force; elliptic: row 0 */
+static double contact_normal_force(const JobHeader *h, const mjData *d) {
+  double cf = 0.0;
+  for (int c = 0; c < d->ncon; c++) {
+    const double *ef = d->efc_force + d->contact[c].efc_address;
+    cf += h->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
+  }
+  return cf;
+}
+
+/* world.step's smoothed Coulomb friction of both devices, -c·tanh(ω/s), into qfrc (2, 3) */
+static void coulomb_torque(const JobHeader *h, const mjData *d, double qfrc[2][3]) {
+  for (int r = 0; r < 2; r++)
+    for (int q = 0; q < 3; q++) qfrc[r][q] = d->qvel[h->vadr[r][q]] / h->coulomb_smoothing;
+  npy1(h->f_tanh, h->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
+  for (int r = 0; r < 2; r++)
+    for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -h->sim_coulomb[r][q];
+}
+
 /* kinematics.jacobian for one master angle vector */
 static void jacobian(const FlJob *j, const double th[3], double jac[3][3]) {
   double t23 = th[1] + th[2];
@@ -157,10 +190,7 @@ static void run_env(const FlJob *j, int e) {
     double enc[2][3];
     for (int r = 0; r < 2; r++)
       for (int q = 0; q < 3; q++) {
-        double x = d->qpos[j->qadr[r][q]] + noise[(size_t)k * 6 + 3 * r + q];
-        x = x / j->quantum;
-        x = rint(x);
-        enc[r][q] = x * j->quantum;
+        enc[r][q] = encoder((const JobHeader *)j, d->qpos[j->qadr[r][q]], noise[(size_t)k * 6 + 3 * r + q]);
       }
     /* ctrl.advance: estimator.update */
     for (int r = 0; r < 2; r++)
@@ -253,15 +283,7 @@ static void run_env(const FlJob *j, int e) {
       j->hand[o3 + q] = -s;
       j->paper[o3 + q] = -d->qfrc_constraint[j->vadr[1][q]]; /* loop.py negates at the end */
     }
-    {
-      double cf = 0.0;
-      for (int c = 0; c < d->ncon; c++) {
-        const double *ef = d->efc_force + d->contact[c].efc_address;
-        /* pyramidal cone: 4 edges sum to the normal force; elliptic: row 0 is the normal force */
-        cf += j->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
-      }
-      j->contact[o1] = cf;
-    }
+    j->contact[o1] = contact_normal_force((const JobHeader *)j, d);
     j->height[o1] = cur_height;
     /* virtual operator: hand_force(tips[0], master_tip_velocity(), tips[1]) */
     double vel[3];
@@ -326,11 +348,8 @@ static void run_env(const FlJob *j, int e) {
         for (int q = 0; q < 3; q++) {
           applied[r][q] = clip(tau_motor[r][q], j->sim_limit[q]);
           d->ctrl[j->act[r][q]] = applied[r][q];
-          qfrc[r][q] = d->qvel[j->vadr[r][q]] / j->coulomb_smoothing;
         }
-      npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
-      for (int r = 0; r < 2; r++)
-        for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -j->sim_coulomb[r][q];
+      coulomb_torque((const JobHeader *)j, d, qfrc);
       for (int q = 0; q < 3; q++) /* J^T F */
         qfrc[0][q] += (jac[0][q] * hand_force[0] + jac[1][q] * hand_force[1]) + jac[2][q] * hand_force[2];
       for (int r = 0; r < 2; r++)
@@ -371,7 +390,10 @@ typedef struct {
   double cur_height;
 } FrEnv;
 
-enum { WD_NONE = 0, WD_CMD = 1, WD_PRED = 2, WD_STATE = 3, WD_TORQUE = 4, WD_OVER = 5, WD_UNDER = 6, WD_SAT = 7 };
+/* Watchdog stop codes, in the order of execution/watchdog.py StopCode (checked by name at load). */
+#define WD_CODES(X) X(NONE) X(COMMAND) X(PREDICTION) X(STATE) X(TORQUE) X(OVER) X(UNDER) X(SATURATION)
+#define WD_ENUM(n) WD_##n,
+enum { WD_CODES(WD_ENUM) WD_COUNT };
 
 typedef struct {
   JOB_HEADER
@@ -431,12 +453,7 @@ static void run_segment(const FrJob *j, int e) {
     /* device.get_observation: the slave's encoders */
     const double *nz = j->noise + ((size_t)e * T + k) * 6 + 3;
     double theta[3];
-    for (int q = 0; q < 3; q++) {
-      double x = d->qpos[j->qadr[1][q]] + nz[q];
-      x = x / j->quantum;
-      x = rint(x);
-      theta[q] = x * j->quantum;
-    }
+    for (int q = 0; q < 3; q++) theta[q] = encoder((const JobHeader *)j, d->qpos[j->qadr[1][q]], nz[q]);
     /* follower.step: estimator.update, then the slave law */
     double jgw[3], tau_dis[3], g[3], f[3], tau_ref[3], tau_motor[3];
     for (int q = 0; q < 3; q++) {
@@ -499,9 +516,9 @@ static void run_segment(const FrJob *j, int e) {
         int reason = WD_NONE, joint = 0;
         double value = 0.0;
         if (!cmd_ok) {
-          reason = WD_CMD;
+          reason = WD_COMMAND;
         } else if (!pred_ok) {
-          reason = WD_PRED;
+          reason = WD_PREDICTION;
         } else if (!state_ok) {
           reason = WD_STATE;
         } else if (!torque_ok) {
@@ -514,7 +531,7 @@ static void run_segment(const FrJob *j, int e) {
         } else if (sustained[0] | sustained[1] | sustained[2]) {
           for (joint = 0; !sustained[joint]; joint++) {
           }
-          reason = WD_SAT;
+          reason = WD_SATURATION;
           value = (double)s->sat_count[joint];
         }
         if (reason != WD_NONE) {
@@ -533,15 +550,7 @@ static void run_segment(const FrJob *j, int e) {
       j->paper[o3 + q] = -d->qfrc_constraint[j->vadr[1][q]];
       j->pen_tip[o3 + q] = d->site_xpos[3 * j->tip_site[1] + q] - j->base_offset[1][q];
     }
-    {
-      double cf = 0.0;
-      for (int c = 0; c < d->ncon; c++) {
-        const double *ef = d->efc_force + d->contact[c].efc_address;
-        /* pyramidal cone: 4 edges sum to the normal force; elliptic: row 0 is the normal force */
-        cf += j->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
-      }
-      j->contact[o1] = cf;
-    }
+    j->contact[o1] = contact_normal_force((const JobHeader *)j, d);
     j->height[o1] = s->cur_height;
     /* device.send_action(watchdog.safe_torque(...)): the world steps both devices */
     {
@@ -557,11 +566,10 @@ static void run_segment(const FrJob *j, int e) {
           double a = clip(motor[r][q], j->sim_limit[q]);
           if (r == 1) s->applied[q] = a;
           d->ctrl[j->act[r][q]] = a;
-          qfrc[r][q] = d->qvel[j->vadr[r][q]] / j->coulomb_smoothing;
         }
-      npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
+      coulomb_torque((const JobHeader *)j, d, qfrc);
       for (int r = 0; r < 2; r++)
-        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q] * -j->sim_coulomb[r][q];
+        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q];
       for (int st = 0; st < j->substeps; st++) mj_step(m, d);
     }
     /* recording */
@@ -584,3 +592,72 @@ int fr_run_segment(const FrJob *job, int first, int count) {
 
 size_t fr_job_size(void) { return sizeof(FrJob); }
 size_t fr_env_size(void) { return sizeof(FrEnv); }
+
+/* ---- the boundary with Python ----
+
+   The layout of every struct Python fills (name, offset, size of each field), so that the
+   ctypes mirrors in fastloop.py / fastrun.py are checked field by field at load time, and
+   the watchdog's stop codes by name (execution/watchdog.py StopCode has the same). */
+
+typedef struct {
+  const char *name;
+  size_t offset, size;
+} FieldInfo;
+
+#define FI(T, f) {#f, offsetof(T, f), sizeof(((T *)0)->f)}
+#define HEADER_FIELDS(T) \
+  FI(T, f_tanh), FI(T, f_sin), FI(T, f_cos), FI(T, d_tanh), FI(T, d_sin), FI(T, d_cos), FI(T, m), \
+  FI(T, d), FI(T, nenv), FI(T, nsteps), FI(T, substeps), FI(T, pyramidal), FI(T, qadr), \
+  FI(T, vadr), FI(T, act), FI(T, tip_site), FI(T, paper_mocap), FI(T, base_offset), FI(T, quantum), \
+  FI(T, sim_coulomb), FI(T, coulomb_smoothing), FI(T, sim_limit), FI(T, pd_a), FI(T, pd_g), \
+  FI(T, lp_a), FI(T, lp_b), FI(T, j_n_g), FI(T, grav_a), FI(T, grav_b), FI(T, nom_coulomb), \
+  FI(T, viscous), FI(T, omega_s), FI(T, half_jkp), FI(T, half_jkd), FI(T, half_kf), \
+  FI(T, ctrl_limit)
+
+static const FieldInfo FL_JOB_FIELDS[] = {
+  HEADER_FIELDS(FlJob), FI(FlJob, l1), FI(FlJob, l2), FI(FlJob, dt), FI(FlJob, hand_k),
+  FI(FlJob, hand_d), FI(FlJob, force_gain), FI(FlJob, descend_speed), FI(FlJob, settle_s),
+  FI(FlJob, period), FI(FlJob, amplitude), FI(FlJob, center), FI(FlJob, press), FI(FlJob, radius),
+  FI(FlJob, z_int0), FI(FlJob, tremor_m), FI(FlJob, two_pi_hz), FI(FlJob, tremor_phase),
+  FI(FlJob, delay_steps), FI(FlJob, theta0), FI(FlJob, lpf_y0), FI(FlJob, tau_rest),
+  FI(FlJob, noise), FI(FlJob, nev), FI(FlJob, ev_step), FI(FlJob, ev_height), FI(FlJob, obs),
+  FI(FlJob, act_rec), FI(FlJob, ref_m), FI(FlJob, ref_s), FI(FlJob, mot_m), FI(FlJob, mot_s),
+  FI(FlJob, dis_m), FI(FlJob, dis_s), FI(FlJob, th_m), FI(FlJob, th_s), FI(FlJob, hand),
+  FI(FlJob, paper), FI(FlJob, contact), FI(FlJob, pen_tip), FI(FlJob, height),
+  FI(FlJob, stylus_tip), FI(FlJob, contact_time), FI(FlJob, felt), FI(FlJob, maxdepth),
+  {NULL, 0, 0}};
+static const FieldInfo FR_JOB_FIELDS[] = {
+  HEADER_FIELDS(FrJob), FI(FrJob, linear), FI(FrJob, lpf_per_ms), FI(FrJob, lpf_k),
+  FI(FrJob, wd_lo), FI(FrJob, wd_hi), FI(FrJob, wd_sat_level), FI(FrJob, wd_damping),
+  FI(FrJob, wd_sat_steps), FI(FrJob, k0), FI(FrJob, nseg), FI(FrJob, npred), FI(FrJob, delta),
+  FI(FrJob, x_prev), FI(FrJob, x_next), FI(FrJob, pred), FI(FrJob, noise), FI(FrJob, nev),
+  FI(FrJob, ev_step), FI(FrJob, ev_height), FI(FrJob, env), FI(FrJob, obs), FI(FrJob, cmd_rec),
+  FI(FrJob, ref), FI(FrJob, mot), FI(FrJob, dis), FI(FrJob, th), FI(FrJob, paper),
+  FI(FrJob, contact), FI(FrJob, pen_tip), FI(FrJob, height), {NULL, 0, 0}};
+static const FieldInfo FR_ENV_FIELDS[] = {
+  FI(FrEnv, theta), FI(FrEnv, omega), FI(FrEnv, tau_res), FI(FrEnv, theta_prev), FI(FrEnv, lpf_y),
+  FI(FrEnv, applied), FI(FrEnv, cmd), FI(FrEnv, sat_count), FI(FrEnv, stop_step),
+  FI(FrEnv, stopped), FI(FrEnv, reason), FI(FrEnv, reason_joint), FI(FrEnv, ev),
+  FI(FrEnv, reason_value), FI(FrEnv, cur_height), {NULL, 0, 0}};
+
+/* The fields of struct `name` ("FlJob", "FrJob", "FrEnv"), ending in {NULL, 0, 0}; NULL if unknown. */
+const FieldInfo *bil_layout(const char *name) {
+  if (strcmp(name, "FlJob") == 0) return FL_JOB_FIELDS;
+  if (strcmp(name, "FrJob") == 0) return FR_JOB_FIELDS;
+  if (strcmp(name, "FrEnv") == 0) return FR_ENV_FIELDS;
+  return NULL;
+}
+
+size_t bil_struct_size(const char *name) {
+  if (strcmp(name, "FlJob") == 0) return sizeof(FlJob);
+  if (strcmp(name, "FrJob") == 0) return sizeof(FrJob);
+  if (strcmp(name, "FrEnv") == 0) return sizeof(FrEnv);
+  return 0;
+}
+
+/* The name of watchdog stop code `code` (WD_*), NULL past the last one. */
+const char *bil_stop_code_name(int code) {
+#define WD_NAME(n) #n,
+  static const char *names[] = {WD_CODES(WD_NAME)};
+  return code >= 0 && code < WD_COUNT ? names[code] : NULL;
+}

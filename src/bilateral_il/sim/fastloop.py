@@ -36,7 +36,7 @@ import numpy as np
 from bilateral_il import kinematics
 from bilateral_il.control import ControllerConfig, FourChannelBilateral
 from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
-from bilateral_il.signals import CONTROL_PERIOD_S
+from bilateral_il.signals import CONTROL_PERIOD_S, StopCode
 from bilateral_il.sim.world import SimConfig, TouchWorld
 
 SOURCE = Path(__file__).with_name("fastloop.c")
@@ -176,9 +176,50 @@ def _build() -> ctypes.CDLL:
     lib.fl_run_envs.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
     lib.fl_run_envs.restype = ctypes.c_int
     lib.fl_job_size.restype = ctypes.c_size_t
-    if lib.fl_job_size() != ctypes.sizeof(_Job):
-        raise OSError(f"FlJob layout mismatch ({lib.fl_job_size()} != {ctypes.sizeof(_Job)} bytes)")
+    check_layout(lib, "FlJob", _Job)
+    check_stop_codes(lib)
     return lib
+
+
+class _FieldInfo(ctypes.Structure):
+    _fields_ = [("name", ctypes.c_char_p), ("offset", ctypes.c_size_t), ("size", ctypes.c_size_t)]
+
+
+def c_layout(lib: ctypes.CDLL, name: str) -> tuple[dict[str, tuple[int, int]], int]:
+    """``({field: (offset, size)}, sizeof)`` of C struct ``name`` as the compiled library has it."""
+    lib.bil_layout.argtypes = [ctypes.c_char_p]
+    lib.bil_layout.restype = ctypes.POINTER(_FieldInfo)
+    lib.bil_struct_size.argtypes = [ctypes.c_char_p]
+    lib.bil_struct_size.restype = ctypes.c_size_t
+    table = lib.bil_layout(name.encode())
+    if not table:
+        raise OSError(f"the compiled loop exports no layout for {name}")
+    fields, i = {}, 0
+    while table[i].name is not None:
+        fields[table[i].name.decode()] = (int(table[i].offset), int(table[i].size))
+        i += 1
+    return fields, int(lib.bil_struct_size(name.encode()))
+
+
+def check_layout(lib: ctypes.CDLL, name: str, mirror: type[ctypes.Structure]) -> None:
+    """Raise OSError unless ctypes ``mirror`` has C struct ``name``'s fields, in offset and
+    size one by one, and its size (a field added on one side only fails here, not in a run)."""
+    fields, size = c_layout(lib, name)
+    mine = {f[0]: (getattr(mirror, f[0]).offset, getattr(mirror, f[0]).size) for f in mirror._fields_}
+    if mine != fields or size != ctypes.sizeof(mirror):
+        diff = sorted(k for k in set(mine) | set(fields) if mine.get(k) != fields.get(k))
+        raise OSError(f"{name} layout mismatch between fastloop.c and its ctypes mirror: {diff or 'size'}")
+
+
+def check_stop_codes(lib: ctypes.CDLL) -> None:
+    """Raise OSError unless the C watchdog codes (WD_*) are execution.watchdog.StopCode, by name."""
+    lib.bil_stop_code_name.argtypes = [ctypes.c_int]
+    lib.bil_stop_code_name.restype = ctypes.c_char_p
+    names = []
+    while (n := lib.bil_stop_code_name(len(names))) is not None:
+        names.append(n.decode())
+    if names != [c.name for c in StopCode]:
+        raise OSError(f"watchdog codes differ: fastloop.c {names}, StopCode {[c.name for c in StopCode]}")
 
 
 class _UFunc(ctypes.Structure):
@@ -293,6 +334,18 @@ def height_events(schedules, steps: int) -> tuple[np.ndarray, np.ndarray]:
     return np.array(ev_step, dtype=np.int64), heights
 
 
+def env_datas(world: TouchWorld, theta0: np.ndarray, heights0: np.ndarray, seeds, steps: int):
+    """One ``MjData`` per env of the single-env ``world``, each reset at its start pose and
+    paper height, and each env's encoder noise ``(B, steps, 2, 3)`` (the world's own stream)."""
+    datas, noise = [], np.empty((len(seeds), steps, 2, 3))
+    for i in range(len(seeds)):
+        world.reset(theta0[i : i + 1], heights0[i], seeds=[seeds[i]])
+        datas.append(mujoco.MjData(world.model))
+        mujoco.mj_copyData(datas[-1], world.model, world.data)
+        noise[i] = world.encoder_noise(0, steps)
+    return datas, noise
+
+
 def fill_job_header(job, world: TouchWorld, sim: SimConfig, ctrl, data_ptrs, steps: int) -> None:
     """Fill the :data:`JOB_HEADER` fields of a job (FlJob or FrJob) from the single-env world,
     its config and a controller (``BilateralController`` or ``CommandFollower``: the same
@@ -303,23 +356,24 @@ def fill_job_header(job, world: TouchWorld, sim: SimConfig, ctrl, data_ptrs, ste
         setattr(job, f"d_{name}", data)
     job.m, job.d = world.model._address, data_ptrs
     job.nenv, job.nsteps, job.substeps = len(data_ptrs), steps, sim.substeps
-    job.pyramidal = int(world._pyramidal)
+    lay = world.layout(0)
+    job.pyramidal = int(lay["pyramidal"])
     for r in range(2):
         for q in range(3):
-            job.qadr[r][q] = int(world._qadr[0, r, q])
-            job.vadr[r][q] = int(world._vadr[0, r, q])
-            job.act[r][q] = int(world._act[0, r, q])
-            job.base_offset[r][q] = float(world._base_offset[0, r, q])
-        job.tip_site[r] = int(world._tip_site[0, r])
-    job.paper_mocap = int(world._paper_mocap[0])
-    job.quantum = world._quantum
-    for r, row in enumerate(np.broadcast_to(world._coulomb, (2, 3))):  # per role under mismatch
+            job.qadr[r][q] = int(lay["qadr"][r, q])
+            job.vadr[r][q] = int(lay["vadr"][r, q])
+            job.act[r][q] = int(lay["act"][r, q])
+            job.base_offset[r][q] = float(lay["base_offset"][r, q])
+        job.tip_site[r] = int(lay["tip_site"][r])
+    job.paper_mocap = lay["paper_mocap"]
+    job.quantum = lay["quantum"]
+    for r, row in enumerate(lay["coulomb"]):  # per role under mismatch
         job.sim_coulomb[r][:] = [float(v) for v in row]
     job.coulomb_smoothing = sim.coulomb_smoothing_rad_s
-    job.sim_limit[:] = [float(v) for v in world._limit]
+    job.sim_limit[:] = [float(v) for v in lay["limit"]]
     est = ctrl.estimator
-    job.pd_a, job.pd_g = est.velocity._a, est.velocity._g
-    job.lp_a, job.lp_b = est.dob._lpf._a, est.dob._lpf._b
+    job.pd_a, job.pd_g = est.velocity.coefficients
+    job.lp_a, job.lp_b = est.dob.lpf.coefficients
     job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
     nominal = est.rfob.model
     job.grav_a, job.grav_b = nominal.a, nominal.b
@@ -351,18 +405,9 @@ def run_teleop_c(
     theta0 = op.start_theta()  # (B, 3)
     ctrl = FourChannelBilateral(cc, b)
     ctrl.reset(theta0, theta0)
-    lpf_y0 = ctrl.estimator.dob._lpf.y.reshape(2, b, 3).transpose(1, 0, 2)  # (B, 2, 3)
+    lpf_y0 = ctrl.estimator.dob.lpf.y.reshape(2, b, 3).transpose(1, 0, 2)  # (B, 2, 3)
     tau_rest = ctrl.tau_rest  # (B, 2, 3)
-    datas, noise = [], np.empty((b, steps, 2, 3))
-    nblocks = -(-steps // TouchWorld._NOISE_BLOCK)
-    for i in range(b):
-        world.reset(theta0[i : i + 1], heights0[i], seeds=[seeds[i]])
-        datas.append(mujoco.MjData(world.model))
-        mujoco.mj_copyData(datas[-1], world.model, world.data)
-        # the world's noise stream: blocks of _NOISE_BLOCK draws from the env's generator
-        g = world._rngs[0]
-        z = np.concatenate([g.standard_normal((TouchWorld._NOISE_BLOCK, 2, 3)) for _ in range(nblocks)])
-        noise[i] = sim.encoder_noise_rad * z[:steps]
+    datas, noise = env_datas(world, theta0, heights0, seeds, steps)
     ev_step, ev_h = height_events(schedules, steps)
     cols = {
         "obs": (9,), "act_rec": (9,), "ref_m": (3,), "ref_s": (3,), "mot_m": (3,), "mot_s": (3,),

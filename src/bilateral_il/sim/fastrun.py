@@ -14,11 +14,10 @@ import ctypes
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-import mujoco
 import numpy as np
 
 from bilateral_il.control import CommandFollower
-from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY
+from bilateral_il.signals import CONTROL_PERIOD_S, STEPS_PER_POLICY, StopCode
 from bilateral_il.sim import fastloop
 from bilateral_il.sim.world import TouchWorld
 
@@ -74,8 +73,11 @@ def unsupported_reason(settings, schedules) -> str | None:
         lib = fastloop.library()
     except OSError as exc:
         return str(exc)
-    if lib.fr_job_size() != ctypes.sizeof(_Job) or lib.fr_env_size() != ctypes.sizeof(_Env):
-        return "FrJob/FrEnv layout mismatch"
+    try:
+        fastloop.check_layout(lib, "FrJob", _Job)
+        fastloop.check_layout(lib, "FrEnv", _Env)
+    except OSError as exc:
+        return str(exc)
     return None
 
 
@@ -105,25 +107,17 @@ class CompiledSlaves:
         follower = CommandFollower(s.controller, b)
         follower.reset(theta0)
         heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
-        self._datas, self._noise = [], np.empty((b, steps, 2, 3))
-        nblocks = -(-steps // TouchWorld._NOISE_BLOCK)
-        for i in range(b):
-            world.reset(theta0[i : i + 1], heights0[i], seeds=[seeds[i]])
-            self._datas.append(mujoco.MjData(world.model))
-            mujoco.mj_copyData(self._datas[-1], world.model, world.data)
-            g = world._rngs[0]
-            z = np.concatenate([g.standard_normal((TouchWorld._NOISE_BLOCK, 2, 3)) for _ in range(nblocks)])
-            self._noise[i] = s.sim.encoder_noise_rad * z[:steps]
+        self._datas, self._noise = fastloop.env_datas(world, theta0, heights0, seeds, steps)
         self._ev_step, ev_h = fastloop.height_events(schedules, steps)
         self._ev_h = np.ascontiguousarray(ev_h)
         self.envs = (_Env * b)()
         est = follower.estimator
         for i, env in enumerate(self.envs):
             env.theta[:] = est.theta[i].tolist()
-            env.theta_prev[:] = est.velocity._theta_prev[i].tolist()
+            env.theta_prev[:] = est.velocity.theta_prev[i].tolist()
             env.omega[:] = est.omega[i].tolist()
             env.tau_res[:] = est.tau_res[i].tolist()
-            env.lpf_y[:] = est.dob._lpf.y[i].tolist()
+            env.lpf_y[:] = est.dob.lpf.y[i].tolist()
             env.applied[:] = follower.tau_rest[i].tolist()
             env.cmd[:] = np.concatenate([theta0[i], np.zeros(6)]).tolist()
             env.stop_step, env.stopped, env.reason, env.ev = -1, 0, 0, 0
@@ -148,7 +142,6 @@ class CompiledSlaves:
         sat_level = wd.saturation_fraction * np.asarray(wd.torque_limit_nm, dtype=np.float64)
         job.wd_sat_level[:] = [float(v) for v in sat_level]
         job.wd_damping, job.wd_sat_steps = float(wd.damping_nms), wd.saturation_steps
-        self._wd = wd
         self.latency_steps = int(s.policy_latency_ms)  # δ in control periods (1 ms)
         self.period_steps = int(period_steps)
         job.x_prev, job.x_next = self._x_prev.ctypes.data_as(_D), self._x_next.ctypes.data_as(_D)
@@ -202,19 +195,8 @@ class CompiledSlaves:
         """The measured slave state ``(B, 9)`` of the last period run."""
         return np.array([list(e.theta) + list(e.omega) + list(e.tau_res) for e in self.envs])
 
-    def reason(self, i: int) -> str:
-        """Env ``i``'s stop reason in the watchdog's words ("" while it runs; 0: set by the caller)."""
-        env, wd = self.envs[i], self._wd
-        j = env.reason_joint
-        words = {
-            1: "non-finite command", 2: "non-finite prediction", 3: "non-finite joint state",
-            4: "non-finite motor torque",
-        }  # fmt: skip
-        if env.reason in words:
-            return words[env.reason]
-        if env.reason in (5, 6):
-            rel, bound = (">", wd.joint_max_rad[j]) if env.reason == 5 else ("<", wd.joint_min_rad[j])
-            return f"joint {j + 1} limit exceeded ({env.reason_value:.2f} rad {rel} {float(bound):.2f} rad)"
-        if env.reason == 7:
-            return f"torque saturation on joint {j + 1} for {env.reason_value * wd.control_period_s:.2f} s"
-        return ""
+    def stop_code(self, i: int) -> tuple[StopCode, int, float]:
+        """Env ``i``'s watchdog stop as ``(code, joint, value)`` (NONE while it runs, or when
+        the caller stopped it); ``execution.watchdog.stop_text`` words it."""
+        env = self.envs[i]
+        return StopCode(env.reason), int(env.reason_joint), float(env.reason_value)

@@ -239,6 +239,29 @@ class TouchWorld:
     # -- state ---------------------------------------------------------------------------
     _NOISE_BLOCK = 1000
 
+    def layout(self, env: int = 0) -> dict:
+        """Where env ``env``'s devices live in the model, and the world's true constants (for
+        the compiled loops): ``qadr``, ``vadr``, ``act`` ``(2, 3)`` (role 0 master, 1 slave),
+        ``base_offset`` ``(2, 3)``, ``tip_site`` ``(2,)``, ``paper_mocap``, ``quantum`` (rad per
+        encoder count), ``coulomb`` ``(2, 3)`` (N m, per role), ``limit`` ``(3,)`` (N m),
+        ``pyramidal`` (the contact cone)."""
+        return {
+            "qadr": self._qadr[env].copy(), "vadr": self._vadr[env].copy(), "act": self._act[env].copy(),
+            "base_offset": self._base_offset[env].copy(), "tip_site": self._tip_site[env].copy(),
+            "paper_mocap": int(self._paper_mocap[env]), "quantum": float(self._quantum),
+            "coulomb": np.broadcast_to(self._coulomb, (2, 3)).copy(),
+            "limit": np.array(self._limit, dtype=float), "pyramidal": bool(self._pyramidal),
+        }  # fmt: skip
+
+    def encoder_noise(self, env: int, steps: int) -> np.ndarray:
+        """The encoder noise ``(steps, 2, 3)`` (rad) env ``env``'s next ``steps`` reads would add,
+        drawn from its generator as :meth:`read_encoders` does (in blocks of 1000; it advances
+        that generator, so call it once, right after :meth:`reset`)."""
+        g = self._rngs[env]
+        nblocks = -(-steps // self._NOISE_BLOCK)
+        z = np.concatenate([g.standard_normal((self._NOISE_BLOCK, 2, 3)) for _ in range(nblocks)])
+        return self.config.encoder_noise_rad * z[:steps]
+
     def reset(
         self, theta: np.ndarray, paper_height_m: np.ndarray | float,
         seeds: list[int] | np.ndarray | None = None,
