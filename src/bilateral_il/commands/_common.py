@@ -162,12 +162,18 @@ mismatch_scale = Number(float, low=0.0, high=MAX_MISMATCH)
 link_delay_ms = Number(int, low=0, high=MAX_DELAY_MS)
 
 
-def add_policy_latency_argument(p: argparse.ArgumentParser) -> None:
-    """``--policy-latency-ms MS``: RunSettings.policy_latency_ms (DESIGN.md §8)."""
+def add_policy_latency_argument(p: argparse.ArgumentParser, realtime: bool = False) -> None:
+    """``--policy-latency-ms MS``: RunSettings.policy_latency_ms (DESIGN.md §8); with
+    ``realtime`` its default is None (the command picks: 0 in the batch simulator, the
+    real-time default on --device sim-realtime)."""
     from bilateral_il.execution.runner import MAX_POLICY_LATENCY_MS
+    from bilateral_il.runtime.servo import DEFAULT_REALTIME_LATENCY_MS
 
-    p.add_argument("--policy-latency-ms", type=Number(int, low=0, high=MAX_POLICY_LATENCY_MS), default=0,
-                   metavar="MS", help="policy latency, whole ms (default 0): a prediction made from "
+    default = (f"0 with --device sim or touch, {DEFAULT_REALTIME_LATENCY_MS} with --device sim-realtime"
+               if realtime else "0")  # fmt: skip
+    p.add_argument("--policy-latency-ms", type=Number(int, low=0, high=MAX_POLICY_LATENCY_MS),
+                   default=None if realtime else 0, metavar="MS",
+                   help=f"policy latency, whole ms (default {default}): a prediction made from "
                    "S_res of frame k reaches the slave's command from frame k + MS on; until then "
                    "the previous command goes on (docs/execution.md)")  # fmt: skip
 

@@ -67,7 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"how the 20 ms command reaches the 1 ms controller (default {RunSettings.command_hold}; "
         "docs/execution.md)",
     )
-    add_policy_latency_argument(p)
+    add_policy_latency_argument(p, realtime=True)
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
     p.add_argument(
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         command_hold=args.command_hold,
         sim=sim,
         link=link,
-        policy_latency_ms=args.policy_latency_ms,
+        policy_latency_ms=_latency(args),
     )
     viewer = open_viewer(args)
     if args.device != "sim":
@@ -141,45 +141,75 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _latency(args: argparse.Namespace) -> int:
+    if args.policy_latency_ms is not None:
+        return args.policy_latency_ms
+    from bilateral_il.runtime.servo import DEFAULT_REALTIME_LATENCY_MS
+
+    return DEFAULT_REALTIME_LATENCY_MS if args.device == "sim-realtime" else 0
+
+
 def _run_realtime(
     args: argparse.Namespace, policy, schedule: HeightSchedule, out, settings: RunSettings
 ) -> int:
     from bilateral_il.runtime.api import hardware_run_metrics, realtime_run, write_timing
 
-    if args.trials != 1:
-        raise UserError(f"--device {args.device} runs one trial at a time; drop --trials {args.trials}")
     hardware = args.device == "touch"
-    res, session = realtime_run(policy, args.device, settings, schedule, args.seed, args.slave, args.libhd)
-    res.meta["model"] = str(args.model)
-    if hardware:
-        metrics = hardware_run_metrics(res, settings.task, policy.references)
-        label = f"{policy.kind} {args.command} touch {args.slave}"
-    else:
-        metrics = run_metrics(res, settings.task, policy.references)
-        label = f"{policy.kind} {args.command} {schedule.label()} mm seed {args.seed} (sim-realtime)"
-    metrics.update(device=args.device, ended_by=session.ended_by, realtime=session.realtime)
-    with atomic_dir(out, marker="run") as tmp:
+    if args.trials != 1 and hardware:
+        raise UserError(f"--device {args.device} runs one trial at a time; drop --trials {args.trials}")
+    runs = []  # sim-realtime --trials N: one after another; a signal ends the series (kept so far)
+    for seed in [args.seed + i for i in range(args.trials)]:
+        res, session = realtime_run(policy, args.device, settings, schedule, seed, args.slave, args.libhd)
+        res.meta["model"] = str(args.model)
         if hardware:
-            from bilateral_il.plots import plot_joints, plot_theta1_tau1
-
-            np.savez_compressed(tmp / "record.npz", **res.record)
-            write_json_atomic(tmp / "meta.json", res.meta)
-            write_json_atomic(tmp / "summary.json", {"label": label, **metrics})
-            if session.ticks:
-                plot_theta1_tau1([res.record], [label], tmp / "theta1_tau1.png", title=label)
-                plot_joints([res.record], [label], tmp / "joints.png", title=label)
+            metrics = hardware_run_metrics(res, settings.task, policy.references)
+            label = f"{policy.kind} {args.command} touch {args.slave}"
         else:
-            write_run_outputs(res, metrics, tmp, label, settings.task, plots=session.ticks > 0)
-        write_timing(session, tmp, label)
-    rt = session.realtime
-    verdict = "n/a (no ground truth)" if metrics["success"] is None else (
-        "success" if metrics["success"] else "failure")  # fmt: skip
-    print(
-        f"{label}: {session.ended_by}; {verdict}{' — ' + metrics['reason'] if metrics.get('reason') else ''}"
-    )
-    print(f"  {rt['ticks']} ticks, period p50 {rt['period_p50_us'] or 0:.0f} µs / p99 "
-          f"{rt['period_p99_us'] or 0:.0f} µs, {rt['deadline_misses']} deadline misses; policy p99 "
-          f"{rt['policy_latency_p99_ms'] or 0:.2f} ms, "
-          f"{rt['policy_misses']} late predictions of {rt['policy_requests']}")  # fmt: skip
+            metrics = run_metrics(res, settings.task, policy.references)
+            label = f"{policy.kind} {args.command} {schedule.label()} mm seed {seed} (sim-realtime)"
+        metrics.update(device=args.device, ended_by=session.ended_by, realtime=session.realtime)
+        runs.append((seed, res, session, metrics, label))
+        if exit_code(session.ended_by):
+            break
+    with atomic_dir(out, marker="run") as tmp:
+        for seed, res, session, metrics, label in runs:
+            target = tmp if args.trials == 1 else tmp / f"seed-{seed}"
+            if hardware:
+                from bilateral_il.plots import plot_joints, plot_theta1_tau1
+
+                np.savez_compressed(tmp / "record.npz", **res.record)
+                write_json_atomic(tmp / "meta.json", res.meta)
+                write_json_atomic(tmp / "summary.json", {"label": label, **metrics})
+                if session.ticks:
+                    plot_theta1_tau1([res.record], [label], tmp / "theta1_tau1.png", title=label)
+                    plot_joints([res.record], [label], tmp / "joints.png", title=label)
+            else:
+                write_run_outputs(res, metrics, target, label, settings.task, plots=session.ticks > 0)
+            write_timing(session, target, label)
+        if args.trials > 1:
+            rows = []
+            for seed, _, se, m, _ in runs:
+                keys = ("late_predictions", "policy_misses", "deadline_misses")
+                counts = {k: se.realtime.get(k, 0) for k in keys}
+                rows.append({"seed": seed, "success": m["success"], "reason": m["reason"],
+                             "ended_by": se.ended_by, **counts})  # fmt: skip
+            n_ok = sum(bool(r["success"]) for r in rows)
+            write_json_atomic(tmp / "summary.json", {
+                "trials": rows, "success_fraction": n_ok / len(rows),
+                "success_wilson95": list(wilson_interval(n_ok, len(rows))),
+                "late_predictions": sum(r["late_predictions"] for r in rows),
+                "deadline_misses": sum(r["deadline_misses"] for r in rows)})  # fmt: skip
+    for _, _, session, metrics, label in runs:
+        rt = session.realtime
+        verdict = "n/a (no ground truth)" if metrics["success"] is None else (
+            "success" if metrics["success"] else "failure")  # fmt: skip
+        print(f"{label}: {session.ended_by}; {verdict}"
+              f"{' — ' + metrics['reason'] if metrics.get('reason') else ''}")  # fmt: skip
+        print(f"  {rt['ticks']} ticks ({rt.get('servo', 'Python')} tick), period p50 "
+              f"{rt['period_p50_us'] or 0:.0f} µs / p99 {rt['period_p99_us'] or 0:.0f} µs, "
+              f"{rt['deadline_misses']} deadline misses; policy p99 "
+              f"{rt['policy_latency_p99_ms'] or 0:.2f} ms (δ {settings.policy_latency_ms} ms), "
+              f"{rt.get('late_predictions', 0)} late predictions and {rt['policy_misses']} misses of "
+              f"{rt['policy_requests']}")  # fmt: skip
     print(f"wrote {out}/")
-    return exit_code(session.ended_by)
+    return max(exit_code(se.ended_by) for _, _, se, _, _ in runs)

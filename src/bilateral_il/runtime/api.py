@@ -74,6 +74,10 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
                  libhd: str | None = None, session: SessionSettings | None = None):  # fmt: skip
     """Autonomous execution in real time; ``settings`` a :class:`~bilateral_il.execution.runner.RunSettings`.
 
+    On ``sim-realtime`` with a policy latency of at least 1 ms (and the compiled loop
+    available) the 1 kHz tick runs in C (:mod:`bilateral_il.runtime.servo`); otherwise, and
+    on a Touch, the Python session runs it.
+
     Returns ``(RunResult, SessionResult)``; the RunResult's meta matches the batch runner's.
     """
     from bilateral_il.execution.command import check_compatible
@@ -81,6 +85,11 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     from bilateral_il.execution.runner import RunResult
 
     check_compatible(settings.command, policy.kind)
+    if device == "sim-realtime" and settings.policy_latency_ms >= 1 and session is None:
+        from bilateral_il.runtime import servo
+
+        if servo.available() is None:  # the servo tick in C, the policy beside it (runtime/servo.py)
+            return servo.servo_run(policy, settings, schedule, seed)
     ss = session or default_session(device, settings.duration_s)
     steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
     if device == "touch":

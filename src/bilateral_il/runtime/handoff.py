@@ -10,6 +10,7 @@ overwritten before the worker picked it up is simply skipped (latest wins).
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -81,12 +82,9 @@ class PolicyWorker:
         from bilateral_il.runtime.clocks import request_fifo
 
         self.scheduling = request_fifo(self.fifo_priority) or self.scheduling
-        try:  # one intra-op thread: the 1 kHz loop needs the other core
-            import torch
-
+        torch = sys.modules.get("torch")  # one intra-op thread: the 1 kHz loop needs the other core
+        if torch is not None:  # never import it here: that takes seconds while the session runs
             torch.set_num_threads(1)
-        except ImportError:  # pragma: no cover
-            pass
         done = -1
         m_prev = None
         while not self._stop:

@@ -15,10 +15,17 @@
    compiled without FMA contraction, and sums keep numpy's order. tests/sim/test_fastloop.py
    pins that equality. Keep the two in step when either changes. */
 
+#define _GNU_SOURCE
+#include <errno.h>
 #include <math.h>
+#include <pthread.h>
+#include <sched.h>
+#include <semaphore.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include <mujoco/mujoco.h>
 
@@ -423,13 +430,26 @@ static int all_finite(const double *x, int n) {
   return 1;
 }
 
-static void run_segment(const FrJob *j, int e) {
+/* What one tick needs from the policy side: the commands the hold moves between (for frames
+   k0 - 1 and k0 + period - 1), the tick's phase k - k0 in the policy step, and the prediction
+   the watchdog checks at this tick (pred != NULL: the tick it reached the command). */
+typedef struct {
+  const double *xp, *xn;
+  int phase, period, delta;
+  const double *pred;
+  int npred;
+} FrHold;
+
+/* One 1 ms servo tick of env e at frame k: the command of this frame (hold, latency, 1 ms LPF),
+   the slave's encoders, the estimator and the slave law, the watchdog, the ground truth, the
+   world step and the recording. The batch segments and the real-time thread both call it. */
+static void fr_tick(const FrJob *j, int e, int k, const FrHold *h) {
   const mjModel *m = j->m;
   mjData *d = j->d[e];
   FrEnv *s = j->env + e;
   const int T = j->nsteps;
-  const double *xp = j->x_prev + 9 * e, *xn = j->x_next + 9 * e;
-  for (int k = j->k0; k < j->k0 + j->nseg && k < T; k++) {
+  const double *xp = h->xp, *xn = h->xn;
+  {
     if (s->ev < j->nev && j->ev_step[s->ev] == k) {
       s->cur_height = j->ev_height[(size_t)s->ev * j->nenv + e];
       d->mocap_pos[3 * j->paper_mocap + 2] = s->cur_height;
@@ -437,10 +457,10 @@ static void run_segment(const FrJob *j, int e) {
     }
     /* the command of this frame */
     double x_now[9];
-    if (k - j->k0 < j->delta) {
+    if (h->phase < h->delta) {
       for (int i = 0; i < 9; i++) x_now[i] = xp[i];
     } else if (j->linear) {
-      const double w = (double)(k - j->k0 + 1) / j->nseg; /* (phase + 1) / policy period */
+      const double w = (double)(h->phase + 1) / h->period; /* (phase + 1) / policy period */
       for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
     } else {
       for (int i = 0; i < 9; i++) x_now[i] = xn[i];
@@ -506,9 +526,8 @@ static void run_segment(const FrJob *j, int e) {
         under[q] = s->theta[q] < j->wd_lo[q];
         bad |= sustained[q] | over[q] | under[q];
       }
-      const int check_pred = k == j->k0 + j->delta && j->npred > 0;
-      const double *pred = j->pred + (size_t)e * (j->npred > 0 ? j->npred : 0);
-      const int cmd_ok = all_finite(s->cmd, 9), pred_ok = !check_pred || all_finite(pred, j->npred);
+      const int check_pred = h->pred != NULL && h->npred > 0;
+      const int cmd_ok = all_finite(s->cmd, 9), pred_ok = !check_pred || all_finite(h->pred, h->npred);
       const int state_ok = all_finite(s->theta, 3) && all_finite(s->omega, 3);
       const int torque_ok = all_finite(tau_motor, 3);
       bad |= !cmd_ok | !pred_ok | !state_ok | !torque_ok;
@@ -585,6 +604,16 @@ static void run_segment(const FrJob *j, int e) {
   }
 }
 
+static void run_segment(const FrJob *j, int e) {
+  const double *pred = j->npred > 0 ? j->pred + (size_t)e * j->npred : NULL;
+  for (int k = j->k0; k < j->k0 + j->nseg && k < j->nsteps; k++) {
+    const int phase = k - j->k0;
+    const FrHold h = {j->x_prev + 9 * e, j->x_next + 9 * e, phase, j->nseg, j->delta,
+                      phase == j->delta ? pred : NULL, j->npred};
+    fr_tick(j, e, k, &h);
+  }
+}
+
 int fr_run_segment(const FrJob *job, int first, int count) {
   for (int e = first; e < first + count && e < job->nenv; e++) run_segment(job, e);
   return 0;
@@ -592,6 +621,164 @@ int fr_run_segment(const FrJob *job, int first, int count) {
 
 size_t fr_job_size(void) { return sizeof(FrJob); }
 size_t fr_env_size(void) { return sizeof(FrEnv); }
+
+
+/* ---- the servo tick in real time: a C thread on absolute clock_nanosleep deadlines ----
+
+   sim-realtime runs fr_tick (the batch runner's tick) once per millisecond of the wall
+   clock, in its own thread, with no Python in it. Every `period` ticks it publishes the
+   measured S_res to the policy (in Python, in a thread of its own) through a seqlock and
+   wakes it with a semaphore; the policy's answer (the command x for frame k0 + period - 1
+   and its predictions) comes back through a second seqlock and is taken at tick k0 + delta,
+   or when it comes if later (counted late); until then the previous command goes on. A
+   request still unanswered at the next one is a policy miss. Python asks the loop to end
+   (stop) or says the policy raised (policy_failed: the watchdog's damped hold from the next
+   tick). Tick start times (CLOCK_MONOTONIC, ns) go to start_ns for the timing figures. */
+
+typedef struct {
+  /* C -> Python: the latest request */
+  uint64_t req_seq; /* seqlock: odd while being written */
+  int64_t req_k;
+  double s_res[9];
+  /* Python -> C: the answer to request ans_k */
+  uint64_t ans_seq;
+  int64_t ans_k;
+  double x_next[9];
+  double pred[18];
+  /* control, counters */
+  int32_t stop, policy_failed, period, delta, npred, fifo;
+  int64_t nticks, tick, requests, policy_misses, late;
+  int64_t *start_ns;     /* (nticks) */
+  int64_t *taken_tick;   /* (nticks / period + 1) tick at which request i's answer was taken, -1 */
+  void *wake;            /* sem_t, made by rt_start */
+  void *thread;          /* pthread_t */
+  const FrJob *job;
+} RtShared;
+
+static inline int64_t now_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return (int64_t)t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+
+static void *rt_main(void *arg) {
+  RtShared *sh = (RtShared *)arg;
+  const FrJob *j = sh->job;
+  FrEnv *s = j->env;
+  const int P = sh->period, delta = sh->delta;
+  double xp[9], xn[9], pred[18];
+  memcpy(xn, s->cmd, sizeof xn); /* the start pose until the first command */
+  memcpy(xp, xn, sizeof xp);
+  int64_t k0 = 0;
+  int pending = 0;
+  struct timespec next;
+  clock_gettime(CLOCK_MONOTONIC, &next);
+  for (int64_t k = 0; k < sh->nticks; k++) {
+    next.tv_nsec += 1000000;
+    if (next.tv_nsec >= 1000000000L) {
+      next.tv_nsec -= 1000000000L;
+      next.tv_sec += 1;
+    }
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL) == EINTR) {
+    }
+    sh->start_ns[k] = now_ns();
+    if (__atomic_load_n(&sh->stop, __ATOMIC_ACQUIRE)) break;
+    if (__atomic_load_n(&sh->policy_failed, __ATOMIC_ACQUIRE) && !s->stopped) {
+      s->stopped = 1; /* reason WD_NONE: Python words it ("policy raised ...") */
+      s->stop_step = k;
+    }
+    if (k % P == 0) {
+      if (pending) sh->policy_misses++;
+      memcpy(xp, xn, sizeof xp); /* the last command goes on until the new one is taken */
+      __atomic_store_n(&sh->req_seq, sh->req_seq + 1, __ATOMIC_RELEASE);
+      __atomic_thread_fence(__ATOMIC_SEQ_CST);
+      sh->req_k = k;
+      memcpy(sh->s_res, s->theta, 3 * sizeof(double)); /* S_res of frame k - 1 */
+      memcpy(sh->s_res + 3, s->omega, 3 * sizeof(double));
+      memcpy(sh->s_res + 6, s->tau_res, 3 * sizeof(double));
+      __atomic_store_n(&sh->req_seq, sh->req_seq + 1, __ATOMIC_RELEASE);
+      sem_post((sem_t *)sh->wake);
+      k0 = k;
+      pending = 1;
+      sh->requests++;
+    }
+    const double *check = NULL;
+    if (pending && k - k0 >= delta) {
+      const uint64_t a = __atomic_load_n(&sh->ans_seq, __ATOMIC_ACQUIRE);
+      if (!(a & 1) && sh->ans_k == k0) {
+        double x[9], p[18];
+        memcpy(x, sh->x_next, sizeof x);
+        memcpy(p, sh->pred, sizeof p);
+        __atomic_thread_fence(__ATOMIC_ACQUIRE);
+        if (__atomic_load_n(&sh->ans_seq, __ATOMIC_ACQUIRE) == a) { /* a consistent copy */
+          memcpy(xn, x, sizeof xn);
+          memcpy(pred, p, sizeof pred);
+          pending = 0;
+          check = pred;
+          if (k - k0 > delta) sh->late++;
+          sh->taken_tick[k0 / P] = k;
+        }
+      }
+    }
+    const FrHold h = {xp, xn, (int)(k - k0), P, delta, check, sh->npred};
+    fr_tick(j, 0, (int)k, &h);
+    __atomic_store_n(&sh->tick, k + 1, __ATOMIC_RELEASE);
+  }
+  sem_post((sem_t *)sh->wake); /* let the policy thread see the end */
+  return NULL;
+}
+
+/* Start the loop thread (SCHED_FIFO 50 when allowed: sh->fifo says which); 0 on success. */
+int rt_start(RtShared *sh) {
+  sem_t *sem = (sem_t *)malloc(sizeof(sem_t));
+  pthread_t *th = (pthread_t *)malloc(sizeof(pthread_t));
+  if (!sem || !th || sem_init(sem, 0, 0) != 0) return -1;
+  sh->wake = sem;
+  sh->thread = th;
+  pthread_attr_t attr;
+  pthread_attr_init(&attr);
+  struct sched_param prm = {.sched_priority = 50};
+  pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
+  pthread_attr_setschedpolicy(&attr, SCHED_FIFO);
+  pthread_attr_setschedparam(&attr, &prm);
+  sh->fifo = pthread_create(th, &attr, rt_main, sh) == 0;
+  pthread_attr_destroy(&attr);
+  if (!sh->fifo && pthread_create(th, NULL, rt_main, sh) != 0) return -2; /* not allowed: SCHED_OTHER */
+  return 0;
+}
+
+/* Wait up to timeout_s for a request (or the end); 1 if woken, 0 on timeout. */
+int rt_wait(RtShared *sh, double timeout_s) {
+  struct timespec t;
+  clock_gettime(CLOCK_REALTIME, &t);
+  const long ns = (long)(timeout_s * 1e9);
+  t.tv_sec += ns / 1000000000L;
+  t.tv_nsec += ns % 1000000000L;
+  if (t.tv_nsec >= 1000000000L) {
+    t.tv_nsec -= 1000000000L;
+    t.tv_sec += 1;
+  }
+  return sem_timedwait((sem_t *)sh->wake, &t) == 0;
+}
+
+/* Wait for the loop thread to end. */
+int rt_join(RtShared *sh) {
+  if (!sh->thread) return -1;
+  pthread_join(*(pthread_t *)sh->thread, NULL);
+  free(sh->thread);
+  sh->thread = NULL;
+  return 0;
+}
+
+/* Free the semaphore, once no thread waits on it any more (after rt_join and the policy's end). */
+void rt_free(RtShared *sh) {
+  if (!sh->wake) return;
+  sem_destroy((sem_t *)sh->wake);
+  free(sh->wake);
+  sh->wake = NULL;
+}
+
+int64_t rt_now_ns(void) { return now_ns(); }
 
 /* ---- the boundary with Python ----
 
@@ -640,11 +827,20 @@ static const FieldInfo FR_ENV_FIELDS[] = {
   FI(FrEnv, stopped), FI(FrEnv, reason), FI(FrEnv, reason_joint), FI(FrEnv, ev),
   FI(FrEnv, reason_value), FI(FrEnv, cur_height), {NULL, 0, 0}};
 
+static const FieldInfo RT_SHARED_FIELDS[] = {
+  FI(RtShared, req_seq), FI(RtShared, req_k), FI(RtShared, s_res), FI(RtShared, ans_seq), FI(RtShared, ans_k),
+  FI(RtShared, x_next), FI(RtShared, pred), FI(RtShared, stop), FI(RtShared, policy_failed),
+  FI(RtShared, period), FI(RtShared, delta), FI(RtShared, npred), FI(RtShared, fifo), FI(RtShared, nticks),
+  FI(RtShared, tick), FI(RtShared, requests), FI(RtShared, policy_misses), FI(RtShared, late),
+  FI(RtShared, start_ns), FI(RtShared, taken_tick), FI(RtShared, wake), FI(RtShared, thread), FI(RtShared, job),
+  {NULL, 0, 0}};
+
 /* The fields of struct `name` ("FlJob", "FrJob", "FrEnv"), ending in {NULL, 0, 0}; NULL if unknown. */
 const FieldInfo *bil_layout(const char *name) {
   if (strcmp(name, "FlJob") == 0) return FL_JOB_FIELDS;
   if (strcmp(name, "FrJob") == 0) return FR_JOB_FIELDS;
   if (strcmp(name, "FrEnv") == 0) return FR_ENV_FIELDS;
+  if (strcmp(name, "RtShared") == 0) return RT_SHARED_FIELDS;
   return NULL;
 }
 
@@ -652,6 +848,7 @@ size_t bil_struct_size(const char *name) {
   if (strcmp(name, "FlJob") == 0) return sizeof(FlJob);
   if (strcmp(name, "FrJob") == 0) return sizeof(FrJob);
   if (strcmp(name, "FrEnv") == 0) return sizeof(FrEnv);
+  if (strcmp(name, "RtShared") == 0) return sizeof(RtShared);
   return 0;
 }
 

@@ -165,8 +165,9 @@ def _build() -> ctypes.CDLL:
         os.close(fd)
         try:
             # no FMA contraction and no fast-math: every operation rounds as numpy's does
-            cmd = [cc, "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", f"-I{include}",
-                   "-o", tmp, str(SOURCE), str(mjlib), f"-Wl,-rpath,{mjlib.parent}", "-lm"]  # fmt: skip
+            cmd = [cc, "-O2", "-fPIC", "-shared", "-pthread", "-ffp-contract=off", "-fno-fast-math",
+                   f"-I{include}", "-o", tmp, str(SOURCE), str(mjlib), f"-Wl,-rpath,{mjlib.parent}",
+                   "-lm"]  # fmt: skip
             subprocess.run(cmd, check=True, capture_output=True, text=True)
             os.replace(tmp, out)
         finally:

@@ -155,6 +155,12 @@ class CompiledSlaves:
         self._threads = max(1, min(b, threads or len(os.sched_getaffinity(0))))
         self._pool = ThreadPoolExecutor(self._threads) if self._threads > 1 else None
 
+    @property
+    def job(self) -> _Job:
+        """The filled job (constants, env state, outputs): what the real-time servo thread
+        (``rt_start``, runtime/servo.py) ticks one env of."""
+        return self._job
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown()

@@ -1,0 +1,115 @@
+"""sim-realtime with the servo tick in C (runtime/servo.py, issue 19): with a policy that
+meets δ the record is the batch runner's at the same δ and seed; late answers, policy
+failures and signals end or count as they should."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.runtime import servo
+from bilateral_il.runtime.api import realtime_run
+from bilateral_il.task import HeightSchedule
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "execution"))
+from test_runner_compiled import Press  # noqa: E402
+
+pytestmark = pytest.mark.skipif(servo.available() is not None, reason="no compiled loop here")
+H45 = HeightSchedule.parse("45")
+
+
+class Slow(Press):
+    """:class:`Press` that takes ``sleep_s`` per step."""
+
+    def __init__(self, heights_m, sleep_s: float, **kw):
+        super().__init__(heights_m, **kw)
+        self.sleep_s = sleep_s
+
+    def step(self, s_res, m_prev=None):
+        import time
+
+        time.sleep(self.sleep_s)
+        return super().step(s_res, m_prev)
+
+
+@pytest.mark.parametrize("command", ["fb", "conv"])
+def test_a_policy_that_meets_delta_gives_the_batch_record(command):
+    s = RunSettings(duration_s=0.8, command=command, policy_latency_ms=8)
+    rr, session = realtime_run(Press([0.045]), "sim-realtime", s, H45, 3)
+    rt = session.realtime
+    assert rt["servo"] == "C" and session.ended_by == "completed" and rt["ticks"] == 800
+    assert rt["late_predictions"] == 0 and rt["policy_misses"] == 0 and rt["policy_requests"] == 40
+    assert rt["policy_latency_p99_ms"] < 8
+    for engine in ("c", "python"):
+        batch = run_autonomous(Press([0.045]), [H45], [3], s, engine=engine)[0]
+        assert np.abs(batch.record["truth.theta_s"] - rr.record["truth.theta_s"]).max() <= 1e-9
+        for name in batch.record:  # in fact the same bits: the same compiled tick
+            assert np.array_equal(batch.record[name], rr.record[name], equal_nan=True), (engine, name)
+        assert {k: rr.meta[k] for k in batch.meta} == batch.meta
+    assert rr.record["truth.contact_force_n"].max() > 0.3  # it did press on the paper
+
+
+def test_a_late_policy_is_counted_and_the_previous_command_goes_on():
+    s = RunSettings(duration_s=0.4, command="conv", policy_latency_ms=2)
+    rr, session = realtime_run(Slow([0.045], 0.006), "sim-realtime", s, H45, 3)
+    rt = session.realtime
+    assert rt["late_predictions"] >= 15
+    assert rt["late_predictions"] + rt["policy_misses"] <= rt["policy_requests"]
+    assert rr.meta["late_predictions"] == rt["late_predictions"]
+    c = rr.record["command.state"]
+    for k in range(20, 400, 20):  # no new command before the answer: frames k .. k + 5 hold
+        np.testing.assert_array_equal(c[k : k + 5], np.repeat(c[k - 1][None], 5, axis=0))
+
+
+def test_a_policy_that_raises_stops_the_slave_in_the_damped_hold():
+    s = RunSettings(duration_s=0.5, command="fb", policy_latency_ms=5)
+    rr, session = realtime_run(Press([0.045], fail_at=5), "sim-realtime", s, H45, 3)
+    assert session.ended_by == "policy failure" and rr.stop_reason == "policy raised RuntimeError: diverged"
+    assert 0.080 <= rr.meta["stop_time_s"] <= 0.100  # asked at 80 ms; the tick sees it at the next ticks
+    assert len(rr.record["observation.state"]) == 500  # recorded to the end, as in the batch runner
+
+
+def test_sigint_ends_the_run_with_the_record_so_far():
+    s = RunSettings(duration_s=3.0, command="conv", policy_latency_ms=5)
+    timer = threading.Timer(0.4, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        rr, session = realtime_run(Press([0.045]), "sim-realtime", s, H45, 3)
+    finally:
+        timer.cancel()
+    assert session.ended_by == "SIGINT" and 100 < session.ticks < 2000
+    assert len(rr.record["observation.state"]) == session.ticks
+
+
+def test_run_trials_on_sim_realtime_one_after_another(tmp_path, capsys):
+    import torch
+
+    from bilateral_il.cli import main
+    from bilateral_il.policies import make_config, make_model
+    from bilateral_il.policies.checkpoint import save_checkpoint
+    from bilateral_il.policies.normalization import NormStats
+
+    torch.manual_seed(0)
+    model = make_model(make_config("s2sm", hidden_size=8, num_layers=1, autoregression=1))
+    norm = NormStats(np.zeros(9), np.ones(9), np.zeros(9), np.ones(9))
+    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
+    ckpt = save_checkpoint(tmp_path / "ckpt", model, norm, {"results": {"epochs": 0}})
+    out = tmp_path / "run"
+    code = main(["run", "--model", str(ckpt), "--device", "sim-realtime", "--trials", "2",
+                 "--duration-s", "0.5", "--command", "fb", "--out", str(out)])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert [t["seed"] for t in summary["trials"]] == [0, 1] and "late_predictions" in summary
+    for seed in (0, 1):
+        meta = json.loads((out / f"seed-{seed}" / "meta.json").read_text())
+        assert meta["servo"] == "C" and meta["policy_latency_ms"] == servo.DEFAULT_REALTIME_LATENCY_MS
+        assert meta["seed"] == seed
+    assert "C tick" in capsys.readouterr().out
