@@ -1,30 +1,36 @@
-"""Speed of ``collect`` (simulation, summaries and dataset writing) against its parts (prints numbers).
+"""Speed of ``collect`` (simulation, summaries and dataset writing) against MuJoCo's bare stepping.
 
-Default: 64 trials of 13 s (16 at each of 70, 55, 45 and 19 mm) at the default batch size
-(``collect.default_batch_size``). In the same run, as baselines: the same trials simulated by
-the compiled loop alone (no summaries, no writing) on the same threads, and the bare
-``mj_step`` of the same single-env model for the same simulated time. Rates are
-simulated trial-seconds per second, aggregate over the trials: wall clock (what a user
-waits; needs idle cores, so the load average is printed) and this process's CPU time (all
-threads summed; not affected by other processes). Goal (issue 11): >= 300x real time in
-aggregate, writing included.
+Default: 64 trials of 13 s at 45 mm, the default batch size. In the same run, as the
+baseline: ``mj_step`` alone of the same single-env model (the compiled loop's), pen pressed on
+the paper, for the same simulated time, on one thread per core (MuJoCo releases the GIL), once
+before and once after ``collect`` (their mean is the baseline; the load average is printed).
+Rates are simulated trial-seconds per second of wall clock, aggregate over the trials;
+process start-up is excluded. Also: the same trials simulated by the compiled loop alone
+(no summaries, no writing), to tell the simulation's share from the writer's; the CPU-time ratio (this process's CPU, all threads,
+which other processes do not change), and the writer's cost per episode (``add_episode``,
+wall and CPU) from the first to the last episode, which should stay flat.
 
-    python benchmarks/collect_speed.py [--trials-per-height 16] [--batch-size N]
+Goal (issue 20): collect >= 0.75 of the bare stepping on all cores, writing included.
+
+    python benchmarks/collect_speed.py [--trials 64] [--height-mm 45] [--duration-s 13]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
+import threading
 import time
 
+import mujoco
+
+from bilateral_il.datasets import writer as writer_mod
 from bilateral_il.sim.world import SimConfig
 from bilateral_il.task import HeightSchedule
-from bilateral_il.teleop.collect import collect, default_batch_size, episode_seed
+from bilateral_il.teleop import collect as collect_mod
 from bilateral_il.teleop.loop import TeleopSettings, run_teleop
-
-HEIGHTS_MM = (70.0, 55.0, 45.0, 19.0)
 
 
 def load() -> str:
@@ -32,45 +38,98 @@ def load() -> str:
     return f"load average {a:.2f} {b:.2f} {c:.2f} on {os.cpu_count()} cores"
 
 
-def main() -> None:
-    import sys
-
+def bare_rate(trials: int, duration_s: float, threads: int) -> tuple[float, float]:
+    """(wall-clock rate, CPU-time rate) of bare mj_step on ``threads`` threads, for the same trials."""
     sys.path.insert(0, os.path.dirname(__file__))
-    from sim_speed import bare_single_model_rate
+    from sim_speed import _pressed_world
 
+    sim = SimConfig()
+    world = _pressed_world(1, sim)
+    steps = int(round(duration_s / sim.control_period_s)) * sim.substeps
+    per_thread = [trials // threads + (i < trials % threads) for i in range(threads)]
+    datas = [[mujoco.MjData(world.model) for _ in range(k)] for k in per_thread]
+    for group in datas:
+        for d in group:
+            mujoco.mj_copyData(d, world.model, world.data)
+
+    def work(group: list) -> None:
+        for d in group:
+            mujoco.mj_step(world.model, d, nstep=steps)
+
+    pool = [threading.Thread(target=work, args=(g,)) for g in datas]
+    c0, t0 = time.process_time(), time.perf_counter()
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    return trials * duration_s / wall, trials * duration_s / cpu
+
+
+class TimedWriter(writer_mod.DatasetWriter):
+    """The dataset writer, timing each ``add_episode`` (wall and this thread's CPU)."""
+
+    times: list[tuple[float, float]] = []
+
+    def add_episode(self, record, meta, task=writer_mod.v3.DEFAULT_TASK):  # noqa: D102
+        c0, t0 = time.thread_time(), time.perf_counter()
+        index = super().add_episode(record, meta, task)
+        TimedWriter.times.append((time.perf_counter() - t0, time.thread_time() - c0))
+        return index
+
+
+def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--trials-per-height", type=int, default=16)
+    ap.add_argument("--trials", type=int, default=64)
+    ap.add_argument("--height-mm", type=float, default=45.0)
     ap.add_argument("--duration-s", type=float, default=13.0)
     ap.add_argument("--batch-size", type=int, default=None, help="default: collect's default")
     args = ap.parse_args()
-    settings = TeleopSettings(duration_s=args.duration_s)
-    batch = args.batch_size or default_batch_size(settings)
-    n = len(HEIGHTS_MM) * args.trials_per_height
-    sim_s = n * args.duration_s
+    cores = len(os.sched_getaffinity(0))
+    sim_s = args.trials * args.duration_s
     run_teleop([HeightSchedule.constant(45.0)], [0], TeleopSettings(duration_s=0.01))  # build the C loop
-    print(f"{n} trials x {args.duration_s:g} s = {sim_s:.0f} simulated s; batch {batch}; {load()}")
+    print(f"{args.trials} trials x {args.duration_s:g} s at {args.height_mm:g} mm = {sim_s:.0f} simulated s; "
+          f"{cores} cores; {load()}")  # fmt: skip
+    bare_before = bare_rate(args.trials, args.duration_s, cores)
+    collect_mod.DatasetWriter = TimedWriter  # collect() looks the writer up at call time
     with tempfile.TemporaryDirectory() as tmp:
         c0, t0 = time.process_time(), time.perf_counter()
-        collect(f"{tmp}/data", list(HEIGHTS_MM), args.trials_per_height, args.duration_s, 0,
-                batch_size=args.batch_size, quiet=True)  # fmt: skip
+        collect_mod.collect(f"{tmp}/data", [args.height_mm], args.trials, args.duration_s, 0,
+                            batch_size=args.batch_size, quiet=True)  # fmt: skip
         cpu, wall = time.process_time() - c0, time.perf_counter() - t0
-    print(f"collect, writing included:     wall {wall:6.1f} s ({sim_s / wall:6.1f}x)   "
-          f"CPU {cpu:6.1f} s ({sim_s / cpu:6.1f}x)   goal >= 300x")  # fmt: skip
-    jobs = [h for h in HEIGHTS_MM for _ in range(args.trials_per_height)]
+    batch = args.batch_size or collect_mod.default_batch_size(TeleopSettings(duration_s=args.duration_s))
+    settings = TeleopSettings(duration_s=args.duration_s)
     c0, t0 = time.process_time(), time.perf_counter()
-    for b0 in range(0, n, batch):  # baseline: the same trials, simulated only
-        hs = jobs[b0 : b0 + batch]
-        seeds = [episode_seed(0, b0 + i) for i in range(len(hs))]
-        run_teleop([HeightSchedule.constant(h) for h in hs], seeds, settings)
-    cpu_s, wall_s = time.process_time() - c0, time.perf_counter() - t0
-    print(f"simulation only (C loop):      wall {wall_s:6.1f} s ({sim_s / wall_s:6.1f}x)   "
-          f"CPU {cpu_s:6.1f} s ({sim_s / cpu_s:6.1f}x)")  # fmt: skip
-    bare = bare_single_model_rate(8, SimConfig(), int(args.duration_s * 1000))
-    cores = len(os.sched_getaffinity(0))
-    print(f"bare mj_step, same model:      CPU {sim_s / bare:6.1f} s ({bare:6.1f}x); "
-          f"on {cores} idle cores at best {bare * cores:.0f}x wall")  # fmt: skip
-    print(f"writing and summaries cost {cpu - cpu_s:.1f} CPU s ({(cpu - cpu_s) / n * 1e3:.0f} ms per trial); "
-          f"after: {load()}")  # fmt: skip
+    for b0 in range(0, args.trials, batch):  # the same trials (seeds), simulated only
+        seeds = [collect_mod.episode_seed(0, i) for i in range(b0, min(b0 + batch, args.trials))]
+        run_teleop([HeightSchedule.constant(args.height_mm)] * len(seeds), seeds, settings)
+    sim_cpu, sim_wall = time.process_time() - c0, time.perf_counter() - t0
+    bare_after = bare_rate(args.trials, args.duration_s, cores)
+    bare_wall = (bare_before[0] + bare_after[0]) / 2
+    bare_cpu = (bare_before[1] + bare_after[1]) / 2
+    rate, rate_cpu = sim_s / wall, sim_s / cpu
+    print(f"bare mj_step, {cores} threads:     wall {bare_before[0]:6.1f}x before, "
+          f"{bare_after[0]:6.1f}x after; CPU {bare_cpu:6.1f}x per core")  # fmt: skip
+    print(f"collect, writing included:   wall {wall:6.1f} s ({rate:6.1f}x)   "
+          f"CPU {cpu:6.1f} s ({rate_cpu:6.1f}x)")  # fmt: skip
+    print(f"simulation only (C loop):    wall {sim_wall:6.1f} s ({sim_s / sim_wall:6.1f}x)   "
+          f"CPU {sim_cpu:6.1f} s ({sim_s / sim_cpu:6.1f}x)")  # fmt: skip
+    print(f"ratio collect / bare stepping: wall {rate / bare_wall:.2f}, CPU {rate_cpu / bare_cpu:.2f}   "
+          f"(goal >= 0.75); simulation only / bare: CPU {sim_s / sim_cpu / bare_cpu:.2f}")  # fmt: skip
+    print(f"collect's CPU beyond the simulation (summaries, writing): {cpu - sim_cpu:.1f} s, "
+          f"{(cpu - sim_cpu) / args.trials * 1e3:.0f} ms per trial")  # fmt: skip
+    times = TimedWriter.times
+    n = len(times)
+    k = max(1, min(8, n // 4))
+    first_w, last_w = (sum(w for w, _ in part) / len(part) * 1e3 for part in (times[:k], times[-k:]))
+    first_c, last_c = (sum(c for _, c in part) / len(part) * 1e3 for part in (times[:k], times[-k:]))
+    print(f"add_episode per episode, episodes 1-{k} vs {n - k + 1}-{n}: wall {first_w:.0f} -> "
+          f"{last_w:.0f} ms, CPU {first_c:.0f} -> {last_c:.0f} ms")  # fmt: skip
+    marks = sorted({0, 1, n // 4, n // 2, 3 * n // 4, n - 1})
+    print("  episode:  " + "  ".join(f"{i + 1:>5d}" for i in marks))
+    print("  wall ms:  " + "  ".join(f"{times[i][0] * 1e3:5.0f}" for i in marks))
+    print("  CPU ms:   " + "  ".join(f"{times[i][1] * 1e3:5.0f}" for i in marks))
+    print(f"after: {load()}")
 
 
 if __name__ == "__main__":

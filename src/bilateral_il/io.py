@@ -55,9 +55,10 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically (numpy values allowed)."""
-    text = json.dumps(obj, indent=2, default=_json_default, allow_nan=False)
+def write_json_atomic(path: str | os.PathLike[str], obj: Any, indent: int | None = 2) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically (numpy values allowed); ``indent=None``:
+    one line, with the C encoder (several times faster for large objects)."""
+    text = json.dumps(obj, indent=indent, default=_json_default, allow_nan=False)
     write_bytes_atomic(path, (text + "\n").encode())
 
 

@@ -131,7 +131,7 @@ def test_interrupt_during_commit_keeps_finished_episodes(tmp_path: Path, monkeyp
     real = writer_mod._write_parquet_atomic
 
     def interrupted(path: Path, table: pa.Table) -> None:
-        if "episodes" in str(path) and table.num_rows == 3:
+        if "episodes" in str(path) and path.name == "file-002.parquet":
             raise KeyboardInterrupt  # Ctrl-C just before the 3rd episode's commit
         real(path, table)
 

@@ -92,9 +92,14 @@ def test_files_follow_lerobot_v3_layout(tmp_path: Path) -> None:
     assert str(data.schema.field("truth.contact_force_n").type) == "double"  # shape (1,)
     assert data.column("index").to_pylist() == list(range(T, 2 * T))  # global frame index
     assert data.column("timestamp").to_numpy()[1] == np.float32(0.001)
-    eps = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    # one episodes file per episode, numbered as its data file, each written once
+    files = sorted((root / "meta/episodes").rglob("*.parquet"))
+    assert [f.relative_to(root).as_posix() for f in files] == [
+        "meta/episodes/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-001.parquet"]  # fmt: skip
+    eps = [r for f in files for r in pq.read_table(f).to_pylist()]
     assert [(e["dataset_from_index"], e["dataset_to_index"]) for e in eps] == [(0, T), (T, 2 * T)]
     assert [e["data/file_index"] for e in eps] == [0, 1] and eps[1]["seed"] == 4
+    assert [e["meta/episodes/file_index"] for e in eps] == [0, 1]
     tasks = pq.read_table(root / "meta/tasks.parquet").to_pydict()
     assert tasks["__index_level_0__"] == ["draw arcs through A and B"]
     # stats.json: per channel over all frames of all episodes, as LeRobot aggregates them
@@ -220,3 +225,38 @@ def test_second_writer_is_locked_out(tmp_path: Path) -> None:
     with DatasetWriter(root), pytest.raises(UserError, match="another writer"):
         DatasetWriter(root, append=True)
     DatasetWriter(root, append=True).close()  # lock released on close
+
+
+def test_an_episode_writes_new_files_and_rewrites_only_info_stats(tmp_path: Path) -> None:
+    """Append-only: a later episode leaves every earlier data and episodes file untouched."""
+    root = tmp_path / "demos"
+    with DatasetWriter(root) as w:
+        w.add_episode(demo_record(1), demo_meta(1))
+        w.add_episode(demo_record(2), demo_meta(2))
+        before = {p: (p.stat().st_ino, p.read_bytes()) for p in root.rglob("*.parquet")}
+        w.add_episode(demo_record(3), demo_meta(3))
+    after = {p: (p.stat().st_ino, p.read_bytes()) for p in root.rglob("*.parquet")}
+    assert {p: after[p] for p in before} == before  # same inode, same bytes
+    new = sorted(p.relative_to(root).as_posix() for p in set(after) - set(before))
+    assert new == ["data/chunk-000/file-002.parquet", "meta/episodes/chunk-000/file-002.parquet"]
+    assert json.loads((root / "meta/info.json").read_text())["total_episodes"] == 3
+
+
+def test_a_dataset_with_one_episodes_file_is_read_and_appended_to(tmp_path: Path) -> None:
+    """Datasets written before the one-file-per-episode index: every row in file-000."""
+    root = tmp_path / "demos"
+    records = write(root, [1, 2])
+    files = sorted((root / "meta/episodes").rglob("*.parquet"))
+    table = pa.concat_tables([pq.read_table(f) for f in files])
+    for f in files:
+        f.unlink()
+    pq.write_table(table.set_column(table.schema.get_field_index("meta/episodes/file_index"),
+                                    "meta/episodes/file_index", pa.array([0, 0], pa.int64())),
+                   root / "meta/episodes/chunk-000/file-000.parquet")  # fmt: skip
+    assert len(load_dataset(root).episodes) == 2
+    records += write(root, [3], append=True)
+    ds = load_dataset(root)
+    assert [e.meta["seed"] for e in ds.episodes] == [1, 2, 3]
+    for ep, rec in zip(ds.episodes, records, strict=True):
+        assert_same(ep, rec)
+    assert (root / "meta/episodes/chunk-000/file-002.parquet").is_file()

@@ -13,11 +13,8 @@ two cannot drift apart. The layout follows ``lerobot.datasets.utils`` of LeRobot
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import warnings
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -39,7 +36,8 @@ INFO_PATH = "meta/info.json"
 STATS_PATH = "meta/stats.json"
 TASKS_PATH = "meta/tasks.parquet"
 EPISODES_DIR = "meta/episodes"
-EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
+EPISODES_FILE = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+EPISODES_PATH = EPISODES_FILE.format(chunk_index=0, file_index=0)  # the first episode's row
 DATA_DIR = "data"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 
@@ -54,9 +52,6 @@ DEFAULT_FEATURES: dict[str, dict[str, Any]] = {
 
 #: Columns whose values may be NaN (autonomous runs: no prediction before the first one).
 NAN_ALLOWED = frozenset({"prediction.slave", "prediction.master"})
-
-#: Quantiles LeRobot 0.4.4 stores beside min/max/mean/std/count.
-QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 
 #: Required columns of ``meta/episodes/*.parquet`` (LeRobot's own, then ours).
 EPISODE_INDEX_COLUMNS = (
@@ -77,6 +72,12 @@ def data_path(episode_file: int) -> str:
     """Relative path of the ``episode_file``-th data file (one episode per file)."""
     chunk, file = divmod(episode_file, CHUNKS_SIZE)
     return DATA_PATH.format(chunk_index=chunk, file_index=file)
+
+
+def episodes_path(episode_file: int) -> str:
+    """Relative path of the episodes file (one row) of the ``episode_file``-th data file."""
+    chunk, file = divmod(episode_file, CHUNKS_SIZE)
+    return EPISODES_FILE.format(chunk_index=chunk, file_index=file)
 
 
 def data_location(episode_file: int) -> tuple[int, int]:
@@ -116,8 +117,9 @@ def make_info(features: dict[str, dict[str, Any]]) -> dict[str, Any]:
         "features": features,
         "bilateral_il": {
             "package_version": __version__,
-            "layout": "one episode per data file; meta/episodes/chunk-000/file-000.parquet "
-            "is rewritten atomically after each episode and is the source of truth",
+            "layout": "one episode per data file and one row per episodes file "
+            "(meta/episodes/chunk-CCC/file-FFF.parquet, numbered as the data file), each "
+            "written once, atomically; the episodes files are the source of truth",
         },
     }
 
@@ -143,15 +145,15 @@ def data_schema(features: dict[str, dict[str, Any]]) -> pa.Schema:
     return pa.schema([pa.field(k, arrow_type(v), nullable=False) for k, v in features.items()])
 
 
-def data_table(
+def frame_columns(
     record: dict[str, np.ndarray],
     features: dict[str, dict[str, Any]],
     *,
     episode_index: int,
     global_start: int,
     task_index: int,
-) -> pa.Table:
-    """The Arrow table of one episode (``T`` rows) in LeRobot's data-file layout."""
+) -> dict[str, np.ndarray]:
+    """Every column of one episode's data file as numpy: the record's, then LeRobot's index columns."""
     n = len(next(iter(record.values())))
     frame = np.arange(n, dtype=np.int64)
     defaults = {
@@ -161,121 +163,36 @@ def data_table(
         "index": frame + global_start,
         "task_index": np.full(n, task_index, dtype=np.int64),
     }
-    arrays = []
-    for name, ft in features.items():
-        if name in defaults:
-            arrays.append(pa.array(defaults[name], type=arrow_type(ft)))
-            continue
-        values = np.ascontiguousarray(record[name], dtype=np.float64)
-        if tuple(ft["shape"]) == (1,):
-            arrays.append(pa.array(values.reshape(n), type=pa.float64()))
-        else:
-            flat = pa.array(values.reshape(-1), type=pa.float64())
-            arrays.append(pa.FixedSizeListArray.from_arrays(flat, ft["shape"][0]))
-    return pa.Table.from_arrays(arrays, schema=data_schema(features))
-
-
-def _nan_stats(values: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-channel stats over the finite values of ``values`` ``(T, k)``."""
-    with _quiet_nan():
-        if np.isnan(values).any():
-            quantiles = {k: np.nanquantile(values, q, axis=0) for k, q in QUANTILES.items()}
-        else:  # the same values as nanquantile (one partition per column), 10x faster
-            q = np.quantile(values, list(QUANTILES.values()), axis=0)  # (5, k)
-            quantiles = dict(zip(QUANTILES, q, strict=True))
-        return {
-            "min": np.nanmin(values, axis=0),
-            "max": np.nanmax(values, axis=0),
-            "mean": np.nanmean(values, axis=0),
-            "std": np.nanstd(values, axis=0),
-            **quantiles,
-        }
-
-
-@contextlib.contextmanager
-def _quiet_nan() -> Iterator[None]:
-    """Silence numpy's 'All-NaN slice' warnings inside the nan-aware reductions."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        yield
-
-
-def episode_stats(table: pa.Table, features: dict[str, dict[str, Any]]) -> dict[str, dict[str, np.ndarray]]:
-    """LeRobot-style stats of one episode: per feature min/max/mean/std/count/quantiles.
-
-    Each value has the feature's shape (``(1,)`` for scalars); ``count`` is ``[T]``.
-    NaN (allowed in prediction columns) is left out of the reductions.
-    """
-    out: dict[str, dict[str, np.ndarray]] = {}
-    n = table.num_rows
-    for name, ft in features.items():
-        values = column_values(table.column(name), ft).astype(np.float64)
-        stats = _nan_stats(values)
-        stats["count"] = np.array([n], dtype=np.int64)
-        out[name] = stats
-    return out
-
-
-def aggregate_stats(stats_list: list[dict[str, dict[str, np.ndarray]]]) -> dict[str, dict]:
-    """Combine per-episode stats as ``lerobot.datasets.compute_stats.aggregate_stats`` does."""
-    out: dict[str, dict[str, np.ndarray]] = {}
-    keys = [k for k in stats_list[0]] if stats_list else []
-    for key in keys:
-        items = [s[key] for s in stats_list if key in s]
-        counts = np.stack([np.asarray(s["count"], dtype=np.float64) for s in items])  # (E, 1)
-        means = np.stack([s["mean"] for s in items])
-        var = np.stack([s["std"] ** 2 for s in items])
-        total = counts.sum(axis=0)
-        with np.errstate(invalid="ignore", divide="ignore"), _quiet_nan():
-            mean = np.nansum(means * counts, axis=0) / total
-            variance = np.nansum((var + (means - mean) ** 2) * counts, axis=0) / total
-            agg = {
-                "min": np.nanmin(np.stack([s["min"] for s in items]), axis=0),
-                "max": np.nanmax(np.stack([s["max"] for s in items]), axis=0),
-                "mean": mean,
-                "std": np.sqrt(variance),
-                "count": total.astype(np.int64),
-            }
-            for q in QUANTILES:
-                agg[q] = np.nansum(np.stack([s[q] for s in items]) * counts, axis=0) / total
-        out[key] = agg
-    return out
-
-
-def stats_to_json(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, dict[str, list]]:
-    """Stats as JSON lists; a value with no finite data becomes ``null``."""
-
-    def clean(v: np.ndarray) -> list:
-        return [
-            None if isinstance(x, float) and not math.isfinite(x) else x
-            for x in np.asarray(v).reshape(-1).tolist()
-        ]
-
-    return {k: {s: clean(v) for s, v in d.items()} for k, d in stats.items()}
-
-
-def stats_columns(stats: dict[str, dict[str, np.ndarray]]) -> dict[str, list[float]]:
-    """Flatten episode stats to ``stats/<feature>/<stat>`` columns (LeRobot's episodes file)."""
     return {
-        f"stats/{k}/{s}": np.asarray(v, dtype=np.float64).reshape(-1).tolist()
-        for k, d in stats.items()
-        for s, v in d.items()
+        name: defaults[name] if name in defaults else np.ascontiguousarray(record[name], dtype=np.float64)
+        for name in features
     }
 
 
-def stats_from_row(row: dict[str, Any], features: dict[str, dict[str, Any]]) -> dict:
-    """Inverse of :func:`stats_columns` for one episodes-file row."""
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for key in features:
-        d = {}
-        for s in ("min", "max", "mean", "std", "count", *QUANTILES):
-            v = row.get(f"stats/{key}/{s}")
-            if v is None:
-                break
-            d[s] = np.asarray(v, dtype=np.float64)
+_NUMPY_OF = {pa.float64(): np.float64, pa.float32(): np.float32, pa.int64(): np.int64}
+
+
+def _numeric_array(values: np.ndarray, typ: pa.DataType) -> pa.Array:
+    """A numpy vector as an Arrow array without a copy (and without pyarrow's pandas probe)."""
+    values = np.ascontiguousarray(values, dtype=_NUMPY_OF[typ])
+    return pa.Array.from_buffers(typ, len(values), [None, pa.py_buffer(values)])
+
+
+def data_table(columns: dict[str, np.ndarray], features: dict[str, dict[str, Any]]) -> pa.Table:
+    """The Arrow table of one episode (``T`` rows) in LeRobot's data-file layout.
+
+    ``columns``: :func:`frame_columns`.
+    """
+    arrays = []
+    for name, ft in features.items():
+        typ = arrow_type(ft)
+        values = columns[name]
+        if pa.types.is_fixed_size_list(typ):
+            flat = _numeric_array(values.reshape(-1), typ.value_type)
+            arrays.append(pa.FixedSizeListArray.from_arrays(flat, typ.list_size))
         else:
-            out[key] = d
-    return out
+            arrays.append(_numeric_array(values.reshape(-1), typ))
+    return pa.Table.from_arrays(arrays, schema=data_schema(features))
 
 
 def column_values(column: pa.ChunkedArray | pa.Array, feature: dict[str, Any]) -> np.ndarray:

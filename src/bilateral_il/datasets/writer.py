@@ -3,10 +3,13 @@
 Design (docs/datasets.md has the long version):
 
 - Every episode gets its own data file ``data/chunk-CCC/file-FFF.parquet`` (file number
-  = episode number, 1000 files per chunk folder); a file is never appended to or rewritten.
-- ``meta/episodes/chunk-000/file-000.parquet`` (one row per episode) is rewritten
-  atomically after the episode's data file is in place: that rename is the commit.
-  ``meta/stats.json`` and ``meta/info.json`` follow; a reader trusts ``meta/episodes``.
+  = episode number, 1000 files per chunk folder) and its own episodes file
+  ``meta/episodes/chunk-CCC/file-FFF.parquet`` (its one row: length, indices, stats,
+  metadata). Both are written once, atomically, and never appended to or rewritten: the
+  episodes file's rename, after the data file is in place, is the commit. An episode's
+  write cost does not grow with the dataset (the aggregate stats are merged incrementally,
+  :class:`~bilateral_il.datasets.stats.RunningStats`).
+- ``meta/stats.json`` and ``meta/info.json`` follow; a reader trusts ``meta/episodes``.
 - The first episode of a new (or overwritten) dataset is written into a hidden staging
   folder beside ``root`` which is then renamed onto ``root``: a dataset folder exists only
   once it holds a complete episode, and an old dataset is replaced only then.
@@ -32,6 +35,7 @@ import pyarrow.parquet as pq
 
 from bilateral_il import __version__
 from bilateral_il.datasets import lerobot_v3 as v3
+from bilateral_il.datasets import stats as st
 from bilateral_il.datasets.reader import is_dataset, read_index
 from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_path, check_replaceable, write_json_atomic, write_marker
@@ -54,11 +58,18 @@ def _write_parquet_atomic(path: Path, table: pa.Table) -> None:
         pq.write_table(table, tmp, compression="snappy")
 
 
+#: Data-file columns that keep parquet's page statistics (min/max): readers filter on them
+#: (LeRobot's ``episodes=[...]`` pushes ``episode_index`` down). Float signals skip them.
+_INDEX_COLUMNS = ["timestamp", "frame_index", "episode_index", "index", "task_index"]
+
+
 def _write_frames_atomic(path: Path, table: pa.Table) -> None:
-    """An episode's data file, without dictionary encoding: float signals rarely repeat, so
-    trying it costs 4x the write time and makes the file larger (docs/performance.md)."""
+    """An episode's data file, without dictionary encoding (float signals rarely repeat, so
+    trying it costs 4x the write time and makes the file larger) and with page statistics
+    only on the index columns (docs/performance.md)."""
     with atomic_path(path) as tmp:
-        pq.write_table(table, tmp, compression="snappy", use_dictionary=False)
+        pq.write_table(table, tmp, compression="snappy", use_dictionary=False,
+                       write_statistics=[c for c in _INDEX_COLUMNS if c in table.column_names])  # fmt: skip
 
 
 def _episodes_schema(stat_names: list[str]) -> pa.Schema:
@@ -150,8 +161,8 @@ class DatasetWriter:
         self._lock_fd: int | None = None
         self._features: dict[str, dict[str, Any]] | None = None
         self._tasks: list[str] = []
-        self._rows: pa.Table | None = None
-        self._stats: list[dict[str, dict[str, np.ndarray]]] = []
+        self._episodes = 0
+        self._stats = st.RunningStats()
         self._total_frames = 0
         self._next_file = 0
         self._live = False  # True once ``root`` is the dataset we write to
@@ -215,10 +226,9 @@ class DatasetWriter:
         idx = read_index(self.root)
         self._features = idx.info["features"]
         self._tasks = list(idx.tasks)
-        rows = idx.episodes_table
-        order = pa.array(sorted(range(rows.num_rows), key=lambda i: idx.rows[i]["episode_index"]))
-        self._rows = rows.take(order) if rows.num_rows else rows
-        self._stats = [v3.stats_from_row(r, self._features) for r in idx.rows]
+        self._episodes = len(idx.rows)
+        for r in idx.rows:
+            self._stats.add(st.stats_from_row(r, self._features))
         self._total_frames = idx.rows[-1]["dataset_to_index"] if idx.rows else 0
         self._next_file = 1 + max(
             (r["data/chunk_index"] * v3.CHUNKS_SIZE + r["data/file_index"] for r in idx.rows),
@@ -275,19 +285,16 @@ class DatasetWriter:
                 f"{self.root}: episode columns differ from the dataset's "
                 f"(missing {sorted(have - got)}, extra {sorted(got - have)})"
             )
-        index = 0 if self._rows is None else self._rows.num_rows
+        index = self._episodes
         new_task = task not in self._tasks
         if new_task:
             self._tasks.append(task)
         task_index = self._tasks.index(task)
-        table = v3.data_table(
-            values,
-            self._features,
-            episode_index=index,
-            global_start=self._total_frames,
-            task_index=task_index,
-        )
-        stats = v3.episode_stats(table, self._features)
+        start = self._total_frames
+        columns = v3.frame_columns(values, self._features, episode_index=index, global_start=start,
+                                   task_index=task_index)  # fmt: skip
+        table = v3.data_table(columns, self._features)
+        stats = st.episode_stats(columns)
         chunk, file = v3.data_location(self._next_file)
         row = {
             "episode_index": index,
@@ -297,41 +304,40 @@ class DatasetWriter:
             "data/file_index": file,
             "dataset_from_index": self._total_frames,
             "dataset_to_index": self._total_frames + length,
-            "meta/episodes/chunk_index": 0,
-            "meta/episodes/file_index": 0,
+            "meta/episodes/chunk_index": chunk,
+            "meta/episodes/file_index": file,
             "paper_height_mm": _float_or_none(meta.get("paper_height_mm")),
             "seed": _int_or_none(meta.get("seed")),
             "package_version": str(meta.get("package_version", __version__)),
             "meta_json": v3.meta_to_json(meta),
-            **v3.stats_columns(stats),
+            **st.stats_columns(stats),
         }
         schema = _episodes_schema([k for k in row if k.startswith("stats/")])
         new_row = pa.Table.from_pylist([row], schema=schema)
-        rows = (
-            new_row
-            if self._rows is None
-            else pa.concat_tables([self._rows, new_row], promote_options="default")
-        )
         try:
-            self._commit(table, rows, [*self._stats, stats], new_task)
+            self._commit(table, new_row, stats, new_task)
         except BaseException:
             if new_task:
                 self._tasks.pop()
             raise
-        self._rows = rows
-        self._stats.append(stats)
+        self._episodes += 1
+        self._stats.add(stats)
         self._total_frames += length
         self._next_file += 1
+        self._write_info_and_stats(self.root)
         return index
 
-    def _commit(self, table: pa.Table, rows: pa.Table, stats: list[dict], new_task: bool) -> None:
+    def _commit(self, table: pa.Table, row: pa.Table, stats: st.Stats, new_task: bool) -> None:
         if self._live:
-            self._write_episode_files(self.root, table, rows, stats, new_task)
+            self._write_episode_files(self.root, table, row, new_task)
             return
         parent = self.root.parent
         staging = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.staging-", dir=parent))
         try:
-            self._write_episode_files(staging, table, rows, stats, True)
+            self._write_episode_files(staging, table, row, True)
+            first = st.RunningStats()
+            first.add(stats)
+            self._write_meta(staging, 1, table.num_rows, first)
             write_marker(staging, "dataset")
             _fsync_dir(staging)
             if self.root.is_dir() and is_dataset(self.root):  # overwrite: swap folders
@@ -347,34 +353,30 @@ class DatasetWriter:
             raise
         self._live = True
 
-    def _write_episode_files(
-        self, root: Path, table: pa.Table, rows: pa.Table, stats: list[dict], new_task: bool
-    ) -> None:
-        _write_frames_atomic(root / v3.data_path(self._next_file), table)
+    def _write_episode_files(self, root: Path, table: pa.Table, row: pa.Table, new_task: bool) -> None:
+        data = root / v3.data_path(self._next_file)
+        _write_frames_atomic(data, table)
+        _fsync_dir(data.parent)  # the data file's name is on disk before the commit names it
         if new_task:
             _write_parquet_atomic(root / v3.TASKS_PATH, v3.tasks_table(self._tasks))
-        _write_parquet_atomic(root / v3.EPISODES_PATH, rows)  # the commit
-        _fsync_dir((root / v3.EPISODES_PATH).parent)
-        self._write_info_and_stats(root, rows=rows, stats=stats)
+        index = root / v3.episodes_path(self._next_file)
+        _write_parquet_atomic(index, row)  # the commit
+        _fsync_dir(index.parent)
 
-    def _write_info_and_stats(
-        self,
-        root: Path,
-        rows: pa.Table | None = None,
-        stats: list[dict[str, dict[str, np.ndarray]]] | None = None,
-    ) -> None:
-        rows = self._rows if rows is None else rows
-        stats = self._stats if stats is None else stats
-        if rows is None or self._features is None:
+    def _write_info_and_stats(self, root: Path) -> None:
+        """``meta/stats.json`` and ``meta/info.json`` of the committed episodes."""
+        self._write_meta(root, self._episodes, self._total_frames, self._stats)
+
+    def _write_meta(self, root: Path, episodes: int, frames: int, stats: st.RunningStats) -> None:
+        if self._features is None:
             return
-        lengths = rows.column("length").to_pylist()
-        if stats and all(stats):
-            write_json_atomic(root / v3.STATS_PATH, v3.stats_to_json(v3.aggregate_stats(stats)))
+        if episodes:
+            write_json_atomic(root / v3.STATS_PATH, st.stats_to_json(stats.result()), indent=None)
         info = v3.make_info(self._features)
-        info["total_episodes"] = len(lengths)
-        info["total_frames"] = int(sum(lengths))
+        info["total_episodes"] = episodes
+        info["total_frames"] = int(frames)
         info["total_tasks"] = len(self._tasks)
-        info["splits"] = {"train": f"0:{len(lengths)}"}
+        info["splits"] = {"train": f"0:{episodes}"}
         write_json_atomic(root / v3.INFO_PATH, info)
 
     # -- closing ---------------------------------------------------------------------
@@ -388,7 +390,7 @@ class DatasetWriter:
     @property
     def num_episodes(self) -> int:
         """Episodes in the dataset so far (committed ones)."""
-        return 0 if self._rows is None else self._rows.num_rows
+        return self._episodes
 
     def __enter__(self) -> DatasetWriter:
         return self
