@@ -38,6 +38,19 @@ EXPECTED = {
     ("train", "--lr"): (float, POSITIVE),
     ("train", "--input-noise"): (float, NONNEG),
     ("train", "--segment-steps"): (int, NONNEG),
+    ("train", "--chunk-size"): (int, AT_LEAST_1),
+    ("train", "--history"): (int, AT_LEAST_1),
+    ("train", "--dim-model"): (int, AT_LEAST_1),
+    ("train", "--heads"): (int, AT_LEAST_1),
+    ("train", "--feedforward"): (int, AT_LEAST_1),
+    ("train", "--enc-layers"): (int, AT_LEAST_1),
+    ("train", "--dec-layers"): (int, AT_LEAST_1),
+    ("train", "--dropout"): (float, lambda v: 0 <= v < 1),
+    ("train", "--kl-weight"): (float, NONNEG),
+    ("train", "--ensemble-coeff"): (float, lambda v: -1 <= v <= 1),
+    ("train", "--period-ms"): (int, lambda v: 10 <= v <= 20),  # then 10 or 20 (ACTTrainConfig)
+    ("train", "--batch-size"): (int, AT_LEAST_1),
+    ("train", "--steps-per-epoch"): (int, AT_LEAST_1),
     ("run", "--duration-s"): (float, POSITIVE),
     ("run", "--seed"): (int, NONNEG),
     ("run", "--trials"): (int, AT_LEAST_1),
@@ -143,4 +156,4 @@ def test_every_command_module_is_listed():
     import bilateral_il.commands as pkg
 
     modules = {p.stem for p in importlib.resources.files(pkg).iterdir() if p.name.endswith(".py")}
-    assert modules - {"__init__", "_common"} == set(cli.COMMANDS)
+    assert {m for m in modules if not m.startswith("_")} == set(cli.COMMANDS)

@@ -24,8 +24,8 @@ def random_model(kind: str, seed: int = 0):
     return model.eval()
 
 
-def test_registry_holds_the_three_models() -> None:
-    assert POLICIES.names() == ["s2m", "s2sm", "sm2sm"]
+def test_registry_holds_the_three_models_and_act() -> None:
+    assert POLICIES.names() == ["act", "s2m", "s2sm", "sm2sm"]
 
 
 @pytest.mark.parametrize("kind", ["s2m", "sm2sm", "s2sm"])

@@ -1,4 +1,4 @@
-"""``bilateral-il train``: train S2M / SM2SM / S2SM on a demonstration dataset (Sec. III-B)."""
+"""``bilateral-il train``: train S2M / SM2SM / S2SM (Sec. III-B) or ACT on a demonstration dataset."""
 
 from __future__ import annotations
 
@@ -14,9 +14,16 @@ from bilateral_il.commands._common import (
     positive_int,
     record_given_options,
 )
+from bilateral_il.commands._train_act import (
+    act_config_from_args,
+    act_resumed_config,
+    add_act_arguments,
+    check_act_options,
+)
 from bilateral_il.errors import UserError
+from bilateral_il.training.act_trainer import ACTTrainConfig, train_any
 from bilateral_il.training.resume import read_state_meta
-from bilateral_il.training.trainer import DEFAULT_EPOCHS, TrainConfig, train
+from bilateral_il.training.trainer import DEFAULT_EPOCHS, TrainConfig
 
 _DEFAULTS = TrainConfig()
 
@@ -30,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", required=True, metavar="DIR", help="dataset folder (LeRobot v3)")
     p.add_argument("--out", required=True, metavar="DIR", help="run folder to write")
-    p.add_argument("--model", default=_DEFAULTS.model, help="s2m, sm2sm or s2sm")
+    p.add_argument("--model", default=_DEFAULTS.model, help="s2m, sm2sm, s2sm or act")
     p.add_argument(
         "--autoregression",
         type=positive_int,
@@ -71,11 +78,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "training settings; an option given here must equal the saved one",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_act_arguments(p)
     record_given_options(p)
     p.set_defaults(func=run)
 
 
-def _config_from_args(args: argparse.Namespace) -> TrainConfig:
+def _config_from_args(args: argparse.Namespace) -> TrainConfig | ACTTrainConfig:
+    if args.model == "act":
+        return act_config_from_args(args)
     return TrainConfig(
         model=args.model,
         autoregression=args.autoregression,
@@ -94,6 +104,8 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig:
 def _resumed_config(args: argparse.Namespace, argv_given: set[str]) -> TrainConfig:
     """The saved run's settings; an option given on the command line must agree with them."""
     saved = read_state_meta(Path(args.out))["training"]
+    if saved.get("model") == "act" or args.model == "act":
+        return act_resumed_config(args, argv_given, saved)
     mine = asdict(_config_from_args(args))
     fields = {"model": "model", "autoregression": "autoregression", "epochs": "epochs", "seed": "seed",
               "hidden_size": "hidden_size", "layers": "num_layers", "lr": "lr",
@@ -113,8 +125,9 @@ def run(args: argparse.Namespace) -> int:
     if args.resume:
         config = _resumed_config(args, given_options(args))
     else:
+        check_act_options(args, given_options(args))
         config = _config_from_args(args)
-    result = train(config, args.data, args.out, overwrite=args.overwrite, resume=args.resume)
+    result = train_any(config, args.data, args.out, overwrite=args.overwrite, resume=args.resume)
     print(
         f"trained {config.model} N={config.autoregression}: {result.epochs} epochs in "
         f"{result.wall_time_s:.1f} s; best val loss {result.best_val_loss:.5f} "

@@ -58,7 +58,7 @@ __all__ = [
 COMMANDS: Registry[type[CommandGenerator]] = Registry("command")
 
 #: Whether each policy kind predicts the slave state Ŝ (DESIGN.md §7).
-MODEL_PREDICTS_SLAVE: dict[str, bool] = {"s2m": False, "sm2sm": True, "s2sm": True}
+MODEL_PREDICTS_SLAVE: dict[str, bool] = {"s2m": False, "sm2sm": True, "s2sm": True, "act": True}
 
 
 def _as_batch(name: str, x: np.ndarray, batch_size: int) -> np.ndarray:

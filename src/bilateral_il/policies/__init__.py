@@ -1,8 +1,12 @@
 """Policies: LSTM backbone + S2M / SM2SM / S2SM models (paper Sec. III-B, DESIGN.md §7).
 
-Importing this package registers the three models in :data:`POLICIES`.
+Importing this package registers the three models and ACT (``act``, an action-chunking
+transformer, :mod:`bilateral_il.policies.act`) in :data:`POLICIES`.
 """
 
+from bilateral_il.policies.act.configuration_act import ACTConfig
+from bilateral_il.policies.act.modeling_act import ACTModel
+from bilateral_il.policies.act.policy_act import ACTPolicy
 from bilateral_il.policies.base import (
     POLICIES,
     BilateralModel,
@@ -20,6 +24,9 @@ from bilateral_il.policies.sm2sm.configuration_sm2sm import SM2SMConfig
 from bilateral_il.policies.sm2sm.modeling_sm2sm import SM2SMModel
 
 __all__ = [
+    "ACTConfig",
+    "ACTModel",
+    "ACTPolicy",
     "POLICIES",
     "BilateralModel",
     "LSTMBackbone",

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from bilateral_il.policies.base import BilateralModel, LSTMState
-from bilateral_il.signals import STATE_DIM, TAU
+from bilateral_il.signals import STATE_DIM, STEPS_PER_POLICY, TAU
 
 
 class Policy:
@@ -50,6 +50,16 @@ class Policy:
 
         raw = self.checkpoint_config.get("references") or {}
         return {float(h): Reference.from_dict(d) for h, d in raw.items()}
+
+    @property
+    def period_steps(self) -> int:
+        """1 ms frames per policy step: the checkpoint's policy period (20 = 20 ms).
+
+        ``policy_period_steps`` of ``config.json``, else the training stride, else 20.
+        """
+        cfg = self.checkpoint_config
+        steps = cfg.get("policy_period_steps") or (cfg.get("training") or {}).get("stride")
+        return int(steps or STEPS_PER_POLICY)
 
     @property
     def autoregression(self) -> int:
@@ -111,6 +121,11 @@ class Policy:
         return s_out, m_hat.to(torch.float64).numpy()
 
 
+#: Run-time policy classes of model kinds that need their own (ACT: history and chunk
+#: buffers; registered by :mod:`bilateral_il.policies.act.policy_act`); others use Policy.
+RUNTIME_POLICIES: dict[str, type[Policy]] = {}
+
+
 def load_policy(path: str | os.PathLike[str]) -> Policy:
     """Load a checkpoint folder (or a training run folder holding ``checkpoint/``).
 
@@ -120,4 +135,4 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
     from bilateral_il.policies.checkpoint import load_checkpoint
 
     model, config = load_checkpoint(path)
-    return Policy(model, config)
+    return RUNTIME_POLICIES.get(model.kind, Policy)(model, config)

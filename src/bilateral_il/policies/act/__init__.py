@@ -1,0 +1,1 @@
+"""The ACT model folder (configuration + modeling + run-time policy, LeRobot style)."""

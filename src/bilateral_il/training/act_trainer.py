@@ -1,0 +1,509 @@
+"""Training of the action-chunking transformer (``--model act``; docs/training.md, "ACT").
+
+The same data view as the LSTM models (:func:`make_sequences`: every phase of every
+episode at the policy period, ``stride`` 1 ms frames per step; episodes split into training
+and validation by :func:`split_episodes`; normalisation from the training split), cut into
+windows instead of whole sequences: a sample is the ``history`` states up to step ``t``
+(the first state repeated before an episode's start) and the ``chunk_size`` pairs
+``[S, M]`` of steps ``t+1 … t+k``. An epoch is ``steps_per_epoch`` Adam steps on random
+mini-batches of ``batch_size`` windows (drawn from the run's own generator). The loss is
+ACT's: L1 in normalised units over the chunk (each channel weighted by 1 / mean |one-step
+change| with ``loss_weighting="delta"``), plus ``kl_weight`` × KL with the CVAE.
+Validation: the L1 over the validation episodes' windows (z = 0, no dropout, no noise);
+the checkpoint keeps the lowest-validation-loss epoch. ``metrics.jsonl``, the resume state
+(``OUT/resume/``) and the atomic checkpoint follow :mod:`bilateral_il.training.trainer`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from bilateral_il.errors import UserError, require
+from bilateral_il.io import write_marker
+from bilateral_il.policies.act.configuration_act import ALLOWED_PERIOD_STEPS, ACTConfig
+from bilateral_il.policies.act.modeling_act import ACTModel
+from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
+from bilateral_il.policies.normalization import STD_FLOOR
+from bilateral_il.training.normalization import compute_norm_stats
+from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
+from bilateral_il.training.sequences import EpisodeLike, make_sequences, split_episodes, stack_sequences
+from bilateral_il.training.trainer import (
+    METRICS_FILE,
+    TrainResult,
+    _check_out_dir,
+    _truncate_metrics,
+    dataset_fingerprint,
+    demonstration_references,
+    deterministic_algorithms,
+    resolve_device,
+)
+
+#: Most validation windows evaluated (evenly spaced over all of them), to keep validation cheap.
+MAX_VAL_WINDOWS = 2048
+#: The model fields of :class:`ACTConfig` that a training config carries under the same name.
+_MODEL_FIELDS = ("chunk_size", "history", "use_master", "dim_model", "n_heads", "dim_feedforward",
+                 "n_encoder_layers", "n_decoder_layers", "dropout", "residual", "use_vae",
+                 "latent_dim", "execution", "ensemble_coeff")  # fmt: skip
+
+
+@dataclass
+class ACTTrainConfig:
+    """Every ACT training hyperparameter, with the defaults of ``bilateral-il train --model act``."""
+
+    #: Always "act" (the LSTM models train with :class:`~bilateral_il.training.trainer.TrainConfig`).
+    model: str = "act"
+    #: k: future (S, M) pairs per prediction.
+    chunk_size: int = 10
+    #: Recent states the encoder reads.
+    history: int = 4
+    #: Also read the master's states.
+    use_master: bool = False
+    #: Transformer width.
+    dim_model: int = 64
+    #: Attention heads.
+    n_heads: int = 4
+    #: Feed-forward width.
+    dim_feedforward: int = 128
+    #: Encoder layers.
+    n_encoder_layers: int = 2
+    #: Decoder layers.
+    n_decoder_layers: int = 1
+    #: Dropout in the transformer layers.
+    dropout: float = 0.1
+    #: Predict the change from the "next = current" guess.
+    residual: bool = True
+    #: ACT's CVAE latent (z = 0 at run time).
+    use_vae: bool = False
+    #: Size of the latent.
+    latent_dim: int = 16
+    #: Weight of the KL term (ACT: 10).
+    kl_weight: float = 10.0
+    #: Run-time execution: "ensemble" or "chunk".
+    execution: str = "ensemble"
+    #: m of the ensembling weights exp(−m·i).
+    ensemble_coeff: float = 0.01
+    #: 1 ms frames per policy step: the checkpoint's policy period (20 or 10).
+    stride: int = 20
+    #: Maximum epochs.
+    epochs: int = 60
+    #: Adam steps per epoch.
+    steps_per_epoch: int = 50
+    #: Windows per mini-batch.
+    batch_size: int = 128
+    #: AdamW learning rate at the start of the cosine schedule.
+    lr: float = 1e-3
+    #: The cosine schedule ends at ``lr * lr_final_ratio``.
+    lr_final_ratio: float = 0.05
+    #: AdamW weight decay.
+    weight_decay: float = 1e-4
+    #: Clip the gradient's global norm to this (0 = no clipping).
+    grad_clip: float = 1.0
+    #: Std of Gaussian noise on the history inputs, normalised units (0 = off).
+    input_noise_std: float = 0.05
+    #: "delta" (channel weights 1 / mean |one-step change|) or "none".
+    loss_weighting: str = "delta"
+    #: Stop after this many epochs without a better validation loss (0 = never).
+    patience: int = 0
+    #: Validate every this many epochs (and at the last).
+    eval_every: int = 1
+    #: Seed of the weights, the split, the mini-batches, the noise and the dropout.
+    seed: int = 0
+    #: Validation episodes per paper height.
+    val_per_height: int = 1
+    #: Fraction of episodes for validation when the heights are not known.
+    val_fraction: float = 0.2
+    #: Floor on each channel's std for normalisation.
+    std_floor: float = STD_FLOOR
+    #: "val" (lowest validation loss) or "last".
+    select: str = "val"
+    #: Always 1 (reports print N beside every model).
+    autoregression: int = 1
+    #: "auto", "cpu", "cuda", …
+    device: str = "auto"
+    #: Show a tqdm progress bar.
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        require(self.model == "act", f"ACTTrainConfig.model must be 'act', got {self.model!r}")
+        require(
+            self.stride in ALLOWED_PERIOD_STEPS,
+            f"the ACT policy period must be one of {ALLOWED_PERIOD_STEPS} ms, got {self.stride!r}",
+        )
+        for name in ("epochs", "steps_per_epoch", "batch_size", "eval_every", "val_per_height"):
+            v = getattr(self, name)
+            require(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{name} must be >= 1, got {v!r}"
+            )
+        for name in ("lr", "std_floor"):
+            v = getattr(self, name)
+            require(
+                isinstance(v, int | float) and math.isfinite(v) and v > 0, f"{name} must be > 0, got {v!r}"
+            )
+        for name in (
+            "lr_final_ratio",
+            "weight_decay",
+            "grad_clip",
+            "input_noise_std",
+            "kl_weight",
+            "patience",
+        ):
+            v = getattr(self, name)
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+            require(ok, f"{name} must be >= 0, got {v!r}")
+        require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
+        require(self.select in ("val", "last"), f"select must be 'val' or 'last', got {self.select!r}")
+        require(
+            self.loss_weighting in ("delta", "none"),
+            f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}",
+        )
+        self.policy_config()
+
+    def policy_config(self) -> ACTConfig:
+        """The model's config (UserError for a bad size or option)."""
+        try:
+            return ACTConfig(
+                **{f: getattr(self, f) for f in _MODEL_FIELDS},
+                period_steps=self.stride,
+                autoregression=self.autoregression,
+            )
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+
+    @property
+    def max_epochs(self) -> int:
+        return self.epochs
+
+
+# --------------------------------------------------------------------------- windows
+
+
+@dataclass
+class Windows:
+    """Normalised sequences and the valid window starts: ``x (B, T, d_in)``, ``y (B, T, 18)``."""
+
+    x: torch.Tensor
+    y: torch.Tensor
+    rows: torch.Tensor  # (W,) sequence of each window
+    t: torch.Tensor  # (W,) its current step t
+    history: int
+    chunk: int
+
+    def __len__(self) -> int:
+        return int(self.rows.shape[0])
+
+    def gather(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Histories ``(n, h, d_in)``, target chunks ``(n, k, 18)``, current rows ``(n, 18)``."""
+        b, t = self.rows[idx], self.t[idx]
+        hist = (t[:, None] + torch.arange(-self.history + 1, 1)).clamp_min(0)  # first state repeated
+        tgt = t[:, None] + torch.arange(1, self.chunk + 1)
+        return self.x[b[:, None], hist], self.y[b[:, None], tgt], self.y[b, t]
+
+
+def make_windows(model: ACTModel, sequences: Sequence[Any], device: torch.device) -> Windows:
+    """Every window of every sequence whose whole chunk lies inside it."""
+    s_np, m_np, mask_np = stack_sequences(sequences)
+    with torch.no_grad():
+        s = model.normalize(torch.as_tensor(s_np, dtype=torch.float32), "s")
+        m = model.normalize(torch.as_tensor(m_np, dtype=torch.float32), "m")
+    x = torch.cat([s, m], dim=-1) if model.config.use_master else s
+    y = torch.cat([s, m], dim=-1)
+    k = model.config.chunk_size
+    lengths = mask_np.sum(axis=1)
+    rows = np.concatenate([np.full(max(0, n - k), i) for i, n in enumerate(lengths)]).astype(np.int64)
+    ts = np.concatenate([np.arange(max(0, n - k)) for n in lengths]).astype(np.int64)
+    require(len(rows) > 0, f"the episodes are too short for chunk_size {k} at this policy period")
+    return Windows(x.to(device), y.to(device), torch.as_tensor(rows), torch.as_tensor(ts),
+                   model.config.history, k)  # fmt: skip
+
+
+def delta_weights(w: Windows) -> torch.Tensor:
+    """Channel weights ``1 / mean |y[t+1] − y[t]|`` over the windows, mean 1 (``(18,)``)."""
+    d = (w.y[w.rows, w.t + 1] - w.y[w.rows, w.t]).abs().mean(dim=0)
+    inv = 1.0 / d.clamp_min(1e-4)
+    return inv / inv.mean()
+
+
+def _l1(y: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    err = (y - target).abs()
+    return (err * weight).mean() if weight is not None else err.mean()
+
+
+def _val_index(w: Windows) -> torch.Tensor:
+    n = len(w)
+    if n <= MAX_VAL_WINDOWS:
+        return torch.arange(n)
+    return torch.linspace(0, n - 1, MAX_VAL_WINDOWS).round().long()
+
+
+def _evaluate(
+    model: ACTModel, w: Windows, idx: torch.Tensor, weight: torch.Tensor | None
+) -> tuple[float, float]:
+    """(L1 over the chunk, L1 of its first row: the next step) on windows ``idx``, z = 0."""
+    model.eval()
+    total, first, n = 0.0, 0.0, 0
+    with torch.no_grad():
+        for part in idx.split(1024):
+            x, y, _ = w.gather(part)
+            y_hat = model.predict_chunk(x)
+            total += float(_l1(y_hat, y, weight)) * len(part)
+            first += float(_l1(y_hat[:, :1], y[:, :1], weight)) * len(part)
+            n += len(part)
+    return total / n, first / n
+
+
+def _trivial(
+    model: ACTModel, w: Windows, idx: torch.Tensor, weight: torch.Tensor | None
+) -> tuple[float, float]:
+    """The "next = current" guess held over the chunk, on the same windows and loss."""
+    with torch.no_grad():
+        x, y, _ = w.gather(idx)
+        guess = model.current_guess(x[:, -1])[:, None].expand_as(y)
+        return float(_l1(guess, y, weight)), float(_l1(guess[:, :1], y[:, :1], weight))
+
+
+def _train_epoch(model: ACTModel, w: Windows, cfg: ACTTrainConfig, optimizer: torch.optim.Optimizer,
+                 generator: torch.Generator, weight: torch.Tensor | None) -> float:  # fmt: skip
+    model.train()
+    losses = []
+    for _ in range(cfg.steps_per_epoch):
+        idx = torch.randint(len(w), (cfg.batch_size,), generator=generator)
+        x, y, _ = w.gather(idx)
+        if cfg.input_noise_std > 0:
+            x = x + cfg.input_noise_std * torch.randn(x.shape, generator=generator).to(x.device)
+        y_hat, mu, logvar = model(x, y)
+        loss = _l1(y_hat, y, weight)
+        if mu is not None and cfg.kl_weight > 0:
+            kld = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(-1).mean()
+            loss = loss + cfg.kl_weight * kld
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimizer.step()
+        losses.append(float(loss.detach()))
+    return float(np.mean(losses))
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def train_act(
+    config: ACTTrainConfig,
+    dataset_root: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+    dataset_label: str | None = None,
+) -> TrainResult:
+    """:func:`bilateral_il.training.trainer.train` for ACT (same checks, files and result)."""
+    root = Path(dataset_root)
+    require(root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect")
+    if not resume:
+        _check_out_dir(Path(out_dir), overwrite)
+    from bilateral_il.datasets import load_dataset
+
+    dataset = load_dataset(root)
+    info_file = root / "meta" / "info.json"
+    info_bytes = info_file.read_bytes() if info_file.is_file() else b""
+    return fit_act(config, dataset.episodes, out_dir, overwrite=overwrite, resume=resume,
+                   fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
+                   dataset_root=dataset_label or str(root))  # fmt: skip
+
+
+def fit_act(
+    config: ACTTrainConfig,
+    episodes: Sequence[EpisodeLike],
+    out_dir: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    resume: bool = False,
+    fingerprint: str | None = None,
+    dataset_root: str | None = None,
+) -> TrainResult:
+    """Train ACT on in-memory episodes; see :func:`bilateral_il.training.trainer.fit`.
+
+    The global torch RNG (dropout, the CVAE's ε) is seeded from ``(seed, epoch)`` at every
+    epoch inside :func:`torch.random.fork_rng`, so equal seeds give equal weights, a resumed
+    run ends as an uninterrupted one, and the caller's RNG is left as it was.
+    """
+    cfg = config
+    out = Path(out_dir)
+    if resume:
+        read_state_meta(out)
+    else:
+        _check_out_dir(out, overwrite)
+    require(len(episodes) > 0, "the dataset has no episodes")
+    device = resolve_device(cfg.device)
+    with deterministic_algorithms(device), torch.random.fork_rng(devices=[]):
+        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root)
+
+
+def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device: torch.device,
+         resume: bool, fingerprint: str | None, dataset_root: str | None) -> TrainResult:  # fmt: skip
+    fingerprint = fingerprint or dataset_fingerprint(episodes)
+    sequences = make_sequences(episodes, cfg.stride)
+    train_ids, val_ids = split_episodes(
+        episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
+    )
+    train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
+    val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
+    norm = compute_norm_stats(train_seq, cfg.std_floor)
+
+    generator = torch.Generator().manual_seed(cfg.seed)
+    model = ACTModel(cfg.policy_config())
+    model.init_weights(generator)
+    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
+    model.to(device)
+    train_w = make_windows(model, train_seq, device)
+    val_w = make_windows(model, val_seq, device) if val_seq else train_w
+    weight = delta_weights(train_w).to(device) if cfg.loss_weighting == "delta" else None
+    val_idx = _val_index(val_w)
+    trivial, trivial_one = _trivial(model, val_w, val_idx, weight)
+
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    max_epochs, r = cfg.max_epochs, cfg.lr_final_ratio
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda e: r + (1 - r) * 0.5 * (1 + math.cos(math.pi * min(e, max_epochs) / max_epochs))
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "train")
+    metrics_path = out / METRICS_FILE
+    best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
+    best_state = copy.deepcopy(model.state_dict())
+    latest, latest_state = best, best_state
+    epochs_done, last_val, elapsed_before = 0, "-", 0.0
+    training_dict = asdict(cfg)
+    if resume:
+        st = load_state(out, model=model, optimizer=optimizer, scheduler=scheduler, generator=generator,
+                        training=training_dict, fingerprint=fingerprint)  # fmt: skip
+        best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
+        epochs_done, last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
+        _truncate_metrics(metrics_path, st.epoch)
+    stopped_early = interrupted = False
+    t_start = time.perf_counter() - elapsed_before
+    bar = tqdm(range(epochs_done + 1, max_epochs + 1), desc=f"act k={cfg.chunk_size}",
+               disable=not cfg.progress, leave=False, initial=epochs_done, total=max_epochs)  # fmt: skip
+    try:
+        with open(metrics_path, "a" if resume else "w") as log:
+            for epoch in bar:
+                torch.manual_seed(cfg.seed * 1_000_003 + epoch)  # dropout and ε of this epoch
+                train_loss = _train_epoch(model, train_w, cfg, optimizer, generator, weight)
+                scheduler.step()
+                row: dict[str, Any] = {
+                    "epoch": epoch,
+                    "train_loss": train_loss,
+                    "lr": scheduler.get_last_lr()[0],
+                }
+                if epoch % cfg.eval_every == 0 or epoch == max_epochs:
+                    val, val_one = _evaluate(model, val_w, val_idx, weight)
+                    row |= {"val_loss": val, "val_loss_teacher_forced": val_one, "trivial_val_loss": trivial,
+                            "trivial_val_loss_one_step": trivial_one}  # fmt: skip
+                    if val < best["val"]:
+                        best = {"val": val, "val_tf": val_one, "epoch": epoch}
+                        best_state = copy.deepcopy(model.state_dict())
+                    if cfg.select == "last":
+                        latest = {"val": val, "val_tf": val_one, "epoch": epoch}
+                        latest_state = copy.deepcopy(model.state_dict())
+                    last_val = f"{val:.4f}"
+                bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
+                epochs_done = epoch
+                row["time_s"] = time.perf_counter() - t_start
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                if not math.isfinite(train_loss):
+                    raise UserError(f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr")
+                if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
+                    stopped_early = True
+                    break
+                if "val_loss" in row and epoch < max_epochs:
+                    state = TrainState(epoch, row["time_s"], best, best_state, latest, latest_state, last_val)
+                    save_state(out, model=model, optimizer=optimizer, scheduler=scheduler,
+                               generator=generator, state=state, training=training_dict,
+                               fingerprint=fingerprint)  # fmt: skip
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+    wall_time_s = time.perf_counter() - t_start
+    if interrupted and best["epoch"] == 0:
+        raise KeyboardInterrupt
+    if cfg.select == "last":
+        best, best_state = latest, latest_state
+    model.load_state_dict(best_state)
+    info = {
+        "training": training_dict,
+        "policy_period_steps": cfg.stride,
+        "device": str(device),
+        "dataset": {
+            "fingerprint": fingerprint,
+            "root": dataset_root,
+            "n_episodes": len(episodes),
+            "train_episodes": train_ids,
+            "val_episodes": val_ids,
+            "n_train_sequences": len(train_seq),
+            "steps_per_sequence": int(max(len(q) for q in train_seq)),
+            "n_train_windows": len(train_w),
+        },
+        "results": {
+            "epochs": epochs_done,
+            "max_epochs": max_epochs,
+            "train_time_s": wall_time_s,
+            "best_epoch": best["epoch"],
+            "best_val_loss": best["val"] if math.isfinite(best["val"]) else None,
+            "best_val_loss_teacher_forced": best["val_tf"] if math.isfinite(best["val_tf"]) else None,
+            "trivial_val_loss": trivial,
+            "trivial_val_loss_one_step": trivial_one,
+            "loss": "weighted L1, normalised units" if weight is not None else "L1, normalised units",
+            "stopped_early": stopped_early,
+            "interrupted": interrupted,
+        },
+        "references": demonstration_references(episodes),
+    }
+    ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)  # type: ignore[arg-type]
+    if interrupted:
+        raise KeyboardInterrupt
+    shutil.rmtree(out / RESUME_DIR, ignore_errors=True)
+    return TrainResult(
+        best_val_loss=best["val"],
+        trivial_val_loss=trivial,
+        trivial_val_loss_one_step=trivial_one,
+        epochs=epochs_done,
+        wall_time_s=wall_time_s,
+        checkpoint_path=ckpt,
+        best_epoch=best["epoch"],
+        best_val_loss_teacher_forced=best["val_tf"],
+        metrics_path=metrics_path,
+        stopped_early=stopped_early,
+    )
+
+
+def make_train_config(fields: dict[str, Any]):
+    """``TrainConfig`` or ``ACTTrainConfig`` from a saved ``asdict`` (by its ``model``)."""
+    if fields.get("model") == "act":
+        return ACTTrainConfig(**fields)
+    from bilateral_il.training.trainer import TrainConfig
+
+    return TrainConfig(**fields)
+
+
+def train_any(config, dataset_root, out_dir, **kw) -> TrainResult:
+    """:func:`train_act` for an :class:`ACTTrainConfig`, else the LSTM trainer's ``train``."""
+    if isinstance(config, ACTTrainConfig):
+        return train_act(config, dataset_root, out_dir, **kw)
+    from bilateral_il.training.trainer import train
+
+    return train(config, dataset_root, out_dir, **kw)
