@@ -1,0 +1,212 @@
+"""The ACT family (issue 18): shapes, training, checkpoints, ensembling, determinism, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from bilateral_il.cli import main
+from bilateral_il.policies import ACTConfig, ACTModel, load_policy
+from bilateral_il.policies.act.policy_act import ACTPolicy, ensemble_weights
+from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act
+from bilateral_il.training.synthetic import synthetic_episodes
+
+#: A tiny but real configuration: every part of the model is exercised.
+TINY = dict(chunk_size=3, history=2, dim_model=16, n_heads=2, dim_feedforward=16, n_encoder_layers=1,
+            n_decoder_layers=1, epochs=3, steps_per_epoch=4, batch_size=16, device="cpu",
+            progress=False)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return synthetic_episodes(4, duration_s=1.0, seed=3)
+
+
+def test_forward_shapes_and_the_residual_start() -> None:
+    for use_master, use_vae in ((False, False), (True, True)):
+        cfg = ACTConfig(chunk_size=5, history=3, dim_model=16, n_heads=2, dim_feedforward=8,
+                        use_master=use_master, use_vae=use_vae)  # fmt: skip
+        model = ACTModel(cfg).eval()
+        d_in = 18 if use_master else 9
+        x = torch.randn(7, 3, d_in)
+        y, mu, logvar = model(x, torch.randn(7, 5, 18))
+        assert y.shape == (7, 5, 18)
+        assert (mu is None) == (not use_vae) and (mu is None or mu.shape == (7, cfg.latent_dim))
+        # a fresh residual model predicts "next = current" for every row of the chunk
+        guess = model.current_guess(x[:, -1])
+        assert torch.equal(model.predict_chunk(x), guess[:, None].expand(-1, 5, -1))
+        if not use_master:  # the master guessed as [θ_s, ω_s, −τ_s] (4ch: τ_m ≈ −τ_s)
+            assert torch.allclose(guess[:, 9:15], x[:, -1, :6]) and torch.allclose(
+                guess[:, 15:], -x[:, -1, 6:]
+            )
+
+
+def test_bad_configs_are_refused() -> None:
+    with pytest.raises(ValueError, match="must divide"):
+        ACTConfig(dim_model=10, n_heads=4)
+    with pytest.raises(ValueError, match="period_steps"):
+        ACTConfig(period_steps=15)
+    with pytest.raises(ValueError, match="execution"):
+        ACTConfig(execution="both")
+
+
+def test_loss_falls_and_checkpoint_round_trips_bit_for_bit(episodes, tmp_path) -> None:
+    cfg = ACTTrainConfig(**{**TINY, "epochs": 12, "steps_per_epoch": 8, "lr": 3e-3})
+    res = fit_act(cfg, episodes, tmp_path / "run")
+    rows = [json.loads(r) for r in res.metrics_path.read_text().splitlines()]
+    assert len(rows) == 12
+    assert rows[-1]["train_loss"] < 0.7 * rows[0]["train_loss"]  # it learns
+    assert res.best_val_loss < res.trivial_val_loss  # and beats holding the current state
+    saved = json.loads((res.checkpoint_path / "config.json").read_text())
+    assert saved["model"]["kind"] == "act" and saved["policy_period_steps"] == 20
+    assert saved["format"] == "bilateral-il-policy"
+    assert not list(res.checkpoint_path.glob("*.pt")) and not list(res.checkpoint_path.glob("*.pkl"))
+    a, b = load_policy(res.checkpoint_path), load_policy(tmp_path / "run")
+    assert isinstance(a, ACTPolicy) and a.period_steps == 20 and a.kind == "act"
+    for (k, va), (k2, vb) in zip(a.model.state_dict().items(), b.model.state_dict().items(), strict=True):
+        assert k == k2 and torch.equal(va, vb)
+    s = np.random.default_rng(0).normal(size=(5, 2, 9)) * 0.1
+    a.reset(2)
+    b.reset(2)
+    for t in range(5):
+        sa, ma = a.step(s[t])
+        sb, mb = b.step(s[t])
+        assert sa.shape == (2, 9) and ma.shape == (2, 9) and sa.dtype == np.float64
+        assert np.array_equal(sa, sb) and np.array_equal(ma, mb)
+
+
+def test_equal_seeds_give_equal_weights_other_seeds_do_not(episodes, tmp_path) -> None:
+    cfg = ACTTrainConfig(**TINY, dropout=0.2, use_vae=True, seed=4)
+    r1 = fit_act(cfg, episodes, tmp_path / "a")
+    r2 = fit_act(cfg, episodes, tmp_path / "b")
+    r3 = fit_act(ACTTrainConfig(**TINY, dropout=0.2, use_vae=True, seed=5), episodes, tmp_path / "c")
+    w = [(r.checkpoint_path / "model.safetensors").read_bytes() for r in (r1, r2, r3)]
+    assert w[0] == w[1] and w[0] != w[2]
+
+
+def test_resume_ends_with_the_weights_of_an_uninterrupted_run(episodes, tmp_path, monkeypatch) -> None:
+    import bilateral_il.training.act_trainer as at
+    from bilateral_il.training.resume import RESUME_DIR
+
+    full = fit_act(ACTTrainConfig(**TINY, seed=1), episodes, tmp_path / "full")
+    real, calls = at._train_epoch, {"n": 0}
+
+    def ctrl_c_in_epoch_3(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(at, "_train_epoch", ctrl_c_in_epoch_3)
+    part = tmp_path / "part"
+    with pytest.raises(KeyboardInterrupt):
+        fit_act(ACTTrainConfig(**TINY, seed=1), episodes, part)
+    assert (part / RESUME_DIR).is_dir()
+    assert json.loads((part / "checkpoint" / "config.json").read_text())["results"]["interrupted"]
+    monkeypatch.setattr(at, "_train_epoch", real)
+    resumed = fit_act(ACTTrainConfig(**TINY, seed=1), episodes, part, resume=True)
+    weights = lambda r: (r.checkpoint_path / "model.safetensors").read_bytes()  # noqa: E731
+    assert weights(resumed) == weights(full)
+
+
+class _FixedChunks(ACTModel):
+    """An ACTModel whose chunk at query q is known: row j = 100·q + j in every channel."""
+
+    def __init__(self, cfg: ACTConfig) -> None:
+        super().__init__(cfg)
+        self.q = 0
+
+    def predict_chunk(self, x, z=None):
+        rows = torch.arange(self.config.chunk_size, dtype=torch.float32)
+        y = (100.0 * self.q + rows)[None, :, None].expand(x.shape[0], -1, 18)
+        self.q += 1
+        return y.clone()
+
+
+@pytest.mark.parametrize("coeff", [0.01, 0.5, -0.2])
+def test_temporal_ensembling_weights_are_exp_minus_m_i_oldest_first(coeff) -> None:
+    k = 4
+    model = _FixedChunks(ACTConfig(chunk_size=k, history=2, dim_model=8, n_heads=2, ensemble_coeff=coeff))
+    policy = ACTPolicy(model)
+    policy.reset(1)
+    for t in range(7):
+        _, m_hat = policy.step(np.zeros((1, 9)))
+        # the instant t+1 is predicted by the chunks of queries t-j (j = 0..k-1) at row j
+        preds = [100.0 * (t - j) + j for j in range(min(k, t + 1))][::-1]  # oldest first
+        w = np.exp(-coeff * np.arange(len(preds)))
+        expected = float(np.dot(w, preds) / w.sum())
+        assert m_hat[0, 0] == pytest.approx(expected, rel=1e-12, abs=1e-9)
+    assert ensemble_weights(3, coeff) == pytest.approx(
+        np.exp(-coeff * np.arange(3)) / np.exp(-coeff * np.arange(3)).sum()
+    )
+
+
+def test_chunk_execution_queries_once_per_chunk_and_plays_it_out() -> None:
+    k = 3
+    model = _FixedChunks(ACTConfig(chunk_size=k, history=2, dim_model=8, n_heads=2, execution="chunk"))
+    policy = ACTPolicy(model)
+    policy.reset(2)
+    got = [policy.step(np.zeros((2, 9)))[1][0, 0] for _ in range(7)]
+    assert got == [0, 1, 2, 100, 101, 102, 200]
+    assert model.q == 3
+
+
+def test_cli_train_and_run_act_smoke(tmp_path, capsys) -> None:
+    from bilateral_il.datasets import DatasetWriter
+
+    data = tmp_path / "demos"
+    with DatasetWriter(data) as writer:
+        for ep in synthetic_episodes(3, duration_s=1.0, seed=2):
+            writer.add_episode(ep.columns, ep.meta)
+    out = tmp_path / "act"
+    tiny = "--epochs 2 --steps-per-epoch 2 --batch-size 8 --chunk-size 3 --history 2 --dim-model 8 --heads 2"
+    tiny = [*tiny.split(), "--feedforward", "8", "--device", "cpu", "--no-progress"]
+    assert main(["train", "--data", str(data), "--out", str(out), "--model", "act", *tiny]) == 0
+    assert "trained act" in capsys.readouterr().out
+    cfg = json.loads((out / "checkpoint" / "config.json").read_text())
+    assert cfg["model"]["chunk_size"] == 3 and cfg["training"]["steps_per_epoch"] == 2
+    # an LSTM option with --model act, and an ACT option with an LSTM: one line, exit 2
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "x"),
+                "--model",
+                "act",
+                "--hidden-size",
+                "8",
+            ]
+        )
+        == 2
+    )
+    assert "LSTM models only" in capsys.readouterr().err
+    assert main(["train", "--data", str(data), "--out", str(tmp_path / "x"), "--chunk-size", "3"]) == 2
+    assert "--model act only" in capsys.readouterr().err
+    assert (
+        main(
+            [
+                "train",
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "x"),
+                "--model",
+                "act",
+                "--period-ms",
+                "15",
+            ]
+        )
+        == 2
+    )
+    assert "10, 20" in capsys.readouterr().err
+    run_out = tmp_path / "run"
+    code = main(["run", "--model", str(out), "--height-mm", "45", "--command", "fb", "--duration-s", "0.3",
+                 "--out", str(run_out)])  # fmt: skip
+    assert code in (0, 1)  # a 2-epoch model may fail the task, but the run completes and is recorded
+    assert (run_out / "record.npz").is_file() or list(run_out.glob("*/record.npz"))
