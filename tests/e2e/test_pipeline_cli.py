@@ -101,15 +101,17 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
         assert heading in md
     assert (out / "report" / "report.html").is_file()
     results = json.loads((out / "report" / "results.json").read_text())
-    assert len(results["train_rows"]) == 3
-    # 5 (model, command) jobs x (2 test heights + 1 dev height) x 1 seed
-    assert len(results["run_cells"]) == 5 * 3
-    assert sum(c["protocol"] == "dev" for c in results["run_cells"]) == 5
+    assert len(results["train_rows"]) == 4  # S2M, SM2SM N=5, S2SM N=5, ACT k=3
+    assert {r["model"] for r in results["train_rows"]} == {"s2m", "sm2sm", "s2sm", "act"}
+    # 7 (model, command) jobs x (2 test heights + 1 dev height) x 1 seed
+    assert len(results["run_cells"]) == 7 * 3
+    assert sum(c["protocol"] == "dev" for c in results["run_cells"]) == 7
+    assert "ACT k=3 fb" in md
     assert {c["seed"] for c in results["run_cells"] if c["protocol"] == "test"} == {7000}
     assert all(c["metrics"]["strict"] is not None for c in results["run_cells"])
     # a clip per Table II row at 45 mm and per sudden-change row, linked from the tables
     clips = {c["path"]: c for c in results["clips"]}
-    assert len(clips) == 5 + 5
+    assert len(clips) == 7 + 7
     for path in clips:
         assert (out / "report" / path).stat().st_size > 1000
         assert f"]({path})" in md
@@ -117,7 +119,7 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     assert again.returncode == 0
     timings = json.loads((out / "timings.json").read_text())
     assert timings["reused"] == {"collect": True, "train": True, "run": True, "clips": True}
-    assert len(results["sudden_changes"]) == 5  # 5 (model, command) jobs x 1 schedule
+    assert len(results["sudden_changes"]) == 7  # 7 (model, command) jobs x 1 schedule
 
     # Perturb one checkpoint: its runs (and only its) are redone, and its rows change.
     from safetensors.torch import load_file, save_file

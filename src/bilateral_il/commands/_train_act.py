@@ -96,8 +96,12 @@ def add_act_arguments(p: argparse.ArgumentParser) -> None:
         help="m in [-1, 1] of the ensembling weights exp(-m*i), i = 0 the oldest prediction "
         f"(m > 0 favours older ones; default {_ACT.ensemble_coeff})",
     )
-    g.add_argument("--period-ms", type=Number(int, low=10, high=20), default=None,
-                   help=f"policy period in ms, 10 or 20: a checkpoint property (default {_ACT.stride})")  # fmt: skip
+    g.add_argument(
+        "--period-ms",
+        type=Number(int, low=10, high=20),
+        default=None,
+        help=f"policy period in ms, 10 or 20: a checkpoint property (default {_ACT.stride})",
+    )
     g.add_argument(
         "--batch-size", type=positive_int, default=None, help=f"windows per step (default {_ACT.batch_size})"
     )

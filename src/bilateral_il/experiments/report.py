@@ -434,7 +434,7 @@ def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
         pr = paper_rows.get((model, n))
         seeds = sorted({r.train_seed for r in trs})
         rows.append([
-            MODEL_LABEL.get(model, model), "—" if n is None else str(n),
+            MODEL_LABEL.get(model, model), "—" if n is None else (f"k={n}" if model == "act" else str(n)),
             f"{len(trs)} ({_setting_value(seeds)})",
             _mean_range([r.epochs for r in trs], _num), _mean_range([r.wall_time_s for r in trs], _time),
             _mean_range([r.best_val_loss for r in trs]), _mean_range([r.trivial_val_loss for r in trs]),
@@ -452,7 +452,9 @@ def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
     doc.p("Per configuration: mean over training seeds, (min–max) when they differ. Validation "
           "losses are weighted normalised MSE on held-out episodes. \"(N)\": free-running windows "
           "of N steps, against holding each window's first state; \"(1 step)\": teacher forced, "
-          "against \"next = current\".")  # fmt: skip
+          "against \"next = current\". ACT (k = its chunk size): L1 over the chunk of k steps "
+          "(weighted, normalised units) against holding the current state; \"(1 step)\": the "
+          "chunk's first step.")  # fmt: skip
     machine = results.settings.get("machine")
     if machine:
         doc.p(f"Our machine: {machine}. Paper: Ryzen 7 3700X, RTX 2080.")

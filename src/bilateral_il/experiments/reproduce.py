@@ -72,6 +72,9 @@ from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
 
 #: The paper's seven configurations (Table I): (model, N).
 CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
+#: The ACT configurations beside them: ("act", chunk size k), the other settings ACT's defaults
+#: (chosen on the dev protocol, docs/training.md "ACT").
+ACT_CONFIGS = (("act", 10),)
 
 #: The conditions of the robustness table: name -> (label, changes to the default run
 #: settings: SimConfig fields, ``delay_ms`` for the policy-slave link and ``policy_latency_ms``
@@ -126,7 +129,10 @@ class Preset:
     run_duration_s: float = 13.0
     epochs: dict[int, int] | None = None
     hidden_size: int | None = None
-    configs: tuple[tuple[str, int], ...] = CONFIGS
+    configs: tuple[tuple[str, int], ...] = CONFIGS + ACT_CONFIGS
+    """(model, N) per configuration; for ``"act"`` the second number is the chunk size k."""
+    act_epochs: int | None = None
+    """Epochs of the ACT configurations (None = ``ACTTrainConfig``'s default)."""
     seed: int = 0
     """Seed of the demonstrations."""
     sudden_schedules: tuple[str, ...] = ("45,31@6", "70,45@6")
@@ -182,6 +188,7 @@ PRESETS = {
         dev_seeds=1,
         train_seeds=1,
         epochs={1: 120, 5: 70, 10: 70},
+        act_epochs=10,
         sudden_schedules=("45,31@6",),
         sudden_seeds=1,
         robustness_seeds=1,
@@ -198,7 +205,8 @@ PRESETS = {
         run_duration_s=3.0,
         epochs={1: 3, 5: 2, 10: 2},
         hidden_size=16,
-        configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5)),
+        configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5), ("act", 3)),
+        act_epochs=2,
         sudden_schedules=("45,31@1.5",),
         sudden_seeds=1,
         robustness_heights_mm=(45.0,),
@@ -209,6 +217,8 @@ PRESETS = {
 
 
 def config_name(model: str, n: int) -> str:
+    if model == "act":
+        return f"act-k{n}"  # n is ACT's chunk size
     return model if model == "s2m" else f"{model}-n{n}"
 
 
@@ -302,6 +312,12 @@ def _stage_collect(out: Path, p: Preset, times: StageTimes) -> tuple[Path, str]:
 def _train_config(p: Preset, model: str, n: int, train_seed: int):
     from bilateral_il.training.trainer import TrainConfig
 
+    if model == "act":  # n is the chunk size
+        from bilateral_il.training.act_trainer import ACTTrainConfig
+
+        act = ACTTrainConfig(chunk_size=n, seed=train_seed, progress=False, device="cpu")
+        return act if p.act_epochs is None else replace(act, epochs=p.act_epochs)
+
     cfg = TrainConfig(model=model, autoregression=n, seed=train_seed, progress=False, device="cpu")
     if p.epochs is not None:
         cfg = replace(cfg, epochs=p.epochs[n])
@@ -313,10 +329,10 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
 def _train_job(job: dict) -> dict:
     """Train one (configuration, seed); runs in a worker process."""
     _one_thread()
-    from bilateral_il.training.trainer import TrainConfig, train
+    from bilateral_il.training.act_trainer import make_train_config, train_any
 
-    res = train(TrainConfig(**job["config"]), job["data"], job["run_dir"], overwrite=True,
-                dataset_label=job["data_label"])  # fmt: skip
+    res = train_any(make_train_config(job["config"]), job["data"], job["run_dir"], overwrite=True,
+                    dataset_label=job["data_label"])  # fmt: skip
     return {
         "epochs": res.epochs,
         "wall_time_s": res.wall_time_s,
@@ -354,8 +370,9 @@ def _stage_train(
                 jobs.append({"config": cfg_dict, "data": str(data), "data_label": str(data),
                              "run_dir": str(run_dir), "name": name, "key": key,
                              "_inputs": ["data"], "_output": "run_dir"})  # fmt: skip
-    # the longest trainings first (SM2SM rolls out both states), so the workers finish together
-    jobs.sort(key=lambda j: (j["config"]["model"] != "sm2sm", -j["config"]["autoregression"]))
+    # the longest trainings first (ACT, then SM2SM: it rolls out both states), so the workers finish together
+    jobs.sort(key=lambda j: (j["config"]["model"] not in ("act", "sm2sm"), j["config"]["model"] != "act",
+                             -j["config"]["autoregression"]))  # fmt: skip
 
     def finished(i: int, r: dict) -> None:  # as each training ends: a killed run keeps it
         write_json_atomic(Path(jobs[i]["run_dir"]) / "result.json", {"key": jobs[i]["key"], "result": r})
@@ -651,7 +668,7 @@ def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRo
         train[name] = float(np.mean(vals))
     rows = []
     for model, n, command in _run_jobs(p):
-        if n != 5 and model != "s2m":
+        if (n != 5 and model != "s2m") or model == "act":  # the paper's figure: N = 5
             continue
         mine = [
             c
@@ -689,7 +706,7 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
             recs.append(demos[h][0])
             labels.append(f"demonstration {h:g} mm")
         for model, n, command in _run_jobs(p):
-            if n != 5:
+            if n != 5 and model != "act":  # N = 5 and ACT beside the demonstration
                 continue
             name = f"{model_name(model, n, 0)}-{command}"
             f = (
