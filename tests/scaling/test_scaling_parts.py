@@ -147,3 +147,28 @@ def test_a_bad_space_file_is_one_line_and_writes_nothing(cli_without_ray, tmp_pa
     space.write_text("{not json")
     code, _, err = cli_without_ray("sweep", "--space", str(space), "--out", str(tmp_path / "out"))
     assert code == 2 and "not valid JSON" in err
+
+
+def test_act_presets_draw_valid_act_training_configs():
+    from bilateral_il.scaling.sweep import act_preset
+    from bilateral_il.training.act_trainer import ACTTrainConfig
+
+    for p in PRESETS.values():
+        p = act_preset(p)
+        assert {"chunk_size", "ensemble_coeff", "lr"} <= set(p.space)
+        for params in sample_trials(p.space, p.samples, p.seed):
+            ACTTrainConfig(**{**p.base, **params})
+
+
+def test_sweep_model_act_trains_and_scores_a_trial_on_the_dev_protocol(cli_without_ray, tmp_path):
+    out = tmp_path / "sweep"
+    code, text, err = cli_without_ray("sweep", "--model", "act", "--preset", "tiny", "--samples", "1",
+                                      "--workers", "1", "--out", str(out))  # fmt: skip
+    assert code == 0, err
+    best = json.loads((out / "best.json").read_text())
+    assert best["config"]["model"] == "act" and best["config"]["chunk_size"] in (3, 5)
+    assert "chunk_size=" in text and (out / "trials.csv").is_file()
+    code, _, err = cli_without_ray(
+        "sweep", "--model", "act", "--autoregression", "5", "--out", str(tmp_path / "x")
+    )
+    assert code == 2 and "no autoregression" in err

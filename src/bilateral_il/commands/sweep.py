@@ -22,7 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--preset", choices=sorted(PRESETS), default="tiny",
                    help="tiny (a minute; tests) or dev (the paper's demonstrations)")  # fmt: skip
-    p.add_argument("--model", choices=["s2m", "sm2sm", "s2sm"], default="s2sm")
+    p.add_argument("--model", choices=["s2m", "sm2sm", "s2sm", "act"], default="s2sm",
+                   help="family searched (act: its own search space)")  # fmt: skip
     p.add_argument("--autoregression", type=positive_int, default=None, metavar="N",
                    help="autoregression number N of the family searched (default 5; s2m: 1)")  # fmt: skip
     p.add_argument("--command", choices=["conv", "fb"], default=None,
@@ -45,11 +46,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.errors import UserError
     from bilateral_il.experiments.reproduce import default_workers
-    from bilateral_il.scaling.sweep import PRESETS, preset_with, sweep
+    from bilateral_il.scaling.sweep import PRESETS, act_preset, preset_with, sweep
 
-    n = args.autoregression or (1 if args.model == "s2m" else 5)
-    if args.model == "s2m" and n != 1:
-        raise UserError("s2m has no autoregression; pass --autoregression 1 or leave it out")
+    n = args.autoregression or (1 if args.model in ("s2m", "act") else 5)
+    if args.model in ("s2m", "act") and n != 1:
+        raise UserError(f"{args.model} has no autoregression; pass --autoregression 1 or leave it out")
     if args.executor == "local" and args.ray_address:
         raise UserError("--ray-address needs --executor ray")
     if args.executor == "ray" and args.workers is not None:
@@ -58,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
         from bilateral_il.scaling import require_ray
 
         require_ray()  # one line before any work when Ray is missing
-    preset = preset_with(PRESETS[args.preset], args.space, args.samples)
+    preset = PRESETS[args.preset]
+    preset = preset_with(act_preset(preset) if args.model == "act" else preset, args.space, args.samples)
     check_output_dir(args.out, overwrite=True)  # resuming a sweep in the same folder is the point
     t0 = time.perf_counter()
     res = sweep(args.out, preset, model=args.model, autoregression=n, command=args.command,

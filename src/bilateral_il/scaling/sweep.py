@@ -92,13 +92,39 @@ PRESETS = {
 }
 
 
+#: ACT's own base and search space per preset (``sweep --model act``): chunk size, ensembling
+#: coefficient, layers, width, learning rate (docs/training.md, "ACT").
+ACT_SPACES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "tiny": (
+        {"epochs": 2, "steps_per_epoch": 3, "batch_size": 16, "dim_model": 16, "n_heads": 2,
+         "dim_feedforward": 16, "history": 2},
+        {"chunk_size": {"choice": [3, 5]}, "ensemble_coeff": {"uniform": [0.0, 0.1]},
+         "lr": {"loguniform": [3e-4, 3e-3]}},
+    ),
+    "dev": (
+        {},
+        {"chunk_size": {"choice": [5, 10, 20]}, "ensemble_coeff": {"choice": [-0.05, 0.0, 0.01, 0.1]},
+         "n_encoder_layers": {"choice": [1, 2]}, "dim_model": {"choice": [32, 64]},
+         "lr": {"loguniform": [3e-4, 3e-3]}},
+    ),
+}  # fmt: skip
+
+
+def act_preset(preset: SweepPreset) -> SweepPreset:
+    """``preset`` with ACT's base and search space (:data:`ACT_SPACES`)."""
+    base, space = ACT_SPACES[preset.name]
+    return replace(preset, base=dict(base), space=dict(space))
+
+
 # --------------------------------------------------------------------------- search space
 
 
 def _train_fields() -> set[str]:
+    from bilateral_il.training.act_trainer import ACTTrainConfig
     from bilateral_il.training.trainer import TrainConfig
 
-    return {f.name for f in fields(TrainConfig)} - {"model", "autoregression", "seed", "device", "progress"}
+    every = {f.name for f in fields(TrainConfig)} | {f.name for f in fields(ACTTrainConfig)}
+    return every - {"model", "autoregression", "seed", "device", "progress"}
 
 
 def check_space(space: Any, where: str = "search space") -> dict[str, Any]:
@@ -217,13 +243,13 @@ def trial_job(job: dict) -> dict:
     from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.policies.policy import load_policy
     from bilateral_il.task import DrawingTask, HeightSchedule
-    from bilateral_il.training.trainer import TrainConfig, train
+    from bilateral_il.training.act_trainer import make_train_config, train_any
 
     torch.set_num_threads(1)  # equal results whatever runs the trial
     t0 = time.perf_counter()
-    cfg = TrainConfig(**{**job["base"], **job["params"]}, progress=False, device="cpu")
+    cfg = make_train_config({**job["base"], **job["params"], "progress": False, "device": "cpu"})
     with tempfile.TemporaryDirectory(prefix="bilateral-il-trial-") as tmp:
-        res = train(cfg, job["data"], tmp, overwrite=True, dataset_label=job.get("data_label"))
+        res = train_any(cfg, job["data"], tmp, overwrite=True, dataset_label=job.get("data_label"))
         t_train = time.perf_counter() - t0
         policy = load_policy(tmp)
     envs = [(h, job["dev_seed0"] + k) for h in job["dev_heights_mm"] for k in range(job["dev_seeds"])]
@@ -281,7 +307,7 @@ def sweep(
     """Run (or resume) the sweep into ``out_dir``; see the module docstring."""
     from bilateral_il.execution.command import check_compatible
     from bilateral_il.io import content_key
-    from bilateral_il.training.trainer import TrainConfig
+    from bilateral_il.training.act_trainer import make_train_config
 
     command = command or ("conv" if model == "s2m" else "fb")
     check_compatible(command, model)
@@ -289,7 +315,7 @@ def sweep(
     check_space(preset.space)
     try:  # a bad value (or combination) is refused before any work
         for params in sample_trials(preset.space, preset.samples, preset.seed):
-            TrainConfig(**{**base, **params})
+            make_train_config({**base, **params})
     except (TypeError, ValueError) as exc:
         raise UserError(f"search space gives an invalid training config: {exc}") from None
     trials = sample_trials(preset.space, preset.samples, preset.seed)

@@ -114,7 +114,7 @@ class ACTTrainConfig:
     #: Std of Gaussian noise on the history inputs, normalised units (0 = off).
     input_noise_std: float = 0.05
     #: "delta" (channel weights 1 / mean |one-step change|) or "none".
-    loss_weighting: str = "delta"
+    loss_weighting: str = "none"
     #: Stop after this many epochs without a better validation loss (0 = never).
     patience: int = 0
     #: Validate every this many epochs (and at the last).
