@@ -20,6 +20,13 @@ TINY = dict(chunk_size=3, history=2, dim_model=16, n_heads=2, dim_feedforward=16
             progress=False)  # fmt: skip
 
 
+def _weights(result) -> dict[str, torch.Tensor]:
+    """The saved tensors (the file's bytes differ by the order safetensors writes its metadata)."""
+    from safetensors.torch import load_file
+
+    return load_file(str(result.checkpoint_path / "model.safetensors"))
+
+
 @pytest.fixture(scope="module")
 def episodes():
     return synthetic_episodes(4, duration_s=1.0, seed=3)
@@ -83,8 +90,10 @@ def test_equal_seeds_give_equal_weights_other_seeds_do_not(episodes, tmp_path) -
     r1 = fit_act(cfg, episodes, tmp_path / "a")
     r2 = fit_act(cfg, episodes, tmp_path / "b")
     r3 = fit_act(ACTTrainConfig(**TINY, dropout=0.2, use_vae=True, seed=5), episodes, tmp_path / "c")
-    w = [(r.checkpoint_path / "model.safetensors").read_bytes() for r in (r1, r2, r3)]
-    assert w[0] == w[1] and w[0] != w[2]
+    w = [_weights(r) for r in (r1, r2, r3)]
+    assert w[0].keys() == w[2].keys()
+    assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
+    assert not all(torch.equal(w[0][k], w[2][k]) for k in w[0])
 
 
 def test_resume_ends_with_the_weights_of_an_uninterrupted_run(episodes, tmp_path, monkeypatch) -> None:
@@ -108,8 +117,8 @@ def test_resume_ends_with_the_weights_of_an_uninterrupted_run(episodes, tmp_path
     assert json.loads((part / "checkpoint" / "config.json").read_text())["results"]["interrupted"]
     monkeypatch.setattr(at, "_train_epoch", real)
     resumed = fit_act(ACTTrainConfig(**TINY, seed=1), episodes, part, resume=True)
-    weights = lambda r: (r.checkpoint_path / "model.safetensors").read_bytes()  # noqa: E731
-    assert weights(resumed) == weights(full)
+    a, b = _weights(resumed), _weights(full)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
 class _FixedChunks(ACTModel):
@@ -210,3 +219,40 @@ def test_cli_train_and_run_act_smoke(tmp_path, capsys) -> None:
                  "--out", str(run_out)])  # fmt: skip
     assert code in (0, 1)  # a 2-epoch model may fail the task, but the run completes and is recorded
     assert (run_out / "record.npz").is_file() or list(run_out.glob("*/record.npz"))
+
+
+def test_a_10_ms_act_trains_on_10_phases_and_the_runner_calls_it_every_10_ms(episodes, tmp_path) -> None:
+    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.task import HeightSchedule
+
+    res = fit_act(ACTTrainConfig(**TINY, stride=10), episodes, tmp_path / "p10")
+    cfg = json.loads((res.checkpoint_path / "config.json").read_text())
+    assert cfg["policy_period_steps"] == 10 and cfg["model"]["period_steps"] == 10
+    assert cfg["dataset"]["n_train_sequences"] == 10 * len(cfg["dataset"]["train_episodes"])  # 10 phases
+    policy = load_policy(res.checkpoint_path)
+    assert policy.period_steps == 10
+    calls = {"n": 0}
+    step = policy.step
+
+    def counted(*a, **k):
+        calls["n"] += 1
+        return step(*a, **k)
+
+    policy.step = counted
+    r = run_autonomous(policy, [HeightSchedule.parse("45")], [5], RunSettings(duration_s=0.2, command="fb"))[
+        0
+    ]
+    assert calls["n"] == 20 and r.meta["policy_period_steps"] == 10
+    m = r.record["prediction.master"]
+    changes = np.flatnonzero(np.any(np.diff(m[9:], axis=0) != 0, axis=1)) + 10
+    assert len(changes) > 0 and set(changes) <= set(range(19, 200, 10))
+
+
+def test_the_lstm_checkpoints_keep_their_20_ms_period(episodes, tmp_path) -> None:
+    from bilateral_il.training.trainer import TrainConfig, fit
+
+    res = fit(TrainConfig(model="s2sm", epochs=1, hidden_size=8, progress=False, device="cpu"), episodes,
+              tmp_path / "s2sm")  # fmt: skip
+    cfg = json.loads((res.checkpoint_path / "config.json").read_text())
+    assert "policy_period_steps" not in cfg  # the LSTM checkpoint format is unchanged
+    assert load_policy(res.checkpoint_path).period_steps == 20
