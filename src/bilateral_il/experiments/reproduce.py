@@ -47,6 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bilateral_il import __version__
+from bilateral_il.errors import UserError
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
 from bilateral_il.experiments.report import write_report
@@ -521,6 +522,7 @@ def _run_stage(
         batches = []
         for model, n, s, command, job_id, rows in plan:
             rows = done[job_id] if rows is None else rows
+            _require_strict(rows, job_id)
             batches.append((model, n, s, command, rows))
             if job_id in done:
                 n_ok = sum(r["success"] for r in rows)
@@ -530,6 +532,21 @@ def _run_stage(
     if jobs:
         times.seconds[stage] = time.perf_counter() - t0
     return out_groups
+
+
+def _require_strict(rows: list[dict], job_id: str) -> None:
+    """Refuse runs judged by the loose rule: the report would show their verdict as strict.
+
+    A run has a strict verdict when its policy's checkpoint holds the demonstrations'
+    references (:func:`~bilateral_il.training.trainer.demonstration_references`); a
+    checkpoint trained before that was required may lack them.
+    """
+    loose = [r for r in rows if r.get("strict") is None]
+    if loose:
+        raise UserError(
+            f"{job_id}: {len(loose)} of {len(rows)} runs have no strict verdict (the checkpoint holds "
+            "no demonstration references); delete its models/ folder so that reproduce retrains it"
+        )
 
 
 def _stage_run(

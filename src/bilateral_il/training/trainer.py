@@ -296,7 +296,9 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
     ground truth (``truth.*``) and ``paper_height_mm`` in its meta (train and validation
     episodes alike: both are demonstrations of the task), keyed by the height as a string;
     None when no episode has them (e.g. synthetic data). Stored in the checkpoint so that
-    ``bilateral-il run`` can judge a run without the dataset.
+    ``bilateral-il run`` can judge a run without the dataset. A height where no
+    demonstration touched the paper is a :class:`UserError` naming it (never a silent None:
+    runs would then be judged by the loose rule).
     """
     from bilateral_il.evaluation.fidelity import references_by_height
 
@@ -310,8 +312,11 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
         return None
     try:
         refs = references_by_height([e.columns for e in usable], [e.meta["paper_height_mm"] for e in usable])
-    except ValueError:  # a height where no demonstration touched the paper
-        return None
+    except ValueError as exc:  # a height where no demonstration touched the paper
+        raise UserError(
+            f"{exc}: the strict success rule has no reference there; collect longer or more "
+            "demonstrations at that height (or leave it out of the dataset)"
+        ) from None
     return {f"{h:g}": r.to_dict() for h, r in refs.items()}
 
 
