@@ -74,12 +74,22 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
                  libhd: str | None = None, session: SessionSettings | None = None):  # fmt: skip
     """Autonomous execution in real time; ``settings`` a :class:`~bilateral_il.execution.runner.RunSettings`.
 
+    On ``sim-realtime`` with a policy latency of at least 1 ms (and the compiled loop
+    available) the 1 kHz tick runs in C (:mod:`bilateral_il.runtime.servo`); otherwise, and
+    on a Touch, the Python session runs it.
+
     Returns ``(RunResult, SessionResult)``; the RunResult's meta matches the batch runner's.
     """
     from bilateral_il.execution.command import check_compatible
+    from bilateral_il.execution.kernel import run_meta
     from bilateral_il.execution.runner import RunResult
 
     check_compatible(settings.command, policy.kind)
+    if device == "sim-realtime" and settings.policy_latency_ms >= 1 and session is None:
+        from bilateral_il.runtime import servo
+
+        if servo.available() is None:  # the servo tick in C, the policy beside it (runtime/servo.py)
+            return servo.servo_run(policy, settings, schedule, seed)
     ss = session or default_session(device, settings.duration_s)
     steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
     if device == "touch":
@@ -90,19 +100,10 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     worker = PolicyWorker(policy)
     step = AutonomousStep(settings, worker, steps)
     res = Session(plant, step, ss, worker).run()
-    meta = {
-        "device": device, "paper_height_mm": schedule.initial_mm, "height_schedule": schedule.label(),
-        "duration_s": ss.duration_s, "seed": int(seed), "command": settings.command, "lpf_k": settings.lpf_k,
-        "lpf_rate": settings.lpf_rate, "command_hold": settings.command_hold,
-        "policy_latency_ms": settings.policy_latency_ms, "policy_kind": policy.kind,
-        "stop_reason": res.stop_reason,
-        "stop_time_s": res.stop_time_s, "ended_by": res.ended_by, "controller": settings.controller.to_dict(),
-        "sim": settings.sim.to_dict(), "task": settings.task.to_dict(),
-        "watchdog": settings.watchdog.to_dict(),
-        "session": vars(ss).copy(), "policy_requests": step.policy_requests,
-        "policy_misses": step.policy_misses, "late_predictions": step.late_predictions,
-        "package_version": __version__,
-    }  # fmt: skip
+    meta = {"device": device, **run_meta(settings, schedule, seed, policy.kind, step.period, res.stop_reason,
+                                          res.stop_time_s, duration_s=ss.duration_s)}  # fmt: skip
+    meta.update(ended_by=res.ended_by, session=vars(ss).copy(), policy_requests=step.policy_requests,
+                policy_misses=step.policy_misses, late_predictions=step.late_predictions)  # fmt: skip
     if device == "touch":
         meta.update(slave=slave, libhd=plant.lib.path)
         del meta["sim"]

@@ -10,11 +10,14 @@ overwritten before the worker picked it up is simply skipped (latest wins).
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from bilateral_il.execution.kernel import call_policy
 
 
 @dataclass(frozen=True)
@@ -79,12 +82,9 @@ class PolicyWorker:
         from bilateral_il.runtime.clocks import request_fifo
 
         self.scheduling = request_fifo(self.fifo_priority) or self.scheduling
-        try:  # one intra-op thread: the 1 kHz loop needs the other core
-            import torch
-
+        torch = sys.modules.get("torch")  # one intra-op thread: the 1 kHz loop needs the other core
+        if torch is not None:  # never import it here: that takes seconds while the session runs
             torch.set_num_threads(1)
-        except ImportError:  # pragma: no cover
-            pass
         done = -1
         m_prev = None
         while not self._stop:
@@ -95,11 +95,9 @@ class PolicyWorker:
                 continue
             seq, s_res, t_post = req
             done = seq
-            try:
-                s_hat, m_hat = self.policy.step(s_res, m_prev)
-            except Exception as exc:  # reported to the control step, which stops safely
-                self._result = Prediction(seq, None, np.full((1, 9), np.nan), 0.0,
-                                          f"{type(exc).__name__}: {exc}")  # fmt: skip
+            s_hat, m_hat, error = call_policy(self.policy, s_res, m_prev)
+            if error:  # reported to the control step, which stops safely
+                self._result = Prediction(seq, None, m_hat, 0.0, error)
                 return
             m_prev = m_hat
             latency = time.perf_counter() - t_post

@@ -15,10 +15,17 @@
    compiled without FMA contraction, and sums keep numpy's order. tests/sim/test_fastloop.py
    pins that equality. Keep the two in step when either changes. */
 
+#define _GNU_SOURCE
+#include <errno.h>
 #include <math.h>
+#include <pthread.h>
+#include <sched.h>
+#include <semaphore.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include <mujoco/mujoco.h>
 
@@ -92,6 +99,39 @@ static inline double clip(double x, double lim) {
   return x;
 }
 
+/* The fields every job starts with, as a struct of its own: the shared helpers below take it
+   (FlJob and FrJob both begin with JOB_HEADER, so a job's address is a JobHeader's). */
+typedef struct {
+  JOB_HEADER
+} JobHeader;
+
+/* world.read_encoders for one joint: the true angle plus noise, quantised to the counts */
+static inline double encoder(const JobHeader *h, double angle, double noise) {
+  double x = angle + noise;
+  x = x / h->quantum;
+  x = rint(x);
+  return x * h->quantum;
+}
+
+/* the pen's contact force: pyramidal cone, 4 edges sum to the normal force; elliptic: row 0 */
+static double contact_normal_force(const JobHeader *h, const mjData *d) {
+  double cf = 0.0;
+  for (int c = 0; c < d->ncon; c++) {
+    const double *ef = d->efc_force + d->contact[c].efc_address;
+    cf += h->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
+  }
+  return cf;
+}
+
+/* world.step's smoothed Coulomb friction of both devices, -c·tanh(ω/s), into qfrc (2, 3) */
+static void coulomb_torque(const JobHeader *h, const mjData *d, double qfrc[2][3]) {
+  for (int r = 0; r < 2; r++)
+    for (int q = 0; q < 3; q++) qfrc[r][q] = d->qvel[h->vadr[r][q]] / h->coulomb_smoothing;
+  npy1(h->f_tanh, h->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
+  for (int r = 0; r < 2; r++)
+    for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -h->sim_coulomb[r][q];
+}
+
 /* kinematics.jacobian for one master angle vector */
 static void jacobian(const FlJob *j, const double th[3], double jac[3][3]) {
   double t23 = th[1] + th[2];
@@ -157,10 +197,7 @@ static void run_env(const FlJob *j, int e) {
     double enc[2][3];
     for (int r = 0; r < 2; r++)
       for (int q = 0; q < 3; q++) {
-        double x = d->qpos[j->qadr[r][q]] + noise[(size_t)k * 6 + 3 * r + q];
-        x = x / j->quantum;
-        x = rint(x);
-        enc[r][q] = x * j->quantum;
+        enc[r][q] = encoder((const JobHeader *)j, d->qpos[j->qadr[r][q]], noise[(size_t)k * 6 + 3 * r + q]);
       }
     /* ctrl.advance: estimator.update */
     for (int r = 0; r < 2; r++)
@@ -253,15 +290,7 @@ static void run_env(const FlJob *j, int e) {
       j->hand[o3 + q] = -s;
       j->paper[o3 + q] = -d->qfrc_constraint[j->vadr[1][q]]; /* loop.py negates at the end */
     }
-    {
-      double cf = 0.0;
-      for (int c = 0; c < d->ncon; c++) {
-        const double *ef = d->efc_force + d->contact[c].efc_address;
-        /* pyramidal cone: 4 edges sum to the normal force; elliptic: row 0 is the normal force */
-        cf += j->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
-      }
-      j->contact[o1] = cf;
-    }
+    j->contact[o1] = contact_normal_force((const JobHeader *)j, d);
     j->height[o1] = cur_height;
     /* virtual operator: hand_force(tips[0], master_tip_velocity(), tips[1]) */
     double vel[3];
@@ -326,11 +355,8 @@ static void run_env(const FlJob *j, int e) {
         for (int q = 0; q < 3; q++) {
           applied[r][q] = clip(tau_motor[r][q], j->sim_limit[q]);
           d->ctrl[j->act[r][q]] = applied[r][q];
-          qfrc[r][q] = d->qvel[j->vadr[r][q]] / j->coulomb_smoothing;
         }
-      npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
-      for (int r = 0; r < 2; r++)
-        for (int q = 0; q < 3; q++) qfrc[r][q] = qfrc[r][q] * -j->sim_coulomb[r][q];
+      coulomb_torque((const JobHeader *)j, d, qfrc);
       for (int q = 0; q < 3; q++) /* J^T F */
         qfrc[0][q] += (jac[0][q] * hand_force[0] + jac[1][q] * hand_force[1]) + jac[2][q] * hand_force[2];
       for (int r = 0; r < 2; r++)
@@ -371,7 +397,10 @@ typedef struct {
   double cur_height;
 } FrEnv;
 
-enum { WD_NONE = 0, WD_CMD = 1, WD_PRED = 2, WD_STATE = 3, WD_TORQUE = 4, WD_OVER = 5, WD_UNDER = 6, WD_SAT = 7 };
+/* Watchdog stop codes, in the order of execution/watchdog.py StopCode (checked by name at load). */
+#define WD_CODES(X) X(NONE) X(COMMAND) X(PREDICTION) X(STATE) X(TORQUE) X(OVER) X(UNDER) X(SATURATION)
+#define WD_ENUM(n) WD_##n,
+enum { WD_CODES(WD_ENUM) WD_COUNT };
 
 typedef struct {
   JOB_HEADER
@@ -401,13 +430,26 @@ static int all_finite(const double *x, int n) {
   return 1;
 }
 
-static void run_segment(const FrJob *j, int e) {
+/* What one tick needs from the policy side: the commands the hold moves between (for frames
+   k0 - 1 and k0 + period - 1), the tick's phase k - k0 in the policy step, and the prediction
+   the watchdog checks at this tick (pred != NULL: the tick it reached the command). */
+typedef struct {
+  const double *xp, *xn;
+  int phase, period, delta;
+  const double *pred;
+  int npred;
+} FrHold;
+
+/* One 1 ms servo tick of env e at frame k: the command of this frame (hold, latency, 1 ms LPF),
+   the slave's encoders, the estimator and the slave law, the watchdog, the ground truth, the
+   world step and the recording. The batch segments and the real-time thread both call it. */
+static void fr_tick(const FrJob *j, int e, int k, const FrHold *h) {
   const mjModel *m = j->m;
   mjData *d = j->d[e];
   FrEnv *s = j->env + e;
   const int T = j->nsteps;
-  const double *xp = j->x_prev + 9 * e, *xn = j->x_next + 9 * e;
-  for (int k = j->k0; k < j->k0 + j->nseg && k < T; k++) {
+  const double *xp = h->xp, *xn = h->xn;
+  {
     if (s->ev < j->nev && j->ev_step[s->ev] == k) {
       s->cur_height = j->ev_height[(size_t)s->ev * j->nenv + e];
       d->mocap_pos[3 * j->paper_mocap + 2] = s->cur_height;
@@ -415,10 +457,10 @@ static void run_segment(const FrJob *j, int e) {
     }
     /* the command of this frame */
     double x_now[9];
-    if (k - j->k0 < j->delta) {
+    if (h->phase < h->delta) {
       for (int i = 0; i < 9; i++) x_now[i] = xp[i];
     } else if (j->linear) {
-      const double w = (double)(k % 20 + 1) / 20; /* STEPS_PER_POLICY */
+      const double w = (double)(h->phase + 1) / h->period; /* (phase + 1) / policy period */
       for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
     } else {
       for (int i = 0; i < 9; i++) x_now[i] = xn[i];
@@ -431,12 +473,7 @@ static void run_segment(const FrJob *j, int e) {
     /* device.get_observation: the slave's encoders */
     const double *nz = j->noise + ((size_t)e * T + k) * 6 + 3;
     double theta[3];
-    for (int q = 0; q < 3; q++) {
-      double x = d->qpos[j->qadr[1][q]] + nz[q];
-      x = x / j->quantum;
-      x = rint(x);
-      theta[q] = x * j->quantum;
-    }
+    for (int q = 0; q < 3; q++) theta[q] = encoder((const JobHeader *)j, d->qpos[j->qadr[1][q]], nz[q]);
     /* follower.step: estimator.update, then the slave law */
     double jgw[3], tau_dis[3], g[3], f[3], tau_ref[3], tau_motor[3];
     for (int q = 0; q < 3; q++) {
@@ -489,9 +526,8 @@ static void run_segment(const FrJob *j, int e) {
         under[q] = s->theta[q] < j->wd_lo[q];
         bad |= sustained[q] | over[q] | under[q];
       }
-      const int check_pred = k == j->k0 + j->delta && j->npred > 0;
-      const double *pred = j->pred + (size_t)e * (j->npred > 0 ? j->npred : 0);
-      const int cmd_ok = all_finite(s->cmd, 9), pred_ok = !check_pred || all_finite(pred, j->npred);
+      const int check_pred = h->pred != NULL && h->npred > 0;
+      const int cmd_ok = all_finite(s->cmd, 9), pred_ok = !check_pred || all_finite(h->pred, h->npred);
       const int state_ok = all_finite(s->theta, 3) && all_finite(s->omega, 3);
       const int torque_ok = all_finite(tau_motor, 3);
       bad |= !cmd_ok | !pred_ok | !state_ok | !torque_ok;
@@ -499,9 +535,9 @@ static void run_segment(const FrJob *j, int e) {
         int reason = WD_NONE, joint = 0;
         double value = 0.0;
         if (!cmd_ok) {
-          reason = WD_CMD;
+          reason = WD_COMMAND;
         } else if (!pred_ok) {
-          reason = WD_PRED;
+          reason = WD_PREDICTION;
         } else if (!state_ok) {
           reason = WD_STATE;
         } else if (!torque_ok) {
@@ -514,7 +550,7 @@ static void run_segment(const FrJob *j, int e) {
         } else if (sustained[0] | sustained[1] | sustained[2]) {
           for (joint = 0; !sustained[joint]; joint++) {
           }
-          reason = WD_SAT;
+          reason = WD_SATURATION;
           value = (double)s->sat_count[joint];
         }
         if (reason != WD_NONE) {
@@ -533,15 +569,7 @@ static void run_segment(const FrJob *j, int e) {
       j->paper[o3 + q] = -d->qfrc_constraint[j->vadr[1][q]];
       j->pen_tip[o3 + q] = d->site_xpos[3 * j->tip_site[1] + q] - j->base_offset[1][q];
     }
-    {
-      double cf = 0.0;
-      for (int c = 0; c < d->ncon; c++) {
-        const double *ef = d->efc_force + d->contact[c].efc_address;
-        /* pyramidal cone: 4 edges sum to the normal force; elliptic: row 0 is the normal force */
-        cf += j->pyramidal ? ef[0] + ef[1] + ef[2] + ef[3] : ef[0];
-      }
-      j->contact[o1] = cf;
-    }
+    j->contact[o1] = contact_normal_force((const JobHeader *)j, d);
     j->height[o1] = s->cur_height;
     /* device.send_action(watchdog.safe_torque(...)): the world steps both devices */
     {
@@ -557,11 +585,10 @@ static void run_segment(const FrJob *j, int e) {
           double a = clip(motor[r][q], j->sim_limit[q]);
           if (r == 1) s->applied[q] = a;
           d->ctrl[j->act[r][q]] = a;
-          qfrc[r][q] = d->qvel[j->vadr[r][q]] / j->coulomb_smoothing;
         }
-      npy1(j->f_tanh, j->d_tanh, &qfrc[0][0], &qfrc[0][0], 6, 8);
+      coulomb_torque((const JobHeader *)j, d, qfrc);
       for (int r = 0; r < 2; r++)
-        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q] * -j->sim_coulomb[r][q];
+        for (int q = 0; q < 3; q++) d->qfrc_applied[j->vadr[r][q]] = qfrc[r][q];
       for (int st = 0; st < j->substeps; st++) mj_step(m, d);
     }
     /* recording */
@@ -577,6 +604,16 @@ static void run_segment(const FrJob *j, int e) {
   }
 }
 
+static void run_segment(const FrJob *j, int e) {
+  const double *pred = j->npred > 0 ? j->pred + (size_t)e * j->npred : NULL;
+  for (int k = j->k0; k < j->k0 + j->nseg && k < j->nsteps; k++) {
+    const int phase = k - j->k0;
+    const FrHold h = {j->x_prev + 9 * e, j->x_next + 9 * e, phase, j->nseg, j->delta,
+                      phase == j->delta ? pred : NULL, j->npred};
+    fr_tick(j, e, k, &h);
+  }
+}
+
 int fr_run_segment(const FrJob *job, int first, int count) {
   for (int e = first; e < first + count && e < job->nenv; e++) run_segment(job, e);
   return 0;
@@ -584,3 +621,240 @@ int fr_run_segment(const FrJob *job, int first, int count) {
 
 size_t fr_job_size(void) { return sizeof(FrJob); }
 size_t fr_env_size(void) { return sizeof(FrEnv); }
+
+
+/* ---- the servo tick in real time: a C thread on absolute clock_nanosleep deadlines ----
+
+   sim-realtime runs fr_tick (the batch runner's tick) once per millisecond of the wall
+   clock, in its own thread, with no Python in it. Every `period` ticks it publishes the
+   measured S_res to the policy (in Python, in a thread of its own) through a seqlock and
+   wakes it with a semaphore; the policy's answer (the command x for frame k0 + period - 1
+   and its predictions) comes back through a second seqlock and is taken at tick k0 + delta,
+   or when it comes if later (counted late); until then the previous command goes on. A
+   request still unanswered at the next one is a policy miss. Python asks the loop to end
+   (stop) or says the policy raised (policy_failed: the watchdog's damped hold from the next
+   tick). Tick start times (CLOCK_MONOTONIC, ns) go to start_ns for the timing figures. */
+
+typedef struct {
+  /* C -> Python: the latest request */
+  uint64_t req_seq; /* seqlock: odd while being written */
+  int64_t req_k;
+  double s_res[9];
+  /* Python -> C: the answer to request ans_k */
+  uint64_t ans_seq;
+  int64_t ans_k;
+  double x_next[9];
+  double pred[18];
+  /* control, counters */
+  int32_t stop, policy_failed, period, delta, npred, fifo;
+  int64_t nticks, tick, requests, policy_misses, late;
+  int64_t *start_ns;     /* (nticks) */
+  int64_t *taken_tick;   /* (nticks / period + 1) tick at which request i's answer was taken, -1 */
+  void *wake;            /* sem_t, made by rt_start */
+  void *thread;          /* pthread_t */
+  const FrJob *job;
+} RtShared;
+
+static inline int64_t now_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return (int64_t)t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+
+static void *rt_main(void *arg) {
+  RtShared *sh = (RtShared *)arg;
+  const FrJob *j = sh->job;
+  FrEnv *s = j->env;
+  const int P = sh->period, delta = sh->delta;
+  double xp[9], xn[9], pred[18];
+  memcpy(xn, s->cmd, sizeof xn); /* the start pose until the first command */
+  memcpy(xp, xn, sizeof xp);
+  int64_t k0 = 0;
+  int pending = 0;
+  struct timespec next;
+  clock_gettime(CLOCK_MONOTONIC, &next);
+  for (int64_t k = 0; k < sh->nticks; k++) {
+    next.tv_nsec += 1000000;
+    if (next.tv_nsec >= 1000000000L) {
+      next.tv_nsec -= 1000000000L;
+      next.tv_sec += 1;
+    }
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL) == EINTR) {
+    }
+    sh->start_ns[k] = now_ns();
+    if (__atomic_load_n(&sh->stop, __ATOMIC_ACQUIRE)) break;
+    if (__atomic_load_n(&sh->policy_failed, __ATOMIC_ACQUIRE) && !s->stopped) {
+      s->stopped = 1; /* reason WD_NONE: Python words it ("policy raised ...") */
+      s->stop_step = k;
+    }
+    if (k % P == 0) {
+      if (pending) sh->policy_misses++;
+      memcpy(xp, xn, sizeof xp); /* the last command goes on until the new one is taken */
+      __atomic_store_n(&sh->req_seq, sh->req_seq + 1, __ATOMIC_RELEASE);
+      __atomic_thread_fence(__ATOMIC_SEQ_CST);
+      sh->req_k = k;
+      memcpy(sh->s_res, s->theta, 3 * sizeof(double)); /* S_res of frame k - 1 */
+      memcpy(sh->s_res + 3, s->omega, 3 * sizeof(double));
+      memcpy(sh->s_res + 6, s->tau_res, 3 * sizeof(double));
+      __atomic_store_n(&sh->req_seq, sh->req_seq + 1, __ATOMIC_RELEASE);
+      sem_post((sem_t *)sh->wake);
+      k0 = k;
+      pending = 1;
+      sh->requests++;
+    }
+    const double *check = NULL;
+    if (pending && k - k0 >= delta) {
+      const uint64_t a = __atomic_load_n(&sh->ans_seq, __ATOMIC_ACQUIRE);
+      if (!(a & 1) && sh->ans_k == k0) {
+        double x[9], p[18];
+        memcpy(x, sh->x_next, sizeof x);
+        memcpy(p, sh->pred, sizeof p);
+        __atomic_thread_fence(__ATOMIC_ACQUIRE);
+        if (__atomic_load_n(&sh->ans_seq, __ATOMIC_ACQUIRE) == a) { /* a consistent copy */
+          memcpy(xn, x, sizeof xn);
+          memcpy(pred, p, sizeof pred);
+          pending = 0;
+          check = pred;
+          if (k - k0 > delta) sh->late++;
+          sh->taken_tick[k0 / P] = k;
+        }
+      }
+    }
+    const FrHold h = {xp, xn, (int)(k - k0), P, delta, check, sh->npred};
+    fr_tick(j, 0, (int)k, &h);
+    __atomic_store_n(&sh->tick, k + 1, __ATOMIC_RELEASE);
+  }
+  sem_post((sem_t *)sh->wake); /* let the policy thread see the end */
+  return NULL;
+}
+
+/* Start the loop thread (SCHED_FIFO 50 when allowed: sh->fifo says which); 0 on success. */
+int rt_start(RtShared *sh) {
+  sem_t *sem = (sem_t *)malloc(sizeof(sem_t));
+  pthread_t *th = (pthread_t *)malloc(sizeof(pthread_t));
+  if (!sem || !th || sem_init(sem, 0, 0) != 0) return -1;
+  sh->wake = sem;
+  sh->thread = th;
+  pthread_attr_t attr;
+  pthread_attr_init(&attr);
+  struct sched_param prm = {.sched_priority = 50};
+  pthread_attr_setinheritsched(&attr, PTHREAD_EXPLICIT_SCHED);
+  pthread_attr_setschedpolicy(&attr, SCHED_FIFO);
+  pthread_attr_setschedparam(&attr, &prm);
+  sh->fifo = pthread_create(th, &attr, rt_main, sh) == 0;
+  pthread_attr_destroy(&attr);
+  if (!sh->fifo && pthread_create(th, NULL, rt_main, sh) != 0) return -2; /* not allowed: SCHED_OTHER */
+  return 0;
+}
+
+/* Wait up to timeout_s for a request (or the end); 1 if woken, 0 on timeout. */
+int rt_wait(RtShared *sh, double timeout_s) {
+  struct timespec t;
+  clock_gettime(CLOCK_REALTIME, &t);
+  const long ns = (long)(timeout_s * 1e9);
+  t.tv_sec += ns / 1000000000L;
+  t.tv_nsec += ns % 1000000000L;
+  if (t.tv_nsec >= 1000000000L) {
+    t.tv_nsec -= 1000000000L;
+    t.tv_sec += 1;
+  }
+  return sem_timedwait((sem_t *)sh->wake, &t) == 0;
+}
+
+/* Wait for the loop thread to end. */
+int rt_join(RtShared *sh) {
+  if (!sh->thread) return -1;
+  pthread_join(*(pthread_t *)sh->thread, NULL);
+  free(sh->thread);
+  sh->thread = NULL;
+  return 0;
+}
+
+/* Free the semaphore, once no thread waits on it any more (after rt_join and the policy's end). */
+void rt_free(RtShared *sh) {
+  if (!sh->wake) return;
+  sem_destroy((sem_t *)sh->wake);
+  free(sh->wake);
+  sh->wake = NULL;
+}
+
+int64_t rt_now_ns(void) { return now_ns(); }
+
+/* ---- the boundary with Python ----
+
+   The layout of every struct Python fills (name, offset, size of each field), so that the
+   ctypes mirrors in fastloop.py / fastrun.py are checked field by field at load time, and
+   the watchdog's stop codes by name (execution/watchdog.py StopCode has the same). */
+
+typedef struct {
+  const char *name;
+  size_t offset, size;
+} FieldInfo;
+
+#define FI(T, f) {#f, offsetof(T, f), sizeof(((T *)0)->f)}
+#define HEADER_FIELDS(T) \
+  FI(T, f_tanh), FI(T, f_sin), FI(T, f_cos), FI(T, d_tanh), FI(T, d_sin), FI(T, d_cos), FI(T, m), \
+  FI(T, d), FI(T, nenv), FI(T, nsteps), FI(T, substeps), FI(T, pyramidal), FI(T, qadr), \
+  FI(T, vadr), FI(T, act), FI(T, tip_site), FI(T, paper_mocap), FI(T, base_offset), FI(T, quantum), \
+  FI(T, sim_coulomb), FI(T, coulomb_smoothing), FI(T, sim_limit), FI(T, pd_a), FI(T, pd_g), \
+  FI(T, lp_a), FI(T, lp_b), FI(T, j_n_g), FI(T, grav_a), FI(T, grav_b), FI(T, nom_coulomb), \
+  FI(T, viscous), FI(T, omega_s), FI(T, half_jkp), FI(T, half_jkd), FI(T, half_kf), \
+  FI(T, ctrl_limit)
+
+static const FieldInfo FL_JOB_FIELDS[] = {
+  HEADER_FIELDS(FlJob), FI(FlJob, l1), FI(FlJob, l2), FI(FlJob, dt), FI(FlJob, hand_k),
+  FI(FlJob, hand_d), FI(FlJob, force_gain), FI(FlJob, descend_speed), FI(FlJob, settle_s),
+  FI(FlJob, period), FI(FlJob, amplitude), FI(FlJob, center), FI(FlJob, press), FI(FlJob, radius),
+  FI(FlJob, z_int0), FI(FlJob, tremor_m), FI(FlJob, two_pi_hz), FI(FlJob, tremor_phase),
+  FI(FlJob, delay_steps), FI(FlJob, theta0), FI(FlJob, lpf_y0), FI(FlJob, tau_rest),
+  FI(FlJob, noise), FI(FlJob, nev), FI(FlJob, ev_step), FI(FlJob, ev_height), FI(FlJob, obs),
+  FI(FlJob, act_rec), FI(FlJob, ref_m), FI(FlJob, ref_s), FI(FlJob, mot_m), FI(FlJob, mot_s),
+  FI(FlJob, dis_m), FI(FlJob, dis_s), FI(FlJob, th_m), FI(FlJob, th_s), FI(FlJob, hand),
+  FI(FlJob, paper), FI(FlJob, contact), FI(FlJob, pen_tip), FI(FlJob, height),
+  FI(FlJob, stylus_tip), FI(FlJob, contact_time), FI(FlJob, felt), FI(FlJob, maxdepth),
+  {NULL, 0, 0}};
+static const FieldInfo FR_JOB_FIELDS[] = {
+  HEADER_FIELDS(FrJob), FI(FrJob, linear), FI(FrJob, lpf_per_ms), FI(FrJob, lpf_k),
+  FI(FrJob, wd_lo), FI(FrJob, wd_hi), FI(FrJob, wd_sat_level), FI(FrJob, wd_damping),
+  FI(FrJob, wd_sat_steps), FI(FrJob, k0), FI(FrJob, nseg), FI(FrJob, npred), FI(FrJob, delta),
+  FI(FrJob, x_prev), FI(FrJob, x_next), FI(FrJob, pred), FI(FrJob, noise), FI(FrJob, nev),
+  FI(FrJob, ev_step), FI(FrJob, ev_height), FI(FrJob, env), FI(FrJob, obs), FI(FrJob, cmd_rec),
+  FI(FrJob, ref), FI(FrJob, mot), FI(FrJob, dis), FI(FrJob, th), FI(FrJob, paper),
+  FI(FrJob, contact), FI(FrJob, pen_tip), FI(FrJob, height), {NULL, 0, 0}};
+static const FieldInfo FR_ENV_FIELDS[] = {
+  FI(FrEnv, theta), FI(FrEnv, omega), FI(FrEnv, tau_res), FI(FrEnv, theta_prev), FI(FrEnv, lpf_y),
+  FI(FrEnv, applied), FI(FrEnv, cmd), FI(FrEnv, sat_count), FI(FrEnv, stop_step),
+  FI(FrEnv, stopped), FI(FrEnv, reason), FI(FrEnv, reason_joint), FI(FrEnv, ev),
+  FI(FrEnv, reason_value), FI(FrEnv, cur_height), {NULL, 0, 0}};
+
+static const FieldInfo RT_SHARED_FIELDS[] = {
+  FI(RtShared, req_seq), FI(RtShared, req_k), FI(RtShared, s_res), FI(RtShared, ans_seq), FI(RtShared, ans_k),
+  FI(RtShared, x_next), FI(RtShared, pred), FI(RtShared, stop), FI(RtShared, policy_failed),
+  FI(RtShared, period), FI(RtShared, delta), FI(RtShared, npred), FI(RtShared, fifo), FI(RtShared, nticks),
+  FI(RtShared, tick), FI(RtShared, requests), FI(RtShared, policy_misses), FI(RtShared, late),
+  FI(RtShared, start_ns), FI(RtShared, taken_tick), FI(RtShared, wake), FI(RtShared, thread), FI(RtShared, job),
+  {NULL, 0, 0}};
+
+/* The fields of struct `name` ("FlJob", "FrJob", "FrEnv"), ending in {NULL, 0, 0}; NULL if unknown. */
+const FieldInfo *bil_layout(const char *name) {
+  if (strcmp(name, "FlJob") == 0) return FL_JOB_FIELDS;
+  if (strcmp(name, "FrJob") == 0) return FR_JOB_FIELDS;
+  if (strcmp(name, "FrEnv") == 0) return FR_ENV_FIELDS;
+  if (strcmp(name, "RtShared") == 0) return RT_SHARED_FIELDS;
+  return NULL;
+}
+
+size_t bil_struct_size(const char *name) {
+  if (strcmp(name, "FlJob") == 0) return sizeof(FlJob);
+  if (strcmp(name, "FrJob") == 0) return sizeof(FrJob);
+  if (strcmp(name, "FrEnv") == 0) return sizeof(FrEnv);
+  if (strcmp(name, "RtShared") == 0) return sizeof(RtShared);
+  return 0;
+}
+
+/* The name of watchdog stop code `code` (WD_*), NULL past the last one. */
+const char *bil_stop_code_name(int code) {
+#define WD_NAME(n) #n,
+  static const char *names[] = {WD_CODES(WD_NAME)};
+  return code >= 0 && code < WD_COUNT ? names[code] : NULL;
+}
