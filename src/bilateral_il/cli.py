@@ -4,15 +4,17 @@ Each subcommand lives in ``bilateral_il/commands/<name>.py`` and defines
 ``register(subparsers)`` which adds its parser and sets ``func`` to a handler
 ``func(args) -> int``. A :class:`~bilateral_il.errors.UserError` becomes one line on
 stderr and exit code 2; Ctrl-C becomes exit code 130 after the handler's own clean-up.
+``--no-progress`` (on every long command) hides every progress bar of the command.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-from bilateral_il import __version__
+from bilateral_il import __version__, progress
 from bilateral_il.errors import UserError
 
 #: Subcommand modules, in the order the pipeline runs them.
@@ -57,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    hide = getattr(args, "no_progress", False) and not os.environ.get(progress.ENV)
+    if hide:  # every progress bar of the command, worker processes included
+        os.environ[progress.ENV] = "1"
     try:
         return int(args.func(args) or 0)
     except UserError as exc:
@@ -65,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"bilateral-il {args.subcommand}: interrupted; finished work is kept", file=sys.stderr)
         return 130
+    finally:
+        if hide:
+            del os.environ[progress.ENV]
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ PKG = ROOT / "src" / "bilateral_il"
 LAYERS: dict[str, int] = {
     # 0: vocabulary and small utilities
     "__init__": 0, "errors": 0, "io": 0, "registry": 0, "signals": 0, "task": 0, "kinematics": 0,
-    "gl": 0,
+    "gl": 0, "progress": 0,
     # 1: pure numpy building blocks
     "control": 1, "devices": 1, "evaluation": 1,
     # 2: simulation, operator, data files, figures

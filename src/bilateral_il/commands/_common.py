@@ -220,3 +220,9 @@ def open_viewer(args: argparse.Namespace):
     from bilateral_il.render.viewer import LiveViewer
 
     return LiveViewer()
+
+
+def add_progress_argument(p: argparse.ArgumentParser) -> None:
+    """``--no-progress``: no progress bars (``bilateral_il.cli`` sets ``progress.ENV`` for the
+    command, so bars in worker processes go too)."""
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")

@@ -18,6 +18,7 @@ import time
 
 from bilateral_il.commands._common import (
     add_device_arguments,
+    add_progress_argument,
     add_realism_arguments,
     height_mm,
     nonneg_int,
@@ -64,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
     add_device_arguments(p, master=True, realtime_only=True)
     add_realism_arguments(p)
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 

@@ -14,10 +14,11 @@ import argparse
 import time
 
 import numpy as np
-from tqdm import tqdm
 
+from bilateral_il import progress
 from bilateral_il.commands._common import (
     add_policy_latency_argument,
+    add_progress_argument,
     check_output_dir,
     positive_float,
     positive_int,
@@ -50,6 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_policy_latency_argument(p)
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 
@@ -82,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
                                command_hold=args.command_hold,
                                policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))
-        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {c} ({len(envs)} runs)", leave=False) as bar:
+        desc = f"{policy.kind} {c} ({len(envs)} runs)"
+        with progress.bar(total=steps, unit="ms", desc=desc, leave=False) as bar:
             results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
                                      [s for _, s in envs], settings, bar.update)  # fmt: skip
         for (h, s), res in zip(envs, results, strict=True):

@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import add_executor_arguments, check_output_dir, positive_int
+from bilateral_il.commands._common import (
+    add_executor_arguments,
+    add_progress_argument,
+    check_output_dir,
+    positive_int,
+)
 from bilateral_il.errors import UserError
 
 
@@ -18,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Reruns the paper's experiment (demonstrations, the seven trained "
         "configurations of Table I, autonomous runs at 70/55/45/31/19 mm with conv and fb) and "
         "writes OUT/report/report.md and report.html beside the paper's tables, with a video clip "
-        "per Table II row at 45 mm and per sudden-change row (--no-video skips them). Re-running "
+        "per Table II row at 45 mm and per sudden-change row when PyAV and OpenGL are there (--video "
+        "requires them, --no-video skips them). Re-running "
         "with the same --out reuses finished stages (and jobs). --executor ray runs the jobs on Ray "
         "(docs/scaling.md).",
     )
@@ -32,8 +38,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also run every model under model error (mismatch 0/1/2), link delay "
                    "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
     add_executor_arguments(p)
-    p.add_argument("--no-video", action="store_true",
-                   help="skip the report's clips (which need PyAV and OpenGL; docs/videos.md)")  # fmt: skip
+    video = p.add_mutually_exclusive_group()
+    video.add_argument("--video", action="store_true",
+                       help="require the report's clips: stop at the start (exit 2) if PyAV or OpenGL "
+                       "is missing; by default they are skipped then, with one line")  # fmt: skip
+    video.add_argument("--no-video", action="store_true",
+                       help="skip the report's clips (they need PyAV and GL; docs/videos.md)")  # fmt: skip
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 
@@ -45,8 +56,15 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, overwrite=True)
     if args.executor == "ray" and args.workers is not None:
         raise UserError("--workers is for --executor local; Ray runs as many jobs as the cluster has CPUs")
-    if not args.no_video:
-        _check_video()
+    video = not args.no_video
+    if video:
+        missing = video_unavailable()
+        if missing and args.video:
+            raise UserError(f"{missing}; --video requires the clips (leave it out to skip them)")
+        if missing:  # an optional part: the report is written without its clips
+            print(f"note: the report's clips are skipped: {missing}; then rerun with the same --out "
+                  "to add them (docs/videos.md)")  # fmt: skip
+            video = False
     from bilateral_il.scaling import make_executor
 
     executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
@@ -56,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness,
                                     executor=None if args.executor == "local" else executor,
-                                    video=not args.no_video)  # fmt: skip
+                                    video=video)  # fmt: skip
     finally:
         executor.close()
     for stage, sec in times.seconds.items():
@@ -70,14 +88,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_video() -> None:
-    """Fail now, not after the runs, when the clips cannot be rendered (one line, exit 2)."""
-    from bilateral_il.errors import UserError
-
+def video_unavailable() -> str | None:
+    """Why the report's clips cannot be rendered here (PyAV or an OpenGL context missing), or None."""
     try:
         from bilateral_il.render.clip import ClipRenderer, require_av
 
         require_av()
         ClipRenderer(16, 16).close()
     except UserError as exc:
-        raise UserError(f"{exc}; or pass --no-video") from None
+        return str(exc)
+    return None

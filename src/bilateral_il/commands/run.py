@@ -11,11 +11,12 @@ import argparse
 import time
 
 import numpy as np
-from tqdm import tqdm
 
+from bilateral_il import progress
 from bilateral_il.commands._common import (
     add_device_arguments,
     add_policy_latency_argument,
+    add_progress_argument,
     add_realism_arguments,
     check_output_dir,
     exit_code,
@@ -77,6 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_device_arguments(p, master=False)
     add_realism_arguments(p)
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 
@@ -103,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
     try:
-        with tqdm(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
+        with progress.bar(total=steps, unit="ms", desc=f"{policy.kind} {args.command} {schedule.label()} mm",
                   leave=False) as bar:  # fmt: skip
             schedules = [schedule] * len(seeds)
             results = run_autonomous(policy, schedules, seeds, settings, bar.update, on_step=viewer)

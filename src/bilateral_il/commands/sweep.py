@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import check_output_dir, positive_int
+from bilateral_il.commands._common import add_progress_argument, check_output_dir, positive_int
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="a running Ray cluster (head host:port, or 'auto'); for --executor ray")  # fmt: skip
     p.add_argument("--workers", type=positive_int, default=None,
                    help="processes for --executor local (default: min(2, CPU cores))")  # fmt: skip
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 

@@ -11,10 +11,11 @@ import argparse
 import time
 
 import numpy as np
-from tqdm import tqdm
 
+from bilateral_il import progress
 from bilateral_il.commands._common import (
     add_device_arguments,
+    add_progress_argument,
     add_realism_arguments,
     check_output_dir,
     exit_code,
@@ -51,6 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_device_arguments(p, master=True)
     add_realism_arguments(p)
+    add_progress_argument(p)
     p.set_defaults(func=run)
 
 
@@ -67,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     steps = int(round(args.duration_s * 1000))
     t0 = time.perf_counter()
     try:
-        with tqdm(total=steps, unit="ms", desc=f"teleop {schedule.label()} mm", leave=False) as bar:
+        with progress.bar(total=steps, unit="ms", desc=f"teleop {schedule.label()} mm", leave=False) as bar:
             records, metas = run_teleop([schedule], [args.seed], settings, bar.update, on_step=viewer)
     finally:
         if viewer is not None:

@@ -7,6 +7,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from bilateral_il.commands._common import (
+    add_progress_argument,
     given_options,
     nonneg_float,
     nonneg_int,
@@ -77,7 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="continue the run in OUT from its last saved epoch (OUT/resume/), with its saved "
         "training settings; an option given here must equal the saved one",
     )
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_progress_argument(p)
     add_act_arguments(p)
     record_given_options(p)
     p.set_defaults(func=run)

@@ -29,8 +29,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, Protocol
 
-from tqdm import tqdm
-
+from bilateral_il import progress
 from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_dir, files_hash, folder_files
 
@@ -79,7 +78,7 @@ class LocalExecutor:
         results: list[Any] = [None] * len(jobs)
         if not jobs:
             return results
-        with tqdm(total=len(jobs), desc=desc, unit="job", leave=False) as bar:
+        with progress.bar(total=len(jobs), desc=desc, unit="job", leave=False) as bar:
             if self.workers <= 1 or len(jobs) == 1:
                 for i, job in enumerate(jobs):
                     results[i] = fn(_strip(job))
@@ -240,7 +239,7 @@ class RayExecutor:
             refs[task.remote(fn, job, self.shared_fs, *inputs)] = i
         pending = list(refs)
         try:
-            with tqdm(total=len(jobs), desc=f"{desc} (ray)", unit="job", leave=False) as bar:
+            with progress.bar(total=len(jobs), desc=f"{desc} (ray)", unit="job", leave=False) as bar:
                 while pending:
                     ready, pending = ray.wait(pending, num_returns=1)
                     i = refs[ready[0]]

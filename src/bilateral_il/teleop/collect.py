@@ -20,6 +20,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from tqdm import tqdm
 
+from bilateral_il import progress
 from bilateral_il.datasets import DatasetWriter, load_dataset
 from bilateral_il.errors import UserError
 from bilateral_il.runtime.session import SessionSettings
@@ -101,7 +102,7 @@ def collect(
         seeds = [episode_seed(seed, start + b0 + i) for i in range(len(batch))]
         schedules = [HeightSchedule.constant(h) for h, _ in batch]
         desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
-        with tqdm(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
+        with progress.bar(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
             return run_teleop(schedules, seeds, settings, progress=bar.update)
 
     with DatasetWriter(out, overwrite=overwrite, append=append) as writer, ThreadPoolExecutor(1) as sim:
