@@ -9,9 +9,10 @@ import sys
 import pytest
 
 from bilateral_il.errors import UserError
+from bilateral_il.evaluation.scores import closeness, dev_score
 from bilateral_il.io import files_hash
 from bilateral_il.scaling.executors import LocalExecutor, pack_dir, unpack_dir
-from bilateral_il.scaling.sweep import PRESETS, check_space, closeness, dev_score, sample_trials
+from bilateral_il.scaling.sweep import PRESETS, check_space, sample_trials
 
 
 def _square(job: dict) -> dict:

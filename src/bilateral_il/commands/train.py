@@ -70,6 +70,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train on zero-state segments of this many 20 ms steps (0 = whole sequences; "
         "default by N: 100 for N = 1, whole sequences for N >= 2)",
     )
+    p.add_argument(
+        "--input-lag-ms",
+        type=nonneg_int,
+        default=_DEFAULTS.input_lag_ms,
+        help="train on inputs up to this many ms older than their 20 ms target (a policy latency)",
+    )
+    p.add_argument(
+        "--rollout-steps",
+        type=nonneg_int,
+        default=_DEFAULTS.rollout_steps,
+        help="add a free-running rollout loss over windows of this many steps (> N; 0 = off)",
+    )
+    p.add_argument(
+        "--select-by",
+        choices=["val", "dev"],
+        default="val",
+        help="keep the lowest-validation-loss weights (val, default) or choose among them and "
+        "snapshots every --select-every epochs by the closed-loop dev score (dev; docs/training.md)",
+    )
+    p.add_argument(
+        "--select-every", type=positive_int, default=10, help="snapshot period for --select-by dev"
+    )
+    p.add_argument(
+        "--select-runs", type=positive_int, default=2, help="selection runs per dev height and command"
+    )
+    p.add_argument(
+        "--dagger-rounds",
+        type=nonneg_int,
+        default=0,
+        help="rounds of closed-loop data: the operator takes over from the policy's runs, then "
+        "retrain on the aggregate (0 = off; docs/training.md)",
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
     mode.add_argument(
@@ -98,6 +130,8 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig | ACTTrainConfig:
         device=args.device,
         input_noise_std=args.input_noise,
         segment_steps="auto" if args.segment_steps is None else (args.segment_steps or None),
+        input_lag_ms=args.input_lag_ms,
+        rollout_steps=args.rollout_steps,
         progress=not args.no_progress,
     )
 
@@ -121,6 +155,37 @@ def _resumed_config(args: argparse.Namespace, argv_given: set[str]) -> TrainConf
     return TrainConfig(**saved)
 
 
+def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
+    """``--select-by dev`` and/or ``--dagger-rounds``: recipes that run the policy in the simulator."""
+    if args.model == "act" or args.resume:
+        raise UserError(
+            "--select-by dev and --dagger-rounds need an LSTM model (s2m, sm2sm, s2sm) and no --resume"
+        )
+    from bilateral_il.experiments.selection import Selection, train_selected
+
+    def train_fn(cfg: TrainConfig, out: str | Path):
+        if not args.dagger_rounds:
+            return train_any(cfg, args.data, out, overwrite=True)
+        from bilateral_il.datasets import load_dataset
+        from bilateral_il.teleop.dagger import DaggerConfig, train_dagger
+
+        ds = load_dataset(args.data)
+        return train_dagger(cfg, ds.episodes, out, DaggerConfig(rounds=args.dagger_rounds), overwrite=True,
+                            dataset_root=str(args.data))  # fmt: skip
+
+    from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR
+
+    out = Path(args.out)
+    if (out / RUN_CHECKPOINT_DIR).exists() and not args.overwrite:
+        raise UserError(f"checkpoint {out / RUN_CHECKPOINT_DIR} already exists; pass --overwrite to "
+                        "replace it or choose another --out")  # fmt: skip
+    if args.select_by != "dev":
+        return train_fn(config, out)
+    return train_selected(
+        config, train_fn, out, Selection(every=args.select_every, runs_per_height=args.select_runs)
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Train and print a one-line summary; UserError → exit 2 (handled by the CLI)."""
     if args.resume:
@@ -128,7 +193,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         check_act_options(args, given_options(args))
         config = _config_from_args(args)
-    result = train_any(config, args.data, args.out, overwrite=args.overwrite, resume=args.resume)
+    if args.select_by == "dev" or args.dagger_rounds:
+        result = _train_closed_loop(args, config)
+    else:
+        result = train_any(config, args.data, args.out, overwrite=args.overwrite, resume=args.resume)
     print(
         f"trained {config.model} N={config.autoregression}: {result.epochs} epochs in "
         f"{result.wall_time_s:.1f} s; best val loss {result.best_val_loss:.5f} "
