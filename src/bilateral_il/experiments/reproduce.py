@@ -151,6 +151,12 @@ class Preset:
     """Which of :data:`ROBUSTNESS_CONDITIONS` the robustness stage runs."""
     clip_size: tuple[int, int] = (320, 240)
     """Width and height [px] of the report's clips."""
+    select_runs: int = 0
+    """Closed-loop checkpoint selection of the LSTM models (:mod:`bilateral_il.experiments.
+    selection`): selection runs per dev height and command (0 = keep the lowest validation
+    loss); every configuration gets the same selection."""
+    select_every: int = 10
+    """Snapshot period [epochs] of the selection's candidates."""
 
     def __post_init__(self) -> None:
         unknown = set(self.robustness_conditions) - set(ROBUSTNESS_CONDITIONS)
@@ -328,13 +334,28 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
     return cfg
 
 
+def _selection(p: Preset, model: str) -> dict[str, Any] | None:
+    """The closed-loop selection settings of a configuration's training (None: val-best)."""
+    if p.select_runs <= 0 or model == "act":
+        return None
+    return {"every": p.select_every, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s}
+
+
 def _train_job(job: dict) -> dict:
     """Train one (configuration, seed); runs in a worker process."""
     _one_thread()
     from bilateral_il.training.act_trainer import make_train_config, train_any
 
-    res = train_any(make_train_config(job["config"]), job["data"], job["run_dir"], overwrite=True,
-                    dataset_label=job["data_label"])  # fmt: skip
+    def train_fn(cfg, out):
+        return train_any(cfg, job["data"], out, overwrite=True, dataset_label=job["data_label"])
+
+    cfg = make_train_config(job["config"])
+    if job.get("selection"):
+        from bilateral_il.experiments.selection import Selection, train_selected
+
+        res = train_selected(cfg, train_fn, job["run_dir"], Selection(**job["selection"]))
+    else:
+        res = train_fn(cfg, job["run_dir"])
     return {
         "epochs": res.epochs,
         "wall_time_s": res.wall_time_s,
@@ -362,15 +383,20 @@ def _stage_train(
             run_dir = out / "models" / name
             cfg = _train_config(p, model, n, s)
             cfg_dict = asdict(cfg)
-            key = content_key(
-                {"dataset": data_hash, "train_config": {k: v for k, v in cfg_dict.items() if k != "progress"}}
-            )
+            what = {
+                "dataset": data_hash,
+                "train_config": {k: v for k, v in cfg_dict.items() if k != "progress"},
+            }
+            selection = _selection(p, model)
+            if selection is not None:  # part of the recipe: a selected checkpoint is another checkpoint
+                what["selection"] = selection
+            key = content_key(what)
             old_key, payload = _read_key(run_dir / "result.json")
             ok = old_key == key and (run_dir / "checkpoint" / "model.safetensors").is_file()
             plan.append((model, n, s, name, run_dir, key, payload if ok else None))
             if not ok:
                 jobs.append({"config": cfg_dict, "data": str(data), "data_label": str(data),
-                             "run_dir": str(run_dir), "name": name, "key": key,
+                             "run_dir": str(run_dir), "name": name, "key": key, "selection": selection,
                              "_inputs": ["data"], "_output": "run_dir"})  # fmt: skip
     # the longest trainings first (ACT, then SM2SM: it rolls out both states), so the workers finish together
     jobs.sort(key=lambda j: (j["config"]["model"] not in ("act", "sm2sm"), j["config"]["model"] != "act",
