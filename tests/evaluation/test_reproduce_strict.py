@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from bilateral_il.errors import UserError
-from bilateral_il.experiments.reproduce import _require_strict
+from bilateral_il.experiments.reproduce import require_strict
 
 
 def _row(strict: bool | None) -> dict:
@@ -15,10 +15,10 @@ def _row(strict: bool | None) -> dict:
 
 
 def test_runs_with_a_strict_verdict_pass():
-    _require_strict([_row(True), _row(False)], "runs/s2sm-n5-s0-fb")
+    require_strict([_row(True), _row(False)], "runs/s2sm-n5-s0-fb")
 
 
 def test_a_run_judged_by_the_loose_rule_is_refused_naming_the_batch():
     """run_metrics without references puts the loose verdict in "success" and None in "strict"."""
     with pytest.raises(UserError, match=r"runs/s2sm-n5-s0-fb: 1 of 2 runs have no strict verdict"):
-        _require_strict([_row(True), _row(None)], "runs/s2sm-n5-s0-fb")
+        require_strict([_row(True), _row(None)], "runs/s2sm-n5-s0-fb")

@@ -9,9 +9,9 @@ import sys
 import pytest
 
 from bilateral_il.errors import UserError
+from bilateral_il.experiments.sweep import PRESETS, check_space, closeness, dev_score, sample_trials
 from bilateral_il.io import files_hash
-from bilateral_il.scaling.executors import LocalExecutor, pack_dir, unpack_dir
-from bilateral_il.scaling.sweep import PRESETS, check_space, closeness, dev_score, sample_trials
+from bilateral_il.scaling.executors import Job, LocalExecutor, pack_dir, unpack_dir
 
 
 def _square(job: dict) -> dict:
@@ -20,7 +20,7 @@ def _square(job: dict) -> dict:
 
 
 def test_local_executor_keeps_job_order_and_reports_each_job_once():
-    jobs = [{"x": x, "_num_cpus": 1} for x in (3, 1, 2)]
+    jobs = [Job({"x": x}) for x in (3, 1, 2)]
     seen = []
     out = LocalExecutor(2).map(_square, jobs, "test", lambda i, r: seen.append((i, r["y"])))
     assert [r["y"] for r in out] == [9, 1, 4]
@@ -150,7 +150,7 @@ def test_a_bad_space_file_is_one_line_and_writes_nothing(cli_without_ray, tmp_pa
 
 
 def test_act_presets_draw_valid_act_training_configs():
-    from bilateral_il.scaling.sweep import act_preset
+    from bilateral_il.experiments.sweep import act_preset
     from bilateral_il.training.act_trainer import ACTTrainConfig
 
     for p in PRESETS.values():
@@ -172,3 +172,9 @@ def test_sweep_model_act_trains_and_scores_a_trial_on_the_dev_protocol(cli_witho
         "sweep", "--model", "act", "--autoregression", "5", "--out", str(tmp_path / "x")
     )
     assert code == 2 and "no autoregression" in err
+
+
+def test_a_job_names_only_folders_among_its_args():
+    assert Job({"data": "d", "out": "o"}, inputs=("data",), output="out").inputs == ("data",)
+    with pytest.raises(ValueError, match="model_dir"):
+        Job({"data": "d"}, inputs=("model_dir",))

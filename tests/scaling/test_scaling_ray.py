@@ -14,6 +14,7 @@ import pytest
 from scaling_helpers import MICRO_SRC, kill_session, wait_for
 
 from bilateral_il.experiments.reproduce import reproduce
+from bilateral_il.scaling.executors import Job
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 SRC = str(Path(__file__).resolve().parents[2] / "src")
@@ -81,7 +82,7 @@ def test_killed_ray_reproduce_resumes_and_gives_the_local_tables_bit_for_bit(
 
 def test_killed_ray_tune_sweep_resumes_from_tune_storage_and_matches_local_trials(ray_session, tmp_path):
     """``sweep --executor ray`` killed after its first scored trial, resumed by Tune.restore."""
-    from bilateral_il.scaling.sweep import PRESETS, sweep
+    from bilateral_il.experiments.sweep import PRESETS, sweep
 
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "bilateral_il.cli", "sweep", "--preset", "tiny", "--samples", "3",
@@ -148,8 +149,8 @@ def test_ray_executor_ships_folders_or_uses_the_shared_disk(ray_session, tmp_pat
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests/
     (tmp_path / "in").mkdir()
     (tmp_path / "in" / "in.txt").write_text("ab")
-    jobs = [{"x": x, "src": str(tmp_path / "in"), "dst": str(tmp_path / f"out{x}"),
-             "_inputs": ["src"], "_output": "dst"} for x in (1, 3)]  # fmt: skip
+    jobs = [Job({"x": x, "src": str(tmp_path / "in"), "dst": str(tmp_path / f"out{x}")},
+                inputs=("src",), output="dst") for x in (1, 3)]  # fmt: skip
     done = []
     ex = RayExecutor(shared_fs=shared_fs)
     res = ex.map(_copy_and_count, jobs, "test", lambda i, r: done.append(i))
@@ -158,5 +159,5 @@ def test_ray_executor_ships_folders_or_uses_the_shared_disk(ray_session, tmp_pat
     # a shipped input is read from the node's cache, keyed by its content; a shared one in place
     assert (res[0]["src_was"] == str(tmp_path / "in")) == shared_fs
     with pytest.raises(UserError, match="x must be >= 0, got -1"):
-        ex.map(_copy_and_count, [{**jobs[0], "x": -1}], "test")
+        ex.map(_copy_and_count, [replace(jobs[0], args={**jobs[0].args, "x": -1})], "test")
     ex.close()

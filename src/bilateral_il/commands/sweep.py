@@ -9,7 +9,7 @@ from bilateral_il.commands._common import add_progress_argument, check_output_di
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from bilateral_il.scaling.sweep import PRESETS
+    from bilateral_il.experiments.sweep import PRESETS
 
     p = subparsers.add_parser(
         "sweep",
@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.errors import UserError
     from bilateral_il.experiments.reproduce import default_workers
-    from bilateral_il.scaling.sweep import PRESETS, act_preset, preset_with, sweep
+    from bilateral_il.experiments.sweep import PRESETS, act_preset, preset_with, sweep
 
     n = args.autoregression or (1 if args.model in ("s2m", "act") else 5)
     if args.model in ("s2m", "act") and n != 1:

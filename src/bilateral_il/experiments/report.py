@@ -35,6 +35,7 @@ from bilateral_il.experiments.results import (
     RunCell,
     SuddenChangeRow,
     TrainRow,
+    table_n,
 )
 from bilateral_il.experiments.tallies import (
     MARK,
@@ -53,7 +54,6 @@ from bilateral_il.experiments.tallies import (
     _loose_of,
     _mean_range,
     _model_rates,
-    _n_of,
     _num,
     _ok,
     _ours_better,
@@ -215,7 +215,7 @@ def _rate_cell(k: int, n: int, paper_mark: bool | None) -> _Cell:
 
 def _clip_links(results: ReproductionResults, protocol: str) -> dict[tuple, str]:
     """Clip path by (model, N, command, schedule) for one protocol ("test" or "sudden")."""
-    return {(c.model, _n_of(c.model, c.n), c.command, c.schedule): c.path
+    return {(c.model, table_n(c.model, c.n), c.command, c.schedule): c.path
             for c in results.clips if c.protocol == protocol}  # fmt: skip
 
 
@@ -243,7 +243,7 @@ def _rate_table(doc: _Doc, cells: list[RunCell], loose: bool, with_paper: bool =
             row.append(cell)
         row.append(_Cell(_rate(tot_k, tot_n), _rate_class(tot_k, tot_n)))
         if clips:
-            path = clips.get((model, _n_of(model, n), cmd, "45"))
+            path = clips.get((model, table_n(model, n), cmd, "45"))
             row.append(_Cell("▶ 45 mm", href=path) if path else "—")
         rows.append(row)
     header = ["model / N / command"] + [f"{h:g} mm" for h in heights] + ["all heights"]
@@ -471,7 +471,7 @@ def _section_sudden(doc: _Doc, results: ReproductionResults) -> None:
     schedules = sorted({r.schedule for r in results.sudden_changes})
     by_key: dict[tuple, list[SuddenChangeRow]] = {}
     for r in results.sudden_changes:
-        by_key.setdefault((r.model, _n_of(r.model, r.n), r.command, r.schedule), []).append(r)
+        by_key.setdefault((r.model, table_n(r.model, r.n), r.command, r.schedule), []).append(r)
     keys = sorted({k[:3] for k in by_key}, key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))
     clips = _clip_links(results, "sudden")
     rows = []
@@ -507,10 +507,10 @@ def _section_robustness(doc: _Doc, results: ReproductionResults) -> None:
     conditions: dict[str, str] = {}
     for r in results.robustness:
         conditions.setdefault(r.condition, r.label)
-    by_key = {(r.model, _n_of(r.model, r.n), r.command, r.condition): r for r in results.robustness}
+    by_key = {(r.model, table_n(r.model, r.n), r.command, r.condition): r for r in results.robustness}
     sudden: dict[tuple, list[SuddenChangeRow]] = {}
     for r in results.sudden_changes:
-        sudden.setdefault((r.model, _n_of(r.model, r.n), r.command, r.schedule), []).append(r)
+        sudden.setdefault((r.model, table_n(r.model, r.n), r.command, r.schedule), []).append(r)
     schedules = sorted({r.schedule for r in results.sudden_changes})
     keys = sorted({k[:3] for k in by_key}, key=lambda k: (k[0] != "s2m", k[0], k[1] or 0, k[2]))
     rows = []
@@ -615,7 +615,7 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
               "renders any run in full (docs/videos.md).")  # fmt: skip
         for c in results.clips:
             where = f"{c.schedule} mm" if c.protocol == "test" else f"sudden change {c.schedule} mm@s"
-            doc.video(c.path, f"{_col_label(c.model, _n_of(c.model, c.n), c.command)}, {where}, "
+            doc.video(c.path, f"{_col_label(c.model, table_n(c.model, c.n), c.command)}, {where}, "
                               f"{c.start_s:g}-{c.end_s:g} s ({c.run})")  # fmt: skip
 
     if results.figure_paths:
@@ -631,7 +631,7 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
         doc.p(f"{len(failed)} runs failed the strict rule; the reason each was judged a failure:")
         shown = failed[:MAX_FAILURES_LISTED]
         items = [
-            f"{_col_label(c.model, _n_of(c.model, c.n), c.command)}, {c.height_mm:g} mm, "
+            f"{_col_label(c.model, table_n(c.model, c.n), c.command)}, {c.height_mm:g} mm, "
             f"training seed {c.train_seed}, seed {c.seed}: {c.reason}"
             for c in shown
         ]

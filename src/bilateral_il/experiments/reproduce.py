@@ -49,7 +49,19 @@ from tqdm import tqdm
 from bilateral_il import __version__
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
-from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
+from bilateral_il.evaluation.protocols import SUDDEN_SEED0, TEST_SEED0
+from bilateral_il.experiments.presets import (
+    ACT_CONFIGS,
+    CONFIGS,
+    PRESETS,
+    ROBUSTNESS_CONDITIONS,
+    Preset,
+    config_name,
+    env_dir,
+    model_name,
+    run_jobs,
+    run_settings,
+)
 from bilateral_il.experiments.report import write_report
 from bilateral_il.experiments.results import (
     AmplitudeRow,
@@ -58,6 +70,7 @@ from bilateral_il.experiments.results import (
     RunCell,
     SuddenChangeRow,
     TrainRow,
+    table_n,
 )
 from bilateral_il.experiments.tallies import table_iii
 from bilateral_il.io import (
@@ -68,163 +81,15 @@ from bilateral_il.io import (
     write_json_atomic,
     write_marker,
 )
-from bilateral_il.scaling.executors import Executor, LocalExecutor
-from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM, DrawingTask
+from bilateral_il.scaling.executors import Executor, Job, LocalExecutor
+from bilateral_il.task import DrawingTask
 
-#: The paper's seven configurations (Table I): (model, N).
-CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), ("s2sm", 5), ("s2sm", 10))
-#: The ACT configurations beside them: ("act", chunk size k), the other settings ACT's defaults
-#: (chosen on the dev protocol, docs/training.md "ACT").
-ACT_CONFIGS = (("act", 10),)
-
-#: The conditions of the robustness table: name -> (label, changes to the default run
-#: settings: SimConfig fields, ``delay_ms`` for the policy-slave link and ``policy_latency_ms``
-#: for the policy's own computation time, RunSettings.policy_latency_ms). The policies
-#: were trained on the default world (mismatch 1, no delay, default paper). See
-#: docs/simulation.md for what each one models.
-ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
-    "default": ("default (mismatch 1, no delay)", {}),
-    "mismatch0": ("mismatch 0 (exact model)", {"mismatch": 0.0}),
-    "mismatch2": ("mismatch 2", {"mismatch": 2.0}),
-    "delay2ms": ("delay 2 ms", {"delay_ms": 2.0}),
-    "delay5ms": ("delay 5 ms", {"delay_ms": 5.0}),
-    "latency2ms": ("policy latency 2 ms", {"policy_latency_ms": 2}),
-    "latency5ms": ("policy latency 5 ms", {"policy_latency_ms": 5}),
-    "softer": ("softer paper", {"contact_solimp": (0.3, 0.95, 0.0005)}),
-    "stiffer": ("stiffer paper", {"contact_solimp": (0.9, 0.95, 0.0002)}),
-}
-
-
-def run_settings(duration_s: float, command: str, condition: dict[str, Any] | None = None):
-    """The reproduction's :class:`RunSettings` for ``command``, changed by a robustness condition."""
-    from bilateral_il.control import LinkConfig
-    from bilateral_il.execution.runner import RunSettings
-
-    s = RunSettings(duration_s=duration_s, command=command)
-    if not condition:
-        return s
-    run_keys = ("delay_ms", "policy_latency_ms")
-    sim_fields = {k: tuple(v) if isinstance(v, list) else v for k, v in condition.items()
-                  if k not in run_keys}  # fmt: skip
-    link = LinkConfig(delay_ms=condition.get("delay_ms", 0.0))
-    latency = int(condition.get("policy_latency_ms", 0))
-    return replace(s, sim=replace(s.sim, **sim_fields), link=link, policy_latency_ms=latency)
-
-
-@dataclass(frozen=True)
-class Preset:
-    """Settings of one reproduction. ``epochs`` None = the trainer's defaults for N."""
-
-    name: str
-    train_heights_mm: tuple[float, ...] = TRAIN_HEIGHTS_MM
-    trials_per_height: int = 5
-    demo_duration_s: float = 13.0
-    test_heights_mm: tuple[float, ...] = TEST_HEIGHTS_MM
-    test_seeds: int = 10
-    """Run seeds per Table II cell and training seed (test protocol)."""
-    dev_heights_mm: tuple[float, ...] = DEV_HEIGHTS_MM
-    dev_seeds: int = 2
-    """Run seeds per dev height and training seed."""
-    train_seeds: int = 3
-    """Training seeds per configuration (weights, split, input noise)."""
-    run_duration_s: float = 13.0
-    epochs: dict[int, int] | None = None
-    hidden_size: int | None = None
-    configs: tuple[tuple[str, int], ...] = CONFIGS + ACT_CONFIGS
-    """(model, N) per configuration; for ``"act"`` the second number is the chunk size k."""
-    act_epochs: int | None = None
-    """Epochs of the ACT configurations (None = ``ACTTrainConfig``'s default)."""
-    seed: int = 0
-    """Seed of the demonstrations."""
-    sudden_schedules: tuple[str, ...] = ("45,31@6", "70,45@6")
-    """Height schedules of the sudden-change runs (all configurations, both commands)."""
-    sudden_seeds: int = 3
-    keep_records: str = "first"
-    """Which runs keep their 1 kHz record.npz: "first" (the first seed of every cell and
-    protocol, for figures; the others keep metrics only) or "all"."""
-    robustness_heights_mm: tuple[float, ...] = TEST_HEIGHTS_MM
-    """Heights of the robustness runs (``--robustness``), with the first test seeds."""
-    robustness_seeds: int = 2
-    """Run seeds per robustness height, condition and training seed."""
-    robustness_conditions: tuple[str, ...] = tuple(ROBUSTNESS_CONDITIONS)
-    """Which of :data:`ROBUSTNESS_CONDITIONS` the robustness stage runs."""
-    clip_size: tuple[int, int] = (320, 240)
-    """Width and height [px] of the report's clips."""
-
-    def __post_init__(self) -> None:
-        unknown = set(self.robustness_conditions) - set(ROBUSTNESS_CONDITIONS)
-        if unknown:
-            known = list(ROBUSTNESS_CONDITIONS)
-            raise ValueError(f"unknown robustness conditions {sorted(unknown)}; known: {known}")
-        if self.keep_records not in ("first", "all"):
-            raise ValueError(f"keep_records must be 'first' or 'all', got {self.keep_records!r}")
-        for name in ("trials_per_height", "test_seeds", "train_seeds"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["epochs"] = None if self.epochs is None else {str(k): v for k, v in self.epochs.items()}
-        return d
-
-    def protocol(self) -> dict[str, list]:
-        """The seeds and heights of the dev and test protocols (DESIGN.md §9)."""
-        return {
-            "train_heights_mm": list(self.train_heights_mm),
-            "test_heights_mm": list(self.test_heights_mm),
-            "test_seeds": [TEST_SEED0 + k for k in range(self.test_seeds)],
-            "dev_heights_mm": list(self.dev_heights_mm),
-            "dev_seeds": [DEV_SEED0 + k for k in range(self.dev_seeds)],
-            "sudden_seeds": [SUDDEN_SEED0 + k for k in range(self.sudden_seeds)],
-            "train_seeds": list(range(self.train_seeds)),
-        }
-
-
-PRESETS = {
-    "paper": Preset("paper"),
-    "quick": Preset(
-        "quick",
-        trials_per_height=2,
-        test_seeds=2,
-        dev_seeds=1,
-        train_seeds=1,
-        epochs={1: 120, 5: 70, 10: 70},
-        act_epochs=10,
-        sudden_schedules=("45,31@6",),
-        sudden_seeds=1,
-        robustness_seeds=1,
-    ),
-    "tiny": Preset(
-        "tiny",
-        trials_per_height=1,
-        demo_duration_s=3.0,
-        test_heights_mm=(45.0, 19.0),
-        test_seeds=1,
-        dev_heights_mm=(38.0,),
-        dev_seeds=1,
-        train_seeds=1,
-        run_duration_s=3.0,
-        epochs={1: 3, 5: 2, 10: 2},
-        hidden_size=16,
-        configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5), ("act", 3)),
-        act_epochs=2,
-        sudden_schedules=("45,31@1.5",),
-        sudden_seeds=1,
-        robustness_heights_mm=(45.0,),
-        robustness_seeds=1,
-        clip_size=(96, 72),
-    ),
-}
-
-
-def config_name(model: str, n: int) -> str:
-    if model == "act":
-        return f"act-k{n}"  # n is ACT's chunk size
-    return model if model == "s2m" else f"{model}-n{n}"
-
-
-def model_name(model: str, n: int, train_seed: int) -> str:
-    return f"{config_name(model, n)}-s{train_seed}"
+# The presets and conditions live in experiments.presets; they are re-exported here.
+__all__ = [
+    "ACT_CONFIGS", "CONFIGS", "PRESETS", "ROBUSTNESS_CONDITIONS", "Preset", "StageTimes",
+    "checkpoint_hash", "config_name", "default_workers", "model_name", "reproduce",
+    "require_strict", "run_settings", "stage_collect",
+]  # fmt: skip
 
 
 @dataclass
@@ -250,12 +115,12 @@ def _read_key(path: Path) -> tuple[str | None, Any]:
 
 def _map(
     fn: Callable[[dict], Any],
-    jobs: list[dict],
+    jobs: list[Job],
     executor: Executor,
     desc: str,
     on_done: Callable[[int, Any], None] | None = None,
 ) -> list[Any]:
-    """``[fn(job) for job in jobs]`` on ``executor``, in job order (see bilateral_il.scaling)."""
+    """``[fn(job.args) for job in jobs]`` on ``executor``, in job order (see bilateral_il.scaling)."""
     return executor.map(fn, jobs, desc, on_done)
 
 
@@ -268,8 +133,10 @@ def _one_thread() -> None:
 # --------------------------------------------------------------------------- collect
 
 
-def _stage_collect(out: Path, p: Preset, times: StageTimes) -> tuple[Path, str]:
-    """Demonstrations; returns the dataset folder and the hash of its files."""
+def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tuple[Path, str]:
+    """The collect stage (also the sweep's data): ``OUT/data``, reused while its key and files
+    are unchanged; returns the dataset folder and the hash of its files."""
+    times = StageTimes() if times is None else times
     from bilateral_il.datasets import is_dataset
     from bilateral_il.teleop.collect import collect
     from bilateral_il.teleop.loop import TeleopSettings
@@ -368,18 +235,23 @@ def _stage_train(
             ok = old_key == key and (run_dir / "checkpoint" / "model.safetensors").is_file()
             plan.append((model, n, s, name, run_dir, key, payload if ok else None))
             if not ok:
-                jobs.append({"config": cfg_dict, "data": str(data), "data_label": str(data),
-                             "run_dir": str(run_dir), "name": name, "key": key,
-                             "_inputs": ["data"], "_output": "run_dir"})  # fmt: skip
+                jobs.append(Job({"config": cfg_dict, "data": str(data), "data_label": str(data),
+                                 "run_dir": str(run_dir), "name": name, "key": key},
+                                inputs=("data",), output="run_dir"))  # fmt: skip
+
     # the longest trainings first (ACT, then SM2SM: it rolls out both states), so the workers finish together
-    jobs.sort(key=lambda j: (j["config"]["model"] not in ("act", "sm2sm"), j["config"]["model"] != "act",
-                             -j["config"]["autoregression"]))  # fmt: skip
+    def longest_first(job: Job) -> tuple:
+        cfg = job.args["config"]
+        return (cfg["model"] not in ("act", "sm2sm"), cfg["model"] != "act", -cfg["autoregression"])
+
+    jobs.sort(key=longest_first)
 
     def finished(i: int, r: dict) -> None:  # as each training ends: a killed run keeps it
-        write_json_atomic(Path(jobs[i]["run_dir"]) / "result.json", {"key": jobs[i]["key"], "result": r})
+        args = jobs[i].args
+        write_json_atomic(Path(args["run_dir"]) / "result.json", {"key": args["key"], "result": r})
 
     done = dict(
-        zip([j["name"] for j in jobs], _map(_train_job, jobs, executor, "train", finished), strict=True)
+        zip([j.args["name"] for j in jobs], _map(_train_job, jobs, executor, "train", finished), strict=True)
     )
     rows, hashes = [], {}
     for model, n, s, name, run_dir, _key, payload in plan:
@@ -391,7 +263,7 @@ def _stage_train(
         rows.append(
             TrainRow(
                 model,
-                None if model == "s2m" else n,
+                table_n(model, n),
                 r["epochs"],
                 r["wall_time_s"],
                 r["best_val_loss"],
@@ -408,18 +280,6 @@ def _stage_train(
 
 
 # --------------------------------------------------------------------------- runs
-
-
-def _run_jobs(p: Preset) -> list[tuple[str, int, str]]:
-    jobs = []
-    for model, n in p.configs:
-        for command in ("conv",) if model == "s2m" else ("conv", "fb"):
-            jobs.append((model, n, command))
-    return jobs
-
-
-def _env_dir(env: dict) -> str:
-    return f"{env['protocol']}-h{env['schedule'].replace(',', '_').replace('@', 'at')}-seed{env['seed']}"
 
 
 def _run_job(job: dict) -> list[dict]:
@@ -450,7 +310,7 @@ def _run_job(job: dict) -> list[dict]:
             group = (env["protocol"], env["schedule"])
             if job["keep_records"] == "all" or group not in first_seen:
                 label = f"{job['name']} {env['schedule']} mm seed {env['seed']} ({env['protocol']})"
-                write_run_outputs(res, m, tmp / _env_dir(env), label, task, plots=False)
+                write_run_outputs(res, m, tmp / env_dir(env), label, task, plots=False)
             first_seen.add(group)
             rows.append({**env, "stop_reason": res.stop_reason, **m})
         write_json_atomic(tmp / "results.json", {"key": job["key"], "rows": rows})
@@ -478,7 +338,7 @@ def _run_stage(
     plans, jobs = [], []
     for sub, envs, condition in groups:
         plan = []
-        for model, n, command in _run_jobs(p):
+        for model, n, command in run_jobs(p):
             for s in range(p.train_seeds):
                 name = model_name(model, n, s)
                 folder = out / sub / f"{name}-{command}"
@@ -499,30 +359,27 @@ def _run_stage(
                 job_id = f"{sub}/{name}-{command}"
                 plan.append((model, n, s, command, job_id, payload["rows"] if ok else None))
                 if not ok:
-                    jobs.append(
-                        {
-                            "name": f"{name}-{command}",
-                            "id": job_id,
-                            "model_dir": str(out / "models" / name),
-                            "command": command,
-                            "duration_s": p.run_duration_s,
-                            "envs": envs,
-                            "folder": str(folder),
-                            "key": key,
-                            "keep_records": p.keep_records,
-                            "condition": condition,
-                            "_inputs": ["model_dir"],
-                            "_output": "folder",
-                        }
-                    )
+                    args = {
+                        "name": f"{name}-{command}",
+                        "id": job_id,
+                        "model_dir": str(out / "models" / name),
+                        "command": command,
+                        "duration_s": p.run_duration_s,
+                        "envs": envs,
+                        "folder": str(folder),
+                        "key": key,
+                        "keep_records": p.keep_records,
+                        "condition": condition,
+                    }
+                    jobs.append(Job(args, inputs=("model_dir",), output="folder"))
         plans.append(plan)
-    done = dict(zip([j["id"] for j in jobs], _map(_run_job, jobs, executor, stage), strict=True))
+    done = dict(zip([j.args["id"] for j in jobs], _map(_run_job, jobs, executor, stage), strict=True))
     out_groups = []
     for plan in plans:
         batches = []
         for model, n, s, command, job_id, rows in plan:
             rows = done[job_id] if rows is None else rows
-            _require_strict(rows, job_id)
+            require_strict(rows, job_id)
             batches.append((model, n, s, command, rows))
             if job_id in done:
                 n_ok = sum(r["success"] for r in rows)
@@ -534,7 +391,7 @@ def _run_stage(
     return out_groups
 
 
-def _require_strict(rows: list[dict], job_id: str) -> None:
+def require_strict(rows: list[dict], job_id: str) -> None:
     """Refuse runs judged by the loose rule: the report would show their verdict as strict.
 
     A run has a strict verdict when its policy's checkpoint holds the demonstrations'
@@ -575,11 +432,11 @@ def _stage_run(
                 continue
             skip = ("protocol", "schedule", "seed", "success", "reason")
             cells.append(RunCell(
-                model, None if model == "s2m" else n, command, float(r["schedule"]), r["seed"],
+                model, table_n(model, n), command, float(r["schedule"]), r["seed"],
                 bool(r["success"]), r["reason"], {k: v for k, v in r.items() if k not in skip},
                 train_seed=s, protocol=r["protocol"], loose=bool(r["loose"]["success"])))  # fmt: skip
     sudden = [
-        SuddenChangeRow(model, None if model == "s2m" else n, command, sc,
+        SuddenChangeRow(model, table_n(model, n), command, sc,
                         sum(bool(r["success"]) for r in rows), len(rows),
                         tuple(r["reason"] for r in rows if not r["success"]),
                         loose_successes=sum(bool(r["loose"]["success"]) for r in rows))
@@ -613,7 +470,7 @@ def _stage_robustness(
                 return float(np.median(vals)) if vals else None
 
             rows.append(RobustnessRow(
-                model, None if model == "s2m" else n, command, name, label,
+                model, table_n(model, n), command, name, label,
                 successes=sum(bool(r["success"]) for r in runs), runs=len(runs),
                 loose_successes=sum(bool(r["loose"]["success"]) for r in runs),
                 amplitude_ratio=median("theta1_amplitude_ratio"), period_ratio=median("theta1_period_ratio"),
@@ -629,18 +486,18 @@ def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
     from bilateral_il.render.report_clips import ClipRequest, render_report_clips
 
     requests = []
-    for model, n, command in _run_jobs(p):
+    for model, n, command in run_jobs(p):
         name = f"{model_name(model, n, 0)}-{command}"
         envs = [{"protocol": "test", "schedule": "45", "seed": TEST_SEED0}]
         envs = envs if 45.0 in p.test_heights_mm else []
         envs += [{"protocol": "sudden", "schedule": sc, "seed": SUDDEN_SEED0} for sc in p.sudden_schedules]
         for env in envs:
-            run_dir = out / "runs" / name / _env_dir(env)
-            requests.append(ClipRequest(model, None if model == "s2m" else n, command, env["schedule"],
-                                        env["protocol"], run_dir, f"{name}-{_env_dir(env)}"))  # fmt: skip
+            run_dir = out / "runs" / name / env_dir(env)
+            requests.append(ClipRequest(model, table_n(model, n), command, env["schedule"],
+                                        env["protocol"], run_dir, f"{name}-{env_dir(env)}"))  # fmt: skip
 
     def local_map(fn, jobs, k, desc):  # rendering needs this machine's GL: always local processes
-        return _map(fn, jobs, LocalExecutor(k), desc)
+        return _map(fn, [Job(args) for args in jobs], LocalExecutor(k), desc)
 
     rows, reused, seconds = render_report_clips(
         out, out / "report", requests, p.run_duration_s, p.clip_size, workers, local_map
@@ -684,7 +541,7 @@ def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRo
         ]
         train[name] = float(np.mean(vals))
     rows = []
-    for model, n, command in _run_jobs(p):
+    for model, n, command in run_jobs(p):
         if (n != 5 and model != "s2m") or model == "act":  # the paper's figure: N = 5
             continue
         mine = [
@@ -722,7 +579,7 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
         if demos.get(h):
             recs.append(demos[h][0])
             labels.append(f"demonstration {h:g} mm")
-        for model, n, command in _run_jobs(p):
+        for model, n, command in run_jobs(p):
             if n != 5 and model != "act":  # N = 5 and ACT beside the demonstration
                 continue
             name = f"{model_name(model, n, 0)}-{command}"
@@ -730,7 +587,7 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
                 out
                 / "runs"
                 / name
-                / _env_dir({"protocol": "test", "schedule": f"{h:g}", "seed": seed0})
+                / env_dir({"protocol": "test", "schedule": f"{h:g}", "seed": seed0})
                 / "record.npz"
             )
             if f.is_file():
@@ -789,7 +646,7 @@ def reproduce(
     executor = executor or LocalExecutor(workers)
     times = StageTimes()
     write_json_atomic(out / "preset.json", preset.to_dict())
-    data, data_hash = _stage_collect(out, preset, times)
+    data, data_hash = stage_collect(out, preset, times)
     rows, hashes = _stage_train(out, data, data_hash, preset, times, executor)
     cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []

@@ -9,18 +9,42 @@ from __future__ import annotations
 
 import os
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from bilateral_il.evaluation.metrics import VarianceRatios
 
 __all__ = [
     "AmplitudeRow",
+    "Config",
     "ReproductionResults",
     "RobustnessRow",
     "RunCell",
     "SuddenChangeRow",
     "TrainRow",
+    "table_n",
 ]
+
+
+def table_n(model: str, n: int | None) -> int | None:
+    """N as the tables key a configuration: None for S2M, which has no autoregression."""
+    return None if model == "s2m" else n
+
+
+class Config(NamedTuple):
+    """One trained configuration of Table I: the model and its N (1 for S2M)."""
+
+    model: str
+    n: int
+
+    @property
+    def table_n(self) -> int | None:
+        """N in the tables (:func:`table_n`)."""
+        return table_n(self.model, self.n)
+
+    @property
+    def name(self) -> str:
+        """Folder name: ``s2m``, ``sm2sm-n5``, ..."""
+        return self.model if self.model == "s2m" else f"{self.model}-n{self.n}"
 
 
 @dataclass(frozen=True)

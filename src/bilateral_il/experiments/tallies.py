@@ -20,7 +20,7 @@ import numpy as np
 from bilateral_il.evaluation import paper
 from bilateral_il.evaluation.metrics import VarianceRatios, variance_ratios
 from bilateral_il.evaluation.stats import CELL_SUCCESS_RATE, wilson_interval
-from bilateral_il.experiments.results import ReproductionResults, RunCell, TrainRow
+from bilateral_il.experiments.results import ReproductionResults, RunCell, TrainRow, table_n
 
 MODEL_LABEL = {"s2m": "S2M", "s2sm": "S2SM", "sm2sm": "SM2SM", "act": "ACT"}
 MARK = {True: "✓", False: "−", None: "n/a"}
@@ -109,10 +109,6 @@ def _num(x: float) -> str:
 # --------------------------------------------------------------------------- aggregation
 
 
-def _n_of(model: str, n: int | None) -> int | None:
-    return None if model == "s2m" else n
-
-
 def _loose_of(c: RunCell) -> bool | None:
     if c.loose is not None:
         return bool(c.loose)
@@ -179,11 +175,11 @@ def _model_rates(cells: Iterable[RunCell]) -> dict[str, _Tally]:
 
 
 def _cell_key(c: RunCell) -> tuple[str, int | None, str, float]:
-    return (c.model, _n_of(c.model, c.n), c.command, float(c.height_mm))
+    return (c.model, table_n(c.model, c.n), c.command, float(c.height_mm))
 
 
 def _col_key(c: RunCell) -> tuple[str, int | None, str]:
-    return (c.model, _n_of(c.model, c.n), c.command)
+    return (c.model, table_n(c.model, c.n), c.command)
 
 
 def _columns(cells: Iterable[RunCell]) -> list[tuple[str, int | None, str]]:
@@ -275,7 +271,7 @@ def _ours_better(r: VarianceRatios) -> bool | None:
 def _train_groups(results: ReproductionResults) -> dict[tuple[str, int | None], list[TrainRow]]:
     out: dict[tuple[str, int | None], list[TrainRow]] = {}
     for r in results.train_rows:
-        out.setdefault((r.model, _n_of(r.model, r.n)), []).append(r)
+        out.setdefault((r.model, table_n(r.model, r.n)), []).append(r)
     order = {(r.model, r.n): i for i, r in enumerate(paper.TABLE_I)}
     return dict(sorted(out.items(), key=lambda kv: (order.get(kv[0], 99), kv[0][0], kv[0][1] or 0)))
 

@@ -1,15 +1,13 @@
 """Executors: run a list of independent jobs, locally or as Ray tasks, in job order.
 
-A *job* is a JSON-like dict handed to a module-level function ``fn(job) -> result``. Two
-optional keys tell an executor which of the job's paths are folders it reads and which
-one it writes, so that a job can run on a machine that does not share the driver's disk:
-
-- ``"_inputs"``: names of job keys holding folders the job reads (a dataset, a checkpoint);
-- ``"_output"``: the name of the job key holding the folder the job writes.
+A :class:`Job` is the JSON-like arguments ``args`` handed to a module-level function
+``fn(args) -> result``, with the names of the arguments that are folders it reads
+(``inputs``: a dataset, a checkpoint) and the folder it writes (``output``), so that a job
+can run on a machine that does not share the driver's disk, and the CPUs it needs.
 
 :class:`LocalExecutor` runs ``fn`` in spawned worker processes on this machine (the paths
 are used as they are). :class:`RayExecutor` runs every job as a Ray task declaring
-``job["_num_cpus"]`` CPUs (default 1). Unless told that every node sees the driver's output
+``job.num_cpus`` CPUs. Unless told that every node sees the driver's output
 folder at the same path (``shared_fs=True``), the driver sends each input folder once
 (``ray.put`` of its files' bytes; a node unpacks it into a cache under its temporary folder,
 keyed by the folder's content hash), the task writes its output into a temporary folder on
@@ -26,6 +24,7 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -33,9 +32,29 @@ from bilateral_il import progress
 from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_dir, files_hash, folder_files
 
-Job = dict[str, Any]
 OnDone = Callable[[int, Any], None]
-JobFn = Callable[[Job], Any]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of work for an executor: ``fn(job.args)``."""
+
+    args: dict[str, Any]
+    """The function's argument (JSON-like; paths as strings)."""
+    inputs: tuple[str, ...] = ()
+    """Keys of ``args`` holding folders the job reads (a dataset, a checkpoint)."""
+    output: str | None = None
+    """The key of ``args`` holding the folder the job writes."""
+    num_cpus: int = 1
+    """CPUs the job declares (Ray)."""
+
+    def __post_init__(self) -> None:
+        missing = [k for k in (*self.inputs, *([self.output] if self.output else [])) if k not in self.args]
+        if missing:
+            raise ValueError(f"Job names folders {missing} that are not among its args {sorted(self.args)}")
+
+
+JobFn = Callable[[dict[str, Any]], Any]
 
 #: The environment Ray should see: no usage reporting (no network here), no import warning.
 RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_DISABLE_IMPORT_WARNING": "1"}
@@ -46,19 +65,13 @@ class Executor(Protocol):
 
     name: str
 
-    def map(
-        self, fn: Callable[[Job], Any], jobs: list[Job], desc: str, on_done: OnDone | None = None
-    ) -> list:
+    def map(self, fn: JobFn, jobs: list[Job], desc: str, on_done: OnDone | None = None) -> list:
         """``[fn(job) for job in jobs]`` in job order; ``on_done(i, result)`` as each finishes."""
         ...
 
     def close(self) -> None:
         """Release what the executor started."""
         ...
-
-
-def _strip(job: Job) -> Job:
-    return {k: v for k, v in job.items() if not k.startswith("_")}
 
 
 # --------------------------------------------------------------------------- local
@@ -72,23 +85,21 @@ class LocalExecutor:
     def __init__(self, workers: int = 1) -> None:
         self.workers = max(1, int(workers))
 
-    def map(
-        self, fn: Callable[[Job], Any], jobs: list[Job], desc: str, on_done: OnDone | None = None
-    ) -> list:
+    def map(self, fn: JobFn, jobs: list[Job], desc: str, on_done: OnDone | None = None) -> list:
         results: list[Any] = [None] * len(jobs)
         if not jobs:
             return results
         with progress.bar(total=len(jobs), desc=desc, unit="job", leave=False) as bar:
             if self.workers <= 1 or len(jobs) == 1:
                 for i, job in enumerate(jobs):
-                    results[i] = fn(_strip(job))
+                    results[i] = fn(job.args)
                     if on_done:
                         on_done(i, results[i])
                     bar.update(1)
                 return results
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx) as pool:
-                futures = {pool.submit(fn, _strip(job)): i for i, job in enumerate(jobs)}
+                futures = {pool.submit(fn, job.args): i for i, job in enumerate(jobs)}
                 try:
                     for fut in as_completed(futures):
                         i = futures[fut]
@@ -136,23 +147,22 @@ def _node_cache(digest: str, files: dict[str, bytes]) -> Path:
     return folder
 
 
-def _ray_task(fn: Callable[[Job], Any], job: Job, shared_fs: bool, *inputs: Any) -> tuple[Any, Any]:
+def _ray_task(fn: JobFn, job: Job, shared_fs: bool, *inputs: Any) -> tuple[Any, Any]:
     """Runs on a Ray worker: stage the inputs, run ``fn``, return (result, output files or None)."""
     import torch
 
     torch.set_num_threads(1)  # the task declared its CPUs; equal results whatever the node
-    job = dict(job)
     if shared_fs:
-        return fn(_strip(job)), None
-    for key, (digest, files) in zip(job.get("_inputs", ()), inputs, strict=True):
-        job[key] = str(_node_cache(digest, files))
-    out_key = job.get("_output")
+        return fn(job.args), None
+    args = dict(job.args)
+    for key, (digest, files) in zip(job.inputs, inputs, strict=True):
+        args[key] = str(_node_cache(digest, files))
     work = Path(tempfile.mkdtemp(prefix="bilateral-il-ray-job-"))
     try:
-        if out_key:
-            job[out_key] = str(work / "out")
-        result = fn(_strip(job))
-        files = pack_dir(work / "out") if out_key and (work / "out").is_dir() else None
+        if job.output:
+            args[job.output] = str(work / "out")
+        result = fn(args)
+        files = pack_dir(work / "out") if job.output and (work / "out").is_dir() else None
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return result, files
@@ -225,17 +235,15 @@ class RayExecutor:
             self._inputs[path] = (digest, self._ray.put((digest, files)))
         return self._inputs[path]
 
-    def map(
-        self, fn: Callable[[Job], Any], jobs: list[Job], desc: str, on_done: OnDone | None = None
-    ) -> list:
+    def map(self, fn: JobFn, jobs: list[Job], desc: str, on_done: OnDone | None = None) -> list:
         ray = self._ray
         results: list[Any] = [None] * len(jobs)
         if not jobs:
             return results
         refs = {}
         for i, job in enumerate(jobs):
-            inputs = [] if self.shared_fs else [self._input_ref(job[k])[1] for k in job.get("_inputs", ())]
-            task = self._remote.options(num_cpus=job.get("_num_cpus", 1), max_retries=0)
+            inputs = [] if self.shared_fs else [self._input_ref(job.args[k])[1] for k in job.inputs]
+            task = self._remote.options(num_cpus=job.num_cpus, max_retries=0)
             refs[task.remote(fn, job, self.shared_fs, *inputs)] = i
         pending = list(refs)
         try:
@@ -250,9 +258,9 @@ class RayExecutor:
                         if isinstance(cause, UserError):
                             raise UserError(str(cause).strip().splitlines()[-1]) from None
                         raise
-                    out_key = jobs[i].get("_output")
+                    out_key = jobs[i].output
                     if files is not None and out_key:
-                        with atomic_dir(jobs[i][out_key]) as tmp:
+                        with atomic_dir(jobs[i].args[out_key]) as tmp:
                             unpack_dir(files, tmp)
                     results[i] = result
                     if on_done:

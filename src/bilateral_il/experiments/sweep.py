@@ -241,6 +241,7 @@ def trial_job(job: dict) -> dict:
 
     from bilateral_il.execution.outputs import run_metrics
     from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.experiments.reproduce import require_strict
     from bilateral_il.policies.policy import load_policy
     from bilateral_il.task import DrawingTask, HeightSchedule
     from bilateral_il.training.act_trainer import make_train_config, train_any
@@ -259,6 +260,7 @@ def trial_job(job: dict) -> dict:
     )
     task = DrawingTask()
     rows = [run_metrics(r, task, policy.references) for r in results]
+    require_strict(rows, f"sweep trial {job['params']}")  # the score counts strict successes
     out = dev_score(rows)
     out |= {
         "best_val_loss": res.best_val_loss if math.isfinite(res.best_val_loss) else None,
@@ -288,10 +290,10 @@ class SweepResult:
 
 
 def _collect_data(out: Path, data_preset: str) -> tuple[Path, str]:
-    from bilateral_il.experiments.reproduce import PRESETS as REPRODUCE_PRESETS
-    from bilateral_il.experiments.reproduce import StageTimes, _stage_collect
+    from bilateral_il.experiments.presets import PRESETS as REPRODUCE_PRESETS
+    from bilateral_il.experiments.reproduce import stage_collect
 
-    return _stage_collect(out, REPRODUCE_PRESETS[data_preset], StageTimes())
+    return stage_collect(out, REPRODUCE_PRESETS[data_preset])
 
 
 def sweep(
@@ -356,7 +358,7 @@ def sweep(
 
 def _run_local(out: Path, job: dict, trials: list[dict], workers: int, data_hash: str) -> tuple[list, int]:
     from bilateral_il.io import content_key
-    from bilateral_il.scaling.executors import LocalExecutor
+    from bilateral_il.scaling.executors import Job, LocalExecutor
 
     folder = out / "trials"
     results: list[dict | None] = [None] * len(trials)
@@ -377,7 +379,7 @@ def _run_local(out: Path, job: dict, trials: list[dict], workers: int, data_hash
         write_json_atomic(folder / f"{todo[j]:04d}.json", {"key": keys[todo[j]], "result": r})
 
     done = LocalExecutor(workers).map(
-        trial_job, [{**job, "params": trials[i]} for i in todo], "sweep", finished
+        trial_job, [Job({**job, "params": trials[i]}) for i in todo], "sweep", finished
     )
     for i, r in zip(todo, done, strict=True):
         results[i] = r
