@@ -1,4 +1,4 @@
-"""Training time of the paper's seven configurations beside its Table I, plus step latency.
+"""Training time of the paper's seven configurations beside its Table I, ACT beside them, plus step latency.
 
 Usage::
 
@@ -9,7 +9,8 @@ Prints, per configuration (S2M; SM2SM and S2SM with N = 1, 5, 10), the wall time
 epochs it took with the default ``TrainConfig``, the best validation loss (autoregressive,
 normalised MSE), the trivial "next = current" loss, the paper's epochs and time (RTX 2080),
 and the policy's step latency p50/p99 at B = 1 on the CPU. Goal: each under 3 minutes on
-a 2-core CPU (docs/training.md).
+a 2-core CPU (docs/training.md). ACT (``act:K``, K the chunk size; default ``act:10`` with
+the dev-chosen ``ACTTrainConfig``) runs beside them; its goal is 5 minutes (issue 18).
 """
 
 from __future__ import annotations
@@ -17,12 +18,14 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from bilateral_il.policies import load_policy
+from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act
 from bilateral_il.training.synthetic import synthetic_episodes
 from bilateral_il.training.trainer import TrainConfig, dataset_fingerprint, fit
 
@@ -80,22 +83,27 @@ def main() -> None:
         episodes = synthetic_episodes(15, 13.0, seed=0)
         source = "synthetic, 15 episodes x 13 s"
     print(f"data: {source}; device {args.device}; torch threads {args.threads}")
-    configs = list(PAPER_TABLE_I)
+    configs = [*PAPER_TABLE_I, ("act", 10)]
     if args.only:
         want = {(o.split(":")[0], int(o.split(":")[1]) if ":" in o else 1) for o in args.only}
-        configs = [c for c in configs if c in want]
+        configs = [c for c in configs if c in want] + sorted(c for c in want - set(configs) if c[0] == "act")
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         out_root = Path(args.out or tmp)
         fp = dataset_fingerprint(episodes)
         for kind, n in configs:
-            cfg = TrainConfig(
-                model=kind, autoregression=n, epochs=args.epochs, device=args.device, progress=False
-            )
-            res = fit(cfg, episodes, out_root / f"{kind}_n{n}", overwrite=True, fingerprint=fp)
+            if kind == "act":  # n is the chunk size
+                act = ACTTrainConfig(chunk_size=n, device=args.device, progress=False)
+                act = act if args.epochs is None else replace(act, epochs=args.epochs)
+                res = fit_act(act, episodes, out_root / f"act_k{n}", overwrite=True, fingerprint=fp)
+            else:
+                cfg = TrainConfig(
+                    model=kind, autoregression=n, epochs=args.epochs, device=args.device, progress=False
+                )
+                res = fit(cfg, episodes, out_root / f"{kind}_n{n}", overwrite=True, fingerprint=fp)
             p50, p99 = step_latency_us(res.checkpoint_path)
-            paper_epochs, paper_s = PAPER_TABLE_I[(kind, n)]
+            paper_epochs, paper_s = PAPER_TABLE_I.get((kind, n), (0, float("nan")))
             rows.append((kind, n, res, p50, p99, paper_epochs, paper_s))
             print(
                 f"  {kind:5s} N={n:<2d} {mmss(res.wall_time_s)} {res.epochs} epochs "
@@ -113,11 +121,13 @@ def main() -> None:
         print(
             f"{kind:6s} {n if kind != 's2m' else '-':>3} | {res.epochs:6d} "
             f"{mmss(res.wall_time_s):>10s} {res.best_val_loss:9.5f} {res.trivial_val_loss:9.5f} "
-            f"{res.best_val_loss_teacher_forced:9.5f} | {paper_epochs:8d} {mmss(paper_s):>12s} | "
+            f"{res.best_val_loss_teacher_forced:9.5f} | {paper_epochs or '-':>8} "
+            f"{mmss(paper_s) if paper_epochs else '-':>12s} | "
             f"{p50:7.0f}us {p99:6.0f}us"
         )
     print("losses: normalised MSE on validation episodes (best val: autoregressive with N;")
     print("val TF: teacher-forced); paper: RTX 2080, its own network and data (Table I).")
+    print("act: N column = chunk size k; losses L1 over the chunk / its first step, normalised units.")
 
 
 if __name__ == "__main__":
