@@ -11,8 +11,12 @@ STAMP  := $(VENV)/.installed
 # dataset compatibility test; see tests/datasets/lerobot-requirements.txt.
 LEROBOT_VENV  := .venv-lerobot
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+# LeRobot 0.4.4's own ACTPolicy for the "LeRobot ACT" baseline (issue 18; not part of make test):
+# a venv that sees .venv's packages and adds LeRobot's (tests/policies/lerobot-act-requirements.txt).
+LEROBOT_ACT_VENV  := .venv-lerobot-act
+LEROBOT_ACT_STAMP := $(LEROBOT_ACT_VENV)/.installed
 
-.PHONY: venv demo test lint bench clean
+.PHONY: venv demo test lint bench clean lerobot-act
 
 venv: $(STAMP)
 
@@ -28,6 +32,15 @@ $(LEROBOT_STAMP): tests/datasets/lerobot-requirements.txt
 	$(LEROBOT_VENV)/bin/pip install -q --no-deps -r tests/datasets/lerobot-requirements.txt
 	touch $(LEROBOT_STAMP)
 
+lerobot-act: $(LEROBOT_ACT_STAMP)
+
+$(LEROBOT_ACT_STAMP): $(STAMP) tests/policies/lerobot-act-requirements.txt
+	$(PYTHON) -m venv $(LEROBOT_ACT_VENV)
+	$(BIN)/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" > \
+		$$($(LEROBOT_ACT_VENV)/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")/_main_venv.pth
+	$(LEROBOT_ACT_VENV)/bin/pip install -q --no-deps -r tests/policies/lerobot-act-requirements.txt
+	touch $(LEROBOT_ACT_STAMP)
+
 demo: $(STAMP)
 	$(BIN)/bilateral-il reproduce --preset quick --out runs/demo
 
@@ -42,4 +55,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/sim_speed.py
 
 clean:
-	rm -rf $(VENV) $(LEROBOT_VENV) build *.egg-info
+	rm -rf $(VENV) $(LEROBOT_VENV) $(LEROBOT_ACT_VENV) build *.egg-info

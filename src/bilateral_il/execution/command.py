@@ -58,7 +58,13 @@ __all__ = [
 COMMANDS: Registry[type[CommandGenerator]] = Registry("command")
 
 #: Whether each policy kind predicts the slave state Ŝ (DESIGN.md §7).
-MODEL_PREDICTS_SLAVE: dict[str, bool] = {"s2m": False, "sm2sm": True, "s2sm": True, "act": True}
+MODEL_PREDICTS_SLAVE: dict[str, bool] = {
+    "s2m": False,
+    "sm2sm": True,
+    "s2sm": True,
+    "act": True,
+    "lerobot_act": True,
+}  # LeRobot's own ACT (baseline)
 
 
 def _as_batch(name: str, x: np.ndarray, batch_size: int) -> np.ndarray:

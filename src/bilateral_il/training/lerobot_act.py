@@ -1,0 +1,164 @@
+"""Training of LeRobot 0.4.4's own ``ACTPolicy`` on our demonstrations (issue 18 baseline).
+
+LeRobot's model, loss (L1 over the chunk + ``kl_weight`` × KL of its CVAE) and inference
+(``select_action`` with its temporal ensembler) are used as they are; the features are state
+only: ``observation.state`` = S[t] (9; also given as ``observation.environment_state``: LeRobot's
+ACT refuses a state-only input without it, "You must provide at least one image or the
+environment state among the inputs") and ``action`` = ``[S[t+1], M[t+1]]`` (18) at the policy
+period, so a chunk is the next k (S, M) pairs exactly as for our ACT and both commands apply.
+Data view, split, mean/std normalisation (LeRobot's ``MEAN_STD`` form, computed by us from the
+training split), mini-batches and budget (steps, batch, lr) are ours, equal to our ACT's
+(:class:`~bilateral_il.training.act_trainer.ACTTrainConfig`), so the two differ in the
+model only. LeRobot's default size (512 wide, chunk 100) cannot train on 2 CPU cores in 5
+minutes; the sizes here are our ACT's.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from bilateral_il.errors import require
+from bilateral_il.io import atomic_dir, write_json_atomic, write_marker
+from bilateral_il.policies.lerobot_act import ENV_STATE, FORMAT, LEROBOT_DIR, META_FILE, import_lerobot_act
+from bilateral_il.training.sequences import make_sequences, split_episodes, stack_sequences
+from bilateral_il.training.trainer import dataset_fingerprint, demonstration_references
+
+
+@dataclass
+class LeRobotACTTrainConfig:
+    """The LeRobot ACT baseline's settings (its model; our budget)."""
+
+    chunk_size: int = 10
+    temporal_ensemble_coeff: float | None = 0.01
+    """LeRobot's temporal ensembling (n_action_steps 1); None = its action queue of chunk_size."""
+    dim_model: int = 64
+    n_heads: int = 4
+    dim_feedforward: int = 128
+    n_encoder_layers: int = 2
+    n_decoder_layers: int = 1
+    use_vae: bool = True
+    latent_dim: int = 16
+    n_vae_encoder_layers: int = 1
+    dropout: float = 0.1
+    kl_weight: float = 10.0
+    epochs: int = 60
+    steps_per_epoch: int = 50
+    batch_size: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    grad_clip: float = 10.0
+    """LeRobot's ACT preset clips at 10."""
+    seed: int = 0
+    stride: int = 20
+    val_per_height: int = 1
+    val_fraction: float = 0.2
+    std_floor: float = 1e-3
+
+
+def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_dir: str | os.PathLike[str],
+                      progress: bool = False) -> dict[str, Any]:  # fmt: skip
+    """Train and write ``out_dir/checkpoint/`` (atomically); returns the training record."""
+    ACTConfig, ACTPolicy, PolicyFeature, FeatureType = import_lerobot_act()  # noqa: N806
+    out = Path(out_dir)
+    seqs = make_sequences(episodes, cfg.stride)
+    train_ids, val_ids = split_episodes(episodes, seed=cfg.seed, val_per_height=cfg.val_per_height,
+                                        val_fraction=cfg.val_fraction)  # fmt: skip
+    train_seq = [q for q in seqs if q.episode_index in set(train_ids)]
+    s, m, mask = stack_sequences(train_seq)
+    y = np.concatenate([s, m], axis=-1)  # (B, T, 18)
+    real = mask.astype(bool)
+    obs_mean, obs_std = s[real].mean(0), np.maximum(s[real].std(0), cfg.std_floor)
+    act_mean, act_std = y[real].mean(0), np.maximum(y[real].std(0), cfg.std_floor)
+    k = cfg.chunk_size
+    lengths = real.sum(1)
+    rows = np.concatenate([np.full(max(0, n - k), i) for i, n in enumerate(lengths)])
+    ts = np.concatenate([np.arange(max(0, n - k)) for n in lengths])
+    require(len(rows) > 0, f"episodes too short for chunk_size {k}")
+    s_n = torch.as_tensor((s - obs_mean) / obs_std, dtype=torch.float32)
+    y_n = torch.as_tensor((y - act_mean) / act_std, dtype=torch.float32)
+    rows_t, ts_t = torch.as_tensor(rows), torch.as_tensor(ts)
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed)  # LeRobot initialises from the global RNG
+        lcfg = ACTConfig(
+            input_features={"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(9,)),
+                            ENV_STATE: PolicyFeature(type=FeatureType.ENV, shape=(9,))},
+            output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(18,))},
+            chunk_size=k, n_action_steps=1 if cfg.temporal_ensemble_coeff is not None else k,
+            temporal_ensemble_coeff=cfg.temporal_ensemble_coeff, dim_model=cfg.dim_model,
+            n_heads=cfg.n_heads, dim_feedforward=cfg.dim_feedforward, n_encoder_layers=cfg.n_encoder_layers,
+            n_decoder_layers=cfg.n_decoder_layers, use_vae=cfg.use_vae, latent_dim=cfg.latent_dim,
+            n_vae_encoder_layers=cfg.n_vae_encoder_layers, dropout=cfg.dropout, kl_weight=cfg.kl_weight,
+            pretrained_backbone_weights=None, device="cpu", push_to_hub=False,
+        )  # fmt: skip
+        policy = ACTPolicy(lcfg)
+        opt = torch.optim.AdamW(policy.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        total = cfg.epochs * cfg.steps_per_epoch
+        sched = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda i: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * i / total))
+        )
+        g = torch.Generator().manual_seed(cfg.seed)
+        t0 = time.perf_counter()
+        losses = []
+        policy.train()
+        for step in range(total):
+            idx = torch.randint(len(rows_t), (cfg.batch_size,), generator=g)
+            b, t = rows_t[idx], ts_t[idx]
+            batch = {
+                "observation.state": s_n[b, t],
+                ENV_STATE: s_n[b, t],
+                "action": y_n[b[:, None], t[:, None] + torch.arange(1, k + 1)],
+                "action_is_pad": torch.zeros(cfg.batch_size, k, dtype=torch.bool),
+            }
+            loss, _ = policy.forward(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+            opt.step()
+            sched.step()
+            losses.append(float(loss.detach()))
+            if progress and (step + 1) % cfg.steps_per_epoch == 0:
+                last = np.mean(losses[-cfg.steps_per_epoch :])
+                print(f"epoch {(step + 1) // cfg.steps_per_epoch}: loss {last:.4f}", flush=True)
+        wall = time.perf_counter() - t0
+    n = cfg.steps_per_epoch
+    record = {"train_time_s": wall, "steps": total, "final_loss": float(np.mean(losses[-n:])),
+              "first_loss": float(np.mean(losses[: cfg.steps_per_epoch])),
+              "loss_per_epoch": [float(np.mean(losses[i : i + cfg.steps_per_epoch]))
+                                 for i in range(0, total, cfg.steps_per_epoch)]}  # fmt: skip
+    meta = {
+        "format": FORMAT,
+        "policy_period_steps": cfg.stride,
+        "training": asdict(cfg),
+        "normalization": {
+            "obs_mean": obs_mean.tolist(),
+            "obs_std": obs_std.tolist(),
+            "action_mean": act_mean.tolist(),
+            "action_std": act_std.tolist(),
+        },  # fmt: skip
+        "dataset": {
+            "fingerprint": dataset_fingerprint(episodes),
+            "train_episodes": train_ids,
+            "val_episodes": val_ids,
+        },  # fmt: skip
+        "results": record,
+        "references": demonstration_references(episodes),
+        "lerobot_version": __import__("lerobot").__version__
+        if hasattr(__import__("lerobot"), "__version__")
+        else None,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "train")
+    with atomic_dir(out / "checkpoint") as tmp:
+        policy.save_pretrained(str(tmp / LEROBOT_DIR))
+        write_json_atomic(tmp / META_FILE, meta)
+    return record
