@@ -133,6 +133,9 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
     with :class:`~bilateral_il.errors.UserError`.
     """
     from bilateral_il.policies.checkpoint import load_checkpoint
+    from bilateral_il.policies.lerobot_act import is_lerobot_checkpoint, load_lerobot_act
 
+    if is_lerobot_checkpoint(path):  # LeRobot's own ACT (the baseline; needs lerobot importable)
+        return load_lerobot_act(path)  # type: ignore[return-value]
     model, config = load_checkpoint(path)
     return RUNTIME_POLICIES.get(model.kind, Policy)(model, config)
