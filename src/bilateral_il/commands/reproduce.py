@@ -32,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also run every model under model error (mismatch 0/1/2), link delay "
                    "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
     add_executor_arguments(p)
+    p.add_argument("--lerobot-act", action="store_true",
+                   help="add LeRobot 0.4.4's own ACT as a row (needs lerobot: run in .venv-lerobot-act, "
+                   "make lerobot-act; docs/training.md)")  # fmt: skip
     p.add_argument("--no-video", action="store_true",
                    help="skip the report's clips (which need PyAV and OpenGL; docs/videos.md)")  # fmt: skip
     p.set_defaults(func=run)
@@ -53,6 +56,14 @@ def run(args: argparse.Namespace) -> int:
                              shared_fs=args.ray_shared_fs)  # fmt: skip
     t0 = time.perf_counter()
     preset = PRESETS[args.preset]
+    if args.lerobot_act:
+        from dataclasses import replace
+
+        from bilateral_il.experiments.reproduce import LEROBOT_ACT_CONFIGS
+        from bilateral_il.policies.lerobot_act import import_lerobot_act
+
+        import_lerobot_act()  # one line before any work when lerobot is missing
+        preset = replace(preset, configs=preset.configs + LEROBOT_ACT_CONFIGS)
     try:
         md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness,
                                     executor=None if args.executor == "local" else executor,

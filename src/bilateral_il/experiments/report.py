@@ -53,6 +53,7 @@ from bilateral_il.experiments.tallies import (
     _loose_of,
     _mean_range,
     _model_rates,
+    _n_label,
     _n_of,
     _num,
     _ok,
@@ -425,6 +426,11 @@ def _section_seeds(doc: _Doc, results: ReproductionResults) -> None:
     doc.table(header, rows)
 
 
+def _n_cell(model: str, n: int | None) -> str:
+    """Table I's N column: "—" for S2M, "k=10" for the ACT families (their chunk size)."""
+    return "—" if n is None else (_n_label(model, n) if model in ("act", "lerobot_act") else str(n))
+
+
 def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
     doc.h(2, "Table I: training time and epochs")
     groups = _train_groups(results)
@@ -434,7 +440,7 @@ def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
         pr = paper_rows.get((model, n))
         seeds = sorted({r.train_seed for r in trs})
         rows.append([
-            MODEL_LABEL.get(model, model), "—" if n is None else (f"k={n}" if model == "act" else str(n)),
+            MODEL_LABEL.get(model, model), _n_cell(model, n),
             f"{len(trs)} ({_setting_value(seeds)})",
             _mean_range([r.epochs for r in trs], _num), _mean_range([r.wall_time_s for r in trs], _time),
             _mean_range([r.best_val_loss for r in trs]), _mean_range([r.trivial_val_loss for r in trs]),

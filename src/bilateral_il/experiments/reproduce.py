@@ -75,6 +75,9 @@ CONFIGS = (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5), ("sm2sm", 10), ("s2sm", 1), (
 #: The ACT configurations beside them: ("act", chunk size k), the other settings ACT's defaults
 #: (chosen on the dev protocol, docs/training.md "ACT").
 ACT_CONFIGS = (("act", 10),)
+#: LeRobot 0.4.4's own ACT as a row (``reproduce --lerobot-act``, where lerobot is importable):
+#: ("lerobot_act", k), its sizes and budget our ACT's (``LeRobotACTTrainConfig``).
+LEROBOT_ACT_CONFIGS = (("lerobot_act", 10),)
 
 #: The conditions of the robustness table: name -> (label, changes to the default run
 #: settings: SimConfig fields, ``delay_ms`` for the policy-slave link and ``policy_latency_ms``
@@ -217,8 +220,8 @@ PRESETS = {
 
 
 def config_name(model: str, n: int) -> str:
-    if model == "act":
-        return f"act-k{n}"  # n is ACT's chunk size
+    if model in ("act", "lerobot_act"):
+        return f"{model.replace('_', '-')}-k{n}"  # n is ACT's chunk size
     return model if model == "s2m" else f"{model}-n{n}"
 
 
@@ -312,6 +315,11 @@ def _stage_collect(out: Path, p: Preset, times: StageTimes) -> tuple[Path, str]:
 def _train_config(p: Preset, model: str, n: int, train_seed: int):
     from bilateral_il.training.trainer import TrainConfig
 
+    if model == "lerobot_act":  # n is the chunk size
+        from bilateral_il.training.lerobot_act import LeRobotACTTrainConfig
+
+        lr = LeRobotACTTrainConfig(chunk_size=n, seed=train_seed)
+        return lr if p.act_epochs is None else replace(lr, epochs=p.act_epochs)
     if model == "act":  # n is the chunk size
         from bilateral_il.training.act_trainer import ACTTrainConfig
 
@@ -329,6 +337,10 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
 def _train_job(job: dict) -> dict:
     """Train one (configuration, seed); runs in a worker process."""
     _one_thread()
+    if job["config"].get("model") == "lerobot_act":
+        from bilateral_il.training.lerobot_act import train_lerobot_job
+
+        return train_lerobot_job(job)
     from bilateral_il.training.act_trainer import make_train_config, train_any
 
     res = train_any(make_train_config(job["config"]), job["data"], job["run_dir"], overwrite=True,
@@ -359,7 +371,7 @@ def _stage_train(
             name = model_name(model, n, s)
             run_dir = out / "models" / name
             cfg = _train_config(p, model, n, s)
-            cfg_dict = asdict(cfg)
+            cfg_dict = asdict(cfg) | ({"model": model} if model == "lerobot_act" else {})
             key = content_key(
                 {"dataset": data_hash, "train_config": {k: v for k, v in cfg_dict.items() if k != "progress"}}
             )
@@ -371,8 +383,9 @@ def _stage_train(
                              "run_dir": str(run_dir), "name": name, "key": key,
                              "_inputs": ["data"], "_output": "run_dir"})  # fmt: skip
     # the longest trainings first (ACT, then SM2SM: it rolls out both states), so the workers finish together
-    jobs.sort(key=lambda j: (j["config"]["model"] not in ("act", "sm2sm"), j["config"]["model"] != "act",
-                             -j["config"]["autoregression"]))  # fmt: skip
+    jobs.sort(key=lambda j: (j["config"]["model"] not in ("act", "lerobot_act", "sm2sm"),
+                             j["config"]["model"] not in ("act", "lerobot_act"),
+                             -j["config"].get("autoregression", 1)))  # fmt: skip
 
     def finished(i: int, r: dict) -> None:  # as each training ends: a killed run keeps it
         write_json_atomic(Path(jobs[i]["run_dir"]) / "result.json", {"key": jobs[i]["key"], "result": r})
@@ -668,7 +681,7 @@ def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRo
         train[name] = float(np.mean(vals))
     rows = []
     for model, n, command in _run_jobs(p):
-        if (n != 5 and model != "s2m") or model == "act":  # the paper's figure: N = 5
+        if (n != 5 and model != "s2m") or model in ("act", "lerobot_act"):  # the paper's figure: N = 5
             continue
         mine = [
             c

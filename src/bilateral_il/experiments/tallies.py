@@ -22,7 +22,7 @@ from bilateral_il.evaluation.metrics import VarianceRatios, variance_ratios
 from bilateral_il.evaluation.stats import CELL_SUCCESS_RATE, wilson_interval
 from bilateral_il.experiments.results import ReproductionResults, RunCell, TrainRow
 
-MODEL_LABEL = {"s2m": "S2M", "s2sm": "S2SM", "sm2sm": "SM2SM", "act": "ACT"}
+MODEL_LABEL = {"s2m": "S2M", "s2sm": "S2SM", "sm2sm": "SM2SM", "act": "ACT", "lerobot_act": "LeRobot ACT"}
 MARK = {True: "✓", False: "−", None: "n/a"}
 
 
@@ -55,7 +55,7 @@ def _time(seconds: float | None) -> str:
 
 def _n_label(model: str, n: int | None) -> str:
     """ "N=5"; ACT's number is its chunk size: "k=10"."""
-    return "" if n is None else f"{'k' if model == 'act' else 'N'}={n}"
+    return "" if n is None else f"{'k' if model in ('act', 'lerobot_act') else 'N'}={n}"
 
 
 def _col_label(model: str, n: int | None, command: str) -> str:

@@ -29,6 +29,7 @@ import torch
 from bilateral_il.errors import require
 from bilateral_il.io import atomic_dir, write_json_atomic, write_marker
 from bilateral_il.policies.lerobot_act import ENV_STATE, FORMAT, LEROBOT_DIR, META_FILE, import_lerobot_act
+from bilateral_il.signals import STATE_DIM, TAU
 from bilateral_il.training.sequences import make_sequences, split_episodes, stack_sequences
 from bilateral_il.training.trainer import dataset_fingerprint, demonstration_references
 
@@ -62,6 +63,36 @@ class LeRobotACTTrainConfig:
     val_per_height: int = 1
     val_fraction: float = 0.2
     std_floor: float = 1e-3
+
+
+def _val_losses(policy, cfg: LeRobotACTTrainConfig, episodes, ids, stats) -> dict[str, float]:
+    """L1 over the chunk and its first step on the validation windows (z = 0), in LeRobot's
+    normalised action units, and the same for holding the current state (S, and M = [θ, ω, −τ]_s)."""
+    obs_mean, obs_std, act_mean, act_std = stats
+    seqs = [q for q in make_sequences(episodes, cfg.stride) if q.episode_index in set(ids)]
+    s, m, mask = stack_sequences(seqs)
+    k = cfg.chunk_size
+    lengths = mask.sum(1)
+    rows = np.concatenate([np.full(max(0, n - k), i) for i, n in enumerate(lengths)])
+    ts = np.concatenate([np.arange(max(0, n - k)) for n in lengths])
+    pick = np.linspace(0, len(rows) - 1, min(len(rows), 2048)).round().astype(int)
+    rows, ts = rows[pick], ts[pick]
+    y = (np.concatenate([s, m], axis=-1) - act_mean) / act_std
+    target = y[rows[:, None], ts[:, None] + np.arange(1, k + 1)]  # (W, k, 18)
+    mirror = np.ones(STATE_DIM)
+    mirror[TAU] = -1.0
+    cur = s[rows, ts]
+    hold = (np.concatenate([cur, cur * mirror], axis=-1) - act_mean) / act_std
+    obs = torch.as_tensor((cur - obs_mean) / obs_std, dtype=torch.float32)
+    policy.eval()
+    with torch.no_grad():
+        pred = policy.model({"observation.state": obs, ENV_STATE: obs})[0].numpy()  # (W, k, 18), z = 0
+    policy.train()
+    l1 = lambda a: float(np.abs(a - target).mean())  # noqa: E731
+    l1_first = lambda a: float(np.abs(a[:, :1] - target[:, :1]).mean())  # noqa: E731
+    hold_k = np.broadcast_to(hold[:, None], target.shape)
+    return {"val_loss": l1(pred), "val_loss_one_step": l1_first(pred), "trivial_val_loss": l1(hold_k),
+            "trivial_val_loss_one_step": l1_first(hold_k)}  # fmt: skip
 
 
 def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_dir: str | os.PathLike[str],
@@ -130,8 +161,9 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
                 last = np.mean(losses[-cfg.steps_per_epoch :])
                 print(f"epoch {(step + 1) // cfg.steps_per_epoch}: loss {last:.4f}", flush=True)
         wall = time.perf_counter() - t0
+        val = _val_losses(policy, cfg, episodes, val_ids or train_ids, (obs_mean, obs_std, act_mean, act_std))
     n = cfg.steps_per_epoch
-    record = {"train_time_s": wall, "steps": total, "final_loss": float(np.mean(losses[-n:])),
+    record = {**val, "train_time_s": wall, "steps": total, "final_loss": float(np.mean(losses[-n:])),
               "first_loss": float(np.mean(losses[: cfg.steps_per_epoch])),
               "loss_per_epoch": [float(np.mean(losses[i : i + cfg.steps_per_epoch]))
                                  for i in range(0, total, cfg.steps_per_epoch)]}  # fmt: skip
@@ -162,3 +194,15 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
         policy.save_pretrained(str(tmp / LEROBOT_DIR))
         write_json_atomic(tmp / META_FILE, meta)
     return record
+
+
+def train_lerobot_job(job: dict) -> dict:
+    """``reproduce``'s training job for a ``("lerobot_act", k)`` configuration (Table I row)."""
+    from bilateral_il.datasets import load_dataset
+
+    fields = {k: v for k, v in job["config"].items() if k != "model"}
+    cfg = LeRobotACTTrainConfig(**fields)
+    rec = train_lerobot_act(cfg, load_dataset(job["data"]).episodes, job["run_dir"])
+    return {"epochs": cfg.epochs, "wall_time_s": rec["train_time_s"], "best_val_loss": rec["val_loss"],
+            "trivial_val_loss": rec["trivial_val_loss"], "val_loss_teacher_forced": rec["val_loss_one_step"],
+            "trivial_val_loss_one_step": rec["trivial_val_loss_one_step"]}  # fmt: skip
