@@ -55,9 +55,10 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically (numpy values allowed)."""
-    text = json.dumps(obj, indent=2, default=_json_default, allow_nan=False)
+def write_json_atomic(path: str | os.PathLike[str], obj: Any, indent: int | None = 2) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically (numpy values allowed); ``indent=None``:
+    one line, with the C encoder (several times faster for large objects)."""
+    text = json.dumps(obj, indent=indent, default=_json_default, allow_nan=False)
     write_bytes_atomic(path, (text + "\n").encode())
 
 
@@ -209,3 +210,12 @@ def files_hash(files: dict[str, bytes]) -> str:
         h.update(rel.encode() + b"\0")
         h.update(files[rel])
     return h.hexdigest()
+
+
+def read_keyed_json(path: str | os.PathLike[str]) -> tuple[str | None, Any]:
+    """``(key, payload)`` of a stage's keyed result file; ``(None, None)`` if absent or unreadable."""
+    try:
+        d = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None, None
+    return (d.get("key"), d) if isinstance(d, dict) else (None, None)

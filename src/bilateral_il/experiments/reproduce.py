@@ -47,8 +47,10 @@ import numpy as np
 from tqdm import tqdm
 
 from bilateral_il import __version__
+from bilateral_il.errors import UserError
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
+from bilateral_il.experiments.diagnostics import stage_diagnostics
 from bilateral_il.experiments.report import write_report
 from bilateral_il.experiments.results import (
     AmplitudeRow,
@@ -534,6 +536,7 @@ def _run_stage(
         batches = []
         for model, n, s, command, job_id, rows in plan:
             rows = done[job_id] if rows is None else rows
+            _require_strict(rows, job_id)
             batches.append((model, n, s, command, rows))
             if job_id in done:
                 n_ok = sum(r["success"] for r in rows)
@@ -543,6 +546,21 @@ def _run_stage(
     if jobs:
         times.seconds[stage] = time.perf_counter() - t0
     return out_groups
+
+
+def _require_strict(rows: list[dict], job_id: str) -> None:
+    """Refuse runs judged by the loose rule: the report would show their verdict as strict.
+
+    A run has a strict verdict when its policy's checkpoint holds the demonstrations'
+    references (:func:`~bilateral_il.training.trainer.demonstration_references`); a
+    checkpoint trained before that was required may lack them.
+    """
+    loose = [r for r in rows if r.get("strict") is None]
+    if loose:
+        raise UserError(
+            f"{job_id}: {len(loose)} of {len(rows)} runs have no strict verdict (the checkpoint holds "
+            "no demonstration references); delete its models/ folder so that reproduce retrains it"
+        )
 
 
 def _stage_run(
@@ -790,6 +808,8 @@ def reproduce(
     cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
     clips = _stage_clips(out, preset, times, workers) if video else []
+    diagnostics = stage_diagnostics(out, data, data_hash, run_settings(preset.run_duration_s, "conv"),
+                                    sorted(hashes))  # fmt: skip
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -807,6 +827,7 @@ def reproduce(
         sudden_changes=sudden,
         robustness=robust,
         clips=clips,
+        diagnostics=diagnostics,
         settings={
             "preset": preset.to_dict(),
             "protocol": preset.protocol(),
