@@ -68,11 +68,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"note: the report's clips are skipped: {missing}; then rerun with the same --out "
                   "to add them (docs/videos.md)")  # fmt: skip
             video = False
-    from bilateral_il.scaling import make_executor
-
-    executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
-                             shared_fs=args.ray_shared_fs)  # fmt: skip
-    t0 = time.perf_counter()
     preset = PRESETS[args.preset]
     if args.lerobot_act:
         from dataclasses import replace
@@ -82,6 +77,11 @@ def run(args: argparse.Namespace) -> int:
 
         import_lerobot_act()  # one line before any work when lerobot is missing
         preset = replace(preset, configs=preset.configs + LEROBOT_ACT_CONFIGS)
+    from bilateral_il.scaling import make_executor
+
+    executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
+                             shared_fs=args.ray_shared_fs)  # fmt: skip
+    t0 = time.perf_counter()
     try:
         md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness,
                                     executor=None if args.executor == "local" else executor,

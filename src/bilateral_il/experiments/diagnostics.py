@@ -41,6 +41,8 @@ def stage_diagnostics(
     slopes = {}
     for name in models:
         policy = load_policy(out / "models" / name)
+        if policy.kind in ("act", "lerobot_act"):  # step_slopes reads the LSTM models' forward
+            continue
         val_ids = set((policy.checkpoint_config.get("dataset") or {}).get("val_episodes") or [])
         val = [e for e in ds.episodes if e.index in val_ids] or list(ds.episodes)
         slopes[name] = step_slopes(policy, val).to_dict()
