@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if args.lerobot_act:
         from dataclasses import replace
 
-        from bilateral_il.experiments.reproduce import LEROBOT_ACT_CONFIGS
+        from bilateral_il.experiments.presets import LEROBOT_ACT_CONFIGS
         from bilateral_il.policies.lerobot_act import import_lerobot_act
 
         import_lerobot_act()  # one line before any work when lerobot is missing

@@ -14,8 +14,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from bilateral_il.experiments.document import _Doc
-from bilateral_il.experiments.results import ReproductionResults, RunCell
-from bilateral_il.experiments.tallies import _f, _n_of, _protocol_cells
+from bilateral_il.experiments.results import ReproductionResults, RunCell, table_n
+from bilateral_il.experiments.tallies import _f, _protocol_cells
 
 #: A Table III channel group whose V is at least this share of "repeat the value of one
 #: policy step earlier" (in both commands) is reported as mostly noise-like change.
@@ -25,7 +25,7 @@ GROUPS = {"θ": slice(0, 3), "ω": slice(3, 6), "τ": slice(6, 9)}
 
 
 def _label(model: str, n: int | None) -> str:
-    n = _n_of(model, n)
+    n = table_n(model, n)
     return model.upper() + ("" if n is None else f" N={n}")
 
 
@@ -80,7 +80,7 @@ def section_diagnostics(doc: _Doc, results: ReproductionResults) -> None:
     rows = []
     keys = sorted({(c.model, c.n) for c in cells}, key=lambda k: (k[0], k[1] or 0))
     for model, n in keys:
-        config = f"{model}-n{n}" if _n_of(model, n) is not None else model
+        config = f"{model}-n{n}" if table_n(model, n) is not None else model
         sl = by_config.get(config) or []
         row = [_label(model, n),
                _range([s["master"][0] for s in sl]), _range([s["master_calibration"][0] for s in sl]),
