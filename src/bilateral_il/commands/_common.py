@@ -232,3 +232,18 @@ def add_progress_argument(p: argparse.ArgumentParser) -> None:
     """``--no-progress``: no progress bars (``bilateral_il.cli`` sets ``progress.ENV`` for the
     command, so bars in worker processes go too)."""
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+def add_episode_output_arguments(p: argparse.ArgumentParser, master: bool) -> None:
+    """What ``teleop`` and ``run`` share: ``--out``, ``--overwrite``, ``--viewer``, the device
+    (:func:`add_device_arguments`), realism and progress options."""
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument(
+        "--viewer",
+        action="store_true",
+        help="watch it live in MuJoCo's viewer at real time (--device sim; a display)",
+    )
+    add_device_arguments(p, master=master)
+    add_realism_arguments(p)
+    add_progress_argument(p)

@@ -14,10 +14,8 @@ import numpy as np
 
 from bilateral_il import progress
 from bilateral_il.commands._common import (
-    add_device_arguments,
+    add_episode_output_arguments,
     add_policy_latency_argument,
-    add_progress_argument,
-    add_realism_arguments,
     check_output_dir,
     exit_code,
     height_schedule,
@@ -69,16 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "docs/execution.md)",
     )
     add_policy_latency_argument(p, realtime=True)
-    p.add_argument("--out", required=True)
-    p.add_argument("--overwrite", action="store_true")
-    p.add_argument(
-        "--viewer",
-        action="store_true",
-        help="watch it live in MuJoCo's viewer at real time (--device sim; a display)",
-    )
-    add_device_arguments(p, master=False)
-    add_realism_arguments(p)
-    add_progress_argument(p)
+    add_episode_output_arguments(p, master=False)
     p.set_defaults(func=run)
 
 

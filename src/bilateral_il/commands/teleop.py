@@ -14,9 +14,7 @@ import numpy as np
 
 from bilateral_il import progress
 from bilateral_il.commands._common import (
-    add_device_arguments,
-    add_progress_argument,
-    add_realism_arguments,
+    add_episode_output_arguments,
     check_output_dir,
     exit_code,
     height_schedule,
@@ -43,16 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="paper height in mm (10-80), or a schedule such as 45,31@6")  # fmt: skip
     p.add_argument("--duration-s", type=positive_float, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
-    p.add_argument(
-        "--viewer",
-        action="store_true",
-        help="watch it live in MuJoCo's viewer at real time (--device sim; a display)",
-    )
-    add_device_arguments(p, master=True)
-    add_realism_arguments(p)
-    add_progress_argument(p)
+    add_episode_output_arguments(p, master=True)
     p.set_defaults(func=run)
 
 

@@ -23,7 +23,7 @@ import os
 import shutil
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from bilateral_il.errors import UserError, require
 from bilateral_il.io import write_marker
-from bilateral_il.policies.act.configuration_act import ALLOWED_PERIOD_STEPS, ACTConfig
+from bilateral_il.policies.act.configuration_act import ALLOWED_PERIOD_STEPS, ACTConfig, ACTModelFields
 from bilateral_il.policies.act.modeling_act import ACTModel
 from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
 from bilateral_il.policies.normalization import STD_FLOOR
@@ -54,47 +54,21 @@ from bilateral_il.training.trainer import (
 #: Most validation windows evaluated (evenly spaced over all of them), to keep validation cheap.
 MAX_VAL_WINDOWS = 2048
 #: The model fields of :class:`ACTConfig` that a training config carries under the same name.
-_MODEL_FIELDS = ("chunk_size", "history", "use_master", "dim_model", "n_heads", "dim_feedforward",
-                 "n_encoder_layers", "n_decoder_layers", "dropout", "residual", "use_vae",
-                 "latent_dim", "execution", "ensemble_coeff")  # fmt: skip
+_MODEL_FIELDS = tuple(f.name for f in fields(ACTModelFields))
 
 
 @dataclass
-class ACTTrainConfig:
-    """Every ACT training hyperparameter, with the defaults of ``bilateral-il train --model act``."""
+class ACTTrainConfig(ACTModelFields):
+    """Every ACT training hyperparameter, with the defaults of ``bilateral-il train --model act``.
+
+    The model's fields (chunk size, history, widths, layers, dropout, CVAE, execution) and
+    their defaults are :class:`ACTModelFields`'s; the training's follow.
+    """
 
     #: Always "act" (the LSTM models train with :class:`~bilateral_il.training.trainer.TrainConfig`).
     model: str = "act"
-    #: k: future (S, M) pairs per prediction.
-    chunk_size: int = 10
-    #: Recent states the encoder reads.
-    history: int = 4
-    #: Also read the master's states.
-    use_master: bool = False
-    #: Transformer width.
-    dim_model: int = 64
-    #: Attention heads.
-    n_heads: int = 4
-    #: Feed-forward width.
-    dim_feedforward: int = 128
-    #: Encoder layers.
-    n_encoder_layers: int = 2
-    #: Decoder layers.
-    n_decoder_layers: int = 1
-    #: Dropout in the transformer layers.
-    dropout: float = 0.1
-    #: Predict the change from the "next = current" guess.
-    residual: bool = True
-    #: ACT's CVAE latent (z = 0 at run time).
-    use_vae: bool = False
-    #: Size of the latent.
-    latent_dim: int = 16
     #: Weight of the KL term (ACT: 10).
     kl_weight: float = 10.0
-    #: Run-time execution: "ensemble" or "chunk".
-    execution: str = "ensemble"
-    #: m of the ensembling weights exp(−m·i).
-    ensemble_coeff: float = 0.01
     #: 1 ms frames per policy step: the checkpoint's policy period (20 or 10).
     stride: int = 20
     #: Maximum epochs.

@@ -21,10 +21,10 @@ EXECUTIONS = ("ensemble", "chunk")
 
 
 @dataclass
-class ACTConfig:
-    """Sizes of the ACT model, its chunk, its execution and its policy period."""
+class ACTModelFields:
+    """The ACT model's sizes and options, with their defaults: the fields :class:`ACTConfig`
+    (a checkpoint's model) and the ACT training config share, written once."""
 
-    kind: ClassVar[str] = "act"
     #: k: future (S, M) pairs predicted per policy step (at the policy period).
     chunk_size: int = 10
     #: Recent slave states the encoder reads (the current one included).
@@ -54,6 +54,13 @@ class ACTConfig:
     execution: str = "ensemble"
     #: m of the ensembling weights exp(−m·i), i = 0 the oldest prediction of an instant.
     ensemble_coeff: float = 0.01
+
+
+@dataclass
+class ACTConfig(ACTModelFields):
+    """Sizes of the ACT model, its chunk, its execution and its policy period."""
+
+    kind: ClassVar[str] = "act"
     #: Policy period in 1 ms frames (20 = the paper's 20 ms; 10 = Bi-ACT's 100 Hz).
     period_steps: int = 20
     #: Kept for the LSTM models' interface (reports print it): ACT has no autoregression.
