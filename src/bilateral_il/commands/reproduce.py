@@ -38,6 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="also run every model under model error (mismatch 0/1/2), link delay "
                    "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
     add_executor_arguments(p)
+    p.add_argument("--lerobot-act", action="store_true",
+                   help="add LeRobot 0.4.4's own ACT as a row (needs lerobot: run in .venv-lerobot-act, "
+                   "make lerobot-act; docs/training.md)")  # fmt: skip
     video = p.add_mutually_exclusive_group()
     video.add_argument("--video", action="store_true",
                        help="require the report's clips: stop at the start (exit 2) if PyAV or OpenGL "
@@ -65,12 +68,20 @@ def run(args: argparse.Namespace) -> int:
             print(f"note: the report's clips are skipped: {missing}; then rerun with the same --out "
                   "to add them (docs/videos.md)")  # fmt: skip
             video = False
+    preset = PRESETS[args.preset]
+    if args.lerobot_act:
+        from dataclasses import replace
+
+        from bilateral_il.experiments.presets import LEROBOT_ACT_CONFIGS
+        from bilateral_il.policies.lerobot_act import import_lerobot_act
+
+        import_lerobot_act()  # one line before any work when lerobot is missing
+        preset = replace(preset, configs=preset.configs + LEROBOT_ACT_CONFIGS)
     from bilateral_il.scaling import make_executor
 
     executor = make_executor(args.executor, workers=args.workers or 1, address=args.ray_address,
                              shared_fs=args.ray_shared_fs)  # fmt: skip
     t0 = time.perf_counter()
-    preset = PRESETS[args.preset]
     try:
         md, html, times = reproduce(args.out, preset, workers=args.workers, robustness=args.robustness,
                                     executor=None if args.executor == "local" else executor,

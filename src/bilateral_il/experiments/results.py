@@ -43,7 +43,9 @@ class Config(NamedTuple):
 
     @property
     def name(self) -> str:
-        """Folder name: ``s2m``, ``sm2sm-n5``, ..."""
+        """Folder name: ``s2m``, ``sm2sm-n5``, ..., ``act-k10`` (ACT's n is its chunk size)."""
+        if self.model in ("act", "lerobot_act"):
+            return f"{self.model.replace('_', '-')}-k{self.n}"
         return self.model if self.model == "s2m" else f"{self.model}-n{self.n}"
 
 
