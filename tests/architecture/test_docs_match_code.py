@@ -21,7 +21,9 @@ def test_training_defaults_table():
     cfg = TrainConfig()
     assert _table_row("training.md", "hidden × layers") == f"{cfg.hidden_size} × {cfg.num_layers}"
     assert float(_table_row("training.md", "lr")) == cfg.lr
-    assert float(_table_row("training.md", "input_noise_std")) == cfg.input_noise_std
+    noise = _table_row("training.md", "input_noise_std")
+    assert cfg.input_noise_std == BASE_RECIPE["input_noise_std"] and noise.startswith(f"{cfg.input_noise_std:g};")
+    assert f"S2SM N ≥ 2: {S2SM_AR_RECIPE['input_noise_std']:g}" in noise
     assert _table_row("training.md", "loss_weighting") == f'"{cfg.loss_weighting}"'
     assert _table_row("training.md", "eval_every, patience") == f"{cfg.eval_every}, {cfg.patience}"
     epochs = _table_row("training.md", "epochs")

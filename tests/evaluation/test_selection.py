@@ -30,7 +30,7 @@ def demos():
 def test_selection_keeps_the_best_scoring_candidate_and_its_weights(demos, tmp_path):
     cfg = TrainConfig(model="s2sm", autoregression=2, epochs=4, hidden_size=8, eval_every=2, progress=False,
                       device="cpu")  # fmt: skip
-    sel = Selection(every=2, runs_per_height=1, heights_mm=(45.0,), duration_s=3.0)
+    sel = Selection(snapshots=2, runs_per_height=1, heights_mm=(45.0,), duration_s=3.0)
     res = train_selected(cfg, lambda c, out: fit(c, demos, out), tmp_path / "run", sel, keep_snapshots=True)
     config = json.loads((tmp_path / "run" / "checkpoint" / "config.json").read_text())
     s = config["selection"]
@@ -48,7 +48,7 @@ def test_selection_keeps_the_best_scoring_candidate_and_its_weights(demos, tmp_p
 
 
 def test_selection_settings_are_checked():
-    with pytest.raises(UserError, match="every"):
-        Selection(every=0)
+    with pytest.raises(UserError, match="snapshots"):
+        Selection(snapshots=0)
     with pytest.raises(UserError, match="runs_per_height"):
         Selection(runs_per_height=0)

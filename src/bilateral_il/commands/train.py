@@ -60,8 +60,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--input-noise",
         type=nonneg_float,
-        default=_DEFAULTS.input_noise_std,
-        help="std of Gaussian noise on the recorded inputs, normalised units",
+        default=None,
+        help="std of Gaussian noise on the recorded inputs, normalised units (default by model and N: "
+        "0.1 for S2SM with N >= 2, else 0.05)",
     )
     p.add_argument(
         "--segment-steps",
@@ -87,10 +88,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=["val", "dev"],
         default="val",
         help="keep the lowest-validation-loss weights (val, default) or choose among them and "
-        "snapshots every --select-every epochs by the closed-loop dev score (dev; docs/training.md)",
+        "--select-snapshots snapshots by the closed-loop dev score (dev; docs/training.md)",
     )
     p.add_argument(
-        "--select-every", type=positive_int, default=10, help="snapshot period for --select-by dev"
+        "--select-snapshots", type=positive_int, default=6, help="snapshots (candidates) of --select-by dev"
     )
     p.add_argument(
         "--select-runs", type=positive_int, default=2, help="selection runs per dev height and command"
@@ -128,7 +129,7 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig | ACTTrainConfig:
         lr=args.lr,
         seed=args.seed,
         device=args.device,
-        input_noise_std=args.input_noise,
+        input_noise_std="auto" if args.input_noise is None else args.input_noise,
         segment_steps="auto" if args.segment_steps is None else (args.segment_steps or None),
         input_lag_ms=args.input_lag_ms,
         rollout_steps=args.rollout_steps,
@@ -182,7 +183,7 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
     if args.select_by != "dev":
         return train_fn(config, out)
     return train_selected(
-        config, train_fn, out, Selection(every=args.select_every, runs_per_height=args.select_runs)
+        config, train_fn, out, Selection(snapshots=args.select_snapshots, runs_per_height=args.select_runs)
     )
 
 

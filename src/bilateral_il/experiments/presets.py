@@ -97,8 +97,8 @@ class Preset:
     """Closed-loop checkpoint selection of the LSTM models (:mod:`bilateral_il.experiments.
     selection`): selection runs per dev height and command (0 = keep the lowest validation
     loss); every LSTM configuration gets the same selection."""
-    select_every: int = 10
-    """Snapshot period [epochs] of the selection's candidates."""
+    select_snapshots: int = 6
+    """Snapshots spread over each training: the selection's candidates, with the val-best weights."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))

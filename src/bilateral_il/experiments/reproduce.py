@@ -204,7 +204,7 @@ def _selection(p: Preset, model: str) -> dict[str, Any] | None:
     """The closed-loop selection settings of a configuration's training (None: val-best)."""
     if p.select_runs <= 0 or model in ("act", "lerobot_act"):
         return None
-    return {"every": p.select_every, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s}
+    return {"snapshots": p.select_snapshots, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s}
 
 
 def _train_job(job: dict) -> dict:

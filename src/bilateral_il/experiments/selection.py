@@ -3,7 +3,7 @@
 The validation loss does not rank checkpoints by what they do in closed loop (docs/training.md,
 "Closed-loop speed"): two epochs of one run, or two training seeds, with the same loss
 can swing at 0.9× and 1.3× the demonstrated period. :func:`train_selected` trains once with
-snapshots every ``Selection.every`` epochs, runs the lowest-validation-loss checkpoint and
+``Selection.snapshots`` snapshots spread over the epochs, runs the lowest-validation-loss checkpoint and
 every snapshot autonomously on the **dev** protocol's heights with the selection seeds
 (:data:`SELECT_SEED0` onwards: dev heights, seeds that neither the dev report nor the test
 protocol uses), scores each with :func:`~bilateral_il.evaluation.scores.dev_score` (strict
@@ -35,8 +35,9 @@ SELECT_SEED0 = 5500
 class Selection:
     """How checkpoints are chosen by the closed-loop dev score."""
 
-    #: Snapshot period in epochs (the candidates: these snapshots and the val-best weights).
-    every: int = 10
+    #: Snapshots spread over the training (every ``max_epochs // snapshots`` epochs); the
+    #: candidates are these snapshots and the lowest-validation-loss weights.
+    snapshots: int = 6
     #: Selection runs per dev height and command.
     runs_per_height: int = 2
     #: Dev heights of the selection runs [mm].
@@ -46,8 +47,8 @@ class Selection:
 
     def __post_init__(self) -> None:
         require(
-            isinstance(self.every, int) and self.every >= 1,
-            f"selection every must be >= 1, got {self.every!r}",
+            isinstance(self.snapshots, int) and self.snapshots >= 1,
+            f"selection snapshots must be >= 1, got {self.snapshots!r}",
         )
         require(isinstance(self.runs_per_height, int) and self.runs_per_height >= 1,
                 f"selection runs_per_height must be >= 1, got {self.runs_per_height!r}")  # fmt: skip
@@ -127,7 +128,7 @@ def train_selected(
     out)``, bound to its data). The result's ``wall_time_s`` counts the selection runs too.
     """
     t0 = time.perf_counter()
-    cfg = replace(config, snapshot_every=selection.every)
+    cfg = replace(config, snapshot_every=max(1, config.max_epochs // selection.snapshots))
     res = train_fn(cfg, out_dir)
     sel = select_checkpoint(out_dir, selection)
     if not keep_snapshots:

@@ -62,17 +62,22 @@ DEFAULT_EPOCHS = {1: 400, 2: 300}
 #: BPTT, 60 epochs, keep the lowest-validation-loss epoch (under the linear command hold
 #: this beat keeping the last epoch: 34/108 against 4/108 strict dev runs over 3 seeds, N = 5
 #: and 10). Every other configuration keeps the recipe below (100-step zero-state
-#: segments, lowest validation loss), where whole sequences were worse.
-S2SM_AR_RECIPE: dict[str, Any] = {"segment_steps": None, "tbptt_steps": 100, "select": "val", "epochs": 60}
+#: segments, lowest validation loss), where whole sequences were worse. Input noise 0.1
+#: (was 0.05): the noise level sets the closed loop's speed (docs/training.md, "Closed-loop
+#: speed"); at 0.05 S2SM N = 5 swung 1.15-1.30x too slowly on the dev protocol, at 0.1
+#: 0.87-1.06x, strict 26/90 against 12/90 over 3 training seeds.
+S2SM_AR_RECIPE: dict[str, Any] = {"segment_steps": None, "tbptt_steps": 100, "select": "val", "epochs": 60,
+                                  "input_noise_std": 0.1}  # fmt: skip
 #: Recipe of every other configuration (the fields a TrainConfig left at "auto" take).
-BASE_RECIPE: dict[str, Any] = {"segment_steps": 100, "tbptt_steps": None, "select": "val", "epochs": None}
+BASE_RECIPE: dict[str, Any] = {"segment_steps": 100, "tbptt_steps": None, "select": "val", "epochs": None,
+                               "input_noise_std": 0.05}  # fmt: skip
 
 #: Marks a field whose default depends on the model and N (resolved in ``__post_init__``).
 AUTO = "auto"
 
 
 def default_recipe(model: str, autoregression: int) -> dict[str, Any]:
-    """The dev-chosen defaults of ``segment_steps, tbptt_steps, select, epochs``."""
+    """The dev-chosen defaults of ``segment_steps, tbptt_steps, select, epochs, input_noise_std``."""
     return dict(S2SM_AR_RECIPE if model == "s2sm" and autoregression >= 2 else BASE_RECIPE)
 
 
@@ -105,8 +110,9 @@ class TrainConfig:
     weight_decay: float = 0.0
     #: Clip the gradient's global norm to this (0 = no clipping).
     grad_clip: float = 1.0
-    #: Std of Gaussian noise added to the recorded inputs, in normalised units (0 = off).
-    input_noise_std: float = 0.05
+    #: Std of Gaussian noise added to the recorded inputs, in normalised units (0 = off);
+    #: "auto" = :func:`default_recipe` (0.1 for S2SM with N >= 2, else 0.05).
+    input_noise_std: float | str = AUTO
     #: Stop after this many epochs without a better validation loss (0 = never).
     patience: int = 100
     #: Evaluate on the validation episodes every this many epochs (and at the last).
@@ -167,7 +173,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         n = self.autoregression if isinstance(self.autoregression, int) else 1
         recipe = default_recipe(self.model, n)
-        for name in ("segment_steps", "tbptt_steps", "select", "epochs"):
+        for name in ("segment_steps", "tbptt_steps", "select", "epochs", "input_noise_std"):
             if getattr(self, name) == AUTO:  # the dev-chosen default for this model and N
                 setattr(self, name, recipe[name])
         for name in ("segment_steps", "tbptt_steps"):
