@@ -131,7 +131,7 @@ class Preset:
 
 
 PRESETS = {
-    "paper": Preset("paper"),
+    "paper": Preset("paper", select_runs=2),
     "quick": Preset(
         "quick",
         trials_per_height=2,
@@ -143,6 +143,7 @@ PRESETS = {
         sudden_schedules=("45,31@6",),
         sudden_seeds=1,
         robustness_seeds=1,
+        select_runs=1,
     ),
     "tiny": Preset(
         "tiny",
