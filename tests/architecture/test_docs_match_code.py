@@ -6,7 +6,13 @@ import re
 from pathlib import Path
 
 from bilateral_il.execution.runner import RunSettings
-from bilateral_il.training.trainer import BASE_RECIPE, DEFAULT_EPOCHS, S2SM_AR_RECIPE, TrainConfig
+from bilateral_il.training.trainer import (
+    BASE_RECIPE,
+    DEFAULT_EPOCHS,
+    S2SM_AR_NOISE,
+    S2SM_AR_RECIPE,
+    TrainConfig,
+)
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 
@@ -22,8 +28,11 @@ def test_training_defaults_table():
     assert _table_row("training.md", "hidden × layers") == f"{cfg.hidden_size} × {cfg.num_layers}"
     assert float(_table_row("training.md", "lr")) == cfg.lr
     noise = _table_row("training.md", "input_noise_std")
-    assert cfg.input_noise_std == BASE_RECIPE["input_noise_std"] and noise.startswith(f"{cfg.input_noise_std:g};")
-    assert f"S2SM N ≥ 2: {S2SM_AR_RECIPE['input_noise_std']:g}" in noise
+    assert cfg.input_noise_std == BASE_RECIPE["input_noise_std"] and noise.startswith(
+        f"{cfg.input_noise_std:g};"
+    )
+    assert f"S2SM N ≥ 2: {S2SM_AR_NOISE[2]:g} below N = {max(S2SM_AR_NOISE)}" in noise
+    assert S2SM_AR_NOISE[max(S2SM_AR_NOISE)] == cfg.input_noise_std  # from N = 10 on: the base level
     assert _table_row("training.md", "loss_weighting") == f'"{cfg.loss_weighting}"'
     assert _table_row("training.md", "eval_every, patience") == f"{cfg.eval_every}, {cfg.patience}"
     epochs = _table_row("training.md", "epochs")

@@ -62,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=nonneg_float,
         default=None,
         help="std of Gaussian noise on the recorded inputs, normalised units (default by model and N: "
-        "0.1 for S2SM with N >= 2, else 0.05)",
+        "0.1 for S2SM with 2 <= N < 10, else 0.05)",
     )
     p.add_argument(
         "--segment-steps",

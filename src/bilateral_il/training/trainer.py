@@ -62,12 +62,17 @@ DEFAULT_EPOCHS = {1: 400, 2: 300}
 #: BPTT, 60 epochs, keep the lowest-validation-loss epoch (under the linear command hold
 #: this beat keeping the last epoch: 34/108 against 4/108 strict dev runs over 3 seeds, N = 5
 #: and 10). Every other configuration keeps the recipe below (100-step zero-state
-#: segments, lowest validation loss), where whole sequences were worse. Input noise 0.1
-#: (was 0.05): the noise level sets the closed loop's speed (docs/training.md, "Closed-loop
-#: speed"); at 0.05 S2SM N = 5 swung 1.15-1.30x too slowly on the dev protocol, at 0.1
-#: 0.87-1.06x, strict 26/90 against 12/90 over 3 training seeds.
+#: segments, lowest validation loss), where whole sequences were worse. The input noise
+#: sets the closed loop's speed (docs/training.md, "Closed-loop speed"), and so does N:
+#: at 0.05 S2SM N = 5 swung 1.15-1.30x too slowly on the dev protocol, at 0.1 0.87-1.06x
+#: (strict 26/90 against 12/90 over 3 training seeds), while N = 10 already kept the speed
+#: at 0.05 (6/18) and over-swung at 0.1 (0/18, amplitude 1.24-1.78x): see
+#: :data:`S2SM_AR_NOISE`.
 S2SM_AR_RECIPE: dict[str, Any] = {"segment_steps": None, "tbptt_steps": 100, "select": "val", "epochs": 60,
                                   "input_noise_std": 0.1}  # fmt: skip
+#: Input noise of the S2SM recipe by N (the first N at or below the model's): 0.1 from N = 2,
+#: 0.05 from N = 10 (chosen on the dev protocol; docs/training.md, "Closed-loop speed").
+S2SM_AR_NOISE: dict[int, float] = {2: 0.1, 10: 0.05}
 #: Recipe of every other configuration (the fields a TrainConfig left at "auto" take).
 BASE_RECIPE: dict[str, Any] = {"segment_steps": 100, "tbptt_steps": None, "select": "val", "epochs": None,
                                "input_noise_std": 0.05}  # fmt: skip
@@ -78,7 +83,10 @@ AUTO = "auto"
 
 def default_recipe(model: str, autoregression: int) -> dict[str, Any]:
     """The dev-chosen defaults of ``segment_steps, tbptt_steps, select, epochs, input_noise_std``."""
-    return dict(S2SM_AR_RECIPE if model == "s2sm" and autoregression >= 2 else BASE_RECIPE)
+    if model == "s2sm" and autoregression >= 2:
+        noise = S2SM_AR_NOISE[max(k for k in S2SM_AR_NOISE if k <= autoregression)]
+        return dict(S2SM_AR_RECIPE, input_noise_std=noise)
+    return dict(BASE_RECIPE)
 
 
 def default_epochs(autoregression: int) -> int:
@@ -111,7 +119,7 @@ class TrainConfig:
     #: Clip the gradient's global norm to this (0 = no clipping).
     grad_clip: float = 1.0
     #: Std of Gaussian noise added to the recorded inputs, in normalised units (0 = off);
-    #: "auto" = :func:`default_recipe` (0.1 for S2SM with N >= 2, else 0.05).
+    #: "auto" = :func:`default_recipe` (S2SM with 2 <= N < 10: 0.1, else 0.05).
     input_noise_std: float | str = AUTO
     #: Stop after this many epochs without a better validation loss (0 = never).
     patience: int = 100
