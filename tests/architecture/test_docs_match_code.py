@@ -50,3 +50,26 @@ def test_execution_defaults():
     assert f"K = {s.lpf_k:g}" in (DOCS / "execution.md").read_text().split("| `fb` |")[1].splitlines()[0]
     ev = " ".join((DOCS / "evaluation.md").read_text().split())
     assert f'`RunSettings.lpf_rate = "{s.lpf_rate}"`' in ev and f"K = {s.lpf_k:g}" in ev
+
+
+def test_act_defaults_table():
+    from bilateral_il.training.act_trainer import ACTTrainConfig
+
+    c = ACTTrainConfig()
+    assert _table_row("training.md", "ACT chunk_size × history") == f"{c.chunk_size} × {c.history}"
+    assert _table_row("training.md", "ACT width") == (
+        f"{c.dim_model} ({c.n_heads} heads, feed-forward {c.dim_feedforward}), "
+        f"{c.n_encoder_layers} encoder + {c.n_decoder_layers} decoder layers"
+    )
+    assert (
+        _table_row("training.md", "ACT execution, ensemble_coeff") == f'"{c.execution}", {c.ensemble_coeff:g}'
+    )
+    assert _table_row("training.md", "ACT epochs × steps_per_epoch × batch_size") == (
+        f"{c.epochs} × {c.steps_per_epoch} × {c.batch_size}"
+    )
+    lr, wd = (float(x) for x in _table_row("training.md", "ACT lr, weight_decay").split(","))
+    assert (lr, wd) == (c.lr, c.weight_decay)
+    assert _table_row("training.md", "ACT loss_weighting") == f'"{c.loss_weighting}"'
+    noise, dropout = (float(x) for x in _table_row("training.md", "ACT input_noise_std, dropout").split(","))
+    assert (noise, dropout) == (c.input_noise_std, c.dropout)
+    assert _table_row("training.md", "ACT use_vae") == str(c.use_vae)
