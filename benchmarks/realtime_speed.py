@@ -1,10 +1,13 @@
 """Real-time runtime figures (prints numbers): sim-realtime autonomous run and the Touch stand-in.
 
 1. ``--model CK``: a ``--duration-s`` (default 60 s) autonomous fb run on ``sim-realtime``
-   (the MuJoCo world paced by the wall clock, the policy in its 50 Hz thread): ticks,
-   period p50/p99/max, deadline misses (ticks starting > 1 ms late), policy latency
-   p50/p99, late predictions; then the batch runner on the same model, seed and height,
-   and both verdicts (strict and loose success) side by side.
+   (the MuJoCo world paced by the wall clock, the policy in its own thread), once with the
+   C servo tick (runtime/servo.py) and once with the Python session tick it replaces, both
+   at the same δ (``--policy-latency-ms``, default 5) while ``--competitors`` (default 2)
+   CPU-bound processes compete for the cores: ticks, period p50/p99/max, deadline misses
+   (ticks starting > 1 ms late), policy latency p50/p99, late predictions and misses, side
+   by side; then the batch runner at the same δ, seed and height, the verdicts and how far
+   each real-time slave trajectory is from the batch one.
 2. ``--standin``: compiles the stand-in libHD.so (tests/devices/fake_hd/fake_hd.c) and runs
    ``--standin-s`` of 4ch teleop on its two devices through the HD servo loop: master-slave
    RMS, timing, and whether both devices ended with force off and zero torque.
@@ -46,7 +49,15 @@ def show(rt: dict) -> None:
               f"{rt['policy_requests']}")  # fmt: skip
 
 
-def sim_realtime(model: str, duration_s: float, seed: int, height: str, command: str) -> None:
+def competitors(n: int) -> list[subprocess.Popen]:
+    """``n`` CPU-bound processes (busy loops) competing for the cores; the caller kills them."""
+    import sys
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def sim_realtime(model: str, duration_s: float, seed: int, height: str, command: str, latency_ms: int,
+                 ticks: list[str], n_competitors: int) -> None:  # fmt: skip
     import torch
 
     from bilateral_il.execution.outputs import run_metrics
@@ -56,24 +67,44 @@ def sim_realtime(model: str, duration_s: float, seed: int, height: str, command:
     from bilateral_il.task import HeightSchedule
 
     torch.set_num_threads(1)
-    settings = RunSettings(duration_s=duration_s, command=command)
+    settings = RunSettings(duration_s=duration_s, command=command, policy_latency_ms=latency_ms)
     schedule = HeightSchedule.parse(height)
-    print(f"sim-realtime {command} run, {duration_s:g} s, {height} mm, seed {seed}, model {model} ({load()})")
-    policy = load_policy(model)
-    t0 = time.perf_counter()
-    rr, res = realtime_run(policy, "sim-realtime", settings, schedule, seed)
-    print(f"  wall {time.perf_counter() - t0:.1f} s, ended by {res.ended_by}")
-    show(res.realtime)
-    m_rt = run_metrics(rr, settings.task, policy.references)
+    print(f"sim-realtime {command} run, {duration_s:g} s, {height} mm, seed {seed}, δ {latency_ms} ms, "
+          f"model {model}, {n_competitors} CPU-bound competitors ({load()})")  # fmt: skip
+    rows, runs = [], {}
+    for tick in ticks:
+        policy = load_policy(model)
+        procs = competitors(n_competitors)
+        try:
+            t0 = time.perf_counter()
+            rr, res = realtime_run(policy, "sim-realtime", settings, schedule, seed, tick=tick)
+            wall = time.perf_counter() - t0
+        finally:
+            for p in procs:
+                p.kill()
+                p.wait()
+        rt = res.realtime
+        print(f"  {tick} tick: wall {wall:.1f} s, ended by {res.ended_by} ({load()})")
+        show(rt)
+        rows.append((tick, rt))
+        runs[tick] = (rr, run_metrics(rr, settings.task, policy.references))
+    print(f"  {'tick':8s} {'ticks':>7s} {'misses':>7s} {'p50 µs':>8s} {'p99 µs':>8s} {'max µs':>8s} "
+          f"{'policy p99 ms':>14s} {'late':>5s} {'miss':>5s}  scheduling")  # fmt: skip
+    for tick, rt in rows:
+        print(f"  {tick:8s} {rt['ticks']:7d} {rt['deadline_misses']:7d} {rt['period_p50_us']:8.1f} "
+              f"{rt['period_p99_us']:8.1f} {rt['period_max_us']:8.0f} "
+              f"{rt['policy_latency_p99_ms'] or 0:14.2f} {rt.get('late_predictions', 0):5d} "
+              f"{rt['policy_misses']:5d}  {rt.get('scheduling')}")  # fmt: skip
     policy = load_policy(model)
     batch = run_autonomous(policy, [schedule], [seed], settings)[0]
     m_b = run_metrics(batch, settings.task, policy.references)
-    for name, m in (("sim-realtime", m_rt), ("batch runner", m_b)):
+    for name, (rr, m) in [*runs.items(), ("batch", (batch, m_b))]:
         strict = "n/a" if m["strict"] is None else m["strict"]["success"]
-        print(f"  {name:12s}: strict {strict}, loose {m['loose']['success']}, θ1 amplitude "
-              f"{m['theta1_amplitude']:.3f} rad — {m['reason']}")  # fmt: skip
-    d = np.abs(rr.record["truth.theta_s"] - batch.record["truth.theta_s"])
-    print(f"  slave θ, realtime vs batch: max |Δ| {d.max():.4f} rad, RMS {np.sqrt(np.mean(d**2)):.4f} rad")
+        th = rr.record["truth.theta_s"]
+        d = np.abs(th - batch.record["truth.theta_s"][: len(th)])
+        print(f"  {name:8s}: strict {strict}, loose {m['loose']['success']}, θ1 amplitude "
+              f"{m['theta1_amplitude']:.3f} rad; slave θ vs batch at the same δ: "
+              f"max |Δ| {d.max():.2e} rad")  # fmt: skip
     print(f"  after: {load()}")
 
 
@@ -112,11 +143,21 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--height-mm", default="45")
     p.add_argument("--command", default="fb", choices=["conv", "fb"])
+    p.add_argument("--policy-latency-ms", type=int, default=5, help="δ for both ticks (default 5)")
+    p.add_argument(
+        "--tick",
+        choices=["c", "python", "both"],
+        default="both",
+        help="the 1 kHz tick: C, the Python session it replaces, or both (default)",
+    )
+    p.add_argument("--competitors", type=int, default=2, help="CPU-bound processes meanwhile (default 2)")
     p.add_argument("--standin", action="store_true", help="also run 4ch teleop on the stand-in libHD.so")
     p.add_argument("--standin-s", type=float, default=10.0)
     args = p.parse_args()
     if args.model:
-        sim_realtime(args.model, args.duration_s, args.seed, args.height_mm, args.command)
+        ticks = ["c", "python"] if args.tick == "both" else [args.tick]
+        sim_realtime(args.model, args.duration_s, args.seed, args.height_mm, args.command,
+                     args.policy_latency_ms, ticks, args.competitors)  # fmt: skip
     if args.standin:
         standin(args.standin_s)
 

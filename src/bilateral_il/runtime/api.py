@@ -70,13 +70,19 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
     return result, meta
 
 
+def _duration(session: SessionSettings | None, settings) -> float:
+    return settings.duration_s if session is None else session.duration_s
+
+
 def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: int, slave: str | None = None,
-                 libhd: str | None = None, session: SessionSettings | None = None):  # fmt: skip
+                 libhd: str | None = None, session: SessionSettings | None = None,
+                 tick: str = "auto"):  # fmt: skip
     """Autonomous execution in real time; ``settings`` a :class:`~bilateral_il.execution.runner.RunSettings`.
 
     On ``sim-realtime`` with a policy latency of at least 1 ms (and the compiled loop
     available) the 1 kHz tick runs in C (:mod:`bilateral_il.runtime.servo`); otherwise, and
-    on a Touch, the Python session runs it.
+    on a Touch, the Python session runs it. ``tick`` "python" forces the Python session
+    (benchmarks compare the two), "c" the C tick (an error where it cannot run).
 
     Returns ``(RunResult, SessionResult)``; the RunResult's meta matches the batch runner's.
     """
@@ -85,11 +91,13 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     from bilateral_il.execution.runner import RunResult
 
     check_compatible(settings.command, policy.kind)
-    if device == "sim-realtime" and settings.policy_latency_ms >= 1 and session is None:
+    if tick not in ("auto", "c", "python"):
+        raise ValueError(f"tick must be 'auto', 'c' or 'python', got {tick!r}")
+    if device == "sim-realtime" and tick != "python" and (tick == "c" or settings.policy_latency_ms >= 1):
         from bilateral_il.runtime import servo
 
-        if servo.available() is None:  # the servo tick in C, the policy beside it (runtime/servo.py)
-            return servo.servo_run(policy, settings, schedule, seed)
+        if tick == "c" or servo.available() is None:  # the tick in C, the policy beside it (runtime/servo.py)
+            return servo.servo_run(policy, settings, schedule, seed, _duration(session, settings))
     ss = session or default_session(device, settings.duration_s)
     steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
     if device == "touch":

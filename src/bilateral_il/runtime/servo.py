@@ -74,6 +74,7 @@ class _PolicySide(threading.Thread):
         self.latencies_s: list[float] = []
         self.error = ""
         self.done = False
+        self.scheduling = "SCHED_OTHER"
 
     def _request(self) -> tuple[int, np.ndarray] | None:
         sh = self.sh
@@ -87,6 +88,10 @@ class _PolicySide(threading.Thread):
         return None
 
     def run(self) -> None:
+        from bilateral_il.runtime.clocks import request_fifo
+
+        # below the tick's SCHED_FIFO 50, above everything else (as the Python session's worker)
+        self.scheduling = request_fifo(40) or "SCHED_OTHER"
         torch = sys.modules.get("torch")  # one intra-op thread: the tick needs the other core
         if torch is not None:  # (never import it here: that takes seconds, the run is on)
             torch.set_num_threads(1)
@@ -215,6 +220,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     rt = timer.stats(side.latencies_s)
     rt.update(policy_requests=int(sh.requests), policy_misses=int(sh.policy_misses),
               late_predictions=int(sh.late), scheduling="SCHED_FIFO 50" if sh.fifo else "SCHED_OTHER",
+              policy_scheduling=side.scheduling,
               servo="C", ended_by=ended_by, policy_latency_ms=s.policy_latency_ms)  # fmt: skip
     meta.update(ended_by=ended_by, servo="C", policy_requests=rt["policy_requests"],
                 policy_misses=rt["policy_misses"], late_predictions=rt["late_predictions"])  # fmt: skip
