@@ -26,7 +26,14 @@ def fake_hd(fake_hd_dir, monkeypatch) -> FakeHD:
     """A fresh stand-in with devices ``master`` and ``slave`` and a hand on the master."""
     monkeypatch.setenv("FAKE_HD_DEVICES", DEVICES)
     monkeypatch.setenv("FAKE_HD_HAND", HAND)
-    for var in ("FAKE_HD_UNCALIBRATED", "FAKE_HD_MOVING", "FAKE_HD_STATE"):
+    for var in (
+        "FAKE_HD_UNCALIBRATED",
+        "FAKE_HD_MOVING",
+        "FAKE_HD_STATE",
+        "FAKE_HD_JITTER_US",
+        "FAKE_HD_DEAD",
+        "FAKE_HD_STALL_MS",
+    ):
         monkeypatch.delenv(var, raising=False)
     fake = FakeHD(fake_hd_dir / "libHD.so")
     fake.reset()

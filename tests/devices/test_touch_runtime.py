@@ -180,3 +180,36 @@ def test_collect_on_two_touch_devices_commits_one_prompted_episode_per_trial(fak
     assert ep.meta["paper_height_mm"] == 45 and ep.meta["device"] == "touch"
     assert ep.length == 500 and not [c for c in ep.columns if c.startswith("truth.")]
     fake_hd.assert_off("master", "slave")
+
+
+def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkeypatch):
+    monkeypatch.setenv("FAKE_HD_JITTER_US", "400")  # every tick wakes 0-0.4 ms late
+    fake_hd.reset()
+    res, _ = _teleop(fake_hd, 1.5)
+    rt = res.realtime
+    assert res.ended_by == "completed"
+    assert rt["period_max_us"] > 1200  # the jitter is there (periods of up to ~1.4 ms)
+    assert 950 < rt["period_p50_us"] < 1150
+    m, s = res.record["action"], res.record["observation.state"]
+    assert np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)) < 0.02  # 4ch still holds the slave to the master
+    fake_hd.assert_off("master", "slave")
+
+
+def test_a_device_that_stops_answering_ends_the_session_with_force_off(fake_hd, monkeypatch):
+    monkeypatch.setenv("FAKE_HD_DEAD", "slave,700")  # after 0.7 s (priming included) every slave call fails
+    fake_hd.reset()
+    res, _ = _teleop(fake_hd, 2.0)
+    assert res.ended_by == "device error" and "HD error 0x0302" in res.stop_reason
+    assert 400 < res.ticks < 700  # the record goes up to the failing tick
+    assert not fake_hd.force_enabled("master") and not fake_hd.force_enabled("slave")
+    assert fake_hd.last_torque_mnm("master") == [0.0, 0.0, 0.0]  # the one still answering got zero torque
+
+
+def test_a_servo_loop_that_hangs_is_caught_by_the_main_thread_and_switched_off(fake_hd, monkeypatch):
+    monkeypatch.setenv("FAKE_HD_STALL_MS", "600")  # the scheduler stops calling the callback
+    fake_hd.reset()
+    t0 = time.perf_counter()
+    res, _ = _teleop(fake_hd, 3.0)
+    assert res.ended_by == "servo stalled" and time.perf_counter() - t0 < 2.5
+    assert 400 < res.ticks <= 600
+    assert not fake_hd.force_enabled("master") and not fake_hd.force_enabled("slave")

@@ -148,11 +148,12 @@ def add_executor_arguments(p: argparse.ArgumentParser) -> None:
 
 
 #: Exit codes of a real-time session that did not complete: Ctrl-C and SIGTERM as a shell has them.
-_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143}
+_SIGNAL_EXIT = {"SIGINT": 130, "SIGTERM": 143, "device error": 1, "servo stalled": 1}
 
 
 def exit_code(ended_by: str) -> int:
-    """0 when the session completed or the watchdog stopped it (recorded), 130/143 for signals."""
+    """0 when the session completed or the watchdog stopped it (recorded), 130/143 for signals,
+    1 when a device or the servo loop stopped answering (recorded up to there, force off)."""
     return _SIGNAL_EXIT.get(ended_by, 0)
 
 

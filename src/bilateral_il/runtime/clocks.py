@@ -118,6 +118,9 @@ class ServoLoop:
             for d in self.devices:
                 d.end_frame()
             opened.clear()
+            err = self.lib.error()  # any HD call of this tick that failed: a device stopped answering
+            if err is not None:
+                raise hdapi.HDError("servo tick", err.errorCode, err.internalErrorCode)
             if go:
                 return hdapi.HD_CALLBACK_CONTINUE
         except BaseException as exc:

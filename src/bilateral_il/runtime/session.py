@@ -19,10 +19,12 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from bilateral_il.devices import hdapi
 from bilateral_il.errors import UserError
 from bilateral_il.runtime.timing import TickTimer
 from bilateral_il.signals import CONTROL_PERIOD_S
@@ -43,6 +45,9 @@ class SessionSettings:
     """Damped hold after a watchdog stop, before the motors go off (s)."""
     switch_interval_s: float = 2e-4
     """Python's thread switch interval while running (default 5 ms would starve the loop)."""
+    stall_s: float = 0.25
+    """No tick for this long (after the first) means the servo loop stopped answering: the
+    main thread switches force off on every device and ends the session ("servo stalled")."""
 
 
 @dataclass
@@ -75,6 +80,7 @@ class Session:
         self.stop_request = ""
         self.scheduling = ""
         self.problem = ""
+        self.device_error = ""
         self.j = 0  # controlled ticks done
         self.stop_at: int | None = None
         self._theta0: np.ndarray | None = None
@@ -146,14 +152,22 @@ class Session:
                 self.worker.start()
             loop.start(self.tick)
             try:
-                while not loop.done.wait(0.5):  # rare wakes: each one takes the GIL
-                    pass
+                last_n, last_t = -1, time.monotonic()
+                while not loop.done.wait(0.1):  # rare wakes: each one takes the GIL
+                    n, now = self.timer.n, time.monotonic()
+                    if n != last_n:
+                        last_n, last_t = n, now
+                    elif now - last_t > (self.s.stall_s if n else 2.0):  # the first tick may take a while
+                        self.stop_request = ended_by = "servo stalled"
+                        break
             except KeyboardInterrupt:
                 self.stop_request = ended_by = "SIGINT"
                 loop.done.wait(1.0)
             if self.stop_request == "SIGTERM":
                 ended_by = "SIGTERM"
-            if loop.exception is not None:
+            if isinstance(loop.exception, hdapi.HDError):  # a device stopped answering: a clean end
+                ended_by, self.device_error = "device error", str(loop.exception)
+            elif loop.exception is not None:
                 raise loop.exception
         except BaseException:
             ended_by = "exception"
@@ -167,7 +181,7 @@ class Session:
                 signal.signal(signal.SIGTERM, old_term)
         if self.problem:
             raise UserError(self.problem)
-        reason = self.step.stop_reason
+        reason = self.step.stop_reason or self.device_error
         if ended_by == "completed" and reason:
             ended_by = "policy failure" if reason.startswith("policy raised") else "watchdog"
         return self._result(ended_by, reason)

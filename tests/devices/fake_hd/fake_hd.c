@@ -18,6 +18,12 @@
  * FAKE_HD_STATE=path: on hdStartScheduler, hdDisableDevice and at exit, each device's final state is written
  * there, one line per device: "name force_enabled t1 t2 t3 frames errors" (t = last
  * commanded torque, mN m). Tests in the same process read the state with fakehd_*().
+ * FAKE_HD_JITTER_US=N: the scheduler wakes up to N µs late each period (pseudo-random, the
+ * schedule stays absolute), as a loaded machine's would. FAKE_HD_DEAD="name,after_ms": from
+ * then on the device stops answering: its frame, read and write calls fail with
+ * HD_COMM_ERROR and its angles freeze (hdDisable still reaches it). FAKE_HD_STALL_MS=T: after
+ * T ms the scheduler stops calling the servo callbacks (it keeps its thread; hdStopScheduler
+ * still ends it), as a servo loop that hangs.
  * Build: gcc -shared -fPIC -O2 -o libHD.so fake_hd.c -lpthread -lm
  */
 #define _GNU_SOURCE
@@ -50,6 +56,7 @@ typedef struct {
 #define HD_INVALID_OPERATION 0x0103
 #define HD_BAD_HANDLE 0x0104
 #define HD_DEVICE_FAULT 0x0300
+#define HD_COMM_ERROR 0x0302
 #define HD_ILLEGAL_BEGIN 0x0400
 #define HD_ILLEGAL_END 0x0401
 #define HD_INVALID_HANDLE 0xFFFFFFFF
@@ -68,6 +75,7 @@ typedef struct {
 typedef struct {
     char name[64];
     int exists, open, force, in_frame, calibrated, moving;
+    long dead_after; /* tick from which it stops answering; -1 never */
     double q[3], qd[3], tau_mnm[3];
     double hand[5]; /* amp, freq, k, d (joint in hand_joint) */
     int hand_joint, has_hand;
@@ -87,6 +95,8 @@ static double sim_t = 0.0;
 static double inertia = 1.0e-3, damping = 2.0e-3, grav_a = 0.0731, grav_b = 0.0241;
 static const double q_stop[3] = {-10.0, 0.3, -0.5}; /* lower rest stops (base: none) */
 static long ticks = 0;
+static long jitter_us = 0, stall_after = -1;
+static unsigned long lcg = 12345;
 
 static void set_error(HDerror code) {
     last_error.errorCode = code;
@@ -120,7 +130,20 @@ static void load_devices(void) {
     for (int i = 0; i < n_dev; i++) {
         dev[i].calibrated = !listed("FAKE_HD_UNCALIBRATED", dev[i].name);
         dev[i].moving = listed("FAKE_HD_MOVING", dev[i].name);
+        dev[i].dead_after = -1;
         for (int j = 0; j < 3; j++) dev[i].q[j] = j ? q_stop[j] : 0.0;
+    }
+    const char *jt = getenv("FAKE_HD_JITTER_US");
+    jitter_us = jt ? atol(jt) : 0;
+    const char *st = getenv("FAKE_HD_STALL_MS");
+    stall_after = st ? atol(st) : -1;
+    const char *dd = getenv("FAKE_HD_DEAD");
+    if (dd) {
+        char name[64];
+        long after;
+        if (sscanf(dd, "%63[^,],%ld", name, &after) == 2)
+            for (int i = 0; i < n_dev; i++)
+                if (strcmp(dev[i].name, name) == 0) dev[i].dead_after = after;
     }
     const char *g = getenv("FAKE_HD_GRAVITY");
     if (g) sscanf(g, "%lf,%lf", &grav_a, &grav_b);
@@ -142,6 +165,14 @@ static void load_devices(void) {
 static Device *get(HHD h) {
     if (h >= (HHD)n_dev || !dev[h].open) return NULL;
     return &dev[h];
+}
+
+/* the device stopped answering: the call fails (HD_COMM_ERROR) */
+static int dead(Device *d) {
+    if (d->dead_after < 0 || ticks < d->dead_after) return 0;
+    d->errors++;
+    set_error(HD_COMM_ERROR);
+    return 1;
 }
 
 static void write_state(void) {
@@ -190,7 +221,7 @@ static void *scheduler(void *arg) {
         int go = running;
         pthread_mutex_unlock(&mu);
         if (!go) break;
-        for (int c = 0; c < n_cb; c++) {
+        for (int c = 0; c < n_cb && !(stall_after >= 0 && ticks >= stall_after); c++) {
             if (!cbs[c]) continue;
             if (cbs[c](cb_data[c]) == HD_CALLBACK_DONE) cbs[c] = NULL;
         }
@@ -200,7 +231,13 @@ static void *scheduler(void *arg) {
         pthread_mutex_unlock(&mu);
         next.tv_nsec += 1000000;
         if (next.tv_nsec >= 1000000000) next.tv_nsec -= 1000000000, next.tv_sec++;
-        clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &next, NULL);
+        struct timespec wake = next;
+        if (jitter_us > 0) { /* wake late by 0 .. jitter_us */
+            lcg = lcg * 6364136223846793005UL + 1442695040888963407UL;
+            wake.tv_nsec += (long)((lcg >> 33) % (unsigned long)(jitter_us + 1)) * 1000;
+            if (wake.tv_nsec >= 1000000000) wake.tv_nsec -= 1000000000, wake.tv_sec++;
+        }
+        clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &wake, NULL);
     }
     return NULL;
 }
@@ -237,6 +274,7 @@ HHD hdGetCurrentDevice(void) { return current; }
 void hdBeginFrame(HHD h) {
     Device *d = get(h);
     if (!d) return set_error(HD_BAD_HANDLE);
+    if (dead(d)) return;
     if (d->in_frame) return set_error(HD_ILLEGAL_BEGIN);
     d->in_frame = 1;
 }
@@ -244,6 +282,7 @@ void hdBeginFrame(HHD h) {
 void hdEndFrame(HHD h) {
     Device *d = get(h);
     if (!d) return set_error(HD_BAD_HANDLE);
+    if (dead(d)) return;
     if (!d->in_frame) return set_error(HD_ILLEGAL_END);
     d->in_frame = 0;
     d->frames++;
@@ -272,6 +311,10 @@ void hdGetDoublev(HDenum pname, HDdouble *params) {
     Device *d = get(current);
     if (!d) return set_error(HD_BAD_HANDLE);
     if (pname != HD_CURRENT_JOINT_ANGLES) return set_error(HD_INVALID_ENUM);
+    if (dead(d)) { /* the last angles it sent */
+        for (int j = 0; j < 3; j++) params[j] = d->q[j];
+        return;
+    }
     pthread_mutex_lock(&mu);
     for (int j = 0; j < 3; j++) params[j] = d->q[j];
     pthread_mutex_unlock(&mu);
@@ -281,6 +324,7 @@ void hdSetDoublev(HDenum pname, const HDdouble *params) {
     Device *d = get(current);
     if (!d) return set_error(HD_BAD_HANDLE);
     if (pname != HD_CURRENT_JOINT_TORQUE) return set_error(HD_INVALID_ENUM);
+    if (dead(d)) return;
     if (!d->in_frame) { /* real HD: state may only be set inside a frame */
         d->errors++;
         return set_error(HD_INVALID_OPERATION);
