@@ -143,6 +143,18 @@ class TrainConfig:
     #: ``[-J, +J]`` against its target (fresh each epoch; 0 = off), so the model sees a
     #: measured state that leads or lags the demonstration as it does in closed loop.
     input_jitter_ms: int = 0
+    #: Replace every recorded input by the state δ ms earlier, δ drawn uniformly from
+    #: ``[0, L]`` per row and step (fresh each epoch; 0 = off): the policy latency between
+    #: measuring S_res and the command (RunSettings.policy_latency_ms), so the model learns
+    #: to predict its 20 ms step ahead of a state that is up to L ms old.
+    input_lag_ms: int = 0
+    #: Also roll the model out freely in windows of this many steps (> N; 0 = off) and add
+    #: that loss, weighted by ``rollout_weight``: the free-running rollout over a longer
+    #: horizon, where a step that is a few per cent short shows as a growing phase lag
+    #: (docs/training.md, "Closed-loop speed"). Needs a model that can feed back (S2SM, SM2SM).
+    rollout_steps: int = 0
+    #: Weight of the ``rollout_steps`` loss beside the loss of the model's own N.
+    rollout_weight: float = 1.0
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
     #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
     #: "auto" = :func:`default_recipe`.
@@ -187,6 +199,7 @@ class TrainConfig:
             "lr_final_ratio",
             "feedback_noise_std",
             "snapshot_every",
+            "rollout_weight",
         ):
             positive(name, allow_zero=True)
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
@@ -207,6 +220,18 @@ class TrainConfig:
             and not isinstance(self.input_jitter_ms, bool)
             and 0 <= self.input_jitter_ms < self.stride,
             f"input_jitter_ms must be an integer in [0, stride), got {self.input_jitter_ms!r}",
+        )
+        require(
+            isinstance(self.rollout_steps, int)
+            and not isinstance(self.rollout_steps, bool)
+            and (self.rollout_steps == 0 or self.rollout_steps > self.autoregression),
+            f"rollout_steps must be 0 or an integer > autoregression, got {self.rollout_steps!r}",
+        )
+        require(
+            isinstance(self.input_lag_ms, int)
+            and not isinstance(self.input_lag_ms, bool)
+            and 0 <= self.input_lag_ms < self.stride,
+            f"input_lag_ms must be an integer in [0, stride), got {self.input_lag_ms!r}",
         )
         require(
             isinstance(self.snapshot_every, int) and not isinstance(self.snapshot_every, bool),
@@ -380,8 +405,11 @@ def _segment(batch: _Batch, steps: int) -> _Batch:
     return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight)
 
 
-def jitter_inputs(x: torch.Tensor, stride: int, jitter: int, generator: torch.Generator) -> torch.Tensor:
-    """Inputs shifted by a random ``δ ∈ [-jitter, jitter]`` 1 ms frames, per row and step.
+def jitter_inputs(
+    x: torch.Tensor, stride: int, jitter: int, generator: torch.Generator, lag: int = 0
+) -> torch.Tensor:
+    """Inputs shifted by a random ``δ ∈ [-jitter, jitter]`` 1 ms frames, per row and step
+    (with ``lag``: ``δ ∈ [−max(jitter, lag), jitter]``, so inputs up to ``lag`` ms older).
 
     ``x`` is ``(E·stride, T, d)``: every episode's ``stride`` phases in phase order (as
     :func:`make_sequences` gives them), so phase ``p``, step ``k`` is frame ``k·stride + p``
@@ -392,7 +420,7 @@ def jitter_inputs(x: torch.Tensor, stride: int, jitter: int, generator: torch.Ge
     e = b // stride
     full = x.reshape(e, stride, t, d).transpose(1, 2).reshape(e, t * stride, d)  # 1 kHz
     frame = torch.arange(t)[None, :] * stride + torch.arange(stride)[:, None]  # (stride, T)
-    delta = torch.randint(-jitter, jitter + 1, (e, stride, t), generator=generator)
+    delta = torch.randint(-max(jitter, lag), jitter + 1, (e, stride, t), generator=generator)
     idx = (frame[None] + delta).clamp(0, t * stride - 1).reshape(e, stride * t)
     out = torch.gather(full, 1, idx.to(x.device)[..., None].expand(-1, -1, d))
     return out.reshape(b, t, d)
@@ -429,8 +457,8 @@ def _train_epoch(
     model.train()
     n = cfg.autoregression
     x = batch.x
-    if cfg.input_jitter_ms > 0:
-        x = jitter_inputs(x, cfg.stride, cfg.input_jitter_ms, generator)
+    if cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
+        x = jitter_inputs(x, cfg.stride, cfg.input_jitter_ms, generator, lag=cfg.input_lag_ms)
     if batch.segment is not None:  # cut (the jittered) rows into segments
         seg = _segment(_Batch(x, batch.y, batch.y_trivial, batch.mask, batch.weight), batch.segment)
         batch, x = seg, seg.x
@@ -443,6 +471,7 @@ def _train_epoch(
     losses = []
     for t0 in range(0, t_total, chunk):
         sl = slice(t0, t0 + chunk)
+        state_in = state
         y, state = model.rollout(
             x[:, sl],
             n,
@@ -453,6 +482,11 @@ def _train_epoch(
             generator=generator,
         )
         loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl], batch.weight)
+        if cfg.rollout_steps:  # the longer free-running rollout, from the same state
+            y_k, _ = model.rollout(x[:, sl], cfg.rollout_steps, state_in, generator=generator)
+            loss = loss + cfg.rollout_weight * _masked_mse(
+                y_k, batch.y[:, sl], batch.mask[:, sl], batch.weight
+            )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
@@ -535,8 +569,13 @@ def fit(
     resume: bool = False,
     fingerprint: str | None = None,
     dataset_root: str | None = None,
+    extra_train: Sequence[EpisodeLike] = (),
 ) -> TrainResult:
     """Train on in-memory episodes (objects with ``.index``, ``.columns``, ``.meta``).
+
+    ``extra_train`` are further episodes for the training split only (never validation,
+    never in the split's draw): closed-loop data such as DAgger's takeovers
+    (:mod:`bilateral_il.teleop.dagger`). Their indices must differ from ``episodes``'.
 
     The training state is saved to ``out_dir/resume/`` after every validation; ``resume``
     continues from it (same settings and data, or UserError) and ends with the weights an
@@ -553,8 +592,10 @@ def fit(
         _check_out_dir(out, overwrite)
     require(len(episodes) > 0, "the dataset has no episodes")
     device = resolve_device(cfg.device)
+    ids = {int(e.index) for e in episodes}
+    require(not ids & {int(e.index) for e in extra_train}, "extra_train episodes need indices of their own")
     with deterministic_algorithms(device):
-        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root)
+        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root, tuple(extra_train))
 
 
 @contextlib.contextmanager
@@ -588,9 +629,12 @@ def _fit(
     resume: bool,
     fingerprint: str | None,
     dataset_root: str | None,
+    extra_train: tuple[EpisodeLike, ...] = (),
 ) -> TrainResult:
     """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
     fingerprint = fingerprint or dataset_fingerprint(episodes)
+    if extra_train:  # the closed-loop data are part of what the checkpoint was trained on
+        fingerprint = hashlib.sha256((fingerprint + dataset_fingerprint(extra_train)).encode()).hexdigest()
 
     # -- data ----------------------------------------------------------------------------
     sequences = make_sequences(episodes, cfg.stride)
@@ -598,6 +642,8 @@ def _fit(
         episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
     )
     train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
+    if extra_train:
+        train_seq += make_sequences(extra_train, cfg.stride)
     val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
     norm = compute_norm_stats(train_seq, cfg.std_floor)
 
@@ -618,7 +664,7 @@ def _fit(
     trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
     if cfg.segment_steps is not None:
         steps = cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
-        if cfg.input_jitter_ms > 0:
+        if cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
             n_ep = len(train_seq) // cfg.stride
             require(
                 len(train_seq) == n_ep * cfg.stride
@@ -628,8 +674,10 @@ def _fit(
             train_batch.segment = steps  # segmented each epoch, after jittering
         else:
             train_batch = _segment(train_batch, steps)
-    elif cfg.input_jitter_ms > 0:
-        require(len(train_seq) % cfg.stride == 0, "input_jitter_ms needs every phase of every episode")
+    elif cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
+        require(
+            len(train_seq) % cfg.stride == 0, "input_jitter_ms/input_lag_ms need every phase of every episode"
+        )
 
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     max_epochs = cfg.max_epochs
@@ -728,6 +776,7 @@ def _fit(
             "fingerprint": fingerprint,
             "root": dataset_root,
             "n_episodes": len(episodes),
+            "n_extra_train_episodes": len(extra_train),
             "train_episodes": train_ids,
             "val_episodes": val_ids,
             "n_train_sequences": len(train_seq),
