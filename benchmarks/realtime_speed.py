@@ -45,8 +45,8 @@ def show(rt: dict) -> None:
           f"({rt.get('scheduling')})")  # fmt: skip
     if rt.get("policy_latency_p99_ms") is not None:
         print(f"  policy latency p50 {rt['policy_latency_p50_ms']:.2f} ms, p99 "
-              f"{rt['policy_latency_p99_ms']:.2f} ms; late predictions {rt['policy_misses']} of "
-              f"{rt['policy_requests']}")  # fmt: skip
+              f"{rt['policy_latency_p99_ms']:.2f} ms; late predictions {rt.get('late_predictions', 0)}, "
+              f"missed {rt['policy_misses']} of {rt['policy_requests']}")  # fmt: skip
 
 
 def competitors(n: int) -> list[subprocess.Popen]:
@@ -84,7 +84,8 @@ def sim_realtime(model: str, duration_s: float, seed: int, height: str, command:
                 p.kill()
                 p.wait()
         rt = res.realtime
-        print(f"  {tick} tick: wall {wall:.1f} s, ended by {res.ended_by} ({load()})")
+        why = f" ({rr.stop_reason} at {rr.meta.get('stop_time_s')} s)" if rr.stop_reason else ""
+        print(f"  {tick} tick: wall {wall:.1f} s, ended by {res.ended_by}{why} ({load()})")
         show(rt)
         rows.append((tick, rt))
         runs[tick] = (rr, run_metrics(rr, settings.task, policy.references))
