@@ -69,6 +69,27 @@ def test_a_late_policy_is_counted_and_the_previous_command_goes_on():
         np.testing.assert_array_equal(c[k : k + 5], np.repeat(c[k - 1][None], 5, axis=0))
 
 
+class SlowFirst(Press):
+    """:class:`Press` whose first step takes 30 ms (a model's first call, warming up)."""
+
+    def step(self, s_res, m_prev=None):
+        import time
+
+        if self.k == 0:
+            time.sleep(0.03)
+        return super().step(s_res, m_prev)
+
+
+def test_a_slow_first_answer_holds_the_start_pose_not_a_zero_command():
+    s = RunSettings(duration_s=0.3, command="conv", policy_latency_ms=5)
+    rr, session = realtime_run(SlowFirst([0.045]), "sim-realtime", s, H45, 3)
+    rt = session.realtime
+    assert session.ended_by == "completed" and rt["late_predictions"] + rt["policy_misses"] >= 1
+    c = rr.record["command.state"]
+    np.testing.assert_array_equal(c[:20], np.repeat(c[:1], 20, axis=0))  # the start pose, held
+    assert (np.abs(c[:, :3]).max(axis=1) > 0.1).all()  # never a zero angle command
+
+
 def test_a_policy_that_raises_stops_the_slave_in_the_damped_hold():
     s = RunSettings(duration_s=0.5, command="fb", policy_latency_ms=5)
     rr, session = realtime_run(Press([0.045], fail_at=5), "sim-realtime", s, H45, 3)

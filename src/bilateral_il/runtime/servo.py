@@ -157,6 +157,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     start_ns = np.zeros(steps, dtype=np.int64)
     taken = np.full(steps // period + 1, -1, dtype=np.int64)
     sh = RtShared()
+    sh.req_k = sh.ans_k = -1  # no request, no answer yet (0 would be an answer to request 0)
     sh.period, sh.delta, sh.nticks = period, s.policy_latency_ms, steps
     sh.npred = 9 if policy.kind == "s2m" else 18
     sh.start_ns, sh.taken_tick = start_ns.ctypes.data_as(_I64P), taken.ctypes.data_as(_I64P)
@@ -202,7 +203,8 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
              "truth.paper_height_m": "height"}  # fmt: skip
     for col, key in names.items():
         rec[col] = out[key]
-    _fill_predictions(rec, side.answers, period, steps)
+    taken_answers = {k0: v for k0, v in side.answers.items() if taken[k0 // period] >= 0}  # (not the missed)
+    _fill_predictions(rec, taken_answers, period, steps)
     rec = {c: v[0, :n] for c, v in rec.items()}
     env = slaves.envs[0]
     if side.error:
