@@ -16,6 +16,9 @@ CONFIGS = tuple(Config(m, n) for m, n in (("s2m", 1), ("sm2sm", 1), ("sm2sm", 5)
 #: The ACT configurations beside them: ("act", chunk size k), the other settings ACT's defaults
 #: (chosen on the dev protocol, docs/training.md "ACT").
 ACT_CONFIGS = (Config("act", 10),)
+#: LeRobot 0.4.4's own ACT as a row (``reproduce --lerobot-act``, where lerobot is importable):
+#: ("lerobot_act", k), its sizes and budget our ACT's (``LeRobotACTTrainConfig``).
+LEROBOT_ACT_CONFIGS = (Config("lerobot_act", 10),)
 
 #: The conditions of the robustness table: name -> (label, changes to the default run
 #: settings: SimConfig fields, ``delay_ms`` for the policy-slave link and ``policy_latency_ms``
@@ -159,8 +162,8 @@ PRESETS = {
 
 
 def config_name(model: str, n: int) -> str:
-    if model == "act":
-        return f"act-k{n}"  # n is ACT's chunk size
+    if model in ("act", "lerobot_act"):
+        return f"{model.replace('_', '-')}-k{n}"  # n is ACT's chunk size
     return model if model == "s2m" else f"{model}-n{n}"
 
 

@@ -181,6 +181,11 @@ def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tupl
 def _train_config(p: Preset, model: str, n: int, train_seed: int):
     from bilateral_il.training.trainer import TrainConfig
 
+    if model == "lerobot_act":  # n is the chunk size
+        from bilateral_il.training.lerobot_act import LeRobotACTTrainConfig
+
+        lr = LeRobotACTTrainConfig(chunk_size=n, seed=train_seed)
+        return lr if p.act_epochs is None else replace(lr, epochs=p.act_epochs)
     if model == "act":  # n is the chunk size
         from bilateral_il.training.act_trainer import ACTTrainConfig
 
@@ -198,6 +203,10 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
 def _train_job(job: dict) -> dict:
     """Train one (configuration, seed); runs in a worker process."""
     _one_thread()
+    if job["config"].get("model") == "lerobot_act":
+        from bilateral_il.training.lerobot_act import train_lerobot_job
+
+        return train_lerobot_job(job)
     from bilateral_il.training.act_trainer import make_train_config, train_any
 
     res = train_any(make_train_config(job["config"]), job["data"], job["run_dir"], overwrite=True,
@@ -228,7 +237,7 @@ def _stage_train(
             name = model_name(model, n, s)
             run_dir = out / "models" / name
             cfg = _train_config(p, model, n, s)
-            cfg_dict = asdict(cfg)
+            cfg_dict = asdict(cfg) | ({"model": model} if model == "lerobot_act" else {})
             key = content_key(
                 {"dataset": data_hash, "train_config": {k: v for k, v in cfg_dict.items() if k != "progress"}}
             )
@@ -243,7 +252,8 @@ def _stage_train(
     # the longest trainings first (ACT, then SM2SM: it rolls out both states), so the workers finish together
     def longest_first(job: Job) -> tuple:
         cfg = job.args["config"]
-        return (cfg["model"] not in ("act", "sm2sm"), cfg["model"] != "act", -cfg["autoregression"])
+        chunked = cfg["model"] in ("act", "lerobot_act")
+        return (not chunked and cfg["model"] != "sm2sm", not chunked, -cfg.get("autoregression", 1))
 
     jobs.sort(key=longest_first)
 
@@ -543,7 +553,7 @@ def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRo
         train[name] = float(np.mean(vals))
     rows = []
     for model, n, command in run_jobs(p):
-        if (n != 5 and model != "s2m") or model == "act":  # the paper's figure: N = 5
+        if (n != 5 and model != "s2m") or model in ("act", "lerobot_act"):  # the paper's figure: N = 5
             continue
         mine = [
             c
