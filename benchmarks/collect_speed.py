@@ -6,9 +6,10 @@ the paper, for the same simulated time, on one thread per core (MuJoCo releases 
 before and once after ``collect`` (their mean is the baseline; the load average is printed).
 Rates are simulated trial-seconds per second of wall clock, aggregate over the trials;
 process start-up is excluded. Also: the same trials simulated by the compiled loop alone
-(no summaries, no writing), to tell the simulation's share from the writer's; the CPU-time ratio (this process's CPU, all threads,
-which other processes do not change), and the writer's cost per episode (``add_episode``,
-wall and CPU) from the first to the last episode, which should stay flat.
+(no summaries, no writing), to tell the simulation's share from the writer's; the CPU-time
+ratio (this process's CPU, all threads, which other processes do not change); and the
+writer's cost per episode (``add_episode``, wall and CPU) from the first to the last
+episode, which should stay flat.
 
 Goal (issue 20): collect >= 0.75 of the bare stepping on all cores, writing included.
 
