@@ -74,6 +74,7 @@ class _PolicySide(threading.Thread):
         self.latencies_s: list[float] = []
         self.error = ""
         self.done = False
+        self.scheduling = "SCHED_OTHER"
 
     def _request(self) -> tuple[int, np.ndarray] | None:
         sh = self.sh
@@ -87,6 +88,10 @@ class _PolicySide(threading.Thread):
         return None
 
     def run(self) -> None:
+        from bilateral_il.runtime.clocks import request_fifo
+
+        # below the tick's SCHED_FIFO 50, above everything else (as the Python session's worker)
+        self.scheduling = request_fifo(40) or "SCHED_OTHER"
         torch = sys.modules.get("torch")  # one intra-op thread: the tick needs the other core
         if torch is not None:  # (never import it here: that takes seconds, the run is on)
             torch.set_num_threads(1)
@@ -152,6 +157,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     start_ns = np.zeros(steps, dtype=np.int64)
     taken = np.full(steps // period + 1, -1, dtype=np.int64)
     sh = RtShared()
+    sh.req_k = sh.ans_k = -1  # no request, no answer yet (0 would be an answer to request 0)
     sh.period, sh.delta, sh.nticks = period, s.policy_latency_ms, steps
     sh.npred = 9 if policy.kind == "s2m" else 18
     sh.start_ns, sh.taken_tick = start_ns.ctypes.data_as(_I64P), taken.ctypes.data_as(_I64P)
@@ -197,7 +203,8 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
              "truth.paper_height_m": "height"}  # fmt: skip
     for col, key in names.items():
         rec[col] = out[key]
-    _fill_predictions(rec, side.answers, period, steps)
+    taken_answers = {k0: v for k0, v in side.answers.items() if taken[k0 // period] >= 0}  # (not the missed)
+    _fill_predictions(rec, taken_answers, period, steps)
     rec = {c: v[0, :n] for c, v in rec.items()}
     env = slaves.envs[0]
     if side.error:
@@ -215,6 +222,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     rt = timer.stats(side.latencies_s)
     rt.update(policy_requests=int(sh.requests), policy_misses=int(sh.policy_misses),
               late_predictions=int(sh.late), scheduling="SCHED_FIFO 50" if sh.fifo else "SCHED_OTHER",
+              policy_scheduling=side.scheduling,
               servo="C", ended_by=ended_by, policy_latency_ms=s.policy_latency_ms)  # fmt: skip
     meta.update(ended_by=ended_by, servo="C", policy_requests=rt["policy_requests"],
                 policy_misses=rt["policy_misses"], late_predictions=rt["late_predictions"])  # fmt: skip
