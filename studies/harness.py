@@ -69,8 +69,10 @@ def dev_score(policy, runs: int = 5, commands=("conv", "fb"), latency_ms: int = 
             "period": float(np.median(per)) if per else None,
             "amp": float(np.median(amp)) if amp else None,
             "lag_rad": float(np.mean(lags)) if lags else None,
-            "per_height": {f"{h:g}": int(sum(rows[i]["success"] for i, (hh, _) in enumerate(envs) if hh == h))
-                           for h in proto.heights_mm},
+            "per_height": {
+                f"{h:g}": int(sum(rows[i]["success"] for i, (hh, _) in enumerate(envs) if hh == h))
+                for h in proto.heights_mm
+            },
         }
     return out
 
@@ -89,7 +91,8 @@ def step_slopes(policy, episodes) -> dict:
         ys_s.append(s_hat[0, :, :3].numpy() - th if s_hat is not None else None)
         ys_m.append(m_hat[0, :, :3].numpy() - th)
     out = {}
-    tm = np.concatenate([x[1][:, 0] for x in xs]); pm = np.concatenate([y[:, 0] for y in ys_m])
+    tm = np.concatenate([x[1][:, 0] for x in xs])
+    pm = np.concatenate([y[:, 0] for y in ys_m])
     out["m_theta1_rev"] = float(np.dot(pm, tm) / np.dot(pm, pm))  # true on predicted: 1 = calibrated
     # free-running displacement over K steps from every 10th step (the model's own rollout, Ŝ fed back)
     for K in (10, 25):
@@ -100,22 +103,26 @@ def step_slopes(policy, episodes) -> dict:
             if model.kind != "s2sm":
                 break
             x0 = s[starts][:, None]  # (B, 1, 9)
-            h = None; cur = x0; disp = []
+            h = None
+            cur = x0
             with torch.no_grad():
                 for k in range(K):
                     s_hat, m_hat, h = model(cur, None, state=h) if k else model(cur, None)
                     cur = s_hat
             pred = (cur[:, 0, 0] - x0[:, 0, 0]).numpy()
             true = (s[[i + K for i in starts], 0] - s[starts, 0]).numpy()
-            num += float(np.dot(pred, true)); den += float(np.dot(true, true))
+            num += float(np.dot(pred, true))
+            den += float(np.dot(true, true))
         if den:
             out[f"free{K}_theta1"] = num / den
     for j in range(3):
-        tm = np.concatenate([x[1][:, j] for x in xs]); pm = np.concatenate([y[:, j] for y in ys_m])
-        out[f"m_theta{j+1}"] = float(np.dot(pm, tm) / np.dot(tm, tm))
+        tm = np.concatenate([x[1][:, j] for x in xs])
+        pm = np.concatenate([y[:, j] for y in ys_m])
+        out[f"m_theta{j + 1}"] = float(np.dot(pm, tm) / np.dot(tm, tm))
         if ys_s[0] is not None:
-            ts = np.concatenate([x[0][:, j] for x in xs]); ps = np.concatenate([y[:, j] for y in ys_s])
-            out[f"s_theta{j+1}"] = float(np.dot(ps, ts) / np.dot(ts, ts))
+            ts = np.concatenate([x[0][:, j] for x in xs])
+            ps = np.concatenate([y[:, j] for y in ys_s])
+            out[f"s_theta{j + 1}"] = float(np.dot(ps, ts) / np.dot(ts, ts))
     return out
 
 
@@ -126,7 +133,7 @@ def main() -> None:
     runs = int(kv.pop("runs", "5"))
     lat = [int(x) for x in kv.pop("latency", "0").split(",")]
     reuse = kv.pop("reuse", "1") == "1"
-    dag = {k[len("dagger_"):]: parse(kv.pop(k)) for k in list(kv) if k.startswith("dagger_")}
+    dag = {k[len("dagger_") :]: parse(kv.pop(k)) for k in list(kv) if k.startswith("dagger_")}
     cfg_kw = {k: parse(v) for k, v in kv.items()}
     ds = load_dataset(ROOT / "runs" / kv.pop("data") if "data" in kv else DATA)
     cfg_kw = {k: parse(v) for k, v in kv.items()}
@@ -136,13 +143,18 @@ def main() -> None:
         t0 = time.perf_counter()
         cfg = TrainConfig(**{"model": "s2sm", "autoregression": 5, "progress": False, **cfg_kw, "seed": seed})
         ck = out / "checkpoint" / "config.json"
-        if reuse and ck.is_file() and json.loads(ck.read_text())["training"] == json.loads(json.dumps(asdict(cfg))):
+        if (
+            reuse
+            and ck.is_file()
+            and json.loads(ck.read_text())["training"] == json.loads(json.dumps(asdict(cfg)))
+        ):
             r = json.loads(ck.read_text())["results"]
             res = type("R", (), {"epochs": r["epochs"], "best_val_loss": r["best_val_loss"]})
             t_train = r["train_time_s"]
         else:
             if dag:
                 from bilateral_il.teleop.dagger import DaggerConfig, train_dagger
+
                 if "commands" in dag:
                     dag["commands"] = tuple(str(dag["commands"]).split("+"))
                 res = train_dagger(cfg, ds.episodes, out, DaggerConfig(**dag), overwrite=True)
@@ -152,8 +164,16 @@ def main() -> None:
         pol = load_policy(out)
         val_ids = set(json.loads((out / "checkpoint" / "config.json").read_text())["dataset"]["val_episodes"])
         val = [e for e in ds.episodes if e.index in val_ids]
-        row = {"name": name, "seed": seed, "cfg": cfg_kw, "dagger": dag, "train_s": round(t_train, 1),
-               "epochs": res.epochs, "val": res.best_val_loss, "slopes": step_slopes(pol, val)}
+        row = {
+            "name": name,
+            "seed": seed,
+            "cfg": cfg_kw,
+            "dagger": dag,
+            "train_s": round(t_train, 1),
+            "epochs": res.epochs,
+            "val": res.best_val_loss,
+            "slopes": step_slopes(pol, val),
+        }
         for L in lat:
             row[f"dev_lat{L}"] = dev_score(pol, runs, latency_ms=L)
         if cfg.snapshot_every:
@@ -163,14 +183,35 @@ def main() -> None:
                 sp.checkpoint_config["references"] = pol.checkpoint_config.get("references")
                 d = dev_score(sp, runs)
                 row["snapshots"][snap.name] = {"slopes": step_slopes(sp, val), "dev": d}
-                print(snap.name, {k: round(v, 3) for k, v in step_slopes(sp, val).items() if k in ("m_theta1", "m_theta1_rev")},
-                      " | ".join(f"{c}: {x['strict']}/{x['n']} per {x['period']} amp {x['amp']}" for c, x in d.items()), flush=True)
+                print(
+                    snap.name,
+                    {
+                        k: round(v, 3)
+                        for k, v in step_slopes(sp, val).items()
+                        if k in ("m_theta1", "m_theta1_rev")
+                    },
+                    " | ".join(
+                        f"{c}: {x['strict']}/{x['n']} per {x['period']} amp {x['amp']}" for c, x in d.items()
+                    ),
+                    flush=True,
+                )
         with open(ROOT / "studies" / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         d0 = row[f"dev_lat{lat[0]}"]
-        print(name, seed, f"train {t_train:.0f}s", "slopes", {k: round(v, 3) for k, v in row["slopes"].items()},
-              " | ".join(f"{c}: {d['strict']}/{d['n']} per {d['period']:.2f} amp {d['amp']:.2f} lag {d['lag_rad']:.4f} {d['per_height']}"
-                         for c, d in d0.items() if d['period'] is not None), flush=True)
+        print(
+            name,
+            seed,
+            f"train {t_train:.0f}s",
+            "slopes",
+            {k: round(v, 3) for k, v in row["slopes"].items()},
+            " | ".join(
+                f"{c}: {d['strict']}/{d['n']} per {d['period']:.2f} amp {d['amp']:.2f} "
+                f"lag {d['lag_rad']:.4f} {d['per_height']}"
+                for c, d in d0.items()
+                if d["period"] is not None
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
