@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -223,3 +224,17 @@ def test_auto_recipe_depends_on_n() -> None:
     assert TrainConfig(autoregression=5, segment_steps=100, select="val").segment_steps == 100
     with pytest.raises(UserError, match="segment_steps"):
         TrainConfig(segment_steps="whole")
+
+
+def test_speed_changed_replays_faster_with_scaled_velocity(tiny_episodes) -> None:
+    ep = tiny_episodes[0]
+    fast = trainer.speed_changed(ep, 1.25, 99)
+    s = np.asarray(ep.columns["observation.state"])
+    f = fast.columns["observation.state"]
+    assert fast.index == 99 and len(f) == len(np.arange(0.0, len(s) - 1, 1.25))
+    k = 400  # frame 400 of the fast replay is frame 500 of the original
+    np.testing.assert_allclose(f[k, :3], s[500, :3])
+    np.testing.assert_allclose(f[k, 3:6], 1.25 * s[500, 3:6])
+    np.testing.assert_allclose(f[k, 6:], s[500, 6:])
+    with pytest.raises(UserError, match="speed_factors"):
+        TrainConfig(speed_factors=[3.0])

@@ -26,7 +26,7 @@ import os
 import shutil
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -169,6 +169,10 @@ class TrainConfig:
     rollout_steps: int = 0
     #: Weight of the ``rollout_steps`` loss beside the loss of the model's own N.
     rollout_weight: float = 1.0
+    #: Speed augmentation: every training episode is also replayed at each of these speeds
+    #: (1.1 = 10 % faster: time resampled linearly, ω scaled by the factor, θ and τ kept),
+    #: so the demonstrations show more than one stroke rate; [] = off.
+    speed_factors: list[float] = field(default_factory=list)
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
     #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
     #: "auto" = :func:`default_recipe`.
@@ -240,6 +244,11 @@ class TrainConfig:
             and not isinstance(self.rollout_steps, bool)
             and (self.rollout_steps == 0 or self.rollout_steps > self.autoregression),
             f"rollout_steps must be 0 or an integer > autoregression, got {self.rollout_steps!r}",
+        )
+        self.speed_factors = [float(f) for f in self.speed_factors]
+        require(
+            all(0.5 <= f <= 2.0 for f in self.speed_factors),
+            f"speed_factors must lie in [0.5, 2], got {self.speed_factors!r}",
         )
         require(
             isinstance(self.input_lag_ms, int)
@@ -357,6 +366,30 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
             "demonstrations at that height (or leave it out of the dataset)"
         ) from None
     return {f"{h:g}": r.to_dict() for h, r in refs.items()}
+
+
+@dataclass
+class _SpedEpisode:
+    index: int
+    columns: dict[str, np.ndarray]
+    meta: dict[str, Any]
+
+
+def speed_changed(episode: EpisodeLike, factor: float, index: int) -> _SpedEpisode:
+    """``episode`` replayed ``factor`` times as fast (S and M at 1 kHz, linear in time).
+
+    Frame ``t`` of the result is the original at ``t · factor`` ms; angles and torques are
+    interpolated, angular velocities interpolated and scaled by ``factor`` (a faster stroke
+    through the same angles). The result is shorter for ``factor`` > 1.
+    """
+    out = {}
+    for col in ("observation.state", "action"):
+        x = np.asarray(episode.columns[col], dtype=np.float64)  # (T, 9)
+        t_new = np.arange(0.0, len(x) - 1, factor)
+        y = np.stack([np.interp(t_new, np.arange(len(x)), x[:, j]) for j in range(x.shape[1])], axis=1)
+        y[:, 3:6] *= factor
+        out[col] = y
+    return _SpedEpisode(index, out, {**getattr(episode, "meta", {}), "speed_factor": factor})
 
 
 def _masked_mse(
@@ -658,6 +691,11 @@ def _fit(
     train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
     if extra_train:
         train_seq += make_sequences(extra_train, cfg.stride)
+    if cfg.speed_factors:
+        by_index = {e.index: e for e in episodes}
+        sped = [speed_changed(by_index[i], f, 10_000 * (k + 1) + int(i))
+                for k, f in enumerate(cfg.speed_factors) for i in train_ids]  # fmt: skip
+        train_seq += make_sequences(sped, cfg.stride)
     val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
     norm = compute_norm_stats(train_seq, cfg.std_floor)
 
