@@ -408,3 +408,15 @@ def test_clips_are_linked_from_table_ii_and_the_sudden_change_table(tmp_path):
     header = next(ln for ln in _section(md_plain, "Table II").splitlines() if ln.startswith("| model / N"))
     assert "clip" not in header and "clip" in next(
         ln for ln in table_ii.splitlines() if ln.startswith("| model / N"))  # fmt: skip
+
+
+def test_the_headline_says_which_family_imitates_best_and_by_how_much():
+    from types import SimpleNamespace as R
+
+    from bilateral_il.experiments.agreement import _best_family
+
+    (text,) = _best_family({"s2sm": R(k=40, n=100), "act": R(k=47, n=50), "lerobot_act": R(k=20, n=50)})
+    assert text.startswith("The family that imitates best here")
+    assert "ACT 47/50 (94 %" in text and "54 points above the next" in text  # 94 % - 40 %
+    assert text.index("S2SM 40/100") < text.index("LeRobot ACT 20/50")
+    assert _best_family({"s2sm": R(k=1, n=2)}) == []

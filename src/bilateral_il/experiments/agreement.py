@@ -235,6 +235,20 @@ def _cell_agreement(results: ReproductionResults, loose: bool) -> tuple[int, int
     return agree, total
 
 
+def _best_family(rates: dict) -> list[str]:
+    """Which family imitates best here (strict, test protocol, every N and command), by how much."""
+    fams = sorted((m for m in rates if rates[m].n), key=lambda m: (-rates[m].k / rates[m].n, m))
+    if len(fams) < 2:
+        return []
+    a, b = rates[fams[0]], rates[fams[1]]
+    rest = "; ".join(f"{MODEL_LABEL.get(m, m)} {_rate_pct(rates[m].k, rates[m].n)}" for m in fams[1:])
+    return [
+        f"The family that imitates best here (strict, test protocol, all its configurations and "
+        f"commands): {MODEL_LABEL.get(fams[0], fams[0])} {_rate_pct(a.k, a.n)}, "
+        f"{100 * (a.k / a.n - b.k / b.n):.0f} points above the next; then {rest}."
+    ]
+
+
 def headline_findings(results: ReproductionResults) -> list[str]:
     """The few numbers a reader needs first, each generated from the results."""
     out = []
@@ -249,6 +263,7 @@ def headline_findings(results: ReproductionResults) -> list[str]:
         )
         ranking = [s for s in _rate_statements(results) if s.startswith("S2SM's strict")]
         out += ranking
+        out += _best_family(rates)
     else:
         out.append("No test-protocol runs.")
     table = _table_iii(results)
