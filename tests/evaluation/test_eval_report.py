@@ -415,8 +415,8 @@ def test_the_headline_says_which_family_imitates_best_and_by_how_much():
 
     from bilateral_il.experiments.agreement import _best_family
 
-    (text,) = _best_family({"s2sm": R(k=40, n=100), "act": R(k=47, n=50), "lerobot_act": R(k=20, n=50)})
+    (text,) = _best_family({"s2sm": R(k=40, n=100), "act": R(k=47, n=50), "lerobot_act": R(k=15, n=50)})
     assert text.startswith("The family that imitates best here")
     assert "ACT 47/50 (94 %" in text and "54 points above the next" in text  # 94 % - 40 %
-    assert text.index("S2SM 40/100") < text.index("LeRobot ACT 20/50")
+    assert text.index("S2SM 40/100") < text.index("LeRobot ACT 15/50")
     assert _best_family({"s2sm": R(k=1, n=2)}) == []
