@@ -93,6 +93,12 @@ class Preset:
     """Which of :data:`ROBUSTNESS_CONDITIONS` the robustness stage runs."""
     clip_size: tuple[int, int] = (320, 240)
     """Width and height [px] of the report's clips."""
+    select_runs: int = 0
+    """Closed-loop checkpoint selection of the LSTM models (:mod:`bilateral_il.experiments.
+    selection`): selection runs per dev height and command (0 = keep the lowest validation
+    loss); every LSTM configuration gets the same selection."""
+    select_snapshots: int = 6
+    """Snapshots spread over each training: the selection's candidates, with the val-best weights."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))
@@ -125,7 +131,7 @@ class Preset:
 
 
 PRESETS = {
-    "paper": Preset("paper"),
+    "paper": Preset("paper", select_runs=2),
     "quick": Preset(
         "quick",
         trials_per_height=2,
@@ -137,6 +143,7 @@ PRESETS = {
         sudden_schedules=("45,31@6",),
         sudden_seeds=1,
         robustness_seeds=1,
+        select_runs=1,
     ),
     "tiny": Preset(
         "tiny",
