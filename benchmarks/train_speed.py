@@ -99,7 +99,11 @@ def main() -> None:
                 res = fit_act(act, episodes, out_root / f"act_k{n}", overwrite=True, fingerprint=fp)
             else:
                 cfg = TrainConfig(
-                    model=kind, autoregression=n, epochs=args.epochs, device=args.device, progress=False
+                    model=kind,
+                    autoregression=n,
+                    epochs="auto" if args.epochs is None else args.epochs,
+                    device=args.device,
+                    progress=False,
                 )
                 res = fit(cfg, episodes, out_root / f"{kind}_n{n}", overwrite=True, fingerprint=fp)
             p50, p99 = step_latency_us(res.checkpoint_path)
