@@ -39,7 +39,9 @@ from bilateral_il.io import check_replaceable, write_bytes_atomic, write_marker
 from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
 from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
 from bilateral_il.policies.normalization import STD_FLOOR
+from bilateral_il.training.augment import jitter_inputs, speed_changed
 from bilateral_il.training.normalization import compute_norm_stats
+from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
 from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
 from bilateral_il.training.sequences import (
     EpisodeLike,
@@ -328,70 +330,6 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-def dataset_fingerprint(episodes: Sequence[Any], info_bytes: bytes = b"") -> str:
-    """sha256 of ``meta/info.json`` bytes and every episode's index and metadata."""
-    h = hashlib.sha256(info_bytes)
-    for ep in episodes:
-        meta = getattr(ep, "meta", {})
-        h.update(json.dumps([int(ep.index), meta], sort_keys=True, default=str).encode())
-    return h.hexdigest()
-
-
-def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
-    """What the demonstrations did, per paper height, for the strict success rule of runs.
-
-    :class:`~bilateral_il.evaluation.fidelity.Reference` per height of every episode with
-    ground truth (``truth.*``) and ``paper_height_mm`` in its meta (train and validation
-    episodes alike: both are demonstrations of the task), keyed by the height as a string;
-    None when no episode has them (e.g. synthetic data). Stored in the checkpoint so that
-    ``bilateral-il run`` can judge a run without the dataset. A height where no
-    demonstration touched the paper is a :class:`UserError` naming it (never a silent None:
-    runs would then be judged by the loose rule).
-    """
-    from bilateral_il.evaluation.fidelity import references_by_height
-
-    need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
-    usable = [
-        e
-        for e in episodes
-        if all(c in e.columns for c in need) and "paper_height_mm" in getattr(e, "meta", {})
-    ]
-    if not usable:
-        return None
-    try:
-        refs = references_by_height([e.columns for e in usable], [e.meta["paper_height_mm"] for e in usable])
-    except ValueError as exc:  # a height where no demonstration touched the paper
-        raise UserError(
-            f"{exc}: the strict success rule has no reference there; collect longer or more "
-            "demonstrations at that height (or leave it out of the dataset)"
-        ) from None
-    return {f"{h:g}": r.to_dict() for h, r in refs.items()}
-
-
-@dataclass
-class _SpedEpisode:
-    index: int
-    columns: dict[str, np.ndarray]
-    meta: dict[str, Any]
-
-
-def speed_changed(episode: EpisodeLike, factor: float, index: int) -> _SpedEpisode:
-    """``episode`` replayed ``factor`` times as fast (S and M at 1 kHz, linear in time).
-
-    Frame ``t`` of the result is the original at ``t · factor`` ms; angles and torques are
-    interpolated, angular velocities interpolated and scaled by ``factor`` (a faster stroke
-    through the same angles). The result is shorter for ``factor`` > 1.
-    """
-    out = {}
-    for col in ("observation.state", "action"):
-        x = np.asarray(episode.columns[col], dtype=np.float64)  # (T, 9)
-        t_new = np.arange(0.0, len(x) - 1, factor)
-        y = np.stack([np.interp(t_new, np.arange(len(x)), x[:, j]) for j in range(x.shape[1])], axis=1)
-        y[:, 3:6] *= factor
-        out[col] = y
-    return _SpedEpisode(index, out, {**getattr(episode, "meta", {}), "speed_factor": factor})
-
-
 def _masked_mse(
     y: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -450,27 +388,6 @@ def _segment(batch: _Batch, steps: int) -> _Batch:
         return batch
     cut = lambda z: z[:, : n * steps].reshape(b * n, steps, *z.shape[2:])  # noqa: E731
     return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight)
-
-
-def jitter_inputs(
-    x: torch.Tensor, stride: int, jitter: int, generator: torch.Generator, lag: int = 0
-) -> torch.Tensor:
-    """Inputs shifted by a random ``δ ∈ [-jitter, jitter]`` 1 ms frames, per row and step
-    (with ``lag``: ``δ ∈ [−max(jitter, lag), jitter]``, so inputs up to ``lag`` ms older).
-
-    ``x`` is ``(E·stride, T, d)``: every episode's ``stride`` phases in phase order (as
-    :func:`make_sequences` gives them), so phase ``p``, step ``k`` is frame ``k·stride + p``
-    of its episode; the shifted input is that episode's frame ``k·stride + p + δ``
-    (clamped to the episode).
-    """
-    b, t, d = x.shape
-    e = b // stride
-    full = x.reshape(e, stride, t, d).transpose(1, 2).reshape(e, t * stride, d)  # 1 kHz
-    frame = torch.arange(t)[None, :] * stride + torch.arange(stride)[:, None]  # (stride, T)
-    delta = torch.randint(-max(jitter, lag), jitter + 1, (e, stride, t), generator=generator)
-    idx = (frame[None] + delta).clamp(0, t * stride - 1).reshape(e, stride * t)
-    out = torch.gather(full, 1, idx.to(x.device)[..., None].expand(-1, -1, d))
-    return out.reshape(b, t, d)
 
 
 def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.device) -> _Batch:
