@@ -35,6 +35,8 @@ def parse(v: str):
             return f(v)
         except ValueError:
             pass
+    if v.startswith("["):
+        return json.loads(v)
     return {"None": None, "True": True, "False": False}.get(v, v)
 
 

@@ -17,9 +17,9 @@ from bilateral_il.experiments.document import _Doc
 from bilateral_il.experiments.results import ReproductionResults, RunCell, table_n
 from bilateral_il.experiments.tallies import _f, _protocol_cells
 
-#: A Table III channel group whose V is at least this share of "repeat the value of one
-#: policy step earlier" (in both commands) is reported as mostly noise-like change.
-HOLD_SHARE = 0.8
+#: A Table III channel group whose V lies within this band of V_hold, the V of "repeat the
+#: value of one policy step earlier", in both commands is reported as mostly noise-like change.
+HOLD_BAND = (0.8, 1.25)
 #: The channel groups of Table III (eqs. 16–18).
 GROUPS = {"θ": slice(0, 3), "ω": slice(3, 6), "τ": slice(6, 9)}
 
@@ -118,7 +118,9 @@ def hold_note(cells: Sequence[RunCell]) -> str | None:
 
     Per S2SM test cell (N, height) and command, V (eqs. 16–18) and V_hold (the same V for
     "S_res one policy step earlier" as the prediction) are averaged over the runs; a group
-    (θ, ω, τ) is named where V ≥ :data:`HOLD_SHARE` · V_hold in both commands.
+    (θ, ω, τ) is named where V / V_hold lies in :data:`HOLD_BAND` in both commands: the model
+    does about as well as repeating the current value there (well above the band, the
+    prediction is worse than that, which the ratio then does measure).
     """
     groups: dict[tuple[int, float, str], tuple[list, list]] = {}
     for c in cells:
@@ -142,7 +144,7 @@ def hold_note(cells: Sequence[RunCell]) -> str | None:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     both.append(float(np.nanmean(np.nanmean(v, axis=0)[sl] / np.nanmean(h, axis=0)[sl])))
-            if all(np.isfinite(b) and b >= HOLD_SHARE for b in both):
+            if all(np.isfinite(b) and HOLD_BAND[0] <= b <= HOLD_BAND[1] for b in both):
                 flagged.setdefault(name, []).append(f"N={n} {height:g} mm")
                 shares.setdefault(name, []).extend(both)
     if not flagged:
@@ -153,7 +155,9 @@ def hold_note(cells: Sequence[RunCell]) -> str | None:
         for name, where in flagged.items()
     ]
     return (
-        "Where the model predicts a channel no better than repeating its value of one policy step "
-        f"earlier (V ≥ {HOLD_SHARE:.0%} of that V_hold, conv and fb alike), the ratio of that channel "
-        "mostly measures 20 ms of noise-like change, not the command: " + "; ".join(parts) + "."
+        "Where the model predicts a channel about as well as repeating its value of one policy step "
+        f"earlier (V within {HOLD_BAND[0]:g}–{HOLD_BAND[1]:g} × that V_hold, conv and fb alike), the "
+        "ratio of that channel mostly measures 20 ms of noise-like change, not the command: "
+        + "; ".join(parts)
+        + "."
     )
