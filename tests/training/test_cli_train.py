@@ -71,3 +71,14 @@ def test_missing_dataset_exits_2_in_a_subprocess(tmp_path) -> None:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "not found" in proc.stderr and proc.stderr.count("\n") == 1
+
+
+def test_closed_loop_recipes_refuse_what_they_cannot_do_in_one_line(dataset, tmp_path, capsys) -> None:
+    # synthetic demonstrations have no ground truth: no references, so no closed-loop score
+    out = tmp_path / "sel"
+    code = main(train_args(dataset, out, "--model", "s2sm", "--autoregression", "2", "--select-by", "dev"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "references" in err[0]
+    code = main(train_args(dataset, tmp_path / "act", "--model", "act", "--dagger-rounds", "1"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "LSTM model" in err[0]
