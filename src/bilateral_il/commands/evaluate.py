@@ -106,8 +106,10 @@ def print_diagnostics(diag: dict) -> None:
 
 
 def _median(rows: list[dict], key: str) -> str:
-    vals = [r["fidelity"][key] for r in rows if r.get("fidelity") and r["fidelity"].get(key) is not None]
-    return f"{np.median(vals):.2f}" if vals else "—"
+    from bilateral_il.execution.diagnostics import median_fidelity
+
+    m = median_fidelity(rows, key)
+    return "—" if m is None else f"{m:.2f}"
 
 
 def run(args: argparse.Namespace) -> int:

@@ -153,8 +153,10 @@ class ReplayRow:
         return d
 
 
-def _median_of(rows: Sequence[dict], key: str) -> float | None:
-    vals = [r["fidelity"][key] for r in rows if r.get("fidelity") and r["fidelity"].get(key) is not None]
+def median_fidelity(rows: Sequence[dict], key: str) -> float | None:
+    """Median of one fidelity figure over ``run_metrics`` rows that have it (None: none has)."""
+    vals = [r["fidelity"].get(key) for r in rows if isinstance(r.get("fidelity"), dict)]
+    vals = [v for v in vals if v is not None and np.isfinite(v)]
     return float(np.median(vals)) if vals else None
 
 
@@ -190,8 +192,8 @@ def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequenc
         rows = [run_metrics(r, st.task, references) for r in res]
         out.append(ReplayRow(c, len(rows), int(sum(r["success"] for r in rows)),
                              int(sum(r["loose"]["success"] for r in rows)),
-                             _median_of(rows, "theta1_period_ratio"),
-                             _median_of(rows, "theta1_amplitude_ratio"),
+                             median_fidelity(rows, "theta1_period_ratio"),
+                             median_fidelity(rows, "theta1_amplitude_ratio"),
                              tuple(rows)))  # fmt: skip
     return out
 

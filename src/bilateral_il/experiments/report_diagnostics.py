@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from bilateral_il.execution.diagnostics import median_fidelity
 from bilateral_il.experiments.document import _Doc
 from bilateral_il.experiments.results import ReproductionResults, RunCell, table_n
 from bilateral_il.experiments.tallies import _f, _protocol_cells
@@ -32,16 +33,6 @@ def _label(model: str, n: int | None) -> str:
 def _config_of(name: str) -> str:
     """``"s2sm-n5-s1"`` → ``"s2sm-n5"`` (the model folder name without its training seed)."""
     return name.rsplit("-s", 1)[0]
-
-
-def _median_fid(cells: Sequence[RunCell], key: str) -> float | None:
-    vals = [
-        c.metrics.get("fidelity", {}).get(key)
-        for c in cells
-        if isinstance(c.metrics.get("fidelity"), Mapping)
-    ]
-    vals = [v for v in vals if v is not None and np.isfinite(v)]
-    return float(np.median(vals)) if vals else None
 
 
 def _range(vals: Sequence[float]) -> str:
@@ -91,8 +82,8 @@ def section_diagnostics(doc: _Doc, results: ReproductionResults) -> None:
                     c for c in _protocol_cells(results, proto) if (c.model, c.n, c.command) == (model, n, cmd)
                 ]
                 per, amp = (
-                    _median_fid(mine, "theta1_period_ratio"),
-                    _median_fid(mine, "theta1_amplitude_ratio"),
+                    median_fidelity([c.metrics for c in mine], "theta1_period_ratio"),
+                    median_fidelity([c.metrics for c in mine], "theta1_amplitude_ratio"),
                 )
                 row.append("—" if not mine else f"{_f(per)} · {_f(amp)}")
         rows.append(row)
