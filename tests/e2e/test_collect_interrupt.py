@@ -13,11 +13,15 @@ from bilateral_il.cli import main
 from bilateral_il.datasets import load_dataset
 from bilateral_il.errors import UserError
 
+#: Trials per height of the collect that is interrupted: enough that a kill after the second
+#: episode comes well before the last one, now that an episode commits in tens of ms.
+TRIALS = 50
+
 
 def _start(out) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(out), "--heights-mm", "45",
-         "19", "--trials-per-height", "10", "--duration-s", "1", "--batch-size", "1"],
+         "19", "--trials-per-height", str(TRIALS), "--duration-s", "1", "--batch-size", "1"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
     )  # fmt: skip
 
@@ -49,7 +53,7 @@ def test_killed_collect_keeps_its_committed_episodes(tmp_path, sig):
     proc.send_signal(sig)
     proc.wait(timeout=60)
     ds = load_dataset(out)  # valid: validation raises on any damage
-    assert 2 <= len(ds.episodes) < 20  # interrupted well before the 20th episode
+    assert 2 <= len(ds.episodes) < 2 * TRIALS  # interrupted before the last episode
     assert all(e.length == 1000 for e in ds.episodes)
     if sig == signal.SIGINT:
         assert proc.returncode == 130  # Ctrl-C: one line, finished work kept
