@@ -16,12 +16,8 @@ the checkpoint keeps the lowest-validation-loss epoch. ``metrics.jsonl``, the re
 
 from __future__ import annotations
 
-import copy
-import json
 import math
 import os
-import shutil
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -29,27 +25,26 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from bilateral_il.errors import UserError, require
-from bilateral_il.io import write_marker
 from bilateral_il.policies.act.configuration_act import ALLOWED_PERIOD_STEPS, ACTConfig, ACTModelFields
 from bilateral_il.policies.act.modeling_act import ACTModel
-from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
 from bilateral_il.policies.normalization import STD_FLOOR
-from bilateral_il.training.normalization import compute_norm_stats
-from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
-from bilateral_il.training.sequences import EpisodeLike, make_sequences, split_episodes, stack_sequences
-from bilateral_il.training.trainer import (
-    METRICS_FILE,
+from bilateral_il.training.loop import (
+    Run,
     TrainResult,
-    _check_out_dir,
-    _truncate_metrics,
-    dataset_fingerprint,
-    demonstration_references,
+    cosine_schedule,
     deterministic_algorithms,
+    finish,
+    load_for_training,
+    prepare_run,
     resolve_device,
+    results_block,
+    run_epochs,
 )
+from bilateral_il.training.normalization import compute_norm_stats
+from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
+from bilateral_il.training.sequences import EpisodeLike, make_sequences, split_episodes, stack_sequences
 
 #: Most validation windows evaluated (evenly spaced over all of them), to keep validation cheap.
 MAX_VAL_WINDOWS = 2048
@@ -284,18 +279,9 @@ def train_act(
     dataset_label: str | None = None,
 ) -> TrainResult:
     """:func:`bilateral_il.training.trainer.train` for ACT (same checks, files and result)."""
-    root = Path(dataset_root)
-    require(root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect")
-    if not resume:
-        _check_out_dir(Path(out_dir), overwrite)
-    from bilateral_il.datasets import load_dataset
-
-    dataset = load_dataset(root)
-    info_file = root / "meta" / "info.json"
-    info_bytes = info_file.read_bytes() if info_file.is_file() else b""
+    dataset, fingerprint = load_for_training(dataset_root, out_dir, resume, overwrite)
     return fit_act(config, dataset.episodes, out_dir, overwrite=overwrite, resume=resume,
-                   fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
-                   dataset_root=dataset_label or str(root))  # fmt: skip
+                   fingerprint=fingerprint, dataset_root=dataset_label or str(dataset_root))  # fmt: skip
 
 
 def fit_act(
@@ -314,16 +300,11 @@ def fit_act(
     epoch inside :func:`torch.random.fork_rng`, so equal seeds give equal weights, a resumed
     run ends as an uninterrupted one, and the caller's RNG is left as it was.
     """
-    cfg = config
     out = Path(out_dir)
-    if resume:
-        read_state_meta(out)
-    else:
-        _check_out_dir(out, overwrite)
-    require(len(episodes) > 0, "the dataset has no episodes")
-    device = resolve_device(cfg.device)
+    prepare_run(out, resume, overwrite, len(episodes))
+    device = resolve_device(config.device)
     with deterministic_algorithms(device), torch.random.fork_rng(devices=[]):
-        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root)
+        return _fit(config, episodes, out, device, resume, fingerprint, dataset_root)
 
 
 def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device: torch.device,
@@ -346,80 +327,18 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
     val_w = make_windows(model, val_seq, device) if val_seq else train_w
     weight = delta_weights(train_w).to(device) if cfg.loss_weighting == "delta" else None
     val_idx = _val_index(val_w)
-    trivial, trivial_one = _trivial(model, val_w, val_idx, weight)
-
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    max_epochs, r = cfg.max_epochs, cfg.lr_final_ratio
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda e: r + (1 - r) * 0.5 * (1 + math.cos(math.pi * min(e, max_epochs) / max_epochs))
-    )
-    out.mkdir(parents=True, exist_ok=True)
-    write_marker(out, "train")
-    metrics_path = out / METRICS_FILE
-    best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
-    best_state = copy.deepcopy(model.state_dict())
-    latest, latest_state = best, best_state
-    epochs_done, last_val, elapsed_before = 0, "-", 0.0
-    training_dict = asdict(cfg)
-    if resume:
-        st = load_state(out, model=model, optimizer=optimizer, scheduler=scheduler, generator=generator,
-                        training=training_dict, fingerprint=fingerprint)  # fmt: skip
-        best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
-        epochs_done, last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
-        _truncate_metrics(metrics_path, st.epoch)
-    stopped_early = interrupted = False
-    t_start = time.perf_counter() - elapsed_before
-    bar = tqdm(range(epochs_done + 1, max_epochs + 1), desc=f"act k={cfg.chunk_size}",
-               disable=not cfg.progress, leave=False, initial=epochs_done, total=max_epochs)  # fmt: skip
-    try:
-        with open(metrics_path, "a" if resume else "w") as log:
-            for epoch in bar:
-                torch.manual_seed(cfg.seed * 1_000_003 + epoch)  # dropout and ε of this epoch
-                train_loss = _train_epoch(model, train_w, cfg, optimizer, generator, weight)
-                scheduler.step()
-                row: dict[str, Any] = {
-                    "epoch": epoch,
-                    "train_loss": train_loss,
-                    "lr": scheduler.get_last_lr()[0],
-                }
-                if epoch % cfg.eval_every == 0 or epoch == max_epochs:
-                    val, val_one = _evaluate(model, val_w, val_idx, weight)
-                    row |= {"val_loss": val, "val_loss_teacher_forced": val_one, "trivial_val_loss": trivial,
-                            "trivial_val_loss_one_step": trivial_one}  # fmt: skip
-                    if val < best["val"]:
-                        best = {"val": val, "val_tf": val_one, "epoch": epoch}
-                        best_state = copy.deepcopy(model.state_dict())
-                    if cfg.select == "last":
-                        latest = {"val": val, "val_tf": val_one, "epoch": epoch}
-                        latest_state = copy.deepcopy(model.state_dict())
-                    last_val = f"{val:.4f}"
-                bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
-                epochs_done = epoch
-                row["time_s"] = time.perf_counter() - t_start
-                log.write(json.dumps(row) + "\n")
-                log.flush()
-                if not math.isfinite(train_loss):
-                    raise UserError(f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr")
-                if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
-                    stopped_early = True
-                    break
-                if "val_loss" in row and epoch < max_epochs:
-                    state = TrainState(epoch, row["time_s"], best, best_state, latest, latest_state, last_val)
-                    save_state(out, model=model, optimizer=optimizer, scheduler=scheduler,
-                               generator=generator, state=state, training=training_dict,
-                               fingerprint=fingerprint)  # fmt: skip
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
-    wall_time_s = time.perf_counter() - t_start
-    if interrupted and best["epoch"] == 0:
-        raise KeyboardInterrupt
-    if cfg.select == "last":
-        best, best_state = latest, latest_state
-    model.load_state_dict(best_state)
+    run = Run(cfg, out, model, optimizer, cosine_schedule(optimizer, cfg.max_epochs, cfg.lr_final_ratio),
+              generator, fingerprint, asdict(cfg), f"act k={cfg.chunk_size}",
+              _trivial(model, val_w, val_idx, weight))  # fmt: skip
+
+    def train_epoch(epoch: int) -> float:
+        torch.manual_seed(cfg.seed * 1_000_003 + epoch)  # dropout and ε of this epoch
+        return _train_epoch(model, train_w, cfg, optimizer, generator, weight)
+
+    loop = run_epochs(run, train_epoch, lambda: _evaluate(model, val_w, val_idx, weight), resume)
     info = {
-        "training": training_dict,
+        "training": run.training,
         "policy_period_steps": cfg.stride,
         "device": str(device),
         "dataset": {
@@ -433,36 +352,12 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
             "n_train_windows": len(train_w),
         },
         "results": {
-            "epochs": epochs_done,
-            "max_epochs": max_epochs,
-            "train_time_s": wall_time_s,
-            "best_epoch": best["epoch"],
-            "best_val_loss": best["val"] if math.isfinite(best["val"]) else None,
-            "best_val_loss_teacher_forced": best["val_tf"] if math.isfinite(best["val_tf"]) else None,
-            "trivial_val_loss": trivial,
-            "trivial_val_loss_one_step": trivial_one,
+            **results_block(loop, cfg.max_epochs),
             "loss": "weighted L1, normalised units" if weight is not None else "L1, normalised units",
-            "stopped_early": stopped_early,
-            "interrupted": interrupted,
         },
         "references": demonstration_references(episodes),
     }
-    ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)  # type: ignore[arg-type]
-    if interrupted:
-        raise KeyboardInterrupt
-    shutil.rmtree(out / RESUME_DIR, ignore_errors=True)
-    return TrainResult(
-        best_val_loss=best["val"],
-        trivial_val_loss=trivial,
-        trivial_val_loss_one_step=trivial_one,
-        epochs=epochs_done,
-        wall_time_s=wall_time_s,
-        checkpoint_path=ckpt,
-        best_epoch=best["epoch"],
-        best_val_loss_teacher_forced=best["val_tf"],
-        metrics_path=metrics_path,
-        stopped_early=stopped_early,
-    )
+    return finish(out, model, norm, info, loop)
 
 
 def make_train_config(fields: dict[str, Any]):

@@ -1,4 +1,4 @@
-"""Training: config, data, model, loop, checkpoint, top to bottom (paper Sec. III-B, DESIGN.md §7).
+"""Training of the LSTM models: config, data, model, top to bottom (paper Sec. III-B, DESIGN.md §7).
 
 The training episodes are cut into their 20 phase-shifted 20 ms sequences (T = 650 steps for
 13 s). What one batch row is depends on the recipe (:func:`default_recipe`, chosen on the
@@ -12,37 +12,45 @@ channel weighted by 1 / variance of its one-step change (``loss_weighting="delta
 :func:`delta_weights`). Validation runs on held-out episodes (whole sequences) in the
 model's own autoregressive mode (N) and, for reference, teacher-forced; the checkpoint keeps
 the lowest-validation-loss epoch (``select="val"``), and training stops early after
-``patience`` epochs without improvement.
+``patience`` epochs without improvement. The epoch loop, resume, Ctrl-C and the checkpoint
+are :mod:`bilateral_il.training.loop`'s, shared with ACT's trainer.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import hashlib
-import json
 import math
 import os
-import shutil
-import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from bilateral_il.errors import UserError, require
-from bilateral_il.io import check_replaceable, write_bytes_atomic, write_marker
 from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
-from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
+from bilateral_il.policies.checkpoint import save_checkpoint
 from bilateral_il.policies.normalization import STD_FLOOR
 from bilateral_il.training.augment import jitter_inputs, speed_changed
+from bilateral_il.training.loop import (  # noqa: F401 (METRICS_FILE, check_out_dir: re-exported)
+    METRICS_FILE,
+    Run,
+    TrainResult,
+    check_out_dir,
+    cosine_schedule,
+    deterministic_algorithms,
+    finish,
+    load_for_training,
+    prepare_run,
+    resolve_device,
+    results_block,
+    run_epochs,
+)
 from bilateral_il.training.normalization import compute_norm_stats
 from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
-from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
 from bilateral_il.training.sequences import (
     EpisodeLike,
     make_sequences,
@@ -50,7 +58,6 @@ from bilateral_il.training.sequences import (
     stack_sequences,
 )
 
-METRICS_FILE = "metrics.jsonl"
 #: Folder of the per-epoch checkpoints written with ``TrainConfig.snapshot_every``.
 SNAPSHOT_DIR = "snapshots"
 
@@ -288,48 +295,6 @@ class TrainConfig:
         return self.epochs if self.epochs is not None else default_epochs(self.autoregression)
 
 
-@dataclass(frozen=True)
-class TrainResult:
-    """What a training run produced (the numbers of the paper's Table I and more)."""
-
-    #: Best validation loss (normalised MSE, autoregressive with the model's N).
-    best_val_loss: float
-    #: Loss of the trivial predictor on the same targets, matched to N: each prediction of a
-    #: window of N steps is the window's first recorded state (N = 1: "next = current").
-    trivial_val_loss: float
-    #: Epochs actually run.
-    epochs: int
-    #: Wall time of the training loop in seconds.
-    wall_time_s: float
-    #: The checkpoint folder.
-    checkpoint_path: Path
-    #: Epoch of the best validation loss (the checkpoint's weights).
-    best_epoch: int
-    #: Teacher-forced validation loss at the best epoch.
-    best_val_loss_teacher_forced: float
-    #: The per-epoch metrics log.
-    metrics_path: Path
-    #: True if training stopped early (patience ran out).
-    stopped_early: bool
-    #: "next = current" on the same targets (compare with the teacher-forced loss).
-    trivial_val_loss_one_step: float = float("nan")
-
-
-def resolve_device(name: str) -> torch.device:
-    """``"auto"`` → CUDA when available, else CPU; other names are checked."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise UserError(f"unknown device {name!r}; use auto, cpu or cuda") from None
-    require(
-        device.type != "cuda" or torch.cuda.is_available(),
-        f"device {name!r} requested but CUDA is not available; use --device cpu",
-    )
-    return device
-
-
 def _masked_mse(
     y: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -487,41 +452,9 @@ def train(
     the dataset path the checkpoint records (default ``dataset_root``; a Ray task reads a
     node-local copy but records the driver's path).
     """
-    root = Path(dataset_root)
-    require(root.is_dir(), f"dataset {root} not found; give the folder written by bilateral-il collect")
-    if not resume:
-        _check_out_dir(Path(out_dir), overwrite)
-    from bilateral_il.datasets import load_dataset
-
-    dataset = load_dataset(root)
-    info_file = root / "meta" / "info.json"
-    info_bytes = info_file.read_bytes() if info_file.is_file() else b""
-    return fit(
-        config,
-        dataset.episodes,
-        out_dir,
-        overwrite=overwrite,
-        resume=resume,
-        fingerprint=dataset_fingerprint(dataset.episodes, info_bytes),
-        dataset_root=dataset_label or str(root),
-    )
-
-
-def _truncate_metrics(path: Path, epoch: int) -> None:
-    """Keep the rows of ``metrics.jsonl`` up to ``epoch`` (a resumed run appends after them)."""
-    rows = path.read_text().splitlines(keepends=True) if path.is_file() else []
-    kept = [r for r in rows if r.strip() and json.loads(r)["epoch"] <= epoch]
-    write_bytes_atomic(path, "".join(kept).encode())
-
-
-def _check_out_dir(out: Path, overwrite: bool) -> None:
-    ckpt = out / RUN_CHECKPOINT_DIR
-    require(
-        overwrite or not ckpt.exists(),
-        f"checkpoint {ckpt} already exists; pass --overwrite to replace it or choose another --out",
-    )
-    if ckpt.exists() or (out / METRICS_FILE).exists():
-        check_replaceable(out, "training run folder")
+    dataset, fingerprint = load_for_training(dataset_root, out_dir, resume, overwrite)
+    return fit(config, dataset.episodes, out_dir, overwrite=overwrite, resume=resume, fingerprint=fingerprint,
+               dataset_root=dataset_label or str(dataset_root))  # fmt: skip
 
 
 def fit(
@@ -546,61 +479,30 @@ def fit(
     uninterrupted run would have. A SIGKILL leaves the previous checkpoint intact (the new
     one replaces it atomically at the end). On Ctrl-C the best weights so far are written
     as a complete checkpoint marked ``"interrupted": true`` and the KeyboardInterrupt
-    propagates.
+    propagates (:mod:`bilateral_il.training.loop`).
     """
-    cfg = config
     out = Path(out_dir)
-    if resume:
-        read_state_meta(out)  # UserError before any work when there is nothing to resume
-    else:
-        _check_out_dir(out, overwrite)
-    require(len(episodes) > 0, "the dataset has no episodes")
-    device = resolve_device(cfg.device)
+    prepare_run(out, resume, overwrite, len(episodes))
+    device = resolve_device(config.device)
     ids = {int(e.index) for e in episodes}
     require(not ids & {int(e.index) for e in extra_train}, "extra_train episodes need indices of their own")
     with deterministic_algorithms(device):
-        return _fit(cfg, episodes, out, device, resume, fingerprint, dataset_root, tuple(extra_train))
+        return _fit(config, episodes, out, device, resume, fingerprint, dataset_root, tuple(extra_train))
 
 
-@contextlib.contextmanager
-def deterministic_algorithms(device: torch.device) -> Iterator[None]:
-    """On CUDA, deterministic kernels only (restored afterwards); on the CPU nothing to do.
+@dataclass
+class _Data:
+    """The training run's data: sequences of both splits, which episodes, normalisation."""
 
-    cuDNN's autotuner is off and ``torch.use_deterministic_algorithms(True)``; cuBLAS needs
-    ``CUBLAS_WORKSPACE_CONFIG=:4096:8``, set here unless already set (it takes effect only if
-    this process has not used cuBLAS yet, so set it yourself before anything else runs on the GPU).
-    """
-    if device.type != "cuda":
-        yield
-        return
-    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    before = (torch.are_deterministic_algorithms_enabled(), torch.backends.cudnn.deterministic,
-              torch.backends.cudnn.benchmark)  # fmt: skip
-    torch.use_deterministic_algorithms(True)
-    torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(before[0])
-        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = before[1], before[2]
+    train_seq: list
+    val_seq: list
+    train_ids: list[int]
+    val_ids: list[int]
+    norm: Any
 
 
-def _fit(
-    cfg: TrainConfig,
-    episodes: Sequence[EpisodeLike],
-    out: Path,
-    device: torch.device,
-    resume: bool,
-    fingerprint: str | None,
-    dataset_root: str | None,
-    extra_train: tuple[EpisodeLike, ...] = (),
-) -> TrainResult:
-    """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
-    fingerprint = fingerprint or dataset_fingerprint(episodes)
-    if extra_train:  # the closed-loop data are part of what the checkpoint was trained on
-        fingerprint = hashlib.sha256((fingerprint + dataset_fingerprint(extra_train)).encode()).hexdigest()
-
-    # -- data ----------------------------------------------------------------------------
+def _training_data(cfg: TrainConfig, episodes: Sequence[EpisodeLike], extra_train: tuple) -> _Data:
+    """Split, cut into sequences, add the closed-loop and speed-changed training data, normalise."""
     sequences = make_sequences(episodes, cfg.stride)
     train_ids, val_ids = split_episodes(
         episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
@@ -614,23 +516,18 @@ def _fit(
                 for k, f in enumerate(cfg.speed_factors) for i in train_ids]  # fmt: skip
         train_seq += make_sequences(sped, cfg.stride)
     val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
-    norm = compute_norm_stats(train_seq, cfg.std_floor)
+    return _Data(train_seq, val_seq, train_ids, val_ids, compute_norm_stats(train_seq, cfg.std_floor))
 
-    # -- model ---------------------------------------------------------------------------
-    # One generator per run (never the global seed): initial weights, then input noise
-    # and jitter, in that order.
-    generator = torch.Generator().manual_seed(cfg.seed)
-    model = make_model(cfg.policy_config(), generator=generator)
-    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
-    model.to(device)
-    train_batch = _make_batch(model, train_seq, device)
+
+def _batches(cfg: TrainConfig, model: BilateralModel, data: _Data, device: torch.device) -> tuple:
+    """The training and validation batches (loss weights, segments or per-epoch segmenting)."""
+    train_batch = _make_batch(model, data.train_seq, device)
     # Without validation episodes, select on the training sequences (documented).
-    val_batch = _make_batch(model, val_seq, device) if val_seq else train_batch
+    val_batch = _make_batch(model, data.val_seq, device) if data.val_seq else train_batch
     if cfg.loss_weighting == "delta":
         train_batch.weight = delta_weights(train_batch)
         val_batch.weight = train_batch.weight
-    trivial = val_batch.trivial_loss(cfg.autoregression)  # compared with the AR val loss
-    trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
+    train_seq = data.train_seq
     if cfg.segment_steps is not None:
         steps = cfg.autoregression * math.ceil(cfg.segment_steps / cfg.autoregression)
         if cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
@@ -647,137 +544,64 @@ def _fit(
         require(
             len(train_seq) % cfg.stride == 0, "input_jitter_ms/input_lag_ms need every phase of every episode"
         )
+    return train_batch, val_batch
 
+
+def _fit(
+    cfg: TrainConfig,
+    episodes: Sequence[EpisodeLike],
+    out: Path,
+    device: torch.device,
+    resume: bool,
+    fingerprint: str | None,
+    dataset_root: str | None,
+    extra_train: tuple[EpisodeLike, ...] = (),
+) -> TrainResult:
+    """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
+    fingerprint = fingerprint or dataset_fingerprint(episodes)
+    if extra_train:  # the closed-loop data are part of what the checkpoint was trained on
+        fingerprint = hashlib.sha256((fingerprint + dataset_fingerprint(extra_train)).encode()).hexdigest()
+    data = _training_data(cfg, episodes, extra_train)
+    # One generator per run (never the global seed): initial weights, then input noise
+    # and jitter, in that order.
+    generator = torch.Generator().manual_seed(cfg.seed)
+    model = make_model(cfg.policy_config(), generator=generator)
+    model.set_normalization({k: torch.as_tensor(v) for k, v in data.norm.to_dict().items()})
+    model.to(device)
+    train_batch, val_batch = _batches(cfg, model, data, device)
+    trivial = val_batch.trivial_loss(cfg.autoregression)  # compared with the AR val loss
+    trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    max_epochs = cfg.max_epochs
-    r = cfg.lr_final_ratio
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer,
-        lambda e: r + (1 - r) * 0.5 * (1 + math.cos(math.pi * min(e, max_epochs) / max_epochs)),
-    )
+    run = Run(cfg, out, model, optimizer, cosine_schedule(optimizer, cfg.max_epochs, cfg.lr_final_ratio),
+              generator, fingerprint, asdict(cfg), f"{cfg.model} N={cfg.autoregression}",
+              (trivial, trivial_one_step))  # fmt: skip
 
-    # -- loop ----------------------------------------------------------------------------
-    out.mkdir(parents=True, exist_ok=True)
-    write_marker(out, "train")
-    metrics_path = out / METRICS_FILE
-    best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
-    best_state = copy.deepcopy(model.state_dict())
-    latest, latest_state = best, best_state
-    epochs_done = 0
-    last_val = "-"
-    elapsed_before = 0.0
-    training_dict = asdict(cfg)
-    if resume:
-        st = load_state(out, model=model, optimizer=optimizer, scheduler=scheduler, generator=generator,
-                        training=training_dict, fingerprint=fingerprint)  # fmt: skip
-        best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
-        epochs_done, last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
-        _truncate_metrics(metrics_path, st.epoch)
-    stopped_early = interrupted = False
-    t_start = time.perf_counter() - elapsed_before
-    bar = tqdm(
-        range(epochs_done + 1, max_epochs + 1),
-        desc=f"{cfg.model} N={cfg.autoregression}",
-        disable=not cfg.progress,
-        leave=False,
-        initial=epochs_done,
-        total=max_epochs,
-    )
-    try:
-        with open(metrics_path, "a" if resume else "w") as log:
-            for epoch in bar:
-                train_loss = _train_epoch(model, train_batch, cfg, optimizer, generator)
-                scheduler.step()
-                row: dict[str, Any] = {
-                    "epoch": epoch,
-                    "train_loss": train_loss,
-                    "lr": scheduler.get_last_lr()[0],
-                }
-                if epoch % cfg.eval_every == 0 or epoch == max_epochs:
-                    val = _evaluate(model, val_batch, cfg.autoregression)
-                    val_tf = val if cfg.autoregression == 1 else _evaluate(model, val_batch, 1)
-                    row |= {
-                        "val_loss": val,
-                        "val_loss_teacher_forced": val_tf,
-                        "trivial_val_loss": trivial,
-                        "trivial_val_loss_one_step": trivial_one_step,
-                    }
-                    if val < best["val"]:
-                        best = {"val": val, "val_tf": val_tf, "epoch": epoch}
-                        best_state = copy.deepcopy(model.state_dict())
-                    if cfg.select == "last":
-                        latest = {"val": val, "val_tf": val_tf, "epoch": epoch}
-                        latest_state = copy.deepcopy(model.state_dict())
-                    last_val = f"{val:.4f}"
-                if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
-                    _save_snapshot(out, model, norm, cfg, epoch, row)
-                bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
-                epochs_done = epoch
-                row["time_s"] = time.perf_counter() - t_start
-                log.write(json.dumps(row) + "\n")
-                log.flush()
-                if not math.isfinite(train_loss):
-                    raise UserError(f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr")
-                if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
-                    stopped_early = True
-                    break
-                if "val_loss" in row and epoch < max_epochs:
-                    state = TrainState(epoch, row["time_s"], best, best_state, latest, latest_state, last_val)
-                    save_state(out, model=model, optimizer=optimizer, scheduler=scheduler,
-                               generator=generator, state=state, training=training_dict,
-                               fingerprint=fingerprint)  # fmt: skip
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        bar.close()
-    wall_time_s = time.perf_counter() - t_start
+    def evaluate() -> tuple[float, float]:
+        val = _evaluate(model, val_batch, cfg.autoregression)
+        return val, (val if cfg.autoregression == 1 else _evaluate(model, val_batch, 1))
 
-    # -- checkpoint ----------------------------------------------------------------------
-    if interrupted and best["epoch"] == 0:
-        raise KeyboardInterrupt  # nothing evaluated yet: leave no checkpoint
-    if cfg.select == "last":  # the last evaluated epoch instead of the lowest validation loss
-        best, best_state = latest, latest_state
-    model.load_state_dict(best_state)
+    def snapshot(epoch: int, row: dict[str, Any]) -> None:
+        if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
+            _save_snapshot(out, model, data.norm, cfg, epoch, row)
+
+    def train_epoch(epoch: int) -> float:
+        return _train_epoch(model, train_batch, cfg, optimizer, generator)
+
+    loop = run_epochs(run, train_epoch, evaluate, resume, after_epoch=snapshot)
     info = {
-        "training": training_dict,
+        "training": run.training,
         "device": str(device),
         "dataset": {
             "fingerprint": fingerprint,
             "root": dataset_root,
             "n_episodes": len(episodes),
             "n_extra_train_episodes": len(extra_train),
-            "train_episodes": train_ids,
-            "val_episodes": val_ids,
-            "n_train_sequences": len(train_seq),
-            "steps_per_sequence": int(max(len(q) for q in train_seq)),
+            "train_episodes": data.train_ids,
+            "val_episodes": data.val_ids,
+            "n_train_sequences": len(data.train_seq),
+            "steps_per_sequence": int(max(len(q) for q in data.train_seq)),
         },
-        "results": {
-            "epochs": epochs_done,
-            "max_epochs": max_epochs,
-            "train_time_s": wall_time_s,
-            "best_epoch": best["epoch"],
-            "best_val_loss": best["val"] if math.isfinite(best["val"]) else None,
-            "best_val_loss_teacher_forced": best["val_tf"] if math.isfinite(best["val_tf"]) else None,
-            "trivial_val_loss": trivial,
-            "trivial_val_loss_one_step": trivial_one_step,
-            "stopped_early": stopped_early,
-            "interrupted": interrupted,
-        },
+        "results": results_block(loop, cfg.max_epochs),
+        "references": demonstration_references(episodes),
     }
-    info["references"] = demonstration_references(episodes)
-    ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)
-    if interrupted:
-        raise KeyboardInterrupt
-    shutil.rmtree(out / RESUME_DIR, ignore_errors=True)  # complete: nothing left to resume
-    return TrainResult(
-        best_val_loss=best["val"],
-        trivial_val_loss=trivial,
-        trivial_val_loss_one_step=trivial_one_step,
-        epochs=epochs_done,
-        wall_time_s=wall_time_s,
-        checkpoint_path=ckpt,
-        best_epoch=best["epoch"],
-        best_val_loss_teacher_forced=best["val_tf"],
-        metrics_path=metrics_path,
-        stopped_early=stopped_early,
-    )
+    return finish(out, model, data.norm, info, loop)
