@@ -75,7 +75,7 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     )  # fmt: skip
     deadline = time.monotonic() + 30
 
-    def forces_on() -> bool:  # the stand-in writes its state while its scheduler runs
+    def forces_on() -> bool:  # the stand-in writes its state when force output is enabled
         try:
             dev = read_state(state)
         except (OSError, ValueError):
@@ -86,6 +86,7 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     # loop's exit path whatever the machine's speed
     while not forces_on() and p.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
+    assert forces_on(), "the session never switched force on"  # else the signal would test the priming
     time.sleep(0.3)
     p.send_signal(sig)
     _, err = p.communicate(timeout=30)

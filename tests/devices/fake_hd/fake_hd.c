@@ -15,7 +15,7 @@
  * spring-damper towards amp*sin(2 pi f (t - 0.2 s)) from t = 0.2 s on (the operator, for teleop
  * tests; still before, so the devices are at rest while the runtime primes its controller).
  * FAKE_HD_MOVING names devices that drift at 0.5 rad/s on joint 1 (not at rest).
- * FAKE_HD_STATE=path: on hdStartScheduler, hdDisableDevice and at exit, each device's final state is written
+ * FAKE_HD_STATE=path: on hdStartScheduler, hdEnable, hdDisableDevice and at exit, each device's final state is written
  * there, one line per device: "name force_enabled t1 t2 t3 frames errors" (t = last
  * commanded torque, mN m). Tests in the same process read the state with fakehd_*().
  * FAKE_HD_JITTER_US=N: the scheduler wakes up to N µs late each period (pseudo-random, the
@@ -293,6 +293,7 @@ void hdEnable(HDenum cap) {
     if (!d) return set_error(HD_BAD_HANDLE);
     if (cap != HD_FORCE_OUTPUT) return set_error(HD_INVALID_ENUM);
     d->force = 1;
+    write_state(); /* so a test sees when a session is running (force on) */
 }
 
 void hdDisable(HDenum cap) {
