@@ -7,7 +7,11 @@ before and once after ``collect`` (their mean is the baseline; the load average 
 Rates are simulated trial-seconds per second of wall clock, aggregate over the trials;
 process start-up is excluded. Also: the same trials simulated by the compiled loop alone
 (no summaries, no writing), to tell the simulation's share from the writer's; the CPU-time
-ratio (this process's CPU, all threads, which other processes do not change); and the
+ratio (this process's CPU, all threads, which other processes do not change); the time the
+compiled loop spent inside ``mj_step`` (MuJoCo's own step timer, ``mjData.timer``), which
+is the physics of the very trials collect simulates: the pressed, resting pen of the bare
+baseline needs no constraint-solver iteration, the sliding pen of a demonstration about one
+per step, so the same simulated time costs more physics (docs/performance.md §3b); and the
 writer's cost per episode (``add_episode``, wall and CPU) from the first to the last
 episode, which should stay flat.
 
@@ -28,6 +32,7 @@ import time
 import mujoco
 
 from bilateral_il.datasets import writer as writer_mod
+from bilateral_il.sim import fastloop
 from bilateral_il.sim.world import SimConfig
 from bilateral_il.task import HeightSchedule
 from bilateral_il.teleop import collect as collect_mod
@@ -79,6 +84,31 @@ class TimedWriter(writer_mod.DatasetWriter):
         return index
 
 
+class PhysicsTimer:
+    """Keeps the compiled loop's per-env ``MjData`` to read MuJoCo's own ``mj_step`` timer after the run."""
+
+    def __init__(self) -> None:
+        self.datas: list = []
+        self._orig = fastloop.env_datas
+
+    def __enter__(self) -> PhysicsTimer:
+        def keep(*args, **kw):
+            datas, noise = self._orig(*args, **kw)
+            self.datas.extend(datas)
+            return datas, noise
+
+        fastloop.env_datas = keep
+        return self
+
+    def __exit__(self, *exc) -> None:
+        fastloop.env_datas = self._orig
+
+    def seconds(self) -> tuple[float, float]:
+        """(time in mj_step, mean constraint-solver iterations at the last step) over the kept envs."""
+        step = sum(d.timer[mujoco.mjtTimer.mjTIMER_STEP].duration for d in self.datas)
+        return step, sum(int(d.solver_niter[0]) for d in self.datas) / max(1, len(self.datas))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=64)
@@ -105,6 +135,17 @@ def main() -> None:
         seeds = [collect_mod.episode_seed(0, i) for i in range(b0, min(b0 + batch, args.trials))]
         run_teleop([HeightSchedule.constant(args.height_mm)] * len(seeds), seeds, settings)
     sim_cpu, sim_wall = time.process_time() - c0, time.perf_counter() - t0
+    # mj_step's share of the C loop, on one thread (MuJoCo's timer is wall time: both parts of
+    # the share are wall times of the same pass, so preemption scales them alike)
+    n_share = min(8, args.trials)
+    seeds = [collect_mod.episode_seed(0, i) for i in range(n_share)]
+    with PhysicsTimer() as physics:
+        t0 = time.perf_counter()
+        run_teleop([HeightSchedule.constant(args.height_mm)] * n_share, seeds, settings, threads=1)
+        share_wall = time.perf_counter() - t0
+    step_s, iters = physics.seconds()
+    share = step_s / share_wall
+    physics_cpu = share * sim_cpu  # the physics of all the trials, per CPU second
     bare_after = bare_rate(args.trials, args.duration_s, cores)
     bare_wall = (bare_before[0] + bare_after[0]) / 2
     bare_cpu = (bare_before[1] + bare_after[1]) / 2
@@ -119,6 +160,12 @@ def main() -> None:
           f"(goal >= 0.75); simulation only / bare: CPU {sim_s / sim_cpu / bare_cpu:.2f}")  # fmt: skip
     print(f"collect's CPU beyond the simulation (summaries, writing): {cpu - sim_cpu:.1f} s, "
           f"{(cpu - sim_cpu) / args.trials * 1e3:.0f} ms per trial")  # fmt: skip
+    print(f"physics of these trials: mj_step is {share:.0%} of the simulation ({n_share} trials on one "
+          f"thread, MuJoCo's timer; {iters:.1f} solver iterations at the last step): {physics_cpu:.1f} CPU s "
+          f"({sim_s / physics_cpu:.1f}x per core), against {sim_s / bare_cpu:.1f} s for the bare pressed "
+          "pen")  # fmt: skip
+    print(f"ratio collect / the physics of the same trials: CPU {physics_cpu / cpu:.2f}; "
+          f"simulation only / the same physics: CPU {physics_cpu / sim_cpu:.2f}")  # fmt: skip
     times = TimedWriter.times
     n = len(times)
     k = max(1, min(8, n // 4))
