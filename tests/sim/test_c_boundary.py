@@ -19,7 +19,14 @@ except OSError:
 needs_c = pytest.mark.skipif(LIB is None, reason="no C compiler for the compiled loop")
 
 
-MIRRORS = [("FlJob", fastloop._Job), ("FrJob", fastrun._Job), ("FrEnv", fastrun._Env)]
+MIRRORS = [
+    ("FlJob", fastloop._Job),
+    ("FrJob", fastrun._Job),
+    ("FrEnv", fastrun._Env),
+    ("Law", fastloop.Law),
+    ("WdConfig", fastloop.WdConfig),
+    ("WdState", fastloop.WdState),
+]
 
 
 @needs_c

@@ -40,6 +40,10 @@ from bilateral_il.signals import CONTROL_PERIOD_S, StopCode
 from bilateral_il.sim.world import SimConfig, TouchWorld
 
 SOURCE = Path(__file__).with_name("fastloop.c")
+#: The C sources compiled together into the one library: the batch loops, the real-time thread,
+#: the HD servo shim, the layouts; and the headers they share (the control law among them).
+SOURCES = [SOURCE.with_name(n) for n in ("fastloop.c", "servo_rt.c", "servo_hd.c", "servo_layout.c")]
+HEADERS = [SOURCE.with_name(n) for n in ("fastloop.h", "servo_law.h", "servo_handoff.h", "servo_hd.h")]
 
 #: Fields the C loop reads (or that do not enter the loop); any other field of these
 #: configs must keep its default, or the Python path runs (e.g. options added later).
@@ -70,11 +74,42 @@ _I64 = ctypes.POINTER(ctypes.c_int64)
 _LOOP = ctypes.c_void_p
 
 
-#: The leading fields that ``FlJob`` and ``FrJob`` (fastloop.c) share, in their order: numpy's
-#: inner loops, the model and the env's data, the world's layout and the controller's constants.
+class Law(ctypes.Structure):
+    """Mirror of ``Law`` in servo_law.h: numpy's inner loops and the controller's constants."""
+
+    _fields_ = [
+        ("f_tanh", _LOOP), ("f_sin", _LOOP), ("f_cos", _LOOP),
+        ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
+        ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
+        ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
+        ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
+        ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
+        ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
+        ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
+    ]  # fmt: skip
+
+
+class WdConfig(ctypes.Structure):
+    """Mirror of ``WdConfig`` in servo_law.h: the watchdog's limits."""
+
+    _fields_ = [("lo", ctypes.c_double * 3), ("hi", ctypes.c_double * 3), ("sat_level", ctypes.c_double * 3),
+                ("damping", ctypes.c_double), ("sat_steps", ctypes.c_int64)]  # fmt: skip
+
+
+class WdState(ctypes.Structure):
+    """Mirror of ``WdState`` in servo_law.h: one robot's watchdog counters and stop."""
+
+    _fields_ = [
+        ("sat_count", ctypes.c_int64 * 3), ("stop_step", ctypes.c_int64), ("stopped", ctypes.c_int),
+        ("reason", ctypes.c_int), ("reason_joint", ctypes.c_int), ("reason_value", ctypes.c_double),
+    ]  # fmt: skip
+
+
+#: The leading fields that ``FlJob`` and ``FrJob`` (fastloop.h) share, in their order: the
+#: controller's constants (``law``, anonymous: ``job.pd_a``), the model and the env's data,
+#: the world's layout and true properties.
 JOB_HEADER = [
-    ("f_tanh", _LOOP), ("f_sin", _LOOP), ("f_cos", _LOOP),
-    ("d_tanh", ctypes.c_void_p), ("d_sin", ctypes.c_void_p), ("d_cos", ctypes.c_void_p),
+    ("law", Law),
     ("m", ctypes.c_void_p), ("d", ctypes.POINTER(ctypes.c_void_p)),
     ("nenv", ctypes.c_int), ("nsteps", ctypes.c_int), ("substeps", ctypes.c_int),
     ("pyramidal", ctypes.c_int),
@@ -83,18 +118,13 @@ JOB_HEADER = [
     ("base_offset", (ctypes.c_double * 3) * 2),
     ("quantum", ctypes.c_double), ("sim_coulomb", (ctypes.c_double * 3) * 2),
     ("coulomb_smoothing", ctypes.c_double), ("sim_limit", ctypes.c_double * 3),
-    ("pd_a", ctypes.c_double), ("pd_g", ctypes.c_double), ("lp_a", ctypes.c_double),
-    ("lp_b", ctypes.c_double), ("j_n_g", ctypes.c_double * 3), ("grav_a", ctypes.c_double),
-    ("grav_b", ctypes.c_double), ("nom_coulomb", ctypes.c_double * 3),
-    ("viscous", ctypes.c_double * 3), ("omega_s", ctypes.c_double),
-    ("half_jkp", ctypes.c_double * 3), ("half_jkd", ctypes.c_double * 3),
-    ("half_kf", ctypes.c_double), ("ctrl_limit", ctypes.c_double * 3),
 ]  # fmt: skip
 
 
 class _Job(ctypes.Structure):
-    """Mirror of ``FlJob`` in fastloop.c (same order; checked against ``fl_job_size``)."""
+    """Mirror of ``FlJob`` in fastloop.h (same order; checked field by field at load)."""
 
+    _anonymous_ = ("law",)
     _fields_ = JOB_HEADER + [
         ("l1", ctypes.c_double), ("l2", ctypes.c_double),
         ("dt", ctypes.c_double), ("hand_k", ctypes.c_double), ("hand_d", ctypes.c_double),
@@ -151,7 +181,7 @@ def library() -> ctypes.CDLL:
 
 
 def _build() -> ctypes.CDLL:
-    src = SOURCE.read_bytes()
+    src = b"".join(p.read_bytes() for p in SOURCES + HEADERS)
     mjlib = _mujoco_lib()
     key = hashlib.sha256(src + mujoco.__version__.encode() + np.__version__.encode() + str(mjlib).encode())
     out = _cache_dir() / f"fastloop-{key.hexdigest()[:16]}.so"
@@ -166,8 +196,8 @@ def _build() -> ctypes.CDLL:
         try:
             # no FMA contraction and no fast-math: every operation rounds as numpy's does
             cmd = [cc, "-O2", "-fPIC", "-shared", "-pthread", "-ffp-contract=off", "-fno-fast-math",
-                   f"-I{include}", "-o", tmp, str(SOURCE), str(mjlib), f"-Wl,-rpath,{mjlib.parent}",
-                   "-lm"]  # fmt: skip
+                   f"-I{include}", "-o", tmp, *map(str, SOURCES), str(mjlib), f"-Wl,-rpath,{mjlib.parent}",
+                   "-ldl", "-lm"]  # fmt: skip
             subprocess.run(cmd, check=True, capture_output=True, text=True)
             os.replace(tmp, out)
         finally:
@@ -177,6 +207,7 @@ def _build() -> ctypes.CDLL:
     lib.fl_run_envs.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
     lib.fl_run_envs.restype = ctypes.c_int
     lib.fl_job_size.restype = ctypes.c_size_t
+    check_layout(lib, "Law", Law)
     check_layout(lib, "FlJob", _Job)
     check_stop_codes(lib)
     return lib
@@ -351,10 +382,7 @@ def fill_job_header(job, world: TouchWorld, sim: SimConfig, ctrl, data_ptrs, ste
     """Fill the :data:`JOB_HEADER` fields of a job (FlJob or FrJob) from the single-env world,
     its config and a controller (``BilateralController`` or ``CommandFollower``: the same
     estimator, gains and limits)."""
-    for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
-        fn, data = numpy_loop(ufunc)
-        setattr(job, f"f_{name}", fn)
-        setattr(job, f"d_{name}", data)
+    fill_law(job.law, ctrl)
     job.m, job.d = world.model._address, data_ptrs
     job.nenv, job.nsteps, job.substeps = len(data_ptrs), steps, sim.substeps
     lay = world.layout(0)
@@ -372,19 +400,39 @@ def fill_job_header(job, world: TouchWorld, sim: SimConfig, ctrl, data_ptrs, ste
         job.sim_coulomb[r][:] = [float(v) for v in row]
     job.coulomb_smoothing = sim.coulomb_smoothing_rad_s
     job.sim_limit[:] = [float(v) for v in lay["limit"]]
+
+
+def fill_watchdog(wd: WdConfig, config, tau_limit=None) -> None:
+    """Fill a :class:`WdConfig` from a :class:`~bilateral_il.execution.watchdog.WatchdogConfig`
+    (the saturation level against ``tau_limit``, default the config's torque limit)."""
+    wd.lo[:] = [float(v) for v in config.joint_min_rad]
+    wd.hi[:] = [float(v) for v in config.joint_max_rad]
+    limit = config.torque_limit_nm if tau_limit is None else tau_limit
+    sat_level = config.saturation_fraction * np.broadcast_to(np.asarray(limit, dtype=np.float64), 3)
+    wd.sat_level[:] = [float(v) for v in sat_level]
+    wd.damping, wd.sat_steps = float(config.damping_nms), config.saturation_steps
+
+
+def fill_law(law: Law, ctrl) -> None:
+    """Fill a :class:`Law` from a controller (``BilateralController``, ``CommandFollower``: the
+    same estimator, gains and limits) and numpy's inner loops."""
+    for name, ufunc in (("tanh", np.tanh), ("sin", np.sin), ("cos", np.cos)):
+        fn, data = numpy_loop(ufunc)
+        setattr(law, f"f_{name}", fn)
+        setattr(law, f"d_{name}", data)
     est = ctrl.estimator
-    job.pd_a, job.pd_g = est.velocity.coefficients
-    job.lp_a, job.lp_b = est.dob.lpf.coefficients
-    job.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
+    law.pd_a, law.pd_g = est.velocity.coefficients
+    law.lp_a, law.lp_b = est.dob.lpf.coefficients
+    law.j_n_g[:] = [float(v) for v in est.dob.j_n_g]
     nominal = est.rfob.model
-    job.grav_a, job.grav_b = nominal.a, nominal.b
-    job.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
-    job.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
-    job.omega_s = nominal.omega_s
-    job.half_jkp[:] = [float(v) for v in ctrl.half_jkp]
-    job.half_jkd[:] = [float(v) for v in ctrl.half_jkd]
-    job.half_kf = float(ctrl.half_kf)
-    job.ctrl_limit[:] = [float(v) for v in ctrl.limit]
+    law.grav_a, law.grav_b = nominal.a, nominal.b
+    law.nom_coulomb[:] = [float(v) for v in np.broadcast_to(nominal.coulomb, 3)]
+    law.viscous[:] = [float(v) for v in np.broadcast_to(nominal.viscous, 3)]
+    law.omega_s = nominal.omega_s
+    law.half_jkp[:] = [float(v) for v in ctrl.half_jkp]
+    law.half_jkd[:] = [float(v) for v in ctrl.half_jkd]
+    law.half_kf = float(ctrl.half_kf)
+    law.ctrl_limit[:] = [float(v) for v in ctrl.limit]
 
 
 def run_teleop_c(

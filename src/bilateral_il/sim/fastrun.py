@@ -30,24 +30,24 @@ _KNOWN_WATCHDOG = {"joint_min_rad", "joint_max_rad", "torque_limit_nm", "saturat
 
 
 class _Env(ctypes.Structure):
-    """Mirror of ``FrEnv`` in fastloop.c."""
+    """Mirror of ``FrEnv`` in fastloop.h (its watchdog state ``wd`` anonymous: ``env.stopped``)."""
 
+    _anonymous_ = ("wd",)
     _fields_ = [
         ("theta", ctypes.c_double * 3), ("omega", ctypes.c_double * 3), ("tau_res", ctypes.c_double * 3),
         ("theta_prev", ctypes.c_double * 3), ("lpf_y", ctypes.c_double * 3), ("applied", ctypes.c_double * 3),
-        ("cmd", ctypes.c_double * 9), ("sat_count", ctypes.c_int64 * 3), ("stop_step", ctypes.c_int64),
-        ("stopped", ctypes.c_int), ("reason", ctypes.c_int), ("reason_joint", ctypes.c_int),
-        ("ev", ctypes.c_int), ("reason_value", ctypes.c_double), ("cur_height", ctypes.c_double),
+        ("cmd", ctypes.c_double * 9), ("wd", fastloop.WdState), ("ev", ctypes.c_int),
+        ("cur_height", ctypes.c_double),
     ]  # fmt: skip
 
 
 class _Job(ctypes.Structure):
-    """Mirror of ``FrJob`` in fastloop.c (its leading fields: :data:`fastloop.JOB_HEADER`)."""
+    """Mirror of ``FrJob`` in fastloop.h (its leading fields: :data:`fastloop.JOB_HEADER`)."""
 
+    _anonymous_ = ("law",)
     _fields_ = fastloop.JOB_HEADER + [
         ("linear", ctypes.c_int), ("lpf_per_ms", ctypes.c_int), ("lpf_k", ctypes.c_double),
-        ("wd_lo", ctypes.c_double * 3), ("wd_hi", ctypes.c_double * 3), ("wd_sat_level", ctypes.c_double * 3),
-        ("wd_damping", ctypes.c_double), ("wd_sat_steps", ctypes.c_int64),
+        ("wd", fastloop.WdConfig),
         ("k0", ctypes.c_int), ("nseg", ctypes.c_int), ("npred", ctypes.c_int), ("delta", ctypes.c_int),
         ("x_prev", _D), ("x_next", _D), ("pred", _D), ("noise", _D),
         ("nev", ctypes.c_int), ("ev_step", _I64), ("ev_height", _D), ("env", ctypes.POINTER(_Env)),
@@ -74,8 +74,9 @@ def unsupported_reason(settings, schedules) -> str | None:
     except OSError as exc:
         return str(exc)
     try:
-        fastloop.check_layout(lib, "FrJob", _Job)
-        fastloop.check_layout(lib, "FrEnv", _Env)
+        for name, mirror in (("WdConfig", fastloop.WdConfig), ("WdState", fastloop.WdState), ("FrJob", _Job),
+                             ("FrEnv", _Env)):  # fmt: skip
+            fastloop.check_layout(lib, name, mirror)
     except OSError as exc:
         return str(exc)
     return None
@@ -136,12 +137,7 @@ class CompiledSlaves:
             int(lpf_per_ms),
             float(s.lpf_k),
         )
-        wd = s.watchdog
-        job.wd_lo[:] = [float(v) for v in wd.joint_min_rad]
-        job.wd_hi[:] = [float(v) for v in wd.joint_max_rad]
-        sat_level = wd.saturation_fraction * np.asarray(wd.torque_limit_nm, dtype=np.float64)
-        job.wd_sat_level[:] = [float(v) for v in sat_level]
-        job.wd_damping, job.wd_sat_steps = float(wd.damping_nms), wd.saturation_steps
+        fastloop.fill_watchdog(job.wd, s.watchdog)
         self.latency_steps = int(s.policy_latency_ms)  # δ in control periods (1 ms)
         self.period_steps = int(period_steps)
         job.x_prev, job.x_next = self._x_prev.ctypes.data_as(_D), self._x_next.ctypes.data_as(_D)
