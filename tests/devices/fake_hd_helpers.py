@@ -20,6 +20,7 @@ class FakeHD:
         self.lib.fakehd_force_enabled.restype = ctypes.c_int
         self.lib.fakehd_frames.restype = ctypes.c_long
         self.lib.fakehd_errors.restype = ctypes.c_long
+        self.lib.fakehd_force_enabled_at.restype = ctypes.c_long
 
     def reset(self) -> None:
         self.lib.fakehd_reset()
@@ -37,6 +38,10 @@ class FakeHD:
 
     def frames(self, name: str) -> int:
         return int(self.lib.fakehd_frames(name.encode()))
+
+    def force_enabled_at(self, name: str) -> int:
+        """Frames the device had closed when force output was last enabled (-1: never)."""
+        return int(self.lib.fakehd_force_enabled_at(name.encode()))
 
     def errors(self, name: str) -> int:
         return int(self.lib.fakehd_errors(name.encode()))

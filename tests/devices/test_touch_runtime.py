@@ -1,7 +1,8 @@
 """Teleop and autonomous runs on two Touch devices through the stand-in's servo loop.
 
-Every exit path must leave both devices with force output off and zero torque. Timing
-asserts are generous: the test machine is shared and loaded.
+Each runs with the 1 kHz tick in C (the HD servo shim, the default) and in Python
+(``tick="python"``). Every exit path must leave both devices with force output off and
+zero torque. Timing asserts are generous: the test machine is shared and loaded.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import numpy as np
 import pytest
 
 from bilateral_il.devices import hdapi
-from bilateral_il.devices.touch import TouchDevice
 from bilateral_il.errors import UserError
 from bilateral_il.execution.runner import RunSettings
 from bilateral_il.execution.watchdog import WatchdogConfig
@@ -26,29 +26,34 @@ from bilateral_il.teleop.loop import TeleopSettings
 H45 = HeightSchedule.constant(45)
 
 
-def _teleop(fake_hd, duration_s=2.0, **session):
+@pytest.fixture(params=["c", "python"])
+def tick(request) -> str:
+    """Where the 1 kHz tick runs: the C servo shim or the Python session."""
+    if request.param == "c":
+        from bilateral_il.runtime import hdservo
+
+        why = hdservo.available()
+        if why:
+            pytest.skip(why)
+    return request.param
+
+
+def _teleop(fake_hd, duration_s=2.0, tick="c", **session):
     ss = SessionSettings(duration_s=duration_s, **session)
     return realtime_teleop("touch", TeleopSettings(duration_s=duration_s), H45, 0, "master", "slave",
-                           fake_hd.path, ss)  # fmt: skip
+                           fake_hd.path, ss, tick=tick)  # fmt: skip
 
 
-def test_4ch_teleop_keeps_the_slave_with_the_master_and_ends_with_force_off(fake_hd, monkeypatch):
-    enabled_at = []
-    orig = TouchDevice.enable_force
-
-    def spy(self):
-        enabled_at.append(fake_hd.frames(self.name))
-        orig(self)
-
-    monkeypatch.setattr(TouchDevice, "enable_force", spy)
-    res, meta = _teleop(fake_hd, 3.0)
+def test_4ch_teleop_keeps_the_slave_with_the_master_and_ends_with_force_off(fake_hd, tick):
+    res, meta = _teleop(fake_hd, 3.0, tick)
     assert res.ended_by == "completed" and res.stop_reason == ""
+    assert meta["servo"] == ("C" if tick == "c" else "python")
     m, s = res.record["action"], res.record["observation.state"]
     assert len(m) == 3000
     assert np.ptp(m[:, 0]) > 0.3  # the hand really moved the master
     assert np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)) < 0.02  # the issue's goal: 0.02 rad RMS
     # force output only once the controller was primed (100 ticks with force off)
-    assert enabled_at == [99, 99]
+    assert fake_hd.force_enabled_at("master") == fake_hd.force_enabled_at("slave") == 99
     # ramp-in: the first applied torque is at most 1/500 of the limit
     assert np.abs(res.record["control.tau_motor_m"][0]).max() <= 0.35 / 500 + 1e-12
     fake_hd.assert_off("master", "slave")
@@ -69,18 +74,39 @@ def test_an_exception_in_the_step_switches_both_devices_off(fake_hd, monkeypatch
 
     monkeypatch.setattr(TeleopStep, "compute", boom)
     with pytest.raises(RuntimeError, match="injected"):
-        _teleop(fake_hd, 1.0)
+        _teleop(fake_hd, 1.0, "python")
     fake_hd.assert_off("master", "slave")
 
 
-def test_a_watchdog_stop_holds_then_switches_off(fake_hd):
+def test_an_exception_in_the_main_thread_while_the_c_tick_runs_switches_both_off(fake_hd, monkeypatch, tick):
+    if tick != "c":
+        pytest.skip("the Python session's main thread is the test above")
+    from bilateral_il.runtime.hdservo import HdRun
+
+    def boom(self, s):
+        time.sleep(0.5)
+        assert fake_hd.force_enabled("master")  # it was really running with force on
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(HdRun, "_wait", boom)
+    with pytest.raises(RuntimeError, match="injected"):
+        _teleop(fake_hd, 2.0, "c")
+    fake_hd.assert_off("master", "slave")
+
+
+def test_a_watchdog_stop_holds_then_switches_off(fake_hd, tick):
+    from bilateral_il.control import ControllerConfig, FourChannelBilateral
+    from bilateral_il.runtime.hdservo import HdRun
+
     lib = hdapi.HDLibrary(fake_hd.path)
     plant = TouchPlant(["master", "slave"], lib)
     wd = WatchdogConfig(joint_min_rad=(-0.1, -0.6, -2.7), joint_max_rad=(0.1, 1.6, 0.3))
-    from bilateral_il.control import ControllerConfig
-
-    step = TeleopStep(ControllerConfig(torque_limit_nm=(0.35,) * 3), wd, 3000)
-    res = Session(plant, step, SessionSettings(duration_s=3.0)).run()
+    cc = ControllerConfig(torque_limit_nm=(0.35,) * 3)
+    ss = SessionSettings(duration_s=3.0)
+    if tick == "c":
+        res = HdRun(plant, FourChannelBilateral(cc, 1), wd, ss).run()
+    else:
+        res = Session(plant, TeleopStep(cc, wd, 3000), ss).run()
     assert res.ended_by == "watchdog"
     assert "joint 1 limit exceeded" in res.stop_reason
     assert res.ticks < 3000 and res.ticks == int(round(res.stop_time_s * 1000)) + 200 + 1
@@ -89,19 +115,20 @@ def test_a_watchdog_stop_holds_then_switches_off(fake_hd):
 
 @pytest.mark.parametrize("problem, match", [("FAKE_HD_UNCALIBRATED", "not calibrated"),
                                             ("FAKE_HD_MOVING", "hold both still")])  # fmt: skip
-def test_checks_before_start_refuse_with_one_line(fake_hd, monkeypatch, problem, match):
+def test_checks_before_start_refuse_with_one_line(fake_hd, monkeypatch, problem, match, tick):
     monkeypatch.setenv(problem, "slave")
     fake_hd.reset()
     with pytest.raises(UserError, match=match) as exc:
-        _teleop(fake_hd, 1.0)
+        _teleop(fake_hd, 1.0, tick)
     assert "\n" not in str(exc.value)
     assert fake_hd.frames("master") == 100  # it never left the priming phase
     fake_hd.assert_off("master", "slave")
 
 
-def test_a_missing_device_is_refused_before_anything_moves(fake_hd):
+def test_a_missing_device_is_refused_before_anything_moves(fake_hd, tick):
     with pytest.raises(UserError, match="'other' not found"):
-        realtime_teleop("touch", TeleopSettings(duration_s=1.0), H45, 0, "master", "other", fake_hd.path)
+        realtime_teleop("touch", TeleopSettings(duration_s=1.0), H45, 0, "master", "other", fake_hd.path,
+                        tick=tick)  # fmt: skip
     fake_hd.assert_off("master")
 
 
@@ -127,32 +154,33 @@ class _HoldPolicy:
         return s_res.copy(), m_hat
 
 
-def _run(fake_hd, policy, duration_s=1.5):
-    settings = RunSettings(duration_s=duration_s, command="fb")
+def _run(fake_hd, policy, duration_s=1.5, tick="c", latency_ms=5):
+    settings = RunSettings(duration_s=duration_s, command="fb", policy_latency_ms=latency_ms)
     ss = SessionSettings(duration_s=duration_s)
-    return realtime_run(policy, "touch", settings, H45, 0, "slave", fake_hd.path, ss)
+    return realtime_run(policy, "touch", settings, H45, 0, "slave", fake_hd.path, ss, tick=tick)
 
 
-def test_autonomous_run_on_the_slave_and_its_timing(fake_hd):
-    rr, res = _run(fake_hd, _HoldPolicy())
-    assert res.ended_by == "completed"
+def test_autonomous_run_on_the_slave_and_its_timing(fake_hd, tick):
+    rr, res = _run(fake_hd, _HoldPolicy(), tick=tick)
+    assert res.ended_by == "completed" and rr.meta["servo"] == ("C" if tick == "c" else "python")
     assert res.realtime["policy_misses"] == 0 and res.realtime["policy_requests"] == 75
+    assert res.realtime["late_predictions"] <= 3  # δ = 5 ms: a quick policy meets it (the load aside)
     assert res.realtime["policy_latency_p99_ms"] < 20
     assert np.all(np.isfinite(rr.record["prediction.slave"][19:]))
     assert rr.meta["device"] == "touch" and "sim" not in rr.meta
     fake_hd.assert_off("slave")
 
 
-def test_a_failing_policy_stops_the_slave_and_switches_it_off(fake_hd):
-    rr, res = _run(fake_hd, _HoldPolicy(fail_at=5))
+def test_a_failing_policy_stops_the_slave_and_switches_it_off(fake_hd, tick):
+    rr, res = _run(fake_hd, _HoldPolicy(fail_at=5), tick=tick)
     assert res.ended_by == "policy failure"
     assert rr.stop_reason == "policy raised ValueError: broken model"
     assert res.ticks < 1500
     fake_hd.assert_off("slave")
 
 
-def test_a_slow_policy_counts_misses_while_the_servo_loop_keeps_its_period(fake_hd):
-    rr, res = _run(fake_hd, _HoldPolicy(sleep_s=0.03), duration_s=2.0)  # 30 ms > the 20 ms policy period
+def test_a_slow_policy_counts_misses_while_the_servo_loop_keeps_its_period(fake_hd, tick):
+    rr, res = _run(fake_hd, _HoldPolicy(sleep_s=0.03), duration_s=2.0, tick=tick)  # 30 ms > the 20 ms period
     rt = res.realtime
     assert res.ended_by == "completed"
     assert rt["policy_misses"] >= 20  # about every other request is late
@@ -182,10 +210,10 @@ def test_collect_on_two_touch_devices_commits_one_prompted_episode_per_trial(fak
     fake_hd.assert_off("master", "slave")
 
 
-def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkeypatch):
+def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkeypatch, tick):
     monkeypatch.setenv("FAKE_HD_JITTER_US", "400")  # every tick wakes 0-0.4 ms late
     fake_hd.reset()
-    res, _ = _teleop(fake_hd, 1.5)
+    res, _ = _teleop(fake_hd, 1.5, tick)
     rt = res.realtime
     assert res.ended_by == "completed"
     assert rt["period_max_us"] > 1200  # the jitter is there (periods of up to ~1.4 ms)
@@ -195,21 +223,21 @@ def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkey
     fake_hd.assert_off("master", "slave")
 
 
-def test_a_device_that_stops_answering_ends_the_session_with_force_off(fake_hd, monkeypatch):
+def test_a_device_that_stops_answering_ends_the_session_with_force_off(fake_hd, monkeypatch, tick):
     monkeypatch.setenv("FAKE_HD_DEAD", "slave,700")  # after 0.7 s (priming included) every slave call fails
     fake_hd.reset()
-    res, _ = _teleop(fake_hd, 2.0)
+    res, _ = _teleop(fake_hd, 2.0, tick)
     assert res.ended_by == "device error" and "HD error 0x0302" in res.stop_reason
     assert 400 < res.ticks < 700  # the record goes up to the failing tick
     assert not fake_hd.force_enabled("master") and not fake_hd.force_enabled("slave")
     assert fake_hd.last_torque_mnm("master") == [0.0, 0.0, 0.0]  # the one still answering got zero torque
 
 
-def test_a_servo_loop_that_hangs_is_caught_by_the_main_thread_and_switched_off(fake_hd, monkeypatch):
+def test_a_servo_loop_that_hangs_is_caught_by_the_main_thread_and_switched_off(fake_hd, monkeypatch, tick):
     monkeypatch.setenv("FAKE_HD_STALL_MS", "600")  # the scheduler stops calling the callback
     fake_hd.reset()
     t0 = time.perf_counter()
-    res, _ = _teleop(fake_hd, 3.0)
+    res, _ = _teleop(fake_hd, 3.0, tick)
     assert res.ended_by == "servo stalled" and time.perf_counter() - t0 < 2.5
     assert 400 < res.ticks <= 600
     assert not fake_hd.force_enabled("master") and not fake_hd.force_enabled("slave")

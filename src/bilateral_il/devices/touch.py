@@ -37,7 +37,8 @@ TORQUE_MAP = JOINT_MAP.T.copy()
 _TORQUE_MAP_INV = np.linalg.inv(TORQUE_MAP)
 MNM_PER_NM = 1000.0
 
-_CALIBRATION = {
+#: hdCheckCalibration's answers in words.
+CALIBRATION = {
     hdapi.HD_CALIBRATION_OK: "ok",
     hdapi.HD_CALIBRATION_NEEDS_UPDATE: "needs an update (put the stylus in the inkwell)",
     hdapi.HD_CALIBRATION_NEEDS_MANUAL_INPUT: "needs manual calibration (run Touch Diagnostic)",
@@ -57,6 +58,14 @@ def ours_to_hd_mnm(tau_nm: np.ndarray) -> np.ndarray:
 def hd_mnm_to_ours(tau_hd_mnm: np.ndarray) -> np.ndarray:
     """Our joint torques ``(3,)`` [N m] from HD joint torques ``(3,)`` [mN m]."""
     return _TORQUE_MAP_INV @ (np.asarray(tau_hd_mnm, dtype=float) / MNM_PER_NM)
+
+
+def calibration_problem(name: str, code: int) -> str:
+    """The refusal for device ``name`` whose ``hdCheckCalibration`` said ``code`` ("" if ok)."""
+    if code == hdapi.HD_CALIBRATION_OK:
+        return ""
+    state = CALIBRATION.get(code, f"unknown calibration state 0x{code:04x}")
+    return f"Touch device {name!r} is not calibrated: {state}"
 
 
 @DEVICES.register("touch")
@@ -111,11 +120,15 @@ class TouchDevice(Device):
         lib.hdMakeCurrentDevice(self.handle)
         lib.hdDisable(hdapi.HD_FORCE_OUTPUT)
 
+    def calibration_code(self) -> int:
+        """``hdCheckCalibration``'s answer (``HD_CALIBRATION_*``)."""
+        self._current()
+        return int(self.lib.hdCheckCalibration())
+
     def calibration(self) -> str:
         """``hdCheckCalibration`` in words: ``"ok"`` or what is needed."""
-        self._current()
-        code = int(self.lib.hdCheckCalibration())
-        return _CALIBRATION.get(code, f"unknown calibration state 0x{code:04x}")
+        code = self.calibration_code()
+        return CALIBRATION.get(code, f"unknown calibration state 0x{code:04x}")
 
     def disconnect(self) -> None:
         """Motors off (``hdDisable(HD_FORCE_OUTPUT)``), then ``hdDisableDevice``."""

@@ -43,10 +43,35 @@ def _touch_controller(controller):
     return replace(controller, torque_limit_nm=(TOUCH_TORQUE_LIMIT_NM,) * 3)
 
 
+def _check_tick(tick: str) -> None:
+    if tick not in ("auto", "c", "python"):
+        raise ValueError(f"tick must be 'auto', 'c' or 'python', got {tick!r}")
+
+
+def _touch_tick_in_c(tick: str) -> bool:
+    """Whether a Touch session runs the C servo shim (runtime/hdservo.py): "auto" where it
+    builds (else the Python session, with the compiled loop's note), "c" always (an error
+    where it cannot), "python" never."""
+    if tick == "python":
+        return False
+    from bilateral_il.runtime import hdservo
+
+    why = hdservo.available()
+    if why and tick == "c":
+        raise UserError(f"the C servo shim cannot run here: {why}")
+    return why is None
+
+
 def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, master: str | None = None,
                     slave: str | None = None, libhd: str | None = None,
-                    session: SessionSettings | None = None) -> tuple[SessionResult, dict]:  # fmt: skip
-    """4ch teleoperation in real time; ``settings`` a :class:`~bilateral_il.teleop.loop.TeleopSettings`."""
+                    session: SessionSettings | None = None,
+                    tick: str = "auto") -> tuple[SessionResult, dict]:  # fmt: skip
+    """4ch teleoperation in real time; ``settings`` a :class:`~bilateral_il.teleop.loop.TeleopSettings`.
+
+    On a Touch the 1 kHz tick runs in C inside the HD servo loop (``tick`` "auto" or "c",
+    :mod:`bilateral_il.runtime.hdservo`); "python" runs the Python session instead.
+    """
+    _check_tick(tick)
     ss = session or default_session(device, settings.duration_s)
     steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
     controller = settings.controller
@@ -63,8 +88,14 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
     from bilateral_il.execution.watchdog import WatchdogConfig
 
     wd = WatchdogConfig(torque_limit_nm=controller.torque_limit_nm)
-    step = TeleopStep(controller, wd, steps)
-    result = Session(plant, step, ss).run()
+    if device == "touch" and _touch_tick_in_c(tick):
+        from bilateral_il.control import FourChannelBilateral
+        from bilateral_il.runtime.hdservo import HdRun
+
+        result = HdRun(plant, FourChannelBilateral(controller, 1), wd, ss).run()
+    else:
+        result = Session(plant, TeleopStep(controller, wd, steps), ss).run()
+    meta["servo"] = result.realtime.get("servo", "python")
     meta.update(controller=controller.to_dict(), session=vars(ss).copy(), ended_by=result.ended_by,
                 stop_reason=result.stop_reason, stop_time_s=result.stop_time_s)  # fmt: skip
     return result, meta
@@ -80,9 +111,10 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     """Autonomous execution in real time; ``settings`` a :class:`~bilateral_il.execution.runner.RunSettings`.
 
     On ``sim-realtime`` with a policy latency of at least 1 ms (and the compiled loop
-    available) the 1 kHz tick runs in C (:mod:`bilateral_il.runtime.servo`); otherwise, and
-    on a Touch, the Python session runs it. ``tick`` "python" forces the Python session
-    (benchmarks compare the two), "c" the C tick (an error where it cannot run).
+    available) the 1 kHz tick runs in C (:mod:`bilateral_il.runtime.servo`); on a Touch it
+    runs in C inside the HD servo loop (:mod:`bilateral_il.runtime.hdservo`); otherwise the
+    Python session runs it. ``tick`` "python" forces the Python session (benchmarks compare
+    the two), "c" the C tick (an error where it cannot run).
 
     Returns ``(RunResult, SessionResult)``; the RunResult's meta matches the batch runner's.
     """
@@ -91,8 +123,7 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     from bilateral_il.execution.runner import RunResult
 
     check_compatible(settings.command, policy.kind)
-    if tick not in ("auto", "c", "python"):
-        raise ValueError(f"tick must be 'auto', 'c' or 'python', got {tick!r}")
+    _check_tick(tick)
     if device == "sim-realtime" and tick != "python" and (tick == "c" or settings.policy_latency_ms >= 1):
         from bilateral_il.runtime import servo
 
@@ -105,20 +136,39 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
         settings = replace(settings, controller=_touch_controller(settings.controller))
     else:
         plant = SimSlavePlant(schedule, seed, settings, steps)
-    worker = PolicyWorker(policy)
-    step = AutonomousStep(settings, worker, steps)
-    res = Session(plant, step, ss, worker).run()
-    meta = {"device": device, **run_meta(settings, schedule, seed, policy.kind, step.period, res.stop_reason,
+    if device == "touch" and _touch_tick_in_c(tick):
+        res, period = _touch_run_c(policy, settings, plant, ss)
+    else:
+        worker = PolicyWorker(policy)
+        step = AutonomousStep(settings, worker, steps)
+        res, period = Session(plant, step, ss, worker).run(), step.period
+        res.realtime.update(policy_misses=step.policy_misses, policy_requests=step.policy_requests,
+                            late_predictions=step.late_predictions, servo="python")  # fmt: skip
+    rt = res.realtime
+    meta = {"device": device, **run_meta(settings, schedule, seed, policy.kind, period, res.stop_reason,
                                           res.stop_time_s, duration_s=ss.duration_s)}  # fmt: skip
-    meta.update(ended_by=res.ended_by, session=vars(ss).copy(), policy_requests=step.policy_requests,
-                policy_misses=step.policy_misses, late_predictions=step.late_predictions)  # fmt: skip
+    meta.update(ended_by=res.ended_by, session=vars(ss).copy(), policy_requests=rt["policy_requests"],
+                policy_misses=rt["policy_misses"], late_predictions=rt["late_predictions"],
+                servo=rt["servo"])  # fmt: skip
     if device == "touch":
         meta.update(slave=slave, libhd=plant.lib.path)
         del meta["sim"]
-    res.realtime["policy_misses"] = step.policy_misses
-    res.realtime["policy_requests"] = step.policy_requests
-    res.realtime["late_predictions"] = step.late_predictions
     return RunResult(res.record, meta, res.stop_reason), res
+
+
+def _touch_run_c(policy, settings, plant: TouchPlant, ss: SessionSettings) -> tuple[SessionResult, int]:
+    """An autonomous run on one Touch with the C servo shim and the policy beside it."""
+    from bilateral_il.control import CommandFollower
+    from bilateral_il.execution.kernel import policy_period_steps
+    from bilateral_il.runtime.hdservo import HdRun
+
+    if settings.link.delay_steps:
+        raise UserError("the real-time runtime has no simulated policy-slave link delay "
+                        "(RunSettings.link); it is for the batch simulator (--device sim)")  # fmt: skip
+    period = policy_period_steps(policy)
+    settings.check_period(period)
+    follower = CommandFollower(settings.controller, 1)
+    return HdRun(plant, follower, settings.watchdog, ss, follow=(settings, policy, period)).run(), period
 
 
 def hardware_run_metrics(result, task, references) -> dict:

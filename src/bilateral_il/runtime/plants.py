@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from bilateral_il.devices import hdapi
-from bilateral_il.devices.touch import TouchDevice
+from bilateral_il.devices.touch import TouchDevice, calibration_problem
 from bilateral_il.runtime.clocks import PacedLoop, ServoLoop
 from bilateral_il.signals import COLUMNS, CONTROL_PERIOD_S
 from bilateral_il.task import HeightSchedule
@@ -43,12 +43,8 @@ class TouchPlant:
         return ServoLoop(self.lib, self.devices)
 
     def calibration_problems(self) -> list[str]:
-        out = []
-        for d in self.devices:
-            state = d.calibration()
-            if state != "ok":
-                out.append(f"Touch device {d.name!r} is not calibrated: {state}")
-        return out
+        problems = (calibration_problem(d.name, d.calibration_code()) for d in self.devices)
+        return [p for p in problems if p]
 
     def read(self) -> np.ndarray:
         return np.concatenate([d.get_observation() for d in self.devices])

@@ -37,7 +37,7 @@ DEFAULT_REALTIME_LATENCY_MS = 5
 
 
 class RtShared(ctypes.Structure):
-    """Mirror of ``RtShared`` in fastloop.c (checked field by field at load)."""
+    """Mirror of ``RtShared`` in servo_handoff.h (checked field by field at load)."""
 
     _fields_ = [
         ("req_seq", ctypes.c_uint64), ("req_k", ctypes.c_int64), ("s_res", ctypes.c_double * 9),
@@ -64,10 +64,24 @@ def available() -> str | None:
     return None
 
 
-class _PolicySide(threading.Thread):
-    """The policy thread: waits for a request, runs the kernel, publishes the command."""
+def bind_rt(lib: ctypes.CDLL) -> ctypes.CDLL:
+    """Declare the real-time thread's and the handoff's C functions (servo_rt.c) on ``lib``."""
+    ptr = [ctypes.POINTER(RtShared)]
+    lib.rt_init.argtypes = lib.rt_start.argtypes = lib.rt_join.argtypes = lib.rt_free.argtypes = ptr
+    lib.rt_wait.argtypes = [ctypes.POINTER(RtShared), ctypes.c_double]
+    lib.rt_now_ns.restype = ctypes.c_int64
+    return lib
 
-    def __init__(self, lib, sh: RtShared, kernel: PolicyKernel) -> None:
+
+class PolicySide(threading.Thread):
+    """The policy thread: waits for a request, runs the kernel, publishes the command.
+
+    ``kernel`` is the run's :class:`PolicyKernel`, or a function that makes it from the start
+    pose ``(1, 3)``, called at the first request (on a Touch the start pose is known only
+    once priming has read it: the first request's S_res is that pose at rest).
+    """
+
+    def __init__(self, lib, sh: RtShared, kernel) -> None:
         super().__init__(name="policy", daemon=True)
         self.lib, self.sh, self.kernel = lib, sh, kernel
         self.answers: dict[int, tuple[np.ndarray | None, np.ndarray]] = {}  # k0 -> (Ŝ, M̂)
@@ -105,6 +119,8 @@ class _PolicySide(threading.Thread):
             if req is None or req[0] == last:
                 continue
             k0, s_res = req
+            if not isinstance(kernel, PolicyKernel):
+                kernel = self.kernel = kernel(s_res[None, :3])
             if last >= 0 and k0 != last + period:  # requests went unanswered: Ŝ is for another instant
                 kernel.forget_correction()
             last = k0
@@ -150,10 +166,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     policy.reset(1)
     kernel = PolicyKernel(policy, s, theta0)
     slaves = CompiledSlaves(s, [schedule], [seed], theta0, steps, kernel.lpf_per_ms, 1, period)
-    lib = slaves._lib
-    lib.rt_start.argtypes = lib.rt_join.argtypes = lib.rt_free.argtypes = [ctypes.POINTER(RtShared)]
-    lib.rt_wait.argtypes = [ctypes.POINTER(RtShared), ctypes.c_double]
-    lib.rt_now_ns.restype = ctypes.c_int64
+    lib = bind_rt(slaves._lib)
     start_ns = np.zeros(steps, dtype=np.int64)
     taken = np.full(steps // period + 1, -1, dtype=np.int64)
     sh = RtShared()
@@ -162,7 +175,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     sh.npred = 9 if policy.kind == "s2m" else 18
     sh.start_ns, sh.taken_tick = start_ns.ctypes.data_as(_I64P), taken.ctypes.data_as(_I64P)
     sh.job = ctypes.addressof(slaves.job)  # the tick reads its constants and writes the record
-    side = _PolicySide(lib, sh, kernel)
+    side = PolicySide(lib, sh, kernel)
     ended_by = "completed"
     old = {}
 
@@ -204,7 +217,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     for col, key in names.items():
         rec[col] = out[key]
     taken_answers = {k0: v for k0, v in side.answers.items() if taken[k0 // period] >= 0}  # (not the missed)
-    _fill_predictions(rec, taken_answers, period, steps)
+    fill_predictions(rec, taken_answers, period, steps)
     rec = {c: v[0, :n] for c, v in rec.items()}
     env = slaves.envs[0]
     if side.error:
@@ -231,7 +244,7 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     return RunResult(rec, meta, reason), session
 
 
-def _fill_predictions(rec: dict, answers: dict, period: int, steps: int) -> None:
+def fill_predictions(rec: dict, answers: dict, period: int, steps: int) -> None:
     """Ŝ/M̂ recorded as the batch runners do: each from the frame it is for (k0 + P − 1) on."""
     held: tuple | None = None
     for k0 in range(0, steps, period):

@@ -65,6 +65,11 @@ class SessionResult:
     extra: dict = field(default_factory=dict)
 
 
+def rest_problem(motion_rad: float) -> str:
+    """The at-rest check's refusal: a device moved ``motion_rad`` while priming."""
+    return f"a device moved {motion_rad:.3f} rad while priming; hold both still (at rest) and start again"
+
+
 class Session:
     """Runs ``step`` on ``plant`` at 1 kHz (see the module docstring)."""
 
@@ -117,10 +122,7 @@ class Session:
     def _go(self, theta: np.ndarray) -> bool:
         problems = self.plant.calibration_problems()
         if self._motion > self.s.rest_tolerance_rad:
-            problems.append(
-                f"a device moved {self._motion:.3f} rad while priming; "
-                "hold both still (at rest) and start again"
-            )
+            problems.append(rest_problem(self._motion))
         if problems:
             self.problem = problems[0]
             return self._last_tick()

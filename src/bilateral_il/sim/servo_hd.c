@@ -141,6 +141,7 @@ static int go(HdServo *s, double theta_in[2][3]) {
   for (int d = 0; d < 2; d++) s->wds[d].stop_step = -1;
   for (int i = 0; i < 9; i++) s->cmd[i] = i < 3 ? theta_in[0][i] : 0.0; /* follow: rest at the start pose */
   handoff_init(&s->ho, s->cmd);
+  memcpy(s->theta0, theta_in, sizeof s->theta0); /* from now on: the pose the estimator started at */
   force_all(s, 1); /* only now that the controller is primed */
   return 1;
 }

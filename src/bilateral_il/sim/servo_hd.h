@@ -66,7 +66,7 @@ typedef struct {
   uint32_t calib[2];
   int64_t k, j, stop_at;
   unsigned long sched;
-  double motion, theta0[2][3];
+  double motion, theta0[2][3]; /* the first reading; after priming the estimator's start pose */
   double theta[2][3], omega[2][3], tau_res[2][3], theta_prev[2][3], lpf_y[2][3], applied[2][3];
   double cmd[9];
   WdState wds[2];

@@ -80,6 +80,7 @@ typedef struct {
     double hand[5]; /* amp, freq, k, d (joint in hand_joint) */
     int hand_joint, has_hand;
     long frames, errors;
+    long enabled_at; /* frames closed when force output was last enabled; -1 never */
 } Device;
 
 static Device dev[MAX_DEV];
@@ -250,6 +251,7 @@ HHD hdInitDevice(HDstring name) {
         if (strcmp(dev[i].name, want) == 0) { /* opened at rest on its stops (stylus in the inkwell) */
             for (int j = 0; j < 3; j++) dev[i].q[j] = j ? q_stop[j] : 0.0, dev[i].qd[j] = 0.0;
             dev[i].open = 1;
+            dev[i].enabled_at = -1;
             current = (HHD)i;
             return (HHD)i;
         }
@@ -293,6 +295,7 @@ void hdEnable(HDenum cap) {
     if (!d) return set_error(HD_BAD_HANDLE);
     if (cap != HD_FORCE_OUTPUT) return set_error(HD_INVALID_ENUM);
     d->force = 1;
+    d->enabled_at = d->frames;
     write_state(); /* so a test sees when a session is running (force on) */
 }
 
@@ -414,6 +417,11 @@ void fakehd_joint_angles(const char *name, double *out) {
 long fakehd_frames(const char *name) {
     Device *d = by_name(name);
     return d ? d->frames : -1;
+}
+
+long fakehd_force_enabled_at(const char *name) {
+    Device *d = by_name(name);
+    return d ? d->enabled_at : -2;
 }
 
 long fakehd_errors(const char *name) {
