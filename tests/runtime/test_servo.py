@@ -139,3 +139,24 @@ def test_run_trials_on_sim_realtime_one_after_another(tmp_path, capsys):
         assert meta["servo"] == "C" and meta["policy_latency_ms"] == servo.DEFAULT_REALTIME_LATENCY_MS
         assert meta["seed"] == seed
     assert "C tick" in capsys.readouterr().out
+
+
+def test_teleop_on_sim_realtime_ticks_in_c_and_gives_the_batch_record():
+    from bilateral_il.runtime.api import realtime_teleop
+    from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+    s = TeleopSettings(duration_s=1.2)
+    res, meta = realtime_teleop("sim-realtime", s, H45, 5)
+    rt = res.realtime
+    assert res.ended_by == "completed" and rt["servo"] == "C" and meta["servo"] == "C" and rt["ticks"] == 1200
+    assert 900 < rt["period_p50_us"] < 1100
+    for engine in ("c", "python"):  # the compiled batch loop, and the Python reference with the env alone
+        batch = run_teleop([H45], [5], s, engine=engine)[0][0]
+        assert set(batch) == set(res.record)
+        for name in batch:
+            assert np.abs(batch[name] - res.record[name]).max() <= 1e-9, (engine, name)
+    assert meta["operator"] == run_teleop([H45], [5], s)[1][0]["operator"]
+    # the virtual operator lowered the stylus (2 cm in 1.2 s) and the slave went with the master
+    tip = res.record["truth.stylus_tip_m"]
+    assert tip[0, 2] - tip[-1, 2] > 0.02
+    assert np.abs(res.record["action"][:, :3] - res.record["observation.state"][:, :3]).max() < 0.01

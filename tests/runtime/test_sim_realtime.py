@@ -46,9 +46,8 @@ def test_teleop_and_run_commands_on_sim_realtime(tmp_path, capsys, demo):
     out = tmp_path / "teleop"
     assert main(["teleop", "--device", "sim-realtime", "--duration-s", "1", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert (
-        summary["device"] == "sim-realtime" and summary["realtime"]["ticks"] == 1 + 1000 + 1
-    )  # priming, controlled, last
+    assert summary["device"] == "sim-realtime" and summary["realtime"]["servo"] == "C"
+    assert summary["realtime"]["ticks"] == 1000  # the batch loop's tick: no priming tick, no last one
     assert {"timing.png", "pen_trace.png", "record.npz"} <= {p.name for p in out.iterdir()}
     rec = np.load(out / "record.npz")
     assert "truth.pen_tip_m" in rec.files and len(rec["action"]) == 1000

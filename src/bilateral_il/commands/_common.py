@@ -166,11 +166,11 @@ link_delay_ms = Number(int, low=0, high=MAX_DELAY_MS)
 def add_policy_latency_argument(p: argparse.ArgumentParser, realtime: bool = False) -> None:
     """``--policy-latency-ms MS``: RunSettings.policy_latency_ms (DESIGN.md §8); with
     ``realtime`` its default is None (the command picks: 0 in the batch simulator, the
-    real-time default on --device sim-realtime)."""
+    real-time default on --device sim-realtime and touch)."""
     from bilateral_il.execution.runner import MAX_POLICY_LATENCY_MS
     from bilateral_il.runtime.servo import DEFAULT_REALTIME_LATENCY_MS
 
-    default = (f"0 with --device sim or touch, {DEFAULT_REALTIME_LATENCY_MS} with --device sim-realtime"
+    default = (f"0 with --device sim, {DEFAULT_REALTIME_LATENCY_MS} with --device sim-realtime or touch"
                if realtime else "0")  # fmt: skip
     p.add_argument("--policy-latency-ms", type=Number(int, low=0, high=MAX_POLICY_LATENCY_MS),
                    default=None if realtime else 0, metavar="MS",

@@ -137,7 +137,7 @@ def _latency(args: argparse.Namespace) -> int:
         return args.policy_latency_ms
     from bilateral_il.runtime.servo import DEFAULT_REALTIME_LATENCY_MS
 
-    return DEFAULT_REALTIME_LATENCY_MS if args.device == "sim-realtime" else 0
+    return DEFAULT_REALTIME_LATENCY_MS if args.device in ("sim-realtime", "touch") else 0
 
 
 def _run_realtime(

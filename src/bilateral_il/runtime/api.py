@@ -68,27 +68,41 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
                     tick: str = "auto") -> tuple[SessionResult, dict]:  # fmt: skip
     """4ch teleoperation in real time; ``settings`` a :class:`~bilateral_il.teleop.loop.TeleopSettings`.
 
-    On a Touch the 1 kHz tick runs in C inside the HD servo loop (``tick`` "auto" or "c",
-    :mod:`bilateral_il.runtime.hdservo`); "python" runs the Python session instead.
+    The 1 kHz tick runs in C (``tick`` "auto" or "c"): on a Touch inside the HD servo loop
+    (:mod:`bilateral_il.runtime.hdservo`), on sim-realtime the batch loop's tick with the
+    virtual operator on a C thread (:func:`bilateral_il.runtime.servo.servo_teleop`; its
+    record is the batch loop's for the same seed). "python" runs the Python session instead
+    (and "auto" does where the compiled loop cannot run the settings).
     """
     _check_tick(tick)
     ss = session or default_session(device, settings.duration_s)
     steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
     controller = settings.controller
     meta: dict = {"device": device, "duration_s": ss.duration_s, "package_version": __version__}
+    sim_c = None
     if device == "touch":
         plant = _touch_plant([master, slave], libhd)
         controller = _touch_controller(controller)
         meta.update(master=master, slave=slave, libhd=plant.lib.path)
     else:
-        plant = SimTeleopPlant(schedule, seed, settings, steps)
+        if tick != "python":  # the batch loop's tick in C on a thread of its own (runtime/servo.py)
+            from bilateral_il.runtime.servo import servo_teleop
+
+            sim_c = servo_teleop(settings, schedule, seed, ss.duration_s)
+            if sim_c is None and tick == "c":
+                raise UserError("the compiled teleop loop cannot run these settings on sim-realtime")
+        trial = sim_c[1] if sim_c is not None else None
+        if sim_c is None:
+            plant = SimTeleopPlant(schedule, seed, settings, steps)
+            trial = plant.trial
         meta.update(paper_height_mm=schedule.initial_mm, height_schedule=schedule.label(), seed=int(seed),
-                    operator=plant.trial, sim=settings.sim.to_dict(),
-                    task=settings.task.to_dict())  # fmt: skip
+                    operator=trial, sim=settings.sim.to_dict(), task=settings.task.to_dict())  # fmt: skip
     from bilateral_il.execution.watchdog import WatchdogConfig
 
     wd = WatchdogConfig(torque_limit_nm=controller.torque_limit_nm)
-    if device == "touch" and _touch_tick_in_c(tick):
+    if device != "touch" and sim_c is not None:
+        result = sim_c[0]
+    elif device == "touch" and _touch_tick_in_c(tick):
         from bilateral_il.control import FourChannelBilateral
         from bilateral_il.runtime.hdservo import HdRun
 

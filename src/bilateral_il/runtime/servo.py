@@ -68,9 +68,80 @@ def bind_rt(lib: ctypes.CDLL) -> ctypes.CDLL:
     """Declare the real-time thread's and the handoff's C functions (servo_rt.c) on ``lib``."""
     ptr = [ctypes.POINTER(RtShared)]
     lib.rt_init.argtypes = lib.rt_start.argtypes = lib.rt_join.argtypes = lib.rt_free.argtypes = ptr
+    lib.rt_start_teleop.argtypes = ptr
     lib.rt_wait.argtypes = [ctypes.POINTER(RtShared), ctypes.c_double]
     lib.rt_now_ns.restype = ctypes.c_int64
     return lib
+
+
+def drive(lib, sh: RtShared, start, steps: int, side: threading.Thread | None = None) -> str:
+    """Start the C thread (``start``: ``rt_start`` or ``rt_start_teleop``) and the policy
+    ``side``, wait for ``steps`` ticks, then join both and free the handoff; returns how it
+    ended ("completed", or "SIGINT"/"SIGTERM": a signal ends the ticks early)."""
+    ended_by = "completed"
+    old = {}
+
+    def on_signal(signum, frame) -> None:
+        nonlocal ended_by
+        ended_by = signal.Signals(signum).name
+        sh.stop = 1
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
+    started = False
+    try:
+        if start(ctypes.byref(sh)) != 0:
+            raise OSError("could not start the servo thread")
+        started = True
+        if side is not None:
+            side.start()
+        while sh.tick < steps and not sh.stop:
+            time.sleep(0.02)
+    finally:
+        if started:
+            sh.stop = 1 if sh.tick < steps else sh.stop  # an exception here: end the ticks too
+            lib.rt_join(ctypes.byref(sh))
+        if side is not None:
+            side.done = True
+            if side.is_alive():
+                side.join(2.0)
+        if side is None or not side.is_alive():  # else it may still wait on the semaphore: leave it
+            lib.rt_free(ctypes.byref(sh))
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return ended_by
+
+
+def servo_teleop(settings, schedule, seed: int, duration_s: float) -> tuple[SessionResult, dict] | None:
+    """4ch teleoperation on sim-realtime with the tick in C: the batch loop's own tick
+    (``fl_tick``: encoders, estimator, 4ch law, the virtual operator, world step, recording)
+    on a C thread once per millisecond of the wall clock. Returns ``(SessionResult, the
+    operator's draw)``, or None where the compiled loop cannot run these settings (the
+    caller runs the Python session). The record is the batch loop's for the same seed."""
+    from bilateral_il.sim import fastloop
+    from bilateral_il.teleop.loop import records_from_c
+
+    if fastloop.unsupported_reason(settings, [schedule]) is not None or available() is not None:
+        return None
+    steps = max(1, int(round(duration_s / CONTROL_PERIOD_S)))
+    tj = fastloop.TeleopJob([schedule], [seed], settings, steps)
+    lib = bind_rt(fastloop.library())
+    start_ns = np.zeros(steps, dtype=np.int64)
+    sh = RtShared()
+    sh.period, sh.nticks = 1, steps
+    sh.start_ns = start_ns.ctypes.data_as(_I64P)
+    sh.job = ctypes.addressof(tj.job)
+    ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
+    n = int(sh.tick)
+    record = {c: v[:n] for c, v in records_from_c(tj.out)[0].items()}
+    timer = TickTimer(steps)
+    timer.start_ns[:n], timer.n = start_ns[:n], n
+    rt = timer.stats()
+    rt.update(scheduling="SCHED_FIFO 50" if sh.fifo else "SCHED_OTHER", servo="C")
+    result = SessionResult(record, ended_by, "" if ended_by == "completed" else ended_by, None, n, rt,
+                           timer.periods_us(), {"latencies_s": []})  # fmt: skip
+    return result, tj.op.trials.episode(0)
 
 
 class PolicySide(threading.Thread):
@@ -176,36 +247,9 @@ def servo_run(policy, settings, schedule, seed: int, duration_s: float | None = 
     sh.start_ns, sh.taken_tick = start_ns.ctypes.data_as(_I64P), taken.ctypes.data_as(_I64P)
     sh.job = ctypes.addressof(slaves.job)  # the tick reads its constants and writes the record
     side = PolicySide(lib, sh, kernel)
-    ended_by = "completed"
-    old = {}
-
-    def on_signal(signum, frame) -> None:
-        nonlocal ended_by
-        ended_by = signal.Signals(signum).name
-        sh.stop = 1
-
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, on_signal)
-    started = False
     try:
-        if lib.rt_start(ctypes.byref(sh)) != 0:
-            raise OSError("could not start the servo thread")
-        started = True
-        side.start()
-        while sh.tick < steps and not sh.stop:
-            time.sleep(0.02)
+        ended_by = drive(lib, sh, lib.rt_start, steps, side)
     finally:
-        if started:
-            sh.stop = 1 if sh.tick < steps else sh.stop  # an exception here: end the ticks too
-            lib.rt_join(ctypes.byref(sh))
-        side.done = True
-        if side.is_alive():
-            side.join(2.0)
-        if not side.is_alive():  # else it may still wait on the semaphore: leave it allocated
-            lib.rt_free(ctypes.byref(sh))
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
         slaves.close()
     n = int(sh.tick)
     rec = allocate(RUN_COLUMNS, steps, batch_size=1)

@@ -58,6 +58,15 @@ typedef struct {
   int maxdepth;
 } FlJob;
 
+/* One env of teleoperation between ticks (C only): the controller's state (rows 0 master,
+   1 slave), the operator's hand force and phase, the master's Jacobian, the paper's events. */
+typedef struct {
+  double theta[2][3], omega[2][3], tau_res[2][3], theta_prev[2][3], lpf_y[2][3], applied[2][3];
+  double hand_force[3], jac[3][3];
+  int jac_valid, ring_k, phase, drawing, ramped, ev;
+  double z_int, draw_start, op_t, cur_height;
+} FlEnv;
+
 /* One env of autonomous execution: the slave's estimator, the torque applied over the last
    period, the command of the last frame, its watchdog, the paper's height events. */
 typedef struct {
@@ -98,6 +107,10 @@ typedef struct {
   const double *pred;
   int npred;
 } FrHold;
+
+/* One 1 ms tick of teleoperation env e at frame k, and its start (fastloop.c). */
+void fl_begin(const FlJob *j, int e, FlEnv *st);
+void fl_tick(const FlJob *j, int e, int k, FlEnv *st);
 
 /* One 1 ms tick of autonomous env e at frame k (fastloop.c). */
 void fr_tick(const FrJob *j, int e, int k, const FrHold *h);

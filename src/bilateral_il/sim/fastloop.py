@@ -435,6 +435,71 @@ def fill_law(law: Law, ctrl) -> None:
     law.ctrl_limit[:] = [float(v) for v in ctrl.limit]
 
 
+class TeleopJob:
+    """A filled ``FlJob`` for B envs, with everything it points into kept alive.
+
+    Attributes: ``job`` (the ctypes struct), ``out`` (the ``(B, T, k)`` output arrays the C
+    loop writes), ``op`` (the virtual operator's draw), ``contact_time`` ``(B,)``.
+    The batch (:func:`run_teleop_c`) runs all its steps at once; sim-realtime's C thread
+    (``rt_start_teleop``, runtime/servo.py) ticks env 0 once per millisecond.
+    """
+
+    def __init__(self, schedules, seeds: list[int], settings, steps: int) -> None:
+        s = settings
+        b = len(seeds)
+        sim, cc, oc = s.sim, s.controller, s.operator
+        world = TouchWorld(1, sim)  # the single-env model every env's MjData shares
+        trials = draw_trials(oc, seeds)
+        heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
+        op = VirtualOperator(trials, heights0, oc, s.task, CONTROL_PERIOD_S)
+        theta0 = op.start_theta()  # (B, 3)
+        ctrl = FourChannelBilateral(cc, b)
+        ctrl.reset(theta0, theta0)
+        lpf_y0 = ctrl.estimator.dob.lpf.y.reshape(2, b, 3).transpose(1, 0, 2)  # (B, 2, 3)
+        tau_rest = ctrl.tau_rest  # (B, 2, 3)
+        datas, noise = env_datas(world, theta0, heights0, seeds, steps)
+        ev_step, ev_h = height_events(schedules, steps)
+        cols = {
+            "obs": (9,), "act_rec": (9,), "ref_m": (3,), "ref_s": (3,), "mot_m": (3,), "mot_s": (3,),
+            "dis_m": (3,), "dis_s": (3,), "th_m": (3,), "th_s": (3,), "hand": (3,), "paper": (3,),
+            "contact": (1,), "pen_tip": (3,), "height": (1,), "stylus_tip": (3,),
+        }  # fmt: skip
+        out = {k: np.empty((b, steps) + shape) for k, shape in cols.items()}
+        contact_time = np.full(b, np.nan)
+        maxdepth = int(trials.reaction_delay_steps.max()) + 1
+        felt = np.zeros((b, maxdepth))
+        # per-env operator parameters, as the Python operator holds them
+        per_env = dict(
+            period=_arr(trials.period_s), amplitude=_arr(trials.amplitude_rad),
+            center=_arr(trials.center_rad), press=_arr(trials.press_force_n), radius=_arr(op.radius),
+            z_int0=_arr(op.z_int),
+            tremor_m=_arr(op._tremor_m[:, 0]), two_pi_hz=_arr(op._two_pi_hz[:, 0]),
+            tremor_phase=_arr(trials.tremor_phase),
+        )  # fmt: skip
+        delay = _arr(trials.reaction_delay_steps, np.int64)
+        theta0, lpf_y0, tau_rest, ev_h = _arr(theta0), _arr(lpf_y0), _arr(tau_rest), _arr(ev_h)
+        data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in datas])
+        job = _Job()
+        fill_job_header(job, world, sim, ctrl, data_ptrs, steps)
+        job.l1, job.l2 = kinematics.GEOMETRY.link1_m, kinematics.GEOMETRY.link2_m
+        job.dt = op.dt
+        job.hand_k, job.hand_d = oc.hand_stiffness_n_m, oc.hand_damping_ns_m
+        job.force_gain, job.descend_speed = oc.force_gain_m_ns, oc.descend_speed_m_s
+        job.settle_s = oc.settle_s
+        for name, a in per_env.items():
+            setattr(job, name, _ptr(a))
+        job.delay_steps = _ptr(delay, _I64)
+        job.theta0, job.lpf_y0, job.tau_rest, job.noise = (_ptr(a) for a in (theta0, lpf_y0, tau_rest, noise))
+        job.nev, job.ev_step, job.ev_height = len(ev_step), _ptr(ev_step, _I64), _ptr(ev_h)
+        for name, a in out.items():
+            setattr(job, name, _ptr(a))
+        job.contact_time, job.felt, job.maxdepth = _ptr(contact_time), _ptr(felt), maxdepth
+        self.job, self.out, self.op, self.contact_time = job, out, op, contact_time
+        # what the job points into, kept alive as long as the job
+        self._keep = (world, datas, data_ptrs, noise, per_env, delay, theta0, lpf_y0, tau_rest, ev_step, ev_h,
+                      felt)  # fmt: skip
+
+
 def run_teleop_c(
     schedules, seeds: list[int], settings, steps: int,
     progress: Callable[[int], None] | None = None, threads: int | None = None,
@@ -444,57 +509,12 @@ def run_teleop_c(
     ``threads`` (default: the CPUs this process may use, at most B) run blocks of envs.
     """
     lib = library()
-    s = settings
     b = len(seeds)
-    sim, cc, oc = s.sim, s.controller, s.operator
-    world = TouchWorld(1, sim)  # the single-env model every env's MjData shares
-    trials = draw_trials(oc, seeds)
-    heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
-    op = VirtualOperator(trials, heights0, oc, s.task, CONTROL_PERIOD_S)
-    theta0 = op.start_theta()  # (B, 3)
-    ctrl = FourChannelBilateral(cc, b)
-    ctrl.reset(theta0, theta0)
-    lpf_y0 = ctrl.estimator.dob.lpf.y.reshape(2, b, 3).transpose(1, 0, 2)  # (B, 2, 3)
-    tau_rest = ctrl.tau_rest  # (B, 2, 3)
-    datas, noise = env_datas(world, theta0, heights0, seeds, steps)
-    ev_step, ev_h = height_events(schedules, steps)
-    cols = {
-        "obs": (9,), "act_rec": (9,), "ref_m": (3,), "ref_s": (3,), "mot_m": (3,), "mot_s": (3,),
-        "dis_m": (3,), "dis_s": (3,), "th_m": (3,), "th_s": (3,), "hand": (3,), "paper": (3,),
-        "contact": (1,), "pen_tip": (3,), "height": (1,), "stylus_tip": (3,),
-    }  # fmt: skip
-    out = {k: np.empty((b, steps) + shape) for k, shape in cols.items()}
-    contact_time = np.full(b, np.nan)
-    maxdepth = int(trials.reaction_delay_steps.max()) + 1
-    felt = np.zeros((b, maxdepth))
-    # per-env operator parameters, as the Python operator holds them
-    per_env = dict(
-        period=_arr(trials.period_s), amplitude=_arr(trials.amplitude_rad), center=_arr(trials.center_rad),
-        press=_arr(trials.press_force_n), radius=_arr(op.radius), z_int0=_arr(op.z_int),
-        tremor_m=_arr(op._tremor_m[:, 0]), two_pi_hz=_arr(op._two_pi_hz[:, 0]),
-        tremor_phase=_arr(trials.tremor_phase),
-    )  # fmt: skip
-    delay = _arr(trials.reaction_delay_steps, np.int64)
-    theta0, lpf_y0, tau_rest, ev_h = _arr(theta0), _arr(lpf_y0), _arr(tau_rest), _arr(ev_h)
-    data_ptrs = (ctypes.c_void_p * b)(*[d._address for d in datas])
-    job = _Job()
-    fill_job_header(job, world, sim, ctrl, data_ptrs, steps)
-    job.l1, job.l2 = kinematics.GEOMETRY.link1_m, kinematics.GEOMETRY.link2_m
-    job.dt = op.dt
-    job.hand_k, job.hand_d = oc.hand_stiffness_n_m, oc.hand_damping_ns_m
-    job.force_gain, job.descend_speed, job.settle_s = oc.force_gain_m_ns, oc.descend_speed_m_s, oc.settle_s
-    for name, a in per_env.items():
-        setattr(job, name, _ptr(a))
-    job.delay_steps = _ptr(delay, _I64)
-    job.theta0, job.lpf_y0, job.tau_rest, job.noise = (_ptr(a) for a in (theta0, lpf_y0, tau_rest, noise))
-    job.nev, job.ev_step, job.ev_height = len(ev_step), _ptr(ev_step, _I64), _ptr(ev_h)
-    for name, a in out.items():
-        setattr(job, name, _ptr(a))
-    job.contact_time, job.felt, job.maxdepth = _ptr(contact_time), _ptr(felt), maxdepth
+    tj = TeleopJob(schedules, seeds, settings, steps)
     n_threads = max(1, min(b, threads or len(os.sched_getaffinity(0))))
 
     def one(i: int) -> None:
-        lib.fl_run_envs(ctypes.byref(job), i, 1)
+        lib.fl_run_envs(ctypes.byref(tj.job), i, 1)
         if progress is not None:
             progress(steps // b if i < b - 1 else steps - (b - 1) * (steps // b))
 
@@ -504,5 +524,4 @@ def run_teleop_c(
     else:
         with ThreadPoolExecutor(n_threads) as pool:
             list(pool.map(one, range(b)))
-    del datas  # after the C loop: the job points into these and the arrays above
-    return out, op, contact_time
+    return tj.out, tj.op, tj.contact_time

@@ -121,3 +121,30 @@ void rt_free(RtShared *sh) {
 }
 
 int64_t rt_now_ns(void) { return now_ns(); }
+
+/* sim-realtime teleoperation: fl_tick (the batch teleop loop's tick, the 4ch law and the
+   virtual operator in C) once per millisecond of the wall clock, env 0 of sh->job (an FlJob). */
+static void *rt_teleop_main(void *arg) {
+  RtShared *sh = (RtShared *)arg;
+  const FlJob *j = (const FlJob *)sh->job;
+  FlEnv st;
+  fl_begin(j, 0, &st);
+  struct timespec next;
+  clock_gettime(CLOCK_MONOTONIC, &next);
+  for (int64_t k = 0; k < sh->nticks; k++) {
+    next_period(&next);
+    sh->start_ns[k] = now_ns();
+    if (__atomic_load_n(&sh->stop, __ATOMIC_ACQUIRE)) break;
+    fl_tick(j, 0, (int)k, &st);
+    __atomic_store_n(&sh->tick, k + 1, __ATOMIC_RELEASE);
+  }
+  return NULL;
+}
+
+/* Start the teleoperation loop thread (as rt_start); 0 on success. */
+int rt_start_teleop(RtShared *sh) {
+  pthread_t *th = (pthread_t *)malloc(sizeof(pthread_t));
+  if (!th) return -1;
+  sh->thread = th;
+  return rt_spawn(th, rt_teleop_main, sh, &sh->fifo);
+}

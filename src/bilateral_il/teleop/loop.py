@@ -140,7 +140,7 @@ def run_teleop(
         why = fastloop.unsupported_reason(s, schedules)
         if why is None:
             out, op, contact_time = fastloop.run_teleop_c(schedules, seeds, s, steps, progress, threads)
-            return _records_c(out), _metas(schedules, seeds, s, op.trials, contact_time)
+            return records_from_c(out), _metas(schedules, seeds, s, op.trials, contact_time)
         if engine == "c":
             raise ValueError(f"the compiled loop cannot run these settings: {why}")
     world = TouchWorld(b, s.sim)
@@ -206,7 +206,7 @@ def run_teleop(
     return _split(buf), _metas(schedules, seeds, s, trials, op.contact_time_s)
 
 
-def _records_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+def records_from_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
     """Per-env records from the C loop's ``(B, T, k)`` outputs (C-contiguous ``(T, k)`` views)."""
     names = {
         "observation.state": "obs", "action": "act_rec",
