@@ -160,3 +160,31 @@ def test_teleop_on_sim_realtime_ticks_in_c_and_gives_the_batch_record():
     tip = res.record["truth.stylus_tip_m"]
     assert tip[0, 2] - tip[-1, 2] > 0.02
     assert np.abs(res.record["action"][:, :3] - res.record["observation.state"][:, :3]).max() < 0.01
+
+
+def test_collect_on_sim_realtime_writes_the_batch_episodes(tmp_path, capsys):
+    from bilateral_il.cli import main
+    from bilateral_il.datasets import load_dataset
+
+    common = [
+        "collect",
+        "--heights-mm",
+        "45",
+        "--trials-per-height",
+        "2",
+        "--duration-s",
+        "0.4",
+        "--seed",
+        "3",
+    ]
+    assert main([*common, "--device", "sim-realtime", "--out", str(tmp_path / "rt")]) == 0
+    assert main([*common, "--device", "sim", "--out", str(tmp_path / "batch")]) == 0
+    rt, batch = load_dataset(tmp_path / "rt"), load_dataset(tmp_path / "batch")
+    assert len(rt.episodes) == len(batch.episodes) == 2
+    for a, b in zip(rt.episodes, batch.episodes, strict=True):
+        assert a.meta["seed"] == b.meta["seed"] and a.meta["device"] == "sim-realtime"
+        assert a.meta["realtime"]["servo"] == "C" and a.meta["realtime"]["ticks"] == 400
+        assert set(a.columns) == set(b.columns)
+        for name in b.columns:
+            assert np.array_equal(a.columns[name], b.columns[name], equal_nan=True), name
+        assert a.meta["operator"] == b.meta["operator"]

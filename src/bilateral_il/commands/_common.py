@@ -122,10 +122,9 @@ def check_output_dir(path: str | os.PathLike[str], overwrite: bool, what: str = 
     return out
 
 
-def add_device_arguments(p: argparse.ArgumentParser, master: bool, realtime_only: bool = False) -> None:
+def add_device_arguments(p: argparse.ArgumentParser, master: bool) -> None:
     """``--device`` (sim, sim-realtime, touch) and the Touch options (docs/hardware.md)."""
-    choices = ["sim", "touch"] if realtime_only else ["sim", "sim-realtime", "touch"]
-    p.add_argument("--device", choices=choices, default="sim",
+    p.add_argument("--device", choices=["sim", "sim-realtime", "touch"], default="sim",
                    help="sim: batch simulator (default); sim-realtime: the simulator paced by the "
                    "wall clock through the real-time runtime; touch: Touch devices")  # fmt: skip
     if master:

@@ -1,7 +1,9 @@
 """``bilateral-il collect``: the paper's demonstrations (Sec. IV-A) as a LeRobot v3 dataset.
 
 With ``--device touch --master NAME --slave NAME`` a person demonstrates on two Touch
-devices instead: one prompted trial per paper height and trial (docs/hardware.md).
+devices instead: one prompted trial per paper height and trial (docs/hardware.md). With
+``--device sim-realtime`` the virtual operator demonstrates in real time, one trial after
+another, the 1 kHz tick in C paced by the wall clock: the same episodes as ``--device sim``.
 
 Defaults follow the paper: paper heights 70, 45 and 19 mm, 5 trials each, 13 s per trial
 at 1 kHz. Episode ``i`` (in height-major order) uses seed ``seed * 10000 + i``, so a
@@ -63,7 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     mode.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
-    add_device_arguments(p, master=True, realtime_only=True)
+    add_device_arguments(p, master=True)
     add_realism_arguments(p)
     add_progress_argument(p)
     p.set_defaults(func=run)
@@ -93,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,
         args.batch_size, args.overwrite, args.append, settings=settings,
+        realtime=args.device == "sim-realtime",
     )  # fmt: skip
     ok = sum(s["all_goals_met"] for s in summaries)
     print(

@@ -91,7 +91,7 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
             sim_c = servo_teleop(settings, schedule, seed, ss.duration_s)
             if sim_c is None and tick == "c":
                 raise UserError("the compiled teleop loop cannot run these settings on sim-realtime")
-        trial = sim_c[1] if sim_c is not None else None
+        trial = sim_c[1].op.trials.episode(0) if sim_c is not None else None
         if sim_c is None:
             plant = SimTeleopPlant(schedule, seed, settings, steps)
             trial = plant.trial

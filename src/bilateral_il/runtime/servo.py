@@ -113,12 +113,13 @@ def drive(lib, sh: RtShared, start, steps: int, side: threading.Thread | None = 
     return ended_by
 
 
-def servo_teleop(settings, schedule, seed: int, duration_s: float) -> tuple[SessionResult, dict] | None:
+def servo_teleop(settings, schedule, seed: int, duration_s: float):
     """4ch teleoperation on sim-realtime with the tick in C: the batch loop's own tick
     (``fl_tick``: encoders, estimator, 4ch law, the virtual operator, world step, recording)
-    on a C thread once per millisecond of the wall clock. Returns ``(SessionResult, the
-    operator's draw)``, or None where the compiled loop cannot run these settings (the
-    caller runs the Python session). The record is the batch loop's for the same seed."""
+    on a C thread once per millisecond of the wall clock. Returns ``(SessionResult,
+    fastloop.TeleopJob)`` (the job holds the operator's draw and the contact time), or None
+    where the compiled loop cannot run these settings (the caller runs the Python session).
+    The record is the batch loop's for the same seed."""
     from bilateral_il.sim import fastloop
     from bilateral_il.teleop.loop import records_from_c
 
@@ -141,7 +142,35 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float) -> tuple[Sess
     rt.update(scheduling="SCHED_FIFO 50" if sh.fifo else "SCHED_OTHER", servo="C")
     result = SessionResult(record, ended_by, "" if ended_by == "completed" else ended_by, None, n, rt,
                            timer.periods_us(), {"latencies_s": []})  # fmt: skip
-    return result, tj.op.trials.episode(0)
+    return result, tj
+
+
+def run_teleop_realtime(schedules, seeds: list[int], settings) -> tuple[list[dict], list[dict]]:
+    """:func:`~bilateral_il.teleop.loop.run_teleop` on sim-realtime: the trials one after
+    another, each with the tick in C in real time; the same records and episode metadata as
+    the batch (plus each trial's ``realtime`` timing). A signal ends the series: the trial it
+    cut is dropped and KeyboardInterrupt raised (the episodes written so far stay)."""
+    from bilateral_il.operator.virtual_operator import draw_trials
+    from bilateral_il.teleop.loop import episode_metas
+
+    records, contact = [], []
+    timing = []
+    for schedule, seed in zip(schedules, seeds, strict=True):
+        got = servo_teleop(settings, schedule, seed, settings.duration_s)
+        if got is None:
+            raise UserError("the compiled teleop loop cannot run these settings on sim-realtime; "
+                            "use --device sim")  # fmt: skip
+        result, tj = got
+        if result.ended_by != "completed":
+            raise KeyboardInterrupt(result.ended_by)
+        records.append(result.record)
+        contact.append(tj.contact_time[0])
+        timing.append(result.realtime)
+    trials = draw_trials(settings.operator, seeds)
+    metas = episode_metas(schedules, seeds, settings, trials, np.array(contact))
+    for meta, rt in zip(metas, timing, strict=True):
+        meta.update(device="sim-realtime", realtime=rt)
+    return records, metas
 
 
 class PolicySide(threading.Thread):

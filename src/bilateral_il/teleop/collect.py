@@ -73,13 +73,14 @@ def default_batch_size(settings: TeleopSettings, schedules: list[HeightSchedule]
 def collect(
     out: str, heights_mm: list[float], trials_per_height: int, duration_s: float, seed: int,
     batch_size: int | None = None, overwrite: bool = False, append: bool = False, quiet: bool = False,
-    settings: TeleopSettings | None = None,
+    settings: TeleopSettings | None = None, realtime: bool = False,
 ) -> list[dict]:  # fmt: skip
     """Collect demonstrations into ``out``; returns each episode's summary.
 
     ``settings`` (operator, sim, controller options; its duration is replaced by
     ``duration_s``) defaults to ``TeleopSettings()``; ``batch_size`` to
-    :func:`default_batch_size`.
+    :func:`default_batch_size`. ``realtime``: sim-realtime, one trial after another with
+    the 1 kHz tick in C paced by the wall clock (runtime/servo.py); the same episodes.
     """
     for h in heights_mm:
         check_height_mm(h)
@@ -93,7 +94,9 @@ def collect(
     settings = dataclasses.replace(settings or TeleopSettings(), duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
-    if batch_size is None:
+    if realtime:
+        batch_size = 1
+    elif batch_size is None:
         batch_size = default_batch_size(settings, [HeightSchedule.constant(h) for h in heights_mm])
     starts = list(range(0, len(jobs), batch_size))
 
@@ -102,6 +105,10 @@ def collect(
         seeds = [episode_seed(seed, start + b0 + i) for i in range(len(batch))]
         schedules = [HeightSchedule.constant(h) for h, _ in batch]
         desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
+        if realtime:
+            from bilateral_il.runtime.servo import run_teleop_realtime
+
+            return run_teleop_realtime(schedules, seeds, settings)
         with progress.bar(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
             return run_teleop(schedules, seeds, settings, progress=bar.update)
 

@@ -140,7 +140,7 @@ def run_teleop(
         why = fastloop.unsupported_reason(s, schedules)
         if why is None:
             out, op, contact_time = fastloop.run_teleop_c(schedules, seeds, s, steps, progress, threads)
-            return records_from_c(out), _metas(schedules, seeds, s, op.trials, contact_time)
+            return records_from_c(out), episode_metas(schedules, seeds, s, op.trials, contact_time)
         if engine == "c":
             raise ValueError(f"the compiled loop cannot run these settings: {why}")
     world = TouchWorld(b, s.sim)
@@ -203,7 +203,7 @@ def run_teleop(
         if progress is not None and (k + 1) % 100 == 0:
             progress(100)
     buf["tau_paper"] *= -1.0  # the torque the slave exerts on the paper
-    return _split(buf), _metas(schedules, seeds, s, trials, op.contact_time_s)
+    return _split(buf), episode_metas(schedules, seeds, s, trials, op.contact_time_s)
 
 
 def records_from_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
@@ -222,7 +222,7 @@ def records_from_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
     return [{c: out[names[c]][i] for c in DEMO_COLUMNS} for i in range(b)]
 
 
-def _metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSettings, trials,
+def episode_metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSettings, trials,
            contact_time_s: np.ndarray) -> list[dict]:  # fmt: skip
     """Per-env episode metadata (heights, seed, operator draw, configs)."""
     return [
