@@ -45,6 +45,7 @@ def test_teleop_on_two_touch_devices_writes_the_outputs(fake_hd_dir, tmp_path):
     assert set(rt) >= {"ticks", "period_p50_us", "period_p99_us", "period_max_us", "deadline_misses",
                        "policy_latency_p50_ms", "policy_latency_p99_ms"}  # fmt: skip
     assert summary["metrics"]["sync_position_rms_rad"] < 0.02 and summary["success"] is None
+    assert rt["servo"] == "C"  # the tick ran in the C servo shim, inside the HD servo loop
     rec = np.load(out / "record.npz")
     assert not [k for k in rec.files if k.startswith("truth.")]
     dev = read_state(state)
@@ -95,7 +96,7 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     assert set(dev) == {"master", "slave"}
     assert all(d["force"] == 0 and d["torque_mnm"] == [0, 0, 0] for d in dev.values()), dev
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["ended_by"] == sig.name
+    assert summary["ended_by"] == sig.name and summary["realtime"]["servo"] == "C"
 
 
 def test_run_on_the_touch_slave_keeps_run_metrics_without_success(fake_hd, tmp_path, capsys):
