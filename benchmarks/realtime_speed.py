@@ -8,14 +8,18 @@
    (ticks starting > 1 ms late), policy latency p50/p99, late predictions and misses, side
    by side; then the batch runner at the same δ, seed and height, the verdicts and how far
    each real-time slave trajectory is from the batch one.
-2. ``--standin``: compiles the stand-in libHD.so (tests/devices/fake_hd/fake_hd.c) and runs
-   ``--standin-s`` of 4ch teleop on its two devices through the HD servo loop: master-slave
-   RMS, timing, and whether both devices ended with force off and zero torque.
+2. ``--teleop``: ``--teleop-s`` (default 20 s) of 4ch teleop with the virtual operator on
+   ``sim-realtime``, the C tick (the batch loop's own, on a C thread) beside the Python
+   session tick, with the same competitors; and whether the C record equals the batch's.
+3. ``--standin``: compiles the stand-in libHD.so (tests/devices/fake_hd/fake_hd.c) and runs
+   ``--standin-s`` of 4ch teleop on its two devices through the HD servo loop, the C servo
+   shim beside the Python tick, with the same competitors: master-slave RMS, timing, and
+   whether both devices ended with force off and zero torque.
 
 The machine's load average is printed before and after: timings on a loaded machine are
 worse than on an idle one (the paced loop asks for SCHED_FIFO where it may; see
 ``realtime.scheduling``).
-Run: ``.venv/bin/python benchmarks/realtime_speed.py --model runs/s2sm-n5 --standin``.
+Run: ``.venv/bin/python benchmarks/realtime_speed.py --model runs/s2sm-n5 --teleop --standin``.
 """
 
 from __future__ import annotations
@@ -49,6 +53,30 @@ def show(rt: dict) -> None:
               f"missed {rt['policy_misses']} of {rt['policy_requests']}")  # fmt: skip
 
 
+def table(rows: list[tuple[str, dict]]) -> None:
+    """The rows' timing side by side (one row per tick)."""
+    print(f"  {'tick':8s} {'ticks':>7s} {'misses':>7s} {'p50 µs':>8s} {'p99 µs':>8s} {'max µs':>8s} "
+          f"{'policy p99 ms':>14s} {'late':>5s} {'miss':>5s}  scheduling")  # fmt: skip
+    for tick, rt in rows:
+        print(f"  {tick:8s} {rt['ticks']:7d} {rt['deadline_misses']:7d} {rt['period_p50_us']:8.1f} "
+              f"{rt['period_p99_us']:8.1f} {rt['period_max_us']:8.0f} "
+              f"{rt['policy_latency_p99_ms'] or 0:14.2f} {rt.get('late_predictions', 0):5d} "
+              f"{rt.get('policy_misses', 0):5d}  {rt.get('scheduling')}")  # fmt: skip
+
+
+def loaded(n_competitors: int, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` while ``n_competitors`` CPU-bound processes run; its result and wall time."""
+    procs = competitors(n_competitors)
+    try:
+        t0 = time.perf_counter()
+        out = fn(*args, **kwargs)
+        return out, time.perf_counter() - t0
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
 def competitors(n: int) -> list[subprocess.Popen]:
     """``n`` CPU-bound processes (busy loops) competing for the cores; the caller kills them."""
     import sys
@@ -74,28 +102,15 @@ def sim_realtime(model: str, duration_s: float, seed: int, height: str, command:
     rows, runs = [], {}
     for tick in ticks:
         policy = load_policy(model)
-        procs = competitors(n_competitors)
-        try:
-            t0 = time.perf_counter()
-            rr, res = realtime_run(policy, "sim-realtime", settings, schedule, seed, tick=tick)
-            wall = time.perf_counter() - t0
-        finally:
-            for p in procs:
-                p.kill()
-                p.wait()
+        (rr, res), wall = loaded(n_competitors, realtime_run, policy, "sim-realtime", settings, schedule,
+                                 seed, tick=tick)  # fmt: skip
         rt = res.realtime
         why = f" ({rr.stop_reason} at {rr.meta.get('stop_time_s')} s)" if rr.stop_reason else ""
         print(f"  {tick} tick: wall {wall:.1f} s, ended by {res.ended_by}{why} ({load()})")
         show(rt)
         rows.append((tick, rt))
         runs[tick] = (rr, run_metrics(rr, settings.task, policy.references))
-    print(f"  {'tick':8s} {'ticks':>7s} {'misses':>7s} {'p50 µs':>8s} {'p99 µs':>8s} {'max µs':>8s} "
-          f"{'policy p99 ms':>14s} {'late':>5s} {'miss':>5s}  scheduling")  # fmt: skip
-    for tick, rt in rows:
-        print(f"  {tick:8s} {rt['ticks']:7d} {rt['deadline_misses']:7d} {rt['period_p50_us']:8.1f} "
-              f"{rt['period_p99_us']:8.1f} {rt['period_max_us']:8.0f} "
-              f"{rt['policy_latency_p99_ms'] or 0:14.2f} {rt.get('late_predictions', 0):5d} "
-              f"{rt['policy_misses']:5d}  {rt.get('scheduling')}")  # fmt: skip
+    table(rows)
     policy = load_policy(model)
     batch = run_autonomous(policy, [schedule], [seed], settings)[0]
     m_b = run_metrics(batch, settings.task, policy.references)
@@ -109,7 +124,31 @@ def sim_realtime(model: str, duration_s: float, seed: int, height: str, command:
     print(f"  after: {load()}")
 
 
-def standin(duration_s: float) -> None:
+def teleop(duration_s: float, ticks: list[str], n_competitors: int) -> None:
+    from bilateral_il.runtime.api import realtime_teleop
+    from bilateral_il.task import HeightSchedule
+    from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+    settings, schedule = TeleopSettings(duration_s=duration_s), HeightSchedule.constant(45)
+    print(f"sim-realtime 4ch teleop, virtual operator, {duration_s:g} s, 45 mm, seed 0, "
+          f"{n_competitors} CPU-bound competitors ({load()})")  # fmt: skip
+    rows = []
+    for tick in ticks:
+        (res, _), wall = loaded(
+            n_competitors, realtime_teleop, "sim-realtime", settings, schedule, 0, tick=tick
+        )
+        print(f"  {tick} tick: wall {wall:.1f} s, ended by {res.ended_by} ({load()})")
+        show(res.realtime)
+        rows.append((tick, res.realtime))
+        if tick == "c":
+            batch = run_teleop([schedule], [0], settings)[0][0]
+            d = max(float(np.nanmax(np.abs(batch[c] - res.record[c]))) for c in batch)
+            print(f"  C record vs the batch loop's (same seed): max |Δ| over all columns {d:.1e}")
+    table(rows)
+    print(f"  after: {load()}")
+
+
+def standin(duration_s: float, ticks: list[str], n_competitors: int) -> None:
     from bilateral_il.runtime.api import realtime_teleop
     from bilateral_il.runtime.session import SessionSettings
     from bilateral_il.task import HeightSchedule
@@ -121,19 +160,28 @@ def standin(duration_s: float) -> None:
     src = ROOT / "tests" / "devices" / "fake_hd" / "fake_hd.c"
     subprocess.run([cc, "-shared", "-fPIC", "-O2", "-o", str(lib), str(src), "-lpthread", "-lm"], check=True)
     os.environ.update(FAKE_HD_DEVICES="master,slave", FAKE_HD_HAND="master,0,0.3,0.5,0.2,0.005")
-    print(f"stand-in libHD.so, 4ch teleop {duration_s:g} s through the HD servo loop ({load()})")
-    res, _ = realtime_teleop("touch", TeleopSettings(duration_s=duration_s), HeightSchedule.constant(45), 0,
-                             "master", "slave", str(lib), SessionSettings(duration_s=duration_s))  # fmt: skip
-    m, s = res.record["action"], res.record["observation.state"]
-    print(f"  ended by {res.ended_by}; master θ1 range {np.ptp(m[:, 0]):.2f} rad; slave-master RMS "
-          f"{np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)):.4f} rad (goal < 0.02)")  # fmt: skip
-    show(res.realtime)
     fake = ctypes.CDLL(str(lib))
-    for name in ("master", "slave"):
-        t = (ctypes.c_double * 3)()
-        fake.fakehd_last_torque_mnm(name.encode(), t)
-        print(f"  {name}: force output {'ON' if fake.fakehd_force_enabled(name.encode()) else 'off'}, "
-              f"last torque {list(t)} mN m")  # fmt: skip
+    print(f"stand-in libHD.so, 4ch teleop {duration_s:g} s through the HD servo loop, "
+          f"{n_competitors} CPU-bound competitors ({load()})")  # fmt: skip
+    rows = []
+    for tick in ticks:
+        fake.fakehd_reset()
+        (res, _), wall = loaded(n_competitors, realtime_teleop, "touch",
+                                TeleopSettings(duration_s=duration_s), HeightSchedule.constant(45), 0,
+                                "master", "slave", str(lib), SessionSettings(duration_s=duration_s),
+                                tick=tick)  # fmt: skip
+        m, s = res.record["action"], res.record["observation.state"]
+        rms = np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2))
+        print(f"  {tick} tick: ended by {res.ended_by}; master θ1 range {np.ptp(m[:, 0]):.2f} rad; "
+              f"slave-master RMS {rms:.4f} rad (goal < 0.02) ({load()})")  # fmt: skip
+        show(res.realtime)
+        rows.append((tick, res.realtime))
+        for name in ("master", "slave"):
+            t = (ctypes.c_double * 3)()
+            fake.fakehd_last_torque_mnm(name.encode(), t)
+            print(f"    {name}: force output {'ON' if fake.fakehd_force_enabled(name.encode()) else 'off'}, "
+                  f"last torque {list(t)} mN m")  # fmt: skip
+    table(rows)
     shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -152,15 +200,19 @@ def main() -> None:
         help="the 1 kHz tick: C, the Python session it replaces, or both (default)",
     )
     p.add_argument("--competitors", type=int, default=2, help="CPU-bound processes meanwhile (default 2)")
+    p.add_argument("--teleop", action="store_true", help="also run 4ch teleop on sim-realtime")
+    p.add_argument("--teleop-s", type=float, default=20.0)
     p.add_argument("--standin", action="store_true", help="also run 4ch teleop on the stand-in libHD.so")
     p.add_argument("--standin-s", type=float, default=10.0)
     args = p.parse_args()
+    ticks = ["c", "python"] if args.tick == "both" else [args.tick]
     if args.model:
-        ticks = ["c", "python"] if args.tick == "both" else [args.tick]
         sim_realtime(args.model, args.duration_s, args.seed, args.height_mm, args.command,
                      args.policy_latency_ms, ticks, args.competitors)  # fmt: skip
+    if args.teleop:
+        teleop(args.teleop_s, ticks, args.competitors)
     if args.standin:
-        standin(args.standin_s)
+        standin(args.standin_s, ticks, args.competitors)
 
 
 if __name__ == "__main__":
