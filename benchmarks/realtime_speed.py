@@ -58,9 +58,11 @@ def table(rows: list[tuple[str, dict]]) -> None:
     print(f"  {'tick':8s} {'ticks':>7s} {'misses':>7s} {'p50 µs':>8s} {'p99 µs':>8s} {'max µs':>8s} "
           f"{'policy p99 ms':>14s} {'late':>5s} {'miss':>5s}  scheduling")  # fmt: skip
     for tick, rt in rows:
+        lat = rt["policy_latency_p99_ms"]
         print(f"  {tick:8s} {rt['ticks']:7d} {rt['deadline_misses']:7d} {rt['period_p50_us']:8.1f} "
               f"{rt['period_p99_us']:8.1f} {rt['period_max_us']:8.0f} "
-              f"{rt['policy_latency_p99_ms'] or 0:14.2f} {rt.get('late_predictions', 0):5d} "
+              f"{'-' if lat is None else format(lat, '.2f'):>14s} "
+              f"{rt.get('late_predictions', 0):5d} "
               f"{rt.get('policy_misses', 0):5d}  {rt.get('scheduling')}")  # fmt: skip
 
 
