@@ -77,10 +77,9 @@ static inline int all_finite(const double *x, int n) {
   return 1;
 }
 
-/* RobotEstimator.reset for R robots (rows of 3): at rest at theta, the DOB primed with the
-   nominal gravity torque (which is also the motor torque at rest, tau_rest). */
-static inline void est_reset(const Law *L, int R, const double *theta, double *omega, double *tau_res,
-                             double *theta_prev, double *lpf_y, double *tau_dis) {
+/* NominalModel.gravity for R robots (1 or 2, rows of 3) into g: τ_g1 = 0,
+   τ_g2 = a cos θ2 + b cos(θ2 + θ3), τ_g3 = b cos(θ2 + θ3); column-wise numpy calls of R elements. */
+static inline void est_gravity(const Law *L, int R, const double *theta, double *g) {
   double c23[2], c2[2];
   for (int r = 0; r < R; r++) {
     c23[r] = theta[3 * r + 1] + theta[3 * r + 2];
@@ -89,11 +88,20 @@ static inline void est_reset(const Law *L, int R, const double *theta, double *o
   npy1(L->f_cos, L->d_cos, c23, c23, R, 8);
   npy1(L->f_cos, L->d_cos, c2, c2, R, 8);
   for (int r = 0; r < R; r++) {
-    double *g = tau_dis + 3 * r;
-    g[0] = 0.0;
-    g[2] = c23[r] * L->grav_b;
-    g[1] = c2[r] * L->grav_a;
-    g[1] = g[1] + g[2];
+    g[3 * r] = 0.0;
+    g[3 * r + 2] = c23[r] * L->grav_b;
+    g[3 * r + 1] = c2[r] * L->grav_a;
+    g[3 * r + 1] = g[3 * r + 1] + g[3 * r + 2];
+  }
+}
+
+/* RobotEstimator.reset for R robots (rows of 3): at rest at theta, the DOB primed with the
+   nominal gravity torque (which is also the motor torque at rest, tau_rest). */
+static inline void est_reset(const Law *L, int R, const double *theta, double *omega, double *tau_res,
+                             double *theta_prev, double *lpf_y, double *tau_dis) {
+  est_gravity(L, R, theta, tau_dis);
+  for (int r = 0; r < R; r++) {
+    const double *g = tau_dis + 3 * r;
     for (int q = 0; q < 3; q++) {
       theta_prev[3 * r + q] = theta[3 * r + q];
       omega[3 * r + q] = 0.0;
@@ -125,22 +133,11 @@ static inline void est_update(const Law *L, const double enc[3], const double ap
 }
 
 /* The RFOB for R robots (1 or 2, rows of 3): tau_res = tau_dis - gravity(theta) - friction(omega),
-   gravity column-wise (numpy calls of R elements), friction in one call of 3R. */
+   friction in one numpy call of 3R elements. */
 static inline void est_rfob(const Law *L, int R, const double *theta, const double *omega,
                             const double *tau_dis, double *tau_res) {
-  double c23[2], c2[2], g[6], f[6];
-  for (int r = 0; r < R; r++) {
-    c23[r] = theta[3 * r + 1] + theta[3 * r + 2];
-    c2[r] = theta[3 * r + 1];
-  }
-  npy1(L->f_cos, L->d_cos, c23, c23, R, 8);
-  npy1(L->f_cos, L->d_cos, c2, c2, R, 8);
-  for (int r = 0; r < R; r++) {
-    g[3 * r] = 0.0;
-    g[3 * r + 2] = c23[r] * L->grav_b;
-    g[3 * r + 1] = c2[r] * L->grav_a;
-    g[3 * r + 1] = g[3 * r + 1] + g[3 * r + 2];
-  }
+  double g[6], f[6];
+  est_gravity(L, R, theta, g);
   for (int i = 0; i < 3 * R; i++) {
     tau_res[i] = tau_dis[i] - g[i];
     f[i] = omega[i] / L->omega_s;
