@@ -1,4 +1,5 @@
-"""One real-time session: checks before start, priming, ramp-in, the run, and a safe end.
+"""One real-time session with the tick in Python: checks before start, priming, ramp-in, the run,
+and a safe end (``tick="python"``; the C servo shim, runtime/hdservo.py, keeps the same order).
 
 Order of events (every way out ends in :meth:`Session._shutdown`, motors off):
 
