@@ -188,3 +188,19 @@ def test_collect_on_sim_realtime_writes_the_batch_episodes(tmp_path, capsys):
         for name in b.columns:
             assert np.array_equal(a.columns[name], b.columns[name], equal_nan=True), name
         assert a.meta["operator"] == b.meta["operator"]
+
+
+def test_servo_picks_the_tick_and_is_refused_on_the_batch_simulator(tmp_path, capsys):
+    from bilateral_il.cli import main
+
+    out = tmp_path / "py"
+    assert main(["teleop", "--device", "sim-realtime", "--servo", "python", "--duration-s", "0.3",
+                 "--out", str(out)]) == 0  # fmt: skip
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["realtime"]["servo"] == "python" and summary["realtime"]["ticks"] == 1 + 300 + 1
+    capsys.readouterr()
+    for argv in (["teleop", "--device", "sim", "--servo", "c"],
+                 ["collect", "--device", "sim-realtime", "--servo", "python"]):  # fmt: skip
+        assert main([*argv, "--duration-s", "0.3", "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "--servo" in err

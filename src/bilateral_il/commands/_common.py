@@ -132,6 +132,18 @@ def add_device_arguments(p: argparse.ArgumentParser, master: bool) -> None:
     p.add_argument("--slave", metavar="NAME", help="Touch device name of the slave (--device touch)")
     p.add_argument("--libhd", metavar="PATH", default=None,
                    help="libHD.so to load (default: $BILATERAL_IL_LIBHD, else libHD.so by name)")  # fmt: skip
+    p.add_argument("--servo", choices=["auto", "c", "python"], default="auto",
+                   help="where the 1 kHz tick of --device sim-realtime or touch runs: c (in C: a thread "
+                   "on absolute deadlines, or the HD servo callback), python (the former Python "
+                   "session, for comparison), auto (default: c where it builds, else python)")  # fmt: skip
+
+
+def servo_tick(args: argparse.Namespace) -> str:
+    """``--servo`` checked against ``--device`` (the batch simulator has no real-time tick)."""
+    if args.device == "sim" and args.servo != "auto":
+        raise UserError(f"--servo {args.servo} is for --device sim-realtime or touch; "
+                        "the batch simulator (--device sim) has no real-time tick")  # fmt: skip
+    return args.servo
 
 
 def add_executor_arguments(p: argparse.ArgumentParser) -> None:

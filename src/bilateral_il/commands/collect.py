@@ -27,7 +27,9 @@ from bilateral_il.commands._common import (
     positive_float,
     positive_int,
     realism_settings,
+    servo_tick,
 )
+from bilateral_il.errors import UserError
 from bilateral_il.task import TRAIN_HEIGHTS_MM
 from bilateral_il.teleop.collect import TASK_TEXT, collect, collect_touch, episode_seed, parse_options
 
@@ -81,11 +83,14 @@ def run(args: argparse.Namespace) -> int:
     if args.device == "touch":
         summaries = collect_touch(
             args.out, args.master, args.slave, args.heights_mm, args.trials_per_height, args.duration_s,
-            args.libhd, args.overwrite, args.append,
+            args.libhd, args.overwrite, args.append, tick=servo_tick(args),
         )  # fmt: skip
         print(f"collected {len(summaries)} episodes on Touch devices into {args.out} "
               f"in {time.perf_counter() - t0:.1f} s")  # fmt: skip
         return 0
+    if servo_tick(args) == "python" and args.device == "sim-realtime":
+        raise UserError("collect --device sim-realtime runs the C tick only; "
+                        "--servo python is for teleop and run")  # fmt: skip
     settings = TeleopSettings(
         duration_s=args.duration_s,
         operator=OperatorConfig(**parse_options(args.operator_option, OperatorConfig)),

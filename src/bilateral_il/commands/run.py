@@ -25,6 +25,7 @@ from bilateral_il.commands._common import (
     positive_float,
     positive_int,
     realism_settings,
+    servo_tick,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.stats import wilson_interval
@@ -73,6 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     schedule = args.height_mm
+    servo_tick(args)
     policy = load_policy(args.model)
     check_compatible(args.command, policy.kind)
     sim, link = realism_settings(args, RunSettings().sim)
@@ -150,7 +152,8 @@ def _run_realtime(
         raise UserError(f"--device {args.device} runs one trial at a time; drop --trials {args.trials}")
     runs = []  # sim-realtime --trials N: one after another; a signal ends the series (kept so far)
     for seed in [args.seed + i for i in range(args.trials)]:
-        res, session = realtime_run(policy, args.device, settings, schedule, seed, args.slave, args.libhd)
+        res, session = realtime_run(policy, args.device, settings, schedule, seed, args.slave, args.libhd,
+                                    tick=args.servo)  # fmt: skip
         res.meta["model"] = str(args.model)
         if hardware:
             metrics = hardware_run_metrics(res, settings.task, policy.references)

@@ -22,6 +22,7 @@ from bilateral_il.commands._common import (
     open_viewer,
     positive_float,
     realism_settings,
+    servo_tick,
 )
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.task import HeightSchedule
@@ -47,6 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     schedule = args.height_mm
+    servo_tick(args)
     out = check_output_dir(args.out, args.overwrite)
     from bilateral_il.sim.world import SimConfig
 
@@ -95,7 +97,7 @@ def _run_realtime(args: argparse.Namespace, schedule: HeightSchedule, out, setti
     from bilateral_il.teleop.episode import write_plots
 
     result, meta = realtime_teleop(args.device, settings, schedule, args.seed, args.master, args.slave,
-                                   args.libhd)  # fmt: skip
+                                   args.libhd, tick=args.servo)  # fmt: skip
     record = result.record
     hardware = args.device == "touch"
     summary = hardware_teleop_summary(record) if hardware else summarize(record, settings.task)

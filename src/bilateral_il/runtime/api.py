@@ -109,7 +109,7 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
         result = HdRun(plant, FourChannelBilateral(controller, 1), wd, ss).run()
     else:
         result = Session(plant, TeleopStep(controller, wd, steps), ss).run()
-    meta["servo"] = result.realtime.get("servo", "python")
+    meta["servo"] = result.realtime.setdefault("servo", "python")
     meta.update(controller=controller.to_dict(), session=vars(ss).copy(), ended_by=result.ended_by,
                 stop_reason=result.stop_reason, stop_time_s=result.stop_time_s)  # fmt: skip
     return result, meta

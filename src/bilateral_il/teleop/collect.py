@@ -144,9 +144,10 @@ def collect(
 def collect_touch(
     out: str, master: str, slave: str, heights_mm: list[float], trials_per_height: int, duration_s: float,
     libhd: str | None = None, overwrite: bool = False, append: bool = False,
-    prompt: Callable[[str], str] | None = None, session: SessionSettings | None = None,
+    prompt: Callable[[str], str] | None = None, session: SessionSettings | None = None, tick: str = "auto",
 ) -> list[dict]:  # fmt: skip
-    """Demonstrations on two Touch devices: one prompted real-time 4ch episode per trial.
+    """Demonstrations on two Touch devices: one prompted real-time 4ch episode per trial
+    (``tick``: where the 1 kHz tick runs, as in :func:`~bilateral_il.runtime.api.realtime_teleop`).
 
     Before each trial the operator is asked to set the paper at the height and hold both
     devices still; Enter starts it, ``q`` ends the collection (every committed episode is
@@ -168,7 +169,7 @@ def collect_touch(
             if answer.strip().lower() == "q":
                 break
             result, meta = realtime_teleop("touch", settings, HeightSchedule.constant(h), 0, master, slave,
-                                           libhd, session)  # fmt: skip
+                                           libhd, session, tick=tick)  # fmt: skip
             summary = hardware_teleop_summary(result.record)
             if result.ended_by != "completed":
                 print(f"  trial {i + 1}: {result.ended_by} ({result.stop_reason}); not committed")
