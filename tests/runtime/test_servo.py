@@ -204,3 +204,28 @@ def test_servo_picks_the_tick_and_is_refused_on_the_batch_simulator(tmp_path, ca
         assert main([*argv, "--duration-s", "0.3", "--out", str(tmp_path / "x")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "--servo" in err
+
+
+def test_a_watchdog_stop_in_the_c_teleop_tick_holds_then_ends():
+    from bilateral_il.execution.watchdog import WatchdogConfig
+    from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+    s = TeleopSettings(duration_s=1.2)
+    # the operator lowers the stylus: θ2 falls from 0.59 rad through 0.5 rad within the run
+    wd = WatchdogConfig(joint_min_rad=(-1.2, 0.5, -2.7))
+    res, tj = servo.servo_teleop(s, H45, 5, 1.2, watchdog=wd, hold_ticks=100)
+    assert res.ended_by == "watchdog" and "joint 2 limit exceeded" in res.stop_reason
+    stops = [int(w.stop_step) for w in tj.wd_states]  # master, slave: each its own watchdog
+    k = min(stops)
+    assert 0 < k < 1000 and abs(res.stop_time_s - k / 1000) < 1e-12
+    assert res.ticks == k + 1 + 100  # the damped hold, then the end
+    rec, batch = res.record, run_teleop([H45], [5], s)[0][0]
+    for name in batch:  # the batch loop's record up to the stop (it has no watchdog)
+        assert np.array_equal(rec[name][:k], batch[name][:k], equal_nan=True), name
+    # from its stop on, each device gets the damped hold −D·ω
+    roles = (("control.tau_motor_m", "action"), ("control.tau_motor_s", "observation.state"))
+    for (motor, state), k_r in zip(roles, stops, strict=True):
+        assert 0 <= k_r < res.ticks
+        hold = -wd.damping_nms * rec[state][k_r:, 3:6]
+        np.testing.assert_allclose(rec[motor][k_r:], hold, rtol=0, atol=1e-15)
+        assert np.abs(rec[motor][k_r:]).max() < 0.01 < np.abs(batch[motor][k_r : res.ticks]).max()

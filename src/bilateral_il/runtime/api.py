@@ -88,7 +88,8 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
         if tick != "python":  # the batch loop's tick in C on a thread of its own (runtime/servo.py)
             from bilateral_il.runtime.servo import servo_teleop
 
-            sim_c = servo_teleop(settings, schedule, seed, ss.duration_s)
+            hold = max(1, int(round(ss.hold_s / CONTROL_PERIOD_S)))  # as the Python session's
+            sim_c = servo_teleop(settings, schedule, seed, ss.duration_s, hold_ticks=hold)
             if sim_c is None and tick == "c":
                 raise UserError("the compiled teleop loop cannot run these settings on sim-realtime")
         trial = sim_c[1].op.trials.episode(0) if sim_c is not None else None

@@ -113,20 +113,26 @@ def drive(lib, sh: RtShared, start, steps: int, side: threading.Thread | None = 
     return ended_by
 
 
-def servo_teleop(settings, schedule, seed: int, duration_s: float):
+def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None, hold_ticks: int = 200):
     """4ch teleoperation on sim-realtime with the tick in C: the batch loop's own tick
     (``fl_tick``: encoders, estimator, 4ch law, the virtual operator, world step, recording)
-    on a C thread once per millisecond of the wall clock. Returns ``(SessionResult,
-    fastloop.TeleopJob)`` (the job holds the operator's draw and the contact time), or None
-    where the compiled loop cannot run these settings (the caller runs the Python session).
-    The record is the batch loop's for the same seed."""
+    on a C thread once per millisecond of the wall clock, with the Python session's
+    ``watchdog`` (a WatchdogConfig; default: the controller's torque limits) on master and
+    slave: a stop holds the damped torque for ``hold_ticks``, then ends the run. Returns
+    ``(SessionResult, fastloop.TeleopJob)`` (the job holds the operator's draw and the
+    contact time), or None where the compiled loop cannot run these settings (the caller
+    runs the Python session). The record is the batch loop's for the same seed (up to a
+    watchdog stop, which the batch loop has not)."""
     from bilateral_il.sim import fastloop
     from bilateral_il.teleop.loop import records_from_c
 
     if fastloop.unsupported_reason(settings, [schedule]) is not None or available() is not None:
         return None
+    from bilateral_il.execution.watchdog import WatchdogConfig
+
     steps = max(1, int(round(duration_s / CONTROL_PERIOD_S)))
-    tj = fastloop.TeleopJob([schedule], [seed], settings, steps)
+    wd = watchdog or WatchdogConfig(torque_limit_nm=settings.controller.torque_limit_nm)
+    tj = fastloop.TeleopJob([schedule], [seed], settings, steps, wd, hold_ticks)
     lib = bind_rt(fastloop.library())
     start_ns = np.zeros(steps, dtype=np.int64)
     sh = RtShared()
@@ -140,8 +146,15 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float):
     timer.start_ns[:n], timer.n = start_ns[:n], n
     rt = timer.stats()
     rt.update(scheduling="SCHED_FIFO 50" if sh.fifo else "SCHED_OTHER", servo="C")
-    result = SessionResult(record, ended_by, "" if ended_by == "completed" else ended_by, None, n, rt,
-                           timer.periods_us(), {"latencies_s": []})  # fmt: skip
+    roles = zip(("master", "slave"), tj.wd_states, strict=True)
+    reason = next((f"{role}: {stop_text(w.reason, wd, w.reason_joint, w.reason_value)}"
+                   for role, w in roles if w.stopped), "")  # fmt: skip
+    stops = [int(w.stop_step) for w in tj.wd_states if w.stop_step >= 0]
+    if ended_by == "completed" and reason:
+        ended_by = "watchdog"
+    result = SessionResult(record, ended_by, reason or ("" if ended_by == "completed" else ended_by),
+                           min(stops) * CONTROL_PERIOD_S if stops else None, n, rt, timer.periods_us(),
+                           {"latencies_s": []})  # fmt: skip
     return result, tj
 
 

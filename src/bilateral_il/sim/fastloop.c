@@ -141,6 +141,13 @@ void fl_tick(const FlJob *j, int e, int k, FlEnv *st) {
   est_rfob(&j->law, 2, &theta[0][0], &omega[0][0], &tau_dis[0][0], &tau_res[0][0]);
   law_4ch(&j->law, (const double(*)[3])theta, (const double(*)[3])omega, (const double(*)[3])tau_res,
           (const double(*)[3])tau_dis, tau_ref, tau_motor);
+  if (j->wd_state) { /* watchdog.check, then its damped hold once stopped (safe_torque) */
+    WdState *ws = j->wd_state + 2 * e;
+    for (int r = 0; r < 2; r++) {
+      wd_check(&j->wd, &ws[r], k, theta[r], omega[r], tau_motor[r], NULL, NULL, 0);
+      wd_safe(&j->wd, &ws[r], omega[r], tau_motor[r], tau_motor[r]);
+    }
+  }
   /* recording (teleop/loop.py) */
   const size_t o3 = ((size_t)e * T + k) * 3, o9 = ((size_t)e * T + k) * 9, o1 = (size_t)e * T + k;
   for (int q = 0; q < 3; q++) {

@@ -56,6 +56,11 @@ typedef struct {
   double *contact_time; /* (nenv,) NaN if never */
   double *felt;         /* (nenv, maxdepth) scratch ring buffers */
   int maxdepth;
+  /* the watchdog (the real-time thread's, as the Python session's teleop step; the batch
+     loop has none: wd_state NULL) and its damped hold before the end */
+  WdState *wd_state; /* (nenv, 2): master, slave */
+  WdConfig wd;
+  int64_t wd_hold_ticks;
 } FlJob;
 
 /* One env of teleoperation between ticks (C only): the controller's state (rows 0 master,

@@ -138,6 +138,7 @@ class _Job(ctypes.Structure):
         ("dis_m", _D), ("dis_s", _D), ("th_m", _D), ("th_s", _D), ("hand", _D), ("paper", _D),
         ("contact", _D), ("pen_tip", _D), ("height", _D), ("stylus_tip", _D),
         ("contact_time", _D), ("felt", _D), ("maxdepth", ctypes.c_int),
+        ("wd_state", ctypes.POINTER(WdState)), ("wd", WdConfig), ("wd_hold_ticks", ctypes.c_int64),
     ]  # fmt: skip
 
 
@@ -444,7 +445,11 @@ class TeleopJob:
     (``rt_start_teleop``, runtime/servo.py) ticks env 0 once per millisecond.
     """
 
-    def __init__(self, schedules, seeds: list[int], settings, steps: int) -> None:
+    def __init__(self, schedules, seeds: list[int], settings, steps: int, watchdog=None,
+                 hold_ticks: int = 0) -> None:  # fmt: skip
+        """``watchdog``: a WatchdogConfig for the real-time thread's watchdog (its damped hold
+        for ``hold_ticks`` before the end; ``wd_states`` then has each env's master and
+        slave); None (the batch): none."""
         s = settings
         b = len(seeds)
         sim, cc, oc = s.sim, s.controller, s.operator
@@ -494,6 +499,14 @@ class TeleopJob:
         for name, a in out.items():
             setattr(job, name, _ptr(a))
         job.contact_time, job.felt, job.maxdepth = _ptr(contact_time), _ptr(felt), maxdepth
+        self.wd_states = None
+        if watchdog is not None:
+            self.wd_states = (WdState * (2 * b))()
+            for w in self.wd_states:
+                w.stop_step = -1
+            job.wd_state = self.wd_states
+            fill_watchdog(job.wd, watchdog, ctrl.limit)
+            job.wd_hold_ticks = int(hold_ticks)
         self.job, self.out, self.op, self.contact_time = job, out, op, contact_time
         # what the job points into, kept alive as long as the job
         self._keep = (world, datas, data_ptrs, noise, per_env, delay, theta0, lpf_y0, tau_rest, ev_step, ev_h,

@@ -43,7 +43,7 @@ static const FieldInfo FL_JOB_FIELDS[] = {
   FI(FlJob, dis_m), FI(FlJob, dis_s), FI(FlJob, th_m), FI(FlJob, th_s), FI(FlJob, hand),
   FI(FlJob, paper), FI(FlJob, contact), FI(FlJob, pen_tip), FI(FlJob, height),
   FI(FlJob, stylus_tip), FI(FlJob, contact_time), FI(FlJob, felt), FI(FlJob, maxdepth),
-  {NULL, 0, 0}};
+  FI(FlJob, wd_state), FI(FlJob, wd), FI(FlJob, wd_hold_ticks), {NULL, 0, 0}};
 static const FieldInfo FR_JOB_FIELDS[] = {
   HEADER_FIELDS(FrJob), FI(FrJob, linear), FI(FrJob, lpf_per_ms), FI(FrJob, lpf_k), FI(FrJob, wd),
   FI(FrJob, k0), FI(FrJob, nseg), FI(FrJob, npred), FI(FrJob, delta),

@@ -129,15 +129,19 @@ static void *rt_teleop_main(void *arg) {
   const FlJob *j = (const FlJob *)sh->job;
   FlEnv st;
   fl_begin(j, 0, &st);
+  int64_t stop_at = -1; /* after a watchdog stop: the damped hold, then the end */
   struct timespec next;
   clock_gettime(CLOCK_MONOTONIC, &next);
-  for (int64_t k = 0; k < sh->nticks; k++) {
+  for (int64_t k = 0; k < sh->nticks && !(stop_at >= 0 && k >= stop_at); k++) {
     next_period(&next);
     sh->start_ns[k] = now_ns();
     if (__atomic_load_n(&sh->stop, __ATOMIC_ACQUIRE)) break;
     fl_tick(j, 0, (int)k, &st);
     __atomic_store_n(&sh->tick, k + 1, __ATOMIC_RELEASE);
+    if (stop_at < 0 && j->wd_state && (j->wd_state[0].stopped | j->wd_state[1].stopped))
+      stop_at = k + 1 + j->wd_hold_ticks;
   }
+  __atomic_store_n(&sh->stop, 1, __ATOMIC_RELEASE); /* the end, whatever ended it */
   return NULL;
 }
 
