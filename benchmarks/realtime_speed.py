@@ -14,7 +14,8 @@
 3. ``--standin``: compiles the stand-in libHD.so (tests/devices/fake_hd/fake_hd.c) and runs
    ``--standin-s`` of 4ch teleop on its two devices through the HD servo loop, the C servo
    shim beside the Python tick, with the same competitors: master-slave RMS, timing, and
-   whether both devices ended with force off and zero torque.
+   whether both devices ended with force off and zero torque; with ``--model`` also the
+   autonomous run on its slave (timing, late predictions, the exit).
 
 The machine's load average is printed before and after: timings on a loaded machine are
 worse than on an idle one (the paced loop asks for SCHED_FIFO where it may; see
@@ -150,7 +151,8 @@ def teleop(duration_s: float, ticks: list[str], n_competitors: int) -> None:
     print(f"  after: {load()}")
 
 
-def standin(duration_s: float, ticks: list[str], n_competitors: int) -> None:
+def standin(duration_s: float, ticks: list[str], n_competitors: int, model: str | None = None,
+            command: str = "fb", latency_ms: int = 5) -> None:  # fmt: skip
     from bilateral_il.runtime.api import realtime_teleop
     from bilateral_il.runtime.session import SessionSettings
     from bilateral_il.task import HeightSchedule
@@ -184,7 +186,39 @@ def standin(duration_s: float, ticks: list[str], n_competitors: int) -> None:
             print(f"    {name}: force output {'ON' if fake.fakehd_force_enabled(name.encode()) else 'off'}, "
                   f"last torque {list(t)} mN m")  # fmt: skip
     table(rows)
+    if model:
+        standin_run(str(lib), fake, model, duration_s, ticks, n_competitors, command, latency_ms)
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+def standin_run(lib: str, fake, model: str, duration_s: float, ticks: list[str], n_competitors: int,
+                command: str, latency_ms: int) -> None:  # fmt: skip
+    """The autonomous run on the stand-in's slave (timing and the exit; its dynamics are not a Touch's)."""
+    import torch
+
+    from bilateral_il.execution.runner import RunSettings
+    from bilateral_il.policies.policy import load_policy
+    from bilateral_il.runtime.api import realtime_run
+    from bilateral_il.runtime.session import SessionSettings
+    from bilateral_il.task import HeightSchedule
+
+    torch.set_num_threads(1)
+    settings = RunSettings(duration_s=duration_s, command=command, policy_latency_ms=latency_ms)
+    print(f"stand-in libHD.so, {command} run of {model} on its slave, {duration_s:g} s, δ {latency_ms} ms, "
+          f"{n_competitors} CPU-bound competitors ({load()})")  # fmt: skip
+    rows = []
+    for tick in ticks:
+        fake.fakehd_reset()
+        policy = load_policy(model)
+        (rr, res), _ = loaded(n_competitors, realtime_run, policy, "touch", settings,
+                              HeightSchedule.constant(45), 0, "slave", lib,
+                              SessionSettings(duration_s=duration_s), tick=tick)  # fmt: skip
+        why = f" ({rr.stop_reason})" if rr.stop_reason else ""
+        off = not fake.fakehd_force_enabled(b"slave")
+        print(f"  {tick} tick: ended by {res.ended_by}{why}; slave force off at the end: {off} ({load()})")
+        show(res.realtime)
+        rows.append((tick, res.realtime))
+    table(rows)
 
 
 def main() -> None:
@@ -214,7 +248,7 @@ def main() -> None:
     if args.teleop:
         teleop(args.teleop_s, ticks, args.competitors)
     if args.standin:
-        standin(args.standin_s, ticks, args.competitors)
+        standin(args.standin_s, ticks, args.competitors, args.model, args.command, args.policy_latency_ms)
 
 
 if __name__ == "__main__":
