@@ -80,3 +80,23 @@ def test_collect_refuses_to_overwrite_without_the_flag(tmp_path, capsys):
 def test_collect_rejects_bad_heights(capsys, tmp_path):
     assert main(["collect", "--out", str(tmp_path / "d"), "--heights-mm", "5"]) == 2
     assert "must be a number >= 10 and <= 80" in capsys.readouterr().err
+
+
+def test_ctrl_c_ends_a_sim_realtime_collect_at_once_and_keeps_the_committed_trials(tmp_path):
+    """On sim-realtime the trials run in the main thread: Ctrl-C stops the running trial's C
+    ticks at once (not at the trial's end), drops that trial and exits 130."""
+    out = tmp_path / "data"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bilateral_il.cli", "collect", "--device", "sim-realtime", "--out", str(out),
+         "--heights-mm", "45", "--trials-per-height", "3", "--duration-s", "4"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
+    )  # fmt: skip
+    _wait_for_episodes(out, proc, 1)
+    time.sleep(0.5)  # inside the second 4 s trial
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    assert time.monotonic() - t0 < 2.5  # not the 3.5 s left of the trial
+    assert proc.returncode == 130
+    ds = load_dataset(out)
+    assert len(ds.episodes) == 1 and ds.episodes[0].length == 4000

@@ -229,3 +229,19 @@ def test_a_watchdog_stop_in_the_c_teleop_tick_holds_then_ends():
         hold = -wd.damping_nms * rec[state][k_r:, 3:6]
         np.testing.assert_allclose(rec[motor][k_r:], hold, rtol=0, atol=1e-15)
         assert np.abs(rec[motor][k_r:]).max() < 0.01 < np.abs(batch[motor][k_r : res.ticks]).max()
+
+
+def test_a_sim_realtime_collect_commits_no_trial_the_watchdog_stopped(tmp_path, capsys):
+    """A demonstration the watchdog cut is not a demonstration: one line, not committed, the
+    collection goes on (as on Touch devices)."""
+    import dataclasses
+
+    from bilateral_il.control import ControllerConfig
+    from bilateral_il.teleop.collect import collect
+    from bilateral_il.teleop.loop import TeleopSettings
+
+    weak = TeleopSettings(controller=dataclasses.replace(ControllerConfig(), torque_limit_nm=(0.02, 0.02, 0.02)))
+    got = collect(str(tmp_path / "d"), [45.0], 2, 1.5, 0, quiet=True, settings=weak, realtime=True)
+    out = capsys.readouterr().out
+    assert got == [] and out.count("watchdog") == 2 and out.count("not committed") == 2, out
+    assert not (tmp_path / "d").exists()  # nothing was committed, so no dataset was made

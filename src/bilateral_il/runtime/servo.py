@@ -124,7 +124,6 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     runs the Python session). The record is the batch loop's for the same seed (up to a
     watchdog stop, which the batch loop has not)."""
     from bilateral_il.sim import fastloop
-    from bilateral_il.teleop.loop import records_from_c
 
     if fastloop.unsupported_reason(settings, [schedule]) is not None or available() is not None:
         return None
@@ -141,7 +140,7 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     sh.job = ctypes.addressof(tj.job)
     ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
     n = int(sh.tick)
-    record = {c: v[:n] for c, v in records_from_c(tj.out)[0].items()}
+    record = {c: v[:n] for c, v in fastloop.records_from_c(tj.out)[0].items()}
     timer = TickTimer(steps)
     timer.start_ns[:n], timer.n = start_ns[:n], n
     rt = timer.stats()
@@ -156,34 +155,6 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
                            min(stops) * CONTROL_PERIOD_S if stops else None, n, rt, timer.periods_us(),
                            {"latencies_s": []})  # fmt: skip
     return result, tj
-
-
-def run_teleop_realtime(schedules, seeds: list[int], settings) -> tuple[list[dict], list[dict]]:
-    """:func:`~bilateral_il.teleop.loop.run_teleop` on sim-realtime: the trials one after
-    another, each with the tick in C in real time; the same records and episode metadata as
-    the batch (plus each trial's ``realtime`` timing). A signal ends the series: the trial it
-    cut is dropped and KeyboardInterrupt raised (the episodes written so far stay)."""
-    from bilateral_il.operator.virtual_operator import draw_trials
-    from bilateral_il.teleop.loop import episode_metas
-
-    records, contact = [], []
-    timing = []
-    for schedule, seed in zip(schedules, seeds, strict=True):
-        got = servo_teleop(settings, schedule, seed, settings.duration_s)
-        if got is None:
-            raise UserError("the compiled teleop loop cannot run these settings on sim-realtime; "
-                            "use --device sim")  # fmt: skip
-        result, tj = got
-        if result.ended_by != "completed":
-            raise KeyboardInterrupt(result.ended_by)
-        records.append(result.record)
-        contact.append(tj.contact_time[0])
-        timing.append(result.realtime)
-    trials = draw_trials(settings.operator, seeds)
-    metas = episode_metas(schedules, seeds, settings, trials, np.array(contact))
-    for meta, rt in zip(metas, timing, strict=True):
-        meta.update(device="sim-realtime", realtime=rt)
-    return records, metas
 
 
 class PolicySide(threading.Thread):

@@ -36,7 +36,7 @@ import numpy as np
 from bilateral_il import kinematics
 from bilateral_il.control import ControllerConfig, FourChannelBilateral
 from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
-from bilateral_il.signals import CONTROL_PERIOD_S, StopCode
+from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS, StopCode
 from bilateral_il.sim.world import SimConfig, TouchWorld
 
 SOURCE = Path(__file__).with_name("fastloop.c")
@@ -538,3 +538,19 @@ def run_teleop_c(
         with ThreadPoolExecutor(n_threads) as pool:
             list(pool.map(one, range(b)))
     return tj.out, tj.op, tj.contact_time
+
+
+def records_from_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
+    """Per-env records from the C loop's ``(B, T, k)`` outputs (C-contiguous ``(T, k)`` views)."""
+    names = {
+        "observation.state": "obs", "action": "act_rec",
+        "control.tau_ref_m": "ref_m", "control.tau_ref_s": "ref_s",
+        "control.tau_motor_m": "mot_m", "control.tau_motor_s": "mot_s",
+        "control.tau_dis_m": "dis_m", "control.tau_dis_s": "dis_s",
+        "truth.theta_m": "th_m", "truth.theta_s": "th_s",
+        "truth.tau_hand_m": "hand", "truth.tau_paper_s": "paper",
+        "truth.contact_force_n": "contact", "truth.pen_tip_m": "pen_tip",
+        "truth.paper_height_m": "height", "truth.stylus_tip_m": "stylus_tip",
+    }  # fmt: skip
+    b = len(out["obs"])
+    return [{c: out[names[c]][i] for c in DEMO_COLUMNS} for i in range(b)]

@@ -26,7 +26,7 @@ from bilateral_il.errors import UserError
 from bilateral_il.runtime.session import SessionSettings
 from bilateral_il.task import HeightSchedule, check_height_mm
 from bilateral_il.teleop.episode import summarize
-from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+from bilateral_il.teleop.loop import TeleopSettings, run_teleop, run_teleop_realtime
 
 TASK_TEXT = "draw arcs through A and B"
 
@@ -106,38 +106,47 @@ def collect(
         schedules = [HeightSchedule.constant(h) for h, _ in batch]
         desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
         if realtime:
-            from bilateral_il.runtime.servo import run_teleop_realtime
-
             return run_teleop_realtime(schedules, seeds, settings)
         with progress.bar(total=steps, unit="ms", desc=desc, disable=quiet, leave=False) as bar:
             return run_teleop(schedules, seeds, settings, progress=bar.update)
 
-    with DatasetWriter(out, overwrite=overwrite, append=append) as writer, ThreadPoolExecutor(1) as sim:
-        pending = sim.submit(simulate, starts[0]) if starts else None
-        for n, b0 in enumerate(starts):
-            records, metas = pending.result()
-            # the next batch simulates while this one is summarised and written
-            pending = sim.submit(simulate, starts[n + 1]) if n + 1 < len(starts) else None
-            batch = jobs[b0 : b0 + batch_size]
-            for (h, k), record, meta in zip(batch, records, metas, strict=False):
-                summary = summarize(record, settings.task)
-                meta.update(trial=k, metrics=summary["metrics"], success=summary["success"],
-                            reason=summary["reason"], all_goals_met=summary["all_goals_met"])  # fmt: skip
-                writer.add_episode(record, meta, task=TASK_TEXT)
-                summaries.append(meta)
-                if not quiet:
-                    m = summary["metrics"]
-                    tqdm.write(
-                        f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad'] or float('nan'):.4f} rad, "
-                        f"force-sum {m['force_sum_ratio'] or float('nan'):.3f}, RFOB "
-                        f"{m['rfob_rel_error'] or float('nan'):.3f}, contact "
-                        f"{m['contact_fraction'] or 0:.2f}, A/B passes "
-                        f"{summary['passes_a']}/{summary['passes_b']}"
-                        f"{'' if summary['all_goals_met'] else '  (goal missed: ' + summary['reason'] + ')'}"
-                    )
-            del records, metas
-        if pending is not None:
-            pending.cancel()
+    def write(writer: DatasetWriter, b0: int, records: list[dict], metas: list[dict]) -> None:
+        by_seed = {
+            episode_seed(seed, start + b0 + i): job for i, job in enumerate(jobs[b0 : b0 + batch_size])
+        }
+        for record, meta in zip(records, metas, strict=True):
+            h, k = by_seed[meta["seed"]]
+            summary = summarize(record, settings.task)
+            meta.update(trial=k, metrics=summary["metrics"], success=summary["success"],
+                        reason=summary["reason"], all_goals_met=summary["all_goals_met"])  # fmt: skip
+            writer.add_episode(record, meta, task=TASK_TEXT)
+            summaries.append(meta)
+            if not quiet:
+                m = summary["metrics"]
+                tqdm.write(
+                    f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad'] or float('nan'):.4f} rad, "
+                    f"force-sum {m['force_sum_ratio'] or float('nan'):.3f}, RFOB "
+                    f"{m['rfob_rel_error'] or float('nan'):.3f}, contact "
+                    f"{m['contact_fraction'] or 0:.2f}, A/B passes "
+                    f"{summary['passes_a']}/{summary['passes_b']}"
+                    f"{'' if summary['all_goals_met'] else '  (goal missed: ' + summary['reason'] + ')'}"
+                )
+
+    with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
+        if realtime:  # in this thread, one after another: a signal ends the running trial at once
+            for b0 in starts:
+                write(writer, b0, *simulate(b0))
+            return summaries
+        with ThreadPoolExecutor(1) as sim:
+            pending = sim.submit(simulate, starts[0]) if starts else None
+            for n, b0 in enumerate(starts):
+                records, metas = pending.result()
+                # the next batch simulates while this one is summarised and written
+                pending = sim.submit(simulate, starts[n + 1]) if n + 1 < len(starts) else None
+                write(writer, b0, records, metas)
+                del records, metas
+            if pending is not None:
+                pending.cancel()
     return summaries
 
 

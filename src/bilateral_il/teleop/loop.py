@@ -17,6 +17,7 @@ import numpy as np
 
 from bilateral_il import __version__
 from bilateral_il.control import ControllerConfig, FourChannelBilateral, LinkConfig
+from bilateral_il.errors import UserError
 from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
 from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS
 from bilateral_il.sim.world import SimConfig, TouchWorld
@@ -140,7 +141,7 @@ def run_teleop(
         why = fastloop.unsupported_reason(s, schedules)
         if why is None:
             out, op, contact_time = fastloop.run_teleop_c(schedules, seeds, s, steps, progress, threads)
-            return records_from_c(out), episode_metas(schedules, seeds, s, op.trials, contact_time)
+            return fastloop.records_from_c(out), episode_metas(schedules, seeds, s, op.trials, contact_time)
         if engine == "c":
             raise ValueError(f"the compiled loop cannot run these settings: {why}")
     world = TouchWorld(b, s.sim)
@@ -206,22 +207,6 @@ def run_teleop(
     return _split(buf), episode_metas(schedules, seeds, s, trials, op.contact_time_s)
 
 
-def records_from_c(out: dict[str, np.ndarray]) -> list[dict[str, np.ndarray]]:
-    """Per-env records from the C loop's ``(B, T, k)`` outputs (C-contiguous ``(T, k)`` views)."""
-    names = {
-        "observation.state": "obs", "action": "act_rec",
-        "control.tau_ref_m": "ref_m", "control.tau_ref_s": "ref_s",
-        "control.tau_motor_m": "mot_m", "control.tau_motor_s": "mot_s",
-        "control.tau_dis_m": "dis_m", "control.tau_dis_s": "dis_s",
-        "truth.theta_m": "th_m", "truth.theta_s": "th_s",
-        "truth.tau_hand_m": "hand", "truth.tau_paper_s": "paper",
-        "truth.contact_force_n": "contact", "truth.pen_tip_m": "pen_tip",
-        "truth.paper_height_m": "height", "truth.stylus_tip_m": "stylus_tip",
-    }  # fmt: skip
-    b = len(out["obs"])
-    return [{c: out[names[c]][i] for c in DEMO_COLUMNS} for i in range(b)]
-
-
 def episode_metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSettings, trials,
            contact_time_s: np.ndarray) -> list[dict]:  # fmt: skip
     """Per-env episode metadata (heights, seed, operator draw, configs)."""
@@ -242,3 +227,39 @@ def episode_metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSe
         }
         for i in range(len(seeds))
     ]
+
+
+def run_teleop_realtime(schedules, seeds: list[int], settings) -> tuple[list[dict], list[dict]]:
+    """:func:`~bilateral_il.teleop.loop.run_teleop` on sim-realtime: the trials one after
+    another, each with the tick in C in real time; the same records and episode metadata as
+    the batch (plus each trial's ``realtime`` timing). Call it from the main thread: a
+    signal then ends the running trial at once (the C thread stops ticking), the trial it
+    cut is dropped and KeyboardInterrupt raised. A trial the watchdog stopped is dropped
+    with one printed line (it is not a whole demonstration); the others are returned."""
+    from bilateral_il.runtime.servo import servo_teleop
+
+    kept, records, contact, timing = [], [], [], []
+    for i, (schedule, seed) in enumerate(zip(schedules, seeds, strict=True)):
+        got = servo_teleop(settings, schedule, seed, settings.duration_s)
+        if got is None:
+            raise UserError("the compiled teleop loop cannot run these settings on sim-realtime; "
+                            "use --device sim")  # fmt: skip
+        result, tj = got
+        if result.ended_by in ("SIGINT", "SIGTERM"):
+            raise KeyboardInterrupt(result.ended_by)
+        if result.ended_by != "completed":
+            print(f"  seed {seed}: {result.ended_by} ({result.stop_reason}); not committed", flush=True)
+            continue
+        kept.append(i)
+        records.append(result.record)
+        contact.append(tj.contact_time[0])
+        timing.append(result.realtime)
+    if not kept:
+        return [], []
+    schedules, seeds = [schedules[i] for i in kept], [seeds[i] for i in kept]
+    metas = episode_metas(
+        schedules, seeds, settings, draw_trials(settings.operator, seeds), np.array(contact)
+    )
+    for meta, rt in zip(metas, timing, strict=True):
+        meta.update(device="sim-realtime", realtime=rt)
+    return records, metas
