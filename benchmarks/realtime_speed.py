@@ -17,6 +17,14 @@
    whether both devices ended with force off and zero torque; with ``--model`` also the
    autonomous run on its slave (timing, late predictions, the exit).
 
+The run and teleop sections end with the *platform floor* under the same competitors for the
+same time (``--no-floor`` skips it):
+``benchmarks/rt_floor.c``, a thread that does nothing but wait on the same absolute 1 ms
+``clock_nanosleep`` deadlines at the same SCHED_FIFO 50, memory locked. Its late ticks are
+the machine's (scheduler, hypervisor, interrupts), not the servo tick's; a tick cannot do
+better than it. Each row also says how much CPU time the hypervisor took from this guest
+meanwhile (``steal``, /proc/stat).
+
 The machine's load average is printed before and after: timings on a loaded machine are
 worse than on an idle one (the paced loop asks for SCHED_FIFO where it may; see
 ``realtime.scheduling``).
@@ -27,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import json
 import os
 import shutil
 import subprocess
@@ -45,9 +54,10 @@ def load() -> str:
 
 
 def show(rt: dict) -> None:
+    rt.setdefault("steal_s", LAST_STEAL_S[0])
     print(f"  ticks {rt['ticks']}, period p50 {rt['period_p50_us']:.1f} µs, p99 {rt['period_p99_us']:.1f} "
           f"µs, max {rt['period_max_us']:.0f} µs, deadline misses {rt['deadline_misses']} "
-          f"({rt.get('scheduling')})")  # fmt: skip
+          f"({rt.get('scheduling')}); steal meanwhile {rt['steal_s']:.2f} s")  # fmt: skip
     if rt.get("policy_latency_p99_ms") is not None:
         print(f"  policy latency p50 {rt['policy_latency_p50_ms']:.2f} ms, p99 "
               f"{rt['policy_latency_p99_ms']:.2f} ms; late predictions {rt.get('late_predictions', 0)}, "
@@ -57,27 +67,61 @@ def show(rt: dict) -> None:
 def table(rows: list[tuple[str, dict]]) -> None:
     """The rows' timing side by side (one row per tick)."""
     print(f"  {'tick':8s} {'ticks':>7s} {'misses':>7s} {'p50 µs':>8s} {'p99 µs':>8s} {'max µs':>8s} "
-          f"{'policy p99 ms':>14s} {'late':>5s} {'miss':>5s}  scheduling")  # fmt: skip
+          f"{'policy p99 ms':>14s} {'late':>5s} {'miss':>5s} {'steal s':>8s}  scheduling")  # fmt: skip
     for tick, rt in rows:
         lat = rt["policy_latency_p99_ms"]
         print(f"  {tick:8s} {rt['ticks']:7d} {rt['deadline_misses']:7d} {rt['period_p50_us']:8.1f} "
               f"{rt['period_p99_us']:8.1f} {rt['period_max_us']:8.0f} "
               f"{'-' if lat is None else format(lat, '.2f'):>14s} "
               f"{rt.get('late_predictions', 0):5d} "
-              f"{rt.get('policy_misses', 0):5d}  {rt.get('scheduling')}")  # fmt: skip
+              f"{rt.get('policy_misses', 0):5d} {rt.get('steal_s', float('nan')):8.2f}  "
+              f"{rt.get('scheduling')}")  # fmt: skip
+
+
+def steal_s() -> float:
+    """CPU time the hypervisor has taken from this guest since boot, all CPUs [s] (/proc/stat)."""
+    try:
+        fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+LAST_STEAL_S = [0.0]  # steal during the last loaded() call
 
 
 def loaded(n_competitors: int, fn, *args, **kwargs):
     """``fn(*args, **kwargs)`` while ``n_competitors`` CPU-bound processes run; its result and wall time."""
     procs = competitors(n_competitors)
+    s0 = steal_s()
     try:
         t0 = time.perf_counter()
         out = fn(*args, **kwargs)
         return out, time.perf_counter() - t0
     finally:
+        LAST_STEAL_S[0] = steal_s() - s0
         for p in procs:
             p.kill()
             p.wait()
+
+
+def _floor(duration_s: float) -> dict:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    exe = Path(tempfile.mkdtemp(prefix="rt_floor.")) / "rt_floor"
+    subprocess.run([cc, "-O2", "-o", str(exe), str(ROOT / "benchmarks" / "rt_floor.c"), "-lpthread", "-lm"],
+                   check=True)  # fmt: skip
+    out = subprocess.run([str(exe), str(duration_s)], check=True, capture_output=True, text=True).stdout
+    shutil.rmtree(exe.parent, ignore_errors=True)
+    return {**json.loads(out), "policy_latency_p99_ms": None}
+
+
+def floor_row(duration_s: float, n_competitors: int) -> tuple[str, dict]:
+    """The platform floor (rt_floor.c) under the same competitors for ``duration_s``."""
+    rt, _ = loaded(n_competitors, _floor, duration_s)
+    rt["steal_s"] = LAST_STEAL_S[0]
+    print(f"  platform floor (a SCHED_FIFO thread waiting on the same deadlines, no work) ({load()})")
+    show(rt)
+    return "floor", rt
 
 
 def competitors(n: int) -> list[subprocess.Popen]:
@@ -88,7 +132,7 @@ def competitors(n: int) -> list[subprocess.Popen]:
 
 
 def sim_realtime(model: str, duration_s: float, seed: int, height: str, command: str, latency_ms: int,
-                 ticks: list[str], n_competitors: int) -> None:  # fmt: skip
+                 ticks: list[str], n_competitors: int, floor: bool = True) -> None:  # fmt: skip
     import torch
 
     from bilateral_il.execution.outputs import run_metrics
@@ -113,6 +157,8 @@ def sim_realtime(model: str, duration_s: float, seed: int, height: str, command:
         show(rt)
         rows.append((tick, rt))
         runs[tick] = (rr, run_metrics(rr, settings.task, policy.references))
+    if floor:
+        rows.append(floor_row(duration_s, n_competitors))
     table(rows)
     policy = load_policy(model)
     batch = run_autonomous(policy, [schedule], [seed], settings)[0]
@@ -127,7 +173,7 @@ def sim_realtime(model: str, duration_s: float, seed: int, height: str, command:
     print(f"  after: {load()}")
 
 
-def teleop(duration_s: float, ticks: list[str], n_competitors: int) -> None:
+def teleop(duration_s: float, ticks: list[str], n_competitors: int, floor: bool = True) -> None:
     from bilateral_il.runtime.api import realtime_teleop
     from bilateral_il.task import HeightSchedule
     from bilateral_il.teleop.loop import TeleopSettings, run_teleop
@@ -147,6 +193,8 @@ def teleop(duration_s: float, ticks: list[str], n_competitors: int) -> None:
             batch = run_teleop([schedule], [0], settings)[0][0]
             d = max(float(np.nanmax(np.abs(batch[c] - res.record[c]))) for c in batch)
             print(f"  C record vs the batch loop's (same seed): max |Δ| over all columns {d:.1e}")
+    if floor:
+        rows.append(floor_row(duration_s, n_competitors))
     table(rows)
     print(f"  after: {load()}")
 
@@ -236,6 +284,7 @@ def main() -> None:
         help="the 1 kHz tick: C, the Python session it replaces, or both (default)",
     )
     p.add_argument("--competitors", type=int, default=2, help="CPU-bound processes meanwhile (default 2)")
+    p.add_argument("--no-floor", action="store_true", help="skip the platform floor rows (rt_floor.c)")
     p.add_argument("--teleop", action="store_true", help="also run 4ch teleop on sim-realtime")
     p.add_argument("--teleop-s", type=float, default=20.0)
     p.add_argument("--standin", action="store_true", help="also run 4ch teleop on the stand-in libHD.so")
@@ -244,9 +293,9 @@ def main() -> None:
     ticks = ["c", "python"] if args.tick == "both" else [args.tick]
     if args.model:
         sim_realtime(args.model, args.duration_s, args.seed, args.height_mm, args.command,
-                     args.policy_latency_ms, ticks, args.competitors)  # fmt: skip
+                     args.policy_latency_ms, ticks, args.competitors, not args.no_floor)  # fmt: skip
     if args.teleop:
-        teleop(args.teleop_s, ticks, args.competitors)
+        teleop(args.teleop_s, ticks, args.competitors, not args.no_floor)
     if args.standin:
         standin(args.standin_s, ticks, args.competitors, args.model, args.command, args.policy_latency_ms)
 
