@@ -88,15 +88,16 @@ def test_ctrl_c_ends_a_sim_realtime_collect_at_once_and_keeps_the_committed_tria
     out = tmp_path / "data"
     proc = subprocess.Popen(
         [sys.executable, "-m", "bilateral_il.cli", "collect", "--device", "sim-realtime", "--out", str(out),
-         "--heights-mm", "45", "--trials-per-height", "3", "--duration-s", "4"],
+         "--heights-mm", "45", "--trials-per-height", "3", "--duration-s", "3"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint,
     )  # fmt: skip
     _wait_for_episodes(out, proc, 1)
-    time.sleep(0.5)  # inside the second 4 s trial
+    time.sleep(0.3)  # inside the second 3 s trial
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=60)
-    assert time.monotonic() - t0 < 2.5  # not the 3.5 s left of the trial
+    took = time.monotonic() - t0
+    assert took < 2.5  # not the 2.7 s left of the trial (and the exit: ~0.8 s here)
     assert proc.returncode == 130
     ds = load_dataset(out)
-    assert len(ds.episodes) == 1 and ds.episodes[0].length == 4000
+    assert len(ds.episodes) == 1 and ds.episodes[0].length == 3000
