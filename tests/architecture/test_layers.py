@@ -176,3 +176,16 @@ def test_architecture_doc_lists_the_layers():
     for key, layer in LAYERS.items():
         name = "bilateral_il" if key == "__init__" else key
         assert documented.get(name) == layer, f"docs/ARCHITECTURE.md: {name} should be in layer {layer}"
+
+
+def test_the_package_data_ships_every_file_the_code_reads_at_run_time():
+    """The C sources (compiled at first use) and the MJCF ride along in a non-editable install."""
+    import fnmatch
+    import tomllib
+
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    data = setuptools["package-data"]["bilateral_il"]
+    needed = [p.relative_to(PKG).as_posix() for ext in ("*.c", "*.h", "*.xml") for p in PKG.rglob(ext)]
+    assert needed, "no run-time files found"
+    missing = [n for n in needed if not any(fnmatch.fnmatch(n, g) for g in data)]
+    assert not missing, f"not in [tool.setuptools.package-data]: {missing}"
