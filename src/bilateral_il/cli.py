@@ -3,7 +3,8 @@
 Each subcommand lives in ``bilateral_il/commands/<name>.py`` and defines
 ``register(subparsers)`` which adds its parser and sets ``func`` to a handler
 ``func(args) -> int``. A :class:`~bilateral_il.errors.UserError` becomes one line on
-stderr and exit code 2; Ctrl-C becomes exit code 130 after the handler's own clean-up.
+stderr and exit code 2; Ctrl-C becomes exit code 130 after the handler's own clean-up (143 where a
+real-time loop reports that SIGTERM ended it).
 ``--no-progress`` (on every long command) hides every progress bar of the command.
 """
 
@@ -67,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"bilateral-il {args.subcommand}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a real-time loop that a signal ended (its name in args)
         print(f"bilateral-il {args.subcommand}: interrupted; finished work is kept", file=sys.stderr)
-        return 130
+        return 143 if exc.args[:1] == ("SIGTERM",) else 130
     finally:
         if hide:
             del os.environ[progress.ENV]

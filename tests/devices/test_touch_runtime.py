@@ -210,6 +210,43 @@ def test_collect_on_two_touch_devices_commits_one_prompted_episode_per_trial(fak
     fake_hd.assert_off("master", "slave")
 
 
+def test_ctrl_c_in_a_touch_collect_keeps_the_committed_episodes_and_exits_130(fake_hd, tmp_path, monkeypatch):
+    """Ctrl-C during the second prompted trial: that trial is not committed, the first stays,
+    force ends off, and collect exits 130 as it does on the simulator."""
+    import os
+    import signal
+    import threading
+
+    from bilateral_il.cli import main
+    from bilateral_il.datasets import load_dataset
+
+    def answer(text: str) -> str:
+        if text.startswith("trial 2/"):  # half a second into the second trial's 2 s
+            threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT)).start()
+        return ""
+
+    monkeypatch.setattr("builtins.input", answer)
+    out = tmp_path / "data"
+    code = main(["collect", "--device", "touch", "--master", "master", "--slave", "slave", "--libhd",
+                 fake_hd.path, "--heights-mm", "45", "--trials-per-height", "3", "--duration-s", "2",
+                 "--out", str(out)])  # fmt: skip
+    assert code == 130
+    assert len(load_dataset(out).episodes) == 1
+    fake_hd.assert_off("master", "slave")
+
+
+def test_a_real_time_loop_ended_by_sigterm_exits_143(monkeypatch, tmp_path):
+    from bilateral_il.cli import main
+    from bilateral_il.commands import collect as collect_cmd
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt("SIGTERM")
+
+    monkeypatch.setattr(collect_cmd, "collect", stopped)
+    assert main(["collect", "--device", "sim-realtime", "--out", str(tmp_path / "d"), "--heights-mm", "45",
+                 "--trials-per-height", "1"]) == 143  # fmt: skip
+
+
 def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkeypatch, tick):
     monkeypatch.setenv("FAKE_HD_JITTER_US", "400")  # every tick wakes 0-0.4 ms late
     fake_hd.reset()

@@ -161,7 +161,9 @@ def collect_touch(
     Before each trial the operator is asked to set the paper at the height and hold both
     devices still; Enter starts it, ``q`` ends the collection (every committed episode is
     kept). Each episode is committed atomically as soon as it ends; an episode that did
-    not complete (watchdog, Ctrl-C) is not committed. Records hold no ``truth.*``.
+    not complete (watchdog, Ctrl-C) is not committed, and Ctrl-C or SIGTERM then ends the
+    collection (KeyboardInterrupt with the signal's name: exit 130 or 143). Records hold no
+    ``truth.*``.
     """
     from bilateral_il.runtime.api import hardware_teleop_summary, realtime_teleop
 
@@ -182,8 +184,8 @@ def collect_touch(
             summary = hardware_teleop_summary(result.record)
             if result.ended_by != "completed":
                 print(f"  trial {i + 1}: {result.ended_by} ({result.stop_reason}); not committed")
-                if result.ended_by in ("SIGINT", "SIGTERM"):
-                    break
+                if result.ended_by in ("SIGINT", "SIGTERM"):  # the committed episodes stay; exit 130/143
+                    raise KeyboardInterrupt(result.ended_by)
                 continue
             meta.update(paper_height_mm=h, height_schedule=f"{h:g}", trial=k, metrics=summary["metrics"],
                         realtime=result.realtime)  # fmt: skip
