@@ -240,7 +240,8 @@ def test_a_sim_realtime_collect_commits_no_trial_the_watchdog_stopped(tmp_path, 
     from bilateral_il.teleop.collect import collect
     from bilateral_il.teleop.loop import TeleopSettings
 
-    weak = TeleopSettings(controller=dataclasses.replace(ControllerConfig(), torque_limit_nm=(0.02, 0.02, 0.02)))
+    weak_motors = dataclasses.replace(ControllerConfig(), torque_limit_nm=(0.02, 0.02, 0.02))
+    weak = TeleopSettings(controller=weak_motors)
     got = collect(str(tmp_path / "d"), [45.0], 2, 1.5, 0, quiet=True, settings=weak, realtime=True)
     out = capsys.readouterr().out
     assert got == [] and out.count("watchdog") == 2 and out.count("not committed") == 2, out
