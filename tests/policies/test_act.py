@@ -178,41 +178,12 @@ def test_cli_train_and_run_act_smoke(tmp_path, capsys) -> None:
     cfg = json.loads((out / "checkpoint" / "config.json").read_text())
     assert cfg["model"]["chunk_size"] == 3 and cfg["training"]["steps_per_epoch"] == 2
     # an LSTM option with --model act, and an ACT option with an LSTM: one line, exit 2
-    assert (
-        main(
-            [
-                "train",
-                "--data",
-                str(data),
-                "--out",
-                str(tmp_path / "x"),
-                "--model",
-                "act",
-                "--hidden-size",
-                "8",
-            ]
-        )
-        == 2
-    )
+    refused = ["train", "--data", str(data), "--out", str(tmp_path / "x")]
+    assert main([*refused, "--model", "act", "--hidden-size", "8"]) == 2
     assert "LSTM models only" in capsys.readouterr().err
-    assert main(["train", "--data", str(data), "--out", str(tmp_path / "x"), "--chunk-size", "3"]) == 2
+    assert main([*refused, "--chunk-size", "3"]) == 2
     assert "--model act only" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "train",
-                "--data",
-                str(data),
-                "--out",
-                str(tmp_path / "x"),
-                "--model",
-                "act",
-                "--period-ms",
-                "15",
-            ]
-        )
-        == 2
-    )
+    assert main([*refused, "--model", "act", "--period-ms", "15"]) == 2
     assert "10, 20" in capsys.readouterr().err
     run_out = tmp_path / "run"
     code = main(["run", "--model", str(out), "--height-mm", "45", "--command", "fb", "--duration-s", "0.3",

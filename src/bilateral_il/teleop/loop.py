@@ -230,7 +230,7 @@ def episode_metas(schedules: list[HeightSchedule], seeds: list[int], s: TeleopSe
 
 
 def run_teleop_realtime(schedules, seeds: list[int], settings) -> tuple[list[dict], list[dict]]:
-    """:func:`~bilateral_il.teleop.loop.run_teleop` on sim-realtime: the trials one after
+    """:func:`run_teleop` on sim-realtime: the trials one after
     another, each with the tick in C in real time; the same records and episode metadata as
     the batch (plus each trial's ``realtime`` timing). Call it from the main thread: a
     signal then ends the running trial at once (the C thread stops ticking), the trial it
