@@ -94,7 +94,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--select-snapshots", type=positive_int, default=6, help="snapshots (candidates) of --select-by dev"
     )
     p.add_argument(
-        "--select-runs", type=positive_int, default=2, help="selection runs per dev height and command"
+        "--select-runs",
+        type=positive_int,
+        default=2,
+        help="selection runs per dev height and command in each racing round",
+    )
+    p.add_argument(
+        "--select-rounds",
+        type=positive_int,
+        default=1,
+        help="racing rounds of --select-by dev (successive halving; 1 = score every candidate once)",
+    )
+    p.add_argument(
+        "--candidates",
+        type=positive_int,
+        default=1,
+        help="training seeds SEED ... SEED+K-1 whose checkpoints and snapshots race (--select-by dev)",
     )
     p.add_argument(
         "--dagger-rounds",
@@ -158,10 +173,10 @@ def _resumed_config(args: argparse.Namespace, argv_given: set[str]) -> TrainConf
 
 def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
     """``--select-by dev`` and/or ``--dagger-rounds``: recipes that run the policy in the simulator."""
-    if args.model == "act" or args.resume:
-        raise UserError(
-            "--select-by dev and --dagger-rounds need an LSTM model (s2m, sm2sm, s2sm) and no --resume"
-        )
+    if args.resume:
+        raise UserError("--select-by dev and --dagger-rounds cannot be combined with --resume")
+    if args.dagger_rounds and args.model == "act":
+        raise UserError("--dagger-rounds needs an LSTM model (s2m, sm2sm, s2sm)")
     from bilateral_il.experiments.selection import Selection, train_selected
 
     def train_fn(cfg: TrainConfig, out: str | Path):
@@ -182,9 +197,9 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
                         "replace it or choose another --out")  # fmt: skip
     if args.select_by != "dev":
         return train_fn(config, out)
-    return train_selected(
-        config, train_fn, out, Selection(snapshots=args.select_snapshots, runs_per_height=args.select_runs)
-    )
+    selection = Selection(snapshots=args.select_snapshots, runs_per_height=args.select_runs,
+                          rounds=args.select_rounds)  # fmt: skip
+    return train_selected(config, train_fn, out, selection, candidates=args.candidates)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -194,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         check_act_options(args, given_options(args))
         config = _config_from_args(args)
+    if args.select_by != "dev" and (args.candidates > 1 or args.select_rounds > 1):
+        raise UserError("--candidates and --select-rounds need --select-by dev")
     if args.select_by == "dev" or args.dagger_rounds:
         result = _train_closed_loop(args, config)
     else:

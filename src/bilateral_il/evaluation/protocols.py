@@ -15,6 +15,10 @@ DEV_HEIGHTS_MM = (62.0, 38.0, 25.0)
 DEV_SEED0 = 5000
 TEST_SEED0 = 7000
 SUDDEN_SEED0 = 8000
+#: Most run seeds per height of a protocol: the dev report's seeds (5000-5499) then stay
+#: apart from checkpoint selection's (5500-5999, ``experiments.selection``) and the test
+#: protocol's (7000-7499) from the sudden-drop runs' (8000+); tested.
+MAX_PROTOCOL_SEEDS = 500
 
 
 @dataclass(frozen=True)
@@ -26,7 +30,14 @@ class Protocol:
     seed0: int
 
     def seeds(self, n: int) -> list[int]:
-        """The protocol's first ``n`` run seeds."""
+        """The protocol's first ``n`` run seeds (UserError beyond :data:`MAX_PROTOCOL_SEEDS`)."""
+        from bilateral_il.errors import require
+
+        require(
+            isinstance(n, int) and 0 <= n <= MAX_PROTOCOL_SEEDS,
+            f"--seeds must be between 1 and {MAX_PROTOCOL_SEEDS} per height (the {self.name} protocol's "
+            f"seeds stay apart from the other protocols'), got {n!r}",
+        )
         return [self.seed0 + k for k in range(n)]
 
 

@@ -2,19 +2,20 @@
 
 The validation loss does not rank checkpoints by what they do in closed loop (docs/training.md,
 "Closed-loop speed"): two epochs of one run, or two training seeds, with the same loss
-can swing at 0.9× and 1.3× the demonstrated period. :func:`train_selected` trains once with
-``Selection.snapshots`` snapshots spread over the epochs, runs the lowest-validation-loss checkpoint and
-every snapshot autonomously on the **dev** protocol's heights with the selection seeds
-(:data:`SELECT_SEED0` onwards: dev heights, seeds that neither the dev report nor the test
-protocol uses), scores each with :func:`~bilateral_il.evaluation.scores.dev_score` (strict
-successes first, fidelity as the tie-break) and keeps the best. Only simulated runs are
-added to the training's cost (no extra training), and every configuration gets the same
-selection, so S2M, SM2SM and S2SM are compared after an equal search.
+can swing at 0.9× and 1.3× the demonstrated period. :func:`train_selected` trains one or
+more training seeds with ``Selection.snapshots`` snapshots spread over the epochs, then races
+(:func:`race`, successive halving with Wilson bounds) the lowest-validation-loss checkpoint
+and every snapshot of every seed, autonomously on the **dev** protocol's heights with the
+selection seeds (:data:`SELECT_SEED0` onwards: dev heights, seeds that neither the dev report
+nor the test protocol uses), scores each with :func:`~bilateral_il.evaluation.scores.dev_score`
+(strict successes first, fidelity as the tie-break) and keeps the best. Every family (S2M,
+SM2SM, S2SM, ACT) gets the same selection, so they are compared after an equal search.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from collections.abc import Sequence
@@ -25,25 +26,45 @@ from typing import Any
 from bilateral_il.errors import require
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM
 from bilateral_il.evaluation.scores import dev_score
-from bilateral_il.training.trainer import SNAPSHOT_DIR, TrainConfig, TrainResult
+from bilateral_il.training.loop import SNAPSHOT_DIR, TrainResult
 
 #: First run seed of checkpoint selection (dev heights; the dev report uses 5000+, test 7000+).
 SELECT_SEED0 = 5500
+#: Folder of the other training seeds' runs while they race (removed after the race).
+CANDIDATES_DIR = "candidates"
+
+
+#: Selection seeds per height and command are ``SELECT_SEED0 … SELECT_SEED0 + MAX_SELECT_SEEDS - 1``:
+#: below the test protocol's first seed and above the dev report's seeds as long as the
+#: dev report uses at most ``SELECT_SEED0 - DEV_SEED0`` seeds (both enforced and tested).
+MAX_SELECT_SEEDS = 500
 
 
 @dataclass(frozen=True)
 class Selection:
-    """How checkpoints are chosen by the closed-loop dev score."""
+    """How checkpoints are chosen by the closed-loop dev score, by racing (successive halving).
+
+    Round ``r`` runs every candidate still in the race at the selection heights with
+    ``runs_per_height`` fresh seeds per height and command; after each round but the last,
+    the lower-scoring half is dropped, and so is every candidate whose Wilson upper bound on
+    the strict rate lies below the leader's lower bound. The winner has the best score over
+    all its runs. Dev runs thus go to the contenders: with 7 candidates and 3 rounds of 1 run
+    a height, 42 + 24 + 12 = 78 runs (conv + fb) give the two finalists 18 runs each, where
+    scoring everyone equally with 2 runs a height costs 84 and gives each 12.
+    """
 
     #: Snapshots spread over the training (every ``max_epochs // snapshots`` epochs); the
-    #: candidates are these snapshots and the lowest-validation-loss weights.
+    #: candidates are these snapshots and the lowest-validation-loss weights (of every
+    #: training run raced, :func:`select_among`).
     snapshots: int = 6
-    #: Selection runs per dev height and command.
+    #: Selection runs per dev height and command in each round.
     runs_per_height: int = 2
     #: Dev heights of the selection runs [mm].
     heights_mm: tuple[float, ...] = DEV_HEIGHTS_MM
     #: The run duration of a selection run [s].
     duration_s: float = 13.0
+    #: Racing rounds (1 = every candidate scored once on the same runs, no elimination).
+    rounds: int = 1
 
     def __post_init__(self) -> None:
         require(
@@ -52,95 +73,195 @@ class Selection:
         )
         require(isinstance(self.runs_per_height, int) and self.runs_per_height >= 1,
                 f"selection runs_per_height must be >= 1, got {self.runs_per_height!r}")  # fmt: skip
+        require(isinstance(self.rounds, int) and self.rounds >= 1,
+                f"selection rounds must be >= 1, got {self.rounds!r}")  # fmt: skip
+        require(
+            self.rounds * self.runs_per_height <= MAX_SELECT_SEEDS,
+            f"selection rounds x runs per height must be <= {MAX_SELECT_SEEDS} (its seeds stay apart from "
+            f"the dev report's and the test protocol's), got {self.rounds * self.runs_per_height}",
+        )
         require(self.duration_s > 0, f"selection duration_s must be > 0, got {self.duration_s!r}")
+
+    def seeds(self, round_index: int) -> list[int]:
+        """The run seeds of round ``round_index`` (each used at every height and command)."""
+        k0 = SELECT_SEED0 + round_index * self.runs_per_height
+        return list(range(k0, k0 + self.runs_per_height))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
-def closed_loop_score(policy: Any, selection: Selection, references: Any = None) -> dict[str, Any]:
-    """Run ``policy`` at the selection heights and seeds with every command it serves; its score."""
+def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: Sequence[int]) -> list[dict]:
+    """``run_metrics`` rows of ``policy`` at the selection heights × ``seeds``, every command it serves."""
     from bilateral_il.execution.outputs import run_metrics
     from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.task import HeightSchedule
 
-    refs = references if references is not None else policy.references
-    envs = [(h, SELECT_SEED0 + k) for h in selection.heights_mm for k in range(selection.runs_per_height)]
+    envs = [(h, s) for h in selection.heights_mm for s in seeds]
     commands = ("conv",) if policy.kind == "s2m" else ("conv", "fb")
     rows = []
-    per_command = {}
     for c in commands:
         st = RunSettings(duration_s=selection.duration_s, command=c)
         res = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
-        mine = [run_metrics(r, st.task, refs) for r in res]
-        per_command[c] = int(sum(bool(r["success"]) for r in mine))
-        rows += mine
+        rows += [{**run_metrics(r, st.task, references), "command": c} for r in res]
+    return rows
+
+
+def closed_loop_score(policy: Any, selection: Selection, references: Any = None) -> dict[str, Any]:
+    """Run ``policy`` at the selection heights and the first round's seeds; its score."""
+    refs = references if references is not None else policy.references
+    rows = closed_loop_rows(policy, selection, refs, selection.seeds(0))
+    return _summary(rows)
+
+
+def _summary(rows: list[dict]) -> dict[str, Any]:
+    per_command: dict[str, int] = {}
+    for r in rows:
+        per_command[r["command"]] = per_command.get(r["command"], 0) + int(bool(r["success"]))
     return {**dev_score(rows), "per_command": per_command}
 
 
-def select_checkpoint(run_dir: str | Path, selection: Selection) -> dict[str, Any]:
-    """Score the run's checkpoint and snapshots; put the best weights in ``run_dir/checkpoint``.
+def race(
+    candidates: Sequence[tuple[str, Any]], selection: Selection, references: Any
+) -> tuple[int, list[dict]]:
+    """Successive halving over ``(label, policy)`` candidates (see :class:`Selection`).
 
-    The checkpoint keeps its config (dataset, references, normalisation) with the chosen
-    weights; ``config.json`` gains ``"selection"``: the settings, every candidate's score and
-    the chosen one. Ties go to the earlier candidate (the val-best checkpoint first).
+    Returns the winner's index and one record per candidate: its score over all its runs
+    and the round it was dropped in (None for those still in at the end).
     """
-    from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, WEIGHTS_FILE
+    from bilateral_il.evaluation.stats import wilson_interval
+
+    rows: list[list[dict]] = [[] for _ in candidates]
+    dropped: list[int | None] = [None] * len(candidates)
+    alive = list(range(len(candidates)))
+    for r in range(selection.rounds):
+        for i in alive:
+            rows[i] += closed_loop_rows(candidates[i][1], selection, references, selection.seeds(r))
+        if r == selection.rounds - 1 or len(alive) == 1:
+            break
+        score = {i: dev_score(rows[i]) for i in alive}
+        order = sorted(alive, key=lambda i: (-score[i]["score"], i))
+        keep = set(order[: math.ceil(len(order) / 2)])
+        lead = score[order[0]]
+        lead_lo = wilson_interval(lead["strict_successes"], lead["runs"])[0]
+        for i in alive:
+            if wilson_interval(score[i]["strict_successes"], score[i]["runs"])[1] < lead_lo:
+                keep.discard(i)
+        for i in alive:
+            if i not in keep:
+                dropped[i] = r
+        alive = [i for i in alive if i in keep]
+    records = [{"candidate": label, **_summary(rows[i]), "dropped_in_round": dropped[i]}
+               for i, (label, _) in enumerate(candidates)]  # fmt: skip
+    best = max(alive, key=lambda i: (records[i]["score"], -i))
+    return best, records
+
+
+def _candidates(run_dir: Path, prefix: str = "") -> list[tuple[str, Path, Any]]:
+    from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR
     from bilateral_il.policies.policy import load_policy
 
-    run_dir = Path(run_dir)
-    main = load_policy(run_dir)
-    refs = main.references
-    require(bool(refs), f"{run_dir} has no demonstration references: closed-loop selection needs them")
-    cands: list[tuple[str, Path, Any]] = [("val", run_dir / RUN_CHECKPOINT_DIR, main)]
+    cands: list[tuple[str, Path, Any]] = [
+        (f"{prefix}val", run_dir / RUN_CHECKPOINT_DIR, load_policy(run_dir))
+    ]
     for snap in sorted((run_dir / SNAPSHOT_DIR).glob("epoch_*")):
-        cands.append((snap.name, snap, load_policy(snap)))
-    scored = []
-    for label, _path, pol in cands:
-        s = closed_loop_score(pol, selection, refs)
-        scored.append({"candidate": label, **s})
-    best = max(range(len(scored)), key=lambda i: (scored[i]["score"], -i))
-    label, path, _ = cands[best]
-    ckpt = run_dir / RUN_CHECKPOINT_DIR
-    config = json.loads((ckpt / "config.json").read_text())
-    config["selection"] = {"rule": "closed-loop dev score", "settings": selection.to_dict(),
-                           "seed0": SELECT_SEED0, "candidates": scored, "chosen": label}  # fmt: skip
-    if label != "val":
-        config["results"]["selected_epoch"] = int(label.split("_")[1])
-    from bilateral_il.io import atomic_dir, write_json_atomic
+        cands.append((f"{prefix}{snap.name}", snap, load_policy(snap)))
+    return cands
 
+
+def select_among(run_dirs: Sequence[str | Path], out_dir: str | Path, selection: Selection) -> dict[str, Any]:
+    """Race the checkpoints and snapshots of every run in ``run_dirs``; the winner becomes
+    ``out_dir/checkpoint`` (``out_dir`` is one of ``run_dirs``).
+
+    The winning run's checkpoint config (dataset, references, normalisation, training seed)
+    goes with the chosen weights; ``config.json`` gains ``"selection"``: the settings, every
+    candidate's score and the chosen one. Ties go to the earlier candidate (a run's val-best
+    weights first, the first run first).
+    """
+    from bilateral_il.io import atomic_dir, write_json_atomic
+    from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, WEIGHTS_FILE
+
+    dirs = [Path(d) for d in run_dirs]
+    out_dir = Path(out_dir)
+    require(out_dir in dirs, f"{out_dir} must be one of the raced runs")
+    many = len(dirs) > 1
+    cands: list[tuple[str, Path, Any]] = []
+    owner: list[Path] = []
+    for d in dirs:
+        mine = _candidates(d, f"{d.name}/" if many else "")
+        cands += mine
+        owner += [d] * len(mine)
+    refs = next(pol for (_, _, pol), o in zip(cands, owner, strict=True) if o == out_dir).references
+    require(bool(refs), f"{out_dir} has no demonstration references: closed-loop selection needs them")
+    best, scored = race([(label, pol) for label, _, pol in cands], selection, refs)
+    label, path, _ = cands[best]
+    win_dir = owner[best]
+    config = json.loads((win_dir / RUN_CHECKPOINT_DIR / "config.json").read_text())
+    config["selection"] = {
+        "rule": "closed-loop dev score, successive halving",
+        "settings": selection.to_dict(),
+        "seed0": SELECT_SEED0,
+        "candidates": scored,
+        "chosen": label,
+        "runs_scored": int(sum(c["runs"] for c in scored)),
+    }
+    epoch_label = label.rsplit("/", 1)[-1]
+    if epoch_label != "val":
+        config["results"]["selected_epoch"] = int(epoch_label.split("_")[1])
+    ckpt = out_dir / RUN_CHECKPOINT_DIR
     with atomic_dir(ckpt) as tmp:
         shutil.copyfile(path / WEIGHTS_FILE, tmp / WEIGHTS_FILE)
         write_json_atomic(tmp / "config.json", config)
     return config["selection"]
 
 
+def select_checkpoint(run_dir: str | Path, selection: Selection) -> dict[str, Any]:
+    """Race the run's checkpoint and snapshots; put the best weights in ``run_dir/checkpoint``."""
+    return select_among([run_dir], run_dir, selection)
+
+
 def train_selected(
-    config: TrainConfig,
+    config: Any,
     train_fn: Any,
     out_dir: str | Path,
     selection: Selection,
     keep_snapshots: bool = False,
+    candidates: int = 1,
 ) -> TrainResult:
-    """``train_fn(config_with_snapshots, out_dir)`` then :func:`select_checkpoint`.
+    """``train_fn(config_with_snapshots, out)`` for ``candidates`` training seeds, then the race.
 
     ``train_fn`` is the training itself (``train(cfg, data, out)`` or ``fit(cfg, episodes,
-    out)``, bound to its data). The result's ``wall_time_s`` counts the selection runs too.
+    out)``, bound to its data). With ``candidates > 1`` the seeds ``seed … seed + K − 1``
+    train into ``out_dir`` (the first) and ``out_dir/candidates/seed_N`` (the others, removed
+    after the race), and every snapshot of every seed races. The result's ``wall_time_s``
+    counts every training and the selection runs.
     """
+    require(isinstance(candidates, int) and candidates >= 1, f"candidates must be >= 1, got {candidates!r}")
     t0 = time.perf_counter()
+    out_dir = Path(out_dir)
     cfg = replace(config, snapshot_every=max(1, config.max_epochs // selection.snapshots))
     res = train_fn(cfg, out_dir)
-    sel = select_checkpoint(out_dir, selection)
+    dirs = [out_dir]
+    for k in range(1, candidates):
+        d = out_dir / CANDIDATES_DIR / f"seed_{config.seed + k}"
+        train_fn(replace(cfg, seed=config.seed + k), d)
+        dirs.append(d)
+    sel = select_among(dirs, out_dir, selection)
     if not keep_snapshots:
-        shutil.rmtree(Path(out_dir) / SNAPSHOT_DIR, ignore_errors=True)
-    best_epoch = res.best_epoch if sel["chosen"] == "val" else int(sel["chosen"].split("_")[1])
+        shutil.rmtree(out_dir / SNAPSHOT_DIR, ignore_errors=True)
+        shutil.rmtree(out_dir / CANDIDATES_DIR, ignore_errors=True)
+    epoch_label = sel["chosen"].rsplit("/", 1)[-1]
+    best_epoch = res.best_epoch if epoch_label == "val" else int(epoch_label.split("_")[1])
     return replace(res, wall_time_s=time.perf_counter() - t0, best_epoch=best_epoch)
 
 
 __all__: Sequence[str] = (
+    "MAX_SELECT_SEEDS",
     "SELECT_SEED0",
     "Selection",
     "closed_loop_score",
+    "race",
+    "select_among",
     "select_checkpoint",
     "train_selected",
 )

@@ -16,6 +16,7 @@ that the loss is the MSE in normalised units (DESIGN.md §6).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
@@ -224,6 +225,7 @@ class BilateralModel(nn.Module):
         detach_feedback: bool = False,
         feedback_noise_std: float = 0.0,
         generator: torch.Generator | None = None,
+        feedback_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
         """Autoregressive rollout in normalised units (DESIGN.md §7).
 
@@ -250,6 +252,10 @@ class BilateralModel(nn.Module):
             (training only; ``generator`` seeds it). 0 = none.
         generator : torch.Generator, optional
             Random generator for ``feedback_noise_std``.
+        feedback_fn : callable, optional
+            ``feedback_fn(x_t, y_t) → x_{t+1}``: the next input from the input given at step t
+            and the prediction of step t+1 (training through a slave model,
+            :mod:`bilateral_il.training.slave_model`). Default: :meth:`feedback` of ``y_t``.
 
         Returns
         -------
@@ -268,11 +274,12 @@ class BilateralModel(nn.Module):
             return self.predict(x_rec, state)  # one fused LSTM call over all steps
         outputs: list[torch.Tensor] = []
         y_prev: torch.Tensor | None = None
+        x_t = x_rec[:, :1]
         for t in range(x_rec.shape[1]):
             if t % autoregression == 0 or y_prev is None:
                 x_t = x_rec[:, t : t + 1]  # (B, 1, d_in) recorded state at a window start
-            else:
-                x_t = self.feedback(y_prev)  # (B, 1, d_in) own prediction of step t
+            else:  # (B, 1, d_in) own prediction of step t (or the slave's answer to it)
+                x_t = self.feedback(y_prev) if feedback_fn is None else feedback_fn(x_t, y_prev)
                 if feedback_noise_std > 0:
                     noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype)
                     x_t = x_t + feedback_noise_std * noise.to(x_t.device)

@@ -41,6 +41,7 @@ from bilateral_il.training.loop import (
     resolve_device,
     results_block,
     run_epochs,
+    save_snapshot,
 )
 from bilateral_il.training.normalization import compute_norm_stats
 from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
@@ -98,6 +99,12 @@ class ACTTrainConfig(ACTModelFields):
     std_floor: float = STD_FLOOR
     #: "val" (lowest validation loss) or "last".
     select: str = "val"
+    #: Decay per AdamW step of an exponential moving average of the weights (0 = off);
+    #: validation and the checkpoint then use the average (:mod:`bilateral_il.training.averaging`).
+    ema_decay: float = 0.0
+    #: Also write a complete checkpoint ``snapshots/epoch_NNNN/`` every this many epochs
+    #: (0 = off), the candidates of closed-loop selection (:mod:`bilateral_il.experiments.selection`).
+    snapshot_every: int = 0
     #: Always 1 (reports print N beside every model).
     autoregression: int = 1
     #: "auto", "cpu", "cuda", …
@@ -128,12 +135,18 @@ class ACTTrainConfig(ACTModelFields):
             "input_noise_std",
             "kl_weight",
             "patience",
+            "snapshot_every",
         ):
             v = getattr(self, name)
             ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
             require(ok, f"{name} must be >= 0, got {v!r}")
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
         require(self.select in ("val", "last"), f"select must be 'val' or 'last', got {self.select!r}")
+        require(
+            isinstance(self.ema_decay, int | float) and not isinstance(self.ema_decay, bool)
+            and 0 <= self.ema_decay < 1,
+            f"ema_decay must lie in [0, 1), got {self.ema_decay!r}",
+        )  # fmt: skip
         require(
             self.loss_weighting in ("delta", "none"),
             f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}",
@@ -336,7 +349,14 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
         torch.manual_seed(cfg.seed * 1_000_003 + epoch)  # dropout and ε of this epoch
         return _train_epoch(model, train_w, cfg, optimizer, generator, weight)
 
-    loop = run_epochs(run, train_epoch, lambda: _evaluate(model, val_w, val_idx, weight), resume)
+    def snapshot(epoch: int, row: dict[str, Any]) -> None:
+        if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
+            save_snapshot(
+                out, model, norm, {"training": asdict(cfg), "policy_period_steps": cfg.stride}, epoch, row
+            )
+
+    loop = run_epochs(run, train_epoch, lambda: _evaluate(model, val_w, val_idx, weight), resume,
+                      after_epoch=snapshot)  # fmt: skip
     info = {
         "training": run.training,
         "policy_period_steps": cfg.stride,

@@ -7,6 +7,9 @@ then hands :func:`run_epochs` two callables: ``train_epoch(epoch) -> loss`` and
 
 - writes one ``metrics.jsonl`` row per epoch (``epoch``, ``train_loss``, ``lr``, ``time_s``;
   on evaluated epochs ``val_loss``, ``val_loss_teacher_forced`` and the trivial losses);
+- with ``cfg.ema_decay > 0`` keeps an exponential moving average of the weights
+  (:mod:`~bilateral_il.training.averaging`), and validates, snapshots and saves that
+  average instead of the last iterate;
 - evaluates every ``eval_every`` epochs and at the last one, keeping the lowest-validation
   weights (``select="val"``) or the last evaluated ones (``select="last"``);
 - stops after ``patience`` evaluated epochs without improvement, and with one line
@@ -38,9 +41,12 @@ from tqdm import tqdm
 from bilateral_il.errors import UserError, require
 from bilateral_il.io import check_replaceable, write_bytes_atomic, write_marker
 from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, save_checkpoint
+from bilateral_il.training.averaging import WeightAverage, maybe_applied
 from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
 
 METRICS_FILE = "metrics.jsonl"
+#: Folder of the per-epoch checkpoints written with a config's ``snapshot_every``.
+SNAPSHOT_DIR = "snapshots"
 
 
 @dataclass(frozen=True)
@@ -211,7 +217,11 @@ def run_epochs(
     best_state = copy.deepcopy(model.state_dict())
     latest, latest_state = best, best_state
     epochs_done, last_val, elapsed_before = 0, "-", 0.0
-    parts = {"optimizer": run.optimizer, "scheduler": run.scheduler, "generator": run.generator}
+    decay = float(getattr(cfg, "ema_decay", 0.0) or 0.0)
+    average = WeightAverage(model, decay) if decay > 0 else None
+    hook = average.attach(model, run.optimizer) if average is not None else None
+    parts = {"optimizer": run.optimizer, "scheduler": run.scheduler, "generator": run.generator,
+             "average": average}  # fmt: skip
     if resume:
         st = load_state(out, model=model, training=run.training, fingerprint=run.fingerprint, **parts)
         best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
@@ -230,19 +240,20 @@ def run_epochs(
                 run.scheduler.step()
                 lr = run.scheduler.get_last_lr()[0]
                 row: dict[str, Any] = {"epoch": epoch, "train_loss": train_loss, "lr": lr}
-                if epoch % cfg.eval_every == 0 or epoch == max_epochs:
-                    val, val_tf = evaluate()
-                    row |= {"val_loss": val, "val_loss_teacher_forced": val_tf, "trivial_val_loss": trivial,
-                            "trivial_val_loss_one_step": trivial_one}  # fmt: skip
-                    if val < best["val"]:
-                        best = {"val": val, "val_tf": val_tf, "epoch": epoch}
-                        best_state = copy.deepcopy(model.state_dict())
-                    if cfg.select == "last":
-                        latest = {"val": val, "val_tf": val_tf, "epoch": epoch}
-                        latest_state = copy.deepcopy(model.state_dict())
-                    last_val = f"{val:.4f}"
-                if after_epoch is not None:
-                    after_epoch(epoch, row)
+                with maybe_applied(average, model):  # validate and snapshot the averaged weights
+                    if epoch % cfg.eval_every == 0 or epoch == max_epochs:
+                        val, val_tf = evaluate()
+                        row |= {"val_loss": val, "val_loss_teacher_forced": val_tf}
+                        row |= {"trivial_val_loss": trivial, "trivial_val_loss_one_step": trivial_one}
+                        if val < best["val"]:
+                            best = {"val": val, "val_tf": val_tf, "epoch": epoch}
+                            best_state = copy.deepcopy(model.state_dict())
+                        if cfg.select == "last":
+                            latest = {"val": val, "val_tf": val_tf, "epoch": epoch}
+                            latest_state = copy.deepcopy(model.state_dict())
+                        last_val = f"{val:.4f}"
+                    if after_epoch is not None:
+                        after_epoch(epoch, row)
                 bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
                 epochs_done = epoch
                 row["time_s"] = time.perf_counter() - t_start
@@ -261,6 +272,8 @@ def run_epochs(
         interrupted = True
     finally:
         bar.close()
+        if hook is not None:
+            hook.remove()
     wall_time_s = time.perf_counter() - t_start
     if interrupted and best["epoch"] == 0:
         raise KeyboardInterrupt  # nothing evaluated yet: leave no checkpoint
@@ -268,6 +281,18 @@ def run_epochs(
         best, best_state = latest, latest_state
     model.load_state_dict(best_state)
     return LoopResult(best, epochs_done, wall_time_s, stopped_early, interrupted, metrics_path, run.trivial)
+
+
+def save_snapshot(out: Path, model: torch.nn.Module, norm: Any, info: dict[str, Any], epoch: int,
+                  row: dict[str, Any]) -> Path:  # fmt: skip
+    """Write the current weights as a complete checkpoint ``out/snapshots/epoch_NNNN/``.
+
+    Called from the loop's ``after_epoch`` (with the weight average applied, when there is one),
+    so a snapshot holds what a checkpoint of that epoch would hold.
+    """
+    snap = copy.deepcopy(model).to("cpu")
+    meta = {**info, "results": {"epochs": epoch, "snapshot": True, **row}}
+    return save_checkpoint(out / SNAPSHOT_DIR / f"epoch_{epoch:04d}", snap, norm, meta)  # type: ignore[arg-type]
 
 
 def results_block(loop: LoopResult, max_epochs: int) -> dict[str, Any]:

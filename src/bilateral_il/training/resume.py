@@ -70,6 +70,7 @@ def save_state(
     state: TrainState,
     training: dict[str, Any],
     fingerprint: str,
+    average: Any = None,
 ) -> None:
     """Write ``out/resume/`` atomically (the previous state stays until this one is complete)."""
     tensors = {f"model.{k}": v for k, v in _cpu(model.state_dict()).items()}
@@ -80,6 +81,8 @@ def save_state(
         for key, value in entry.items():
             tensors[f"optim.{idx}.{key}"] = torch.as_tensor(value).detach().to("cpu").contiguous().clone()
     tensors["rng.generator"] = generator.get_state()
+    if average is not None:  # the weight average (training.averaging) goes on where it was
+        tensors |= {f"ema.{k}": v for k, v in _cpu(average.shadow).items()}
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -92,6 +95,7 @@ def save_state(
         "param_groups": opt["param_groups"],
         "training": training,
         "fingerprint": fingerprint,
+        "ema_updates": average.updates if average is not None else None,
     }
     with atomic_dir(out / RESUME_DIR) as tmp:
         save_file(tensors, str(tmp / TENSORS_FILE), metadata={"format": FORMAT})
@@ -121,6 +125,7 @@ def load_state(
     generator: torch.Generator,
     training: dict[str, Any],
     fingerprint: str,
+    average: Any = None,
 ) -> TrainState:
     """Restore the saved state into ``model``, ``optimizer``, ``scheduler`` and ``generator``.
 
@@ -153,6 +158,14 @@ def load_state(
     optimizer.load_state_dict({"state": opt_state, "param_groups": meta["param_groups"]})
     scheduler.load_state_dict(meta["scheduler"])
     generator.set_state(tensors["rng.generator"])
+    if average is not None:
+        ema = part("ema")
+        if not ema or meta.get("ema_updates") is None:
+            raise UserError(
+                f"cannot resume {out}: its saved state has no weight average; start without --resume"
+            )
+        average.shadow = {k: v.to(device) for k, v in ema.items()}
+        average.updates = int(meta["ema_updates"])
     return TrainState(
         epoch=int(meta["epoch"]),
         elapsed_s=float(meta["elapsed_s"]),

@@ -18,7 +18,6 @@ are :mod:`bilateral_il.training.loop`'s, shared with ACT's trainer.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 import os
@@ -32,11 +31,11 @@ import torch
 
 from bilateral_il.errors import UserError, require
 from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
-from bilateral_il.policies.checkpoint import save_checkpoint
 from bilateral_il.policies.normalization import STD_FLOOR
 from bilateral_il.training.augment import jitter_inputs, speed_changed
-from bilateral_il.training.loop import (  # noqa: F401 (METRICS_FILE, check_out_dir: re-exported)
+from bilateral_il.training.loop import (  # noqa: F401 (METRICS_FILE, SNAPSHOT_DIR, check_out_dir: re-exported)
     METRICS_FILE,
+    SNAPSHOT_DIR,
     Run,
     TrainResult,
     check_out_dir,
@@ -48,6 +47,7 @@ from bilateral_il.training.loop import (  # noqa: F401 (METRICS_FILE, check_out_
     resolve_device,
     results_block,
     run_epochs,
+    save_snapshot,
 )
 from bilateral_il.training.normalization import compute_norm_stats
 from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
@@ -57,9 +57,6 @@ from bilateral_il.training.sequences import (
     split_episodes,
     stack_sequences,
 )
-
-#: Folder of the per-epoch checkpoints written with ``TrainConfig.snapshot_every``.
-SNAPSHOT_DIR = "snapshots"
 
 #: Default epochs per autoregression number N, chosen so every one of the paper's seven
 #: configurations trains in under 3 minutes on a 2-core CPU (docs/training.md). The paper
@@ -182,6 +179,15 @@ class TrainConfig:
     #: (1.1 = 10 % faster: time resampled linearly, ω scaled by the factor, θ and τ kept),
     #: so the demonstrations show more than one stroke rate; [] = off.
     speed_factors: list[float] = field(default_factory=list)
+    #: Decay per optimiser step of an exponential moving average of the weights (0 = off):
+    #: validation, snapshots and the checkpoint then use the average
+    #: (:mod:`bilateral_il.training.averaging`; docs/training.md, "Training that sees the loop").
+    ema_decay: float = 0.0
+    #: What the rollout feeds back inside a window (N > 1): "own" (the model's own
+    #: prediction of the fed-back parts, DESIGN.md §7) or "slave" (the slave's answer to the
+    #: predicted master as command, through a linear one-step model of the slave under 4ch
+    #: control fitted on the training demonstrations: :mod:`bilateral_il.training.slave_model`).
+    feedback: str = "own"
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
     #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
     #: "auto" = :func:`default_recipe`.
@@ -236,6 +242,14 @@ class TrainConfig:
                 f"epochs must be >= 1, got {self.epochs!r}",
             )
         require(self.select in ("val", "last"), f"select must be 'val' or 'last', got {self.select!r}")
+        require(
+            isinstance(self.ema_decay, int | float) and not isinstance(self.ema_decay, bool)
+            and 0 <= self.ema_decay < 1,
+            f"ema_decay must lie in [0, 1), got {self.ema_decay!r}",
+        )  # fmt: skip
+        require(
+            self.feedback in ("own", "slave"), f"feedback must be 'own' or 'slave', got {self.feedback!r}"
+        )
         require(
             self.loss_weighting in ("delta", "none"),
             f"loss_weighting must be 'delta' or 'none', got {self.loss_weighting!r}",
@@ -368,10 +382,10 @@ def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.d
         )
 
 
-def _evaluate(model: BilateralModel, batch: _Batch, autoregression: int) -> float:
+def _evaluate(model: BilateralModel, batch: _Batch, autoregression: int, feedback_fn=None) -> float:
     model.eval()
     with torch.no_grad():
-        y, _ = model.rollout(batch.x, autoregression)
+        y, _ = model.rollout(batch.x, autoregression, feedback_fn=feedback_fn)
     return float(_masked_mse(y, batch.y, batch.mask, batch.weight))
 
 
@@ -381,8 +395,13 @@ def _train_epoch(
     cfg: TrainConfig,
     optimizer: torch.optim.Optimizer,
     generator: torch.Generator,
+    feedback_fn=None,
 ) -> float:
-    """One pass over the training batch; returns the mean loss of the epoch."""
+    """One pass over the training batch; returns the mean loss of the epoch.
+
+    ``feedback_fn``: what the rollout feeds back inside a window (``cfg.feedback``; None =
+    the model's own prediction).
+    """
     model.train()
     n = cfg.autoregression
     x = batch.x
@@ -409,10 +428,12 @@ def _train_epoch(
             detach_feedback=cfg.detach_feedback,
             feedback_noise_std=cfg.feedback_noise_std,
             generator=generator,
+            feedback_fn=feedback_fn,
         )
         loss = _masked_mse(y, batch.y[:, sl], batch.mask[:, sl], batch.weight)
         if cfg.rollout_steps:  # the longer free-running rollout, from the same state
-            y_k, _ = model.rollout(x[:, sl], cfg.rollout_steps, state_in, generator=generator)
+            y_k, _ = model.rollout(x[:, sl], cfg.rollout_steps, state_in, generator=generator,
+                                   feedback_fn=feedback_fn)  # fmt: skip
             loss = loss + cfg.rollout_weight * _masked_mse(
                 y_k, batch.y[:, sl], batch.mask[:, sl], batch.weight
             )
@@ -424,15 +445,6 @@ def _train_epoch(
         state = (state[0].detach(), state[1].detach())  # truncated BPTT: cut the graph here
         losses.append(float(loss.detach()))
     return float(np.mean(losses))
-
-
-def _save_snapshot(
-    out: Path, model: BilateralModel, norm: Any, cfg: TrainConfig, epoch: int, row: dict[str, Any]
-) -> Path:
-    """Write the current weights as a complete checkpoint ``out/snapshots/epoch_NNNN/``."""
-    snap = copy.deepcopy(model).to("cpu")
-    info = {"training": asdict(cfg), "results": {"epochs": epoch, "snapshot": True, **row}}
-    return save_checkpoint(out / SNAPSHOT_DIR / f"epoch_{epoch:04d}", snap, norm, info)
 
 
 def train(
@@ -569,6 +581,15 @@ def _fit(
     model.set_normalization({k: torch.as_tensor(v) for k, v in data.norm.to_dict().items()})
     model.to(device)
     train_batch, val_batch = _batches(cfg, model, data, device)
+    slave = feedback_fn = None
+    if cfg.feedback == "slave" and cfg.autoregression > 1:  # feed back the slave's answer to M̂
+        from bilateral_il.training.slave_model import fit_slave_map, slave_feedback
+
+        try:
+            slave = fit_slave_map(model, data.train_seq)
+            feedback_fn = slave_feedback(model, slave)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
     trivial = val_batch.trivial_loss(cfg.autoregression)  # compared with the AR val loss
     trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -577,15 +598,15 @@ def _fit(
               (trivial, trivial_one_step))  # fmt: skip
 
     def evaluate() -> tuple[float, float]:
-        val = _evaluate(model, val_batch, cfg.autoregression)
+        val = _evaluate(model, val_batch, cfg.autoregression, feedback_fn)
         return val, (val if cfg.autoregression == 1 else _evaluate(model, val_batch, 1))
 
     def snapshot(epoch: int, row: dict[str, Any]) -> None:
         if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
-            _save_snapshot(out, model, data.norm, cfg, epoch, row)
+            save_snapshot(out, model, data.norm, {"training": asdict(cfg)}, epoch, row)
 
     def train_epoch(epoch: int) -> float:
-        return _train_epoch(model, train_batch, cfg, optimizer, generator)
+        return _train_epoch(model, train_batch, cfg, optimizer, generator, feedback_fn)
 
     loop = run_epochs(run, train_epoch, evaluate, resume, after_epoch=snapshot)
     info = {
@@ -604,4 +625,6 @@ def _fit(
         "results": results_block(loop, cfg.max_epochs),
         "references": demonstration_references(episodes),
     }
+    if slave is not None:  # how well the linear slave explains the demonstrations' 20 ms steps
+        info["results"]["slave_map_r2_step"] = list(slave.r2_step)
     return finish(out, model, data.norm, info, loop)

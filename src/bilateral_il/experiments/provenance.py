@@ -1,0 +1,71 @@
+"""Where a stored number came from: commit (with a dirty flag), command line, machine, times.
+
+Every ``results.json``, report and benchmark output carries this block (issue 24), so a
+figure quoted in the README or docs can be traced to the code and the command that made it.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from bilateral_il import __version__
+
+_REPO = Path(__file__).resolve().parents[3]
+
+
+def _git(*args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(_REPO), *args], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def git_state() -> dict[str, Any]:
+    """``{"commit": sha or None, "dirty": bool or None}`` of the source tree this package runs from."""
+    commit = _git("rev-parse", "HEAD")
+    if commit is None:
+        return {"commit": None, "dirty": None}
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": bool(status) if status is not None else None}
+
+
+def machine() -> str:
+    """CPU, cores, OS, Python and torch versions, in one line."""
+    parts = [platform.processor() or platform.machine(), f"{os.cpu_count()} CPU cores", platform.system(),
+             f"Python {platform.python_version()}"]  # fmt: skip
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        parts.append(f"torch {torch.__version__}")
+    try:
+        parts.append(f"load average {os.getloadavg()[0]:.1f} at the end")
+    except OSError:
+        pass
+    return ", ".join(parts)
+
+
+def provenance(
+    argv: list[str] | None = None, started: float | None = None, stages_s: dict[str, float] | None = None
+) -> dict[str, Any]:
+    """The provenance block: ``started`` is a ``time.time()`` of the start (wall time from it)."""
+    now = time.time()
+    block: dict[str, Any] = {
+        **git_state(),
+        "package_version": __version__,
+        "command": " ".join(argv if argv is not None else sys.argv),
+        "machine": machine(),
+        "finished_utc": _dt.datetime.fromtimestamp(now, _dt.UTC).isoformat(timespec="seconds"),
+    }
+    if started is not None:
+        block["started_utc"] = _dt.datetime.fromtimestamp(started, _dt.UTC).isoformat(timespec="seconds")
+        block["wall_time_s"] = round(now - started, 1)
+    if stages_s:
+        block["stages_s"] = {k: round(float(v), 1) for k, v in stages_s.items()}
+    return block

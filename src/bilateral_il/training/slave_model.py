@@ -1,0 +1,89 @@
+"""A one-step model of the slave under 4ch control, for autoregressive training *through the slave*.
+
+In autonomous execution the next input a policy sees is not its own prediction Ŝ[t+1] but
+what the slave does in 20 ms with the command the prediction makes (the predicted master
+M̂[t+1], DESIGN.md §8). In the demonstrations the slave follows the master under 4ch
+bilateral control (docs/training.md: its 20 ms step is the master's lead on it, slope 1.00),
+so a linear map fitted on them,
+
+``ŝ[t+1] = W · [s[t], m[t+1], 1]``   (normalised units, least squares with a small ridge),
+
+stands in for that answer. With ``TrainConfig.feedback = "slave"`` the rollout feeds
+``ŝ[t+1]`` (from the input it was given at step t and its own M̂[t+1]) back inside a
+window instead of Ŝ[t+1], and the gradient flows through the map into M̂: the window's
+loss is then the loss of the model's own closed loop (through this slave) over N steps,
+which the open-loop loss of the model's own Ŝ is not (docs/training.md, "Closed-loop speed").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from bilateral_il.signals import STATE_DIM
+from bilateral_il.training.sequences import stack_sequences
+
+#: Ridge on the normalised features (relative to the number of samples).
+RIDGE = 1e-4
+
+
+@dataclass(frozen=True)
+class SlaveMap:
+    """``ŝ[t+1] = [s[t], m[t+1], 1] @ weight`` in normalised units; ``weight`` is ``(19, 9)``."""
+
+    weight: torch.Tensor
+    #: Coefficient of determination of the 20 ms *change* of each S channel on the fitting data.
+    r2_step: tuple[float, ...]
+
+    def __call__(self, s: torch.Tensor, m_next: torch.Tensor) -> torch.Tensor:
+        ones = torch.ones(*s.shape[:-1], 1, dtype=s.dtype, device=s.device)
+        return torch.cat([s, m_next, ones], dim=-1) @ self.weight.to(s.device)  # (..., 9)
+
+
+def fit_slave_map(model: Any, sequences: Sequence[Any]) -> SlaveMap:
+    """Least-squares fit of :class:`SlaveMap` on the 20 ms ``sequences`` (the training split)."""
+    s_np, m_np, mask = stack_sequences(sequences)
+    with torch.no_grad():
+        s = model.normalize_targets(torch.as_tensor(s_np), torch.as_tensor(m_np))  # (B, T, d_out)
+    z = s.numpy().astype(np.float64)
+    zs, zm = z[..., :STATE_DIM], z[..., STATE_DIM : 2 * STATE_DIM]
+    keep = (mask[:, 1:] & mask[:, :-1]).reshape(-1)
+    feats = np.concatenate([zs[:, :-1], zm[:, 1:], np.ones_like(zs[:, :-1, :1])], axis=-1)
+    feats = feats.reshape(-1, 2 * STATE_DIM + 1)[keep]
+    target = zs[:, 1:].reshape(-1, STATE_DIM)[keep]
+    gram = feats.T @ feats
+    gram += RIDGE * len(feats) * np.eye(gram.shape[0])
+    weight = np.linalg.solve(gram, feats.T @ target)  # (19, 9)
+    step = target - zs[:, :-1].reshape(-1, STATE_DIM)[keep]
+    resid = target - feats @ weight
+    r2 = 1.0 - resid.var(axis=0) / np.maximum(step.var(axis=0), 1e-12)
+    return SlaveMap(torch.as_tensor(weight, dtype=torch.float32), tuple(float(v) for v in r2))
+
+
+def slave_feedback(model: Any, slave: SlaveMap) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """``feedback_fn(x_t, y_t) → x_{t+1}`` for :meth:`BilateralModel.rollout`.
+
+    ``x_t`` is the normalised input given at step t, ``y_t`` the prediction of step t+1.
+    The slave part of the next input is the slave's answer to M̂[t+1]; a master part of
+    the input (SM2SM) is M̂[t+1] itself, as at run time.
+    """
+    require_parts = "m" in model.output_parts and "s" in model.input_parts
+    if not require_parts or not model.can_feed_back:
+        raise ValueError(
+            f"model {model.kind!r} cannot be trained through the slave (needs S in, S and M out)"
+        )
+    i_m = model.output_parts.index("m")
+    i_s_in = model.input_parts.index("s")
+
+    def fn(x_t: torch.Tensor, y_t: torch.Tensor) -> torch.Tensor:
+        m_next = y_t[..., i_m * STATE_DIM : (i_m + 1) * STATE_DIM]
+        s_t = x_t[..., i_s_in * STATE_DIM : (i_s_in + 1) * STATE_DIM]
+        s_next = slave(s_t, m_next)
+        parts = {"s": s_next, "m": m_next}
+        return torch.cat([parts[p] for p in model.input_parts], dim=-1)
+
+    return fn

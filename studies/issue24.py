@@ -1,0 +1,92 @@
+"""Issue 24 study: training that sees the loop (EMA of the weights, AR training through the slave).
+
+Dev protocol only: dev heights 62/38/25 mm, dev run seeds 5000+ (``runs`` per height and
+command), conv and fb; training seeds given by ``seeds=``. Never the test heights or seeds.
+Usage::
+
+    python studies/issue24.py NAME [model=s2sm] [autoregression=5] [key=value ...] [seeds=0,1,2] [runs=4]
+
+Every TrainConfig / ACTTrainConfig field can be given as key=value. One JSON line per
+training seed goes to studies/issue24.jsonl, with the provenance block (commit, dirty flag,
+command line, machine, wall time).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import dev_score, parse  # noqa: E402
+
+from bilateral_il.datasets import load_dataset  # noqa: E402
+from bilateral_il.experiments.provenance import provenance  # noqa: E402
+from bilateral_il.policies.policy import load_policy  # noqa: E402
+from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act  # noqa: E402
+from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT / "runs" / "data"
+OUT = ROOT / "runs" / "study24"
+LOG = ROOT / "studies" / "issue24.jsonl"
+
+
+def main() -> None:
+    t_all = time.time()
+    name = sys.argv[1]
+    kv = dict(a.split("=", 1) for a in sys.argv[2:])
+    seeds = [int(s) for s in kv.pop("seeds", "0,1,2").split(",")]
+    runs = int(kv.pop("runs", "4"))
+    data = Path(kv.pop("data", str(DATA)))
+    cfg_kw = {k: parse(v) for k, v in kv.items()}
+    cfg_kw.setdefault("model", "s2sm")
+    if cfg_kw["model"] != "act":
+        cfg_kw.setdefault("autoregression", 5)
+    torch.set_num_threads(1)
+    ds = load_dataset(data)
+    for seed in seeds:
+        out = OUT / f"{name}_s{seed}"
+        t0 = time.perf_counter()
+        if cfg_kw["model"] == "act":
+            cfg = ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
+            res = fit_act(cfg, ds.episodes, out, overwrite=True)
+        else:
+            cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
+            res = fit(cfg, ds.episodes, out, overwrite=True)
+        t_train = time.perf_counter() - t0
+        pol = load_policy(out)
+        t1 = time.perf_counter()
+        dev = dev_score(pol, runs)
+        row = {
+            "name": name,
+            "seed": seed,
+            "cfg": cfg_kw,
+            "train_s": round(t_train, 1),
+            "score_s": round(time.perf_counter() - t1, 1),
+            "epochs": res.epochs,
+            "best_epoch": res.best_epoch,
+            "val": res.best_val_loss,
+            "dev": dev,
+            "provenance": provenance(argv=sys.argv, started=t_all),
+        }
+        with open(LOG, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(
+            name,
+            seed,
+            f"train {t_train:.0f}s ep {res.best_epoch}/{res.epochs}",
+            " | ".join(
+                f"{c}: {d['strict']}/{d['n']} per {d['period'] or float('nan'):.2f} "
+                f"amp {d['amp'] or float('nan'):.2f} {d['per_height']}"
+                for c, d in dev.items()
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
