@@ -181,4 +181,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from bilateral_il.experiments.provenance import print_provenance_at_exit
+
+    print_provenance_at_exit()
     main()

@@ -93,5 +93,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    from bilateral_il.experiments.provenance import print_provenance_at_exit
+
+    print_provenance_at_exit()
     np.set_printoptions(precision=3)
     main()

@@ -31,9 +31,16 @@ def tiny(tmp_path_factory) -> dict[str, Path]:
         out = root / model
         assert main(["train", "--data", str(data), "--model", model, "--autoregression",
                      "2" if model == "s2sm" else "1", "--epochs", "2", "--hidden-size", "8",
-                     "--out", str(out), "--no-progress"]) == 0  # fmt: skip
+                     "--select-by", "val", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
         paths[model] = out
     return paths
+
+
+def test_train_selects_by_dev_by_default_only_with_ground_truth(tiny, tmp_path):
+    from bilateral_il.commands.train import _has_ground_truth
+
+    assert _has_ground_truth(str(tiny["data"]))  # simulated demonstrations: --select-by auto races
+    assert not _has_ground_truth(str(tmp_path / "missing"))
 
 
 def test_run_writes_record_summary_and_plots(tiny, tmp_path):

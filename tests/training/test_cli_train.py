@@ -82,3 +82,16 @@ def test_closed_loop_recipes_refuse_what_they_cannot_do_in_one_line(dataset, tmp
     code = main(train_args(dataset, tmp_path / "act", "--model", "act", "--dagger-rounds", "1"))
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "LSTM model" in err[0]
+
+
+def test_default_selection_falls_back_to_val_without_ground_truth(dataset, tmp_path, capsys) -> None:
+    from bilateral_il.commands.train import _has_ground_truth
+
+    assert not _has_ground_truth(str(dataset))
+    assert main(train_args(dataset, tmp_path / "run", "--model", "s2sm", "--autoregression", "2")) == 0
+    out = capsys.readouterr().out
+    assert "no ground truth" in out and "--select-by val" in out
+    config = json.loads((tmp_path / "run" / "checkpoint" / "config.json").read_text())
+    assert "selection" not in config
+    code = main(train_args(dataset, tmp_path / "c", "--candidates", "2", "--select-by", "val"))
+    assert code == 2 and "--select-by dev" in capsys.readouterr().err

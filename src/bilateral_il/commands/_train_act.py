@@ -132,6 +132,8 @@ def act_config_from_args(args: argparse.Namespace) -> ACTTrainConfig:
         fields["lr"] = args.lr
     if "input_noise" in given:
         fields["input_noise_std"] = args.input_noise
+    if getattr(args, "ema_decay", None) is not None:
+        fields["ema_decay"] = args.ema_decay
     return ACTTrainConfig(seed=args.seed, device=args.device, progress=not args.no_progress, **fields)
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 from bilateral_il.commands._common import (
     add_progress_argument,
     given_options,
+    lpf_coefficient,
     nonneg_float,
     nonneg_int,
     positive_float,
@@ -65,6 +66,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "0.1 for S2SM with 2 <= N < 10, else 0.05)",
     )
     p.add_argument(
+        "--ema-decay",
+        type=lpf_coefficient,
+        default=None,
+        help="decay per optimiser step of an exponential moving average of the weights, which "
+        "validation, snapshots and the checkpoint use (0 = off; default by model: see docs/training.md)",
+    )
+    p.add_argument(
         "--segment-steps",
         type=nonneg_int,
         default=None,
@@ -85,10 +93,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--select-by",
-        choices=["val", "dev"],
-        default="val",
-        help="keep the lowest-validation-loss weights (val, default) or choose among them and "
-        "--select-snapshots snapshots by the closed-loop dev score (dev; docs/training.md)",
+        choices=["auto", "val", "dev"],
+        default="auto",
+        help="dev: race the lowest-validation-loss weights and --select-snapshots snapshots by the "
+        "closed-loop dev score (docs/training.md); val: keep the lowest-validation-loss weights "
+        "(the quick path); auto (default): dev when the demonstrations have ground truth, else val",
     )
     p.add_argument(
         "--select-snapshots", type=positive_int, default=6, help="snapshots (candidates) of --select-by dev"
@@ -149,6 +158,7 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig | ACTTrainConfig:
         input_lag_ms=args.input_lag_ms,
         rollout_steps=args.rollout_steps,
         progress=not args.no_progress,
+        **({} if args.ema_decay is None else {"ema_decay": args.ema_decay}),
     )
 
 
@@ -160,7 +170,8 @@ def _resumed_config(args: argparse.Namespace, argv_given: set[str]) -> TrainConf
     mine = asdict(_config_from_args(args))
     fields = {"model": "model", "autoregression": "autoregression", "epochs": "epochs", "seed": "seed",
               "hidden_size": "hidden_size", "layers": "num_layers", "lr": "lr",
-              "input_noise": "input_noise_std", "segment_steps": "segment_steps"}  # fmt: skip
+              "input_noise": "input_noise_std", "segment_steps": "segment_steps",
+              "ema_decay": "ema_decay"}  # fmt: skip
     for dest, field in fields.items():
         if dest in argv_given and mine[field] != saved[field]:
             raise UserError(
@@ -202,8 +213,42 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
     return train_selected(config, train_fn, out, selection, candidates=args.candidates)
 
 
+def _has_ground_truth(data: str) -> bool:
+    """Whether the dataset's episodes carry what the strict rule's references need."""
+    from bilateral_il.datasets import load_dataset
+
+    root = Path(data)
+    if not root.is_dir():
+        return False  # the trainer says so in one line
+    need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
+    eps = load_dataset(root).episodes
+    return bool(eps) and all(all(c in e.columns for c in need) and "paper_height_mm" in e.meta for e in eps)
+
+
+def _selection_summary(out: Path) -> str | None:
+    import json
+
+    from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR
+
+    try:
+        sel = json.loads((out / RUN_CHECKPOINT_DIR / "config.json").read_text()).get("selection")
+    except (OSError, ValueError):
+        return None
+    if not sel:
+        return None
+    best = next(c for c in sel["candidates"] if c["candidate"] == sel["chosen"])
+    n, runs = len(sel["candidates"]), sel["runs_scored"]
+    return (f"selection: raced {n} candidates over {runs} dev runs; kept {sel['chosen']} "
+            f"({best['strict_successes']}/{best['runs']} strict on the selection runs)")  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     """Train and print a one-line summary; UserError → exit 2 (handled by the CLI)."""
+    if args.select_by == "auto":
+        args.select_by = "dev" if not args.resume and _has_ground_truth(args.data) else "val"
+        if args.select_by == "val" and not args.resume:
+            print("note: the demonstrations have no ground truth, so no closed-loop selection: keeping the "
+                  "lowest-validation-loss weights (--select-by val)")  # fmt: skip
     if args.resume:
         config = _resumed_config(args, given_options(args))
     else:
@@ -221,4 +266,7 @@ def run(args: argparse.Namespace) -> int:
         f"(epoch {result.best_epoch}; trivial {result.trivial_val_loss:.5f}) → "
         f"{result.checkpoint_path}"
     )
+    summary = _selection_summary(Path(args.out)) if args.select_by == "dev" else None
+    if summary:
+        print(summary + f"; {result.wall_time_s:.0f} s in all (--select-by val skips the selection)")
     return 0

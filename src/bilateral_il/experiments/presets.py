@@ -99,6 +99,9 @@ class Preset:
     loss); every LSTM configuration gets the same selection."""
     select_snapshots: int = 6
     """Snapshots spread over each training: the selection's candidates, with the val-best weights."""
+    select_rounds: int = 1
+    """Racing rounds of the selection (successive halving, :class:`~bilateral_il.experiments.
+    selection.Selection`); each round runs ``select_runs`` seeds per dev height and command."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))

@@ -69,3 +69,16 @@ def provenance(
     if stages_s:
         block["stages_s"] = {k: round(float(v), 1) for k, v in stages_s.items()}
     return block
+
+
+def print_provenance_at_exit() -> None:
+    """Print the provenance block (one ``provenance: {...}`` JSON line) when the process ends.
+
+    Benchmarks call this first thing, so their printed figures carry commit, command line,
+    machine and wall time (issue 24).
+    """
+    import atexit
+    import json
+
+    started = time.time()
+    atexit.register(lambda: print("provenance: " + json.dumps(provenance(started=started)), flush=True))

@@ -467,6 +467,13 @@ def _section_table_i(doc: _Doc, results: ReproductionResults) -> None:
     machine = results.settings.get("machine")
     if machine:
         doc.p(f"Our machine: {machine}. Paper: Ryzen 7 3700X, RTX 2080.")
+    prov = results.settings.get("provenance")
+    if prov:
+        commit = prov.get("commit") or "unknown"
+        dirty = " (with uncommitted changes)" if prov.get("dirty") else ""
+        stages = ", ".join(f"{k} {v:.0f} s" for k, v in (prov.get("stages_s") or {}).items())
+        doc.p(f"Provenance: commit {commit}{dirty}; command `{prov.get('command')}`; finished "
+              f"{prov.get('finished_utc')} on {prov.get('machine')}; stages: {stages or '—'}.")  # fmt: skip
 
 
 def _section_sudden(doc: _Doc, results: ReproductionResults) -> None:

@@ -63,6 +63,7 @@ from bilateral_il.experiments.presets import (
     run_jobs,
     run_settings,
 )
+from bilateral_il.experiments.provenance import provenance
 from bilateral_il.experiments.report import write_report
 from bilateral_il.experiments.results import (
     AmplitudeRow,
@@ -201,10 +202,15 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
 
 
 def _selection(p: Preset, model: str) -> dict[str, Any] | None:
-    """The closed-loop selection settings of a configuration's training (None: val-best)."""
-    if p.select_runs <= 0 or model in ("act", "lerobot_act"):
+    """The closed-loop selection settings of a configuration's training (None: val-best).
+
+    Every family of ours (S2M, SM2SM, S2SM, ACT) gets the same selection; LeRobot's ACT,
+    trained by LeRobot's own loop, writes no snapshots and keeps its val-best weights.
+    """
+    if p.select_runs <= 0 or model == "lerobot_act":
         return None
-    return {"snapshots": p.select_snapshots, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s}
+    return {"snapshots": p.select_snapshots, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s,
+            "rounds": p.select_rounds}  # fmt: skip
 
 
 def _train_job(job: dict) -> dict:
@@ -712,6 +718,7 @@ def reproduce(
             "workers": workers if executor.name == "local" else None,
             "stage_seconds_when_run": computed,
             "stage_reused": times.reused,
+            "provenance": provenance(stages_s=times.seconds),
         },
     )
     md, html_path = write_report(out / "report", results)
