@@ -71,9 +71,9 @@ def test_candidates_of_several_seeds_race_and_the_winner_keeps_its_own_config(de
 def test_act_is_selected_like_the_lstms(demos, tmp_path):
     from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act
 
-    cfg = ACTTrainConfig(chunk_size=3, history=2, dim_model=16, n_heads=2, dim_feedforward=16, n_encoder_layers=1,
-                         n_decoder_layers=1, epochs=2, steps_per_epoch=3, batch_size=16, device="cpu",
-                         progress=False)  # fmt: skip
+    cfg = ACTTrainConfig(chunk_size=3, history=2, dim_model=16, n_heads=2, dim_feedforward=16,
+                         n_encoder_layers=1, n_decoder_layers=1, epochs=2, steps_per_epoch=3, batch_size=16,
+                         device="cpu", progress=False)  # fmt: skip
     sel = Selection(snapshots=2, runs_per_height=1, heights_mm=(45.0,), duration_s=3.0)
     train_selected(cfg, lambda c, out: fit_act(c, demos, out), tmp_path / "act", sel, keep_snapshots=True)
     config = json.loads((tmp_path / "act" / "checkpoint" / "config.json").read_text())
