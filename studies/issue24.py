@@ -5,6 +5,10 @@ command), conv and fb; training seeds given by ``seeds=``. Never the test height
 Usage::
 
     python studies/issue24.py NAME [model=s2sm] [autoregression=5] [key=value ...] [seeds=0,1,2] [runs=4]
+        [selectby=dev candidates=1 rounds=1 snapshots=6 select_runs=2]
+
+``selectby=dev`` trains as ``bilateral-il train --select-by dev`` does (snapshots raced on the
+selection seeds, which are disjoint from the dev seeds that score the winner).
 
 Every TrainConfig / ACTTrainConfig field can be given as key=value. One JSON line per
 training seed goes to studies/issue24.jsonl, with the provenance block (commit, dirty flag,
@@ -25,6 +29,7 @@ from harness import dev_score, parse  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
+from bilateral_il.experiments.selection import Selection, train_selected  # noqa: E402
 from bilateral_il.policies.policy import load_policy  # noqa: E402
 from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act  # noqa: E402
 from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
@@ -42,6 +47,10 @@ def main() -> None:
     seeds = [int(s) for s in kv.pop("seeds", "0,1,2").split(",")]
     runs = int(kv.pop("runs", "4"))
     data = Path(kv.pop("data", str(DATA)))
+    selectby = kv.pop("selectby", "val")
+    sel_keys = (("candidates", "candidates", 1), ("rounds", "rounds", 1), ("snapshots", "snapshots", 6),
+                ("runs_per_height", "select_runs", 2))
+    sel_kw = {k: int(kv.pop(k2, d)) for k, k2, d in sel_keys}
     cfg_kw = {k: parse(v) for k, v in kv.items()}
     cfg_kw.setdefault("model", "s2sm")
     if cfg_kw["model"] != "act":
@@ -53,10 +62,16 @@ def main() -> None:
         t0 = time.perf_counter()
         if cfg_kw["model"] == "act":
             cfg = ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
-            res = fit_act(cfg, ds.episodes, out, overwrite=True)
+            fn = fit_act
         else:
             cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
-            res = fit(cfg, ds.episodes, out, overwrite=True)
+            fn = fit
+        if selectby == "dev":
+            sel = Selection(**{k: v for k, v in sel_kw.items() if k != "candidates"})
+            res = train_selected(cfg, lambda c, o, fn=fn: fn(c, ds.episodes, o, overwrite=True), out, sel,
+                                 candidates=sel_kw["candidates"])  # fmt: skip
+        else:
+            res = fn(cfg, ds.episodes, out, overwrite=True)
         t_train = time.perf_counter() - t0
         pol = load_policy(out)
         t1 = time.perf_counter()
@@ -65,6 +80,8 @@ def main() -> None:
             "name": name,
             "seed": seed,
             "cfg": cfg_kw,
+            "selectby": selectby,
+            "selection": sel_kw if selectby == "dev" else None,
             "train_s": round(t_train, 1),
             "score_s": round(time.perf_counter() - t1, 1),
             "epochs": res.epochs,
