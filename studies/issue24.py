@@ -48,8 +48,12 @@ def main() -> None:
     runs = int(kv.pop("runs", "4"))
     data = Path(kv.pop("data", str(DATA)))
     selectby = kv.pop("selectby", "val")
-    sel_keys = (("candidates", "candidates", 1), ("rounds", "rounds", 1), ("snapshots", "snapshots", 6),
-                ("runs_per_height", "select_runs", 2))
+    sel_keys = (
+        ("candidates", "candidates", 1),
+        ("rounds", "rounds", 1),
+        ("snapshots", "snapshots", 6),
+        ("runs_per_height", "select_runs", 2),
+    )
     sel_kw = {k: int(kv.pop(k2, d)) for k, k2, d in sel_keys}
     cfg_kw = {k: parse(v) for k, v in kv.items()}
     cfg_kw.setdefault("model", "s2sm")

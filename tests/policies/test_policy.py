@@ -85,3 +85,36 @@ def test_configs_validate_and_name_the_field() -> None:
     with pytest.raises(ValueError, match="num_layers"):
         make_config("sm2sm", num_layers=1.5)
     assert make_config("s2sm", autoregression=10).to_dict()["kind"] == "s2sm"
+
+
+def test_feedback_lower_layer_starts_at_the_guess_steps_like_the_batch_and_round_trips(tmp_path) -> None:
+    """PolicyConfig.lower='feedback' (issue 24): memory upstream, a memoryless layer of [h, x]."""
+    from bilateral_il.policies.checkpoint import load_checkpoint, save_checkpoint
+    from bilateral_il.policies.normalization import NormStats
+
+    model = make_model(make_config("s2sm", hidden_size=8, autoregression=5, lower="feedback"),
+                       torch.Generator().manual_seed(3))  # fmt: skip
+    x = torch.randn(2, 6, 9)
+    with torch.no_grad():  # residual: both last layers start at zero, so y = the "next = current" guess
+        assert torch.equal(model.predict(x)[0], model.current_guess(x))
+    for p in model.parameters():  # away from the start: the lower layer must now act
+        torch.nn.init.normal_(p, std=0.3)
+    with torch.no_grad():
+        h, _ = model.backbone.lstm(x)
+        assert not torch.allclose(model.predict(x)[0], model.backbone.head(h) + model.current_guess(x))
+    norm = NormStats(np.zeros(9), np.ones(9), np.zeros(9), np.ones(9))
+    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
+    loaded, config = load_checkpoint(save_checkpoint(tmp_path / "ckpt", model, norm, {}))
+    assert config["model"]["lower"] == "feedback"
+    s = torch.randn(3, 20, 9)
+    with torch.no_grad():
+        assert torch.equal(model.eval()(s, None)[1], loaded(s, None)[1])
+    policy = Policy(loaded)
+    policy.reset(3)
+    with torch.no_grad():
+        _, m_ref, _ = loaded(s, None)
+    for t in range(20):
+        _, m_hat = policy.step(s[:, t].numpy().astype(np.float64), None)
+        np.testing.assert_allclose(m_hat, m_ref[:, t].numpy(), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="lower"):
+        make_config("s2sm", lower="mlp")

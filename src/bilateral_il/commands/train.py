@@ -56,6 +56,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=_DEFAULTS.seed)
     p.add_argument("--hidden-size", type=positive_int, default=_DEFAULTS.hidden_size)
     p.add_argument("--layers", type=positive_int, default=_DEFAULTS.num_layers, help="LSTM layers")
+    p.add_argument(
+        "--lower",
+        choices=("linear", "feedback"),
+        default=_DEFAULTS.lower,
+        help="layer under the LSTM: linear (the paper's head) or feedback (a memoryless layer of the "
+        "LSTM output and the current input beside it; docs/training.md)",
+    )
     p.add_argument("--lr", type=positive_float, default=_DEFAULTS.lr, help="Adam learning rate")
     p.add_argument("--device", default=_DEFAULTS.device, help="auto, cpu or cuda")
     p.add_argument(
@@ -149,6 +156,7 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig | ACTTrainConfig:
         autoregression=args.autoregression,
         hidden_size=args.hidden_size,
         num_layers=args.layers,
+        lower=args.lower,
         epochs="auto" if args.epochs is None else args.epochs,
         lr=args.lr,
         seed=args.seed,
@@ -171,7 +179,7 @@ def _resumed_config(args: argparse.Namespace, argv_given: set[str]) -> TrainConf
     fields = {"model": "model", "autoregression": "autoregression", "epochs": "epochs", "seed": "seed",
               "hidden_size": "hidden_size", "layers": "num_layers", "lr": "lr",
               "input_noise": "input_noise_std", "segment_steps": "segment_steps",
-              "ema_decay": "ema_decay"}  # fmt: skip
+              "ema_decay": "ema_decay", "lower": "lower"}  # fmt: skip
     for dest, field in fields.items():
         if dest in argv_given and mine[field] != saved[field]:
             raise UserError(

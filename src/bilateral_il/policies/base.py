@@ -51,10 +51,20 @@ class PolicyConfig:
     #: Predict the change: output = "next = current" guess + linear head (see
     #: :meth:`BilateralModel.predict`). Trains far faster than predicting the state itself.
     residual: bool = True
+    #: The layer under the LSTM: ``"linear"`` (the paper's head on the hidden state) or
+    #: ``"feedback"``: memory upstream, a memoryless layer downstream, after the lab's later
+    #: models (arXiv 2411.12255, 2602.06620): ``head(h) + MLP([h, x])``, a one-hidden-layer
+    #: tanh MLP of the LSTM's output and the *current* input, so that the re-anchoring on
+    #: the measured state does not pass through the memory (docs/training.md, issue 24).
+    lower: str = "linear"
 
     def __post_init__(self) -> None:
         if not isinstance(self.residual, bool):
             raise ValueError(f"{type(self).__name__}.residual must be a bool, got {self.residual!r}")
+        if self.lower not in ("linear", "feedback"):
+            raise ValueError(
+                f"{type(self).__name__}.lower must be 'linear' or 'feedback', got {self.lower!r}"
+            )
         for name in ("hidden_size", "num_layers", "autoregression"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -68,14 +78,27 @@ class PolicyConfig:
 class LSTMBackbone(nn.Module):
     """Stacked LSTM followed by a linear head: ``(B, T, d_in) → (B, T, d_out)``."""
 
-    def __init__(self, input_dim: int, output_dim: int, hidden_size: int, num_layers: int) -> None:
+    def __init__(
+        self, input_dim: int, output_dim: int, hidden_size: int, num_layers: int, lower: str = "linear"
+    ) -> None:
         super().__init__()
         self.lstm = nn.LSTM(input_dim, hidden_size, num_layers, batch_first=True)
         self.head = nn.Linear(hidden_size, output_dim)
+        # "feedback": a memoryless layer of [h, x] beside the head (PolicyConfig.lower)
+        self.lower = (
+            nn.Sequential(
+                nn.Linear(hidden_size + input_dim, hidden_size), nn.Tanh(), nn.Linear(hidden_size, output_dim)
+            )  # fmt: skip
+            if lower == "feedback"
+            else None
+        )
 
     def forward(self, x: torch.Tensor, state: LSTMState | None = None) -> tuple[torch.Tensor, LSTMState]:
         h, state = self.lstm(x, state)  # (B, T, hidden)
-        return self.head(h), state  # (B, T, d_out)
+        y = self.head(h)  # (B, T, d_out)
+        if self.lower is not None:
+            y = y + self.lower(torch.cat([h, x], dim=-1))
+        return y, state
 
 
 class BilateralModel(nn.Module):
@@ -100,10 +123,12 @@ class BilateralModel(nn.Module):
             STATE_DIM * len(self.output_parts),
             config.hidden_size,
             config.num_layers,
+            config.lower,
         )
         if config.residual:  # start exactly at the "next = current" guess
-            nn.init.zeros_(self.backbone.head.weight)
-            nn.init.zeros_(self.backbone.head.bias)
+            for last in self._last_layers():
+                nn.init.zeros_(last.weight)
+                nn.init.zeros_(last.bias)
         mirror = torch.ones(STATE_DIM)
         mirror[TAU] = -1.0
         self.register_buffer("_mirror", mirror, persistent=False)
@@ -125,12 +150,23 @@ class BilateralModel(nn.Module):
         k = 1.0 / math.sqrt(lstm.hidden_size)
         for w in lstm.parameters():
             w.uniform_(-k, k, generator=generator)
-        k = 1.0 / math.sqrt(head.in_features)
-        head.weight.uniform_(-k, k, generator=generator)
-        head.bias.uniform_(-k, k, generator=generator)
+        linears = [head] + ([m for m in self.backbone.lower if isinstance(m, nn.Linear)]
+                            if self.backbone.lower is not None else [])  # fmt: skip
+        for lin in linears:
+            k = 1.0 / math.sqrt(lin.in_features)
+            lin.weight.uniform_(-k, k, generator=generator)
+            lin.bias.uniform_(-k, k, generator=generator)
         if self.config.residual:
-            head.weight.zero_()
-            head.bias.zero_()
+            for last in self._last_layers():
+                last.weight.zero_()
+                last.bias.zero_()
+
+    def _last_layers(self) -> list[nn.Linear]:
+        """The layers whose zero weights make the model start at the "next = current" guess."""
+        out = [self.backbone.head]
+        if self.backbone.lower is not None:
+            out.append(self.backbone.lower[-1])
+        return out
 
     # -- normalisation -------------------------------------------------------------------
     def set_normalization(self, stats: dict[str, torch.Tensor]) -> None:

@@ -113,6 +113,8 @@ class TrainConfig:
     hidden_size: int = 32
     #: Stacked LSTM layers.
     num_layers: int = 1
+    #: The layer under the LSTM (:attr:`PolicyConfig.lower`): "linear" or "feedback".
+    lower: str = "linear"
     #: Maximum epochs (full-batch steps); None = :data:`DEFAULT_EPOCHS` for N; "auto" =
     #: :func:`default_recipe` (60 for S2SM with N >= 2, else None).
     epochs: int | None | str = AUTO
@@ -299,6 +301,7 @@ class TrainConfig:
                 hidden_size=self.hidden_size,
                 num_layers=self.num_layers,
                 autoregression=self.autoregression,
+                lower=self.lower,
             )
         except ValueError as exc:
             raise UserError(str(exc)) from None
