@@ -8,6 +8,7 @@ Appends one JSON line per training seed to studies/results.jsonl.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from dataclasses import asdict
@@ -25,8 +26,12 @@ from bilateral_il.task import HeightSchedule
 from bilateral_il.training import TrainConfig, fit
 
 ROOT = Path(__file__).resolve().parent.parent
-DATA = ROOT / "runs" / "data"
-OUT = ROOT / "runs" / "study"
+#: Where the studies read the demonstrations, write checkpoints and append their rows;
+#: ``BILATERAL_IL_STUDY_ROOT`` moves all three (the smoke test, tests/studies).
+_SMOKE = os.environ.get("BILATERAL_IL_STUDY_ROOT")
+DATA = Path(_SMOKE) / "data" if _SMOKE else ROOT / "runs" / "data"
+OUT = Path(_SMOKE) / "study" if _SMOKE else ROOT / "runs" / "study"
+ROWS = Path(_SMOKE) if _SMOKE else ROOT / "studies"
 
 
 def parse(v: str):
@@ -137,7 +142,7 @@ def main() -> None:
     reuse = kv.pop("reuse", "1") == "1"
     dag = {k[len("dagger_") :]: parse(kv.pop(k)) for k in list(kv) if k.startswith("dagger_")}
     cfg_kw = {k: parse(v) for k, v in kv.items()}
-    ds = load_dataset(ROOT / "runs" / kv.pop("data") if "data" in kv else DATA)
+    ds = load_dataset(DATA.parent / kv.pop("data") if "data" in kv else DATA)
     cfg_kw = {k: parse(v) for k, v in kv.items()}
     torch.set_num_threads(1)
     for seed in seeds:
@@ -197,7 +202,7 @@ def main() -> None:
                     ),
                     flush=True,
                 )
-        with open(ROOT / "studies" / "results.jsonl", "a") as f:
+        with open(ROWS / "results.jsonl", "a") as f:
             f.write(json.dumps(row) + "\n")
         d0 = row[f"dev_lat{lat[0]}"]
         print(

@@ -25,7 +25,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import dev_score, parse  # noqa: E402
+from harness import DATA, OUT, ROWS, dev_score, parse  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
@@ -34,10 +34,7 @@ from bilateral_il.policies.policy import load_policy  # noqa: E402
 from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act  # noqa: E402
 from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
-DATA = ROOT / "runs" / "data"
-OUT = ROOT / "runs" / "study24"
-LOG = ROOT / "studies" / "issue24.jsonl"
+LOG = ROWS / "issue24.jsonl"
 
 
 def main() -> None:
@@ -62,7 +59,7 @@ def main() -> None:
     torch.set_num_threads(1)
     ds = load_dataset(data)
     for seed in seeds:
-        out = OUT / f"{name}_s{seed}"
+        out = OUT.parent / "study24" / f"{name}_s{seed}"
         t0 = time.perf_counter()
         if cfg_kw["model"] == "act":
             cfg = ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed})

@@ -12,10 +12,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 import harness
-from bilateral_il.scaling.sweep import dev_score
 
 from bilateral_il.datasets import load_dataset
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM
+from bilateral_il.evaluation.scores import dev_score
 from bilateral_il.execution.outputs import run_metrics
 from bilateral_il.execution.runner import RunSettings, run_autonomous
 from bilateral_il.policies.policy import load_policy
@@ -85,7 +85,7 @@ for seed in seeds:
         f"train {t_train:.0f}s",
         flush=True,
     )
-    with open(harness.ROOT / "studies" / "snapsel.jsonl", "a") as f:
+    with open(harness.ROWS / "snapsel.jsonl", "a") as f:
         f.write(
             json.dumps({"name": name, "seed": seed, "cfg": cfg_kw, "rows": res, "chosen": best[0]}) + "\n"
         )

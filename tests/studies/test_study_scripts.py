@@ -1,0 +1,87 @@
+"""Every study script a doc quotes still runs (issue 24): a smoke test in tiny settings.
+
+``BILATERAL_IL_STUDY_ROOT`` moves the studies' demonstrations, checkpoints and rows into a
+temporary folder, so the stored rows under studies/ are never touched. Each script trains or
+loads a 2-epoch model on three short demonstrations and scores it on the dev protocol; its row
+must carry the fields the docs quote (strict successes out of the runs it made).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+STUDIES = ROOT / "studies"
+TINY = ["epochs=2", "hidden_size=4", "seeds=0"]
+
+
+def _digest() -> str:
+    h = hashlib.sha256()
+    for p in sorted(STUDIES.glob("*.jsonl")):
+        h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def study_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("studyroot")
+    subprocess.run(
+        [sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(root / "data"), "--no-progress",
+         "--heights-mm", "19", "45", "70", "--trials-per-height", "2", "--duration-s", "6"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    return root
+
+
+def _run(root: Path, *args: str) -> str:
+    env = {**os.environ, "BILATERAL_IL_STUDY_ROOT": str(root), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc.stdout
+
+
+def _rows(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_the_quoted_study_scripts_run_in_tiny_settings(study_root) -> None:
+    before = _digest()
+    _run(study_root, "studies/harness.py", "smoke", *TINY, "runs=1")
+    (row,) = _rows(study_root / "results.jsonl")
+    assert row["name"] == "smoke" and row["epochs"] == 2
+    assert (study_root / "study" / "smoke_s0" / "checkpoint" / "model.safetensors").is_file()
+
+    _run(study_root, "studies/issue24.py", "smoke", *TINY, "runs=1", "ema_decay=0.9")
+    _run(study_root, "studies/issue24.py", "smokesel", *TINY, "runs=1", "selectby=dev", "snapshots=2",
+         "select_runs=1", "rounds=2")  # fmt: skip
+    rows = _rows(study_root / "issue24.jsonl")
+    assert [r["name"] for r in rows] == ["smoke", "smokesel"]
+    for r in rows:
+        for command in ("conv", "fb"):
+            d = r["dev"][command]
+            assert d["n"] == 3 and 0 <= d["strict"] <= d["loose"] <= d["n"]
+        assert {"commit", "dirty", "command", "machine"} <= set(r["provenance"])
+    assert rows[1]["selection"] == {"candidates": 1, "rounds": 2, "snapshots": 2, "runs_per_height": 1}
+
+    _run(study_root, "studies/snapsel.py", "snap", *TINY, "snapshot_every=1")
+    (snap,) = _rows(study_root / "snapsel.jsonl")
+    assert snap["chosen"] in {r[0] for r in snap["rows"]} and len(snap["rows"]) == 3  # val + 2 snapshots
+
+    out = _run(study_root, "studies/blend.py", "0,1", "smoke_s0")
+    assert out.count("alpha") == 2
+    out = _run(study_root, "studies/latency.py", "0,2", "smoke_s0")
+    assert "smoke_s0" in out
+    out = _run(study_root, "studies/tauscale.py", "smoke_s0", "1.0")
+    assert out.strip()
+    out = _run(study_root, "studies/gain.py", "smoke_s0")
+    assert "demos: realised/lead" in out
+    assert _digest() == before  # the stored rows are untouched
