@@ -46,6 +46,7 @@ EXPECTED = {
     ("train", "--select-rounds"): (int, AT_LEAST_1),
     ("train", "--candidates"): (int, AT_LEAST_1),
     ("train", "--ema-decay"): (float, lambda v: 0 <= v < 1),
+    ("train", "--threads"): (int, AT_LEAST_1),
     ("train", "--chunk-size"): (int, AT_LEAST_1),
     ("train", "--history"): (int, AT_LEAST_1),
     ("train", "--dim-model"): (int, AT_LEAST_1),

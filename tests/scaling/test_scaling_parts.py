@@ -28,6 +28,36 @@ def test_local_executor_keeps_job_order_and_reports_each_job_once():
     assert sorted(seen) == [(0, 9), (1, 1), (2, 4)]
 
 
+def _threads(job: dict) -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
+def test_each_local_worker_takes_its_share_of_the_cores_as_torch_threads():
+    """Two workers on this machine's cores do not both take every core (issue 28)."""
+    from bilateral_il.scaling.threads import available_cores, share
+
+    out = LocalExecutor(2).map(_threads, [Job({}) for _ in range(2)], "test")
+    assert out == [share(2)] * 2 == [max(1, available_cores() // 2)] * 2
+
+
+def test_train_threads_default_and_bad_values():
+    import torch
+
+    from bilateral_il.scaling.threads import TRAIN_THREADS, set_torch_threads
+
+    before = torch.get_num_threads()
+    try:
+        assert set_torch_threads() == TRAIN_THREADS == torch.get_num_threads()
+        assert set_torch_threads(2) == 2 == torch.get_num_threads()
+        for bad in (0, -1, 1.5, True):
+            with pytest.raises(UserError, match="threads must be an integer >= 1"):
+                set_torch_threads(bad)
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_pack_and_unpack_give_the_same_folder_and_hash(tmp_path):
     src = tmp_path / "a"
     (src / "meta").mkdir(parents=True)

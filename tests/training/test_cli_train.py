@@ -38,6 +38,7 @@ def test_train_writes_a_checkpoint_and_refuses_to_overwrite(dataset, tmp_path, c
         "num_layers": 1,
         "autoregression": 2,
         "residual": True,
+        "lower": "linear",
     }
     assert config["results"]["epochs"] == 2 and config["dataset"]["root"] == str(dataset)
     assert (out / "metrics.jsonl").read_text().count("\n") == 2

@@ -23,6 +23,7 @@ from bilateral_il.commands._train_act import (
     check_act_options,
 )
 from bilateral_il.errors import UserError
+from bilateral_il.scaling.threads import TRAIN_THREADS, available_cores, set_torch_threads
 from bilateral_il.training.act_trainer import ACTTrainConfig, train_any
 from bilateral_il.training.resume import read_state_meta
 from bilateral_il.training.trainer import DEFAULT_EPOCHS, TrainConfig
@@ -56,6 +57,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=_DEFAULTS.seed)
     p.add_argument("--hidden-size", type=positive_int, default=_DEFAULTS.hidden_size)
     p.add_argument("--layers", type=positive_int, default=_DEFAULTS.num_layers, help="LSTM layers")
+    p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=None,
+        help=f"torch threads of this training (default {TRAIN_THREADS}: at these model sizes a second "
+        "thread buys little and two trainings at once would fight for the cores; "
+        "benchmarks/train_threads.py)",
+    )
     p.add_argument(
         "--lower",
         choices=("linear", "feedback"),
@@ -257,6 +266,9 @@ def run(args: argparse.Namespace) -> int:
         if args.select_by == "val" and not args.resume:
             print("note: the demonstrations have no ground truth, so no closed-loop selection: keeping the "
                   "lowest-validation-loss weights (--select-by val)")  # fmt: skip
+    threads = set_torch_threads(args.threads)
+    if args.threads is None and available_cores() > threads:
+        print(f"torch threads: {threads} of {available_cores()} cores (--threads to use more)")
     if args.resume:
         config = _resumed_config(args, given_options(args))
     else:

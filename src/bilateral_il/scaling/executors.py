@@ -31,6 +31,7 @@ from typing import Any, Protocol
 from bilateral_il import progress
 from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_dir, files_hash, folder_files
+from bilateral_il.scaling.threads import share, worker_init
 
 OnDone = Callable[[int, Any], None]
 
@@ -98,7 +99,10 @@ class LocalExecutor:
                     bar.update(1)
                 return results
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), mp_context=ctx) as pool:
+            n = min(self.workers, len(jobs))
+            # each worker takes its share of the cores as torch threads, so they do not fight
+            with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=worker_init,
+                                     initargs=(share(n),)) as pool:  # fmt: skip
                 futures = {pool.submit(fn, job.args): i for i, job in enumerate(jobs)}
                 try:
                     for fut in as_completed(futures):

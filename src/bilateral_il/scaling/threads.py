@@ -1,0 +1,47 @@
+"""How many torch threads a training or a worker process takes (issue 28).
+
+At this project's sizes (an LSTM 32 wide, an ACT 64 wide) a training step costs mostly the
+interpreter and the per-operator overhead, not arithmetic, so a second intra-op thread buys
+little and two processes with two threads each fight for a 2-core machine
+(``benchmarks/train_threads.py`` measures both). The rule: a process takes the cores it is
+given (its CPU affinity) shared among the jobs that run at once, and a training that runs
+alone takes :data:`TRAIN_THREADS` unless told otherwise (``train --threads``).
+"""
+
+from __future__ import annotations
+
+import os
+
+from bilateral_il.errors import UserError
+
+#: Threads of one ``train`` by default (``--threads`` overrides; docs/training.md, "Threads").
+TRAIN_THREADS = 1
+
+
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def share(jobs: int) -> int:
+    """Threads per job when ``jobs`` run at once on :func:`available_cores` (at least 1)."""
+    return max(1, available_cores() // max(1, jobs))
+
+
+def set_torch_threads(threads: int | None = None) -> int:
+    """Set torch's intra-op threads to ``threads`` (None: :data:`TRAIN_THREADS`) and return it."""
+    import torch
+
+    n = TRAIN_THREADS if threads is None else threads
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise UserError(f"threads must be an integer >= 1, got {n!r}")
+    torch.set_num_threads(n)
+    return n
+
+
+def worker_init(threads: int) -> None:
+    """``ProcessPoolExecutor`` initializer: the worker's share of the cores, as torch threads."""
+    set_torch_threads(threads)
