@@ -5,7 +5,7 @@ command), conv and fb; training seeds given by ``seeds=``. Never the test height
 Usage::
 
     python studies/issue24.py NAME [model=s2sm] [autoregression=5] [key=value ...] [seeds=0,1,2] [runs=4]
-        [selectby=dev candidates=1 rounds=1 snapshots=6 select_runs=2]
+        [selectby=dev candidates=1 rounds=1 snapshots=6 select_runs=2 select_commands=conv+fb]
 
 ``selectby=dev`` trains as ``bilateral-il train --select-by dev`` does (snapshots raced on the
 selection seeds, which are disjoint from the dev seeds that score the winner).
@@ -52,6 +52,7 @@ def main() -> None:
         ("runs_per_height", "select_runs", 2),
     )
     sel_kw = {k: int(kv.pop(k2, d)) for k, k2, d in sel_keys}
+    sel_cmds = tuple(kv.pop("select_commands").split("+")) if "select_commands" in kv else None
     cfg_kw = {k: parse(v) for k, v in kv.items()}
     cfg_kw.setdefault("model", "s2sm")
     if cfg_kw["model"] != "act":
@@ -68,7 +69,7 @@ def main() -> None:
             cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
             fn = fit
         if selectby == "dev":
-            sel = Selection(**{k: v for k, v in sel_kw.items() if k != "candidates"})
+            sel = Selection(**{k: v for k, v in sel_kw.items() if k != "candidates"}, commands=sel_cmds)
             res = train_selected(cfg, lambda c, o, fn=fn: fn(c, ds.episodes, o, overwrite=True), out, sel,
                                  candidates=sel_kw["candidates"])  # fmt: skip
         else:
@@ -82,7 +83,11 @@ def main() -> None:
             "seed": seed,
             "cfg": cfg_kw,
             "selectby": selectby,
-            "selection": sel_kw if selectby == "dev" else None,
+            "selection": (
+                {**sel_kw, **({"commands": list(sel_cmds)} if sel_cmds else {})}
+                if selectby == "dev"
+                else None
+            ),  # fmt: skip
             "train_s": round(t_train, 1),
             "score_s": round(time.perf_counter() - t1, 1),
             "epochs": res.epochs,

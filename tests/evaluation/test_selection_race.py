@@ -70,3 +70,23 @@ def test_race_keeps_the_best_candidate_and_spends_its_runs_on_contenders(monkeyp
     # without racing every candidate gets the same runs
     _, rec1 = race(cands, Selection(runs_per_height=2, rounds=1), references=None)
     assert {r["runs"] for r in rec1} == {12} and all(r["dropped_in_round"] is None for r in rec1)
+
+
+def test_selection_runs_only_the_command_it_is_told_and_refuses_one_the_model_cannot_run() -> None:
+    """``train --select-command fb``: choose for the command the policy will run with."""
+    import torch
+
+    from bilateral_il.experiments.selection import closed_loop_rows
+    from bilateral_il.policies import Policy, make_config, make_model
+
+    one = dict(heights_mm=(38.0,), runs_per_height=1, duration_s=0.5)
+    s2sm = Policy(make_model(make_config("s2sm", hidden_size=4), torch.Generator().manual_seed(0)))
+    rows = closed_loop_rows(s2sm, Selection(**one, commands=("fb",)), {}, [SELECT_SEED0])
+    assert [r["command"] for r in rows] == ["fb"]
+    both = closed_loop_rows(s2sm, Selection(**one), {}, [SELECT_SEED0])
+    assert [r["command"] for r in both] == ["conv", "fb"]
+    s2m = Policy(make_model(make_config("s2m", hidden_size=4), torch.Generator().manual_seed(0)))
+    with pytest.raises(UserError, match="s2m runs with conv only"):
+        closed_loop_rows(s2m, Selection(**one, commands=("fb",)), {}, [SELECT_SEED0])
+    with pytest.raises(UserError, match="among conv, fb"):
+        Selection(commands=("replay",))

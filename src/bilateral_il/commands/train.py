@@ -125,6 +125,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="selection runs per dev height and command in each racing round",
     )
     p.add_argument(
+        "--select-command",
+        choices=["both", "conv", "fb"],
+        default="both",
+        help="the command of the selection runs: choose for the command the policy will run with "
+        "(fb: the proposed command feedback; S2M runs conv only); both (default): conv and fb",
+    )
+    p.add_argument(
         "--select-rounds",
         type=positive_int,
         default=1,
@@ -225,8 +232,13 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
                         "replace it or choose another --out")  # fmt: skip
     if args.select_by != "dev":
         return train_fn(config, out)
+    commands = None if args.select_command == "both" else (args.select_command,)
+    if commands == ("fb",) and config.model == "s2m":
+        raise UserError(
+            "--select-command fb needs a model that predicts S (sm2sm, s2sm, act); s2m runs conv only"
+        )
     selection = Selection(snapshots=args.select_snapshots, runs_per_height=args.select_runs,
-                          rounds=args.select_rounds)  # fmt: skip
+                          rounds=args.select_rounds, commands=commands)  # fmt: skip
     return train_selected(config, train_fn, out, selection, candidates=args.candidates)
 
 
@@ -274,8 +286,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         check_act_options(args, given_options(args))
         config = _config_from_args(args)
-    if args.select_by != "dev" and (args.candidates > 1 or args.select_rounds > 1):
-        raise UserError("--candidates and --select-rounds need --select-by dev")
+    if args.select_by != "dev" and (
+        args.candidates > 1 or args.select_rounds > 1 or args.select_command != "both"
+    ):
+        raise UserError("--candidates, --select-rounds and --select-command need --select-by dev")
     if args.select_by == "dev" or args.dagger_rounds:
         result = _train_closed_loop(args, config)
     else:

@@ -65,6 +65,10 @@ class Selection:
     duration_s: float = 13.0
     #: Racing rounds (1 = every candidate scored once on the same runs, no elimination).
     rounds: int = 1
+    #: The commands the selection runs use: None = every command the model serves (S2M:
+    #: conv; the others: conv and fb); ("fb",) to choose for the command the policy will run
+    #: with (``train --select-command fb``).
+    commands: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         require(
@@ -81,6 +85,12 @@ class Selection:
             f"the dev report's and the test protocol's), got {self.rounds * self.runs_per_height}",
         )
         require(self.duration_s > 0, f"selection duration_s must be > 0, got {self.duration_s!r}")
+        if self.commands is not None:
+            require(
+                len(self.commands) >= 1 and set(self.commands) <= {"conv", "fb"},
+                f"selection commands must be among conv, fb, got {self.commands!r}",
+            )
+            object.__setattr__(self, "commands", tuple(self.commands))
 
     def seeds(self, round_index: int) -> list[int]:
         """The run seeds of round ``round_index`` (each used at every height and command)."""
@@ -98,7 +108,9 @@ def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: 
     from bilateral_il.task import HeightSchedule
 
     envs = [(h, s) for h in selection.heights_mm for s in seeds]
-    commands = ("conv",) if policy.kind == "s2m" else ("conv", "fb")
+    served = ("conv",) if policy.kind == "s2m" else ("conv", "fb")
+    commands = served if selection.commands is None else selection.commands
+    require(set(commands) <= set(served), f"{policy.kind} runs with {', '.join(served)} only, not {commands}")
     rows = []
     for c in commands:
         st = RunSettings(duration_s=selection.duration_s, command=c)
