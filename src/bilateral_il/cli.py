@@ -5,6 +5,8 @@ Each subcommand lives in ``bilateral_il/commands/<name>.py`` and defines
 ``func(args) -> int``. A :class:`~bilateral_il.errors.UserError` becomes one line on
 stderr and exit code 2; Ctrl-C becomes exit code 130 after the handler's own clean-up (143 where a
 real-time loop reports that SIGTERM ended it).
+A broken pipe on stdout, a closed stdin, and an OSError the machine causes (disk full,
+permissions, read-only file system) are one line and exit code 2 too.
 ``--no-progress`` (on every long command) hides every progress bar of the command.
 """
 
@@ -17,6 +19,7 @@ import sys
 
 from bilateral_il import __version__, progress
 from bilateral_il.errors import UserError
+from bilateral_il.io import os_error_line, release_locks
 
 #: Subcommand modules, in the order the pipeline runs them.
 COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "evaluate", "render", "reproduce", "sweep")
@@ -68,12 +71,37 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"bilateral-il {args.subcommand}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of stdout went away (``info ds | head``)
+        _quiet_stdout()
+        print(f"bilateral-il {args.subcommand}: error: output closed early (broken pipe)", file=sys.stderr)
+        return 2
+    except EOFError:  # a prompt with stdin closed or at its end
+        print(f"bilateral-il {args.subcommand}: error: standard input is closed; this command asks "
+              "questions (run it from a terminal)", file=sys.stderr)  # fmt: skip
+        return 2
+    except OSError as exc:  # disk full, permissions, read-only file system: the user's machine
+        line = os_error_line(exc)
+        if line is None:
+            raise
+        print(f"bilateral-il {args.subcommand}: error: {line}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:  # Ctrl-C, or a real-time loop that a signal ended (its name in args)
         print(f"bilateral-il {args.subcommand}: interrupted; finished work is kept", file=sys.stderr)
         return 143 if exc.args[:1] == ("SIGTERM",) else 130
     finally:
+        release_locks()
         if hide:
             del os.environ[progress.ENV]
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null so the exit's flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
+import fcntl
 import hashlib
 import json
 import os
@@ -147,16 +149,138 @@ def read_marker(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and data.get("tool") == "bilateral-il" else None
 
 
-def check_replaceable(folder: str | os.PathLike[str], what: str = "output") -> None:
-    """Refuse (UserError) to replace a non-empty ``folder`` that this tool did not make."""
+def check_replaceable(folder: str | os.PathLike[str], what: str = "output", kind: str | None = None) -> None:
+    """Refuse (UserError) to replace a non-empty ``folder`` that this tool did not make, or
+    (with ``kind``) one it made as another kind of output (a dataset, a checkpoint, ...)."""
     from bilateral_il.errors import UserError
 
     folder = Path(folder)
-    if folder.is_dir() and any(folder.iterdir()) and read_marker(folder) is None:
+    if not (folder.is_dir() and any(folder.iterdir())):
+        return
+    marker = read_marker(folder)
+    if marker is None:
         raise UserError(
             f"{what} {folder} was not made by bilateral-il (no {MARKER_FILE}); refusing to replace it, "
             "choose another folder or remove it yourself"
         )
+    if kind is not None and marker.get("kind") != kind:
+        raise UserError(
+            f"{what} {folder} is a bilateral-il {marker.get('kind')!r} folder, not a {kind!r} one; "
+            "refusing to replace it, choose another folder"
+        )
+
+
+# --------------------------------------------------------------------------- locks and inputs
+
+#: Locks this process holds: lock file -> fd; released by :func:`release_lock(s) <release_locks>`.
+_LOCKS: dict[str, int] = {}
+
+
+def lock_path(folder: str | os.PathLike[str]) -> Path:
+    """The lock file of ``folder``: ``.NAME.lock`` beside it (the one every writer takes)."""
+    folder = Path(folder).absolute()
+    return folder.parent / f".{folder.name}.lock"
+
+
+def acquire_lock(folder: str | os.PathLike[str], what: str = "output") -> str:
+    """Take the exclusive lock of ``folder`` (``fcntl.flock`` on :func:`lock_path`), or refuse
+    (UserError) when another writer (another process, or another writer in this one) holds it;
+    returns the key for :func:`release_lock`. The lock goes with the process, so a killed
+    writer leaves none."""
+    from bilateral_il.errors import UserError
+
+    lock = lock_path(folder)
+    key = str(lock)
+    busy = UserError(
+        f"{folder}: another writer is using this {what} (bilateral-il running on it); "
+        "wait for it to finish or choose another folder"
+    )
+    if key in _LOCKS:
+        raise busy
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        raise UserError(f"cannot write {what} {folder}: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise busy from None
+    _LOCKS[key] = fd
+    return key
+
+
+def release_lock(key: str) -> None:
+    """Give back a lock taken by :func:`acquire_lock`."""
+    fd = _LOCKS.pop(key, None)
+    if fd is not None:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+def release_locks() -> None:
+    """Give back every lock this process holds (the CLI does, at the end of each command)."""
+    for key in list(_LOCKS):
+        release_lock(key)
+
+
+def _within(inner: Path, outer: Path) -> bool:
+    return inner == outer or outer in inner.parents
+
+
+def check_apart(out: str | os.PathLike[str], inputs: dict[str, Any], what: str = "--out") -> None:
+    """Refuse (UserError) an output that is, holds or lies inside one of ``inputs``
+    (option name -> path, None skipped): a command never writes over what it reads."""
+    from bilateral_il.errors import UserError
+
+    o = Path(out).resolve()
+    for name, path in inputs.items():
+        if path in (None, ""):
+            continue
+        i = Path(path).resolve()
+        if _within(o, i) or _within(i, o):
+            rel = "is" if o == i else ("lies inside" if _within(o, i) else "contains")
+            raise UserError(
+                f"{what} {out} {rel} the input {name} {path}; a command never writes over what it "
+                "reads: choose another output folder"
+            )
+
+
+def check_inside(root: str | os.PathLike[str], what: str = "dataset") -> None:
+    """Refuse (UserError) a symbolic link in ``root``'s tree that leads out of ``root``: every
+    path of a dataset or checkpoint resolves inside it (so a writer never writes elsewhere)."""
+    from bilateral_il.errors import UserError
+
+    root = Path(root)
+    if root.is_symlink():
+        return  # the folder itself may be reached through a link; its contents may not leave it
+    base = root.resolve()
+    for top, dirs, files in os.walk(root):
+        for name in dirs + files:
+            p = Path(top) / name
+            if p.is_symlink():
+                target = p.resolve()
+                if not _within(target, base):
+                    raise UserError(
+                        f"{what} {root}: {p.relative_to(root)} is a symbolic link to {target}, outside "
+                        f"the {what}; refusing to follow it (replace the link with the files)"
+                    )
+
+
+def os_error_line(exc: OSError) -> str | None:
+    """One line for an OSError a user's machine causes (disk full, permissions, read-only
+    file system, quota), or None for others (a bug: the traceback stays)."""
+    codes = {errno.ENOSPC: "no space left on the device", errno.EDQUOT: "disk quota exceeded",
+             errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
+             errno.EROFS: "read-only file system", errno.EMFILE: "too many open files",
+             errno.ENAMETOOLONG: "file name too long", errno.EIO: "input/output error"}  # fmt: skip
+    what = codes.get(exc.errno)
+    if what is None:
+        return None
+    where = f": {exc.filename}" if exc.filename else ""
+    return f"{what}{where}; nothing already on disk was lost (free space or fix the permissions, then rerun)"
 
 
 # --------------------------------------------------------------------------- content hashes

@@ -204,20 +204,38 @@ def test_non_dataset_folder_is_never_touched(tmp_path: Path) -> None:
     assert (root / "notes.txt").read_text() == "precious"
 
 
-def test_overwrite_keeps_old_data_until_first_new_episode(tmp_path: Path) -> None:
+def test_overwrite_keeps_old_data_until_the_new_dataset_is_whole(tmp_path: Path) -> None:
     root = tmp_path / "demos"
     old = write(root, [1, 2])
     with DatasetWriter(root, overwrite=True) as w:
         assert_same(load_dataset(root).episodes[1], old[1])  # still the old dataset
-        new = demo_record(9, length=100)
-        w.add_episode(new, demo_meta(9))
-        ds = load_dataset(root)
-        assert len(ds.episodes) == 1
-        assert_same(ds.episodes[0], new)
+        new = [demo_record(9, length=100), demo_record(8, length=50)]
+        w.add_episode(new[0], demo_meta(9))
+        w.add_episode(new[1], demo_meta(8))
+        assert len(load_dataset(root).episodes) == 2  # the old one, whole, until the writer closes
+        assert_same(load_dataset(root).episodes[1], old[1])
+    ds = load_dataset(root)
+    assert len(ds.episodes) == 2
+    assert_same(ds.episodes[0], new[0])
+    assert_same(ds.episodes[1], new[1])
     with DatasetWriter(root, overwrite=True):
         pass  # a writer that writes nothing changes nothing
-    assert len(load_dataset(root).episodes) == 1
+    assert len(load_dataset(root).episodes) == 2
     assert not [p for p in tmp_path.iterdir() if "staging" in p.name or ".old-" in p.name]
+
+
+def test_an_interrupted_overwrite_leaves_the_old_dataset_whole(tmp_path: Path) -> None:
+    root = tmp_path / "demos"
+    old = write(root, [1, 2])
+    with pytest.raises(KeyboardInterrupt), DatasetWriter(root, overwrite=True) as w:
+        w.add_episode(demo_record(9, length=100), demo_meta(9))
+        w.add_episode(demo_record(8, length=100), demo_meta(8))
+        raise KeyboardInterrupt
+    ds = load_dataset(root)
+    assert len(ds.episodes) == 2
+    assert_same(ds.episodes[0], old[0])
+    assert_same(ds.episodes[1], old[1])
+    assert not [p for p in tmp_path.iterdir() if "staging" in p.name]
 
 
 def test_second_writer_is_locked_out(tmp_path: Path) -> None:

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from bilateral_il.control.link import MAX_DELAY_MS
 from bilateral_il.errors import UserError
-from bilateral_il.io import check_replaceable
+from bilateral_il.io import acquire_lock, check_apart, check_replaceable
 from bilateral_il.sim.world import MAX_MISMATCH
 from bilateral_il.task import MAX_HEIGHT_MM, MIN_HEIGHT_MM, HeightSchedule
 
@@ -99,26 +100,48 @@ def given_options(args: argparse.Namespace) -> frozenset[str]:
     return getattr(args, _GIVEN, frozenset())
 
 
-def check_output_dir(path: str | os.PathLike[str], overwrite: bool, what: str = "output") -> Path:
-    """Check that ``path`` can be written and holds nothing we would lose.
+def check_output_dir(
+    path: str | os.PathLike[str], overwrite: bool, what: str = "output", *, kind: str | None = None,
+    inputs: dict[str, object] | None = None, reuse: bool = False, lock: bool = True,
+) -> Path:  # fmt: skip
+    """Check that ``path`` can be written and holds nothing we would lose; take its lock.
 
-    An existing non-empty folder is refused without ``overwrite``, and with it unless this
-    tool made the folder (its marker file, :data:`bilateral_il.io.MARKER_FILE`); a path whose
-    parent cannot be created or written is refused with one line.
+    The one guard of every command that writes a folder (docs/datasets.md, "Output folders"):
+
+    - ``path`` must name a folder: not empty text, not a file, not a symbolic link;
+    - it may not be, hold or lie inside any of ``inputs`` (option name -> path);
+    - an existing non-empty folder is refused without ``overwrite`` (``reuse``: a command that
+      continues its own folder, such as ``reproduce``, accepts it), and with it unless this
+      tool made the folder (its marker file, :data:`bilateral_il.io.MARKER_FILE`) as the same
+      ``kind`` of output;
+    - its parent must be creatable and writable (tried with a temporary file);
+    - the folder's lock (:func:`bilateral_il.io.acquire_lock`) is taken for the rest of the
+      command, so a second writer on the same folder is refused (``lock=False``: the caller's
+      writer takes it, as the dataset writer does).
     """
+    if not str(path).strip():
+        raise UserError(f"{what}: give a folder name (got {str(path)!r})")
     out = Path(path)
+    if out.is_symlink():
+        raise UserError(f"{what} {out} is a symbolic link; give the folder itself (the link is kept)")
     if out.exists() and not out.is_dir():
         raise UserError(f"{what} {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
+    check_apart(out, inputs or {}, what="--out")
+    nonempty = out.is_dir() and any(out.iterdir())
+    if nonempty and not (overwrite or reuse):
         raise UserError(f"{what} {out} already exists and is not empty; pass --overwrite to replace it")
-    check_replaceable(out, what)
+    if nonempty:
+        check_replaceable(out, what, kind=kind)
     parent = out.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".probe", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as exc:
-        raise UserError(f"cannot create {what} {out}: {exc.strerror or exc}") from None
-    if not os.access(parent, os.W_OK):
-        raise UserError(f"cannot write {what} {out}: {parent} is not writable")
+        raise UserError(f"cannot write {what} {out}: {exc.strerror or exc}") from None
+    if lock:
+        acquire_lock(out, what)
     return out
 
 
@@ -156,6 +179,15 @@ def add_executor_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ray-shared-fs", action="store_true",
                    help="every Ray node sees --out at the same path: tasks read and write it "
                    "directly instead of shipping folders through the driver")  # fmt: skip
+
+
+def check_executor_options(args: argparse.Namespace) -> None:
+    """``--ray-address`` and ``--ray-shared-fs`` are for ``--executor ray`` only (one line otherwise)."""
+    if args.executor != "ray":
+        pairs = (("--ray-address", args.ray_address), ("--ray-shared-fs", args.ray_shared_fs))
+        given = [flag for flag, value in pairs if value]
+        if given:
+            raise UserError(f"{' and '.join(given)} need --executor ray (the local executor has no cluster)")
 
 
 #: Exit codes of a real-time session that did not complete: Ctrl-C and SIGTERM as a shell has them.

@@ -22,6 +22,7 @@ from bilateral_il.commands._common import (
     add_device_arguments,
     add_progress_argument,
     add_realism_arguments,
+    check_output_dir,
     height_mm,
     nonneg_int,
     positive_float,
@@ -79,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
     from bilateral_il.teleop.loop import TeleopSettings
 
     t0 = time.perf_counter()
+    # a folder name, not a link, file, user's folder or other output; the writer takes the lock
+    check_output_dir(args.out, args.overwrite, "dataset", kind="dataset", reuse=True, lock=False)
     sim, link = realism_settings(args, SimConfig(**parse_options(args.sim_option, SimConfig)))
     if args.device == "touch":
         summaries = collect_touch(

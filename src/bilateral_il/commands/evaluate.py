@@ -29,7 +29,7 @@ from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics
 from bilateral_il.execution.runner import RunSettings, run_autonomous
-from bilateral_il.io import write_json_atomic, write_marker
+from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import HeightSchedule
 
@@ -126,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
         commands = [c for c in commands if c == "conv"]
     for c in commands:
         check_compatible(c, policy.kind)
-    out = check_output_dir(args.out, args.overwrite)
+    out = check_output_dir(args.out, args.overwrite, kind="evaluate",
+                           inputs={"--model": args.model, "--data": args.data})  # fmt: skip
     proto = PROTOCOLS[args.protocol]
     envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
     rows: list[dict] = []
@@ -144,12 +145,11 @@ def run(args: argparse.Namespace) -> int:
             m = run_metrics(res, settings.task, policy.references)
             rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
     diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands)
-    out.mkdir(parents=True, exist_ok=True)
-    write_marker(out, "evaluate")
-    write_json_atomic(out / "results.json", {
-        "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
-        "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
-        "diagnostics": diag, "rows": rows})  # fmt: skip
+    with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
+        write_json_atomic(tmp / "results.json", {
+            "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
+            "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
+            "diagnostics": diag, "rows": rows})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
           f"hold {args.command_hold}, LPF every {lpf}, "

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from bilateral_il.commands._common import check_output_dir
 from bilateral_il.commands.info import episode_height_mm
 from bilateral_il.datasets import load_dataset
 from bilateral_il.errors import UserError
+from bilateral_il.io import atomic_dir
 from bilateral_il.plots import plot_joints, plot_pen_trace, plot_theta1_tau1
 from bilateral_il.task import DrawingTask
 
@@ -22,6 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("path", metavar="PATH", help="dataset folder")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the PNG files")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier plot folder")
     p.add_argument(
         "--episodes",
         metavar="I,J,...",
@@ -46,10 +48,8 @@ def _parse_episodes(text: str | None, n: int) -> list[int] | None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the figures and print their paths."""
+    out = check_output_dir(args.out, args.overwrite, kind="plot", inputs={"PATH": args.path})
     ds = load_dataset(args.path)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out}: exists and is not a folder")
     chosen = _parse_episodes(args.episodes, len(ds.episodes))
     episodes = [e for e in ds.episodes if chosen is None or e.index in chosen]
     groups: dict[str, list] = {}
@@ -57,21 +57,22 @@ def run(args: argparse.Namespace) -> int:
         h = episode_height_mm(e)
         groups.setdefault("unknown" if h is None else f"{h:g}", []).append(e)
     task = DrawingTask()
-    written = []
-    for h, eps in sorted(groups.items(), key=lambda kv: (kv[0] == "unknown", _num(kv[0]))):
-        records = [e.columns for e in eps]
-        labels = [f"ep {e.index}" for e in eps]
-        tag = f"h{h}mm"
-        where = f"paper height {h} mm" if h != "unknown" else "paper height unknown"
-        written.append(plot_joints(records, labels, out / f"joints_{tag}.png", title=f"θ and τ, {where}"))
-        written.append(
-            plot_theta1_tau1(records, labels, out / f"theta1_tau1_{tag}.png", title=f"θ1 and τ1, {where}")
-        )
-        written.append(
-            plot_pen_trace(records, labels, out / f"pen_{tag}.png", task=task, title=f"pen traces, {where}")
-        )
-    for p in written:
-        print(p)
+    names = []
+    with atomic_dir(out, marker="plot") as tmp:  # all the figures, or the old folder as it was
+        for h, eps in sorted(groups.items(), key=lambda kv: (kv[0] == "unknown", _num(kv[0]))):
+            records = [e.columns for e in eps]
+            labels = [f"ep {e.index}" for e in eps]
+            tag = f"h{h}mm"
+            where = f"paper height {h} mm" if h != "unknown" else "paper height unknown"
+            figures = ((f"joints_{tag}.png", plot_joints, f"θ and τ, {where}"),
+                       (f"theta1_tau1_{tag}.png", plot_theta1_tau1, f"θ1 and τ1, {where}"))  # fmt: skip
+            for name, plot, title in figures:
+                plot(records, labels, tmp / name, title=title)
+                names.append(name)
+            plot_pen_trace(records, labels, tmp / f"pen_{tag}.png", task=task, title=f"pen traces, {where}")
+            names.append(f"pen_{tag}.png")
+    for name in names:
+        print(out / name)
     return 0
 
 

@@ -8,6 +8,7 @@ import time
 from bilateral_il.commands._common import (
     add_executor_arguments,
     add_progress_argument,
+    check_executor_options,
     check_output_dir,
     positive_int,
 )
@@ -56,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
 
     # Reusing a previous run's stages is the point, so an existing folder is fine, but only
     # one this tool made (its marker file): nothing else in it could be told from our own.
-    check_output_dir(args.out, overwrite=True)
+    check_executor_options(args)
+    check_output_dir(args.out, overwrite=False, reuse=True, kind="reproduce")
     if args.executor == "ray" and args.workers is not None:
         raise UserError("--workers is for --executor local; Ray runs as many jobs as the cluster has CPUs")
     video = not args.no_video

@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     policy = load_policy(args.model)
     check_compatible(args.command, policy.kind)
     sim, link = realism_settings(args, RunSettings().sim)
-    out = check_output_dir(args.out, args.overwrite)
+    out = check_output_dir(args.out, args.overwrite, kind="run", inputs={"--model": args.model})
     settings = RunSettings(
         duration_s=args.duration_s,
         command=args.command,

@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         require_ray()  # one line before any work when Ray is missing
     preset = PRESETS[args.preset]
     preset = preset_with(act_preset(preset) if args.model == "act" else preset, args.space, args.samples)
-    check_output_dir(args.out, overwrite=True)  # resuming a sweep in the same folder is the point
+    # resuming a sweep in the same folder is the point (only a sweep folder, locked)
+    check_output_dir(args.out, overwrite=False, reuse=True, kind="sweep")
     t0 = time.perf_counter()
     res = sweep(args.out, preset, model=args.model, autoregression=n, command=args.command,
                 executor=args.executor, workers=args.workers or default_workers(),

@@ -49,7 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     schedule = args.height_mm
     servo_tick(args)
-    out = check_output_dir(args.out, args.overwrite)
+    out = check_output_dir(args.out, args.overwrite, kind="teleop")
     from bilateral_il.sim.world import SimConfig
 
     sim, link = realism_settings(args, SimConfig())

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from bilateral_il.commands._common import (
     add_progress_argument,
+    check_output_dir,
     given_options,
     nonneg_float,
     nonneg_int,
@@ -189,6 +190,10 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
 
 def run(args: argparse.Namespace) -> int:
     """Train and print a one-line summary; UserError → exit 2 (handled by the CLI)."""
+    # The run folder: not the dataset, not a user's folder or another kind of output; locked.
+    # An existing train folder is the trainer's to judge (--overwrite, --resume).
+    check_output_dir(args.out, args.overwrite, "run folder", kind="train", inputs={"--data": args.data},
+                     reuse=True)  # fmt: skip
     if args.resume:
         config = _resumed_config(args, given_options(args))
     else:

@@ -25,6 +25,7 @@ from bilateral_il.datasets.validate import (
     read_parquet_file,
 )
 from bilateral_il.errors import UserError
+from bilateral_il.io import check_inside
 
 
 @dataclass
@@ -121,6 +122,7 @@ def read_index(root: str | Path) -> DatasetIndex:
         raise UserError(f"{root}: no such dataset folder")
     if not is_dataset(root):
         raise UserError(f"{root}: not a dataset ({v3.INFO_PATH} is missing)")
+    check_inside(root, "dataset")
     info = check_info(read_json_file(root, v3.INFO_PATH))
     paths = sorted((root / v3.EPISODES_DIR).glob("chunk-*/file-*.parquet"))
     if not paths:

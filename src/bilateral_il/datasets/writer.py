@@ -10,10 +10,16 @@ Design (docs/datasets.md has the long version):
   write cost does not grow with the dataset (the aggregate stats are merged incrementally,
   :class:`~bilateral_il.datasets.stats.RunningStats`).
 - ``meta/stats.json`` and ``meta/info.json`` follow; a reader trusts ``meta/episodes``.
-- The first episode of a new (or overwritten) dataset is written into a hidden staging
-  folder beside ``root`` which is then renamed onto ``root``: a dataset folder exists only
-  once it holds a complete episode, and an old dataset is replaced only then.
-- A lock file ``.<name>.lock`` beside ``root`` keeps a second writer out.
+- The first episode of a new dataset is written into a hidden staging folder beside
+  ``root`` which is then renamed onto ``root``: a dataset folder exists only once it holds
+  a complete episode.
+- An overwritten dataset is built whole in the staging folder and swapped in (one
+  ``renameat2`` exchange) when the writer closes without an error: until then, and for
+  good if the writer is interrupted or killed, the old dataset stays as it was.
+- A lock file ``.<name>.lock`` beside ``root`` keeps a second writer out (the lock every
+  command that writes a folder takes, :func:`bilateral_il.io.acquire_lock`).
+- Every path of the dataset resolves inside it: a symbolic link that leads out of it is
+  refused (:func:`bilateral_il.io.check_inside`), so an episode is never written elsewhere.
 - Opening an existing dataset for appending tidies what a killed writer may have left:
   temporary files, a data file no episode names, stale info/stats.
 """
@@ -21,7 +27,6 @@ Design (docs/datasets.md has the long version):
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import shutil
 import tempfile
@@ -38,7 +43,16 @@ from bilateral_il.datasets import lerobot_v3 as v3
 from bilateral_il.datasets import stats as st
 from bilateral_il.datasets.reader import is_dataset, read_index
 from bilateral_il.errors import UserError
-from bilateral_il.io import atomic_path, check_replaceable, write_json_atomic, write_marker
+from bilateral_il.io import (
+    _exchange,
+    acquire_lock,
+    atomic_path,
+    check_inside,
+    check_replaceable,
+    release_lock,
+    write_json_atomic,
+    write_marker,
+)
 from bilateral_il.signals import COLUMNS
 
 _HINT = "pass --overwrite to replace it or --append to add episodes to it"
@@ -139,8 +153,8 @@ class DatasetWriter:
     root : str or Path
         Dataset folder. It must not exist (or be empty) unless ``overwrite`` or ``append``.
     overwrite : bool
-        Replace an existing dataset; the old one stays until the first new episode is
-        complete, then the folder is swapped.
+        Replace an existing dataset; the new one is built beside it and swapped in when the
+        writer closes without an error (an interrupted writer leaves the old one whole).
     append : bool
         Add episodes to an existing dataset (its fps and features must match); a missing
         folder starts a new dataset.
@@ -158,7 +172,9 @@ class DatasetWriter:
         self.overwrite = bool(overwrite)
         self.append = bool(append)
         self._closed = False
-        self._lock_fd: int | None = None
+        self._lock_key: str | None = None
+        self._dest = self.root  # where episodes go: ``root``, or the staging folder of an overwrite
+        self._staging: Path | None = None  # the new dataset of an overwrite, swapped in on close
         self._features: dict[str, dict[str, Any]] | None = None
         self._tasks: list[str] = []
         self._episodes = 0
@@ -175,29 +191,24 @@ class DatasetWriter:
 
     # -- opening ---------------------------------------------------------------------
     def _acquire_lock(self) -> None:
-        parent = self.root.parent
-        parent.mkdir(parents=True, exist_ok=True)
-        lock = parent / f".{self.root.name}.lock"
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
-            raise UserError(f"{self.root}: another writer is using this dataset") from None
-        self._lock_fd = fd
+        if not str(self.root).strip():
+            raise UserError("dataset: give a folder name (got '')")
+        self._lock_key = acquire_lock(self.root, "dataset")
 
     def _release_lock(self) -> None:
-        if self._lock_fd is not None:
-            with contextlib.suppress(OSError):
-                fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
-            os.close(self._lock_fd)
-            self._lock_fd = None
+        if self._lock_key is not None:
+            release_lock(self._lock_key)
+            self._lock_key = None
 
     def _open(self) -> None:
         root = self.root
         self._remove_stale_siblings()
+        if root.is_symlink():
+            raise UserError(f"{root}: is a symbolic link; give the dataset folder itself")
         if root.exists() and not root.is_dir():
             raise UserError(f"{root}: exists and is not a folder; choose another path")
+        if root.is_dir():
+            check_inside(root, "dataset")
         if is_dataset(root):
             if self.append:
                 self._load_existing()
@@ -324,12 +335,12 @@ class DatasetWriter:
         self._stats.add(stats)
         self._total_frames += length
         self._next_file += 1
-        self._write_info_and_stats(self.root)
+        self._write_info_and_stats(self._dest)
         return index
 
     def _commit(self, table: pa.Table, row: pa.Table, stats: st.Stats, new_task: bool) -> None:
         if self._live:
-            self._write_episode_files(self.root, table, row, new_task)
+            self._write_episode_files(self._dest, table, row, new_task)
             return
         parent = self.root.parent
         staging = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.staging-", dir=parent))
@@ -340,18 +351,34 @@ class DatasetWriter:
             self._write_meta(staging, 1, table.num_rows, first)
             write_marker(staging, "dataset")
             _fsync_dir(staging)
-            if self.root.is_dir() and is_dataset(self.root):  # overwrite: swap folders
-                old = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.old-", dir=parent))
-                os.replace(self.root, old / "dataset")
-                os.replace(staging, self.root)
-                shutil.rmtree(old, ignore_errors=True)
+            if self.root.is_dir() and is_dataset(self.root):  # overwrite: the rest goes here too
+                self._staging = self._dest = staging
             else:  # new dataset (``root`` missing or an empty folder)
                 os.replace(staging, self.root)
-            _fsync_dir(parent)
+                _fsync_dir(parent)
         except BaseException:
             shutil.rmtree(staging, ignore_errors=True)
             raise
         self._live = True
+
+    def _swap_in(self) -> None:
+        """An overwrite's end: the whole new dataset replaces the old in one step."""
+        staging, self._staging, self._dest = self._staging, None, self.root
+        if staging is None:
+            return
+        try:
+            _fsync_dir(staging)
+            if _exchange(staging, self.root):
+                shutil.rmtree(staging, ignore_errors=True)  # staging now holds the old dataset
+            else:  # no renameat2: old aside, new in (a kill between leaves .NAME.old-*/dataset)
+                old = Path(tempfile.mkdtemp(prefix=f".{self.root.name}.old-", dir=self.root.parent))
+                os.replace(self.root, old / "dataset")
+                os.replace(staging, self.root)
+                shutil.rmtree(old, ignore_errors=True)
+            _fsync_dir(self.root.parent)
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)
+            raise
 
     def _write_episode_files(self, root: Path, table: pa.Table, row: pa.Table, new_task: bool) -> None:
         data = root / v3.data_path(self._next_file)
@@ -380,12 +407,21 @@ class DatasetWriter:
         write_json_atomic(root / v3.INFO_PATH, info)
 
     # -- closing ---------------------------------------------------------------------
-    def close(self) -> None:
-        """Finish: stats and info are already current after each episode; release the lock."""
+    def close(self, commit: bool = True) -> None:
+        """Finish: stats and info are already current after each episode; an overwrite's new
+        dataset replaces the old (``commit``) or is dropped (not ``commit``: the writer was
+        interrupted, the old dataset stays whole); release the lock."""
         if self._closed:
             return
         self._closed = True
-        self._release_lock()
+        try:
+            if commit:
+                self._swap_in()
+            elif self._staging is not None:
+                shutil.rmtree(self._staging, ignore_errors=True)
+                self._staging = None
+        finally:
+            self._release_lock()
 
     @property
     def num_episodes(self) -> int:
@@ -401,7 +437,7 @@ class DatasetWriter:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        self.close()
+        self.close(commit=exc_type is None)
 
     def __del__(self) -> None:
         with contextlib.suppress(Exception):

@@ -670,7 +670,7 @@ def reproduce(
     clips (needs PyAV and OpenGL; docs/videos.md).
     """
     out = Path(out_dir)
-    check_replaceable(out, "reproduce folder")
+    check_replaceable(out, "reproduce folder", kind="reproduce")
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, "reproduce")
     workers = default_workers() if workers is None else max(1, int(workers))

@@ -293,7 +293,7 @@ def sweep(
         raise UserError(f"search space gives an invalid training config: {exc}") from None
     trials = sample_trials(preset.space, preset.samples, preset.seed)
     out = Path(out_dir)
-    check_replaceable(out, "sweep folder")
+    check_replaceable(out, "sweep folder", kind="sweep")
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, "sweep")
     spec = {"preset": asdict(preset), "base": base, "command": command, "trials": trials}

@@ -20,7 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from bilateral_il import __version__
 from bilateral_il.errors import UserError, require
-from bilateral_il.io import atomic_dir, recover_dir, write_json_atomic
+from bilateral_il.io import atomic_dir, check_inside, recover_dir, write_json_atomic
 from bilateral_il.policies.base import BilateralModel, make_config, make_model
 from bilateral_il.policies.normalization import NormStats
 
@@ -62,6 +62,7 @@ def checkpoint_dir(path: str | os.PathLike[str]) -> Path:
     for d in (path, path / RUN_CHECKPOINT_DIR):
         recover_dir(d)
         if (d / CONFIG_FILE).is_file():
+            check_inside(d, "checkpoint")
             return d
     raise UserError(f"no checkpoint at {path} (expected {CONFIG_FILE} there or in {RUN_CHECKPOINT_DIR}/)")
 

@@ -10,7 +10,10 @@ choice, and tests/sim/test_fastloop.py for the equality it keeps.
 The C source is compiled at first use with the system C compiler into a cache folder
 (``$BILATERAL_IL_CACHE``, default ``~/.cache/bilateral-il``), keyed by the source, MuJoCo and
 numpy versions; without a compiler :func:`unsupported_reason` says so and the caller keeps
-the Python path. Options the C loop does not implement (the operator's human-like
+the Python path. Code is built and loaded only in a folder of the user's own that nobody
+else may write, and a library is loaded only when its sha256 equals the one recorded beside
+it at build time (a planted, stale or damaged one is rebuilt first; docs/performance.md).
+Options the C loop does not implement (the operator's human-like
 behaviours, DART, any simulator, controller or operator field it does not know that is set
 away from its default) also send the caller to the Python path.
 """
@@ -22,6 +25,7 @@ import dataclasses
 import hashlib
 import os
 import shutil
+import stat
 import subprocess
 import sys
 import tempfile
@@ -152,6 +156,90 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("BILATERAL_IL_CACHE") or Path.home() / ".cache" / "bilateral-il")
 
 
+class CacheRefused(OSError):
+    """The cache folder or a file in it could have been written by another user."""
+
+
+def _private(st: os.stat_result) -> bool:
+    return st.st_uid == os.geteuid() and not st.st_mode & 0o022
+
+
+def check_cache_dir(folder: Path) -> Path:
+    """Create ``folder`` (mode 0700) if missing; refuse (CacheRefused, one line) a folder that
+    is a symbolic link, is not ours, or that the group or others may write: code is built into
+    and loaded from it, so anyone who can write there could plant a library we would run."""
+    try:
+        folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = os.lstat(folder)
+    except OSError as exc:
+        raise OSError(f"cache folder {folder}: {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise CacheRefused(f"cache folder {folder} is a link or a file, not a folder; set BILATERAL_IL_CACHE")
+    if not _private(st):
+        mode = f"writable by others (mode {st.st_mode & 0o777:o})"
+        why = "owned by another user" if st.st_uid != os.geteuid() else mode
+        raise CacheRefused(f"cache folder {folder} is {why}; refusing to build or load code there "
+                           "(chmod go-w it, or set BILATERAL_IL_CACHE to a folder of your own)")  # fmt: skip
+    return folder
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sidecar(lib: Path) -> Path:
+    return lib.with_name(lib.name + ".sha256")
+
+
+def trusted_library(lib: Path) -> bool:
+    """True when ``lib`` is a plain file of ours that nobody else may write and whose sha256
+    equals the one written beside it when we built it (``NAME.so.sha256``); a missing, planted,
+    truncated or stale library is not, and is rebuilt before anything loads it."""
+    try:
+        st, side = os.lstat(lib), _sidecar(lib)
+        side_st = os.lstat(side)
+        if not (stat.S_ISREG(st.st_mode) and stat.S_ISREG(side_st.st_mode)):
+            return False
+        if not (_private(st) and _private(side_st)):
+            return False
+        return side.read_text().strip() == file_sha256(lib)
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def _compile(out: Path, mjlib: Path) -> None:
+    """Compile the C sources into ``out`` with its sha256 sidecar (both written atomically)."""
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise OSError("no C compiler (cc or gcc) on PATH")
+    include = Path(mujoco.__file__).parent / "include"
+    fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+    os.close(fd)
+    try:
+        # no FMA contraction and no fast-math: every operation rounds as numpy's does
+        cmd = [cc, "-O2", "-fPIC", "-shared", "-pthread", "-ffp-contract=off", "-fno-fast-math",
+               f"-I{include}", "-o", tmp, *map(str, SOURCES), str(mjlib), f"-Wl,-rpath,{mjlib.parent}",
+               "-ldl", "-lm"]  # fmt: skip
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        os.chmod(tmp, 0o755)
+        digest = file_sha256(Path(tmp))
+        for p in (out, _sidecar(out)):  # a planted link or file is replaced, never written through
+            if p.is_symlink() or p.exists():
+                p.unlink()
+        os.replace(tmp, out)
+        side_fd, side_tmp = tempfile.mkstemp(suffix=".sha256", dir=out.parent)
+        with os.fdopen(side_fd, "w") as fh:
+            fh.write(digest + "\n")
+        os.replace(side_tmp, _sidecar(out))
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def _mujoco_lib() -> Path:
     pkg = Path(mujoco.__file__).parent
     libs = sorted(pkg.glob("libmujoco.so*"))
@@ -181,36 +269,35 @@ def library() -> ctypes.CDLL:
         return _lib
 
 
-def _build() -> ctypes.CDLL:
+def library_path() -> Path:
+    """Where the compiled loop lives: ``$BILATERAL_IL_CACHE/fastloop-<key>.so``, the key a hash
+    of the C sources and the MuJoCo and numpy versions."""
     src = b"".join(p.read_bytes() for p in SOURCES + HEADERS)
     mjlib = _mujoco_lib()
     key = hashlib.sha256(src + mujoco.__version__.encode() + np.__version__.encode() + str(mjlib).encode())
-    out = _cache_dir() / f"fastloop-{key.hexdigest()[:16]}.so"
-    if not out.exists():
-        cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-        if cc is None:
-            raise OSError("no C compiler (cc or gcc) on PATH")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        include = Path(mujoco.__file__).parent / "include"
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
-        os.close(fd)
-        try:
-            # no FMA contraction and no fast-math: every operation rounds as numpy's does
-            cmd = [cc, "-O2", "-fPIC", "-shared", "-pthread", "-ffp-contract=off", "-fno-fast-math",
-                   f"-I{include}", "-o", tmp, *map(str, SOURCES), str(mjlib), f"-Wl,-rpath,{mjlib.parent}",
-                   "-ldl", "-lm"]  # fmt: skip
-            subprocess.run(cmd, check=True, capture_output=True, text=True)
-            os.replace(tmp, out)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+    return _cache_dir() / f"fastloop-{key.hexdigest()[:16]}.so"
+
+
+def _build() -> ctypes.CDLL:
+    """Build (if needed) and load the compiled loop: only from a private cache folder
+    (:func:`check_cache_dir`), and only a library whose content hash is the one recorded when
+    it was built here (:func:`trusted_library`); anything else there is rebuilt first."""
+    out = library_path()
+    check_cache_dir(out.parent)
+    if not trusted_library(out):
+        _compile(out, _mujoco_lib())
+        if not trusted_library(out):  # changed under us while we built it
+            raise CacheRefused(f"{out} changed while it was built; refusing to load it")
     lib = ctypes.CDLL(str(out))
-    lib.fl_run_envs.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
-    lib.fl_run_envs.restype = ctypes.c_int
-    lib.fl_job_size.restype = ctypes.c_size_t
-    check_layout(lib, "Law", Law)
-    check_layout(lib, "FlJob", _Job)
-    check_stop_codes(lib)
+    try:
+        lib.fl_run_envs.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
+        lib.fl_run_envs.restype = ctypes.c_int
+        lib.fl_job_size.restype = ctypes.c_size_t
+        check_layout(lib, "Law", Law)
+        check_layout(lib, "FlJob", _Job)
+        check_stop_codes(lib)
+    except AttributeError as exc:  # a library of other sources under our name and hash
+        raise OSError(f"{out} is not this version's compiled loop ({exc}); delete it to rebuild") from None
     return lib
 
 
