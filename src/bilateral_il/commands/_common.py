@@ -61,6 +61,70 @@ class Number:
 
 
 positive_float = Number(float, low=0.0, low_open=True)
+
+# Upper bounds of the size options (docs/execution.md, "Limits"): beyond them one line and
+# exit 2 before any work; within them :func:`check_memory` compares the estimated need with
+# the memory the machine has free.
+#: One episode or run, in s of simulated time (an hour at 1 kHz: about 2.4 GB of record).
+MAX_DURATION_S = 3600.0
+#: ``run --trials``, ``evaluate --seeds``, ``collect --trials-per-height``.
+MAX_TRIALS = 1000
+#: Trials simulated together (``collect --batch-size``), training windows per step.
+MAX_BATCH = 1024
+#: Width of a network (``train --hidden-size``, ``--dim-model``), its layers, epochs, steps.
+MAX_WIDTH = 4096
+MAX_LAYERS = 16
+MAX_EPOCHS = 100_000
+MAX_STEPS = 100_000
+duration_s = Number(float, low=0.0, low_open=True, high=MAX_DURATION_S)
+trial_count = Number(int, low=1, high=MAX_TRIALS)
+batch_count = Number(int, low=1, high=MAX_BATCH)
+width = Number(int, low=1, high=MAX_WIDTH)
+layer_count = Number(int, low=1, high=MAX_LAYERS)
+epoch_count = Number(int, low=1, high=MAX_EPOCHS)
+step_count = Number(int, low=0, high=MAX_STEPS)
+positive_step_count = Number(int, low=1, high=MAX_STEPS)
+#: Bytes one simulated env holds per simulated second: 83 float64 channels at 1 kHz, about
+#: three copies in flight (the loop's buffers, the record, its summary).
+RECORD_BYTES_PER_S = 83 * 8 * 1000 * 3
+
+
+def available_memory() -> int | None:
+    """Bytes this process may still allocate: MemAvailable, or a smaller cgroup limit; None if unknown."""
+    avail = None
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                avail = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        limit, used = (
+            Path("/sys/fs/cgroup", f).read_text().strip() for f in ("memory.max", "memory.current")
+        )
+        if limit != "max":
+            room = int(limit) - int(used)
+            avail = room if avail is None else min(avail, room)
+    except (OSError, ValueError):
+        pass
+    return avail
+
+
+def check_memory(need_bytes: float, what: str) -> None:
+    """Refuse (UserError) work whose estimated memory exceeds what the machine has free."""
+    avail = available_memory()
+    if avail is not None and need_bytes > avail:
+        raise UserError(
+            f"{what} needs about {need_bytes / 2**30:.1f} GiB of memory and {max(avail, 0) / 2**30:.1f} "
+            "GiB is free; ask for less (docs/execution.md, Limits)"
+        )
+
+
+def check_record_memory(envs: int, duration_s: float, what: str) -> None:
+    """:func:`check_memory` for ``envs`` simulated episodes of ``duration_s`` held at once."""
+    check_memory(envs * duration_s * RECORD_BYTES_PER_S, what)
+
+
 nonneg_float = Number(float, low=0.0)
 positive_int = Number(int, low=1)
 nonneg_int = Number(int, low=0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import asdict
 
-from bilateral_il.commands._common import Number, given_options, nonneg_float, positive_int
+from bilateral_il.commands._common import MAX_WIDTH, Number, given_options, layer_count, nonneg_float, width
 from bilateral_il.errors import UserError
 from bilateral_il.training.act_trainer import ACTTrainConfig
 
@@ -38,35 +38,41 @@ def add_act_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("ACT (--model act; defaults chosen on the dev protocol, docs/training.md)")
     g.add_argument(
         "--chunk-size",
-        type=positive_int,
+        type=Number(int, low=1, high=1000),
         default=None,
         help=f"k future (S, M) pairs (default {_ACT.chunk_size})",
     )
     g.add_argument(
-        "--history", type=positive_int, default=None, help=f"recent states read (default {_ACT.history})"
+        "--history",
+        type=Number(int, low=1, high=1000),
+        default=None,
+        help=f"recent states read (default {_ACT.history})",
     )
     g.add_argument("--use-master", action="store_true", default=None, help="also read the master's states")
     g.add_argument(
-        "--dim-model", type=positive_int, default=None, help=f"transformer width (default {_ACT.dim_model})"
+        "--dim-model", type=width, default=None, help=f"transformer width (default {_ACT.dim_model})"
     )
     g.add_argument(
-        "--heads", type=positive_int, default=None, help=f"attention heads (default {_ACT.n_heads})"
+        "--heads",
+        type=Number(int, low=1, high=64),
+        default=None,
+        help=f"attention heads (default {_ACT.n_heads})",
     )
     g.add_argument(
         "--feedforward",
-        type=positive_int,
+        type=Number(int, low=1, high=4 * MAX_WIDTH),
         default=None,
         help=f"feed-forward width (default {_ACT.dim_feedforward})",
     )
     g.add_argument(
         "--enc-layers",
-        type=positive_int,
+        type=layer_count,
         default=None,
         help=f"encoder layers (default {_ACT.n_encoder_layers})",
     )
     g.add_argument(
         "--dec-layers",
-        type=positive_int,
+        type=layer_count,
         default=None,
         help=f"decoder layers (default {_ACT.n_decoder_layers})",
     )
@@ -103,9 +109,12 @@ def add_act_arguments(p: argparse.ArgumentParser) -> None:
         help=f"policy period in ms, 10 or 20: a checkpoint property (default {_ACT.stride})",
     )
     g.add_argument(
-        "--batch-size", type=positive_int, default=None, help=f"windows per step (default {_ACT.batch_size})"
+        "--batch-size",
+        type=Number(int, low=1, high=65536),
+        default=None,
+        help=f"windows per step (default {_ACT.batch_size})",
     )
-    g.add_argument("--steps-per-epoch", type=positive_int, default=None,
+    g.add_argument("--steps-per-epoch", type=Number(int, low=1, high=1_000_000), default=None,
                    help=f"Adam steps per epoch (default {_ACT.steps_per_epoch})")  # fmt: skip
 
 

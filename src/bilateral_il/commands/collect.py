@@ -16,23 +16,26 @@ batch simulates, each finished batch's episodes are committed to the dataset one
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 from bilateral_il.commands._common import (
     add_device_arguments,
     add_progress_argument,
     add_realism_arguments,
+    batch_count,
     check_output_dir,
+    check_record_memory,
+    duration_s,
     height_mm,
     nonneg_int,
-    positive_float,
-    positive_int,
     realism_settings,
     servo_tick,
+    trial_count,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.task import TRAIN_HEIGHTS_MM
-from bilateral_il.teleop.collect import TASK_TEXT, collect, collect_touch, episode_seed, parse_options
+from bilateral_il.teleop.collect import TASK_TEXT, build_config, collect, collect_touch, episode_seed
 
 __all__ = ["TASK_TEXT", "collect", "episode_seed", "register", "run"]
 
@@ -45,10 +48,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True, help="dataset folder (LeRobot v3 layout)")
     p.add_argument("--heights-mm", type=height_mm, nargs="+", default=list(TRAIN_HEIGHTS_MM))
-    p.add_argument("--trials-per-height", type=positive_int, default=5)
-    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--trials-per-height", type=trial_count, default=5)
+    p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--batch-size", type=positive_int, default=None,
+    p.add_argument("--batch-size", type=batch_count, default=None,
                    help="trials simulated together (default: 2 per CPU on the compiled loop, "
                         "else 8)")  # fmt: skip
     p.add_argument(
@@ -82,7 +85,12 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     # a folder name, not a link, file, user's folder or other output; the writer takes the lock
     check_output_dir(args.out, args.overwrite, "dataset", kind="dataset", reuse=True, lock=False)
-    sim, link = realism_settings(args, SimConfig(**parse_options(args.sim_option, SimConfig)))
+    n_trials = len(args.heights_mm) * args.trials_per_height
+    in_flight = 2 * min(n_trials, args.batch_size or 2 * max(1, len(os.sched_getaffinity(0))))
+    check_record_memory(
+        in_flight, args.duration_s, f"collect --duration-s {args.duration_s:g} ({in_flight} trials at once)"
+    )
+    sim, link = realism_settings(args, build_config(SimConfig, args.sim_option))
     if args.device == "touch":
         summaries = collect_touch(
             args.out, args.master, args.slave, args.heights_mm, args.trials_per_height, args.duration_s,
@@ -96,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
                         "--servo python is for teleop and run")  # fmt: skip
     settings = TeleopSettings(
         duration_s=args.duration_s,
-        operator=OperatorConfig(**parse_options(args.operator_option, OperatorConfig)),
+        operator=build_config(OperatorConfig, args.operator_option),
         sim=sim,
         link=link,
     )

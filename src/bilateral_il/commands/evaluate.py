@@ -17,11 +17,13 @@ import numpy as np
 
 from bilateral_il import progress
 from bilateral_il.commands._common import (
+    MAX_TRIALS,
     add_policy_latency_argument,
     add_progress_argument,
     check_output_dir,
-    positive_float,
-    positive_int,
+    check_record_memory,
+    duration_s,
+    trial_count,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.protocols import PROTOCOLS
@@ -43,9 +45,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", required=True, metavar="DIR", help="checkpoint (train's --out)")
     p.add_argument("--protocol", choices=sorted(PROTOCOLS), default="dev",
                    help="dev (default; where choices are made) or test (for reporting only)")  # fmt: skip
-    p.add_argument("--seeds", type=positive_int, default=3, help="run seeds per height (default 3)")
+    p.add_argument("--seeds", type=trial_count, default=3,
+                   help=f"run seeds per height (default 3, at most {MAX_TRIALS})")  # fmt: skip
     p.add_argument("--command", choices=["conv", "fb", "both"], default="both")
-    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
     p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
     add_policy_latency_argument(p)
@@ -126,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
         commands = [c for c in commands if c == "conv"]
     for c in commands:
         check_compatible(c, policy.kind)
+    n_runs = len(PROTOCOLS[args.protocol].heights_mm) * args.seeds
+    check_record_memory(n_runs, args.duration_s, f"evaluate --seeds {args.seeds} ({n_runs} runs at once)")
     out = check_output_dir(args.out, args.overwrite, kind="evaluate",
                            inputs={"--model": args.model, "--data": args.data})  # fmt: skip
     proto = PROTOCOLS[args.protocol]

@@ -14,18 +14,20 @@ import numpy as np
 
 from bilateral_il import progress
 from bilateral_il.commands._common import (
+    MAX_TRIALS,
     add_episode_output_arguments,
     add_policy_latency_argument,
     check_output_dir,
+    check_record_memory,
+    duration_s,
     exit_code,
     height_schedule,
     lpf_coefficient,
     nonneg_int,
     open_viewer,
-    positive_float,
-    positive_int,
     realism_settings,
     servo_tick,
+    trial_count,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.stats import wilson_interval
@@ -50,9 +52,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--height-mm", type=height_schedule, default="45", metavar="H",
                    help="paper height in mm, or a schedule such as 45,31@6 (31 mm from 6 s)")  # fmt: skip
     p.add_argument("--command", choices=["conv", "fb"], default="conv")
-    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--trials", type=positive_int, default=1, help="seeds run as one batch")
+    p.add_argument("--trials", type=trial_count, default=1,
+                   help=f"seeds run as one batch (at most {MAX_TRIALS})")  # fmt: skip
     p.add_argument("--lpf-k", type=lpf_coefficient, default=0.5, help="LPF coefficient K of eq. 15")
     p.add_argument(
         "--lpf-rate",
@@ -75,6 +78,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     schedule = args.height_mm
     servo_tick(args)
+    check_record_memory(
+        args.trials, args.duration_s, f"run --trials {args.trials} --duration-s {args.duration_s:g}"
+    )
     policy = load_policy(args.model)
     check_compatible(args.command, policy.kind)
     sim, link = realism_settings(args, RunSettings().sim)

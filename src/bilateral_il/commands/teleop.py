@@ -16,11 +16,12 @@ from bilateral_il import progress
 from bilateral_il.commands._common import (
     add_episode_output_arguments,
     check_output_dir,
+    check_record_memory,
+    duration_s,
     exit_code,
     height_schedule,
     nonneg_int,
     open_viewer,
-    positive_float,
     realism_settings,
     servo_tick,
 )
@@ -40,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--height-mm", type=height_schedule, default="45", metavar="H",
                    help="paper height in mm (10-80), or a schedule such as 45,31@6")  # fmt: skip
-    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
     add_episode_output_arguments(p, master=True)
     p.set_defaults(func=run)
@@ -49,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     schedule = args.height_mm
     servo_tick(args)
+    check_record_memory(1, args.duration_s, f"teleop --duration-s {args.duration_s:g}")
     out = check_output_dir(args.out, args.overwrite, kind="teleop")
     from bilateral_il.sim.world import SimConfig
 

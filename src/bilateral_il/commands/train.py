@@ -7,14 +7,19 @@ from dataclasses import asdict
 from pathlib import Path
 
 from bilateral_il.commands._common import (
+    MAX_WIDTH,
+    Number,
     add_progress_argument,
     check_output_dir,
+    epoch_count,
     given_options,
+    layer_count,
     nonneg_float,
     nonneg_int,
     positive_float,
-    positive_int,
     record_given_options,
+    step_count,
+    width,
 )
 from bilateral_il.commands._train_act import (
     act_config_from_args,
@@ -42,20 +47,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=_DEFAULTS.model, help="s2m, sm2sm, s2sm or act")
     p.add_argument(
         "--autoregression",
-        type=positive_int,
+        type=Number(int, low=1, high=1000),
         default=_DEFAULTS.autoregression,
         metavar="N",
         help="autoregression number N (1 = teacher forcing; s2m needs 1)",
     )
     p.add_argument(
         "--epochs",
-        type=positive_int,
+        type=epoch_count,
         default=None,
         help=f"maximum epochs (default by N: {DEFAULT_EPOCHS}; S2SM N >= 2: 60)",
     )
     p.add_argument("--seed", type=nonneg_int, default=_DEFAULTS.seed)
-    p.add_argument("--hidden-size", type=positive_int, default=_DEFAULTS.hidden_size)
-    p.add_argument("--layers", type=positive_int, default=_DEFAULTS.num_layers, help="LSTM layers")
+    p.add_argument("--hidden-size", type=width, default=_DEFAULTS.hidden_size,
+                   help=f"LSTM width (at most {MAX_WIDTH})")  # fmt: skip
+    p.add_argument(
+        "--layers", type=layer_count, default=_DEFAULTS.num_layers, help="LSTM layers (at most 16)"
+    )
     p.add_argument("--lr", type=positive_float, default=_DEFAULTS.lr, help="Adam learning rate")
     p.add_argument("--device", default=_DEFAULTS.device, help="auto, cpu or cuda")
     p.add_argument(
@@ -67,7 +75,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--segment-steps",
-        type=nonneg_int,
+        type=step_count,
         default=None,
         help="train on zero-state segments of this many 20 ms steps (0 = whole sequences; "
         "default by N: 100 for N = 1, whole sequences for N >= 2)",
@@ -80,7 +88,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--rollout-steps",
-        type=nonneg_int,
+        type=step_count,
         default=_DEFAULTS.rollout_steps,
         help="add a free-running rollout loss over windows of this many steps (> N; 0 = off)",
     )
@@ -92,14 +100,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--select-snapshots snapshots by the closed-loop dev score (dev; docs/training.md)",
     )
     p.add_argument(
-        "--select-snapshots", type=positive_int, default=6, help="snapshots (candidates) of --select-by dev"
+        "--select-snapshots",
+        type=Number(int, low=1, high=100),
+        default=6,
+        help="snapshots (candidates) of --select-by dev",
     )
     p.add_argument(
-        "--select-runs", type=positive_int, default=2, help="selection runs per dev height and command"
+        "--select-runs",
+        type=Number(int, low=1, high=100),
+        default=2,
+        help="selection runs per dev height and command",
     )
     p.add_argument(
         "--dagger-rounds",
-        type=nonneg_int,
+        type=Number(int, low=0, high=100),
         default=0,
         help="rounds of closed-loop data: the operator takes over from the policy's runs, then "
         "retrain on the aggregate (0 = off; docs/training.md)",

@@ -32,23 +32,67 @@ TASK_TEXT = "draw arcs through A and B"
 
 
 def parse_options(items: list[str], cls: type) -> dict:
-    """``["name=json", ...]`` as keyword arguments of dataclass ``cls`` (lists become tuples)."""
+    """``["name=json", ...]`` as keyword arguments of dataclass ``cls`` (lists become tuples).
+
+    Each value must have the field's type (``float``: a finite number, ``tuple[float, float]``:
+    a list of two numbers, ``str | None``: text or null, ...); anything else is one line
+    (UserError) naming the option, the type it needs and the value given.
+    """
     import json
 
-    known = {f.name for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
     out = {}
     for item in items:
         name, sep, text = item.partition("=")
-        if not sep or name not in known:
+        if not sep or name not in fields:
             raise UserError(
-                f"{cls.__name__} option {item!r}: write NAME=VALUE with NAME one of {sorted(known)}"
+                f"{cls.__name__} option {item!r}: write NAME=VALUE with NAME one of {sorted(fields)}"
             )
         try:
             value = json.loads(text)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             value = text
-        out[name] = tuple(value) if isinstance(value, list) else value
+        annotation = fields[name].type if isinstance(fields[name].type, str) else str(fields[name].type)
+        out[name] = typed_value(value, annotation, f"{cls.__name__} option {name}")
     return out
+
+
+def typed_value(value, annotation: str, what: str):
+    """``value`` (parsed JSON) as the type ``annotation`` names, or UserError in one line."""
+    import math
+    import re
+
+    for alt in (a.strip() for a in annotation.split("|")):
+        if alt == "None" and value is None:
+            return None
+        is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if alt == "float" and is_number and math.isfinite(value):
+            return float(value)
+        if alt == "int" and is_number and float(value).is_integer() and abs(value) < 2**62:
+            return int(value)
+        if alt == "str" and isinstance(value, str):
+            return value
+        if alt == "bool" and isinstance(value, bool):
+            return value
+        m = re.fullmatch(r"tuple\[(.*)\]", alt)
+        if m and isinstance(value, list):
+            parts = [p.strip() for p in m.group(1).split(",")]
+            if len(parts) == len(value):
+                try:
+                    return tuple(typed_value(v, p, what) for v, p in zip(value, parts, strict=True))
+                except UserError:
+                    pass
+    shown = repr(value) if len(repr(value)) <= 60 else repr(value)[:57] + "..."
+    raise UserError(f"{what}: expected {annotation}, got {shown}")
+
+
+def build_config(cls: type, items: list[str]):
+    """``cls(**parse_options(items, cls))``; a value its checks refuse is one line (UserError)."""
+    kwargs = parse_options(items, cls)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise UserError(f"{cls.__name__} options {' '.join(items)}: {exc}") from None
 
 
 def episode_seed(seed: int, index: int) -> int:
