@@ -63,11 +63,11 @@ def test_info_missing_path_is_a_user_error(tmp_path: Path, capsys) -> None:
 def test_plot_writes_one_set_per_height(dataset: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "figs"
     assert cli.main(["plot", str(dataset), "--out", str(out)]) == 0
-    names = sorted(p.name for p in out.iterdir())
+    names = sorted(p.name for p in out.iterdir() if p.name != ".bilateral-il.json")  # + its marker
     assert names == sorted(
         f"{kind}_h{h}mm.png" for kind in ("joints", "theta1_tau1", "pen") for h in (45, 70)
     )
-    for p in out.iterdir():
+    for p in out.glob("*.png"):
         data = p.read_bytes()
         assert data.startswith(PNG) and len(data) > 10_000
     assert str(out / "pen_h45mm.png") in capsys.readouterr().out

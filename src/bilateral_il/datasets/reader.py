@@ -158,10 +158,27 @@ def episode_meta(row: dict[str, Any], rel: str) -> dict[str, Any]:
             ) from None
         if not isinstance(meta, dict):
             raise UserError(f"{rel}: column 'meta_json' of episode {row['episode_index']} is not an object")
-        return meta
+        return _checked_meta(meta, row, rel)
     for key in ("paper_height_mm", "seed", "package_version"):  # no meta_json column
         if row.get(key) is not None:
             meta[key] = row[key]
+    return meta
+
+
+#: Fields of an episode's metadata that code reads as numbers (and never as paths).
+_NUMERIC_META = ("paper_height_mm", "seed", "trial")
+
+
+def _checked_meta(meta: dict[str, Any], row: dict[str, Any], rel: str) -> dict[str, Any]:
+    """``meta`` with its numeric fields checked: a finite number (or null), else one line."""
+    for key in _NUMERIC_META:
+        v = meta.get(key)
+        ok = v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v))
+        if not ok:
+            shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:37] + "..."
+            raise UserError(
+                f"{rel}: meta_json.{key} of episode {row['episode_index']} must be a number, got {shown}"
+            )
     return meta
 
 

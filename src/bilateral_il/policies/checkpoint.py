@@ -116,7 +116,8 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[
         f"{weights} does not match the model in {CONFIG_FILE} (kind {kind!r}, its sizes)",
     )
     model.load_state_dict(tensors, strict=True)
-    norm = NormStats.from_dict(config["normalization"])
+    norm = NormStats.from_dict(check_normalization(config.get("normalization"), folder / CONFIG_FILE))
+    check_references(config.get("references"), folder / CONFIG_FILE)
     for name in ("s_mean", "s_std", "m_mean", "m_std"):
         buf = getattr(model, name).to(torch.float64).numpy()
         require(
@@ -125,3 +126,45 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[
             "the two files come from different runs",
         )
     return model.eval(), config
+
+
+def check_normalization(d: Any, where: Path) -> dict[str, list[float]]:
+    """The ``normalization`` block of ``config.json``: four lists of 9 finite numbers, the
+    standard deviations > 0; anything else is one line (UserError)."""
+    from bilateral_il.signals import STATE_DIM
+
+    require(isinstance(d, dict), f"{where}: field 'normalization' must be an object")
+    out = {}
+    for name in ("s_mean", "s_std", "m_mean", "m_std"):
+        values = d.get(name)
+        ok = isinstance(values, list) and len(values) == STATE_DIM and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in values
+        )  # fmt: skip
+        require(ok, f"{where}: normalization.{name} must be a list of {STATE_DIM} finite numbers")
+        if name.endswith("std"):
+            require(all(v > 0 for v in values), f"{where}: normalization.{name} must be > 0")
+        out[name] = values
+    return out
+
+
+def check_references(raw: Any, where: Path) -> None:
+    """The ``references`` block of ``config.json``: null, or paper height (mm, a number in
+    the task's range) -> a demonstration reference; anything else is one line (UserError)."""
+    from bilateral_il.evaluation.fidelity import Reference
+
+    if raw is None:
+        return
+    require(isinstance(raw, dict), f"{where}: field 'references' must be an object or null")
+    for key, value in raw.items():
+        try:
+            height = float(key)
+        except (TypeError, ValueError):
+            height = float("nan")
+        require(np.isfinite(height) and 0 < height < 1000,
+                f"{where}: references key {str(key)[:40]!r} is not a paper height in mm")  # fmt: skip
+        try:
+            require(isinstance(value, dict), "")
+            Reference.from_dict(value)
+        except (UserError, TypeError, ValueError, KeyError, AttributeError, OverflowError):
+            shown = str(key)[:40]
+            raise UserError(f"{where}: references[{shown!r}] is not a demonstration reference") from None

@@ -74,6 +74,14 @@ def make_sequences(episodes: Sequence[EpisodeLike], stride: int = STEPS_PER_POLI
         raise ValueError(f"stride must be >= 1, got {stride}")
     out: list[Sequence20ms] = []
     for ep in episodes:
+        missing = [c for c in (S_COLUMN, M_COLUMN) if c not in ep.columns]
+        if missing:  # a dataset whose meta/info.json lacks the feature (UserError: one line)
+            from bilateral_il.errors import UserError
+
+            raise UserError(
+                f"episode {ep.index} has no {' and '.join(missing)} (feature missing from "
+                "meta/info.json); training needs the slave's and the master's states"
+            )
         s_all = np.asarray(ep.columns[S_COLUMN], dtype=np.float64)  # (T, 9)
         m_all = np.asarray(ep.columns[M_COLUMN], dtype=np.float64)  # (T, 9)
         if s_all.ndim != 2 or s_all.shape[1] != STATE_DIM or s_all.shape != m_all.shape:
