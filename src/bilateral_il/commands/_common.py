@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from bilateral_il.control.link import MAX_DELAY_MS
-from bilateral_il.errors import UserError
+from bilateral_il.errors import UserError, is_finite_number
 from bilateral_il.io import acquire_lock, check_apart, check_replaceable
 from bilateral_il.sim.world import MAX_MISMATCH
 from bilateral_il.task import MAX_HEIGHT_MM, MIN_HEIGHT_MM, HeightSchedule
@@ -44,7 +43,7 @@ class Number:
         return f"{what} {' and '.join(parts)}".strip()
 
     def accepts(self, value: float) -> bool:
-        if not math.isfinite(value):
+        if not is_finite_number(value):  # an int too large for a float (1e400 written out) too
             return False
         if self.low is not None and (value <= self.low if self.low_open else value < self.low):
             return False

@@ -24,7 +24,7 @@ from bilateral_il.datasets.validate import (
     read_json_file,
     read_parquet_file,
 )
-from bilateral_il.errors import UserError
+from bilateral_il.errors import UserError, is_finite_number
 from bilateral_il.io import check_inside
 
 
@@ -173,7 +173,7 @@ def _checked_meta(meta: dict[str, Any], row: dict[str, Any], rel: str) -> dict[s
     """``meta`` with its numeric fields checked: a finite number (or null), else one line."""
     for key in _NUMERIC_META:
         v = meta.get(key)
-        ok = v is None or (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v))
+        ok = v is None or is_finite_number(v)
         if not ok:
             shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:37] + "..."
             raise UserError(

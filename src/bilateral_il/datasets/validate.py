@@ -47,8 +47,11 @@ def read_parquet_file(root: Path, rel: str) -> pa.Table:
     if not path.is_file():
         raise UserError(f"{rel}: file is missing")
     try:
-        return pq.read_table(path)
-    except (pa.ArrowException, OSError, ValueError) as exc:
+        table = pq.read_table(path)
+        table.column_names  # noqa: B018 -- decoded lazily: a damaged name raises here, not later
+        table.validate(full=True)  # string columns valid UTF-8, offsets inside their buffers
+        return table
+    except (pa.ArrowException, OSError, ValueError) as exc:  # UnicodeDecodeError is a ValueError
         raise UserError(
             f"{rel}: cannot read parquet ({_first_line(exc)}); the file is truncated or corrupt"
         ) from None
@@ -100,13 +103,13 @@ def check_feature(name: str, ft: Any) -> None:
             raise UserError(f"{rel}: feature '{name}' has no '{key}'")
     if ft["dtype"] != expected["dtype"]:
         raise UserError(f"{rel}: feature '{name}' has dtype {ft['dtype']!r}, expected {expected['dtype']!r}")
-    if list(ft["shape"] or []) != list(expected["shape"]):
-        raise UserError(
-            f"{rel}: feature '{name}' has shape {_shape(ft['shape'] or [])}, "
-            f"expected {_shape(expected['shape'])}"
-        )
-    if expected["names"] is not None and list(ft["names"] or []) != expected["names"]:
-        raise UserError(f"{rel}: feature '{name}' has names {ft['names']}, expected {expected['names']}")
+    shape = ft["shape"]
+    if not isinstance(shape, list) or shape != list(expected["shape"]):
+        shown = _shape(shape) if isinstance(shape, list) else repr(shape)[:40]
+        raise UserError(f"{rel}: feature '{name}' has shape {shown}, expected {_shape(expected['shape'])}")
+    names = ft["names"]
+    if expected["names"] is not None and (not isinstance(names, list) or names != expected["names"]):
+        raise UserError(f"{rel}: feature '{name}' has names {repr(names)[:80]}, expected {expected['names']}")
 
 
 def check_episodes_table(table: pa.Table, rel: str) -> list[dict[str, Any]]:

@@ -16,10 +16,11 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from bilateral_il import __version__
-from bilateral_il.errors import UserError, require
+from bilateral_il.errors import UserError, is_finite_number, require
 from bilateral_il.io import atomic_dir, check_inside, recover_dir, write_json_atomic
 from bilateral_il.policies.base import BilateralModel, make_config, make_model
 from bilateral_il.policies.normalization import NormStats
@@ -99,25 +100,45 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[
     """
     folder = checkpoint_dir(path)
     config = read_checkpoint_config(folder)
-    fields = dict(config.get("model") or {})
+    section = config.get("model")
+    require(isinstance(section, dict), f"{folder / CONFIG_FILE}: field 'model' must be an object")
+    fields = dict(section)
     kind = fields.pop("kind", None)
-    try:
-        model = make_model(make_config(str(kind), **fields))
-    except (TypeError, ValueError) as exc:
-        raise UserError(f"{folder / CONFIG_FILE}: bad model section ({exc})") from None
+    try:  # on the meta device first: sizes from a crafted config.json allocate nothing
+        with torch.device("meta"):
+            shapes = {
+                k: tuple(v.shape)
+                for k, v in make_model(make_config(str(kind), **fields)).state_dict().items()
+            }
+    except (TypeError, ValueError, OverflowError, RuntimeError) as exc:
+        raise UserError(f"{folder / CONFIG_FILE}: bad model section ({_short(exc)})") from None
     weights = folder / WEIGHTS_FILE
     try:
-        tensors = load_file(str(weights))
+        with safe_open(str(weights), framework="pt") as f:  # the header only
+            stored = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
     except Exception as exc:  # safetensors raises its own error types for a damaged header
-        raise UserError(f"{weights} is missing or not a valid safetensors file ({exc})") from None
-    expected = model.state_dict()
+        raise UserError(f"{weights} is missing or not a valid safetensors file ({_short(exc)})") from None
     require(
-        set(tensors) == set(expected) and all(tensors[k].shape == expected[k].shape for k in expected),
-        f"{weights} does not match the model in {CONFIG_FILE} (kind {kind!r}, its sizes)",
+        stored == shapes,
+        f"{weights} does not match the model in {CONFIG_FILE} (kind {str(kind)[:40]!r}, its sizes)",
     )
-    model.load_state_dict(tensors, strict=True)
+    model = make_model(make_config(str(kind), **fields))  # as large as the weights file says
+    try:
+        tensors = load_file(str(weights))
+    except Exception as exc:  # a header that is whole over data that is not
+        raise UserError(f"{weights} is not a valid safetensors file ({_short(exc)})") from None
+    bad = next((k for k, t in tensors.items() if t.is_floating_point() and not torch.isfinite(t).all()), None)
+    require(
+        bad is None,
+        f"{weights}: tensor {str(bad)[:60]!r} holds NaN or inf; the file is damaged, retrain or restore it",
+    )
+    try:
+        model.load_state_dict(tensors, strict=True)
+    except RuntimeError as exc:  # a dtype torch cannot copy from (a crafted header)
+        raise UserError(f"{weights} does not match the model in {CONFIG_FILE} ({_short(exc)})") from None
     norm = NormStats.from_dict(check_normalization(config.get("normalization"), folder / CONFIG_FILE))
     check_references(config.get("references"), folder / CONFIG_FILE)
+    check_period(config, folder / CONFIG_FILE)
     for name in ("s_mean", "s_std", "m_mean", "m_std"):
         buf = getattr(model, name).to(torch.float64).numpy()
         require(
@@ -126,6 +147,13 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[
             "the two files come from different runs",
         )
     return model.eval(), config
+
+
+def _short(exc: BaseException, limit: int = 160) -> str:
+    """The first line of ``exc``'s message, at most ``limit`` characters."""
+    lines = str(exc).strip().splitlines()
+    line = lines[0] if lines else type(exc).__name__
+    return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
 def check_normalization(d: Any, where: Path) -> dict[str, list[float]]:
@@ -137,9 +165,7 @@ def check_normalization(d: Any, where: Path) -> dict[str, list[float]]:
     out = {}
     for name in ("s_mean", "s_std", "m_mean", "m_std"):
         values = d.get(name)
-        ok = isinstance(values, list) and len(values) == STATE_DIM and all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in values
-        )  # fmt: skip
+        ok = isinstance(values, list) and len(values) == STATE_DIM and all(map(is_finite_number, values))
         require(ok, f"{where}: normalization.{name} must be a list of {STATE_DIM} finite numbers")
         if name.endswith("std"):
             require(all(v > 0 for v in values), f"{where}: normalization.{name} must be > 0")
@@ -165,6 +191,25 @@ def check_references(raw: Any, where: Path) -> None:
         try:
             require(isinstance(value, dict), "")
             Reference.from_dict(value)
+            require(all(is_finite_number(v) for k, v in value.items() if k != "cycle" and v is not None), "")
+            cycle = value.get("cycle", [])
+            require(isinstance(cycle, list) and all(isinstance(p, list) and len(p) == 3 for p in cycle), "")
+            require(all(is_finite_number(v) for p in cycle for v in p), "")
         except (UserError, TypeError, ValueError, KeyError, AttributeError, OverflowError):
             shown = str(key)[:40]
             raise UserError(f"{where}: references[{shown!r}] is not a demonstration reference") from None
+
+
+def check_period(config: dict[str, Any], where: Path) -> None:
+    """The policy period that :attr:`Policy.period_steps <bilateral_il.policies.policy.Policy.period_steps>`
+    reads (``policy_period_steps``, else ``training.stride``): absent, or a whole number of ms
+    in 1..1000; anything else is one line (UserError)."""
+    from bilateral_il.execution.kernel import MAX_PERIOD_STEPS
+
+    training = config.get("training")
+    require(training is None or isinstance(training, dict), f"{where}: field 'training' must be an object")
+    steps = config.get("policy_period_steps") or (training or {}).get("stride")
+    whole = isinstance(steps, int) and not isinstance(steps, bool)
+    require(not steps or (whole and 1 <= steps <= MAX_PERIOD_STEPS),
+            f"{where}: the policy period (policy_period_steps, else training.stride) must be a whole "
+            f"number of ms in 1..{MAX_PERIOD_STEPS}, got {str(steps)[:40]!r}")  # fmt: skip
