@@ -17,19 +17,20 @@ import numpy as np
 
 from bilateral_il import progress
 from bilateral_il.commands._common import (
+    Number,
     add_policy_latency_argument,
     add_progress_argument,
     check_output_dir,
-    positive_float,
-    positive_int,
+    check_record_memory,
+    duration_s,
 )
 from bilateral_il.errors import UserError
-from bilateral_il.evaluation.protocols import PROTOCOLS
+from bilateral_il.evaluation.protocols import MAX_PROTOCOL_SEEDS, PROTOCOLS
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.outputs import run_metrics
 from bilateral_il.execution.runner import RunSettings, run_autonomous
-from bilateral_il.io import write_json_atomic, write_marker
+from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import HeightSchedule
 
@@ -43,9 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", required=True, metavar="DIR", help="checkpoint (train's --out)")
     p.add_argument("--protocol", choices=sorted(PROTOCOLS), default="dev",
                    help="dev (default; where choices are made) or test (for reporting only)")  # fmt: skip
-    p.add_argument("--seeds", type=positive_int, default=3, help="run seeds per height (default 3)")
+    p.add_argument("--seeds", type=Number(int, low=1, high=MAX_PROTOCOL_SEEDS), default=3,
+                   help=f"run seeds per height (default 3, at most {MAX_PROTOCOL_SEEDS}: the protocols' "
+                   "seeds stay apart from each other's and the selection's)")  # fmt: skip
     p.add_argument("--command", choices=["conv", "fb", "both"], default="both")
-    p.add_argument("--duration-s", type=positive_float, default=13.0)
+    p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
     p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
     add_policy_latency_argument(p)
@@ -126,7 +129,10 @@ def run(args: argparse.Namespace) -> int:
         commands = [c for c in commands if c == "conv"]
     for c in commands:
         check_compatible(c, policy.kind)
-    out = check_output_dir(args.out, args.overwrite)
+    n_runs = len(PROTOCOLS[args.protocol].heights_mm) * args.seeds
+    check_record_memory(n_runs, args.duration_s, f"evaluate --seeds {args.seeds} ({n_runs} runs at once)")
+    out = check_output_dir(args.out, args.overwrite, kind="evaluate",
+                           inputs={"--model": args.model, "--data": args.data})  # fmt: skip
     proto = PROTOCOLS[args.protocol]
     envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
     rows: list[dict] = []
@@ -144,12 +150,11 @@ def run(args: argparse.Namespace) -> int:
             m = run_metrics(res, settings.task, policy.references)
             rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
     diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands)
-    out.mkdir(parents=True, exist_ok=True)
-    write_marker(out, "evaluate")
-    write_json_atomic(out / "results.json", {
-        "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
-        "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
-        "diagnostics": diag, "rows": rows})  # fmt: skip
+    with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
+        write_json_atomic(tmp / "results.json", {
+            "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
+            "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
+            "diagnostics": diag, "rows": rows})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
           f"hold {args.command_hold}, LPF every {lpf}, "

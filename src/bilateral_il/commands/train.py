@@ -7,14 +7,20 @@ from dataclasses import asdict
 from pathlib import Path
 
 from bilateral_il.commands._common import (
+    MAX_WIDTH,
+    Number,
     add_progress_argument,
+    check_output_dir,
+    epoch_count,
     given_options,
+    layer_count,
     lpf_coefficient,
     nonneg_float,
     nonneg_int,
     positive_float,
-    positive_int,
     record_given_options,
+    step_count,
+    width,
 )
 from bilateral_il.commands._train_act import (
     act_config_from_args,
@@ -43,26 +49,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--model", default=_DEFAULTS.model, help="s2m, sm2sm, s2sm or act")
     p.add_argument(
         "--autoregression",
-        type=positive_int,
+        type=Number(int, low=1, high=1000),
         default=_DEFAULTS.autoregression,
         metavar="N",
         help="autoregression number N (1 = teacher forcing; s2m needs 1)",
     )
     p.add_argument(
         "--epochs",
-        type=positive_int,
+        type=epoch_count,
         default=None,
         help=f"maximum epochs (default by N: {DEFAULT_EPOCHS}; S2SM N >= 2: 60)",
     )
     p.add_argument("--seed", type=nonneg_int, default=_DEFAULTS.seed)
-    p.add_argument("--hidden-size", type=positive_int, default=_DEFAULTS.hidden_size)
-    p.add_argument("--layers", type=positive_int, default=_DEFAULTS.num_layers, help="LSTM layers")
+    p.add_argument("--hidden-size", type=width, default=_DEFAULTS.hidden_size,
+                   help=f"LSTM width (at most {MAX_WIDTH})")  # fmt: skip
+    p.add_argument(
+        "--layers", type=layer_count, default=_DEFAULTS.num_layers, help="LSTM layers (at most 16)"
+    )
     p.add_argument(
         "--threads",
-        type=positive_int,
+        type=Number(int, low=1, high=256),
         default=None,
-        help=f"torch threads of this training (default {TRAIN_THREADS}: at these model sizes a second "
-        "thread buys little and two trainings at once would fight for the cores; "
+        help=f"torch threads of this training, at most 256 (default {TRAIN_THREADS}: at these model sizes a "
+        "second thread buys little and two trainings at once would fight for the cores; "
         "benchmarks/train_threads.py)",
     )
     p.add_argument(
@@ -90,7 +99,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--segment-steps",
-        type=nonneg_int,
+        type=step_count,
         default=None,
         help="train on zero-state segments of this many 20 ms steps (0 = whole sequences; "
         "default by N: 100 for N = 1, whole sequences for N >= 2)",
@@ -103,7 +112,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--rollout-steps",
-        type=nonneg_int,
+        type=step_count,
         default=_DEFAULTS.rollout_steps,
         help="add a free-running rollout loss over windows of this many steps (> N; 0 = off)",
     )
@@ -116,13 +125,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(the quick path); auto (default): dev when the demonstrations have ground truth, else val",
     )
     p.add_argument(
-        "--select-snapshots", type=positive_int, default=6, help="snapshots (candidates) of --select-by dev"
+        "--select-snapshots",
+        type=Number(int, low=1, high=100),
+        default=6,
+        help="snapshots (candidates) of --select-by dev",
     )
     p.add_argument(
         "--select-runs",
-        type=positive_int,
+        type=Number(int, low=1, high=100),
         default=2,
-        help="selection runs per dev height and command in each racing round",
+        help="selection runs per dev height and command in each racing round (at most 100)",
     )
     p.add_argument(
         "--select-command",
@@ -133,19 +145,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--select-rounds",
-        type=positive_int,
+        type=Number(int, low=1, high=100),
         default=1,
-        help="racing rounds of --select-by dev (successive halving; 1 = score every candidate once)",
+        help="racing rounds of --select-by dev (successive halving; 1 = score every candidate once; "
+        "at most 100)",
     )
     p.add_argument(
         "--candidates",
-        type=positive_int,
+        type=Number(int, low=1, high=100),
         default=1,
-        help="training seeds SEED ... SEED+K-1 whose checkpoints and snapshots race (--select-by dev)",
+        help="training seeds SEED ... SEED+K-1 whose checkpoints and snapshots race (--select-by dev; "
+        "at most 100)",
     )
     p.add_argument(
         "--dagger-rounds",
-        type=nonneg_int,
+        type=Number(int, low=0, high=100),
         default=0,
         help="rounds of closed-loop data: the operator takes over from the policy's runs, then "
         "retrain on the aggregate (0 = off; docs/training.md)",
@@ -273,6 +287,10 @@ def _selection_summary(out: Path) -> str | None:
 
 def run(args: argparse.Namespace) -> int:
     """Train and print a one-line summary; UserError → exit 2 (handled by the CLI)."""
+    # The run folder: not the dataset, not a user's folder or another kind of output; locked.
+    # An existing train folder is the trainer's to judge (--overwrite, --resume).
+    check_output_dir(args.out, args.overwrite, "run folder", kind="train", inputs={"--data": args.data},
+                     reuse=True)  # fmt: skip
     if args.select_by == "auto":
         args.select_by = "dev" if not args.resume and _has_ground_truth(args.data) else "val"
         if args.select_by == "val" and not args.resume:
