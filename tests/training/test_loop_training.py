@@ -155,3 +155,19 @@ def test_feedback_and_ema_options_are_validated() -> None:
         TrainConfig(ema_decay=1.0)
     with pytest.raises(UserError, match="ema_decay"):
         ACTTrainConfig(ema_decay=-0.1)
+
+
+def test_split_seed_takes_the_split_alone_from_another_seed(tiny_episodes, tmp_path) -> None:
+    """``split_seed``: the weights' seed and the split's seed apart (the lottery study)."""
+
+    def val_ids(**kw) -> list[int]:
+        cfg = TrainConfig(model="s2sm", autoregression=1, epochs=1, val_fraction=0.3, **TINY, **kw)
+        out = tmp_path / "_".join(f"{k}{v}" for k, v in kw.items())
+        fit(cfg, tiny_episodes, out)
+        return json.loads((out / "checkpoint" / "config.json").read_text())["dataset"]["val_episodes"]
+
+    seeds = {s: val_ids(seed=s) for s in range(4)}
+    a, b = next((x, y) for x in seeds for y in seeds if seeds[x] != seeds[y])  # two seeds, two splits
+    assert val_ids(seed=a, split_seed=b) == seeds[b]
+    with pytest.raises(UserError, match="split_seed"):
+        TrainConfig(split_seed=-1)

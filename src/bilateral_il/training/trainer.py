@@ -135,6 +135,9 @@ class TrainConfig:
     eval_every: int = 5
     #: Seed of the weights, the split and the input noise.
     seed: int = 0
+    #: Seed of the train/validation split alone (None = ``seed``): to tell the lottery of the
+    #: initial weights from that of the split (docs/training.md, issue 24).
+    split_seed: int | None = None
     #: 1 ms frames per model step (20 ms policy period).
     stride: int = 20
     #: Validation episodes per paper height (if every episode's meta has paper_height_mm).
@@ -238,6 +241,15 @@ class TrainConfig:
         ):
             positive(name, allow_zero=True)
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
+        require(
+            self.split_seed is None
+            or (
+                isinstance(self.split_seed, int)
+                and not isinstance(self.split_seed, bool)
+                and self.split_seed >= 0
+            ),
+            f"split_seed must be None or an integer >= 0, got {self.split_seed!r}",
+        )
         if self.epochs is not None:
             require(
                 isinstance(self.epochs, int) and self.epochs >= 1,
@@ -520,7 +532,10 @@ def _training_data(cfg: TrainConfig, episodes: Sequence[EpisodeLike], extra_trai
     """Split, cut into sequences, add the closed-loop and speed-changed training data, normalise."""
     sequences = make_sequences(episodes, cfg.stride)
     train_ids, val_ids = split_episodes(
-        episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
+        episodes,
+        seed=cfg.seed if cfg.split_seed is None else cfg.split_seed,
+        val_per_height=cfg.val_per_height,
+        val_fraction=cfg.val_fraction,
     )
     train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
     if extra_train:
