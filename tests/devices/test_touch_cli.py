@@ -124,3 +124,44 @@ def test_run_on_the_touch_slave_keeps_run_metrics_without_success(fake_hd, tmp_p
     assert summary["variances"] is not None and summary["realtime"]["policy_requests"] == 50
     assert {"timing.png", "joints.png", "record.npz"} <= {p.name for p in out.iterdir()}
     fake_hd.assert_off("slave")
+
+
+@pytest.mark.parametrize("servo", ["python", "c"])
+def test_sigint_ends_the_run_with_force_off_when_started_with_sigint_ignored(fake_hd_dir, tmp_path, servo):
+    """A script's background job inherits SIGINT ignored (Python then installs no handler of its
+    own): a run on the devices takes Ctrl-C all the same, on either tick (docs/hardware.md)."""
+    state = tmp_path / "state.txt"
+    out = tmp_path / "teleop"
+    cmd = _cli("teleop", "--device", "touch", "--master", "master", "--slave", "slave", "--servo", servo,
+               "--duration-s", "30", "--out", str(out))  # fmt: skip
+    p = subprocess.Popen(
+        cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as `cmd &` in a script
+    )  # fmt: skip
+    deadline = time.monotonic() + 30
+
+    def forces_on() -> bool:
+        try:
+            dev = read_state(state)
+        except (OSError, ValueError):
+            return False
+        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
+
+    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert forces_on(), "the session never switched force on"
+    time.sleep(0.3)
+    t_sig = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=20)  # the run is 30 s long: an ignored SIGINT times out
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 130, err
+    assert time.monotonic() - t_sig < 20
+    dev = read_state(state)
+    assert all(d["force"] == 0 and d["torque_mnm"] == [0, 0, 0] for d in dev.values()), dev
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ended_by"] == "SIGINT"

@@ -139,12 +139,16 @@ class Session:
     # -- the main thread -------------------------------------------------------------------
     def run(self) -> SessionResult:
         ended_by = "completed"
-        old_term = old_interval = None
+        old_term = old_int = old_interval = None
         in_main = threading.current_thread() is threading.main_thread()
         loop = None
         try:
             if in_main:
                 old_term = signal.signal(signal.SIGTERM, self._on_sigterm)
+                # A process started with SIGINT ignored (a script's background job) would not
+                # see Ctrl-C: a run on the devices takes it all the same, as the C ticks do.
+                if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+                    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
             old_interval = sys.getswitchinterval()
             sys.setswitchinterval(self.s.switch_interval_s)
             self.plant.connect()
@@ -182,6 +186,8 @@ class Session:
                 sys.setswitchinterval(old_interval)
             if in_main and old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
+            if in_main and old_int is not None:
+                signal.signal(signal.SIGINT, old_int)
         if self.problem:
             raise UserError(self.problem)
         reason = self.step.stop_reason or self.device_error
