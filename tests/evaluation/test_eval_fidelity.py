@@ -104,3 +104,27 @@ def test_nearest_reference_picks_the_closest_training_height(ref):
     assert nearest_reference(refs, 25.0).height_mm == 19.0
     assert nearest_reference(refs, 38.0).height_mm == 45.0
     assert nearest_reference(refs, 45.0).height_mm == 45.0
+
+
+@pytest.mark.parametrize("missing", [0.0, float("nan")])
+def test_a_reference_without_figures_gives_reasons_in_words_not_nan(ref, missing):
+    """Short demonstrations leave the reference without a stroke rate, period, amplitude or
+    force (issue 26 probe 9: "nan% of the demonstrated 0.0"): the reasons say so in words."""
+    from dataclasses import replace
+
+    bare = replace(ref, stroke_rate_hz=missing, theta1_period_s=missing, theta1_amplitude_rad=missing,
+                   force_p99_n=missing)  # fmt: skip
+    res = strict_success(drawing(seed=9, period=2.35), bare, TASK)
+    assert not res.success
+    assert {"strokes", "gap", "amplitude", "period", "force"} <= set(res.failed), res.reason
+    assert "nan" not in res.reason.lower() and "inf" not in res.reason.lower(), res.reason
+    word = "zero" if missing == 0.0 else "undefined"
+    for what in ("stroke count", "θ1 period", "amplitude", "period", "range"):
+        assert f"{what} is {word}" in res.reason, res.reason
+
+
+def test_a_run_too_short_to_measure_says_so(ref):
+    rec = drawing(seconds=1.3)  # 0.3 s of drawing: no θ1 period, no stroke
+    res = strict_success(rec, ref, TASK)
+    assert not res.success and "nan" not in res.reason.lower(), res.reason
+    assert "θ1 period: not measurable in this run" in res.reason, res.reason

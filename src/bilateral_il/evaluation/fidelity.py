@@ -428,8 +428,15 @@ def strict_success(
     def bad(x: float, ok: bool) -> bool:
         return not (np.isfinite(x) and ok)
 
-    def times(x: float) -> str:  # a ratio in words; undefined where the run or the demos lack it
-        return f"{x:.2f}×" if np.isfinite(x) else "undefined"
+    def lacking(run: float, demos: float, of_demos: str) -> str | None:
+        """Why a ratio run/demos is undefined, in words (None: it is defined)."""
+        if not np.isfinite(run):
+            return "not measurable in this run"
+        if not np.isfinite(demos):
+            return f"nothing to compare with, {of_demos} is undefined"
+        if demos == 0:
+            return f"nothing to compare with, {of_demos} is zero"
+        return None
 
     if fid.contact_fraction < c.min_contact_fraction:
         fails.append(
@@ -438,40 +445,39 @@ def strict_success(
                 f"in contact {fid.contact_fraction:.0%} after touchdown (needs {c.min_contact_fraction:.0%})",
             )
         )
+    # Each ratio's reason says in words where the run or the demonstrations lack the figure
+    # (a short demonstration: no stroke rate, no period), never "nan".
     if bad(fid.stroke_ratio, fid.stroke_ratio >= c.min_stroke_ratio):
-        fails.append(
-            (
-                "strokes",
-                f"{fid.strokes} strokes, {fid.stroke_ratio:.0%} of the "
-                f"demonstrated {fid.strokes_expected:.1f} (needs "
-                f"{c.min_stroke_ratio:.0%})",
-            )
-        )
+        why = lacking(float(fid.strokes), fid.strokes_expected, "the demonstrated stroke count")
+        of = why or f"{fid.stroke_ratio:.0%} of the demonstrated {fid.strokes_expected:.1f}"
+        fails.append(("strokes", f"{fid.strokes} strokes, {of} (needs {c.min_stroke_ratio:.0%})"))
     if bad(fid.max_gap_periods, fid.max_gap_periods <= c.max_gap_periods):
-        fails.append(
-            (
-                "gap",
-                f"stopped drawing through A and B for {times(fid.max_gap_periods).rstrip('×')} "
-                f"periods (at most {c.max_gap_periods:g})",
-            )
-        )
+        # the run's longest pause is always measured (in s); the demonstrations' period may lack
+        why = lacking(1.0, reference.theta1_period_s, "the demonstrations' θ1 period")
+        gap = f"stopped drawing through A and B for {fid.max_gap_periods:.2f} periods"
+        gap = f"longest pause in drawing through A and B: {why}" if why else gap
+        fails.append(("gap", f"{gap} (at most {c.max_gap_periods:g})"))
     r = fid.theta1_amplitude_ratio
     if bad(r, abs(r - 1.0) <= c.amplitude_tolerance):
-        fails.append(
-            ("amplitude", f"θ1 amplitude {r:.2f}× the demonstrations' (within ±{c.amplitude_tolerance:.0%})")
+        why = lacking(
+            fid.theta1_amplitude_rad, reference.theta1_amplitude_rad, "the demonstrations' amplitude"
         )
+        what = f"θ1 amplitude: {why}" if why else f"θ1 amplitude {r:.2f}× the demonstrations'"
+        fails.append(("amplitude", f"{what} (within ±{c.amplitude_tolerance:.0%})"))
     r = fid.theta1_period_ratio
     if bad(r, abs(r - 1.0) <= c.period_tolerance):
-        fails.append(("period", f"θ1 period {r:.2f}× the demonstrations' (within ±{c.period_tolerance:.0%})"))
+        why = lacking(fid.theta1_period_s, reference.theta1_period_s, "the demonstrations' period")
+        what = f"θ1 period: {why}" if why else f"θ1 period {r:.2f}× the demonstrations'"
+        fails.append(("period", f"{what} (within ±{c.period_tolerance:.0%})"))
     r = fid.force_p99_ratio
     if bad(r, r <= c.max_force_ratio):
-        fails.append(
-            (
-                "force",
-                f"P99 force {fid.force_p99_n:.2f} N, {times(r)} the top of the "
-                f"demonstrations' range (at most {c.max_force_ratio:g}×)",
-            )
+        why = lacking(fid.force_p99_n, reference.force_p99_n, "the top of the demonstrations' range")
+        what = (
+            f"P99 force: {why}"
+            if why
+            else (f"P99 force {fid.force_p99_n:.2f} N, {r:.2f}× the top of the demonstrations' range")
         )
+        fails.append(("force", f"{what} (at most {c.max_force_ratio:g}×)"))
     if fails:
         return StrictResult(False, "; ".join(t for _, t in fails), tuple(k for k, _ in fails), fid)
     return StrictResult(
