@@ -209,3 +209,63 @@ def test_a_job_names_only_folders_among_its_args():
     assert Job({"data": "d", "out": "o"}, inputs=("data",), output="out").inputs == ("data",)
     with pytest.raises(ValueError, match="model_dir"):
         Job({"data": "d"}, inputs=("model_dir",))
+
+
+def _dead_port() -> int:
+    """A local port nothing listens on (bound, then closed)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("command", ["reproduce", "sweep"])
+def test_a_dead_ray_address_is_one_line_within_seconds(command, tmp_path):
+    """Issue 26 probe 9: Ray retries a dead --ray-address for over a minute; a TCP connect of a
+    few seconds answers first, before any work (in a child process: no Ray session there)."""
+    import os
+    import subprocess
+    import time
+    from pathlib import Path
+
+    pytest.importorskip("ray")
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    path = src + os.pathsep + os.environ.get("PYTHONPATH", "")
+    env = {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "bilateral_il.cli", command, "--preset", "tiny", "--executor", "ray",
+           "--ray-address", f"127.0.0.1:{_dead_port()}", "--out", str(out)]  # fmt: skip
+    t0 = time.monotonic()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=45)
+    took = time.monotonic() - t0
+    assert p.returncode == 2, p.stderr
+    err = p.stderr.strip().splitlines()
+    assert len(err) == 1 and "cannot connect to the Ray cluster" in err[0] and "Traceback" not in err[0], err
+    assert took < 30, took  # Ray alone: over 60 s; here the interpreter and imports, then at most 5 s
+    assert not (out / "trials.csv").exists() and not (out / "data").exists()
+
+
+def test_ray_address_check_bounds_the_wait_and_reads_the_forms(monkeypatch):
+    import socket
+
+    from bilateral_il.scaling import executors
+
+    asked = []
+
+    def silent(addr, timeout):  # a host that drops the packets: the connect times out
+        asked.append((addr, timeout))
+        raise TimeoutError
+
+    monkeypatch.setattr(socket, "create_connection", silent)
+    with pytest.raises(UserError, match="no answer.*at most 5 s"):
+        executors.check_ray_address("10.1.2.3:6379")
+    with pytest.raises(UserError, match="no answer"):
+        executors.check_ray_address("ray://[::1]:10001")
+    assert asked == [(("10.1.2.3", 6379), 5.0), (("::1", 10001), 5.0)]
+    for bad in ("10.1.2.3", "10.1.2.3:port", "ray://:6379", "h:70000"):
+        with pytest.raises(UserError, match="HOST:PORT"):
+            executors.check_ray_address(bad)
+    for left_to_ray in (None, "", "auto", "local", "anyscale://c"):
+        executors.check_ray_address(left_to_ray)
+    assert len(asked) == 2

@@ -58,8 +58,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--workers is for --executor local; Ray runs as many trials as the cluster has CPUs")
     if args.executor == "ray":
         from bilateral_il.scaling import require_ray
+        from bilateral_il.scaling.executors import check_ray_address
 
         require_ray()  # one line before any work when Ray is missing
+        check_ray_address(args.ray_address)  # and when nothing listens at --ray-address
     preset = PRESETS[args.preset]
     preset = preset_with(act_preset(preset) if args.model == "act" else preset, args.space, args.samples)
     # resuming a sweep in the same folder is the point (only a sweep folder, locked)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -189,6 +190,43 @@ def require_ray():
     return ray
 
 
+#: Seconds a ``--ray-address`` has to accept a TCP connection before Ray is asked to join it
+#: (Ray itself retries a dead address for a minute or more).
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def check_ray_address(address: str | None, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """One line (UserError) unless something listens at ``address``'s host and port.
+
+    ``host:port`` (a head node's GCS) and ``ray://host:port`` (Ray Client) are tried with a TCP
+    connect of at most ``timeout_s``; ``auto``, ``local``, None and other schemes are Ray's to
+    resolve.
+    """
+    if not address or address in ("auto", "local"):
+        return
+    scheme, _, rest = address.rpartition("://")
+    if scheme not in ("", "ray"):  # another client's scheme: Ray's to resolve
+        return
+    hostport = rest.split("/", 1)[0]
+    host, sep, port_text = hostport.rpartition(":")
+    host = host.strip("[]")  # [::1]:6379
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise UserError(
+            f"--ray-address {address!r}: give HOST:PORT (e.g. 10.0.0.1:6379), ray://HOST:PORT or auto"
+        )
+    try:
+        with socket.create_connection((host, int(port_text)), timeout=timeout_s):
+            pass
+    except socket.gaierror as exc:
+        raise UserError(f"--ray-address {address}: unknown host {host!r} ({exc.strerror or exc})") from None
+    except OSError as exc:
+        why = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or type(exc).__name__)
+        raise UserError(
+            f"cannot connect to the Ray cluster at --ray-address {address}: {why} (waited at most "
+            f"{timeout_s:g} s; is `ray start --head` running there?)"
+        ) from None
+
+
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     """Connect to the cluster at ``address``, or start a local instance; True if we started it.
 
@@ -204,6 +242,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> bool:
     runtime_env = {"env_vars": {"PYTHONPATH": path, **RAY_ENV}}
     kwargs: dict[str, Any] = {"include_dashboard": False, "runtime_env": runtime_env, "log_to_driver": False}
     if address:
+        check_ray_address(address)  # a dead address: one line in seconds, not Ray's minute of retries
         try:
             ray.init(address=address, **{k: v for k, v in kwargs.items() if k != "include_dashboard"})
         except (ConnectionError, RuntimeError, ValueError) as exc:
