@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import io as std_io
+import json
 import os
 import signal
 import subprocess
@@ -149,6 +150,66 @@ def test_a_second_writer_on_the_same_out_is_refused(tmp_path, capsys):
     finally:
         os.close(fd)
     assert main(["teleop", "--duration-s", "0.05", "--out", str(out), "--no-progress"]) == 0
+
+
+def test_a_second_run_on_the_same_out_is_refused(world, tmp_path, capsys):
+    """``run`` takes the same per-folder lock as ``teleop`` (issue 26 probe 9: two at once on
+    one --out both exited 0, the second replacing the first)."""
+    out = tmp_path / "r"
+    fd = os.open(io.lock_path(out), os.O_RDWR | os.O_CREAT)  # another process's run holds it
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        assert main(run_args(world["model"], out)) == 2
+        assert "another writer" in one_error_line(capsys)
+        assert not out.exists()
+        assert main(run_args(world["model"], out, "--overwrite")) == 2  # --overwrite does not break it
+        assert "another writer" in one_error_line(capsys)
+    finally:
+        os.close(fd)
+    assert main(run_args(world["model"], out)) == 0
+    io.release_locks()
+
+
+def _locked(folder: Path) -> bool:
+    """Whether some process holds ``folder``'s writer lock."""
+    try:
+        fd = os.open(io.lock_path(folder), os.O_RDWR)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+def test_two_teleops_at_once_on_one_out_the_second_is_refused(tmp_path):
+    """Two real teleops on one --out: the second (with --overwrite, even) is refused in one
+    line while the first runs, and the first writes its output whole."""
+    out = tmp_path / "t"
+    base = [sys.executable, "-m", "bilateral_il.cli", "teleop", "--out", str(out), "--no-progress"]
+    first = subprocess.Popen([*base, "--device", "sim-realtime", "--duration-s", "30"], env=_child_env(),
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline and first.poll() is None and not _locked(out):
+            time.sleep(0.05)
+        assert _locked(out), first.stderr.read() if first.poll() is not None else "no lock taken"
+        second = subprocess.run([*base, "--duration-s", "0.05", "--overwrite"], env=_child_env(),
+                                capture_output=True, text=True, timeout=60)  # fmt: skip
+        first.send_signal(signal.SIGTERM)  # ends the first one's ticks; it writes what it ran
+        _, first_err = first.communicate(timeout=40)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert second.returncode == 2, second.stderr
+    err = second.stderr.strip().splitlines()
+    assert len(err) == 1 and "another writer" in err[0], err
+    assert first.returncode == 143, first_err
+    assert json.loads((out / "summary.json").read_text())["ended_by"] == "SIGTERM"  # the first one's
 
 
 def test_ray_options_need_the_ray_executor(tmp_path, capsys):
