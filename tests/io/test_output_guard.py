@@ -4,6 +4,7 @@ interrupted --overwrite leaves the old folder whole."""
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import io as std_io
@@ -262,6 +263,95 @@ def test_a_killed_collect_overwrite_leaves_the_old_dataset_whole(tmp_path):
     assert main([*base, "--trials-per-height", "1", "--overwrite"]) == 0  # the next writer tidies up
     assert len(load_dataset(data).episodes) == 1
     assert not list(tmp_path.glob(".demos.staging-*"))
+
+
+def _metrics_rows(path: Path) -> list[dict]:
+    return [json.loads(r) for r in path.read_text().splitlines() if r.strip()]
+
+
+def _coherent(run: Path) -> None:
+    """The run folder's checkpoint and metrics.jsonl describe the same run."""
+    results = json.loads((run / "checkpoint" / "config.json").read_text())["results"]
+    rows = _metrics_rows(run / "metrics.jsonl")
+    assert [r["epoch"] for r in rows] == list(range(1, results["epochs"] + 1))
+    vals = {r["epoch"]: r["val_loss"] for r in rows if "val_loss" in r}
+    assert vals[results["best_epoch"]] == results["best_val_loss"] == min(vals.values())
+
+
+def test_a_killed_train_overwrite_keeps_the_old_checkpoint_with_its_own_metrics(world, tmp_path):
+    """Issue 26 probe 3: the new run's metrics go aside (metrics.jsonl.new) until its checkpoint
+    lands, so a SIGKILL leaves the old checkpoint and the old metrics, matching."""
+    run = tmp_path / "run"
+    base = ["train", "--data", str(world["data"]), "--out", str(run), "--model", "s2m", "--hidden-size", "4",
+            "--layers", "1", "--device", "cpu", "--no-progress", "--select-by", "val"]  # fmt: skip
+    assert main([*base, "--epochs", "6"]) == 0
+    io.release_locks()
+    _coherent(run)
+    before = snapshot(run)
+    cmd = [sys.executable, "-m", "bilateral_il.cli", *base, "--epochs", "100000", "--overwrite"]
+    child = subprocess.Popen(cmd, env=_child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline, seen = time.monotonic() + 60, []
+    try:
+        while time.monotonic() < deadline and child.poll() is None and len(seen) < 7:
+            for name in ("metrics.jsonl.new", "metrics.jsonl"):  # where the new run writes its rows
+                with contextlib.suppress(OSError, ValueError):
+                    rows = _metrics_rows(run / name)
+                    if name == "metrics.jsonl.new" or (run / name).read_bytes() != before["metrics.jsonl"]:
+                        seen = rows
+                        break
+            time.sleep(0.01)
+        assert child.poll() is None and len(seen) >= 7, child.stderr.read().decode()  # past epoch 5's state
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=30)
+    after = snapshot(run)
+    for name, data in before.items():
+        assert after.get(name) == data, name  # the old checkpoint and the old metrics, byte for byte
+    _coherent(run)
+
+
+class _Killed(BaseException):
+    """Stands for a SIGKILL in this process: nothing after it runs (no finish, no checkpoint)."""
+
+
+def test_a_killed_train_overwrite_resumes_into_its_own_metrics(world, tmp_path, monkeypatch):
+    """The killed --overwrite's rows stay aside with its resume state; --resume goes on there and
+    lands them with the new checkpoint (no row of the old run among them)."""
+    from bilateral_il.training import loop, trainer
+
+    run = tmp_path / "run"
+    base = ["train", "--data", str(world["data"]), "--out", str(run), "--model", "s2m", "--hidden-size", "4",
+            "--layers", "1", "--device", "cpu", "--no-progress", "--select-by", "val"]  # fmt: skip
+    assert main([*base, "--epochs", "6", "--seed", "1"]) == 0
+    io.release_locks()
+    before = snapshot(run)
+    real, calls = trainer._train_epoch, []
+
+    def dies_at_epoch_7(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 7:
+            raise _Killed
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(trainer, "_train_epoch", dies_at_epoch_7)
+    with pytest.raises(_Killed):
+        main([*base, "--epochs", "8", "--overwrite"])
+    io.release_locks()
+    monkeypatch.setattr(trainer, "_train_epoch", real)
+    assert all(snapshot(run).get(k) == v for k, v in before.items())  # the old run, whole
+    assert [r["epoch"] for r in _metrics_rows(run / loop.PENDING_METRICS_FILE)] == list(range(1, 7))
+    assert main([*base, "--epochs", "8", "--resume"]) == 0
+    io.release_locks()
+    assert not (run / loop.PENDING_METRICS_FILE).exists()
+    _coherent(run)
+    assert json.loads((run / "checkpoint" / "config.json").read_text())["results"]["epochs"] == 8
+    # a pending file without the resume state's own row (an --overwrite killed before its first
+    # state, over an interrupted run's state) is not that run's: dropped, metrics.jsonl goes on
+    (run / loop.PENDING_METRICS_FILE).write_text('{"epoch": 1, "time_s": 0.5}\n{"epoch": 2, "ti')
+    assert loop._resumed_metrics(run, 5, 1.25) == run / "metrics.jsonl"
+    assert not (run / loop.PENDING_METRICS_FILE).exists()
+    (run / loop.PENDING_METRICS_FILE).write_text('{"epoch": 5, "time_s": 1.25}\n')
+    assert loop._resumed_metrics(run, 5, 1.25) == run / loop.PENDING_METRICS_FILE
 
 
 def test_disk_full_is_one_line_and_keeps_the_old_output(world, tmp_path, monkeypatch, capsys):

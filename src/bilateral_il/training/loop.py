@@ -6,7 +6,9 @@ then hands :func:`run_epochs` two callables: ``train_epoch(epoch) -> loss`` and
 ``evaluate() -> (val, val_teacher_forced)``. The loop
 
 - writes one ``metrics.jsonl`` row per epoch (``epoch``, ``train_loss``, ``lr``, ``time_s``;
-  on evaluated epochs ``val_loss``, ``val_loss_teacher_forced`` and the trivial losses);
+  on evaluated epochs ``val_loss``, ``val_loss_teacher_forced`` and the trivial losses); over
+  an existing checkpoint (``--overwrite``) into ``metrics.jsonl.new``, renamed when the new
+  checkpoint is written, so a killed run leaves the old checkpoint with its own metrics;
 - with ``cfg.ema_decay > 0`` keeps an exponential moving average of the weights
   (:mod:`~bilateral_il.training.averaging`), and validates, snapshots and saves that
   average instead of the last iterate;
@@ -45,6 +47,10 @@ from bilateral_il.training.averaging import WeightAverage, maybe_applied
 from bilateral_il.training.resume import RESUME_DIR, TrainState, load_state, read_state_meta, save_state
 
 METRICS_FILE = "metrics.jsonl"
+#: Where a run over an existing checkpoint (``--overwrite``) writes its metrics until its own
+#: checkpoint lands (:func:`finish` then renames it to ``metrics.jsonl``): killed before, it
+#: leaves the old checkpoint with its own metrics; ``--resume`` goes on writing it.
+PENDING_METRICS_FILE = "metrics.jsonl.new"
 #: Folder of the per-epoch checkpoints written with a config's ``snapshot_every``.
 SNAPSHOT_DIR = "snapshots"
 
@@ -164,6 +170,37 @@ def _truncate_metrics(path: Path, epoch: int) -> None:
     write_bytes_atomic(path, "".join(kept).encode())
 
 
+def _fresh_metrics(out: Path) -> Path:
+    """The metrics file of a new run: aside (:data:`PENDING_METRICS_FILE`) over a checkpoint."""
+    pending = out / PENDING_METRICS_FILE
+    if (out / RUN_CHECKPOINT_DIR).exists():
+        return pending
+    pending.unlink(missing_ok=True)  # a killed --overwrite's, over a checkpoint since removed
+    return out / METRICS_FILE
+
+
+def _resumed_metrics(out: Path, epoch: int, elapsed_s: float) -> Path:
+    """The metrics file of the run the resume state belongs to: the pending one when it holds
+    the state's own row (same epoch and time), else ``metrics.jsonl`` (the pending one then is
+    an --overwrite killed before it saved a state: dropped)."""
+    pending = out / PENDING_METRICS_FILE
+    if pending.is_file():
+        for line in pending.read_text(errors="replace").splitlines():
+            with contextlib.suppress(ValueError):  # a line cut by the kill is not that row
+                row = json.loads(line)
+                if isinstance(row, dict) and row.get("epoch") == epoch and row.get("time_s") == elapsed_s:
+                    return pending
+        pending.unlink()
+    return out / METRICS_FILE
+
+
+def _land_metrics(out: Path, path: Path) -> Path:
+    """Once the run's checkpoint is written: its pending metrics become ``metrics.jsonl``."""
+    if path.name == PENDING_METRICS_FILE:
+        os.replace(path, out / METRICS_FILE)
+    return out / METRICS_FILE
+
+
 @dataclass
 class LoopResult:
     """What :func:`run_epochs` leaves: the selected weights are loaded into the model."""
@@ -212,7 +249,7 @@ def run_epochs(
     cfg, out, model = run.cfg, run.out, run.model
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, "train")
-    metrics_path = out / METRICS_FILE
+    metrics_path = out / METRICS_FILE if resume else _fresh_metrics(out)
     best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
     best_state = copy.deepcopy(model.state_dict())
     latest, latest_state = best, best_state
@@ -226,6 +263,7 @@ def run_epochs(
         st = load_state(out, model=model, training=run.training, fingerprint=run.fingerprint, **parts)
         best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
         epochs_done, last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
+        metrics_path = _resumed_metrics(out, st.epoch, st.elapsed_s)
         _truncate_metrics(metrics_path, st.epoch)
     max_epochs = cfg.max_epochs
     trivial, trivial_one = run.trivial
@@ -315,6 +353,7 @@ def results_block(loop: LoopResult, max_epochs: int) -> dict[str, Any]:
 def finish(out: Path, model: torch.nn.Module, norm: Any, info: dict[str, Any], loop: LoopResult):
     """Write the checkpoint (atomically), re-raise a Ctrl-C, drop the resume state, return the result."""
     ckpt = save_checkpoint(out / RUN_CHECKPOINT_DIR, model.to("cpu"), norm, info)  # type: ignore[arg-type]
+    loop.metrics_path = _land_metrics(out, loop.metrics_path)  # with the checkpoint they describe
     if loop.interrupted:
         raise KeyboardInterrupt
     shutil.rmtree(out / RESUME_DIR, ignore_errors=True)  # complete: nothing left to resume
