@@ -4,6 +4,7 @@ Dev protocol only: dev heights 62/38/25 mm, dev run seeds 5000+ (``runs`` per he
 command), conv and fb; training seeds given by ``seeds=``. Never the test heights or seeds.
 Usage::
 
+    python studies/issue24.py --table      # the rows as the markdown table of docs/training.md
     python studies/issue24.py NAME [model=s2sm] [autoregression=5] [key=value ...] [seeds=0,1,2] [runs=4]
         [selectby=dev candidates=1 rounds=1 snapshots=6 select_runs=2 select_commands=conv+fb]
 
@@ -37,8 +38,36 @@ from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
 LOG = ROWS / "issue24.jsonl"
 
 
+def table(log: Path = LOG) -> str:
+    """The dev rows as a markdown table: per recipe, strict successes per training seed."""
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault(r["name"], []).append(r)
+    out = ["| recipe | settings | training seeds | strict conv + fb per seed (of 2 × n) | fb per seed | "
+           "min / median / max | pooled |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, rs in by.items():
+        per = [r["dev"]["conv"]["strict"] + r["dev"]["fb"]["strict"] for r in rs]
+        fb = [r["dev"]["fb"]["strict"] for r in rs]
+        n = sum(r["dev"]["conv"]["n"] + r["dev"]["fb"]["n"] for r in rs)
+        settings = {**rs[0]["cfg"], **({"select": "dev", **(rs[0].get("selection") or {})}
+                                       if rs[0].get("selectby") == "dev" else {})}  # fmt: skip
+        settings = ", ".join(f"{k}={v}" for k, v in settings.items() if k not in ("model", "autoregression")
+                             or v not in ("s2sm", 5))  # fmt: skip
+        srt = sorted(per)
+        out.append(
+            f"| {name} | {settings or 'defaults'} | {', '.join(str(r['seed']) for r in rs)} | "
+            f"{', '.join(map(str, per))} (of {2 * rs[0]['dev']['fb']['n']}) | {', '.join(map(str, fb))} | "
+            f"{srt[0]} / {srt[len(srt) // 2]} / {srt[-1]} | {sum(per)}/{n} ({100 * sum(per) / n:.0f} %) |"
+        )
+    return "\n".join(out)
+
+
 def main() -> None:
     t_all = time.time()
+    if sys.argv[1:] == ["--table"]:
+        print(table())
+        return
     name = sys.argv[1]
     kv = dict(a.split("=", 1) for a in sys.argv[2:])
     seeds = [int(s) for s in kv.pop("seeds", "0,1,2").split(",")]

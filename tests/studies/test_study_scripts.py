@@ -24,7 +24,7 @@ TINY = ["epochs=2", "hidden_size=4", "seeds=0"]
 
 def _digest() -> str:
     h = hashlib.sha256()
-    for p in sorted(STUDIES.glob("*.jsonl")):
+    for p in sorted([*STUDIES.glob("*.jsonl"), *(ROOT / "docs" / "results").glob("*.jsonl")]):
         h.update(p.name.encode() + p.read_bytes())
     return h.hexdigest()
 
@@ -84,4 +84,10 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root) -> None:
     assert out.strip()
     out = _run(study_root, "studies/gain.py", "smoke_s0")
     assert "demos: realised/lead" in out
+    _run(study_root, "studies/issue24_test.py", "s2sm5", "seeds=7", "eval_seeds=1", "--", "--epochs", "2",
+         "--hidden-size", "4", "--select-by", "val")  # fmt: skip
+    (test_row,) = _rows(study_root / "issue24-test.jsonl")
+    assert test_row["test"]["fb"]["n"] == 5 and 0 <= test_row["test"]["fb"]["strict"] <= 5  # 5 test heights
+    assert "s2sm5 fb: pooled" in _run(study_root, "studies/issue24_test.py", "--table")
+    assert "| smokesel |" in _run(study_root, "studies/issue24.py", "--table")
     assert _digest() == before  # the stored rows are untouched

@@ -1,0 +1,133 @@
+"""Issue 24 on the TEST protocol: `bilateral-il train` with its defaults, as a user calls it.
+
+Five training seeds (100–104, never used by the dev study) per recipe; each checkpoint is run
+with `bilateral-il evaluate --protocol test --seeds 10` (the five test heights × 10 test
+seeds = 50 runs per command). No choice is made from these rows: the recipes were fixed on
+the dev protocol first (studies/issue24.jsonl, docs/training.md). Usage::
+
+    python studies/issue24_test.py RECIPE [RECIPE ...]   # recipes: act, s2sm5
+    python studies/issue24_test.py s2sm5 seeds=7 eval_seeds=1 -- --epochs 2   # tiny (the smoke test)
+    python studies/issue24_test.py --table               # the rows as markdown
+
+One JSON row per (recipe, training seed) goes to docs/results/issue24-test.jsonl with the
+provenance block; a row already there is not run again.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import _SMOKE, DATA, OUT, ROWS  # noqa: E402
+
+from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
+from bilateral_il.experiments.provenance import provenance  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+LOG = ROWS / "issue24-test.jsonl" if _SMOKE else ROOT / "docs" / "results" / "issue24-test.jsonl"
+SEEDS = (100, 101, 102, 103, 104)
+RECIPES = {
+    "act": ["--model", "act"],
+    "s2sm5": ["--model", "s2sm", "--autoregression", "5"],
+}
+
+
+def _cli(*args: str) -> str:
+    proc = subprocess.run([sys.executable, "-m", "bilateral_il.cli", *args], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"bilateral-il {args[0]} failed: {proc.stderr[-1000:]}")
+    return proc.stdout
+
+
+def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
+    t0 = time.time()
+    out = OUT.parent / "test24" / f"{recipe}_s{seed}"
+    train_argv = ["train", "--data", str(DATA), "--out", str(out), *RECIPES[recipe], "--seed", str(seed),
+                  "--no-progress", "--overwrite", *extra]  # fmt: skip
+    t = time.perf_counter()
+    train_out = _cli(*train_argv)
+    train_s = time.perf_counter() - t
+    t = time.perf_counter()
+    _cli("evaluate", "--model", str(out), "--protocol", "test", "--seeds", str(eval_seeds),
+         "--out", str(out / "eval-test"), "--no-diagnostics", "--overwrite")  # fmt: skip
+    eval_s = time.perf_counter() - t
+    rows = json.loads((out / "eval-test" / "results.json").read_text())["rows"]
+    per = {}
+    for c in sorted({r["command"] for r in rows}):
+        mine = [r for r in rows if r["command"] == c]
+        k = sum(bool(r["success"]) for r in mine)
+        heights = sorted({r["height_mm"] for r in mine}, reverse=True)
+        per[c] = {
+            "strict": k,
+            "n": len(mine),
+            "wilson95": [round(v, 3) for v in wilson_interval(k, len(mine))],
+            "per_height": {
+                f"{h:g}": sum(bool(r["success"]) for r in mine if r["height_mm"] == h) for h in heights
+            },
+            "loose": sum(bool(r["loose"]["success"]) for r in mine),
+        }
+    return {
+        "recipe": recipe,
+        "seed": seed,
+        "train_argv": train_argv,
+        "train_summary": train_out.strip().splitlines()[-2:],
+        "train_s": round(train_s, 1),
+        "eval_s": round(eval_s, 1),
+        "test": per,
+        "provenance": provenance(argv=sys.argv, started=t0),
+    }
+
+
+def table(log: Path = LOG) -> str:
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    out = ["| recipe | training seed | strict conv (of 50) | strict fb (of 50) | "
+           "fb per height 70/55/45/31/19 (of 10) | train (s) |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        t = r["test"]
+        fb = t.get("fb", {})
+        heights = "/".join(str(v) for v in fb.get("per_height", {}).values()) or "—"
+        out.append(f"| {r['recipe']} | {r['seed']} | {t['conv']['strict']} | {fb.get('strict', '—')} | "
+                   f"{heights} | {r['train_s']:.0f} |")  # fmt: skip
+    for recipe in dict.fromkeys(r["recipe"] for r in rows):
+        mine = [r for r in rows if r["recipe"] == recipe]
+        for c in ("conv", "fb"):
+            k, n = sum(r["test"][c]["strict"] for r in mine), sum(r["test"][c]["n"] for r in mine)
+            lo, hi = wilson_interval(k, n)
+            per = sorted(r["test"][c]["strict"] for r in mine)
+            out.append(f"\n{recipe} {c}: pooled {k}/{n} ({100 * k / n:.0f} % "
+                       f"[{100 * lo:.0f}–{100 * hi:.0f} %]); per training seed min / median / max "
+                       f"{per[0]} / {per[len(per) // 2]} / {per[-1]} of 50")  # fmt: skip
+    return "\n".join(out)
+
+
+def main() -> None:
+    if sys.argv[1:] == ["--table"]:
+        print(table())
+        return
+    done = set()
+    if LOG.exists():
+        done = {(r["recipe"], r["seed"]) for r in map(json.loads, LOG.read_text().splitlines()) if r}
+    argv, extra = sys.argv[1:], []
+    if "--" in argv:
+        argv, extra = argv[: argv.index("--")], argv[argv.index("--") + 1 :]
+    kv = dict(a.split("=", 1) for a in argv if "=" in a)
+    seeds = [int(x) for x in kv["seeds"].split(",")] if "seeds" in kv else list(SEEDS)
+    for recipe in [a for a in argv if "=" not in a]:
+        if recipe not in RECIPES:
+            raise SystemExit(f"unknown recipe {recipe!r}; one of {', '.join(RECIPES)}")
+        for seed in seeds:
+            if (recipe, seed) in done:
+                continue
+            row = run(recipe, seed, extra, int(kv.get("eval_seeds", 10)))
+            with open(LOG, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(recipe, seed, {c: f"{d['strict']}/{d['n']}" for c, d in row["test"].items()},
+                  f"train {row['train_s']:.0f} s", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
