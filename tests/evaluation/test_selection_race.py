@@ -57,7 +57,7 @@ def _rows(policy, selection, references, seeds):
 
 
 def test_race_keeps_the_best_candidate_and_spends_its_runs_on_contenders(monkeypatch) -> None:
-    monkeypatch.setattr(sel, "closed_loop_rows", _rows)
+    monkeypatch.setattr(sel, "closed_loop_rows_many", lambda pols, *a: [_rows(p, *a) for p in pols])
     ps = [0.1, 0.3, 0.95, 0.2, 0.5, 0.0, 0.4]
     cands = [(f"c{i}", _Fake(p)) for i, p in enumerate(ps)]
     best, records = race(cands, Selection(runs_per_height=1, rounds=3), references=None)

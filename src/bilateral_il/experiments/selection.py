@@ -103,11 +103,14 @@ class Selection:
 
 def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: Sequence[int]) -> list[dict]:
     """``run_metrics`` rows of ``policy`` at the selection heights × ``seeds``, every command it serves."""
+    return _rows_at(policy, selection, references, [(h, s) for h in selection.heights_mm for s in seeds])
+
+
+def _rows_at(policy: Any, selection: Selection, references: Any, envs: list[tuple[float, int]]) -> list[dict]:
     from bilateral_il.execution.outputs import run_metrics
     from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.task import HeightSchedule
 
-    envs = [(h, s) for h in selection.heights_mm for s in seeds]
     served = ("conv",) if policy.kind == "s2m" else ("conv", "fb")
     commands = served if selection.commands is None else selection.commands
     require(set(commands) <= set(served), f"{policy.kind} runs with {', '.join(served)} only, not {commands}")
@@ -117,6 +120,48 @@ def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: 
         res = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
         rows += [{**run_metrics(r, st.task, references), "command": c} for r in res]
     return rows
+
+
+#: Envs per simulated batch when candidates are scored together (records of 13 s runs take
+#: a few MB each; 96 keeps a batch well under a GB).
+MAX_GROUP_ENVS = 96
+
+
+def closed_loop_rows_many(
+    policies: Sequence[Any], selection: Selection, references: Any, seeds: Sequence[int]
+) -> list[list[dict]]:
+    """:func:`closed_loop_rows` of every policy, candidates of one kind run as one batch.
+
+    The candidates go through the runner together (:class:`~bilateral_il.execution.group.
+    PolicyGroup`, at most :data:`MAX_GROUP_ENVS` envs a batch), so K candidates cost one
+    simulated batch per command instead of K; each run is the same as the candidate's alone.
+    """
+    from bilateral_il.execution.group import PolicyGroup
+    from bilateral_il.execution.kernel import policy_period_steps
+
+    out: list[list[dict] | None] = [None] * len(policies)
+    envs = [(h, s) for h in selection.heights_mm for s in seeds]
+    n_envs = len(envs)
+    groups: dict[tuple, list[int]] = {}
+    for i, p in enumerate(policies):
+        groups.setdefault((p.kind, policy_period_steps(p)), []).append(i)
+    per_batch = max(1, MAX_GROUP_ENVS // max(1, n_envs))
+    for members in groups.values():
+        for k in range(0, len(members), per_batch):
+            chunk = members[k : k + per_batch]
+            if len(chunk) == 1:
+                out[chunk[0]] = closed_loop_rows(policies[chunk[0]], selection, references, seeds)
+                continue
+            group = PolicyGroup([policies[i] for i in chunk], [n_envs] * len(chunk))
+            rows = _rows_at(group, selection, references, envs * len(chunk))  # member-major
+            # rows: per command, the chunk's envs in order (member j's block of n_envs)
+            by_command: dict[str, list[dict]] = {}
+            for r in rows:
+                by_command.setdefault(r["command"], []).append(r)
+            for j, i in enumerate(chunk):
+                out[i] = [r for c_rows in by_command.values() for r in c_rows[j * n_envs : (j + 1) * n_envs]]
+    assert all(rows is not None for rows in out)
+    return out  # type: ignore[return-value]
 
 
 def closed_loop_score(policy: Any, selection: Selection, references: Any = None) -> dict[str, Any]:
@@ -147,8 +192,10 @@ def race(
     dropped: list[int | None] = [None] * len(candidates)
     alive = list(range(len(candidates)))
     for r in range(selection.rounds):
-        for i in alive:
-            rows[i] += closed_loop_rows(candidates[i][1], selection, references, selection.seeds(r))
+        scored = closed_loop_rows_many([candidates[i][1] for i in alive], selection, references,
+                                       selection.seeds(r))  # fmt: skip
+        for i, new in zip(alive, scored, strict=True):
+            rows[i] += new
         if r == selection.rounds - 1 or len(alive) == 1:
             break
         score = {i: dev_score(rows[i]) for i in alive}
