@@ -48,14 +48,20 @@ def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
     out = OUT.parent / "test24" / f"{recipe}_s{seed}"
     train_argv = ["train", "--data", str(DATA), "--out", str(out), *RECIPES[recipe], "--seed", str(seed),
                   "--no-progress", "--overwrite", *extra]  # fmt: skip
+    done = out.parent / f"{out.name}-train.json"  # a finished training (its output and time)
+    if done.is_file() and json.loads(done.read_text())["argv"] == train_argv:
+        train_out, train_s = json.loads(done.read_text())["stdout"], json.loads(done.read_text())["train_s"]
+    else:
+        t = time.perf_counter()
+        train_out = _cli(*train_argv)
+        train_s = time.perf_counter() - t
+        done.write_text(json.dumps({"argv": train_argv, "stdout": train_out, "train_s": train_s}))
     t = time.perf_counter()
-    train_out = _cli(*train_argv)
-    train_s = time.perf_counter() - t
-    t = time.perf_counter()
+    evaluated = out.parent / f"{out.name}-eval-test"  # never inside the model it reads
     _cli("evaluate", "--model", str(out), "--protocol", "test", "--seeds", str(eval_seeds),
-         "--out", str(out / "eval-test"), "--no-diagnostics", "--overwrite")  # fmt: skip
+         "--out", str(evaluated), "--no-diagnostics", "--overwrite")  # fmt: skip
     eval_s = time.perf_counter() - t
-    rows = json.loads((out / "eval-test" / "results.json").read_text())["rows"]
+    rows = json.loads((evaluated / "results.json").read_text())["rows"]
     per = {}
     for c in sorted({r["command"] for r in rows}):
         mine = [r for r in rows if r["command"] == c]
