@@ -31,6 +31,8 @@ TAU = slice(6, 9)
 CONTROL_PERIOD_S = 0.001  # 1 kHz control and recording (paper Sec. II)
 POLICY_PERIOD_S = 0.020  # 20 ms model step (paper Sec. III-B)
 STEPS_PER_POLICY = 20
+#: The policy periods (1 ms steps) a runner accepts from a policy or a checkpoint.
+MAX_PERIOD_STEPS = 1000
 
 
 @dataclass(frozen=True)

@@ -21,10 +21,8 @@ import numpy as np
 from bilateral_il import __version__
 from bilateral_il.errors import UserError
 from bilateral_il.execution.command import make_command
-from bilateral_il.signals import STEPS_PER_POLICY
+from bilateral_il.signals import MAX_PERIOD_STEPS, STEPS_PER_POLICY
 
-#: The policy periods (ms) the runners accept from a policy's ``period_steps``.
-MAX_PERIOD_STEPS = 1000
 
 
 def policy_period_steps(policy) -> int:

@@ -204,7 +204,7 @@ def check_period(config: dict[str, Any], where: Path) -> None:
     """The policy period that :attr:`Policy.period_steps <bilateral_il.policies.policy.Policy.period_steps>`
     reads (``policy_period_steps``, else ``training.stride``): absent, or a whole number of ms
     in 1..1000; anything else is one line (UserError)."""
-    from bilateral_il.execution.kernel import MAX_PERIOD_STEPS
+    from bilateral_il.signals import MAX_PERIOD_STEPS
 
     training = config.get("training")
     require(training is None or isinstance(training, dict), f"{where}: field 'training' must be an object")
