@@ -24,7 +24,6 @@ from bilateral_il.execution.command import make_command
 from bilateral_il.signals import MAX_PERIOD_STEPS, STEPS_PER_POLICY
 
 
-
 def policy_period_steps(policy) -> int:
     """Control periods (1 ms) per policy step: ``policy.period_steps``, default 20.
 
