@@ -87,10 +87,15 @@ def test_nan_policy_ends_by_watchdog_and_the_batch_exits_zero(tiny, tmp_path):
     shutil.copytree(tiny["s2sm"], bad)
     weights = next(bad.rglob("model.safetensors"))
     tensors = load_file(str(weights))
-    for k, v in tensors.items():  # the network's weights, not its normalisation buffers
-        if "lstm" in k or "head" in k:
-            tensors[k] = torch.full_like(v, float("nan"))
-    save_file(tensors, str(weights), metadata={"format": "bilateral-il-policy", "kind": "s2sm"})
+    meta = {"format": "bilateral-il-policy", "kind": "s2sm"}
+    # NaN in the weights is a damaged file: refused at load, one line (issue 26)
+    save_file({k: torch.full_like(v, float("nan")) if "head" in k else v for k, v in tensors.items()},
+              str(weights), metadata=meta)  # fmt: skip
+    r = cli("run", "--model", str(bad), "--duration-s", "0.5", "--trials", "2", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "NaN or inf" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    # finite weights whose predictions overflow: the run goes, the watchdog ends each env
+    save_file({k: torch.full_like(v, 3e38) if k == "backbone.head.weight" else v for k, v in tensors.items()},
+              str(weights), metadata=meta)  # fmt: skip
     out = tmp_path / "run"
     r = cli("run", "--model", str(bad), "--duration-s", "0.5", "--trials", "2", "--out", str(out))
     assert r.returncode == 0, r.stderr
