@@ -37,7 +37,10 @@ for name in sys.argv[1:]:
     pol = load_policy(harness.OUT / name)
     for cmd in ("conv", "fb"):
         res = run_autonomous(
-            pol, [HeightSchedule.constant(45.0)] * 3, [5000, 5001, 5002], RunSettings(command=cmd)
+            pol,
+            [HeightSchedule.constant(45.0)] * 3,
+            [5000, 5001, 5002],
+            RunSettings(command=cmd, duration_s=harness.RUN_S),
         )
         r = [
             realise(x.record["observation.state"], np.nan_to_num(x.record["prediction.master"])) for x in res

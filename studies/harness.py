@@ -32,6 +32,9 @@ _SMOKE = os.environ.get("BILATERAL_IL_STUDY_ROOT")
 DATA = Path(_SMOKE) / "data" if _SMOKE else ROOT / "runs" / "data"
 OUT = Path(_SMOKE) / "study" if _SMOKE else ROOT / "runs" / "study"
 ROWS = Path(_SMOKE) if _SMOKE else ROOT / "studies"
+#: Duration of a scored run [s]: the protocols' 13 s; ``BILATERAL_IL_STUDY_RUN_S`` shortens
+#: it for the smoke test only (no row of a shortened run is quoted anywhere).
+RUN_S = float(os.environ.get("BILATERAL_IL_STUDY_RUN_S", "13.0"))
 
 
 def parse(v: str):
@@ -51,7 +54,7 @@ def dev_score(policy, runs: int = 5, commands=("conv", "fb"), latency_ms: int = 
     out = {}
     for c in commands:
         kw = {"policy_latency_ms": latency_ms} if latency_ms else {}
-        st = RunSettings(command=c, **kw)
+        st = RunSettings(command=c, duration_s=RUN_S, **kw)
         res = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
         rows = [run_metrics(r, st.task, policy.references) for r in res]
         fid = [r.get("fidelity") or {} for r in rows]

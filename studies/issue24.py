@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DATA, OUT, ROWS, dev_score, parse  # noqa: E402
+from harness import DATA, OUT, ROWS, RUN_S, dev_score, parse  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
@@ -98,7 +98,8 @@ def main() -> None:
             cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
             fn = fit
         if selectby == "dev":
-            sel = Selection(**{k: v for k, v in sel_kw.items() if k != "candidates"}, commands=sel_cmds)
+            sel = Selection(**{k: v for k, v in sel_kw.items() if k != "candidates"}, commands=sel_cmds,
+                            duration_s=RUN_S)  # fmt: skip
             res = train_selected(cfg, lambda c, o, fn=fn: fn(c, ds.episodes, o, overwrite=True), out, sel,
                                  candidates=sel_kw["candidates"])  # fmt: skip
         else:

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import _SMOKE, DATA, OUT, ROWS  # noqa: E402
+from harness import _SMOKE, DATA, OUT, ROWS, RUN_S  # noqa: E402
 
 from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
@@ -59,7 +59,8 @@ def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
     t = time.perf_counter()
     evaluated = out.parent / f"{out.name}-eval-test"  # never inside the model it reads
     _cli("evaluate", "--model", str(out), "--protocol", "test", "--seeds", str(eval_seeds),
-         "--out", str(evaluated), "--no-diagnostics", "--overwrite")  # fmt: skip
+         "--out", str(evaluated), "--no-diagnostics", "--overwrite",
+         "--duration-s", f"{RUN_S:g}")  # fmt: skip
     eval_s = time.perf_counter() - t
     rows = json.loads((evaluated / "results.json").read_text())["rows"]
     per = {}

@@ -27,7 +27,7 @@ def score(pol, seed0, n, commands=("conv", "fb")):
     envs = [(h, seed0 + k) for h in DEV_HEIGHTS_MM for k in range(n)]
     rows = []
     for c in commands:
-        st = RunSettings(command=c)
+        st = RunSettings(command=c, duration_s=harness.RUN_S)
         res = run_autonomous(pol, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
         rows += [dict(run_metrics(r, st.task, pol.references), command=c) for r in res]
     d = dev_score(rows)

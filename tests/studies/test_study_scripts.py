@@ -41,7 +41,8 @@ def study_root(tmp_path_factory):
 
 
 def _run(root: Path, *args: str) -> str:
-    env = {**os.environ, "BILATERAL_IL_STUDY_ROOT": str(root), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "BILATERAL_IL_STUDY_ROOT": str(root), "BILATERAL_IL_STUDY_RUN_S": "4",
+           "OMP_NUM_THREADS": "1"}  # fmt: skip
     proc = subprocess.run(
         [sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
     )
