@@ -96,3 +96,25 @@ def test_default_selection_falls_back_to_val_without_ground_truth(dataset, tmp_p
     assert "selection" not in config
     code = main(train_args(dataset, tmp_path / "c", "--candidates", "2", "--select-by", "val"))
     assert code == 2 and "--select-by dev" in capsys.readouterr().err
+
+
+def test_a_poor_draw_is_named_after_the_race(tmp_path) -> None:
+    """The race's own runs say when a training seed will not draw like the demonstrations."""
+    import json
+
+    from bilateral_il.commands.train import _selection_summary
+
+    def summary(k: int):
+        ck = tmp_path / f"k{k}" / "checkpoint"
+        ck.mkdir(parents=True)
+        cands = [{"candidate": "val", "strict_successes": k, "runs": 12}, {"candidate": "epoch_0010",
+                  "strict_successes": 0, "runs": 12}]  # fmt: skip
+        sel = {"chosen": "val", "candidates": cands, "runs_scored": 24}
+        (ck / "config.json").write_text(json.dumps({"selection": sel}))
+        return _selection_summary(tmp_path / f"k{k}")
+
+    line, warning = summary(1)
+    assert "kept val (1/12 strict" in line
+    assert warning.startswith("warning: the kept checkpoint drew 1/12") and "--candidates 3" in warning
+    assert summary(6)[1]  # Wilson upper bound 0.75 < 0.8
+    assert summary(7)[1] == "" and summary(12)[1] == ""  # 7/12: the upper bound reaches 0.81

@@ -268,7 +268,7 @@ def _has_ground_truth(data: str) -> bool:
     return bool(eps) and all(all(c in e.columns for c in need) and "paper_height_mm" in e.meta for e in eps)
 
 
-def _selection_summary(out: Path) -> str | None:
+def _selection_summary(out: Path) -> tuple[str, str] | None:
     import json
 
     from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR
@@ -281,8 +281,26 @@ def _selection_summary(out: Path) -> str | None:
         return None
     best = next(c for c in sel["candidates"] if c["candidate"] == sel["chosen"])
     n, runs = len(sel["candidates"]), sel["runs_scored"]
-    return (f"selection: raced {n} candidates over {runs} dev runs; kept {sel['chosen']} "
+    line = (f"selection: raced {n} candidates over {runs} dev runs; kept {sel['chosen']} "
             f"({best['strict_successes']}/{best['runs']} strict on the selection runs)")  # fmt: skip
+    return line, _poor_draw(best["strict_successes"], best["runs"])
+
+
+#: The strict rate a policy should reach (the project's goal, a Table II cell's ✓).
+GOAL_RATE = 0.8
+
+
+def _poor_draw(k: int, n: int) -> str:
+    """A warning line when the selection runs rule out :data:`GOAL_RATE` at 95 % (Wilson)."""
+    from bilateral_il.evaluation.stats import wilson_interval
+
+    lo, hi = wilson_interval(k, n)
+    if n == 0 or hi >= GOAL_RATE:
+        return ""
+    return (f"warning: the kept checkpoint drew {k}/{n} strict on the selection runs (95 % interval "
+            f"{lo:.2f}–{hi:.2f}, below {GOAL_RATE:.0%}): this training run is unlikely to draw like the "
+            "demonstrations; race several training seeds (--candidates 3) or train with another --seed "
+            "(docs/training.md, 'Training that sees the loop')")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -320,5 +338,7 @@ def run(args: argparse.Namespace) -> int:
     )
     summary = _selection_summary(Path(args.out)) if args.select_by == "dev" else None
     if summary:
-        print(summary + f"; {result.wall_time_s:.0f} s in all (--select-by val skips the selection)")
+        print(summary[0] + f"; {result.wall_time_s:.0f} s in all (--select-by val skips the selection)")
+        if summary[1]:
+            print(summary[1])
     return 0
