@@ -281,7 +281,10 @@ def _selection_summary(out: Path) -> tuple[str, str] | None:
         return None
     best = next(c for c in sel["candidates"] if c["candidate"] == sel["chosen"])
     n, runs = len(sel["candidates"]), sel["runs_scored"]
-    line = (f"selection: raced {n} candidates over {runs} dev runs; kept {sel['chosen']} "
+    from bilateral_il.experiments.selection import SELECT_SEED0
+
+    line = (f"selection: raced {n} candidates over {runs} selection runs (dev heights, seeds "
+            f"{SELECT_SEED0}+); kept {sel['chosen']} "
             f"({best['strict_successes']}/{best['runs']} strict on the selection runs)")  # fmt: skip
     return line, _poor_draw(best["strict_successes"], best["runs"])
 
@@ -331,7 +334,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         result = train_any(config, args.data, args.out, overwrite=args.overwrite, resume=args.resume)
     print(
-        f"trained {config.model} N={config.autoregression}: {result.epochs} epochs in "
+        f"trained {config.model}{'' if config.model == 'act' else f' N={config.autoregression}'}: "
+        f"{result.epochs} epochs in "
         f"{result.wall_time_s:.1f} s; best val loss {result.best_val_loss:.5f} "
         f"(epoch {result.best_epoch}; trivial {result.trivial_val_loss:.5f}) → "
         f"{result.checkpoint_path}"
