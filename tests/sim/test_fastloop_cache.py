@@ -61,7 +61,11 @@ def test_the_content_hash_is_checked_before_loading(cache):
     assert fastloop.trusted_library(path)
     data = bytearray(path.read_bytes())
     data[-1] ^= 0xFF  # damaged (or swapped) after the build
-    path.write_bytes(bytes(data))
+    # swapped in as a new file (this process has the old one mapped: writing it in place
+    # would corrupt the loaded code and crash the interpreter at exit)
+    swapped = path.with_name(path.name + ".swap")
+    swapped.write_bytes(bytes(data))
+    os.replace(swapped, path)
     assert not fastloop.trusted_library(path)
     path.chmod(0o777)
     assert not fastloop.trusted_library(path)  # writable by others: not trusted either
