@@ -30,6 +30,23 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "bilateral_il.cli", *args]
 
 
+def _wait_for_force_on(p: subprocess.Popen, state) -> None:
+    """Until both stand-in devices have force output on (the session is running), then 0.3 s."""
+    deadline = time.monotonic() + 30
+
+    def forces_on() -> bool:  # the stand-in writes its state when force output is enabled
+        try:
+            dev = read_state(state)
+        except (OSError, ValueError):
+            return False
+        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
+
+    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert forces_on(), "the session never switched force on"  # else the signal would test the priming
+    time.sleep(0.3)
+
+
 def test_teleop_on_two_touch_devices_writes_the_outputs(fake_hd_dir, tmp_path):
     state = tmp_path / "state.txt"
     out = tmp_path / "teleop"
@@ -74,21 +91,9 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
         cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # not ignored, as in a shell's
     )  # fmt: skip
-    deadline = time.monotonic() + 30
-
-    def forces_on() -> bool:  # the stand-in writes its state when force output is enabled
-        try:
-            dev = read_state(state)
-        except (OSError, ValueError):
-            return False
-        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
-
     # signal once the session is running (primed, force on), so the test is of the running
     # loop's exit path whatever the machine's speed
-    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert forces_on(), "the session never switched force on"  # else the signal would test the priming
-    time.sleep(0.3)
+    _wait_for_force_on(p, state)
     p.send_signal(sig)
     _, err = p.communicate(timeout=30)
     assert p.returncode == code, err
@@ -138,19 +143,7 @@ def test_sigint_ends_the_run_with_force_off_when_started_with_sigint_ignored(fak
         cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as `cmd &` in a script
     )  # fmt: skip
-    deadline = time.monotonic() + 30
-
-    def forces_on() -> bool:
-        try:
-            dev = read_state(state)
-        except (OSError, ValueError):
-            return False
-        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
-
-    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert forces_on(), "the session never switched force on"
-    time.sleep(0.3)
+    _wait_for_force_on(p, state)
     t_sig = time.monotonic()
     p.send_signal(signal.SIGINT)
     try:
