@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bilateral_il.errors import require
-from bilateral_il.execution.kernel import policy_period_steps
+from bilateral_il.execution.kernel import call_policy, policy_period_steps
 
 
 class PolicyGroup:
@@ -51,11 +51,8 @@ class PolicyGroup:
     ) -> tuple[np.ndarray | None, np.ndarray]:
         s_parts, m_parts = [], []
         for p, lo, hi in zip(self.policies, self._bounds[:-1], self._bounds[1:], strict=True):
-            try:
-                s_hat, m_hat = p.step(s_res[lo:hi], None if m_prev is None else m_prev[lo:hi])
-            except Exception:  # this member's rows end through the watchdog, the others go on
-                s_hat = None if self.kind == "s2m" else np.full((hi - lo, 9), np.nan)
-                m_hat = np.full((hi - lo, 9), np.nan)
+            # a member that raises gets NaN: its rows end through the watchdog, the others go on
+            s_hat, m_hat, _ = call_policy(p, s_res[lo:hi], None if m_prev is None else m_prev[lo:hi])
             s_parts.append(s_hat)
             m_parts.append(np.asarray(m_hat, dtype=np.float64))
         s_all = None if self.kind == "s2m" else np.concatenate(s_parts)

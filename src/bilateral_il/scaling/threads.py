@@ -4,8 +4,10 @@ At this project's sizes (an LSTM 32 wide, an ACT 64 wide) a training step costs 
 interpreter and the per-operator overhead, not arithmetic, so a second intra-op thread buys
 little and two processes with two threads each fight for a 2-core machine
 (``benchmarks/train_threads.py`` measures both). The rule: a process takes the cores it is
-given (its CPU affinity) shared among the jobs that run at once, and a training that runs
-alone takes :data:`TRAIN_THREADS` unless told otherwise (``train --threads``).
+given (its CPU affinity) shared among the jobs that run at once (a worker process starts so,
+:func:`worker_init`; ``reproduce``'s jobs then set 1 thread, so its tables do not depend on
+the number of workers), and a training that runs alone takes :data:`TRAIN_THREADS` unless
+told otherwise (``train --threads``).
 """
 
 from __future__ import annotations
