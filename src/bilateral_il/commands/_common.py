@@ -354,3 +354,27 @@ def add_episode_output_arguments(p: argparse.ArgumentParser, master: bool) -> No
     add_device_arguments(p, master=master)
     add_realism_arguments(p)
     add_progress_argument(p)
+
+
+def add_task_argument(p: argparse.ArgumentParser, from_model: bool = False) -> None:
+    """``--task NAME``: a registered task (docs/tasks.md); the arcs by default, or, where the
+    command reads a checkpoint (``from_model``), the task the checkpoint learned."""
+    default = "the task the model learned" if from_model else "arcs, the paper's task"
+    p.add_argument("--task", metavar="NAME", default=None,
+                   help=f"the task (docs/tasks.md; default: {default}); "
+                        "tasks of installed packages are found by name")  # fmt: skip
+
+
+def task_from_args(args: argparse.Namespace):
+    """The :class:`~bilateral_il.tasks.Task` that ``--task`` names (one line if unknown)."""
+    from bilateral_il.tasks import get_task
+
+    return get_task(getattr(args, "task", None))
+
+
+def task_for_model(args: argparse.Namespace, policy):
+    """The checkpoint's task; ``--task`` naming another is one line (UserError)."""
+    from bilateral_il.tasks import check_same_task, get_task, task_of_checkpoint
+
+    learned = task_of_checkpoint(getattr(policy, "checkpoint_config", None) or {}, args.model)
+    return get_task(check_same_task(getattr(args, "task", None), learned, args.model))

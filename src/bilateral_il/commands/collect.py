@@ -5,8 +5,9 @@ devices instead: one prompted trial per paper height and trial (docs/hardware.md
 ``--device sim-realtime`` the virtual operator demonstrates in real time, one trial after
 another, the 1 kHz tick in C paced by the wall clock: the same episodes as ``--device sim``.
 
-Defaults follow the paper: paper heights 70, 45 and 19 mm, 5 trials each, 13 s per trial
-at 1 kHz. Episode ``i`` (in height-major order) uses seed ``seed * 10000 + i``, so a
+Defaults follow the paper: the arcs (``--task``, docs/tasks.md), paper heights 70, 45 and
+19 mm (the task's training heights), 5 trials each, 13 s per trial at 1 kHz. Episode
+``i`` (in height-major order) uses seed ``seed * 10000 + i``, so a
 trial's demonstration depends only on ``--seed`` and its index. Trials run as simulated
 batches of ``--batch-size`` (default: 2 per CPU on the compiled loop, else 8); while the next
 batch simulates, each finished batch's episodes are committed to the dataset one by one
@@ -23,6 +24,7 @@ from bilateral_il.commands._common import (
     add_device_arguments,
     add_progress_argument,
     add_realism_arguments,
+    add_task_argument,
     batch_count,
     check_output_dir,
     check_record_memory,
@@ -31,6 +33,7 @@ from bilateral_il.commands._common import (
     nonneg_int,
     realism_settings,
     servo_tick,
+    task_from_args,
     trial_count,
 )
 from bilateral_il.errors import UserError
@@ -47,10 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__.splitlines()[0].split(": ", 1)[1],
     )
     p.add_argument("--out", required=True, help="dataset folder (LeRobot v3 layout)")
-    p.add_argument("--heights-mm", type=height_mm, nargs="+", default=list(TRAIN_HEIGHTS_MM))
+    p.add_argument("--heights-mm", type=height_mm, nargs="+", default=None,
+                   help=f"paper heights (default: the task's training heights; the arcs' "
+                        f"{' '.join(f'{h:g}' for h in TRAIN_HEIGHTS_MM)})")  # fmt: skip
     p.add_argument("--trials-per-height", type=trial_count, default=5)
     p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
+    add_task_argument(p)
     p.add_argument("--batch-size", type=batch_count, default=None,
                    help="trials simulated together (default: 2 per CPU on the compiled loop, "
                         "else 8)")  # fmt: skip
@@ -80,9 +86,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.operator.virtual_operator import OperatorConfig
     from bilateral_il.sim.world import SimConfig
-    from bilateral_il.teleop.loop import TeleopSettings
+    from bilateral_il.teleop.collect import parse_options
 
     t0 = time.perf_counter()
+    task = task_from_args(args)
+    if args.heights_mm is None:
+        args.heights_mm = list(task.heights_mm("train"))
     # a folder name, not a link, file, user's folder or other output; the writer takes the lock
     check_output_dir(args.out, args.overwrite, "dataset", kind="dataset", reuse=True, lock=False)
     n_trials = len(args.heights_mm) * args.trials_per_height
@@ -94,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     if args.device == "touch":
         summaries = collect_touch(
             args.out, args.master, args.slave, args.heights_mm, args.trials_per_height, args.duration_s,
-            args.libhd, args.overwrite, args.append, tick=servo_tick(args),
+            args.libhd, args.overwrite, args.append, tick=servo_tick(args), task=task,
         )  # fmt: skip
         print(f"collected {len(summaries)} episodes on Touch devices into {args.out} "
               f"in {time.perf_counter() - t0:.1f} s")  # fmt: skip
@@ -102,16 +111,14 @@ def run(args: argparse.Namespace) -> int:
     if servo_tick(args) == "python" and args.device == "sim-realtime":
         raise UserError("collect --device sim-realtime runs the C tick only; "
                         "--servo python is for teleop and run")  # fmt: skip
-    settings = TeleopSettings(
-        duration_s=args.duration_s,
-        operator=build_config(OperatorConfig, args.operator_option),
-        sim=sim,
-        link=link,
+    build_config(OperatorConfig, args.operator_option)  # the options' own checks, one line each
+    settings = task.teleop_settings(
+        parse_options(args.operator_option, OperatorConfig), duration_s=args.duration_s, sim=sim, link=link
     )
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,
         args.batch_size, args.overwrite, args.append, settings=settings,
-        realtime=args.device == "sim-realtime",
+        realtime=args.device == "sim-realtime", task=task,
     )  # fmt: skip
     ok = sum(s["all_goals_met"] for s in summaries)
     print(

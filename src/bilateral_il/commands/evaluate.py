@@ -20,15 +20,16 @@ from bilateral_il.commands._common import (
     Number,
     add_policy_latency_argument,
     add_progress_argument,
+    add_task_argument,
     check_output_dir,
     check_record_memory,
     duration_s,
+    task_for_model,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.protocols import MAX_PROTOCOL_SEEDS, PROTOCOLS
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
-from bilateral_il.execution.outputs import run_metrics
 from bilateral_il.execution.runner import RunSettings, run_autonomous
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
@@ -61,6 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    add_task_argument(p, from_model=True)
     add_progress_argument(p)
     p.set_defaults(func=run)
 
@@ -119,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if not (args.duration_s > 0 and np.isfinite(args.duration_s)):
         raise UserError(f"--duration-s must be a positive number, got {args.duration_s}")
     policy = load_policy(args.model)
+    task = task_for_model(args, policy)
     if not policy.references:
         raise UserError(
             f"{args.model} holds no demonstration references (trained on data without ground truth); "
@@ -129,30 +132,30 @@ def run(args: argparse.Namespace) -> int:
         commands = [c for c in commands if c == "conv"]
     for c in commands:
         check_compatible(c, policy.kind)
-    n_runs = len(PROTOCOLS[args.protocol].heights_mm) * args.seeds
+    proto = task.protocol(args.protocol)
+    n_runs = len(proto.heights_mm) * args.seeds
     check_record_memory(n_runs, args.duration_s, f"evaluate --seeds {args.seeds} ({n_runs} runs at once)")
     out = check_output_dir(args.out, args.overwrite, kind="evaluate",
                            inputs={"--model": args.model, "--data": args.data})  # fmt: skip
-    proto = PROTOCOLS[args.protocol]
     envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
     rows: list[dict] = []
     t0 = time.perf_counter()
     for c in commands:
-        settings = RunSettings(duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
-                               command_hold=args.command_hold,
-                               policy_latency_ms=args.policy_latency_ms)  # fmt: skip
+        settings = task.run_settings(duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
+                                     command_hold=args.command_hold,
+                                     policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))
         desc = f"{policy.kind} {c} ({len(envs)} runs)"
         with progress.bar(total=steps, unit="ms", desc=desc, leave=False) as bar:
             results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
                                      [s for _, s in envs], settings, bar.update)  # fmt: skip
         for (h, s), res in zip(envs, results, strict=True):
-            m = run_metrics(res, settings.task, policy.references)
+            m = task.judge(res, policy.references)
             rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
     diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands)
     with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
         write_json_atomic(tmp / "results.json", {
-            "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
+            "model": str(args.model), "task": task.name, "protocol": proto.name, "lpf_rate": args.lpf_rate,
             "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
             "diagnostics": diag, "rows": rows})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"

@@ -17,6 +17,7 @@ from bilateral_il.commands._common import (
     MAX_TRIALS,
     add_episode_output_arguments,
     add_policy_latency_argument,
+    add_task_argument,
     check_output_dir,
     check_record_memory,
     duration_s,
@@ -27,12 +28,13 @@ from bilateral_il.commands._common import (
     open_viewer,
     realism_settings,
     servo_tick,
+    task_for_model,
     trial_count,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
-from bilateral_il.execution.outputs import run_metrics, write_run_outputs
+from bilateral_il.execution.outputs import write_run_outputs
 from bilateral_il.execution.runner import RunSettings, run_autonomous
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
@@ -54,6 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--command", choices=["conv", "fb"], default="conv")
     p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
+    add_task_argument(p, from_model=True)
     p.add_argument("--trials", type=trial_count, default=1,
                    help=f"seeds run as one batch (at most {MAX_TRIALS})")  # fmt: skip
     p.add_argument("--lpf-k", type=lpf_coefficient, default=0.5, help="LPF coefficient K of eq. 15")
@@ -82,10 +85,11 @@ def run(args: argparse.Namespace) -> int:
         args.trials, args.duration_s, f"run --trials {args.trials} --duration-s {args.duration_s:g}"
     )
     policy = load_policy(args.model)
+    task = args.task = task_for_model(args, policy)
     check_compatible(args.command, policy.kind)
     sim, link = realism_settings(args, RunSettings().sim)
     out = check_output_dir(args.out, args.overwrite, kind="run", inputs={"--model": args.model})
-    settings = RunSettings(
+    settings = task.run_settings(
         duration_s=args.duration_s,
         command=args.command,
         lpf_k=args.lpf_k,
@@ -114,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     with atomic_dir(out, marker="run") as tmp:
         for seed, res in zip(seeds, results, strict=False):
             res.meta["model"] = str(args.model)
-            metrics = run_metrics(res, settings.task, policy.references)
+            metrics = args.task.judge(res, policy.references)
             label = f"{policy.kind} {args.command} {schedule.label()} mm seed {seed}"
             target = tmp if len(seeds) == 1 else tmp / f"seed-{seed}"
             write_run_outputs(res, metrics, target, label, settings.task)
@@ -165,7 +169,7 @@ def _run_realtime(
             metrics = hardware_run_metrics(res, settings.task, policy.references)
             label = f"{policy.kind} {args.command} touch {args.slave}"
         else:
-            metrics = run_metrics(res, settings.task, policy.references)
+            metrics = args.task.judge(res, policy.references)
             label = f"{policy.kind} {args.command} {schedule.label()} mm seed {seed} (sim-realtime)"
         metrics.update(device=args.device, ended_by=session.ended_by, realtime=session.realtime)
         runs.append((seed, res, session, metrics, label))

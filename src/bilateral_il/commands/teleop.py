@@ -15,6 +15,7 @@ import numpy as np
 from bilateral_il import progress
 from bilateral_il.commands._common import (
     add_episode_output_arguments,
+    add_task_argument,
     check_output_dir,
     check_record_memory,
     duration_s,
@@ -24,10 +25,11 @@ from bilateral_il.commands._common import (
     open_viewer,
     realism_settings,
     servo_tick,
+    task_from_args,
 )
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.task import HeightSchedule
-from bilateral_il.teleop.episode import summarize, write_plots
+from bilateral_il.teleop.episode import write_plots
 from bilateral_il.teleop.loop import TeleopSettings, run_teleop
 
 
@@ -43,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="paper height in mm (10-80), or a schedule such as 45,31@6")  # fmt: skip
     p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
+    add_task_argument(p)
     add_episode_output_arguments(p, master=True)
     p.set_defaults(func=run)
 
@@ -50,12 +53,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     schedule = args.height_mm
     servo_tick(args)
+    task = args.task = task_from_args(args)
     check_record_memory(1, args.duration_s, f"teleop --duration-s {args.duration_s:g}")
     out = check_output_dir(args.out, args.overwrite, kind="teleop")
     from bilateral_il.sim.world import SimConfig
 
     sim, link = realism_settings(args, SimConfig())
-    settings = TeleopSettings(duration_s=args.duration_s, sim=sim, link=link)
+    settings = task.teleop_settings(duration_s=args.duration_s, sim=sim, link=link)
     viewer = open_viewer(args)
     if args.device != "sim":
         return _run_realtime(args, schedule, out, settings)
@@ -69,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             viewer.close()
     wall_s = time.perf_counter() - t0
     record, meta = records[0], metas[0]
-    summary = summarize(record, settings.task)
+    summary = args.task.summarize(record)
     summary.update(
         height_schedule_mm=schedule.label(), duration_s=args.duration_s, seed=args.seed,
         wall_time_s=wall_s, real_time_factor=args.duration_s / wall_s,
@@ -102,7 +106,7 @@ def _run_realtime(args: argparse.Namespace, schedule: HeightSchedule, out, setti
                                    args.libhd, tick=args.servo)  # fmt: skip
     record = result.record
     hardware = args.device == "touch"
-    summary = hardware_teleop_summary(record) if hardware else summarize(record, settings.task)
+    summary = hardware_teleop_summary(record) if hardware else args.task.summarize(record)
     label = f"teleop {args.device}" + ("" if hardware else f" {schedule.label()} mm, seed {args.seed}")
     summary.update(device=args.device, duration_s=args.duration_s, ended_by=result.ended_by,
                    stop_reason=result.stop_reason, realtime=result.realtime)  # fmt: skip

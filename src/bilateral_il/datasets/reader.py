@@ -43,12 +43,16 @@ class Episode:
         NaN/inf become None).
     task : str
         The episode's task string.
+    task_name : str or None
+        The registered task of its dataset (``meta/info.json`` ``bilateral_il.task``;
+        None where the dataset records none: :func:`bilateral_il.tasks.task_for_episodes`).
     """
 
     index: int
     columns: dict[str, np.ndarray]
     meta: dict[str, Any]
     task: str = v3.DEFAULT_TASK
+    task_name: str | None = None
 
     @property
     def length(self) -> int:
@@ -239,6 +243,10 @@ def load_dataset(root: str | Path) -> Dataset:
     if not isinstance(stats, dict):
         raise UserError(f"{v3.STATS_PATH}: expected a JSON object")
     rel_ep = v3.EPISODES_DIR
+    block = idx.info.get("bilateral_il")
+    task_name = block.get("task") if isinstance(block, dict) else None
+    if task_name is not None and not (isinstance(task_name, str) and task_name):
+        raise UserError(f"{v3.INFO_PATH}: bilateral_il.task must be a task name, got {task_name!r}")
     episodes: list[Episode] = []
     cache: dict[str, pa.Table] = {}
     for row in idx.rows:
@@ -258,6 +266,7 @@ def load_dataset(root: str | Path) -> Dataset:
                 columns={name: np.array(values[name], copy=True) for name in recorded},
                 meta=episode_meta(row, rel_ep),
                 task=tasks[0],
+                task_name=task_name,
             )
         )
     return Dataset(root=root, info=idx.info, episodes=episodes, tasks=idx.tasks, stats=stats)

@@ -158,6 +158,10 @@ class DatasetWriter:
     append : bool
         Add episodes to an existing dataset (its fps and features must match); a missing
         folder starts a new dataset.
+    task_name : str, optional
+        The registered task (:mod:`bilateral_il.tasks`) whose episodes these are, recorded in
+        ``meta/info.json`` (``bilateral_il.task``); appending episodes of another task to a
+        dataset is refused. None records no name (the arcs, for readers).
 
     Examples
     --------
@@ -165,10 +169,12 @@ class DatasetWriter:
     ...     w.add_episode(record, meta)
     """
 
-    def __init__(self, root: str | os.PathLike[str], *, overwrite: bool = False, append=False):
+    def __init__(self, root: str | os.PathLike[str], *, overwrite: bool = False, append=False,
+                 task_name: str | None = None):  # fmt: skip
         if overwrite and append:
             raise UserError("choose one of --overwrite and --append, not both")
         self.root = Path(root)
+        self.task_name = task_name
         self.overwrite = bool(overwrite)
         self.append = bool(append)
         self._closed = False
@@ -235,6 +241,13 @@ class DatasetWriter:
 
     def _load_existing(self) -> None:
         idx = read_index(self.root)
+        block = idx.info.get("bilateral_il")
+        had = block.get("task") if isinstance(block, dict) else None
+        if self.task_name is None:
+            self.task_name = had
+        elif (had or "arcs") != self.task_name:
+            raise UserError(f"{self.root}: a dataset of task {had or 'arcs'!r}; episodes of task "
+                            f"{self.task_name!r} go into a dataset of their own")  # fmt: skip
         self._features = idx.info["features"]
         self._tasks = list(idx.tasks)
         self._episodes = len(idx.rows)
@@ -404,6 +417,8 @@ class DatasetWriter:
         info["total_frames"] = int(frames)
         info["total_tasks"] = len(self._tasks)
         info["splits"] = {"train": f"0:{episodes}"}
+        if self.task_name is not None:
+            info["bilateral_il"]["task"] = self.task_name
         write_json_atomic(root / v3.INFO_PATH, info)
 
     # -- closing ---------------------------------------------------------------------

@@ -25,9 +25,10 @@ from bilateral_il.datasets import DatasetWriter, load_dataset
 from bilateral_il.errors import UserError
 from bilateral_il.runtime.session import SessionSettings
 from bilateral_il.task import HeightSchedule, check_height_mm
-from bilateral_il.teleop.episode import summarize
+from bilateral_il.tasks import Task, get_task
 from bilateral_il.teleop.loop import TeleopSettings, run_teleop, run_teleop_realtime
 
+#: The arcs' task string (:attr:`bilateral_il.tasks.arcs.ArcsTask.description`).
 TASK_TEXT = "draw arcs through A and B"
 
 
@@ -117,12 +118,14 @@ def default_batch_size(settings: TeleopSettings, schedules: list[HeightSchedule]
 def collect(
     out: str, heights_mm: list[float], trials_per_height: int, duration_s: float, seed: int,
     batch_size: int | None = None, overwrite: bool = False, append: bool = False, quiet: bool = False,
-    settings: TeleopSettings | None = None, realtime: bool = False,
+    settings: TeleopSettings | None = None, realtime: bool = False, task: Task | None = None,
 ) -> list[dict]:  # fmt: skip
     """Collect demonstrations into ``out``; returns each episode's summary.
 
-    ``settings`` (operator, sim, controller options; its duration is replaced by
-    ``duration_s``) defaults to ``TeleopSettings()``; ``batch_size`` to
+    ``task`` (a :class:`~bilateral_il.tasks.Task`, default the arcs) names the episodes'
+    task in the dataset and summarises them; ``settings`` (operator, sim, controller
+    options; its duration is replaced by ``duration_s``) defaults to the task's
+    :meth:`~bilateral_il.tasks.Task.teleop_settings`; ``batch_size`` to
     :func:`default_batch_size`. ``realtime``: sim-realtime, one trial after another with
     the 1 kHz tick in C paced by the wall clock (runtime/servo.py); the same episodes.
     """
@@ -135,7 +138,8 @@ def collect(
         except UserError:
             start = 0
     jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
-    settings = dataclasses.replace(settings or TeleopSettings(), duration_s=duration_s)
+    task = task or get_task()
+    settings = dataclasses.replace(settings or task.teleop_settings(), duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
     if realtime:
@@ -160,10 +164,10 @@ def collect(
         }
         for record, meta in zip(records, metas, strict=True):
             h, k = by_seed[meta["seed"]]
-            summary = summarize(record, settings.task)
+            summary = task.summarize(record)
             meta.update(trial=k, metrics=summary["metrics"], success=summary["success"],
                         reason=summary["reason"], all_goals_met=summary["all_goals_met"])  # fmt: skip
-            writer.add_episode(record, meta, task=TASK_TEXT)
+            writer.add_episode(record, meta, task=task.description)
             summaries.append(meta)
             if not quiet:
                 m = summary["metrics"]
@@ -176,7 +180,7 @@ def collect(
                     f"{'' if summary['all_goals_met'] else '  (goal missed: ' + summary['reason'] + ')'}"
                 )
 
-    with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
+    with DatasetWriter(out, overwrite=overwrite, append=append, task_name=task.name) as writer:
         if realtime:  # in this thread, one after another: a signal ends the running trial at once
             for b0 in starts:
                 write(writer, b0, *simulate(b0))
@@ -198,6 +202,7 @@ def collect_touch(
     out: str, master: str, slave: str, heights_mm: list[float], trials_per_height: int, duration_s: float,
     libhd: str | None = None, overwrite: bool = False, append: bool = False,
     prompt: Callable[[str], str] | None = None, session: SessionSettings | None = None, tick: str = "auto",
+    task: Task | None = None,
 ) -> list[dict]:  # fmt: skip
     """Demonstrations on two Touch devices: one prompted real-time 4ch episode per trial
     (``tick``: where the 1 kHz tick runs, as in :func:`~bilateral_il.runtime.api.realtime_teleop`).
@@ -214,10 +219,11 @@ def collect_touch(
     for h in heights_mm:
         check_height_mm(h)
     prompt = prompt or input  # looked up at call time
+    task = task or get_task()
     settings = TeleopSettings(duration_s=duration_s)
     jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
     summaries: list[dict] = []
-    with DatasetWriter(out, overwrite=overwrite, append=append) as writer:
+    with DatasetWriter(out, overwrite=overwrite, append=append, task_name=task.name) as writer:
         for i, (h, k) in enumerate(jobs):
             answer = prompt(f"trial {i + 1}/{len(jobs)}: paper at {h:g} mm, hold both devices still, "
                             "then press Enter (q to stop) ")  # fmt: skip
@@ -233,7 +239,7 @@ def collect_touch(
                 continue
             meta.update(paper_height_mm=h, height_schedule=f"{h:g}", trial=k, metrics=summary["metrics"],
                         realtime=result.realtime)  # fmt: skip
-            writer.add_episode(result.record, meta, task=TASK_TEXT)
+            writer.add_episode(result.record, meta, task=task.description)
             summaries.append(meta)
             m = summary["metrics"]
             print(f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad']:.4f} rad, force-sum "

@@ -44,7 +44,7 @@ from bilateral_il.training.loop import (
     save_snapshot,
 )
 from bilateral_il.training.normalization import compute_norm_stats
-from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
+from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references, task_block
 from bilateral_il.training.sequences import EpisodeLike, make_sequences, split_episodes, stack_sequences
 
 #: Most validation windows evaluated (evenly spaced over all of them), to keep validation cheap.
@@ -376,6 +376,7 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
             "loss": "weighted L1, normalised units" if weight is not None else "L1, normalised units",
         },
         "references": demonstration_references(episodes),
+        "task": task_block(episodes),
     }
     return finish(out, model, norm, info, loop)
 

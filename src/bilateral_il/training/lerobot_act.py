@@ -31,7 +31,7 @@ from bilateral_il.io import atomic_dir, write_json_atomic, write_marker
 from bilateral_il.policies.lerobot_act import ENV_STATE, FORMAT, LEROBOT_DIR, META_FILE, import_lerobot_act
 from bilateral_il.signals import STATE_DIM, TAU
 from bilateral_il.training.sequences import make_sequences, split_episodes, stack_sequences
-from bilateral_il.training.trainer import dataset_fingerprint, demonstration_references
+from bilateral_il.training.trainer import dataset_fingerprint, demonstration_references, task_block
 
 
 @dataclass
@@ -184,6 +184,7 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
         },  # fmt: skip
         "results": record,
         "references": demonstration_references(episodes),
+        "task": task_block(episodes),
         "lerobot_version": __import__("lerobot").__version__
         if hasattr(__import__("lerobot"), "__version__")
         else None,

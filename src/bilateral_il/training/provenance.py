@@ -1,4 +1,4 @@
-"""What a checkpoint records about its data: the dataset fingerprint and the demonstrations' references."""
+"""What a checkpoint records about its data: the dataset fingerprint, task and demonstrations' references."""
 
 from __future__ import annotations
 
@@ -19,6 +19,19 @@ def dataset_fingerprint(episodes: Sequence[Any], info_bytes: bytes = b"") -> str
     return h.hexdigest()
 
 
+def task_block(episodes: Sequence[Any]) -> dict[str, Any]:
+    """The checkpoint's ``task`` block: the name and description of the episodes' task.
+
+    The name is the registered task whose description the episodes carry (their LeRobot
+    task string); episodes of several tasks, or of a task no installed package registers,
+    are one line (UserError).
+    """
+    from bilateral_il.tasks import task_for_episodes
+
+    task = task_for_episodes(episodes)
+    return task.to_dict()
+
+
 def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
     """What the demonstrations did, per paper height, for the strict success rule of runs.
 
@@ -31,6 +44,7 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
     runs would then be judged by the loose rule).
     """
     from bilateral_il.evaluation.fidelity import references_by_height
+    from bilateral_il.tasks import task_for_episodes
 
     need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
     usable = [
@@ -41,7 +55,11 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
     if not usable:
         return None
     try:
-        refs = references_by_height([e.columns for e in usable], [e.meta["paper_height_mm"] for e in usable])
+        refs = references_by_height(
+            [e.columns for e in usable],
+            [e.meta["paper_height_mm"] for e in usable],
+            task=task_for_episodes(usable).geometry(),
+        )
     except ValueError as exc:  # a height where no demonstration touched the paper
         raise UserError(
             f"{exc}: the strict success rule has no reference there; collect longer or more "

@@ -50,7 +50,7 @@ from bilateral_il.training.loop import (  # noqa: F401 (METRICS_FILE, SNAPSHOT_D
     save_snapshot,
 )
 from bilateral_il.training.normalization import compute_norm_stats
-from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references
+from bilateral_il.training.provenance import dataset_fingerprint, demonstration_references, task_block
 from bilateral_il.training.sequences import (
     EpisodeLike,
     make_sequences,
@@ -642,6 +642,7 @@ def _fit(
         },
         "results": results_block(loop, cfg.max_epochs),
         "references": demonstration_references(episodes),
+        "task": task_block(episodes),
     }
     if slave is not None:  # how well the linear slave explains the demonstrations' 20 ms steps
         info["results"]["slave_map_r2_step"] = list(slave.r2_step)

@@ -1,0 +1,263 @@
+"""The task interface: what a task adds to the world, what varies, who demonstrates, who judges.
+
+A :class:`Task` gathers, for one thing a researcher wants the pair to do, every piece the
+pipeline used to take from the paper's arcs (docs/tasks.md):
+
+- **the world**: :meth:`Task.geometry` (the marked points and the contact threshold the
+  judge and the operator use) and :meth:`Task.sim_config` (the paper's physical properties:
+  contact stiffness, friction, ...), applied over the user's ``--sim-option`` values;
+- **the conditions** that vary over the train, dev and test protocols
+  (:meth:`Task.heights_mm`, paper heights; :meth:`Task.protocol`, the heights with the
+  protocol's run seeds, which stay the same for every task: DESIGN.md §9);
+- **the demonstrator**: :meth:`Task.operator_config`, the virtual operator's ranges for
+  this task (the user's ``--operator-option`` values go over it);
+- **the references** drawn from the demonstrations (:meth:`Task.references`) and **the
+  judge** (:meth:`Task.judge`: strict and loose success from ground truth and the task's
+  own fidelity figures, with the failed criteria named in ``reason``), and the summary of
+  a demonstration (:meth:`Task.summarize`).
+
+Tasks are chosen by name (``--task NAME``) from :data:`TASKS`; a package adds its own under
+the entry-point group ``bilateral_il.tasks`` (``name = "module:TaskClass"``), loaded the
+first time a name is looked up. A dataset records its task (``meta/info.json``
+``bilateral_il.task``, and the description in ``meta/tasks.parquet``); a checkpoint records
+the task it learned (``config.json`` ``task``), and ``run`` and ``evaluate`` refuse another.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+from bilateral_il.errors import UserError
+from bilateral_il.registry import Registry
+
+#: The entry-point group through which other packages register tasks.
+ENTRY_POINT_GROUP = "bilateral_il.tasks"
+#: The task of datasets and checkpoints that record none (everything before the interface).
+DEFAULT_TASK = "arcs"
+SPLITS = ("train", "dev", "test")
+
+
+class Task:
+    """One task of the bilateral pair. Subclass it, set the class attributes, override hooks.
+
+    The defaults are the paper's arcs (:class:`~bilateral_il.tasks.arcs.ArcsTask` changes
+    nothing), so a task that draws on paper at other points or heights only sets
+    :attr:`train_heights_mm`, ... and :meth:`geometry` / :meth:`operator_config`.
+    """
+
+    #: Registry name (``--task NAME``): lower case, digits, ``-`` and ``_``.
+    name: ClassVar[str] = ""
+    #: What the operator is asked to do: the LeRobot task string of every episode.
+    description: ClassVar[str] = ""
+    #: Paper heights of the demonstrations (collect's default ``--heights-mm``).
+    train_heights_mm: ClassVar[tuple[float, ...]] = ()
+    #: Paper heights of the dev protocol (every choice is made here).
+    dev_heights_mm: ClassVar[tuple[float, ...]] = ()
+    #: Paper heights of the test protocol (tables only; no choice looks at them).
+    test_heights_mm: ClassVar[tuple[float, ...]] = ()
+
+    # -- the world ---------------------------------------------------------------------------
+    def geometry(self):
+        """The :class:`~bilateral_il.task.DrawingTask` (points, tolerance, contact threshold)."""
+        from bilateral_il.task import DrawingTask
+
+        return DrawingTask()
+
+    def sim_config(self, base):
+        """The :class:`~bilateral_il.sim.world.SimConfig` of this task's world, given ``base``.
+
+        ``base`` holds the user's ``--sim-option`` values; a task with other physical
+        properties (a softer surface, more friction) returns ``dataclasses.replace(base, ...)``
+        for the fields the user left at their defaults. The arcs return ``base``.
+        """
+        return base
+
+    # -- the demonstrator --------------------------------------------------------------------
+    def operator_config(self):
+        """The virtual operator's :class:`~bilateral_il.operator.virtual_operator.OperatorConfig`."""
+        from bilateral_il.operator.virtual_operator import OperatorConfig
+
+        return OperatorConfig()
+
+    # -- conditions --------------------------------------------------------------------------
+    def heights_mm(self, split: str) -> tuple[float, ...]:
+        """Paper heights of ``split`` ("train", "dev" or "test")."""
+        if split not in SPLITS:
+            raise UserError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+        return tuple(getattr(self, f"{split}_heights_mm"))
+
+    def protocol(self, name: str):
+        """The dev or test :class:`~bilateral_il.evaluation.protocols.Protocol` of this task."""
+        from bilateral_il.evaluation.protocols import PROTOCOLS, Protocol
+
+        if name not in PROTOCOLS:
+            raise UserError(f"unknown protocol {name!r}; choose one of {', '.join(sorted(PROTOCOLS))}")
+        return Protocol(name, self.heights_mm(name), PROTOCOLS[name].seed0)
+
+    # -- references and judge ----------------------------------------------------------------
+    def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
+        """The demonstrations' references per training height (None without ground truth)."""
+        from bilateral_il.training.provenance import demonstration_references
+
+        return demonstration_references(episodes, self.geometry())
+
+    def summarize(self, record: Mapping[str, Any]) -> dict:
+        """A demonstration's summary (the bilateral goals, success, closest approaches)."""
+        from bilateral_il.teleop.episode import summarize
+
+        return summarize(record, self.geometry())
+
+    def judge(self, result, references=None) -> dict:
+        """Strict and loose success of an autonomous run, its fidelity and variances."""
+        from bilateral_il.execution.outputs import run_metrics
+
+        return run_metrics(result, self.geometry(), references)
+
+    # -- settings ----------------------------------------------------------------------------
+    def teleop_settings(self, operator_options: Mapping[str, Any] | None = None, **fields):
+        """:class:`~bilateral_il.teleop.loop.TeleopSettings` of this task.
+
+        ``operator_options`` (the user's ``--operator-option`` values) go over
+        :meth:`operator_config`; ``fields`` (duration, sim, link, ...) are passed on, the
+        ``sim`` through :meth:`sim_config`.
+        """
+        from bilateral_il.sim.world import SimConfig
+        from bilateral_il.teleop.loop import TeleopSettings
+
+        operator = _replace(self.operator_config(), operator_options or {})
+        fields["sim"] = self.sim_config(fields.get("sim") or SimConfig())
+        return TeleopSettings(operator=operator, task=self.geometry(), **fields)
+
+    def run_settings(self, **fields):
+        """:class:`~bilateral_il.execution.runner.RunSettings` of this task (start poses
+        drawn like its demonstrations', its world and geometry)."""
+        from bilateral_il.execution.runner import RunSettings
+        from bilateral_il.sim.world import SimConfig
+
+        fields["sim"] = self.sim_config(fields.get("sim") or SimConfig())
+        return RunSettings(task=self.geometry(), start=self.operator_config(), **fields)
+
+    def to_dict(self) -> dict:
+        """What a dataset and a checkpoint record of the task."""
+        return {"name": self.name, "description": self.description}
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+def _replace(config, options: Mapping[str, Any]):
+    if not options:
+        return config
+    try:
+        return dataclasses.replace(config, **options)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise UserError(f"{type(config).__name__} options {dict(options)}: {exc}") from None
+
+
+class _TaskRegistry(Registry[type]):
+    """The task registry: built-in tasks, then the entry points of installed packages."""
+
+    def __init__(self) -> None:
+        super().__init__("task")
+        self._loaded = False
+
+    def _load_entry_points(self) -> None:
+        if self._loaded:
+            return
+        self._loaded = True
+        from importlib.metadata import entry_points
+
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            if ep.name in self._items:
+                continue  # a built-in name is never replaced by a plugin
+            try:
+                cls = ep.load()
+            except Exception as exc:  # a broken plugin must not break the built-in tasks
+                raise UserError(f"task {ep.name!r} from entry point {ep.value!r} cannot be loaded: "
+                                f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+            check_task_class(cls, ep.name)
+            self._items[ep.name] = cls
+
+    def get(self, name: str) -> type:
+        if name not in self._items:
+            self._load_entry_points()
+        return super().get(name)
+
+    def names(self) -> list[str]:
+        self._load_entry_points()
+        return super().names()
+
+    def __contains__(self, name: str) -> bool:
+        if name not in self._items:
+            self._load_entry_points()
+        return name in self._items
+
+
+TASKS = _TaskRegistry()
+
+
+def check_task_class(cls: Any, name: str) -> None:
+    """Refuse (one line) a registered object that is not a usable :class:`Task` subclass."""
+    if not (isinstance(cls, type) and issubclass(cls, Task)):
+        raise UserError(f"task {name!r} is {cls!r}, not a bilateral_il.tasks.Task subclass")
+    if cls.name != name:
+        raise UserError(f"task class {cls.__name__} is registered as {name!r} but names itself {cls.name!r}")
+    if not isinstance(cls.description, str) or not cls.description:
+        raise UserError(f"task {name!r} needs a description (the task string of its episodes)")
+    from bilateral_il.task import check_height_mm
+
+    for split in SPLITS:
+        heights = getattr(cls, f"{split}_heights_mm")
+        if not heights:
+            raise UserError(f"task {name!r} has no {split} heights")
+        for h in heights:
+            check_height_mm(h)
+
+
+def register_task(cls: type) -> type:
+    """Class decorator: register a :class:`Task` subclass under its :attr:`Task.name`."""
+    check_task_class(cls, cls.name)
+    return TASKS.register(cls.name)(cls)
+
+
+def get_task(name: str | None = None) -> Task:
+    """The task called ``name`` (default :data:`DEFAULT_TASK`); unknown names are one line."""
+    return TASKS.get(name or DEFAULT_TASK)()
+
+
+def task_names() -> list[str]:
+    """Every task name, built-in and from installed packages."""
+    return TASKS.names()
+
+
+def task_of_dataset(dataset) -> str:
+    """The task name a dataset records (``info.json`` ``bilateral_il.task``; older: the arcs)."""
+    block = dataset.info.get("bilateral_il") if isinstance(dataset.info, dict) else None
+    name = block.get("task") if isinstance(block, dict) else None
+    if name is None:
+        return DEFAULT_TASK
+    if not isinstance(name, str) or not name:
+        raise UserError(f"{dataset.root}/meta/info.json: bilateral_il.task must be a task name, got {name!r}")
+    return name
+
+
+def task_of_checkpoint(config: Mapping[str, Any], where: Any = "checkpoint") -> str:
+    """The task name a checkpoint's ``config.json`` records (older checkpoints: the arcs)."""
+    block = config.get("task")
+    if block is None:
+        return DEFAULT_TASK
+    name = block.get("name") if isinstance(block, dict) else None
+    if not isinstance(name, str) or not name:
+        raise UserError(f"{where}: config.json 'task' must be {{'name': ..., 'description': ...}}, "
+                        f"got {block!r}")  # fmt: skip
+    return name
+
+
+def check_same_task(requested: str | None, learned: str, model: Any) -> str:
+    """The task to run: the checkpoint's, or ``requested`` if it is the same (else one line)."""
+    if requested is not None and requested != learned:
+        raise UserError(f"{model} learned task {learned!r}; it cannot run task {requested!r} "
+                        f"(train a model on {requested!r} demonstrations)")  # fmt: skip
+    return learned
