@@ -37,12 +37,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--shadows", action="store_true", help="cast shadows (slower on a CPU renderer)")
     p.add_argument("--antialias", action="store_true", help="4x multisampling (about 2x slower on a CPU)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p.add_argument("--task", metavar="NAME", default=None,
+                   help="judge the ink (contact) by this task's geometry (docs/tasks.md; default: the "
+                        "geometry the record holds)")  # fmt: skip
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.render.clip import ClipSettings, render_clip, require_av
     from bilateral_il.render.source import load_dataset_episode, load_run_folder
+    from bilateral_il.tasks import get_task
 
     if (args.source is None) == (args.dataset is None):
         raise UserError("give either RUN (a teleop or run folder) or --dataset DIR --episode K")
@@ -59,11 +63,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--out {out} already exists; pass --overwrite to replace it")
     settings = ClipSettings(width=args.width, height=args.height, fps=args.fps, start_s=args.start_s,
                             end_s=args.end_s, shadows=args.shadows, antialias=args.antialias)  # fmt: skip
+    geometry = None if args.task is None else get_task(args.task).geometry()  # one line if unknown
     require_av()
     if args.dataset is not None:
-        replay = load_dataset_episode(args.dataset, args.episode)
+        replay = load_dataset_episode(args.dataset, args.episode, geometry)
     else:
-        replay = load_run_folder(args.source)
+        replay = load_run_folder(args.source, geometry)
     stats = render_clip(replay, out, settings)
     print(
         f"wrote {out}: {stats.frames} frames, {stats.width}x{stats.height} at {stats.fps} fps "

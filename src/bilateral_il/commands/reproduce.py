@@ -8,9 +8,11 @@ import time
 from bilateral_il.commands._common import (
     add_executor_arguments,
     add_progress_argument,
+    add_task_argument,
     check_executor_options,
     check_output_dir,
     positive_int,
+    task_from_args,
 )
 from bilateral_il.errors import UserError
 
@@ -48,6 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        "is missing; by default they are skipped then, with one line")  # fmt: skip
     video.add_argument("--no-video", action="store_true",
                        help="skip the report's clips (they need PyAV and GL; docs/videos.md)")  # fmt: skip
+    add_task_argument(p)
     add_progress_argument(p)
     p.set_defaults(func=run)
 
@@ -70,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"note: the report's clips are skipped: {missing}; then rerun with the same --out "
                   "to add them (docs/videos.md)")  # fmt: skip
             video = False
-    preset = PRESETS[args.preset]
+    preset = PRESETS[args.preset].for_task(task_from_args(args).name)
     if args.lerobot_act:
         from dataclasses import replace
 

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import time
 
-from bilateral_il.commands._common import add_progress_argument, check_output_dir, positive_int
+from bilateral_il.commands._common import (
+    add_progress_argument,
+    add_task_argument,
+    check_output_dir,
+    positive_int,
+    task_from_args,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -40,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="a running Ray cluster (head host:port, or 'auto'); for --executor ray")  # fmt: skip
     p.add_argument("--workers", type=positive_int, default=None,
                    help="processes for --executor local (default: min(2, CPU cores))")  # fmt: skip
+    add_task_argument(p)
     add_progress_argument(p)
     p.set_defaults(func=run)
 
@@ -69,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     res = sweep(args.out, preset, model=args.model, autoregression=n, command=args.command,
                 executor=args.executor, workers=args.workers or default_workers(),
-                address=args.ray_address)  # fmt: skip
+                address=args.ray_address, task=task_from_args(args).name)  # fmt: skip
     ok = [r for r in res.rows if r["status"] == "ok"]
     print(f"sweep --preset {preset.name}: {len(ok)}/{len(res.rows)} trials scored "
           f"({res.resumed} resumed) in {time.perf_counter() - t0:.1f} s")  # fmt: skip

@@ -251,9 +251,24 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
         raise UserError(
             "--select-command fb needs a model that predicts S (sm2sm, s2sm, act); s2m runs conv only"
         )
-    selection = Selection(snapshots=args.select_snapshots, runs_per_height=args.select_runs,
-                          rounds=args.select_rounds, commands=commands)  # fmt: skip
+    selection = Selection.for_task(_dataset_task(args.data), snapshots=args.select_snapshots,
+                                   runs_per_height=args.select_runs, rounds=args.select_rounds,
+                                   commands=commands)  # fmt: skip
     return train_selected(config, train_fn, out, selection, candidates=args.candidates)
+
+
+def _dataset_task(data: str) -> str:
+    """The task of the dataset's episodes (:func:`bilateral_il.tasks.task_for_episodes`), from
+    its index alone (``meta/``: the recorded name, else the episodes' task strings)."""
+    from bilateral_il.datasets.reader import Episode, read_index
+    from bilateral_il.tasks import task_for_episodes
+
+    idx = read_index(Path(data))
+    block = idx.info.get("bilateral_il")
+    name = block.get("task") if isinstance(block, dict) else None
+    stubs = [Episode(index=r["episode_index"], columns={}, meta={}, task=(r["tasks"] or [""])[0],
+                     task_name=name) for r in idx.rows]  # fmt: skip
+    return task_for_episodes(stubs).name
 
 
 def _has_ground_truth(data: str) -> bool:

@@ -38,12 +38,14 @@ ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def run_settings(duration_s: float, command: str, condition: dict[str, Any] | None = None):
-    """The reproduction's :class:`RunSettings` for ``command``, changed by a robustness condition."""
+def run_settings(duration_s: float, command: str, condition: dict[str, Any] | None = None,
+                 task: str = "arcs"):  # fmt: skip
+    """The reproduction's :class:`RunSettings` of ``task`` for ``command``, changed by a
+    robustness condition."""
     from bilateral_il.control import LinkConfig
-    from bilateral_il.execution.runner import RunSettings
+    from bilateral_il.tasks import get_task
 
-    s = RunSettings(duration_s=duration_s, command=command)
+    s = get_task(task).run_settings(duration_s=duration_s, command=command)
     if not condition:
         return s
     run_keys = ("delay_ms", "policy_latency_ms")
@@ -102,6 +104,21 @@ class Preset:
     select_rounds: int = 1
     """Racing rounds of the selection (successive halving, :class:`~bilateral_il.experiments.
     selection.Selection`); each round runs ``select_runs`` seeds per dev height and command."""
+    task: str = "arcs"
+    """The task (:mod:`bilateral_il.tasks`); :meth:`for_task` sets its heights and schedules."""
+
+    def for_task(self, name: str | None) -> Preset:
+        """This preset on task ``name``: the task's train, dev and test heights (the test heights
+        also for robustness) and sudden schedules; the arcs (or None) change nothing."""
+        from bilateral_il.tasks import get_task
+
+        task = get_task(name)
+        if task.name == self.task:
+            return self
+        test = task.heights_mm("test")
+        return replace(self, task=task.name, train_heights_mm=task.heights_mm("train"),
+                       dev_heights_mm=task.heights_mm("dev"), test_heights_mm=test,
+                       robustness_heights_mm=test, sudden_schedules=tuple(task.sudden_schedules))  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))

@@ -140,21 +140,23 @@ def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tupl
     are unchanged; returns the dataset folder and the hash of its files."""
     times = StageTimes() if times is None else times
     from bilateral_il.datasets import is_dataset
+    from bilateral_il.tasks import get_task
     from bilateral_il.teleop.collect import collect
-    from bilateral_il.teleop.loop import TeleopSettings
 
     data = out / "data"
     marker = out / "data.json"
-    settings = asdict(replace(TeleopSettings(), duration_s=p.demo_duration_s))
-    key = content_key(
-        {
-            "heights_mm": list(p.train_heights_mm),
-            "trials_per_height": p.trials_per_height,
-            "duration_s": p.demo_duration_s,
-            "seed": p.seed,
-            "teleop": settings,
-        }
-    )
+    task = get_task(p.task)
+    settings = asdict(task.teleop_settings(duration_s=p.demo_duration_s))
+    what = {
+        "heights_mm": list(p.train_heights_mm),
+        "trials_per_height": p.trials_per_height,
+        "duration_s": p.demo_duration_s,
+        "seed": p.seed,
+        "teleop": settings,
+    }
+    if task.name != "arcs":  # the arcs' key is the one from before tasks: their data is reused
+        what["task"] = task.name
+    key = content_key(what)
     old_key, payload = _read_key(marker)
     if old_key == key and is_dataset(data) and payload.get("tree") == tree_hash(data):
         times.reused["collect"] = True
@@ -168,6 +170,7 @@ def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tupl
         p.seed,
         overwrite=data.exists(),
         quiet=False,
+        task=task,
     )
     tree = tree_hash(data)
     write_json_atomic(marker, {"key": key, "tree": tree})
@@ -209,8 +212,11 @@ def _selection(p: Preset, model: str) -> dict[str, Any] | None:
     """
     if p.select_runs <= 0 or model == "lerobot_act":
         return None
-    return {"snapshots": p.select_snapshots, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s,
-            "rounds": p.select_rounds}  # fmt: skip
+    out = {"snapshots": p.select_snapshots, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s,
+           "rounds": p.select_rounds}  # fmt: skip
+    if p.task != "arcs":  # (the arcs' keys stay those from before tasks)
+        out.update(task=p.task, heights_mm=list(p.dev_heights_mm))
+    return out
 
 
 def _train_job(job: dict) -> dict:
@@ -322,14 +328,15 @@ def _stage_train(
 def _run_job(job: dict) -> list[dict]:
     """Run one batch of environments with one policy and command; runs in a worker process."""
     _one_thread()
-    from bilateral_il.execution.outputs import run_metrics, write_run_outputs
+    from bilateral_il.execution.outputs import write_run_outputs
     from bilateral_il.execution.runner import run_autonomous
     from bilateral_il.policies.policy import load_policy
     from bilateral_il.task import HeightSchedule
+    from bilateral_il.tasks import get_task
 
-    task = DrawingTask()
+    task = get_task(job.get("task"))
     policy = load_policy(job["model_dir"])
-    settings = run_settings(job["duration_s"], job["command"], job.get("condition"))
+    settings = run_settings(job["duration_s"], job["command"], job.get("condition"), task=task.name)
     envs = job["envs"]
     results = run_autonomous(  # one thread: the workers are already one process per core
         policy,
@@ -343,11 +350,11 @@ def _run_job(job: dict) -> list[dict]:
     first_seen: set[tuple[str, str]] = set()
     with atomic_dir(Path(job["folder"])) as tmp:
         for env, res in zip(envs, results, strict=True):
-            m = run_metrics(res, task, refs)
+            m = task.judge(res, refs)
             group = (env["protocol"], env["schedule"])
             if job["keep_records"] == "all" or group not in first_seen:
                 label = f"{job['name']} {env['schedule']} mm seed {env['seed']} ({env['protocol']})"
-                write_run_outputs(res, m, tmp / env_dir(env), label, task, plots=False)
+                write_run_outputs(res, m, tmp / env_dir(env), label, task.geometry(), plots=False)
             first_seen.add(group)
             rows.append({**env, "stop_reason": res.stop_reason, **m})
         write_json_atomic(tmp / "results.json", {"key": job["key"], "rows": rows})
@@ -379,7 +386,7 @@ def _run_stage(
             for s in range(p.train_seeds):
                 name = model_name(model, n, s)
                 folder = out / sub / f"{name}-{command}"
-                settings = asdict(run_settings(p.run_duration_s, command, condition))
+                settings = asdict(run_settings(p.run_duration_s, command, condition, task=p.task))
                 if settings["policy_latency_ms"] == 0:  # records at 0 are those made before the field
                     del settings["policy_latency_ms"]  # existed: keep finished runs' keys valid
                 key = content_key(
@@ -407,6 +414,7 @@ def _run_stage(
                         "key": key,
                         "keep_records": p.keep_records,
                         "condition": condition,
+                        "task": p.task,
                     }
                     jobs.append(Job(args, inputs=("model_dir",), output="folder"))
         plans.append(plan)
@@ -560,6 +568,13 @@ def _demos_at(data: Path, height_mm: float) -> list[dict[str, np.ndarray]]:
     return [e.columns for e in ds.episodes if abs(e.meta.get("paper_height_mm", -1) - height_mm) < 1e-6]
 
 
+def _geometry(p: Preset) -> DrawingTask:
+    """The drawing geometry (points, contact threshold) of the preset's task."""
+    from bilateral_il.tasks import get_task
+
+    return get_task(p.task).geometry()
+
+
 def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRow]:
     """|amplitude difference| of θ1 and τ1 at 45 mm, N = 5, against the 45 mm demonstrations.
 
@@ -569,7 +584,7 @@ def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRo
     train45 = _demos_at(data, 45.0)
     if not train45 or 45.0 not in p.test_heights_mm:
         return []
-    task = DrawingTask()
+    task = _geometry(p)
     train = {}
     for name, col in (("theta1", 0), ("tau1", 6)):
         vals = [
@@ -637,7 +652,7 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
             recs, labels, fig_dir / f"theta1_tau1_h{h:g}.png", title=f"{h:g} mm"
         )
         figs[f"Pen traces at {tag}"] = plots.plot_pen_trace(
-            recs, labels, fig_dir / f"pen_h{h:g}.png", task=DrawingTask(), title=f"{h:g} mm"
+            recs, labels, fig_dir / f"pen_h{h:g}.png", task=_geometry(p), title=f"{h:g} mm"
         )
         runs = [(r, lab) for r, lab in zip(recs, labels, strict=True) if not lab.startswith("demonstration")]
         if runs and hasattr(plots, "plot_cycles") and demos.get(href):
@@ -688,7 +703,8 @@ def reproduce(
     cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
     clips = _stage_clips(out, preset, times, workers) if video else []
-    diagnostics = stage_diagnostics(out, data, data_hash, run_settings(preset.run_duration_s, "conv"),
+    diagnostics = stage_diagnostics(out, data, data_hash, run_settings(preset.run_duration_s, "conv",
+                                                                       task=preset.task),
                                     sorted(hashes))  # fmt: skip
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"

@@ -69,6 +69,18 @@ class Selection:
     #: conv; the others: conv and fb); ("fb",) to choose for the command the policy will run
     #: with (``train --select-command fb``).
     commands: tuple[str, ...] | None = None
+    #: The task (:mod:`bilateral_il.tasks`) whose world, start poses and judge the selection
+    #: runs use; its dev heights are :attr:`heights_mm` where the caller passes them
+    #: (``train`` does: :meth:`for_task`).
+    task: str = "arcs"
+
+    @classmethod
+    def for_task(cls, task: str, **fields: Any) -> Selection:
+        """A selection at ``task``'s dev heights (unless ``fields`` gives heights)."""
+        from bilateral_il.tasks import get_task
+
+        fields.setdefault("heights_mm", get_task(task).heights_mm("dev"))
+        return cls(task=task, **fields)
 
     def __post_init__(self) -> None:
         require(
@@ -107,18 +119,20 @@ def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: 
 
 
 def _rows_at(policy: Any, selection: Selection, references: Any, envs: list[tuple[float, int]]) -> list[dict]:
-    from bilateral_il.execution.outputs import run_metrics
-    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.execution.runner import run_autonomous
     from bilateral_il.task import HeightSchedule
+    from bilateral_il.tasks import get_task
+
+    task = get_task(selection.task)
 
     served = ("conv",) if policy.kind == "s2m" else ("conv", "fb")
     commands = served if selection.commands is None else selection.commands
     require(set(commands) <= set(served), f"{policy.kind} runs with {', '.join(served)} only, not {commands}")
     rows = []
     for c in commands:
-        st = RunSettings(duration_s=selection.duration_s, command=c)
+        st = task.run_settings(duration_s=selection.duration_s, command=c)
         res = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
-        rows += [{**run_metrics(r, st.task, references), "command": c} for r in res]
+        rows += [{**task.judge(r, references), "command": c} for r in res]
     return rows
 
 

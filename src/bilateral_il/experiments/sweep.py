@@ -210,11 +210,11 @@ def trial_job(job: dict) -> dict:
     """Train one configuration and score it on the dev protocol; runs in a worker."""
     import torch
 
-    from bilateral_il.execution.outputs import run_metrics
-    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.execution.runner import run_autonomous
     from bilateral_il.experiments.reproduce import require_strict
     from bilateral_il.policies.policy import load_policy
-    from bilateral_il.task import DrawingTask, HeightSchedule
+    from bilateral_il.task import HeightSchedule
+    from bilateral_il.tasks import get_task
     from bilateral_il.training.act_trainer import make_train_config, train_any
 
     torch.set_num_threads(1)  # equal results whatever runs the trial
@@ -225,12 +225,12 @@ def trial_job(job: dict) -> dict:
         t_train = time.perf_counter() - t0
         policy = load_policy(tmp)
     envs = [(h, job["dev_seed0"] + k) for h in job["dev_heights_mm"] for k in range(job["dev_seeds"])]
-    settings = RunSettings(duration_s=job["run_duration_s"], command=job["command"])
+    task = get_task(job.get("task"))
+    settings = task.run_settings(duration_s=job["run_duration_s"], command=job["command"])
     results = run_autonomous(
         policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], settings
     )
-    task = DrawingTask()
-    rows = [run_metrics(r, task, policy.references) for r in results]
+    rows = [task.judge(r, policy.references) for r in results]
     require_strict(rows, f"sweep trial {job['params']}")  # the score counts strict successes
     out = dev_score(rows)
     out |= {
@@ -260,11 +260,11 @@ class SweepResult:
     """Trials that were already finished when this sweep started (0 for a fresh one)."""
 
 
-def _collect_data(out: Path, data_preset: str) -> tuple[Path, str]:
+def _collect_data(out: Path, data_preset: str, task: str = "arcs") -> tuple[Path, str]:
     from bilateral_il.experiments.presets import PRESETS as REPRODUCE_PRESETS
     from bilateral_il.experiments.reproduce import stage_collect
 
-    return stage_collect(out, REPRODUCE_PRESETS[data_preset])
+    return stage_collect(out, REPRODUCE_PRESETS[data_preset].for_task(task))
 
 
 def sweep(
@@ -276,10 +276,16 @@ def sweep(
     executor: str = "local",
     workers: int = 1,
     address: str | None = None,
+    task: str = "arcs",
 ) -> SweepResult:
-    """Run (or resume) the sweep into ``out_dir``; see the module docstring."""
+    """Run (or resume) the sweep into ``out_dir``; see the module docstring.
+
+    ``task`` (:mod:`bilateral_il.tasks`): the demonstrations are the task's (the data
+    preset at its training heights) and the trials are scored at its dev heights.
+    """
     from bilateral_il.execution.command import check_compatible
     from bilateral_il.io import content_key
+    from bilateral_il.tasks import get_task
     from bilateral_il.training.act_trainer import make_train_config
 
     command = command or ("conv" if model == "s2m" else "fb")
@@ -297,6 +303,11 @@ def sweep(
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, "sweep")
     spec = {"preset": asdict(preset), "base": base, "command": command, "trials": trials}
+    task_obj = get_task(task)
+    dev_heights = preset.dev_heights_mm
+    if task_obj.name != "arcs":  # (an arcs sweep keeps the key it had before tasks: it resumes)
+        spec["task"] = task_obj.name
+        dev_heights = task_obj.heights_mm("dev")
     key = content_key(spec)
     spec_file = out / "sweep.json"
     if spec_file.is_file():
@@ -309,16 +320,17 @@ def sweep(
                 f"{out} holds a different sweep (other preset, space, model or seed); choose another --out"
             )
     write_json_atomic(spec_file, {"key": key, **spec})
-    data, data_hash = _collect_data(out, preset.data_preset)
+    data, data_hash = _collect_data(out, preset.data_preset, task_obj.name)
     job = {
         "base": base,
         "data": str(data),
         "data_label": str(data),
-        "dev_heights_mm": list(preset.dev_heights_mm),
+        "dev_heights_mm": list(dev_heights),
         "dev_seeds": preset.dev_seeds,
         "dev_seed0": DEV_SEED0,
         "run_duration_s": preset.run_duration_s,
         "command": command,
+        "task": task_obj.name,
     }
     if executor == "ray":
         results, resumed = _run_tune(out, job, trials, address)

@@ -71,8 +71,13 @@ def _hold_finite(x: np.ndarray) -> np.ndarray:
 
 def replay_from_record(record: dict[str, np.ndarray], meta: dict, title: str,
                        task: DrawingTask | None = None) -> Replay:  # fmt: skip
-    """A :class:`Replay` of a record ``{column: (T, k)}`` and its metadata."""
-    task = task or DrawingTask()
+    """A :class:`Replay` of a record ``{column: (T, k)}`` and its metadata.
+
+    ``task``: the geometry whose contact threshold marks the ink (default: the one the
+    record's metadata holds, ``meta["task"]``, as teleop, collect and run write it; else the
+    arcs').
+    """
+    task = task or _recorded_geometry(meta)
     if "truth.theta_s" in record:
         theta_s, angles = record["truth.theta_s"], "truth"
     elif "observation.state" in record:
@@ -108,6 +113,16 @@ def replay_from_record(record: dict[str, np.ndarray], meta: dict, title: str,
     return Replay(title, command, theta_s, theta_m, height, tip[:, :2].copy(), contact, angles)
 
 
+def _recorded_geometry(meta: dict) -> DrawingTask:
+    d = meta.get("task")
+    if isinstance(d, dict):
+        try:
+            return DrawingTask(**d)
+        except (TypeError, ValueError, UserError):
+            pass  # a damaged block: the arcs' threshold, as for records without one
+    return DrawingTask()
+
+
 def _load_npz(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -126,7 +141,7 @@ def _read_json(path: Path) -> dict:
     return d if isinstance(d, dict) else {}
 
 
-def load_run_folder(path: str | Path) -> Replay:
+def load_run_folder(path: str | Path, task: DrawingTask | None = None) -> Replay:
     """A teleop or run output folder (``record.npz``, ``meta.json``, ``summary.json``)."""
     path = Path(path)
     if path.is_file() and path.name.endswith(".npz"):
@@ -147,10 +162,10 @@ def load_run_folder(path: str | Path) -> Replay:
     if not title and "height_schedule_mm" in summary:  # teleop's summary
         title = f"teleop {summary['height_schedule_mm']} mm, seed {summary.get('seed', '?')}"
     title = title or path.name
-    return replay_from_record(_load_npz(rec), meta, title)
+    return replay_from_record(_load_npz(rec), meta, title, task)
 
 
-def load_dataset_episode(root: str | Path, episode: int) -> Replay:
+def load_dataset_episode(root: str | Path, episode: int, task: DrawingTask | None = None) -> Replay:
     """Episode ``episode`` of the dataset at ``root``."""
     from bilateral_il.datasets import load_dataset
 
@@ -162,4 +177,4 @@ def load_dataset_episode(root: str | Path, episode: int) -> Replay:
     h = ep.meta.get("height_schedule") or ep.meta.get("paper_height_mm")
     title = f"episode {ep.index}" + (f", {h} mm" if h is not None else "") + (
         f", seed {ep.meta['seed']}" if "seed" in ep.meta else "")  # fmt: skip
-    return replay_from_record(ep.columns, ep.meta, title)
+    return replay_from_record(ep.columns, ep.meta, title, task)

@@ -22,3 +22,4 @@ class ArcsTask(Task):
     train_heights_mm = TRAIN_HEIGHTS_MM
     dev_heights_mm = DEV_HEIGHTS_MM
     test_heights_mm = TEST_HEIGHTS_MM
+    sudden_schedules = ("45,31@6", "70,45@6")

@@ -57,6 +57,9 @@ class Task:
     dev_heights_mm: ClassVar[tuple[float, ...]] = ()
     #: Paper heights of the test protocol (tables only; no choice looks at them).
     test_heights_mm: ClassVar[tuple[float, ...]] = ()
+    #: Height schedules of ``reproduce``'s sudden-change runs (``"45,31@6"``: 45 mm, then
+    #: 31 mm from 6 s); none by default.
+    sudden_schedules: ClassVar[tuple[str, ...]] = ()
 
     # -- the world ---------------------------------------------------------------------------
     def geometry(self):
