@@ -67,7 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, commands: list[str]) -> dict | None:
+def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, commands: list[str],
+                 task=None) -> dict | None:  # fmt: skip
     """Step slopes on the validation demonstrations and the replay baseline (None: no dataset)."""
     from pathlib import Path
 
@@ -87,7 +88,7 @@ def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, comman
     val_ids = set((cfg.get("dataset") or {}).get("val_episodes") or [])
     val = [e for e in ds.episodes if e.index in val_ids] or list(ds.episodes)
     slopes = step_slopes(policy, val)
-    replay = replay_baseline(ds.episodes, policy.references, commands, settings)
+    replay = replay_baseline(ds.episodes, policy.references, commands, settings, task)
     return {"dataset": str(root), "validation_episodes": sorted(val_ids),
             "step_slopes": slopes.to_dict(), "replay": [r.to_dict() for r in replay]}  # fmt: skip
 
@@ -152,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         for (h, s), res in zip(envs, results, strict=True):
             m = task.judge(res, policy.references)
             rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
-    diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands)
+    diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands, task)
     with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
         write_json_atomic(tmp / "results.json", {
             "model": str(args.model), "task": task.name, "protocol": proto.name, "lpf_rate": args.lpf_rate,

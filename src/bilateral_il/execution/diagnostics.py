@@ -161,25 +161,27 @@ def median_fidelity(rows: Sequence[dict], key: str) -> float | None:
 
 
 def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequence[str] = ("conv", "fb"),
-                    settings: Any = None) -> list[ReplayRow]:  # fmt: skip
+                    settings: Any = None, task: Any = None) -> list[ReplayRow]:  # fmt: skip
     """Replay every demonstration's own S and M through the runner (its height, its seed).
 
     ``episodes`` need ``paper_height_mm`` and ``seed`` in their meta (collect writes
     both); ``references`` are the checkpoint's (or :func:`~bilateral_il.evaluation.
     fidelity.references_by_height`'s) per-height references of the strict rule.
     ``settings`` is a :class:`~bilateral_il.execution.runner.RunSettings` whose command
-    is replaced by each of ``commands`` (default: the runner's defaults).
+    is replaced by each of ``commands`` (default: ``task``'s, the runner's defaults for the
+    arcs); ``task`` (a :class:`~bilateral_il.tasks.Task`, default the arcs) judges the runs.
     """
     from dataclasses import replace
 
-    from bilateral_il.execution.outputs import run_metrics
-    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.execution.runner import run_autonomous
     from bilateral_il.task import HeightSchedule
+    from bilateral_il.tasks import get_task
 
     eps = [e for e in episodes if "paper_height_mm" in e.meta and "seed" in e.meta]
     if not eps:
         raise ValueError("no episode has paper_height_mm and seed in its metadata")
-    base = settings or RunSettings()
+    task = task or get_task()
+    base = settings or task.run_settings()
     duration = min(base.duration_s, min(len(e.columns["observation.state"]) for e in eps) / 1000.0)
     out = []
     for c in commands:
@@ -189,7 +191,7 @@ def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequenc
         )
         res = run_autonomous(policy, [HeightSchedule.constant(float(e.meta["paper_height_mm"])) for e in eps],
                              [int(e.meta["seed"]) for e in eps], st)  # fmt: skip
-        rows = [run_metrics(r, st.task, references) for r in res]
+        rows = [task.judge(r, references) for r in res]
         out.append(ReplayRow(c, len(rows), int(sum(r["success"] for r in rows)),
                              int(sum(r["loose"]["success"] for r in rows)),
                              median_fidelity(rows, "theta1_period_ratio"),

@@ -15,12 +15,11 @@ from bilateral_il.io import content_key, read_keyed_json, write_json_atomic
 
 
 def stage_diagnostics(
-    out: Path, data: Path, data_hash: str, settings: Any, models: Sequence[str]
+    out: Path, data: Path, data_hash: str, settings: Any, models: Sequence[str], task: str = "arcs"
 ) -> dict[str, Any]:
     """The replay baseline (``OUT/diagnostics/replay.json``, reused while the dataset, the run
     settings and the metrics are unchanged) and the step slopes of ``OUT/models/<name>``."""
     from bilateral_il.datasets import load_dataset
-    from bilateral_il.evaluation.fidelity import references_by_height
     from bilateral_il.execution.diagnostics import replay_baseline, step_slopes
     from bilateral_il.execution.outputs import METRICS_VERSION
     from bilateral_il.policies.policy import load_policy
@@ -32,10 +31,12 @@ def stage_diagnostics(
     if old_key == key:
         replay = payload["rows"]
     else:
-        refs = references_by_height(
-            [e.columns for e in ds.episodes], [e.meta["paper_height_mm"] for e in ds.episodes]
-        )
-        replay = [r.to_dict() for r in replay_baseline(ds.episodes, refs, ("conv", "fb"), settings)]
+        from bilateral_il.tasks import get_task
+        from bilateral_il.tasks.base import references_of
+
+        t = get_task(task)
+        refs = references_of({"references": t.references(ds.episodes), "task": t.to_dict()})
+        replay = [r.to_dict() for r in replay_baseline(ds.episodes, refs, ("conv", "fb"), settings, t)]
         path.parent.mkdir(parents=True, exist_ok=True)
         write_json_atomic(path, {"key": key, "rows": replay})
     slopes = {}

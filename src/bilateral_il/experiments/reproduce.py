@@ -705,7 +705,7 @@ def reproduce(
     clips = _stage_clips(out, preset, times, workers) if video else []
     diagnostics = stage_diagnostics(out, data, data_hash, run_settings(preset.run_duration_s, "conv",
                                                                        task=preset.task),
-                                    sorted(hashes))  # fmt: skip
+                                    sorted(hashes), task=preset.task)  # fmt: skip
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:

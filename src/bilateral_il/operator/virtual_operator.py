@@ -88,6 +88,16 @@ class OperatorConfig:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    @staticmethod
+    def operator_class() -> type:
+        """The operator class these ranges configure (a task's own config names its own)."""
+        return VirtualOperator
+
+
+def operator_class(config: OperatorConfig) -> type:
+    """The :class:`VirtualOperator` (sub)class that ``config`` configures."""
+    return config.operator_class()
+
 
 @dataclass(frozen=True)
 class TrialParams:

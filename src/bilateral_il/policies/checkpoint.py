@@ -137,7 +137,7 @@ def load_checkpoint(path: str | os.PathLike[str]) -> tuple[BilateralModel, dict[
     except RuntimeError as exc:  # a dtype torch cannot copy from (a crafted header)
         raise UserError(f"{weights} does not match the model in {CONFIG_FILE} ({_short(exc)})") from None
     norm = NormStats.from_dict(check_normalization(config.get("normalization"), folder / CONFIG_FILE))
-    check_references(config.get("references"), folder / CONFIG_FILE)
+    check_references(config.get("references"), folder / CONFIG_FILE, config)
     check_period(config, folder / CONFIG_FILE)
     for name in ("s_mean", "s_std", "m_mean", "m_std"):
         buf = getattr(model, name).to(torch.float64).numpy()
@@ -173,14 +173,16 @@ def check_normalization(d: Any, where: Path) -> dict[str, list[float]]:
     return out
 
 
-def check_references(raw: Any, where: Path) -> None:
+def check_references(raw: Any, where: Path, config: dict[str, Any] | None = None) -> None:
     """The ``references`` block of ``config.json``: null, or paper height (mm, a number in
-    the task's range) -> a demonstration reference; anything else is one line (UserError)."""
-    from bilateral_il.evaluation.fidelity import Reference
+    the task's range) -> a demonstration reference of the checkpoint's task (its
+    :meth:`~bilateral_il.tasks.Task.reference_from_dict`); anything else is one line (UserError)."""
+    from bilateral_il.tasks import get_task, task_of_checkpoint
 
     if raw is None:
         return
     require(isinstance(raw, dict), f"{where}: field 'references' must be an object or null")
+    task = get_task(task_of_checkpoint(config or {}, where))
     for key, value in raw.items():
         try:
             height = float(key)
@@ -189,12 +191,7 @@ def check_references(raw: Any, where: Path) -> None:
         require(np.isfinite(height) and 0 < height < 1000,
                 f"{where}: references key {str(key)[:40]!r} is not a paper height in mm")  # fmt: skip
         try:
-            require(isinstance(value, dict), "")
-            Reference.from_dict(value)
-            require(all(is_finite_number(v) for k, v in value.items() if k != "cycle" and v is not None), "")
-            cycle = value.get("cycle", [])
-            require(isinstance(cycle, list) and all(isinstance(p, list) and len(p) == 3 for p in cycle), "")
-            require(all(is_finite_number(v) for p in cycle for v in p), "")
+            task.reference_from_dict(value)
         except (UserError, TypeError, ValueError, KeyError, AttributeError, OverflowError):
             shown = str(key)[:40]
             raise UserError(f"{where}: references[{shown!r}] is not a demonstration reference") from None

@@ -76,10 +76,9 @@ class LeRobotACTPolicy:
 
     @property
     def references(self) -> dict[float, Any]:
-        from bilateral_il.evaluation.fidelity import Reference
+        from bilateral_il.tasks.base import references_of
 
-        raw = self.meta.get("references") or {}
-        return {float(h): Reference.from_dict(d) for h, d in raw.items()}
+        return references_of(self.checkpoint_config)
 
     def reset(self, batch_size: int) -> None:
         require(batch_size >= 1, f"batch_size must be >= 1, got {batch_size}")

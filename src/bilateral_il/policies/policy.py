@@ -46,10 +46,9 @@ class Policy:
     @property
     def references(self) -> dict[float, Any]:
         """The demonstrations' references per paper height (mm) stored at training, or {}."""
-        from bilateral_il.evaluation.fidelity import Reference
+        from bilateral_il.tasks.base import references_of
 
-        raw = self.checkpoint_config.get("references") or {}
-        return {float(h): Reference.from_dict(d) for h, d in raw.items()}
+        return references_of(self.checkpoint_config)
 
     @property
     def period_steps(self) -> int:

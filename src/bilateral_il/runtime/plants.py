@@ -137,14 +137,16 @@ class SimTeleopPlant(_SimPlant):
                      "truth.stylus_tip_m")  # fmt: skip
 
     def __init__(self, schedule: HeightSchedule, seed: int, settings, steps: int) -> None:
-        from bilateral_il.operator.virtual_operator import VirtualOperator, draw_trials
+        from bilateral_il.operator.virtual_operator import draw_trials, operator_class
         from bilateral_il.sim.world import TouchWorld
 
         super().__init__(schedule, steps)
         self.world = TouchWorld(1, settings.sim)
         trials = draw_trials(settings.operator, [seed])
         h0 = np.array([schedule.height_m_at(0.0)])
-        self.operator = VirtualOperator(trials, h0, settings.operator, settings.task, CONTROL_PERIOD_S)
+        self.operator = operator_class(settings.operator)(
+            trials, h0, settings.operator, settings.task, CONTROL_PERIOD_S
+        )
         self.trial = trials.episode(0)
         theta0 = self.operator.start_theta()
         self.world.reset(theta0, h0, seeds=[seed])

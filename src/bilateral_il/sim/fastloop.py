@@ -394,6 +394,8 @@ def _check_loop(ufunc: np.ufunc, fn: int, data: int) -> None:
 def unsupported_reason(settings, schedules) -> str | None:
     """Why the compiled loop cannot run these settings (None: it can)."""
     op = settings.operator
+    if type(op) is not OperatorConfig:  # a task's own demonstrator (e.g. the letter's)
+        return f"the {type(op).__name__} operator"
     if op.modulation_frac > 0 or op.correction_phase_gain_1_s > 0 or op.correction_amp_gain_1_s > 0:
         return "human-like operator options"
     if op.dart_force_n > 0 or op.dart_slave_torque_nm > 0:

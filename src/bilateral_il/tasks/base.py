@@ -102,9 +102,27 @@ class Task:
     # -- references and judge ----------------------------------------------------------------
     def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
         """The demonstrations' references per training height (None without ground truth)."""
-        from bilateral_il.training.provenance import demonstration_references
+        from bilateral_il.training.provenance import arc_references
 
-        return demonstration_references(episodes, self.geometry())
+        return arc_references(episodes, self.geometry())
+
+    def reference_from_dict(self, d: Mapping[str, Any]):
+        """One stored reference (a value of ``config.json`` ``references``) as the judge takes
+        it; ValueError, TypeError or KeyError if it is not one (the checkpoint says so in one
+        line). The arcs: a :class:`~bilateral_il.evaluation.fidelity.Reference`."""
+        from bilateral_il.errors import is_finite_number
+        from bilateral_il.evaluation.fidelity import Reference
+
+        if not isinstance(d, Mapping):
+            raise TypeError("a reference is an object")
+        ref = Reference.from_dict(d)
+        if not all(is_finite_number(v) for k, v in d.items() if k != "cycle" and v is not None):
+            raise ValueError("reference figures must be finite numbers")
+        cycle = d.get("cycle", [])
+        if not (isinstance(cycle, list) and all(isinstance(p, list) and len(p) == 3 for p in cycle)
+                and all(is_finite_number(v) for p in cycle for v in p)):  # fmt: skip
+            raise ValueError("cycle must be a list of finite (θ1, θ2, θ3) triples")
+        return ref
 
     def summarize(self, record: Mapping[str, Any]) -> dict:
         """A demonstration's summary (the bilateral goals, success, closest approaches)."""
@@ -256,6 +274,13 @@ def task_of_checkpoint(config: Mapping[str, Any], where: Any = "checkpoint") -> 
         raise UserError(f"{where}: config.json 'task' must be {{'name': ..., 'description': ...}}, "
                         f"got {block!r}")  # fmt: skip
     return name
+
+
+def references_of(config: Mapping[str, Any], where: Any = "checkpoint") -> dict[float, Any]:
+    """A checkpoint's ``references`` by paper height (mm), as its task's judge takes them."""
+    raw = config.get("references") or {}
+    task = get_task(task_of_checkpoint(config, where))
+    return {float(h): task.reference_from_dict(d) for h, d in raw.items()}
 
 
 def check_same_task(requested: str | None, learned: str, model: Any) -> str:

@@ -18,7 +18,11 @@ import numpy as np
 from bilateral_il import __version__
 from bilateral_il.control import ControllerConfig, FourChannelBilateral, LinkConfig
 from bilateral_il.errors import UserError
-from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
+from bilateral_il.operator.virtual_operator import (
+    OperatorConfig,
+    draw_trials,
+    operator_class,
+)
 from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS
 from bilateral_il.sim.world import SimConfig, TouchWorld
 from bilateral_il.task import DrawingTask, HeightSchedule
@@ -148,7 +152,7 @@ def run_teleop(
     ctrl = FourChannelBilateral(s.controller, b, s.link)
     trials = draw_trials(s.operator, seeds)
     heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
-    op = VirtualOperator(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
+    op = operator_class(s.operator)(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
     theta0 = op.start_theta() if start is None else np.asarray(start.theta, dtype=float)
     world.reset(theta0, heights0, seeds=seeds)
     ctrl.reset(theta0, theta0)

@@ -35,16 +35,25 @@ def task_block(episodes: Sequence[Any]) -> dict[str, Any]:
 def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
     """What the demonstrations did, per paper height, for the strict success rule of runs.
 
-    :class:`~bilateral_il.evaluation.fidelity.Reference` per height of every episode with
-    ground truth (``truth.*``) and ``paper_height_mm`` in its meta (train and validation
-    episodes alike: both are demonstrations of the task), keyed by the height as a string;
-    None when no episode has them (e.g. synthetic data). Stored in the checkpoint so that
-    ``bilateral-il run`` can judge a run without the dataset. A height where no
-    demonstration touched the paper is a :class:`UserError` naming it (never a silent None:
-    runs would then be judged by the loose rule).
+    The references of the episodes' task (:meth:`bilateral_il.tasks.Task.references`; the
+    arcs': :func:`arc_references`), keyed by the height as a string; None when no episode
+    has ground truth. Stored in the checkpoint so that ``bilateral-il run`` can judge a run
+    without the dataset.
+    """
+    from bilateral_il.tasks import task_for_episodes
+
+    return task_for_episodes(episodes).references(episodes)
+
+
+def arc_references(episodes: Sequence[Any], geometry: Any = None) -> dict[str, dict] | None:
+    """The arcs' references: :class:`~bilateral_il.evaluation.fidelity.Reference` per height
+    of every episode with ground truth (``truth.*``) and ``paper_height_mm`` in its meta
+    (train and validation episodes alike: both are demonstrations of the task); None when
+    no episode has them (e.g. synthetic data). A height where no demonstration touched the
+    paper is a :class:`UserError` naming it (never a silent None: runs would then be judged
+    by the loose rule).
     """
     from bilateral_il.evaluation.fidelity import references_by_height
-    from bilateral_il.tasks import task_for_episodes
 
     need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
     usable = [
@@ -56,9 +65,7 @@ def demonstration_references(episodes: Sequence[Any]) -> dict[str, dict] | None:
         return None
     try:
         refs = references_by_height(
-            [e.columns for e in usable],
-            [e.meta["paper_height_mm"] for e in usable],
-            task=task_for_episodes(usable).geometry(),
+            [e.columns for e in usable], [e.meta["paper_height_mm"] for e in usable], task=geometry
         )
     except ValueError as exc:  # a height where no demonstration touched the paper
         raise UserError(
