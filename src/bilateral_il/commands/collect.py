@@ -123,6 +123,6 @@ def run(args: argparse.Namespace) -> int:
     ok = sum(s["all_goals_met"] for s in summaries)
     print(
         f"collected {len(summaries)} episodes into {args.out} in {time.perf_counter() - t0:.1f} s; "
-        f"{ok}/{len(summaries)} meet every 4ch goal and pass A and B"
+        f"{ok}/{len(summaries)} meet every 4ch goal and {task.success_text}"
     )
     return 0

@@ -60,6 +60,9 @@ class Task:
     #: Height schedules of ``reproduce``'s sudden-change runs (``"45,31@6"``: 45 mm, then
     #: 31 mm from 6 s); none by default.
     sudden_schedules: ClassVar[tuple[str, ...]] = ()
+    #: What a successful demonstration does, for collect's summary ("... meet every 4ch goal
+    #: and pass A and B").
+    success_text: ClassVar[str] = "pass A and B"
 
     # -- the world ---------------------------------------------------------------------------
     def geometry(self):
@@ -129,6 +132,10 @@ class Task:
         from bilateral_il.teleop.episode import summarize
 
         return summarize(record, self.geometry())
+
+    def progress_text(self, summary: Mapping[str, Any]) -> str:
+        """The task's figure in collect's line per demonstration (the arcs: A and B passes)."""
+        return f"A/B passes {summary['passes_a']}/{summary['passes_b']}"
 
     def judge(self, result, references=None) -> dict:
         """Strict and loose success of an autonomous run, its fidelity and variances."""

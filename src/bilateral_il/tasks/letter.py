@@ -9,10 +9,10 @@ shown.
 impedance, descent, force regulation on what is felt, reaction delay, tremor), whose
 intended point follows the letter instead of the swing: from the start point it writes
 :func:`letter_path` (a bar to the right that bends up into a counter-clockwise loop, over
-the bar's start and down to the lower right, 2a + 1.6πa long with the loop radius a =
-``size_m``) in ``period_s`` seconds (drawn per trial) on a minimum-jerk time law, then
-holds the pen still on the paper at the end point until the episode ends. The letter's
-x axis is the desk's +y (the joint-1 swing), its y axis the desk's −x.
+the bar and down to the left, (1.6 + 1.6π)a long with the loop radius a = ``size_m``) in
+``period_s`` seconds (drawn per trial) on a minimum-jerk time law, then holds the pen still
+on the paper at the end point until the episode ends. The letter's x axis is the desk's
++y (the joint-1 swing), its y axis the desk's −x.
 
 **The judge** (ground truth, :func:`judge_letter`): the *ink path* is the pen tip in contact
 from the first touchdown; the *stroke* ends at the last frame the tip moves faster than
@@ -77,12 +77,12 @@ def letter_path(size_m: float, points: int = 2001) -> np.ndarray:
     """The "e" as ``(points, 2)`` positions [m] from its start, equally spaced in arc length.
 
     Curvature 0 along a bar of length 1.2a, rising linearly to 1/a over 0.4a (a smooth
-    turn, no corner), then a loop of curvature 1/a turning 1.6π: the loop passes over the
-    bar's start and ends below and to the right of it.
+    turn of 0.2 rad, no corner), then a loop of curvature 1/a turning 1.6π more; the
+    letter is (1.6 + 1.6π)a long and turns 1.6π + 0.2 rad counter-clockwise in all.
     """
     a = float(size_m)
     bar, ramp = 1.2 * a, 0.4 * a
-    loop = 1.6 * np.pi * a + ramp / 2  # the ramp turns ramp / (2a); the rest of 1.6π + that
+    loop = 1.6 * np.pi * a  # at curvature 1/a: 1.6π after the ramp's own turn of ramp / (2a)
     length = bar + ramp + loop
     s = np.linspace(0.0, length, 20001)
     kappa = np.clip((s - bar) / ramp, 0.0, 1.0) / a
@@ -308,6 +308,7 @@ class LetterTask(Task):
     dev_heights_mm = DEV_HEIGHTS_MM
     test_heights_mm = TEST_HEIGHTS_MM
     sudden_schedules = ("45,31@4", "70,45@4")
+    success_text = "write the letter in contact"
 
     def operator_config(self) -> OperatorConfig:
         return LetterOperatorConfig()
@@ -347,6 +348,10 @@ class LetterTask(Task):
         out.update(success=j["success"], reason=j["reason"], passes_a=0, passes_b=0, strokes=0,
                    letter=j["fidelity"], all_goals_met=bool(goals and j["success"]))  # fmt: skip
         return out
+
+    def progress_text(self, summary: Mapping[str, Any]) -> str:
+        f = summary["letter"]
+        return f"ink {f['ink_length_mm']:.0f} mm in {f['duration_s']:.1f} s"
 
     def reference_from_dict(self, d: Mapping[str, Any]) -> dict:
         """A stored letter reference (``config.json``), checked (ValueError if unusable)."""

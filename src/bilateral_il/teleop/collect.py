@@ -175,8 +175,7 @@ def collect(
                     f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad'] or float('nan'):.4f} rad, "
                     f"force-sum {m['force_sum_ratio'] or float('nan'):.3f}, RFOB "
                     f"{m['rfob_rel_error'] or float('nan'):.3f}, contact "
-                    f"{m['contact_fraction'] or 0:.2f}, A/B passes "
-                    f"{summary['passes_a']}/{summary['passes_b']}"
+                    f"{m['contact_fraction'] or 0:.2f}, {task.progress_text(summary)}"
                     f"{'' if summary['all_goals_met'] else '  (goal missed: ' + summary['reason'] + ')'}"
                 )
 

@@ -1,0 +1,104 @@
+"""The letter task: its path, its judge, and demonstrations that pass their own rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bilateral_il.execution.diagnostics import replay_baseline
+from bilateral_il.tasks import get_task
+from bilateral_il.tasks.base import references_of
+from bilateral_il.tasks.letter import (
+    LetterOperatorConfig,
+    discrete_frechet,
+    judge_letter,
+    letter_path,
+    stroke,
+)
+from bilateral_il.teleop.collect import collect
+
+
+def test_letter_path_is_smooth_and_as_long_as_designed():
+    a = 0.012
+    p = letter_path(a)
+    seg = np.diff(p, axis=0)
+    length = np.linalg.norm(seg, axis=1).sum()
+    assert length == pytest.approx((1.6 + 1.6 * np.pi) * a, rel=1e-3)
+    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+    assert heading[-1] - heading[0] == pytest.approx(1.6 * np.pi + 0.2, abs=0.01)  # loop + the ramp's turn
+    assert np.max(np.abs(np.diff(heading))) < 0.01  # no corner anywhere
+    assert np.all(np.diff(heading) >= -1e-9)  # it only ever turns one way (counter-clockwise)
+
+
+def test_discrete_frechet_distance():
+    t = np.linspace(0, 1, 50)
+    p = np.stack([t, np.sin(3 * t)], axis=-1)
+    assert discrete_frechet(p, p) == 0.0
+    assert discrete_frechet(p, p + [0.0, 0.25]) == pytest.approx(0.25)
+    # a path walked backwards is far in the Fréchet sense though its points are the same
+    assert discrete_frechet(p, p[::-1]) > 0.9
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    from bilateral_il.datasets import load_dataset
+
+    out = tmp_path_factory.mktemp("letter") / "data"
+    collect(str(out), [70.0, 19.0], 2, 13.0, 0, quiet=True, task=get_task("letter"))
+    return load_dataset(out)
+
+
+def test_demonstrations_pass_their_own_rule_and_replay(demos):
+    task = get_task("letter")
+    assert demos.info["bilateral_il"]["task"] == "letter"
+    assert demos.tasks == [task.description]
+    refs = references_of({"references": task.references(demos.episodes), "task": task.to_dict()})
+    assert sorted(refs) == [19.0, 70.0]
+    for e in demos.episodes:
+        j = judge_letter(e.columns, refs[e.meta["paper_height_mm"]], 0.05)
+        assert j["success"], j["reason"]
+        assert j["fidelity"]["frechet_mm"] < 2.0
+        # the arcs' judge sees no strokes through A and B in a letter
+        assert not get_task("arcs").summarize(e.columns)["success"]
+    # the demonstrations' own S and M through the runner write the letter too (conv and fb)
+    rows = replay_baseline(demos.episodes, refs, ("conv", "fb"), task=task)
+    assert [(r.command, r.strict) for r in rows] == [("conv", 4), ("fb", 4)]
+
+
+def test_the_judge_names_what_a_run_lacks(demos):
+    task = get_task("letter")
+    refs = references_of({"references": task.references(demos.episodes), "task": task.to_dict()})
+    rec = dict(demos.episodes[0].columns)
+    ref = refs[70.0]
+    st = stroke(rec, 0.05)
+    td = int(np.flatnonzero(rec["truth.contact_force_n"][:, 0] > 0.05)[0])
+    # the pen lifted for 1 s in the middle of the stroke
+    lifted = dict(rec)
+    f = rec["truth.contact_force_n"].copy()
+    f[td + 2000 : td + 3000] = 0.0
+    lifted["truth.contact_force_n"] = f
+    j = judge_letter(lifted, ref, 0.05)
+    assert not j["success"] and "in contact" in j["reason"] and not j["loose"]["success"]
+    # the same letter, half as big (about the start point): far from the demonstrated path
+    small = dict(rec)
+    tip = rec["truth.pen_tip_m"].copy()
+    tip[td:, :2] = tip[td, :2] + 0.5 * (tip[td:, :2] - tip[td, :2])
+    small["truth.pen_tip_m"] = tip
+    j = judge_letter(small, ref, 0.05)
+    assert not j["success"] and "Fréchet" in j["reason"] and j["fidelity"]["frechet_mm"] > 4.0
+    # a safety stop fails whatever was written
+    j = judge_letter(rec, ref, 0.05, stop_reason="torque saturation")
+    assert not j["success"] and j["reason"].startswith("stopped: torque saturation")
+    assert st.duration_s == pytest.approx(ref["duration_s"], rel=0.1)
+
+
+def test_letter_options_and_bad_references():
+    task = get_task("letter")
+    s = task.teleop_settings({"size_m": 0.01})
+    assert isinstance(s.operator, LetterOperatorConfig) and s.operator.size_m == 0.01
+    from bilateral_il.errors import UserError
+
+    with pytest.raises(UserError, match="size_m must be between"):
+        task.teleop_settings({"size_m": 0.5})
+    with pytest.raises(ValueError, match="path_m"):
+        task.reference_from_dict({"path_m": [[0, 0]], "duration_s": 6.0, "length_m": 0.08})
