@@ -24,8 +24,8 @@ LAYERS: dict[str, int] = {
     "gl": 0, "progress": 0,
     # 1: pure numpy building blocks
     "control": 1, "devices": 1, "evaluation": 1,
-    # 2: simulation, operator, data files, figures
-    "sim": 2, "operator": 2, "datasets": 2, "plots": 2,
+    # 2: simulation, operator, data files, figures, tasks (world, demonstrator, judge)
+    "sim": 2, "operator": 2, "datasets": 2, "plots": 2, "tasks": 2,
     # 3-4: models and videos of records (render: sim, datasets), then training
     "policies": 3, "render": 3, "training": 4,
     # 5-7: the loops: autonomous execution, the two-rate runtime, teleoperation and collection

@@ -16,6 +16,7 @@ from bilateral_il.tasks.letter import (
     stroke,
 )
 from bilateral_il.teleop.collect import collect
+from bilateral_il.teleop.loop import TeleopSettings
 
 
 def test_letter_path_is_smooth_and_as_long_as_designed():
@@ -94,11 +95,11 @@ def test_the_judge_names_what_a_run_lacks(demos):
 
 def test_letter_options_and_bad_references():
     task = get_task("letter")
-    s = task.teleop_settings({"size_m": 0.01})
+    s = TeleopSettings.for_task(task, {"size_m": 0.01})
     assert isinstance(s.operator, LetterOperatorConfig) and s.operator.size_m == 0.01
     from bilateral_il.errors import UserError
 
     with pytest.raises(UserError, match="size_m must be between"):
-        task.teleop_settings({"size_m": 0.5})
+        TeleopSettings.for_task(task, {"size_m": 0.5})
     with pytest.raises(ValueError, match="path_m"):
         task.reference_from_dict({"path_m": [[0, 0]], "duration_s": 6.0, "length_m": 0.08})

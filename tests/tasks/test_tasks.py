@@ -25,13 +25,13 @@ def test_the_arcs_are_the_pipeline_of_before():
     for name, proto in PROTOCOLS.items():
         assert arcs.protocol(name) == proto  # the same heights and run seeds
     # the settings every command builds are the defaults the commands used before
-    assert arcs.teleop_settings(duration_s=13.0) == TeleopSettings()
-    assert arcs.run_settings(command="fb") == RunSettings(command="fb")
-    assert arcs.teleop_settings({"modulation_frac": 0.05}).operator.modulation_frac == 0.05
+    assert TeleopSettings.for_task(arcs, duration_s=13.0) == TeleopSettings()
+    assert RunSettings.for_task(arcs, command="fb") == RunSettings(command="fb")
+    assert TeleopSettings.for_task(arcs, {"modulation_frac": 0.05}).operator.modulation_frac == 0.05
 
 
 def test_unknown_names_and_bad_tasks_are_one_line():
-    with pytest.raises(UserError, match="unknown task 'wipe'; choose one of arcs"):
+    with pytest.raises(UserError, match="unknown task 'wipe'; choose one of arcs, letter"):
         get_task("wipe")
     with pytest.raises(UserError, match="unknown split"):
         get_task().heights_mm("validation")

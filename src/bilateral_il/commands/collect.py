@@ -84,9 +84,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bilateral_il.operator.virtual_operator import OperatorConfig
     from bilateral_il.sim.world import SimConfig
     from bilateral_il.teleop.collect import parse_options
+    from bilateral_il.teleop.loop import TeleopSettings
 
     t0 = time.perf_counter()
     task = task_from_args(args)
@@ -111,9 +111,14 @@ def run(args: argparse.Namespace) -> int:
     if servo_tick(args) == "python" and args.device == "sim-realtime":
         raise UserError("collect --device sim-realtime runs the C tick only; "
                         "--servo python is for teleop and run")  # fmt: skip
-    build_config(OperatorConfig, args.operator_option)  # the options' own checks, one line each
-    settings = task.teleop_settings(
-        parse_options(args.operator_option, OperatorConfig), duration_s=args.duration_s, sim=sim, link=link
+    operator_type = type(task.operator_config())  # the task's demonstrator: its own fields too
+    build_config(operator_type, args.operator_option)  # the options' own checks, one line each
+    settings = TeleopSettings.for_task(
+        task,
+        parse_options(args.operator_option, operator_type),
+        duration_s=args.duration_s,
+        sim=sim,
+        link=link,
     )
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,

@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     rows: list[dict] = []
     t0 = time.perf_counter()
     for c in commands:
-        settings = task.run_settings(duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
+        settings = RunSettings.for_task(task, duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
                                      command_hold=args.command_hold,
                                      policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))

@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
     check_compatible(args.command, policy.kind)
     sim, link = realism_settings(args, RunSettings().sim)
     out = check_output_dir(args.out, args.overwrite, kind="run", inputs={"--model": args.model})
-    settings = task.run_settings(
+    settings = RunSettings.for_task(
+        task,
         duration_s=args.duration_s,
         command=args.command,
         lpf_k=args.lpf_k,

@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     from bilateral_il.sim.world import SimConfig
 
     sim, link = realism_settings(args, SimConfig())
-    settings = task.teleop_settings(duration_s=args.duration_s, sim=sim, link=link)
+    settings = TeleopSettings.for_task(task, duration_s=args.duration_s, sim=sim, link=link)
     viewer = open_viewer(args)
     if args.device != "sim":
         return _run_realtime(args, schedule, out, settings)

@@ -29,9 +29,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
+from bilateral_il.errors import UserError
 from bilateral_il.evaluation.metrics import (
     amplitude_and_mean,
     contact_mask,
@@ -488,3 +490,31 @@ def strict_success(
         (),
         fid,
     )
+
+
+def arc_references(episodes: Sequence[Any], geometry: DrawingTask | None = None) -> dict[str, dict] | None:
+    """The arcs' references: :class:`~bilateral_il.evaluation.fidelity.Reference` per height
+    of every episode with ground truth (``truth.*``) and ``paper_height_mm`` in its meta
+    (train and validation episodes alike: both are demonstrations of the task); None when
+    no episode has them (e.g. synthetic data). A height where no demonstration touched the
+    paper is a :class:`UserError` naming it (never a silent None: runs would then be judged
+    by the loose rule).
+    """
+    need = ("truth.theta_s", "truth.contact_force_n", "truth.pen_tip_m")
+    usable = [
+        e
+        for e in episodes
+        if all(c in e.columns for c in need) and "paper_height_mm" in getattr(e, "meta", {})
+    ]
+    if not usable:
+        return None
+    try:
+        refs = references_by_height(
+            [e.columns for e in usable], [e.meta["paper_height_mm"] for e in usable], task=geometry
+        )
+    except ValueError as exc:  # a height where no demonstration touched the paper
+        raise UserError(
+            f"{exc}: the strict success rule has no reference there; collect longer or more "
+            "demonstrations at that height (or leave it out of the dataset)"
+        ) from None
+    return {f"{h:g}": r.to_dict() for h, r in refs.items()}

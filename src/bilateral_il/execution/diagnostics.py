@@ -173,7 +173,7 @@ def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequenc
     """
     from dataclasses import replace
 
-    from bilateral_il.execution.runner import run_autonomous
+    from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.task import HeightSchedule
     from bilateral_il.tasks import get_task
 
@@ -181,7 +181,7 @@ def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequenc
     if not eps:
         raise ValueError("no episode has paper_height_mm and seed in its metadata")
     task = task or get_task()
-    base = settings or task.run_settings()
+    base = settings or RunSettings.for_task(task)
     duration = min(base.duration_s, min(len(e.columns["observation.state"]) for e in eps) / 1000.0)
     out = []
     for c in commands:

@@ -108,6 +108,14 @@ class RunSettings:
             )
         self.policy_latency_ms = int(lat)
 
+    @classmethod
+    def for_task(cls, task, **fields) -> RunSettings:
+        """The settings of ``task`` (a :class:`~bilateral_il.tasks.Task`): start poses drawn
+        like its demonstrations', its geometry, its world (``sim`` through the task's
+        :meth:`~bilateral_il.tasks.Task.sim_config`); ``fields`` are passed on."""
+        fields["sim"] = task.sim_config(fields.get("sim") or SimConfig())
+        return cls(task=task.geometry(), start=task.operator_config(), **fields)
+
     def check_period(self, period_steps: int) -> None:
         """Refuse a policy latency that is not shorter than the policy period (in 1 ms steps)."""
         if self.policy_latency_ms >= period_steps:

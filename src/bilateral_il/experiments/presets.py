@@ -43,9 +43,10 @@ def run_settings(duration_s: float, command: str, condition: dict[str, Any] | No
     """The reproduction's :class:`RunSettings` of ``task`` for ``command``, changed by a
     robustness condition."""
     from bilateral_il.control import LinkConfig
+    from bilateral_il.execution.runner import RunSettings
     from bilateral_il.tasks import get_task
 
-    s = get_task(task).run_settings(duration_s=duration_s, command=command)
+    s = RunSettings.for_task(get_task(task), duration_s=duration_s, command=command)
     if not condition:
         return s
     run_keys = ("delay_ms", "policy_latency_ms")

@@ -142,11 +142,12 @@ def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tupl
     from bilateral_il.datasets import is_dataset
     from bilateral_il.tasks import get_task
     from bilateral_il.teleop.collect import collect
+    from bilateral_il.teleop.loop import TeleopSettings
 
     data = out / "data"
     marker = out / "data.json"
     task = get_task(p.task)
-    settings = asdict(task.teleop_settings(duration_s=p.demo_duration_s))
+    settings = asdict(TeleopSettings.for_task(task, duration_s=p.demo_duration_s))
     what = {
         "heights_mm": list(p.train_heights_mm),
         "trials_per_height": p.trials_per_height,

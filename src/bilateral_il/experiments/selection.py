@@ -119,7 +119,7 @@ def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: 
 
 
 def _rows_at(policy: Any, selection: Selection, references: Any, envs: list[tuple[float, int]]) -> list[dict]:
-    from bilateral_il.execution.runner import run_autonomous
+    from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.task import HeightSchedule
     from bilateral_il.tasks import get_task
 
@@ -130,7 +130,7 @@ def _rows_at(policy: Any, selection: Selection, references: Any, envs: list[tupl
     require(set(commands) <= set(served), f"{policy.kind} runs with {', '.join(served)} only, not {commands}")
     rows = []
     for c in commands:
-        st = task.run_settings(duration_s=selection.duration_s, command=c)
+        st = RunSettings.for_task(task, duration_s=selection.duration_s, command=c)
         res = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
         rows += [{**task.judge(r, references), "command": c} for r in res]
     return rows

@@ -210,7 +210,7 @@ def trial_job(job: dict) -> dict:
     """Train one configuration and score it on the dev protocol; runs in a worker."""
     import torch
 
-    from bilateral_il.execution.runner import run_autonomous
+    from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.experiments.reproduce import require_strict
     from bilateral_il.policies.policy import load_policy
     from bilateral_il.task import HeightSchedule
@@ -226,7 +226,7 @@ def trial_job(job: dict) -> dict:
         policy = load_policy(tmp)
     envs = [(h, job["dev_seed0"] + k) for h in job["dev_heights_mm"] for k in range(job["dev_seeds"])]
     task = get_task(job.get("task"))
-    settings = task.run_settings(duration_s=job["run_duration_s"], command=job["command"])
+    settings = RunSettings.for_task(task, duration_s=job["run_duration_s"], command=job["command"])
     results = run_autonomous(
         policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], settings
     )

@@ -105,7 +105,7 @@ class Task:
     # -- references and judge ----------------------------------------------------------------
     def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
         """The demonstrations' references per training height (None without ground truth)."""
-        from bilateral_il.training.provenance import arc_references
+        from bilateral_il.evaluation.fidelity import arc_references
 
         return arc_references(episodes, self.geometry())
 
@@ -129,7 +129,7 @@ class Task:
 
     def summarize(self, record: Mapping[str, Any]) -> dict:
         """A demonstration's summary (the bilateral goals, success, closest approaches)."""
-        from bilateral_il.teleop.episode import summarize
+        from bilateral_il.evaluation.demonstrations import summarize
 
         return summarize(record, self.geometry())
 
@@ -139,33 +139,9 @@ class Task:
 
     def judge(self, result, references=None) -> dict:
         """Strict and loose success of an autonomous run, its fidelity and variances."""
-        from bilateral_il.execution.outputs import run_metrics
+        from bilateral_il.evaluation.runs import run_metrics
 
         return run_metrics(result, self.geometry(), references)
-
-    # -- settings ----------------------------------------------------------------------------
-    def teleop_settings(self, operator_options: Mapping[str, Any] | None = None, **fields):
-        """:class:`~bilateral_il.teleop.loop.TeleopSettings` of this task.
-
-        ``operator_options`` (the user's ``--operator-option`` values) go over
-        :meth:`operator_config`; ``fields`` (duration, sim, link, ...) are passed on, the
-        ``sim`` through :meth:`sim_config`.
-        """
-        from bilateral_il.sim.world import SimConfig
-        from bilateral_il.teleop.loop import TeleopSettings
-
-        operator = _replace(self.operator_config(), operator_options or {})
-        fields["sim"] = self.sim_config(fields.get("sim") or SimConfig())
-        return TeleopSettings(operator=operator, task=self.geometry(), **fields)
-
-    def run_settings(self, **fields):
-        """:class:`~bilateral_il.execution.runner.RunSettings` of this task (start poses
-        drawn like its demonstrations', its world and geometry)."""
-        from bilateral_il.execution.runner import RunSettings
-        from bilateral_il.sim.world import SimConfig
-
-        fields["sim"] = self.sim_config(fields.get("sim") or SimConfig())
-        return RunSettings(task=self.geometry(), start=self.operator_config(), **fields)
 
     def to_dict(self) -> dict:
         """What a dataset and a checkpoint record of the task."""
@@ -175,7 +151,8 @@ class Task:
         return f"{type(self).__name__}(name={self.name!r})"
 
 
-def _replace(config, options: Mapping[str, Any]):
+def replace_options(config, options: Mapping[str, Any]):
+    """``config`` with the user's option values (one line, UserError, for a bad value)."""
     if not options:
         return config
     try:

@@ -28,7 +28,6 @@ The thresholds were chosen on the demonstrations (docs/tasks.md, "letter").
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -313,17 +312,6 @@ class LetterTask(Task):
     def operator_config(self) -> OperatorConfig:
         return LetterOperatorConfig()
 
-    def teleop_settings(self, operator_options=None, **fields):
-        s = super().teleop_settings(None, **fields)
-        if operator_options:  # the user's --operator-option values, LetterOperatorConfig's fields too
-            try:
-                s.operator = dataclasses.replace(s.operator, **operator_options)
-            except (TypeError, ValueError) as exc:
-                from bilateral_il.errors import UserError
-
-                raise UserError(f"LetterOperatorConfig options {dict(operator_options)}: {exc}") from None
-        return s
-
     def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
         need = ("truth.contact_force_n", "truth.pen_tip_m")
         usable = [e for e in episodes if all(c in e.columns for c in need) and "paper_height_mm" in e.meta]
@@ -364,7 +352,7 @@ class LetterTask(Task):
         return dict(d)
 
     def judge(self, result, references=None) -> dict:
-        from bilateral_il.execution.outputs import run_metrics, stop_index
+        from bilateral_il.evaluation.runs import run_metrics, stop_index
 
         out = run_metrics(result, self.geometry(), None)  # variances, amplitudes; the arcs' loose rule
         ref = None

@@ -139,7 +139,7 @@ def collect(
             start = 0
     jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
     task = task or get_task()
-    settings = dataclasses.replace(settings or task.teleop_settings(), duration_s=duration_s)
+    settings = dataclasses.replace(settings or TeleopSettings.for_task(task), duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
     if realtime:

@@ -40,6 +40,18 @@ class TeleopSettings:
     link: LinkConfig = field(default_factory=LinkConfig)
     """Master-slave communication delay (0 = none; docs/simulation.md)."""
 
+    @classmethod
+    def for_task(cls, task, operator_options=None, **fields) -> TeleopSettings:
+        """The settings of ``task`` (a :class:`~bilateral_il.tasks.Task`): its geometry and its
+        demonstrator, with the user's ``--operator-option`` values (``operator_options``) over
+        the task's operator config; ``fields`` (duration, sim, link, ...) are passed on, the
+        ``sim`` through the task's :meth:`~bilateral_il.tasks.Task.sim_config`."""
+        from bilateral_il.tasks.base import replace_options
+
+        operator = replace_options(task.operator_config(), operator_options or {})
+        fields["sim"] = task.sim_config(fields.get("sim") or SimConfig())
+        return cls(operator=operator, task=task.geometry(), **fields)
+
 
 @dataclass(frozen=True)
 class TeleopStart:
