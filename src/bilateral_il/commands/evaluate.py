@@ -87,21 +87,24 @@ def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, comman
     ds = load_dataset(Path(root))
     val_ids = set((cfg.get("dataset") or {}).get("val_episodes") or [])
     val = [e for e in ds.episodes if e.index in val_ids] or list(ds.episodes)
-    slopes = step_slopes(policy, val)
+    # the step slopes read an LSTM model's one-step forward; a chunking model (ACT) has none
+    slopes = None if policy.kind in ("act", "lerobot_act") else step_slopes(policy, val).to_dict()
     replay = replay_baseline(ds.episodes, policy.references, commands, settings, task)
     return {"dataset": str(root), "validation_episodes": sorted(val_ids),
-            "step_slopes": slopes.to_dict(), "replay": [r.to_dict() for r in replay]}  # fmt: skip
+            "step_slopes": slopes, "replay": [r.to_dict() for r in replay]}  # fmt: skip
 
 
 def print_diagnostics(diag: dict) -> None:
     """The step slopes and the replay rows, as ``evaluate`` prints them."""
     sl = diag["step_slopes"]
-    m = " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["master"]))
-    line = f"open-loop step slope (validation demos, teacher forced; 1 = the demonstrated 20 ms step): M̂ {m}"
-    line += f" (θ1 calibration {sl['master_calibration'][0]:.2f})"
-    if sl["slave"] is not None:
-        line += "; Ŝ " + " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["slave"]))
-    print(line)
+    if sl is not None:  # (None for ACT: no one-step forward)
+        m = " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["master"]))
+        line = "open-loop step slope (validation demos, teacher forced; 1 = the demonstrated 20 ms step): "
+        line += f"M̂ {m}"
+        line += f" (θ1 calibration {sl['master_calibration'][0]:.2f})"
+        if sl["slave"] is not None:
+            line += "; Ŝ " + " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["slave"]))
+        print(line)
     for r in diag["replay"]:
         per = "—" if r["period_ratio"] is None else f"{r['period_ratio']:.2f}"
         amp = "—" if r["amplitude_ratio"] is None else f"{r['amplitude_ratio']:.2f}"
@@ -163,7 +166,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
           f"hold {args.command_hold}, LPF every {lpf}, "
           f"policy latency {args.policy_latency_ms} ms):")  # fmt: skip
-    print(f"{'command':8s} {'height':>7s}  {'strict':>18s}  {'loose':>6s}  amp   period strokes")
+    cols = task.summary_columns
+    print(
+        f"{'command':8s} {'height':>7s}  {'strict':>18s}  {'loose':>6s}  "
+        + " ".join(f"{h:>7s}" for h, _ in cols)
+    )
     for c in commands:
         for h in [*proto.heights_mm, None]:
             mine = [r for r in rows if r["command"] == c and (h is None or r["height_mm"] == h)]
@@ -171,10 +178,9 @@ def run(args: argparse.Namespace) -> int:
             lo, hi = wilson_interval(k, len(mine))
             loose = sum(r["loose"]["success"] for r in mine)
             where = "all" if h is None else f"{h:g} mm"
-            amp, per = _median(mine, "theta1_amplitude_ratio"), _median(mine, "theta1_period_ratio")
-            strokes = _median(mine, "stroke_ratio")
+            figs = " ".join(f"{_median(mine, key):>7s}" for _, key in cols)
             print(f"{c:8s} {where:>7s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
-                  f"{loose:3d}/{len(mine):<3d} {amp:>5s} {per:>5s} {strokes:>5s}")  # fmt: skip
+                  f"{loose:3d}/{len(mine):<3d} {figs}")  # fmt: skip
     if diag is not None:
         print_diagnostics(diag)
     print(f"wrote {out}/results.json in {time.perf_counter() - t0:.1f} s")

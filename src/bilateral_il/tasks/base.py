@@ -63,6 +63,13 @@ class Task:
     #: What a successful demonstration does, for collect's summary ("... meet every 4ch goal
     #: and pass A and B").
     success_text: ClassVar[str] = "pass A and B"
+    #: The judge's fidelity figures ``evaluate`` prints (median per cell): (header, key of
+    #: the rows' ``fidelity``).
+    summary_columns: ClassVar[tuple[tuple[str, str], ...]] = (
+        ("amp", "theta1_amplitude_ratio"),
+        ("period", "theta1_period_ratio"),
+        ("strokes", "stroke_ratio"),
+    )
 
     # -- the world ---------------------------------------------------------------------------
     def geometry(self):

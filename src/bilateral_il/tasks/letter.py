@@ -308,6 +308,7 @@ class LetterTask(Task):
     test_heights_mm = TEST_HEIGHTS_MM
     sudden_schedules = ("45,31@4", "70,45@4")
     success_text = "write the letter in contact"
+    summary_columns = (("fréchet", "frechet_mm"), ("dur", "duration_ratio"), ("ink", "ink_length_ratio"))
 
     def operator_config(self) -> OperatorConfig:
         return LetterOperatorConfig()
