@@ -10,7 +10,7 @@ from bilateral_il.datasets import load_dataset
 from bilateral_il.errors import UserError
 from bilateral_il.io import atomic_dir
 from bilateral_il.plots import plot_joints, plot_pen_trace, plot_theta1_tau1
-from bilateral_il.task import DrawingTask
+from bilateral_il.tasks import task_for_episodes
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     for e in episodes:
         h = episode_height_mm(e)
         groups.setdefault("unknown" if h is None else f"{h:g}", []).append(e)
-    task = DrawingTask()
+    task = task_for_episodes(ds.episodes).geometry()  # the dataset's task (its points, its threshold)
     names = []
     with atomic_dir(out, marker="plot") as tmp:  # all the figures, or the old folder as it was
         for h, eps in sorted(groups.items(), key=lambda kv: (kv[0] == "unknown", _num(kv[0]))):
