@@ -31,6 +31,7 @@ from bilateral_il.evaluation.protocols import MAX_PROTOCOL_SEEDS, PROTOCOLS
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
 from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.experiments.provenance import provenance
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
 from bilateral_il.task import HeightSchedule
@@ -143,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
                            inputs={"--model": args.model, "--data": args.data})  # fmt: skip
     envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
     rows: list[dict] = []
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     for c in commands:
         settings = RunSettings.for_task(task, duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
                                      command_hold=args.command_hold,
@@ -161,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
         write_json_atomic(tmp / "results.json", {
             "model": str(args.model), "task": task.name, "protocol": proto.name, "lpf_rate": args.lpf_rate,
             "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
-            "diagnostics": diag, "rows": rows})  # fmt: skip
+            "diagnostics": diag, "rows": rows,
+            "provenance": provenance(started=started)})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
           f"hold {args.command_hold}, LPF every {lpf}, "
