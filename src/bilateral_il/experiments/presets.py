@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
 from bilateral_il.experiments.results import Config
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM
@@ -109,17 +111,38 @@ class Preset:
     """The task (:mod:`bilateral_il.tasks`); :meth:`for_task` sets its heights and schedules."""
 
     def for_task(self, name: str | None) -> Preset:
-        """This preset on task ``name``: the task's train, dev and test heights (the test heights
-        also for robustness) and sudden schedules; the arcs (or None) change nothing."""
+        """This preset on task ``name`` (the arcs, or None, change nothing).
+
+        Each split takes the task's heights: all of them where the preset uses all of the
+        arcs' (the paper and quick presets), else as many as the preset uses, spread over
+        the task's (the tiny preset's two test heights become two of the task's); the
+        robustness runs take the test heights the same way. The sudden-change schedules are
+        the task's where the preset has the arcs' own, else the preset's (a shortened run's).
+        """
+        from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM
         from bilateral_il.tasks import get_task
 
         task = get_task(name)
         if task.name == self.task:
             return self
-        test = task.heights_mm("test")
-        return replace(self, task=task.name, train_heights_mm=task.heights_mm("train"),
-                       dev_heights_mm=task.heights_mm("dev"), test_heights_mm=test,
-                       robustness_heights_mm=test, sudden_schedules=tuple(task.sudden_schedules))  # fmt: skip
+
+        def pick(mine: tuple[float, ...], arcs: tuple[float, ...], split: str) -> tuple[float, ...]:
+            theirs = task.heights_mm(split)
+            if tuple(mine) == tuple(arcs) or len(mine) >= len(theirs):
+                return theirs
+            idx = np.round(np.linspace(0, len(theirs) - 1, len(mine))).astype(int)
+            return tuple(theirs[i] for i in idx)
+
+        arcs_own = set(self.sudden_schedules) <= set(get_task().sudden_schedules)
+        sudden = tuple(task.sudden_schedules) if arcs_own else self.sudden_schedules
+        return replace(
+            self, task=task.name,
+            train_heights_mm=pick(self.train_heights_mm, TRAIN_HEIGHTS_MM, "train"),
+            dev_heights_mm=pick(self.dev_heights_mm, DEV_HEIGHTS_MM, "dev"),
+            test_heights_mm=pick(self.test_heights_mm, TEST_HEIGHTS_MM, "test"),
+            robustness_heights_mm=pick(self.robustness_heights_mm, TEST_HEIGHTS_MM, "test"),
+            sudden_schedules=sudden[: max(1, len(self.sudden_schedules))] if sudden else (),
+        )  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))
