@@ -277,11 +277,11 @@ def _model_totals(doc: _Doc, cells: list[RunCell], with_paper: bool = True) -> N
         doc.table(header, rows, "rates")
 
 
-def _fidelity_rows(groups: Mapping[Any, _Tally], label) -> list[list[str]]:
+def _fidelity_rows(groups: Mapping[Any, _Tally], label, columns=FIDELITY_COLUMNS) -> list[list[str]]:
     rows = []
     for key, t in groups.items():
         row = [*label(key), str(t.n)]
-        for name, _, digits in FIDELITY_COLUMNS:
+        for name, _, digits in columns:
             vals = _fid_values(t.cells, name)
             row.append(_f(float(np.median(vals)), digits) if vals else "—")
         row.append(_top_failure(t.cells))
@@ -289,25 +289,27 @@ def _fidelity_rows(groups: Mapping[Any, _Tally], label) -> list[list[str]]:
     return rows
 
 
-def _section_fidelity(doc: _Doc, test: list[RunCell]) -> None:
+def _section_fidelity(
+    doc: _Doc, test: list[RunCell], columns=FIDELITY_COLUMNS, intro: str | None = None
+) -> None:
     doc.h(2, "Fidelity to the demonstrations (test protocol)")
     if not any(isinstance(c.metrics.get("fidelity"), Mapping) for c in test):
         doc.p("No fidelity figures in these results (they need the demonstrations' references).")
         return
-    doc.p(
+    doc.p(intro or (
         "Medians over each cell's test runs, against the demonstrations at the nearest training "
         "height (1.00 = as demonstrated; the strict rule asks amplitude ±15 %, period ±10 %, "
         "stroke ratio ≥ 0.80). Cycle RMS: distance of the run's (θ1, θ2, θ3) cycles from the "
         "demonstrations' mean cycle. Last column: the strict criterion failed most often "
         "(runs failing it / runs)."
-    )
-    header = [h for _, h, _ in FIDELITY_COLUMNS]
+    ))  # fmt: skip
+    header = [h for _, h, _ in columns]
     cols = _columns(test)
     by_col = _tally(test, _col_key)
     groups = {k: by_col[k] for k in cols if k in by_col}
     doc.table(
         ["model / N / command", "runs", *header, "most common failure"],
-        _fidelity_rows(groups, lambda k: [_col_label(*k)]),
+        _fidelity_rows(groups, lambda k: [_col_label(*k)], columns),
     )
     by_cell = _tally(test, _cell_key)
     order = {c: i for i, c in enumerate(cols)}
@@ -316,7 +318,9 @@ def _section_fidelity(doc: _Doc, test: list[RunCell]) -> None:
     doc.details("Per height")
     doc.table(
         ["model / N / command", "height", "runs", *header, "most common failure"],
-        _fidelity_rows({k: by_cell[k] for k in keys}, lambda k: [_col_label(*k[:3]), f"{k[3]:g} mm"]),
+        _fidelity_rows(
+            {k: by_cell[k] for k in keys}, lambda k: [_col_label(*k[:3]), f"{k[3]:g} mm"], columns
+        ),
     )
     doc.end()
 
@@ -369,7 +373,7 @@ def _section_table_iii(doc: _Doc, results: ReproductionResults) -> None:
         doc.p(note)
 
 
-def _section_dev(doc: _Doc, results: ReproductionResults) -> None:
+def _section_dev(doc: _Doc, results: ReproductionResults, loose_text: str = "passes A and B") -> None:
     doc.h(2, "Dev protocol")
     dev = _protocol_cells(results, "dev")
     proto = results.settings.get("protocol") if isinstance(results.settings, Mapping) else None
@@ -392,7 +396,7 @@ def _section_dev(doc: _Doc, results: ReproductionResults) -> None:
     doc.p("Strict success k/n [95 % Wilson interval] and our mark (the paper has no dev runs):")
     _rate_table(doc, dev, loose=False, with_paper=False)
     if any(_loose_of(c) is not None for c in dev):
-        doc.p("Loose rule (passes A and B):")
+        doc.p(f"Loose rule ({loose_text}):")
         _rate_table(doc, dev, loose=True, with_paper=False)
     doc.p("Per model, all dev runs:")
     _model_totals(doc, dev, with_paper=False)
@@ -548,7 +552,42 @@ def _section_robustness(doc: _Doc, results: ReproductionResults) -> None:
     doc.table(header, rows, "rates")
 
 
+def _task_of(results: ReproductionResults) -> str:
+    preset = results.settings.get("preset") if isinstance(results.settings, Mapping) else None
+    return (preset or {}).get("task") or "arcs"
+
+
+def task_findings(results: ReproductionResults) -> list[str]:
+    """A task's headline numbers: strict and loose per family, and fb against conv."""
+    out = []
+    for proto in ("test", "dev"):
+        cells = _protocol_cells(results, proto)
+        rates = _model_rates(cells)
+        if not rates:
+            continue
+        parts = [f"{MODEL_LABEL.get(m, m)} {_rate(r.k, r.n)} (loose {_rate(r.k_loose, r.n_loose)})"
+                 for m, r in sorted(rates.items(), key=lambda kv: -kv[1].k / max(1, kv[1].n))]  # fmt: skip
+        out.append(f"Strict success on the {proto} protocol, best first: {'; '.join(parts)}.")
+        if proto != "test":
+            continue
+        for model in sorted({c.model for c in cells}):
+            by = {cmd: [c for c in cells if c.model == model and c.command == cmd] for cmd in ("conv", "fb")}
+            if not (by["conv"] and by["fb"]):
+                continue
+            k = {cmd: sum(bool(c.success) for c in v) for cmd, v in by.items()}
+            kl = {cmd: sum(bool((_loose_of(c) or {}).get("success")) for c in v) for cmd, v in by.items()}
+            n = {cmd: len(v) for cmd, v in by.items()}
+            out.append(
+                f"{MODEL_LABEL.get(model, model)}, force feedback (fb) against the conventional command "
+                f"(conv): strict {_rate(k['fb'], n['fb'])} against {_rate(k['conv'], n['conv'])}; "
+                f"loose {_rate(kl['fb'], n['fb'])} against {_rate(kl['conv'], n['conv'])}."
+            )
+    return out
+
+
 def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) -> _Doc:
+    if _task_of(results) != "arcs":
+        return _build_task(results, out_dir)
     doc = _Doc()
     test = _protocol_cells(results, "test")
     doc.h(1, "Reproduction of Hayashi et al., S2SM with command feedback")
@@ -623,7 +662,52 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
         "(73.3 %); eq. 22 defines V_total as the sum of the three ratios but Table III "
         "prints their mean, so the V_total compared here is the mean."
     )
+    _tail(doc, results, test, out_dir)
+    return doc
 
+
+def _build_task(results: ReproductionResults, out_dir: Path) -> _Doc:
+    """The report of a task other than the paper's arcs: no paper columns (docs/tasks.md)."""
+    from bilateral_il.tasks import get_task
+
+    task = get_task(_task_of(results))
+    doc = _Doc()
+    test = _protocol_cells(results, "test")
+    doc.h(1, f"bilateral-il on the {task.name} task: {task.description}")
+    doc.p(
+        f"{task.rule_text} Success is decided from the simulator's ground truth. A cell counts as ✓ "
+        f"when at least {100 * CELL_SUCCESS_RATE:.0f} % of its runs succeeded; rates are k/n [95 % "
+        "Wilson interval]. The paper did not run this task, so there is no paper column."
+    )
+    doc.h(2, "Headline findings")
+    doc.ul(task_findings(results) or ["No autonomous runs."])
+    doc.h(2, "Success per model, N, command and paper height (test protocol)")
+    if test:
+        doc.legend()
+        _rate_table(doc, test, loose=False, with_paper=False, clips=_clip_links(results, "test"))
+        if any(_loose_of(c) is not None for c in test):
+            doc.p(f"The same cells under the loose rule ({task.loose_text}):")
+            _rate_table(doc, test, loose=True, with_paper=False)
+        doc.p("Per model, all test runs of all cells:")
+        _model_totals(doc, test, with_paper=False)
+    else:
+        doc.p("No autonomous runs.")
+    _section_fidelity(doc, test, task.fidelity_columns, (
+        "Medians over each cell's test runs, against the demonstrations at the nearest training "
+        "height. Last column: the strict criterion failed most often (runs failing it / runs)."))  # fmt: skip
+    _section_table_iii(doc, results)
+    _section_dev(doc, results, task.loose_text)
+    _section_seeds(doc, results)
+    section_diagnostics(doc, results)
+    _section_table_i(doc, results)
+    _section_sudden(doc, results)
+    _section_robustness(doc, results)
+    _tail(doc, results, test, out_dir)
+    return doc
+
+
+def _tail(doc: _Doc, results: ReproductionResults, test: list[RunCell], out_dir: Path) -> None:
+    """Clips, figures, the failed runs and the settings (every report ends with them)."""
     if results.clips:
         doc.h(2, "Clips")
         doc.p("One run per Table II row at 45 mm and per sudden-change row (training seed 0, the "
@@ -659,7 +743,6 @@ def _build(results: ReproductionResults, out_dir: Path, amp_png: Path | None) ->
     if results.settings:
         doc.h(2, "Settings")
         doc.table(["setting", "value"], _setting_rows(results.settings))
-    return doc
 
 
 def write_report(out_dir: str | os.PathLike[str], results: ReproductionResults) -> tuple[Path, Path]:

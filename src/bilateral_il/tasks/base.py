@@ -70,6 +70,18 @@ class Task:
         ("period", "theta1_period_ratio"),
         ("strokes", "stroke_ratio"),
     )
+    #: The strict and loose rules in words (the report's introduction for tasks other than
+    #: the arcs, whose report is the paper's), the loose rule in a few words, and the
+    #: report's fidelity columns (key of the rows' ``fidelity``, header, digits).
+    rule_text: ClassVar[str] = ""
+    loose_text: ClassVar[str] = "passes A and B"
+    fidelity_columns: ClassVar[tuple[tuple[str, str, int], ...]] = (
+        ("theta1_amplitude_ratio", "θ1 amplitude ratio", 2),
+        ("theta1_period_ratio", "θ1 period ratio", 2),
+        ("stroke_ratio", "stroke ratio", 2),
+        ("force_mean_n", "mean force (N)", 2),
+        ("cycle_rms_rad", "cycle RMS (rad)", 3),
+    )
 
     # -- the world ---------------------------------------------------------------------------
     def geometry(self):

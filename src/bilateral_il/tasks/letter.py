@@ -255,18 +255,23 @@ def judge_letter(record: Mapping[str, np.ndarray], ref: Mapping[str, Any] | None
     if ref is None:
         return {"loose": {"success": loose[0], "reason": loose[1]}, "strict": None, "fidelity": fig,
                 "success": loose[0], "reason": loose[1]}  # fmt: skip
-    lacking = []
+    lacking, failed = [], []
     if stopped:
         lacking.append(stopped)
+        failed.append("safety_stop")
     if not st.touched or st.duration_s <= 0:
         lacking.append("no stroke was written" if st.touched else "the pen never touched the paper")
+        failed.append("no_touchdown")
     else:
         if st.contact_fraction < MIN_CONTACT:
             lacking.append(f"in contact {st.contact_fraction:.0%} of the stroke (needs {MIN_CONTACT:.0%})")
+            failed.append("contact")
         if fig["frechet_mm"] > MAX_FRECHET_MM:
+            failed.append("path")
             lacking.append(f"path {fig['frechet_mm']:.1f} mm from the demonstrated letter (Fréchet; at most "
                            f"{MAX_FRECHET_MM:g} mm)")  # fmt: skip
         if abs(fig["duration_ratio"] - 1) > DURATION_TOLERANCE:
+            failed.append("duration")
             took = f"stroke took {st.duration_s:.1f} s, {fig['duration_ratio']:.2f}x the demonstrations'"
             lacking.append(f"{took} {ref['duration_s']:.1f} s (within ±{DURATION_TOLERANCE:.0%})")
     ok = not lacking
@@ -275,8 +280,9 @@ def judge_letter(record: Mapping[str, np.ndarray], ref: Mapping[str, Any] | None
                   f"{st.duration_s:.1f} s, in contact {st.contact_fraction:.0%}")  # fmt: skip
     else:
         reason = "; ".join(lacking)
-    return {"loose": {"success": loose[0], "reason": loose[1]}, "strict": {"success": ok, "reason": reason},
-            "fidelity": fig, "success": ok, "reason": reason}  # fmt: skip
+    strict = {"success": ok, "reason": reason, "failed": failed}
+    return {"loose": {"success": loose[0], "reason": loose[1]}, "strict": strict, "fidelity": fig,
+            "success": ok, "reason": reason}  # fmt: skip
 
 
 def letter_reference(records: Sequence[Mapping[str, np.ndarray]], height_mm: float,
@@ -309,6 +315,20 @@ class LetterTask(Task):
     sudden_schedules = ("45,31@4", "70,45@4")
     success_text = "write the letter in contact"
     summary_columns = (("fréchet", "frechet_mm"), ("dur", "duration_ratio"), ("ink", "ink_length_ratio"))
+    rule_text = (
+        f"Strict success: the run wrote the letter like the demonstrations (the discrete Fréchet "
+        f"distance of its stroke from their mean ≤ {MAX_FRECHET_MM:g} mm, the stroke's duration within "
+        f"±{DURATION_TOLERANCE:.0%}, in contact ≥ {MIN_CONTACT:.0%} of the stroke, no safety stop). "
+        f"Loose success: the pen stayed on the paper ≥ {MIN_CONTACT:.0%} of the stroke and wrote at "
+        "least half the demonstrated ink."
+    )
+    loose_text = "in contact, half the ink"
+    fidelity_columns = (
+        ("frechet_mm", "Fréchet distance (mm)", 1),
+        ("duration_ratio", "duration ratio", 2),
+        ("ink_length_ratio", "ink length ratio", 2),
+        ("contact_fraction", "contact fraction", 2),
+    )
 
     def operator_config(self) -> OperatorConfig:
         return LetterOperatorConfig()
