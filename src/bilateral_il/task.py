@@ -68,16 +68,32 @@ def check_height_mm(height_mm: float) -> float:
     return float(height_mm)
 
 
+#: Surfaces a pen can press on, and the contact of each (``SimConfig`` fields over the
+#: user's; MuJoCo's soft contact: ``solref`` time constant and damping ratio, ``solimp``
+#: width [m] over which the impedance rises). "board" is the paper on the desk as
+#: touch_pair.xml has it; the pen presses into "foam" about 2 mm and into "sponge" about
+#: 5 mm more than into the board at 1 N (docs/tasks.md, "wipe", measured there).
+SURFACES: dict[str, dict] = {
+    "board": {},
+    "foam": {"contact_solref": (0.05, 1.0), "contact_solimp": (0.5, 0.95, 0.003)},
+    "sponge": {"contact_solref": (0.08, 1.0), "contact_solimp": (0.5, 0.95, 0.006)},
+}
+
+
 @dataclass(frozen=True)
 class HeightSchedule:
     """Paper height over time: ``heights_mm[i]`` holds from ``times_s[i]`` on (times_s[0] = 0).
 
     Written on the command line as ``45`` (constant) or ``45,31@6`` (45 mm, then 31 mm from
-    t = 6 s; more changes as ``45,31@6,55@9``).
+    t = 6 s; more changes as ``45,31@6,55@9``). A surface other than the paper on the desk
+    follows a slash: ``45/sponge`` (:data:`SURFACES`: what the pen presses on, the same for
+    the whole episode; docs/tasks.md, "wipe").
     """
 
     heights_mm: tuple[float, ...]
     times_s: tuple[float, ...] = (0.0,)
+    surface: str | None = None
+    """The surface under the pen (a key of :data:`SURFACES`); None: the paper on the desk."""
 
     def __post_init__(self) -> None:
         if len(self.heights_mm) != len(self.times_s) or not self.heights_mm:
@@ -92,15 +108,19 @@ class HeightSchedule:
             )
         for h in self.heights_mm:
             check_height_mm(h)
+        if self.surface is not None and self.surface not in SURFACES:
+            raise UserError(f"unknown surface {self.surface!r}; choose one of {', '.join(SURFACES)}")
 
     @classmethod
-    def constant(cls, height_mm: float) -> HeightSchedule:
-        return cls((float(height_mm),), (0.0,))
+    def constant(cls, height_mm: float, surface: str | None = None) -> HeightSchedule:
+        return cls((float(height_mm),), (0.0,), surface)
 
     @classmethod
     def parse(cls, text: str) -> HeightSchedule:
-        """Parse ``"45"`` or ``"45,31@6"``; a bad string raises a one-line UserError."""
+        """Parse ``"45"``, ``"45,31@6"`` or ``"45/sponge"``; a bad string raises a one-line UserError."""
         heights, times = [], []
+        text, slash, surface = str(text).partition("/")
+        surface = surface.strip() if slash else None
         try:
             for i, part in enumerate(str(text).split(",")):
                 h, _, t = part.strip().partition("@")
@@ -112,7 +132,7 @@ class HeightSchedule:
             ) from None
         if any(np.isnan(times)):
             raise UserError(f"height schedule {text!r}: every change after the first needs @time_s")
-        return cls(tuple(heights), tuple(times))
+        return cls(tuple(heights), tuple(times), surface)
 
     def height_m_at(self, t_s: float) -> float:
         i = int(np.searchsorted(np.asarray(self.times_s), t_s, side="right")) - 1
@@ -125,4 +145,4 @@ class HeightSchedule:
     def label(self) -> str:
         parts = [f"{self.heights_mm[0]:g}"]
         parts += [f"{h:g}@{t:g}" for h, t in zip(self.heights_mm[1:], self.times_s[1:], strict=False)]
-        return ",".join(parts)
+        return ",".join(parts) + (f"/{self.surface}" if self.surface else "")

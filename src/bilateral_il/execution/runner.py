@@ -144,6 +144,45 @@ def start_theta(schedules: list[HeightSchedule], seeds: list[int], cfg: Operator
     return kinematics.inverse(np.stack([r * np.cos(phi), r * np.sin(phi), h0], axis=-1))
 
 
+def run_per_surface(run, schedules: list[HeightSchedule], seeds: list[int], settings,
+                    progress: Callable[[int], None] | None = None) -> list:  # fmt: skip
+    """Run the envs of each surface as a batch of their own, in the envs' order.
+
+    ``run(schedules, seeds, settings, progress)`` runs one batch on one world; a surface is
+    a property of the world's contact (:data:`~bilateral_il.task.SURFACES`, over
+    ``settings.sim``), so envs on different surfaces cannot share a model. Each env's
+    metadata records its surface and its schedule's full label. ``run`` returns one item
+    per env, a :class:`RunResult` or ``(record, meta)``.
+    """
+    import dataclasses
+
+    from bilateral_il.task import SURFACES
+
+    groups: dict[str | None, list[int]] = {}
+    for i, sc in enumerate(schedules):
+        groups.setdefault(sc.surface, []).append(i)
+    out: list = [None] * len(schedules)
+    done = [0.0, 0]
+
+    def share(n: int) -> None:  # the bar's total is one batch: each group is its share of it
+        done[0] += n * len(idx) / len(schedules)
+        whole = int(done[0]) - done[1]
+        if whole > 0 and progress is not None:
+            done[1] += whole
+            progress(whole)
+
+    for surface, idx in groups.items():
+        sim = dataclasses.replace(settings.sim, **(SURFACES[surface] if surface else {}))
+        st = dataclasses.replace(settings, sim=sim)
+        scs = [dataclasses.replace(schedules[i], surface=None) for i in idx]
+        items = run(scs, [seeds[i] for i in idx], st, share)
+        for i, item in zip(idx, items, strict=True):
+            meta = item.meta if isinstance(item, RunResult) else item[1]
+            meta.update(surface=surface, height_schedule=schedules[i].label())
+            out[i] = item
+    return out
+
+
 def run_autonomous(
     policy: PolicyLike,
     schedules: list[HeightSchedule],
@@ -167,6 +206,10 @@ def run_autonomous(
     change the world. It needs the Python loop: with ``on_step``, "auto" runs "python".
     """
     s = settings or RunSettings()
+    if any(sc.surface is not None for sc in schedules):  # a world per surface
+        return run_per_surface(lambda scs, sds, st, prog: run_autonomous(policy, scs, sds, st, prog, engine,
+                                                                         threads, on_step),
+                               schedules, seeds, s, progress)  # fmt: skip
     check_compatible(s.command, policy.kind)
     s.check_period(policy_period_steps(policy))
     b = len(seeds)

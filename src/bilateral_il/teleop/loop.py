@@ -146,6 +146,15 @@ def run_teleop(
     b = len(seeds)
     if len(schedules) != b:
         raise ValueError("one height schedule per seed")
+    if any(sc.surface is not None for sc in schedules):  # a world per surface
+        from bilateral_il.execution.runner import run_per_surface
+
+        def one(scs, sds, st, prog):
+            recs, metas = run_teleop(scs, sds, st, prog, engine, threads, on_step, start)
+            return list(zip(recs, metas, strict=True))
+
+        pairs = run_per_surface(one, schedules, seeds, s, progress)
+        return [p[0] for p in pairs], [p[1] for p in pairs]
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     if engine not in ("auto", "c", "python"):
         raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
