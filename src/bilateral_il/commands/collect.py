@@ -57,6 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--seed", type=nonneg_int, default=0)
     add_task_argument(p)
+    p.add_argument("--surfaces", nargs="+", default=None, metavar="NAME",
+                   help="surfaces under the pen, each at every height (board, foam, sponge; default: the "
+                        "task's training surfaces, the paper on the desk for the arcs)")  # fmt: skip
     p.add_argument("--batch-size", type=batch_count, default=None,
                    help="trials simulated together (default: 2 per CPU on the compiled loop, "
                         "else 8)")  # fmt: skip
@@ -83,6 +86,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def _surfaces(args: argparse.Namespace) -> list[str | None] | None:
+    from bilateral_il.task import SURFACES
+
+    for sf in args.surfaces or []:
+        if sf not in SURFACES:
+            raise UserError(f"--surfaces {sf}: unknown surface; choose among {', '.join(SURFACES)}")
+    return args.surfaces
+
+
 def run(args: argparse.Namespace) -> int:
     from bilateral_il.sim.world import SimConfig
     from bilateral_il.teleop.collect import parse_options
@@ -94,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         args.heights_mm = list(task.heights_mm("train"))
     # a folder name, not a link, file, user's folder or other output; the writer takes the lock
     check_output_dir(args.out, args.overwrite, "dataset", kind="dataset", reuse=True, lock=False)
-    n_trials = len(args.heights_mm) * args.trials_per_height
+    n_trials = len(args.heights_mm) * args.trials_per_height * len(args.surfaces or [None])
     in_flight = 2 * min(n_trials, args.batch_size or 2 * max(1, len(os.sched_getaffinity(0))))
     check_record_memory(
         in_flight, args.duration_s, f"collect --duration-s {args.duration_s:g} ({in_flight} trials at once)"
@@ -123,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
     summaries = collect(
         args.out, args.heights_mm, args.trials_per_height, args.duration_s, args.seed,
         args.batch_size, args.overwrite, args.append, settings=settings,
-        realtime=args.device == "sim-realtime", task=task,
+        realtime=args.device == "sim-realtime", task=task, surfaces=_surfaces(args),
     )  # fmt: skip
     ok = sum(s["all_goals_met"] for s in summaries)
     print(

@@ -34,7 +34,6 @@ from bilateral_il.execution.runner import RunSettings, run_autonomous
 from bilateral_il.experiments.provenance import provenance
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
-from bilateral_il.task import HeightSchedule
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -138,11 +137,12 @@ def run(args: argparse.Namespace) -> int:
     for c in commands:
         check_compatible(c, policy.kind)
     proto = task.protocol(args.protocol)
-    n_runs = len(proto.heights_mm) * args.seeds
+    conditions = proto.conditions()  # heights × surfaces (the paper on the desk for the arcs)
+    n_runs = len(conditions) * args.seeds
     check_record_memory(n_runs, args.duration_s, f"evaluate --seeds {args.seeds} ({n_runs} runs at once)")
     out = check_output_dir(args.out, args.overwrite, kind="evaluate",
                            inputs={"--model": args.model, "--data": args.data})  # fmt: skip
-    envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
+    envs = [(cond, s) for cond in conditions for s in proto.seeds(args.seeds)]
     rows: list[dict] = []
     t0, started = time.perf_counter(), time.time()
     for c in commands:
@@ -152,11 +152,12 @@ def run(args: argparse.Namespace) -> int:
         steps = int(round(args.duration_s * 1000))
         desc = f"{policy.kind} {c} ({len(envs)} runs)"
         with progress.bar(total=steps, unit="ms", desc=desc, leave=False) as bar:
-            results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
-                                     [s for _, s in envs], settings, bar.update)  # fmt: skip
-        for (h, s), res in zip(envs, results, strict=True):
+            results = run_autonomous(policy, [cond for cond, _ in envs], [s for _, s in envs], settings,
+                                     bar.update)  # fmt: skip
+        for (cond, s), res in zip(envs, results, strict=True):
             m = task.judge(res, policy.references)
-            rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
+            where = {"height_mm": cond.initial_mm} | ({"surface": cond.surface} if cond.surface else {})
+            rows.append({"protocol": proto.name, "command": c, **where, "seed": s, **m})
     diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands, task)
     with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
         write_json_atomic(tmp / "results.json", {
@@ -169,19 +170,21 @@ def run(args: argparse.Namespace) -> int:
           f"hold {args.command_hold}, LPF every {lpf}, "
           f"policy latency {args.policy_latency_ms} ms):")  # fmt: skip
     cols = task.summary_columns
+    width = 14 if any(cond.surface for cond in conditions) else 7
     print(
-        f"{'command':8s} {'height':>7s}  {'strict':>18s}  {'loose':>6s}  "
+        f"{'command':8s} {'height':>{width}s}  {'strict':>18s}  {'loose':>6s}  "
         + " ".join(f"{h:>7s}" for h, _ in cols)
     )
     for c in commands:
-        for h in [*proto.heights_mm, None]:
-            mine = [r for r in rows if r["command"] == c and (h is None or r["height_mm"] == h)]
+        for cond in [*conditions, None]:
+            mine = [r for r in rows if r["command"] == c and (cond is None or (
+                r["height_mm"] == cond.initial_mm and r.get("surface") == cond.surface))]  # fmt: skip
             k = sum(r["success"] for r in mine)
             lo, hi = wilson_interval(k, len(mine))
             loose = sum(r["loose"]["success"] for r in mine)
-            where = "all" if h is None else f"{h:g} mm"
+            where = "all" if cond is None else f"{cond.initial_mm:g} mm {cond.surface or ''}".rstrip()
             figs = " ".join(f"{_median(mine, key):>7s}" for _, key in cols)
-            print(f"{c:8s} {where:>7s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
+            print(f"{c:8s} {where:>{width}s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
                   f"{loose:3d}/{len(mine):<3d} {figs}")  # fmt: skip
     if diag is not None:
         print_diagnostics(diag)

@@ -28,6 +28,14 @@ class Protocol:
     name: str
     heights_mm: tuple[float, ...]
     seed0: int
+    surfaces: tuple[str | None, ...] = (None,)
+    """Surfaces under the pen (None: the paper on the desk); the conditions are heights × surfaces."""
+
+    def conditions(self) -> list:
+        """A :class:`~bilateral_il.task.HeightSchedule` per height × surface."""
+        from bilateral_il.task import HeightSchedule
+
+        return [HeightSchedule.constant(h, sf) for h in self.heights_mm for sf in self.surfaces]
 
     def seeds(self, n: int) -> list[int]:
         """The protocol's first ``n`` run seeds (UserError beyond :data:`MAX_PROTOCOL_SEEDS`)."""

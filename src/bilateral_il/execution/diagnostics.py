@@ -127,6 +127,12 @@ class BatchReplayPolicy:
             raise ValueError(f"this replay holds {len(self.slave)} demonstrations, not {batch_size}")
         self._k = 0
 
+    def subset(self, envs: Sequence[int]) -> BatchReplayPolicy:
+        """The replay of the demonstrations ``envs`` only (a batch of their own)."""
+        out = object.__new__(BatchReplayPolicy)
+        out.slave, out.master, out._k = self.slave[list(envs)], self.master[list(envs)], 0
+        return out
+
     def step(self, s_res: np.ndarray, m_prev: np.ndarray | None = None):
         i = min(self._k + 1, self.slave.shape[1] - 1)
         self._k += 1
@@ -189,7 +195,10 @@ def replay_baseline(episodes: Sequence[Any], references: dict, commands: Sequenc
         policy = BatchReplayPolicy(
             [e.columns["observation.state"] for e in eps], [e.columns["action"] for e in eps]
         )
-        res = run_autonomous(policy, [HeightSchedule.constant(float(e.meta["paper_height_mm"])) for e in eps],
+        conditions = [
+            HeightSchedule.constant(float(e.meta["paper_height_mm"]), e.meta.get("surface")) for e in eps
+        ]
+        res = run_autonomous(policy, conditions,
                              [int(e.meta["seed"]) for e in eps], st)  # fmt: skip
         rows = [task.judge(r, references) for r in res]
         out.append(ReplayRow(c, len(rows), int(sum(r["success"] for r in rows)),

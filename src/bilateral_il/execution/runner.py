@@ -148,11 +148,12 @@ def run_per_surface(run, schedules: list[HeightSchedule], seeds: list[int], sett
                     progress: Callable[[int], None] | None = None) -> list:  # fmt: skip
     """Run the envs of each surface as a batch of their own, in the envs' order.
 
-    ``run(schedules, seeds, settings, progress)`` runs one batch on one world; a surface is
-    a property of the world's contact (:data:`~bilateral_il.task.SURFACES`, over
-    ``settings.sim``), so envs on different surfaces cannot share a model. Each env's
-    metadata records its surface and its schedule's full label. ``run`` returns one item
-    per env, a :class:`RunResult` or ``(record, meta)``.
+    ``run(envs, schedules, seeds, settings, progress)`` runs the envs ``envs`` (their
+    indices) as one batch on one world; a surface is a property of the world's contact
+    (:data:`~bilateral_il.task.SURFACES`, over ``settings.sim``), so envs on different
+    surfaces cannot share a model. Each env's metadata records its surface and its
+    schedule's full label. ``run`` returns one item per env, a :class:`RunResult` or
+    ``(record, meta)``.
     """
     import dataclasses
 
@@ -175,7 +176,7 @@ def run_per_surface(run, schedules: list[HeightSchedule], seeds: list[int], sett
         sim = dataclasses.replace(settings.sim, **(SURFACES[surface] if surface else {}))
         st = dataclasses.replace(settings, sim=sim)
         scs = [dataclasses.replace(schedules[i], surface=None) for i in idx]
-        items = run(scs, [seeds[i] for i in idx], st, share)
+        items = run(idx, scs, [seeds[i] for i in idx], st, share)
         for i, item in zip(idx, items, strict=True):
             meta = item.meta if isinstance(item, RunResult) else item[1]
             meta.update(surface=surface, height_schedule=schedules[i].label())
@@ -207,9 +208,12 @@ def run_autonomous(
     """
     s = settings or RunSettings()
     if any(sc.surface is not None for sc in schedules):  # a world per surface
-        return run_per_surface(lambda scs, sds, st, prog: run_autonomous(policy, scs, sds, st, prog, engine,
-                                                                         threads, on_step),
-                               schedules, seeds, s, progress)  # fmt: skip
+
+        def one(envs, scs, sds, st, prog):  # a policy bound to its envs (a replay) takes its own
+            part = policy.subset(envs) if hasattr(policy, "subset") else policy
+            return run_autonomous(part, scs, sds, st, prog, engine, threads, on_step)
+
+        return run_per_surface(one, schedules, seeds, s, progress)
     check_compatible(s.command, policy.kind)
     s.check_period(policy_period_steps(policy))
     b = len(seeds)

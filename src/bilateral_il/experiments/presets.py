@@ -109,6 +109,10 @@ class Preset:
     selection.Selection`); each round runs ``select_runs`` seeds per dev height and command."""
     task: str = "arcs"
     """The task (:mod:`bilateral_il.tasks`); :meth:`for_task` sets its heights and schedules."""
+    train_surfaces: tuple[str | None, ...] = (None,)
+    dev_surfaces: tuple[str | None, ...] = (None,)
+    test_surfaces: tuple[str | None, ...] = (None,)
+    """Surfaces under the pen per split, each at every height (the task's; None: the paper)."""
 
     def for_task(self, name: str | None) -> Preset:
         """This preset on task ``name`` (the arcs, or None, change nothing).
@@ -141,6 +145,8 @@ class Preset:
             dev_heights_mm=pick(self.dev_heights_mm, DEV_HEIGHTS_MM, "dev"),
             test_heights_mm=pick(self.test_heights_mm, TEST_HEIGHTS_MM, "test"),
             robustness_heights_mm=pick(self.robustness_heights_mm, TEST_HEIGHTS_MM, "test"),
+            train_surfaces=task.surfaces("train"), dev_surfaces=task.surfaces("dev"),
+            test_surfaces=task.surfaces("test"),
             sudden_schedules=sudden[: max(1, len(self.sudden_schedules))] if sudden else (),
         )  # fmt: skip
 
@@ -171,7 +177,8 @@ class Preset:
             "dev_seeds": [DEV_SEED0 + k for k in range(self.dev_seeds)],
             "sudden_seeds": [SUDDEN_SEED0 + k for k in range(self.sudden_seeds)],
             "train_seeds": list(range(self.train_seeds)),
-        }
+        } | {f"{k}_surfaces": list(getattr(self, f"{k}_surfaces")) for k in ("train", "dev", "test")
+             if getattr(self, f"{k}_surfaces") != (None,)}  # fmt: skip
 
 
 PRESETS = {

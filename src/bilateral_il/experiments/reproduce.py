@@ -84,7 +84,7 @@ from bilateral_il.io import (
     write_marker,
 )
 from bilateral_il.scaling.executors import Executor, Job, LocalExecutor
-from bilateral_il.task import DrawingTask
+from bilateral_il.task import DrawingTask, HeightSchedule
 
 # The presets and conditions live in experiments.presets; they are re-exported here.
 __all__ = [
@@ -157,6 +157,8 @@ def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tupl
     }
     if task.name != "arcs":  # the arcs' key is the one from before tasks: their data is reused
         what["task"] = task.name
+    if tuple(p.train_surfaces) != (None,):
+        what["surfaces"] = list(p.train_surfaces)
     key = content_key(what)
     old_key, payload = _read_key(marker)
     if old_key == key and is_dataset(data) and payload.get("tree") == tree_hash(data):
@@ -172,6 +174,7 @@ def stage_collect(out: Path, p: Preset, times: StageTimes | None = None) -> tupl
         overwrite=data.exists(),
         quiet=False,
         task=task,
+        surfaces=list(p.train_surfaces),
     )
     tree = tree_hash(data)
     write_json_atomic(marker, {"key": key, "tree": tree})
@@ -217,6 +220,8 @@ def _selection(p: Preset, model: str) -> dict[str, Any] | None:
            "rounds": p.select_rounds}  # fmt: skip
     if p.task != "arcs":  # (the arcs' keys stay those from before tasks)
         out.update(task=p.task, heights_mm=list(p.dev_heights_mm))
+        if tuple(p.dev_surfaces) != (None,):
+            out["surfaces"] = list(p.dev_surfaces)
     return out
 
 
@@ -462,10 +467,14 @@ def _stage_run(
     so one content key covers them; ``OUT/runs/<config>-s<seed>-<command>/``.
     """
     proto = p.protocol()
-    envs = [{"protocol": "test", "schedule": f"{h:g}", "seed": s}
-            for h in p.test_heights_mm for s in proto["test_seeds"]]  # fmt: skip
-    envs += [{"protocol": "dev", "schedule": f"{h:g}", "seed": s}
-             for h in p.dev_heights_mm for s in proto["dev_seeds"]]  # fmt: skip
+
+    def cond(h: float, sf: str | None) -> str:  # "45", or "45/sponge" on a surface
+        return f"{h:g}" + (f"/{sf}" if sf else "")
+
+    envs = [{"protocol": "test", "schedule": cond(h, sf), "seed": s}
+            for h in p.test_heights_mm for sf in p.test_surfaces for s in proto["test_seeds"]]  # fmt: skip
+    envs += [{"protocol": "dev", "schedule": cond(h, sf), "seed": s}
+             for h in p.dev_heights_mm for sf in p.dev_surfaces for s in proto["dev_seeds"]]  # fmt: skip
     envs += [{"protocol": "sudden", "schedule": sc, "seed": s}
              for sc in p.sudden_schedules for s in proto["sudden_seeds"]]  # fmt: skip
     cells: list[RunCell] = []
@@ -478,7 +487,7 @@ def _stage_run(
                 continue
             skip = ("protocol", "schedule", "seed", "success", "reason")
             cells.append(RunCell(
-                model, table_n(model, n), command, float(r["schedule"]), r["seed"],
+                model, table_n(model, n), command, HeightSchedule.parse(r["schedule"]).initial_mm, r["seed"],
                 bool(r["success"]), r["reason"], {k: v for k, v in r.items() if k not in skip},
                 train_seed=s, protocol=r["protocol"], loose=bool(r["loose"]["success"])))  # fmt: skip
     sudden = [

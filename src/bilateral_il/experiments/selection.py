@@ -73,14 +73,25 @@ class Selection:
     #: runs use; its dev heights are :attr:`heights_mm` where the caller passes them
     #: (``train`` does: :meth:`for_task`).
     task: str = "arcs"
+    #: Surfaces of the selection runs (each at every height); None: the paper on the desk.
+    surfaces: tuple[str | None, ...] | None = None
 
     @classmethod
     def for_task(cls, task: str, **fields: Any) -> Selection:
-        """A selection at ``task``'s dev heights (unless ``fields`` gives heights)."""
+        """A selection at ``task``'s dev heights and surfaces (unless ``fields`` gives them)."""
         from bilateral_il.tasks import get_task
 
-        fields.setdefault("heights_mm", get_task(task).heights_mm("dev"))
+        t = get_task(task)
+        fields.setdefault("heights_mm", t.heights_mm("dev"))
+        if t.surfaces("dev") != (None,):
+            fields.setdefault("surfaces", t.surfaces("dev"))
         return cls(task=task, **fields)
+
+    def conditions(self) -> list:
+        """A :class:`~bilateral_il.task.HeightSchedule` per selection height × surface."""
+        from bilateral_il.task import HeightSchedule
+
+        return [HeightSchedule.constant(h, sf) for h in self.heights_mm for sf in (self.surfaces or (None,))]
 
     def __post_init__(self) -> None:
         require(
@@ -115,12 +126,11 @@ class Selection:
 
 def closed_loop_rows(policy: Any, selection: Selection, references: Any, seeds: Sequence[int]) -> list[dict]:
     """``run_metrics`` rows of ``policy`` at the selection heights × ``seeds``, every command it serves."""
-    return _rows_at(policy, selection, references, [(h, s) for h in selection.heights_mm for s in seeds])
+    return _rows_at(policy, selection, references, [(c, s) for c in selection.conditions() for s in seeds])
 
 
 def _rows_at(policy: Any, selection: Selection, references: Any, envs: list[tuple[float, int]]) -> list[dict]:
     from bilateral_il.execution.runner import RunSettings, run_autonomous
-    from bilateral_il.task import HeightSchedule
     from bilateral_il.tasks import get_task
 
     task = get_task(selection.task)
@@ -131,7 +141,7 @@ def _rows_at(policy: Any, selection: Selection, references: Any, envs: list[tupl
     rows = []
     for c in commands:
         st = RunSettings.for_task(task, duration_s=selection.duration_s, command=c)
-        res = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], st)
+        res = run_autonomous(policy, [c for c, _ in envs], [s for _, s in envs], st)
         rows += [{**task.judge(r, references), "command": c} for r in res]
     return rows
 
@@ -154,7 +164,7 @@ def closed_loop_rows_many(
     from bilateral_il.execution.kernel import policy_period_steps
 
     out: list[list[dict] | None] = [None] * len(policies)
-    envs = [(h, s) for h in selection.heights_mm for s in seeds]
+    envs = [(c, s) for c in selection.conditions() for s in seeds]
     n_envs = len(envs)
     groups: dict[tuple, list[int]] = {}
     for i, p in enumerate(policies):
@@ -163,8 +173,9 @@ def closed_loop_rows_many(
     for members in groups.values():
         for k in range(0, len(members), per_batch):
             chunk = members[k : k + per_batch]
-            if len(chunk) == 1:
-                out[chunk[0]] = closed_loop_rows(policies[chunk[0]], selection, references, seeds)
+            if len(chunk) == 1 or selection.surfaces:  # (a world per surface: a group's envs would split)
+                for i in chunk:
+                    out[i] = closed_loop_rows(policies[i], selection, references, seeds)
                 continue
             group = PolicyGroup([policies[i] for i in chunk], [n_envs] * len(chunk))
             rows = _rows_at(group, selection, references, envs * len(chunk))  # member-major

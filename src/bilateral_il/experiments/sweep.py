@@ -224,12 +224,12 @@ def trial_job(job: dict) -> dict:
         res = train_any(cfg, job["data"], tmp, overwrite=True, dataset_label=job.get("data_label"))
         t_train = time.perf_counter() - t0
         policy = load_policy(tmp)
-    envs = [(h, job["dev_seed0"] + k) for h in job["dev_heights_mm"] for k in range(job["dev_seeds"])]
+    surfaces = job.get("dev_surfaces") or [None]
+    envs = [(HeightSchedule.constant(h, sf), job["dev_seed0"] + k)
+            for h in job["dev_heights_mm"] for sf in surfaces for k in range(job["dev_seeds"])]  # fmt: skip
     task = get_task(job.get("task"))
     settings = RunSettings.for_task(task, duration_s=job["run_duration_s"], command=job["command"])
-    results = run_autonomous(
-        policy, [HeightSchedule.constant(h) for h, _ in envs], [s for _, s in envs], settings
-    )
+    results = run_autonomous(policy, [c for c, _ in envs], [s for _, s in envs], settings)
     rows = [task.judge(r, policy.references) for r in results]
     require_strict(rows, f"sweep trial {job['params']}")  # the score counts strict successes
     out = dev_score(rows)
@@ -332,6 +332,8 @@ def sweep(
         "command": command,
         "task": task_obj.name,
     }
+    if task_obj.surfaces("dev") != (None,):
+        job["dev_surfaces"] = list(task_obj.surfaces("dev"))
     if executor == "ray":
         results, resumed = _run_tune(out, job, trials, address)
     else:

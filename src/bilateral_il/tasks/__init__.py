@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from bilateral_il.errors import UserError
-from bilateral_il.tasks import arcs, letter  # noqa: E402,F401  (registers the built-in tasks)
+from bilateral_il.tasks import arcs, letter, wipe  # noqa: E402,F401  (registers the built-in tasks)
 from bilateral_il.tasks.base import (
     DEFAULT_TASK,
     ENTRY_POINT_GROUP,

@@ -57,6 +57,11 @@ class Task:
     dev_heights_mm: ClassVar[tuple[float, ...]] = ()
     #: Paper heights of the test protocol (tables only; no choice looks at them).
     test_heights_mm: ClassVar[tuple[float, ...]] = ()
+    #: Surfaces under the pen per split (:data:`~bilateral_il.task.SURFACES`; None: the paper
+    #: on the desk): each split's conditions are its heights × its surfaces.
+    train_surfaces: ClassVar[tuple[str | None, ...]] = (None,)
+    dev_surfaces: ClassVar[tuple[str | None, ...]] = (None,)
+    test_surfaces: ClassVar[tuple[str | None, ...]] = (None,)
     #: Height schedules of ``reproduce``'s sudden-change runs (``"45,31@6"``: 45 mm, then
     #: 31 mm from 6 s); none by default.
     sudden_schedules: ClassVar[tuple[str, ...]] = ()
@@ -113,13 +118,24 @@ class Task:
             raise UserError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
         return tuple(getattr(self, f"{split}_heights_mm"))
 
+    def surfaces(self, split: str) -> tuple[str | None, ...]:
+        """Surfaces of ``split`` (None: the paper on the desk)."""
+        self.heights_mm(split)  # the split's check
+        return tuple(getattr(self, f"{split}_surfaces"))
+
+    def conditions(self, split: str) -> list:
+        """``split``'s conditions: a :class:`~bilateral_il.task.HeightSchedule` per height × surface."""
+        from bilateral_il.task import HeightSchedule
+
+        return [HeightSchedule.constant(h, sf) for h in self.heights_mm(split) for sf in self.surfaces(split)]
+
     def protocol(self, name: str):
         """The dev or test :class:`~bilateral_il.evaluation.protocols.Protocol` of this task."""
         from bilateral_il.evaluation.protocols import PROTOCOLS, Protocol
 
         if name not in PROTOCOLS:
             raise UserError(f"unknown protocol {name!r}; choose one of {', '.join(sorted(PROTOCOLS))}")
-        return Protocol(name, self.heights_mm(name), PROTOCOLS[name].seed0)
+        return Protocol(name, self.heights_mm(name), PROTOCOLS[name].seed0, self.surfaces(name))
 
     # -- references and judge ----------------------------------------------------------------
     def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
@@ -238,6 +254,13 @@ def check_task_class(cls: Any, name: str) -> None:
             raise UserError(f"task {name!r} has no {split} heights")
         for h in heights:
             check_height_mm(h)
+        from bilateral_il.task import SURFACES
+
+        for sf in getattr(cls, f"{split}_surfaces"):
+            if sf is not None and sf not in SURFACES:
+                raise UserError(
+                    f"task {name!r}: unknown {split} surface {sf!r}; choose among {', '.join(SURFACES)}"
+                )
 
 
 def register_task(cls: type) -> type:

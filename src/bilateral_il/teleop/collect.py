@@ -119,13 +119,16 @@ def collect(
     out: str, heights_mm: list[float], trials_per_height: int, duration_s: float, seed: int,
     batch_size: int | None = None, overwrite: bool = False, append: bool = False, quiet: bool = False,
     settings: TeleopSettings | None = None, realtime: bool = False, task: Task | None = None,
+    surfaces: list[str | None] | None = None,
 ) -> list[dict]:  # fmt: skip
     """Collect demonstrations into ``out``; returns each episode's summary.
 
     ``task`` (a :class:`~bilateral_il.tasks.Task`, default the arcs) names the episodes'
     task in the dataset and summarises them; ``settings`` (operator, sim, controller
     options; its duration is replaced by ``duration_s``) defaults to the task's
-    :meth:`~bilateral_il.tasks.Task.teleop_settings`; ``batch_size`` to
+    :meth:`~bilateral_il.teleop.loop.TeleopSettings.for_task`; ``surfaces`` (default: the
+    task's training surfaces; None in it = the paper on the desk) multiply the heights, in
+    height-major order; ``batch_size`` defaults to
     :func:`default_batch_size`. ``realtime``: sim-realtime, one trial after another with
     the 1 kHz tick in C paced by the wall clock (runtime/servo.py); the same episodes.
     """
@@ -137,8 +140,9 @@ def collect(
             start = len(load_dataset(out).episodes)
         except UserError:
             start = 0
-    jobs = [(h, k) for h in heights_mm for k in range(trials_per_height)]
     task = task or get_task()
+    surfaces = list(task.surfaces("train") if surfaces is None else surfaces)
+    jobs = [(h, sf, k) for h in heights_mm for sf in surfaces for k in range(trials_per_height)]
     settings = dataclasses.replace(settings or TeleopSettings.for_task(task), duration_s=duration_s)
     summaries: list[dict] = []
     steps = int(round(duration_s * 1000))
@@ -151,7 +155,7 @@ def collect(
     def simulate(b0: int) -> tuple[list[dict], list[dict]]:
         batch = jobs[b0 : b0 + batch_size]
         seeds = [episode_seed(seed, start + b0 + i) for i in range(len(batch))]
-        schedules = [HeightSchedule.constant(h) for h, _ in batch]
+        schedules = [HeightSchedule.constant(h, sf) for h, sf, _ in batch]
         desc = f"trials {b0 + 1}-{b0 + len(batch)}/{len(jobs)}"
         if realtime:
             return run_teleop_realtime(schedules, seeds, settings)
@@ -163,7 +167,7 @@ def collect(
             episode_seed(seed, start + b0 + i): job for i, job in enumerate(jobs[b0 : b0 + batch_size])
         }
         for record, meta in zip(records, metas, strict=True):
-            h, k = by_seed[meta["seed"]]
+            h, sf, k = by_seed[meta["seed"]]
             summary = task.summarize(record)
             meta.update(trial=k, metrics=summary["metrics"], success=summary["success"],
                         reason=summary["reason"], all_goals_met=summary["all_goals_met"])  # fmt: skip
@@ -172,7 +176,8 @@ def collect(
             if not quiet:
                 m = summary["metrics"]
                 tqdm.write(
-                    f"  {h:g} mm trial {k}: sync {m['sync_position_rms_rad'] or float('nan'):.4f} rad, "
+                    f"  {h:g} mm{' ' + sf if sf else ''} trial {k}: "
+                    f"sync {m['sync_position_rms_rad'] or float('nan'):.4f} rad, "
                     f"force-sum {m['force_sum_ratio'] or float('nan'):.3f}, RFOB "
                     f"{m['rfob_rel_error'] or float('nan'):.3f}, contact "
                     f"{m['contact_fraction'] or 0:.2f}, {task.progress_text(summary)}"

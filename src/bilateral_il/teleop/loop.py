@@ -149,7 +149,7 @@ def run_teleop(
     if any(sc.surface is not None for sc in schedules):  # a world per surface
         from bilateral_il.execution.runner import run_per_surface
 
-        def one(scs, sds, st, prog):
+        def one(_envs, scs, sds, st, prog):
             recs, metas = run_teleop(scs, sds, st, prog, engine, threads, on_step, start)
             return list(zip(recs, metas, strict=True))
 
