@@ -554,7 +554,7 @@ def _section_robustness(doc: _Doc, results: ReproductionResults) -> None:
 
 def _task_of(results: ReproductionResults) -> str:
     preset = results.settings.get("preset") if isinstance(results.settings, Mapping) else None
-    return (preset or {}).get("task") or "arcs"
+    return (preset.get("task") if isinstance(preset, Mapping) else None) or "arcs"
 
 
 def task_findings(results: ReproductionResults) -> list[str]:
@@ -575,7 +575,7 @@ def task_findings(results: ReproductionResults) -> list[str]:
             if not (by["conv"] and by["fb"]):
                 continue
             k = {cmd: sum(bool(c.success) for c in v) for cmd, v in by.items()}
-            kl = {cmd: sum(bool((_loose_of(c) or {}).get("success")) for c in v) for cmd, v in by.items()}
+            kl = {cmd: sum(bool(_loose_of(c)) for c in v) for cmd, v in by.items()}
             n = {cmd: len(v) for cmd, v in by.items()}
             out.append(
                 f"{MODEL_LABEL.get(model, model)}, force feedback (fb) against the conventional command "
