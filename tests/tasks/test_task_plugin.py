@@ -80,7 +80,7 @@ def test_outside_task_through_collect_train_run_evaluate(site: Path, tmp_path: P
 def test_outside_task_is_not_found_without_the_package(tmp_path: Path) -> None:
     r = cli(tmp_path, "collect", "--task", "short-arcs", "--out", str(tmp_path / "d"))
     assert r.returncode == 2
-    want = "bilateral-il collect: error: unknown task 'short-arcs'; choose one of arcs, letter"
+    want = "bilateral-il collect: error: unknown task 'short-arcs'; choose one of arcs, letter, wipe"
     assert r.stderr.strip() == want
     assert not (tmp_path / "d").exists()
 
