@@ -31,8 +31,8 @@ def test_the_arcs_are_the_pipeline_of_before():
 
 
 def test_unknown_names_and_bad_tasks_are_one_line():
-    with pytest.raises(UserError, match="unknown task 'wipe'; choose one of arcs, letter, wipe"):
-        get_task("wipe")
+    with pytest.raises(UserError, match="unknown task 'mop'; choose one of arcs, letter, wipe"):
+        get_task("mop")
     with pytest.raises(UserError, match="unknown split"):
         get_task().heights_mm("validation")
 
