@@ -486,10 +486,14 @@ def _stage_run(
                 grouped.setdefault((model, n, command, r["schedule"]), []).append(r)
                 continue
             skip = ("protocol", "schedule", "seed", "success", "reason")
+            cond = HeightSchedule.parse(r["schedule"])
+            metrics = {k: v for k, v in r.items() if k not in skip}
+            if cond.surface:
+                metrics["surface"] = cond.surface
             cells.append(RunCell(
-                model, table_n(model, n), command, HeightSchedule.parse(r["schedule"]).initial_mm, r["seed"],
-                bool(r["success"]), r["reason"], {k: v for k, v in r.items() if k not in skip},
-                train_seed=s, protocol=r["protocol"], loose=bool(r["loose"]["success"])))  # fmt: skip
+                model, table_n(model, n), command, cond.initial_mm, r["seed"], bool(r["success"]),
+                r["reason"], metrics, train_seed=s, protocol=r["protocol"],
+                loose=bool(r["loose"]["success"])))  # fmt: skip
     sudden = [
         SuddenChangeRow(model, table_n(model, n), command, sc,
                         sum(bool(r["success"]) for r in rows), len(rows),
