@@ -246,79 +246,190 @@ def run_epochs(
     ``after_epoch(epoch, row)`` runs after each epoch's metrics are known, before its row is
     written (the LSTM trainer's snapshots). See the module docstring for everything else.
     """
-    cfg, out, model = run.cfg, run.out, run.model
-    out.mkdir(parents=True, exist_ok=True)
-    write_marker(out, "train")
-    metrics_path = out / METRICS_FILE if resume else _fresh_metrics(out)
-    best = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
-    best_state = copy.deepcopy(model.state_dict())
-    latest, latest_state = best, best_state
-    epochs_done, last_val, elapsed_before = 0, "-", 0.0
-    decay = float(getattr(cfg, "ema_decay", 0.0) or 0.0)
-    average = WeightAverage(model, decay) if decay > 0 else None
-    hook = average.attach(model, run.optimizer) if average is not None else None
-    parts = {"optimizer": run.optimizer, "scheduler": run.scheduler, "generator": run.generator,
-             "average": average}  # fmt: skip
-    if resume:
-        st = load_state(out, model=model, training=run.training, fingerprint=run.fingerprint, **parts)
-        best, best_state, latest, latest_state = st.best, st.best_state, st.latest, st.latest_state
-        epochs_done, last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
-        metrics_path = _resumed_metrics(out, st.epoch, st.elapsed_s)
-        _truncate_metrics(metrics_path, st.epoch)
+    results: list[LoopResult] = []
+    run_epochs_many(
+        [run],
+        lambda epoch, active: [train_epoch(epoch)],
+        lambda active: [evaluate()],
+        resume,
+        after_epoch=None if after_epoch is None else (lambda k, epoch, row: after_epoch(epoch, row)),
+        done=lambda k, loop: results.append(loop),
+    )
+    return results[0]  # interrupted before any validation, run_epochs_many raised KeyboardInterrupt
+
+
+class _Tracker:
+    """One run's side of the epoch loop: its metrics file, selection, patience and resume state."""
+
+    def __init__(self, run: Run, resume: bool) -> None:
+        cfg, out, model = run.cfg, run.out, run.model
+        self.run = run
+        out.mkdir(parents=True, exist_ok=True)
+        write_marker(out, "train")
+        self.metrics_path = out / METRICS_FILE if resume else _fresh_metrics(out)
+        self.best: dict[str, float] = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
+        self.best_state = copy.deepcopy(model.state_dict())
+        self.latest, self.latest_state = self.best, self.best_state
+        self.epochs_done, self.last_val, elapsed_before = 0, "-", 0.0
+        decay = float(getattr(cfg, "ema_decay", 0.0) or 0.0)
+        self.average = WeightAverage(model, decay) if decay > 0 else None
+        self.hook = self.average.attach(model, run.optimizer) if self.average is not None else None
+        self.parts = {"optimizer": run.optimizer, "scheduler": run.scheduler, "generator": run.generator,
+                      "average": self.average}  # fmt: skip
+        if resume:
+            st = load_state(out, model=model, training=run.training, fingerprint=run.fingerprint, **self.parts)
+            self.best, self.best_state, self.latest, self.latest_state = (st.best, st.best_state, st.latest,
+                                                                          st.latest_state)  # fmt: skip
+            self.epochs_done, self.last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
+            self.metrics_path = _resumed_metrics(out, st.epoch, st.elapsed_s)
+            _truncate_metrics(self.metrics_path, st.epoch)
+        self.t_start = time.perf_counter() - elapsed_before
+        self.stopped_early = False
+        self.log = open(self.metrics_path, "a" if resume else "w")  # noqa: SIM115 (closed by close())
+
+    def observe(self, epoch: int, row: dict[str, Any], evaluated: tuple[float, float] | None,
+                after_epoch: Callable[[dict[str, Any]], None] | None) -> None:  # fmt: skip
+        """The epoch's validation ``evaluated`` (if any) and ``after_epoch``, with the weight
+        average applied to the model (when there is one)."""
+        cfg, model = self.run.cfg, self.run.model
+        if evaluated is not None:
+            val, val_tf = evaluated
+            trivial, trivial_one = self.run.trivial
+            row |= {"val_loss": val, "val_loss_teacher_forced": val_tf}
+            row |= {"trivial_val_loss": trivial, "trivial_val_loss_one_step": trivial_one}
+            if val < self.best["val"]:
+                self.best = {"val": val, "val_tf": val_tf, "epoch": epoch}
+                self.best_state = copy.deepcopy(model.state_dict())
+            if cfg.select == "last":
+                self.latest = {"val": val, "val_tf": val_tf, "epoch": epoch}
+                self.latest_state = copy.deepcopy(model.state_dict())
+            self.last_val = f"{val:.4f}"
+        if after_epoch is not None:
+            after_epoch(row)
+
+    def commit(self, epoch: int, row: dict[str, Any]) -> bool:
+        """Log the epoch and save the resume state (the trained weights); True when the run stops here."""
+        cfg, model = self.run.cfg, self.run.model
+        max_epochs = cfg.max_epochs
+        self.epochs_done = epoch
+        row["time_s"] = time.perf_counter() - self.t_start
+        self.log.write(json.dumps(row) + "\n")
+        self.log.flush()
+        if not math.isfinite(row["train_loss"]):
+            raise UserError(f"training diverged at epoch {epoch} (loss {row['train_loss']}); lower --lr")
+        if "val_loss" in row and cfg.patience and epoch - self.best["epoch"] >= cfg.patience:
+            self.stopped_early = True
+            return True
+        if "val_loss" in row and epoch < max_epochs:
+            state = TrainState(epoch, row["time_s"], self.best, self.best_state, self.latest, self.latest_state,
+                               self.last_val)  # fmt: skip
+            save_state(self.run.out, model=model, state=state, training=self.run.training,
+                       fingerprint=self.run.fingerprint, **self.parts)  # fmt: skip
+        return False
+
+    def close(self, interrupted: bool) -> LoopResult:
+        """End the run: the selected weights into the model; what :func:`finish` needs."""
+        self.log.close()
+        if self.hook is not None:
+            self.hook.remove()
+        wall_time_s = time.perf_counter() - self.t_start
+        best, best_state = self.best, self.best_state
+        if self.run.cfg.select == "last":  # the last evaluated epoch instead of the lowest validation loss
+            best, best_state = self.latest, self.latest_state
+        self.run.model.load_state_dict(best_state)
+        return LoopResult(best, self.epochs_done, wall_time_s, self.stopped_early, interrupted, self.metrics_path,
+                          self.run.trivial)  # fmt: skip
+
+
+def run_epochs_many(
+    runs: list[Run],
+    train_epoch: Callable[[int, list[int]], list[float]],
+    evaluate: Callable[[list[int]], list[tuple[float, float]]],
+    resume: bool,
+    *,
+    after_epoch: Callable[[int, int, dict[str, Any]], None] | None = None,
+    done: Callable[[int, LoopResult], None],
+    sync_out: Callable[[int], None] | None = None,
+    sync_in: Callable[[int], None] | None = None,
+) -> None:
+    """:func:`run_epochs` of several runs stepped together (K candidates in one training).
+
+    The runs share the epoch count (``runs[0].cfg.max_epochs``; resumed, every run from the
+    same saved epoch); each keeps its own metrics file, selection, patience, resume state and
+    checkpoint. ``train_epoch(epoch, active)`` trains the runs still going (their indices)
+    and returns their losses; ``evaluate(active)`` their ``(val, val_tf)``;
+    ``after_epoch(k, epoch, row)`` runs per run as in :func:`run_epochs`. A batched trainer
+    whose weights live outside the runs' models gives ``sync_out(k)`` (copy candidate k into
+    run k's model; called before the loop reads it) and ``sync_in(k)`` (the other way, after
+    a resume state was loaded into run k's model). ``done(k, loop)`` is called as soon as run k ends:
+    stopped early (the others go on), at the last epoch, or interrupted by Ctrl-C (then every
+    run still going ends, and KeyboardInterrupt propagates after the last ``done``).
+    """
+    trackers = [_Tracker(r, resume) for r in runs]
+    if sync_in is not None and resume:
+        for k in range(len(runs)):
+            sync_in(k)  # the resumed weights: from the run's model into the trainer's
+    starts = {t.epochs_done for t in trackers}
+    require(len(starts) == 1, f"runs stepped together must resume from one epoch, got {sorted(starts)}")
+    epochs_done = starts.pop()
+    cfg = runs[0].cfg
     max_epochs = cfg.max_epochs
-    trivial, trivial_one = run.trivial
-    stopped_early = interrupted = False
-    t_start = time.perf_counter() - elapsed_before
-    bar = tqdm(range(epochs_done + 1, max_epochs + 1), desc=run.desc, disable=not cfg.progress, leave=False,
+    active = list(range(len(runs)))
+    interrupted = False
+    desc = runs[0].desc if len(runs) == 1 else f"{runs[0].desc} x{len(runs)}"
+    bar = tqdm(range(epochs_done + 1, max_epochs + 1), desc=desc, disable=not cfg.progress, leave=False,
                initial=epochs_done, total=max_epochs)  # fmt: skip
     try:
-        with open(metrics_path, "a" if resume else "w") as log:
-            for epoch in bar:
-                train_loss = train_epoch(epoch)
-                run.scheduler.step()
-                lr = run.scheduler.get_last_lr()[0]
-                row: dict[str, Any] = {"epoch": epoch, "train_loss": train_loss, "lr": lr}
-                with maybe_applied(average, model):  # validate and snapshot the averaged weights
-                    if epoch % cfg.eval_every == 0 or epoch == max_epochs:
-                        val, val_tf = evaluate()
-                        row |= {"val_loss": val, "val_loss_teacher_forced": val_tf}
-                        row |= {"trivial_val_loss": trivial, "trivial_val_loss_one_step": trivial_one}
-                        if val < best["val"]:
-                            best = {"val": val, "val_tf": val_tf, "epoch": epoch}
-                            best_state = copy.deepcopy(model.state_dict())
-                        if cfg.select == "last":
-                            latest = {"val": val, "val_tf": val_tf, "epoch": epoch}
-                            latest_state = copy.deepcopy(model.state_dict())
-                        last_val = f"{val:.4f}"
-                    if after_epoch is not None:
-                        after_epoch(epoch, row)
-                bar.set_postfix(train=f"{train_loss:.4f}", val=last_val, best=f"{best['val']:.4f}")
-                epochs_done = epoch
-                row["time_s"] = time.perf_counter() - t_start
-                log.write(json.dumps(row) + "\n")
-                log.flush()
-                if not math.isfinite(train_loss):
-                    raise UserError(f"training diverged at epoch {epoch} (loss {train_loss}); lower --lr")
-                if "val_loss" in row and cfg.patience and epoch - best["epoch"] >= cfg.patience:
-                    stopped_early = True
-                    break
-                if "val_loss" in row and epoch < max_epochs:
-                    state = TrainState(epoch, row["time_s"], best, best_state, latest, latest_state, last_val)
-                    save_state(out, model=model, state=state, training=run.training,
-                               fingerprint=run.fingerprint, **parts)  # fmt: skip
+        for epoch in bar:
+            losses = train_epoch(epoch, active)
+            for sched in {id(runs[k].scheduler): runs[k].scheduler for k in active}.values():
+                sched.step()
+            rows = {k: {"epoch": epoch, "train_loss": loss, "lr": runs[k].scheduler.get_last_lr()[0]}
+                    for k, loss in zip(active, losses, strict=True)}  # fmt: skip
+            due = epoch % cfg.eval_every == 0 or epoch == max_epochs
+            with contextlib.ExitStack() as applied:  # validate and snapshot the averaged weights
+                for k in active:
+                    applied.enter_context(maybe_applied(trackers[k].average, runs[k].model))
+                if sync_out is not None:
+                    for k in active:
+                        sync_out(k)
+                vals = dict(zip(active, evaluate(active), strict=True)) if due else {}
+                for k in active:
+                    hook = None if after_epoch is None else (lambda row, k=k: after_epoch(k, epoch, row))
+                    trackers[k].observe(epoch, rows[k], vals.get(k), hook)
+            ended = [k for k in active if trackers[k].commit(epoch, rows[k])]
+            t0 = trackers[active[0]]
+            bar.set_postfix(train=f"{losses[0]:.4f}", val=t0.last_val, best=f"{t0.best['val']:.4f}")
+            for k in ended:  # stopped early: its checkpoint now, the others go on
+                active.remove(k)
+                done(k, trackers[k].close(False))
+            if not active:
+                break
     except KeyboardInterrupt:
         interrupted = True
+    except BaseException:
+        for k in active:  # a crash: the resume states stay as saved; release the logs and hooks
+            trackers[k].log.close()
+            if trackers[k].hook is not None:
+                trackers[k].hook.remove()
+        raise
     finally:
         bar.close()
-        if hook is not None:
-            hook.remove()
-    wall_time_s = time.perf_counter() - t_start
-    if interrupted and best["epoch"] == 0:
-        raise KeyboardInterrupt  # nothing evaluated yet: leave no checkpoint
-    if cfg.select == "last":  # the last evaluated epoch instead of the lowest validation loss
-        best, best_state = latest, latest_state
-    model.load_state_dict(best_state)
-    return LoopResult(best, epochs_done, wall_time_s, stopped_early, interrupted, metrics_path, run.trivial)
+    if sync_out is not None:
+        for k in active:
+            sync_out(k)
+    pending_interrupt = False
+    for k in active:
+        loop = trackers[k].close(interrupted)
+        if interrupted and loop.best["epoch"] == 0:
+            pending_interrupt = True  # nothing evaluated yet: leave no checkpoint
+            continue
+        try:
+            done(k, loop)
+        except KeyboardInterrupt:
+            pending_interrupt = True
+    if pending_interrupt or (interrupted and len(runs) > 1):
+        raise KeyboardInterrupt
 
 
 def save_snapshot(out: Path, model: torch.nn.Module, norm: Any, info: dict[str, Any], epoch: int,

@@ -577,17 +577,26 @@ def _batches(cfg: TrainConfig, model: BilateralModel, data: _Data, device: torch
     return train_batch, val_batch
 
 
-def _fit(
-    cfg: TrainConfig,
-    episodes: Sequence[EpisodeLike],
-    out: Path,
-    device: torch.device,
-    resume: bool,
-    fingerprint: str | None,
-    dataset_root: str | None,
-    extra_train: tuple[EpisodeLike, ...] = (),
-) -> TrainResult:
-    """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
+@dataclass
+class _Setup:
+    """One run's data, model and batches, ready for the epoch loop (shared with
+    :mod:`bilateral_il.training.candidates`, which steps several of them together)."""
+
+    cfg: TrainConfig
+    model: BilateralModel
+    generator: torch.Generator
+    data: _Data
+    train_batch: _Batch
+    val_batch: _Batch
+    trivial: tuple[float, float]
+    fingerprint: str
+    slave: Any = None
+    feedback_fn: Any = None
+
+
+def _setup(cfg: TrainConfig, episodes: Sequence[EpisodeLike], device: torch.device, fingerprint: str | None,
+           extra_train: tuple[EpisodeLike, ...] = ()) -> _Setup:  # fmt: skip
+    """Data, model (drawn from the run's own generator), batches and trivial losses of one run."""
     fingerprint = fingerprint or dataset_fingerprint(episodes)
     if extra_train:  # the closed-loop data are part of what the checkpoint was trained on
         fingerprint = hashlib.sha256((fingerprint + dataset_fingerprint(extra_train)).encode()).hexdigest()
@@ -608,12 +617,53 @@ def _fit(
             feedback_fn = slave_feedback(model, slave)
         except ValueError as exc:
             raise UserError(str(exc)) from None
-    trivial = val_batch.trivial_loss(cfg.autoregression)  # compared with the AR val loss
-    trivial_one_step = val_batch.trivial_loss(1)  # compared with the teacher-forced val loss
+    # compared with the AR val loss, and with the teacher-forced one
+    trivial = (val_batch.trivial_loss(cfg.autoregression), val_batch.trivial_loss(1))
+    return _Setup(cfg, model, generator, data, train_batch, val_batch, trivial, fingerprint, slave, feedback_fn)
+
+
+def _info(su: _Setup, device: torch.device, episodes: Sequence[EpisodeLike], n_extra: int,
+          dataset_root: str | None, loop: Any) -> dict[str, Any]:  # fmt: skip
+    """The checkpoint's config.json entries of a finished run."""
+    info = {
+        "training": asdict(su.cfg),
+        "device": str(device),
+        "dataset": {
+            "fingerprint": su.fingerprint,
+            "root": dataset_root,
+            "n_episodes": len(episodes),
+            "n_extra_train_episodes": n_extra,
+            "train_episodes": su.data.train_ids,
+            "val_episodes": su.data.val_ids,
+            "n_train_sequences": len(su.data.train_seq),
+            "steps_per_sequence": int(max(len(q) for q in su.data.train_seq)),
+        },
+        "results": results_block(loop, su.cfg.max_epochs),
+        "references": demonstration_references(episodes),
+    }
+    if su.slave is not None:  # how well the linear slave explains the demonstrations' 20 ms steps
+        info["results"]["slave_map_r2_step"] = list(su.slave.r2_step)
+    return info
+
+
+def _fit(
+    cfg: TrainConfig,
+    episodes: Sequence[EpisodeLike],
+    out: Path,
+    device: torch.device,
+    resume: bool,
+    fingerprint: str | None,
+    dataset_root: str | None,
+    extra_train: tuple[EpisodeLike, ...] = (),
+) -> TrainResult:
+    """:func:`fit` after its checks, under :func:`deterministic_algorithms`."""
+    su = _setup(cfg, episodes, device, fingerprint, extra_train)
+    model, generator, feedback_fn = su.model, su.generator, su.feedback_fn
+    train_batch, val_batch = su.train_batch, su.val_batch
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     run = Run(cfg, out, model, optimizer, cosine_schedule(optimizer, cfg.max_epochs, cfg.lr_final_ratio),
-              generator, fingerprint, asdict(cfg), f"{cfg.model} N={cfg.autoregression}",
-              (trivial, trivial_one_step))  # fmt: skip
+              generator, su.fingerprint, asdict(cfg), f"{cfg.model} N={cfg.autoregression}",
+              su.trivial)  # fmt: skip
 
     def evaluate() -> tuple[float, float]:
         val = _evaluate(model, val_batch, cfg.autoregression, feedback_fn)
@@ -621,28 +671,11 @@ def _fit(
 
     def snapshot(epoch: int, row: dict[str, Any]) -> None:
         if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
-            save_snapshot(out, model, data.norm, {"training": asdict(cfg)}, epoch, row)
+            save_snapshot(out, model, su.data.norm, {"training": asdict(cfg)}, epoch, row)
 
     def train_epoch(epoch: int) -> float:
         return _train_epoch(model, train_batch, cfg, optimizer, generator, feedback_fn)
 
     loop = run_epochs(run, train_epoch, evaluate, resume, after_epoch=snapshot)
-    info = {
-        "training": run.training,
-        "device": str(device),
-        "dataset": {
-            "fingerprint": fingerprint,
-            "root": dataset_root,
-            "n_episodes": len(episodes),
-            "n_extra_train_episodes": len(extra_train),
-            "train_episodes": data.train_ids,
-            "val_episodes": data.val_ids,
-            "n_train_sequences": len(data.train_seq),
-            "steps_per_sequence": int(max(len(q) for q in data.train_seq)),
-        },
-        "results": results_block(loop, cfg.max_epochs),
-        "references": demonstration_references(episodes),
-    }
-    if slave is not None:  # how well the linear slave explains the demonstrations' 20 ms steps
-        info["results"]["slave_map_r2_step"] = list(slave.r2_step)
-    return finish(out, model, data.norm, info, loop)
+    return finish(out, model, su.data.norm, _info(su, device, episodes, len(extra_train), dataset_root, loop),
+                  loop)  # fmt: skip
