@@ -277,9 +277,10 @@ class _Tracker:
         self.parts = {"optimizer": run.optimizer, "scheduler": run.scheduler, "generator": run.generator,
                       "average": self.average}  # fmt: skip
         if resume:
-            st = load_state(out, model=model, training=run.training, fingerprint=run.fingerprint, **self.parts)
-            self.best, self.best_state, self.latest, self.latest_state = (st.best, st.best_state, st.latest,
-                                                                          st.latest_state)  # fmt: skip
+            st = load_state(out, model=model, training=run.training, fingerprint=run.fingerprint,
+                            **self.parts)  # fmt: skip
+            self.best, self.best_state = st.best, st.best_state
+            self.latest, self.latest_state = st.latest, st.latest_state
             self.epochs_done, self.last_val, elapsed_before = st.epoch, st.last_val, st.elapsed_s
             self.metrics_path = _resumed_metrics(out, st.epoch, st.elapsed_s)
             _truncate_metrics(self.metrics_path, st.epoch)
@@ -321,8 +322,8 @@ class _Tracker:
             self.stopped_early = True
             return True
         if "val_loss" in row and epoch < max_epochs:
-            state = TrainState(epoch, row["time_s"], self.best, self.best_state, self.latest, self.latest_state,
-                               self.last_val)  # fmt: skip
+            state = TrainState(epoch, row["time_s"], self.best, self.best_state, self.latest,
+                               self.latest_state, self.last_val)  # fmt: skip
             save_state(self.run.out, model=model, state=state, training=self.run.training,
                        fingerprint=self.run.fingerprint, **self.parts)  # fmt: skip
         return False
@@ -337,8 +338,8 @@ class _Tracker:
         if self.run.cfg.select == "last":  # the last evaluated epoch instead of the lowest validation loss
             best, best_state = self.latest, self.latest_state
         self.run.model.load_state_dict(best_state)
-        return LoopResult(best, self.epochs_done, wall_time_s, self.stopped_early, interrupted, self.metrics_path,
-                          self.run.trivial)  # fmt: skip
+        return LoopResult(best, self.epochs_done, wall_time_s, self.stopped_early, interrupted,
+                          self.metrics_path, self.run.trivial)  # fmt: skip
 
 
 def run_epochs_many(
@@ -395,7 +396,7 @@ def run_epochs_many(
                         sync_out(k)
                 vals = dict(zip(active, evaluate(active), strict=True)) if due else {}
                 for k in active:
-                    hook = None if after_epoch is None else (lambda row, k=k: after_epoch(k, epoch, row))
+                    hook = None if after_epoch is None else (lambda row, k=k, e=epoch: after_epoch(k, e, row))
                     trackers[k].observe(epoch, rows[k], vals.get(k), hook)
             ended = [k for k in active if trackers[k].commit(epoch, rows[k])]
             t0 = trackers[active[0]]

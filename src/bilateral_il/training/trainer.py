@@ -619,7 +619,8 @@ def _setup(cfg: TrainConfig, episodes: Sequence[EpisodeLike], device: torch.devi
             raise UserError(str(exc)) from None
     # compared with the AR val loss, and with the teacher-forced one
     trivial = (val_batch.trivial_loss(cfg.autoregression), val_batch.trivial_loss(1))
-    return _Setup(cfg, model, generator, data, train_batch, val_batch, trivial, fingerprint, slave, feedback_fn)
+    return _Setup(cfg, model, generator, data, train_batch, val_batch, trivial, fingerprint, slave,
+                  feedback_fn)  # fmt: skip
 
 
 def _info(su: _Setup, device: torch.device, episodes: Sequence[EpisodeLike], n_extra: int,

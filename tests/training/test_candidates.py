@@ -1,0 +1,167 @@
+"""K training seeds as one batched training: each candidate's weights are those of its seed alone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from bilateral_il.errors import UserError
+from bilateral_il.policies import make_model
+from bilateral_il.training import candidates
+from bilateral_il.training.candidates import fit_many, seed_configs
+from bilateral_il.training.resume import RESUME_DIR
+from bilateral_il.training.stacked import StackedLSTM
+from bilateral_il.training.trainer import TrainConfig, fit
+
+TINY = dict(hidden_size=8, num_layers=1, eval_every=2, progress=False, device="cpu")
+#: Largest weight difference allowed between a candidate trained batched and its seed alone
+#: after these tiny trainings (float32; the batched cell is not oneDNN's LSTM kernel). The
+#: full default S2SM N = 5 training's figure is in docs/training.md.
+TOL = 1e-5
+
+
+def _weights(path: Path, sub: str = "checkpoint") -> dict[str, torch.Tensor]:
+    return load_file(str(path / sub / "model.safetensors"))
+
+
+def _max_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
+    assert a.keys() == b.keys()
+    return max(float((a[k] - b[k]).abs().max()) for k in a)
+
+
+@pytest.mark.parametrize(
+    "model,n,size",
+    [("s2sm", 3, {}), ("sm2sm", 2, {"num_layers": 2}), ("s2sm", 2, {"lower": "feedback"}), ("s2m", 1, {})],
+)
+def test_stacked_rollout_equals_each_model_alone(model, n, size) -> None:
+    cfg = TrainConfig(model=model, autoregression=n, **{**TINY, **size})
+    models = [make_model(cfg.policy_config(), generator=torch.Generator().manual_seed(s)) for s in range(3)]
+    with torch.no_grad():
+        for m in models:  # a head that is not zero, and statistics of their own
+            for p in m.parameters():
+                p.add_(0.1 * torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
+            m.s_std.uniform_(0.5, 2.0)
+            m.m_mean.uniform_(-1.0, 1.0)
+    stack = StackedLSTM(models)
+    d_in = 9 * len(models[0].input_parts)
+    x = torch.randn(3, 5, 12, d_in, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        y, (h, c) = stack.rollout(x, n)
+    for k, m in enumerate(models):
+        with torch.no_grad():
+            y_k, (h_k, c_k) = m.rollout(x[k], n)
+        assert float((y[k] - y_k).abs().max()) < 1e-5
+        assert float((h[:, k] - h_k).abs().max()) < 1e-5 and float((c[:, k] - c_k).abs().max()) < 1e-5
+    assert not torch.allclose(y[0], y[1])  # the candidates are different models
+    for k, m in enumerate(models):  # and each candidate's weights come back in its model's layout
+        assert all(torch.equal(v, m.state_dict()[name]) for name, v in stack.candidate_state(k).items())
+
+
+CASES = [
+    dict(model="s2sm", autoregression=2, input_noise_std=0.05, tbptt_steps=20, segment_steps=None),
+    dict(model="sm2sm", autoregression=2, segment_steps=40, input_jitter_ms=3, rollout_steps=4),
+    dict(model="s2sm", autoregression=3, lower="feedback", feedback_noise_std=0.02, grad_clip=0.05),
+]
+
+
+@pytest.mark.parametrize("kw", CASES)
+def test_batched_candidates_equal_their_seeds_trained_alone(tiny_episodes, tmp_path, kw) -> None:
+    cfgs = seed_configs(TrainConfig(epochs=6, snapshot_every=3, **TINY, **kw), 3)
+    alone = [fit(c, tiny_episodes, tmp_path / f"alone{k}") for k, c in enumerate(cfgs)]
+    together = fit_many(cfgs, tiny_episodes, [tmp_path / f"many{k}" for k in range(3)])
+    for k in range(3):
+        a, b = tmp_path / f"alone{k}", tmp_path / f"many{k}"
+        assert _max_diff(_weights(a), _weights(b)) < TOL
+        for snap in ("snapshots/epoch_0003", "snapshots/epoch_0006"):
+            assert _max_diff(_weights(a, snap), _weights(b, snap)) < TOL
+        assert together[k].best_epoch == alone[k].best_epoch and together[k].epochs == alone[k].epochs
+        assert together[k].best_val_loss == pytest.approx(alone[k].best_val_loss, rel=1e-4)
+        rows_a = [json.loads(r) for r in (a / "metrics.jsonl").read_text().splitlines()]
+        rows_b = [json.loads(r) for r in (b / "metrics.jsonl").read_text().splitlines()]
+        assert [r["epoch"] for r in rows_b] == [r["epoch"] for r in rows_a]
+        assert [r["train_loss"] for r in rows_b] == pytest.approx([r["train_loss"] for r in rows_a], rel=1e-4)
+        meta = json.loads((b / "checkpoint" / "config.json").read_text())
+        assert meta["stacked"] == {"candidates": 3, "seeds": [0, 1, 2]}
+        assert meta["training"]["seed"] == k and meta["dataset"] == json.loads(
+            (a / "checkpoint" / "config.json").read_text())["dataset"]  # fmt: skip
+    # the candidates are three trainings, not one: other splits and weights
+    w = [_weights(tmp_path / f"many{k}") for k in range(3)]
+    assert _max_diff(w[0], w[1]) > 1e-3
+    assert rows_b[-1]["train_loss"] < rows_b[0]["train_loss"]  # and they learn
+
+
+def test_early_stopping_is_each_candidates_own(tiny_episodes, tmp_path) -> None:
+    base = TrainConfig(model="s2sm", autoregression=2, epochs=12, lr=0.3, **{**TINY, "eval_every": 1},
+                       patience=1)  # fmt: skip
+    cfgs = seed_configs(base, 4)
+    alone = [fit(c, tiny_episodes, tmp_path / f"alone{k}") for k, c in enumerate(cfgs)]
+    together = fit_many(cfgs, tiny_episodes, [tmp_path / f"many{k}" for k in range(4)])
+    assert len({r.epochs for r in alone}) > 1  # the seeds stop at different epochs ...
+    for k in range(4):  # ... and each candidate where its seed alone stops, with its weights
+        assert (together[k].epochs, together[k].stopped_early) == (alone[k].epochs, alone[k].stopped_early)
+        assert _max_diff(_weights(tmp_path / f"alone{k}"), _weights(tmp_path / f"many{k}")) < TOL
+        assert not (tmp_path / f"many{k}" / RESUME_DIR).exists()
+
+
+def _crash_at(call: int, monkeypatch, exc: BaseException) -> None:
+    real, count = candidates._train_epoch_k, {"n": 0}
+
+    def fake(*args, **kwargs):
+        count["n"] += 1
+        if count["n"] == call:
+            raise exc
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(candidates, "_train_epoch_k", fake)
+
+
+def test_resumed_batched_training_ends_bit_identical(tiny_episodes, tmp_path, monkeypatch) -> None:
+    cfgs = seed_configs(TrainConfig(model="s2sm", autoregression=2, epochs=9, input_noise_std=0.05,
+                                    snapshot_every=3, **TINY), 3)  # fmt: skip
+    whole = fit_many(cfgs, tiny_episodes, [tmp_path / f"whole{k}" for k in range(3)])
+    cut = [tmp_path / f"cut{k}" for k in range(3)]
+    with monkeypatch.context() as m:
+        _crash_at(6, m, RuntimeError("simulated crash"))  # states saved after epoch 4
+        with pytest.raises(RuntimeError, match="simulated crash"):
+            fit_many(cfgs, tiny_episodes, cut)
+    for d in cut:  # every candidate's own state, in the layout of a training alone
+        assert json.loads((d / RESUME_DIR / "state.json").read_text())["epoch"] == 4
+    resumed = fit_many(cfgs, tiny_episodes, cut, resume=True)
+    for k in range(3):
+        a, b = _weights(tmp_path / f"whole{k}"), _weights(cut[k])
+        assert all(torch.equal(a[n], b[n]) for n in a)
+        assert resumed[k].best_val_loss == whole[k].best_val_loss
+        rows = [json.loads(r) for r in (cut[k] / "metrics.jsonl").read_text().splitlines()]
+        assert [r["epoch"] for r in rows] == list(range(1, 10))
+
+
+def test_ctrl_c_leaves_each_candidate_an_interrupted_checkpoint(tiny_episodes, tmp_path, monkeypatch) -> None:
+    cfgs = seed_configs(TrainConfig(model="s2sm", autoregression=2, epochs=9, **TINY), 2)
+    outs = [tmp_path / "a", tmp_path / "b"]
+    _crash_at(4, monkeypatch, KeyboardInterrupt())  # after the validation of epoch 2
+    with pytest.raises(KeyboardInterrupt):
+        fit_many(cfgs, tiny_episodes, outs)
+    for d in outs:
+        meta = json.loads((d / "checkpoint" / "config.json").read_text())
+        assert meta["results"]["interrupted"] is True and meta["results"]["best_epoch"] == 2
+
+
+def test_n1_trains_one_by_one_exactly_as_alone(tiny_episodes, tmp_path) -> None:
+    cfgs = seed_configs(TrainConfig(model="s2m", epochs=3, **TINY), 2)
+    fit_many(cfgs, tiny_episodes, [tmp_path / "m0", tmp_path / "m1"])
+    fit(cfgs[1], tiny_episodes, tmp_path / "alone")
+    a, b = _weights(tmp_path / "alone"), _weights(tmp_path / "m1")
+    assert all(torch.equal(a[n], b[n]) for n in a)
+
+
+def test_candidates_differ_in_their_seeds_only(tiny_episodes, tmp_path) -> None:
+    cfgs = [TrainConfig(model="s2sm", autoregression=2, epochs=2, **TINY),
+            TrainConfig(model="s2sm", autoregression=2, epochs=2, lr=0.1, seed=1, **TINY)]  # fmt: skip
+    with pytest.raises(UserError, match="differ only in their seeds, not in lr"):
+        fit_many(cfgs, tiny_episodes, [tmp_path / "a", tmp_path / "b"])
+    with pytest.raises(UserError, match="run folders of their own"):
+        fit_many(seed_configs(cfgs[0], 2), tiny_episodes, [tmp_path / "a", tmp_path / "a"])
