@@ -165,3 +165,79 @@ def test_candidates_differ_in_their_seeds_only(tiny_episodes, tmp_path) -> None:
         fit_many(cfgs, tiny_episodes, [tmp_path / "a", tmp_path / "b"])
     with pytest.raises(UserError, match="run folders of their own"):
         fit_many(seed_configs(cfgs[0], 2), tiny_episodes, [tmp_path / "a", tmp_path / "a"])
+
+
+class _Ep:
+    def __init__(self, index, columns, meta):
+        self.index, self.columns, self.meta = index, columns, meta
+
+
+@pytest.fixture(scope="module")
+def demos():
+    """Six 4 s simulated demonstrations with ground truth (what closed-loop selection needs)."""
+    from bilateral_il.task import HeightSchedule
+    from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+
+    heights = [70.0, 45.0, 19.0, 70.0, 45.0, 19.0]
+    recs, metas = run_teleop([HeightSchedule.constant(h) for h in heights], list(range(6)),
+                             TeleopSettings(duration_s=4.0))  # fmt: skip
+    return [_Ep(i, r, m) for i, (r, m) in enumerate(zip(recs, metas, strict=True))]
+
+
+def test_train_candidates_race_the_seeds_trained_together(demos, tmp_path) -> None:
+    from bilateral_il.experiments.selection import Selection, train_selected
+
+    cfg = TrainConfig(model="s2sm", autoregression=2, epochs=2, hidden_size=8, eval_every=1, progress=False,
+                      device="cpu", seed=3)  # fmt: skip
+    sel = Selection(snapshots=1, runs_per_height=1, heights_mm=(45.0,), duration_s=2.0)
+    calls = []
+
+    def many(cfgs, outs):
+        calls.append([c.seed for c in cfgs])
+        return fit_many(cfgs, demos, outs, overwrite=True)
+
+    train_selected(
+        cfg, lambda c, out: fit(c, demos, out), tmp_path / "run", sel, candidates=2, train_many_fn=many
+    )
+    assert calls == [[3, 4]]  # one training of both seeds, not two
+    config = json.loads((tmp_path / "run" / "checkpoint" / "config.json").read_text())
+    labels = [c["candidate"] for c in config["selection"]["candidates"]]
+    assert labels == ["run/val", "run/epoch_0002", "seed_4/val", "seed_4/epoch_0002"]
+    assert config["stacked"] == {"candidates": 2, "seeds": [3, 4]}
+    assert config["training"]["seed"] == (4 if config["selection"]["chosen"].startswith("seed_4") else 3)
+
+
+def test_reproduce_trains_a_configurations_seeds_together(tiny_episodes, tmp_path) -> None:
+    from bilateral_il.datasets import DatasetWriter
+    from bilateral_il.experiments import reproduce
+    from bilateral_il.experiments.presets import Preset
+    from bilateral_il.scaling.executors import LocalExecutor
+
+    data = tmp_path / "data"
+    with DatasetWriter(data) as writer:
+        for ep in tiny_episodes:
+            writer.add_episode(ep.columns, ep.meta)
+    p = Preset("t", train_seeds=2, configs=(("s2sm", 2), ("s2m", 1)), epochs={1: 2, 2: 2}, hidden_size=8)
+    out = tmp_path / "out"
+    times = reproduce.StageTimes()
+    rows, hashes = reproduce._stage_train(out, data, "h", p, times, LocalExecutor(1))
+    assert len(rows) == 4 and not times.reused["train"]
+    assert sorted(d.name for d in (out / "models").iterdir()) == [
+        "s2m-s0",
+        "s2m-s1",
+        "s2sm-n2-s0",
+        "s2sm-n2-s1",
+    ]
+    for s in (0, 1):  # the S2SM seeds in one batched training, S2M's (N = 1) one by one
+        meta = json.loads((out / "models" / f"s2sm-n2-s{s}" / "checkpoint" / "config.json").read_text())
+        assert meta["stacked"]["seeds"] == [0, 1] and meta["training"]["seed"] == s
+        assert "stacked" not in json.loads(
+            (out / "models" / f"s2m-s{s}" / "checkpoint" / "config.json").read_text()
+        )
+        assert (out / "models" / f"s2sm-n2-s{s}" / "result.json").is_file()
+    alone = fit(reproduce._train_config(p, "s2sm", 2, 1), tiny_episodes, tmp_path / "alone")
+    assert _max_diff(_weights(tmp_path / "alone"), _weights(out / "models" / "s2sm-n2-s1")) < TOL
+    assert alone.epochs == rows[1].epochs
+    again = reproduce.StageTimes()
+    assert reproduce._stage_train(out, data, "h", p, again, LocalExecutor(1))[1] == hashes
+    assert again.reused["train"]  # every seed's result is reused

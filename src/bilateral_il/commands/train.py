@@ -253,7 +253,15 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
         )
     selection = Selection(snapshots=args.select_snapshots, runs_per_height=args.select_runs,
                           rounds=args.select_rounds, commands=commands)  # fmt: skip
-    return train_selected(config, train_fn, out, selection, candidates=args.candidates)
+    train_many_fn = None
+    if not args.dagger_rounds:  # the K seeds in one batched training (training.candidates)
+        from bilateral_il.training.candidates import train_any_many
+
+        def train_many_fn(cfgs, outs):
+            return train_any_many(cfgs, args.data, outs, overwrite=True)
+
+    return train_selected(config, train_fn, out, selection, candidates=args.candidates,
+                          train_many_fn=train_many_fn)  # fmt: skip
 
 
 def _has_ground_truth(data: str) -> bool:

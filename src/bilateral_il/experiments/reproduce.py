@@ -7,6 +7,8 @@ key is unchanged):
    trials, duration, seed and every teleoperation setting (controller, simulator, operator).
 2. **train** — S2M; SM2SM and S2SM with N = 1, 5, 10, each with several training seeds
    (``OUT/models/<config>-s<seed>/``); key: the dataset's bytes and the training config.
+   The seeds of an autoregressive LSTM configuration (N >= 2) train together in one job, as
+   one batched model (:mod:`bilateral_il.training.candidates`), each with its own selection.
 3. **run** — every model with conv and fb (S2M conv only) on the *test* protocol (the
    paper's five heights, fresh seeds that no choice looked at) and the *dev* protocol (dev
    heights and seeds, where choices are made), ``OUT/runs/<config>-s<seed>-<command>/``;
@@ -37,6 +39,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -225,6 +228,8 @@ def _train_job(job: dict) -> dict:
     def train_fn(cfg, out):
         return train_any(cfg, job["data"], out, overwrite=True, dataset_label=job["data_label"])
 
+    if "configs" in job:  # the seeds of one configuration in one batched training (training.candidates)
+        return _train_seeds_job(job)
     cfg = make_train_config(job["config"])
     if job.get("selection"):
         from bilateral_il.experiments.selection import Selection, train_selected
@@ -232,6 +237,31 @@ def _train_job(job: dict) -> dict:
         res = train_selected(cfg, train_fn, job["run_dir"], Selection(**job["selection"]))
     else:
         res = train_fn(cfg, job["run_dir"])
+    return _result_row(res)
+
+
+def _train_seeds_job(job: dict) -> list[dict]:
+    """Train a configuration's seeds at once into ``group_dir/<name>``, each with its own selection."""
+    from bilateral_il.training.act_trainer import make_train_config
+    from bilateral_il.training.candidates import train_any_many
+
+    cfgs = [make_train_config(c) for c in job["configs"]]
+    outs = [Path(job["group_dir"]) / name for name in job["names"]]
+
+    def train_many_fn(configs, dirs):
+        return train_any_many(configs, job["data"], dirs, overwrite=True, dataset_label=job["data_label"])
+
+    if job.get("selection"):
+        from bilateral_il.experiments.selection import Selection, train_selected_each
+
+        results = train_selected_each(cfgs, train_many_fn, outs, Selection(**job["selection"]))
+    else:
+        results = train_many_fn(cfgs, outs)
+    return [_result_row(r) for r in results]
+
+
+def _result_row(res) -> dict:
+    """What a training job returns (the Table I row's numbers)."""
     return {
         "epochs": res.epochs,
         "wall_time_s": res.wall_time_s,
@@ -240,6 +270,36 @@ def _train_job(job: dict) -> dict:
         "val_loss_teacher_forced": res.best_val_loss_teacher_forced,
         "trivial_val_loss_one_step": res.trivial_val_loss_one_step,
     }
+
+
+def _seeds_together(jobs: list[Job], models: Path) -> list[Job]:
+    """The training jobs with the seeds of each batchable LSTM configuration in one job
+    (:func:`~bilateral_il.training.candidates.fit_many`: K seeds cost little more than one);
+    the others (N = 1, ACT, LeRobot's ACT) stay one job per seed, spread over the workers."""
+    from bilateral_il.training.act_trainer import make_train_config
+    from bilateral_il.training.stacked import supported
+
+    groups: dict[tuple, list[Job]] = {}
+    out: list[Job] = []
+    for job in jobs:
+        cfg = job.args["config"]
+        if cfg["model"] in ("act", "lerobot_act") or supported(make_train_config(cfg)) is not None:
+            out.append(job)
+            continue
+        groups.setdefault((cfg["model"], cfg["autoregression"]), []).append(job)
+    for (model, n), members in groups.items():
+        if len(members) == 1:
+            out += members
+            continue
+        first = members[0].args
+        out.append(Job({"config": first["config"], "configs": [j.args["config"] for j in members],
+                        "data": first["data"], "data_label": first["data_label"],
+                        "group_dir": str(models / f".seeds-{config_name(model, n)}"),
+                        "names": [j.args["name"] for j in members],
+                        "run_dirs": [j.args["run_dir"] for j in members],
+                        "keys": [j.args["key"] for j in members], "selection": first["selection"]},
+                       inputs=("data",), output="group_dir"))  # fmt: skip
+    return out
 
 
 def checkpoint_hash(run_dir: Path) -> str:
@@ -275,6 +335,8 @@ def _stage_train(
                                  "run_dir": str(run_dir), "name": name, "key": key, "selection": selection},
                                 inputs=("data",), output="run_dir"))  # fmt: skip
 
+    jobs = _seeds_together(jobs, out / "models")
+
     # the longest trainings first (ACT, then SM2SM: it rolls out both states), so the workers finish together
     def longest_first(job: Job) -> tuple:
         cfg = job.args["config"]
@@ -283,13 +345,22 @@ def _stage_train(
 
     jobs.sort(key=longest_first)
 
-    def finished(i: int, r: dict) -> None:  # as each training ends: a killed run keeps it
+    def finished(i: int, r: dict | list[dict]) -> None:  # as each training ends: a killed run keeps it
         args = jobs[i].args
-        write_json_atomic(Path(args["run_dir"]) / "result.json", {"key": args["key"], "result": r})
+        if "configs" not in args:
+            write_json_atomic(Path(args["run_dir"]) / "result.json", {"key": args["key"], "result": r})
+            return
+        group = Path(args["group_dir"])
+        for name, run_dir, key, row in zip(args["names"], args["run_dirs"], args["keys"], r, strict=True):
+            shutil.rmtree(run_dir, ignore_errors=True)  # the stale run this one replaces
+            os.replace(group / name, run_dir)
+            write_json_atomic(Path(run_dir) / "result.json", {"key": key, "result": row})
+        shutil.rmtree(group, ignore_errors=True)
 
-    done = dict(
-        zip([j.args["name"] for j in jobs], _map(_train_job, jobs, executor, "train", finished), strict=True)
-    )
+    done: dict[str, dict] = {}
+    for job, r in zip(jobs, _map(_train_job, jobs, executor, "train", finished), strict=True):
+        names = job.args["names"] if "configs" in job.args else [job.args["name"]]
+        done |= dict(zip(names, r if "configs" in job.args else [r], strict=True))
     rows, hashes = [], {}
     for model, n, s, name, run_dir, _key, payload in plan:
         if payload is None:

@@ -286,25 +286,30 @@ def train_selected(
     selection: Selection,
     keep_snapshots: bool = False,
     candidates: int = 1,
+    train_many_fn: Any = None,
 ) -> TrainResult:
     """``train_fn(config_with_snapshots, out)`` for ``candidates`` training seeds, then the race.
 
     ``train_fn`` is the training itself (``train(cfg, data, out)`` or ``fit(cfg, episodes,
     out)``, bound to its data). With ``candidates > 1`` the seeds ``seed … seed + K − 1``
     train into ``out_dir`` (the first) and ``out_dir/candidates/seed_N`` (the others, removed
-    after the race), and every snapshot of every seed races. The result's ``wall_time_s``
-    counts every training and the selection runs.
+    after the race), and every snapshot of every seed races. ``train_many_fn(configs, outs)``,
+    when given, trains the K seeds at once (:func:`~bilateral_il.training.candidates.
+    train_any_many`: one batched model) instead of ``train_fn`` one after the other. The
+    result's ``wall_time_s`` counts every training and the selection runs.
     """
     require(isinstance(candidates, int) and candidates >= 1, f"candidates must be >= 1, got {candidates!r}")
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     cfg = replace(config, snapshot_every=max(1, config.max_epochs // selection.snapshots))
-    res = train_fn(cfg, out_dir)
-    dirs = [out_dir]
-    for k in range(1, candidates):
-        d = out_dir / CANDIDATES_DIR / f"seed_{config.seed + k}"
-        train_fn(replace(cfg, seed=config.seed + k), d)
-        dirs.append(d)
+    dirs = [out_dir] + [out_dir / CANDIDATES_DIR / f"seed_{config.seed + k}" for k in range(1, candidates)]
+    cfgs = [replace(cfg, seed=config.seed + k) for k in range(candidates)]
+    if candidates > 1 and train_many_fn is not None:
+        res = train_many_fn(cfgs, dirs)[0]
+    else:
+        res = train_fn(cfgs[0], out_dir)
+        for c, d in zip(cfgs[1:], dirs[1:], strict=True):
+            train_fn(c, d)
     sel = select_among(dirs, out_dir, selection)
     if not keep_snapshots:
         shutil.rmtree(out_dir / SNAPSHOT_DIR, ignore_errors=True)
@@ -312,6 +317,26 @@ def train_selected(
     epoch_label = sel["chosen"].rsplit("/", 1)[-1]
     best_epoch = res.best_epoch if epoch_label == "val" else int(epoch_label.split("_")[1])
     return replace(res, wall_time_s=time.perf_counter() - t0, best_epoch=best_epoch)
+
+
+def train_selected_each(
+    configs: Sequence[Any], train_many_fn: Any, out_dirs: Sequence[str | Path], selection: Selection
+) -> list[TrainResult]:
+    """:func:`train_selected` of each config into its own folder (no race between them), the
+    trainings at once: ``train_many_fn(configs_with_snapshots, out_dirs)`` (one batched model,
+    :func:`~bilateral_il.training.candidates.train_any_many`), then each run's own race. A
+    result's ``wall_time_s`` is the shared training's plus its own selection runs."""
+    cfgs = [replace(c, snapshot_every=max(1, c.max_epochs // selection.snapshots)) for c in configs]
+    results = []
+    for res, d in zip(train_many_fn(cfgs, [Path(d) for d in out_dirs]), out_dirs, strict=True):
+        t0 = time.perf_counter()
+        sel = select_checkpoint(d, selection)
+        shutil.rmtree(Path(d) / SNAPSHOT_DIR, ignore_errors=True)
+        epoch_label = sel["chosen"].rsplit("/", 1)[-1]
+        best_epoch = res.best_epoch if epoch_label == "val" else int(epoch_label.split("_")[1])
+        wall_time_s = res.wall_time_s + time.perf_counter() - t0
+        results.append(replace(res, wall_time_s=wall_time_s, best_epoch=best_epoch))
+    return results
 
 
 __all__: Sequence[str] = (
@@ -323,4 +348,5 @@ __all__: Sequence[str] = (
     "select_among",
     "select_checkpoint",
     "train_selected",
+    "train_selected_each",
 )

@@ -80,6 +80,24 @@ def train_many(
                     fingerprint=fingerprint, dataset_root=dataset_label or str(dataset_root))  # fmt: skip
 
 
+def train_any_many(
+    configs: Sequence[Any],
+    dataset_root: str | os.PathLike[str],
+    out_dirs: Sequence[str | os.PathLike[str]],
+    *,
+    overwrite: bool = False,
+    dataset_label: str | None = None,
+) -> list[TrainResult]:
+    """:func:`train_many` for LSTM configs; ACT's (:mod:`~bilateral_il.training.act_trainer`)
+    train one after the other."""
+    if all(isinstance(c, TrainConfig) for c in configs):
+        return train_many(configs, dataset_root, out_dirs, overwrite=overwrite, dataset_label=dataset_label)
+    from bilateral_il.training.act_trainer import train_any
+
+    return [train_any(c, dataset_root, d, overwrite=overwrite, dataset_label=dataset_label)
+            for c, d in zip(configs, out_dirs, strict=True)]  # fmt: skip
+
+
 def fit_many(
     configs: Sequence[TrainConfig],
     episodes: Sequence[EpisodeLike],
@@ -308,4 +326,5 @@ def result_from_checkpoint(out: Path) -> TrainResult:
                        trivial_val_loss_one_step=float(r["trivial_val_loss_one_step"]))  # fmt: skip
 
 
-__all__ = ["FREE_FIELDS", "fit_many", "result_from_checkpoint", "seed_configs", "train_many"]
+__all__ = ["FREE_FIELDS", "fit_many", "result_from_checkpoint", "seed_configs", "train_any_many",
+           "train_many"]  # fmt: skip
