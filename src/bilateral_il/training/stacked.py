@@ -22,6 +22,7 @@ Adams.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from torch import nn
@@ -75,6 +76,9 @@ class StackedLSTM(nn.Module):
         self.feedback_layer = first.backbone.lower is not None
         fed = first.input_parts if self.can_feed_back else ()
         self._feed_idx = [first.output_parts.index(p) for p in fed]
+        # input channel of each output channel's "next = current" guess (S for a predicted M)
+        src = [first.input_parts.index(p if p in first.input_parts else "s") for p in first.output_parts]
+        self._guess_src = None if src == list(range(len(first.input_parts))) else src
 
     # -- candidates' own weights ----------------------------------------------------------
     def p(self, name: str) -> torch.Tensor:
@@ -121,42 +125,68 @@ class StackedLSTM(nn.Module):
         return torch.cat([y[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i in self._feed_idx], dim=-1)
 
     # -- one step of all K models ---------------------------------------------------------
-    def _weights(self) -> list[tuple[torch.Tensor, ...]]:
-        """Per layer ``(W_ih^T (K, d, 4H), W_hh^T (K, H, 4H), b (K, 1, 4H))``, once per rollout."""
-        out = []
-        for layer in range(self.num_layers):
-            w_ih = self.p(f"backbone.lstm.weight_ih_l{layer}").transpose(1, 2)
-            w_hh = self.p(f"backbone.lstm.weight_hh_l{layer}").transpose(1, 2)
-            b = self.p(f"backbone.lstm.bias_ih_l{layer}") + self.p(f"backbone.lstm.bias_hh_l{layer}")
-            b = b[:, None]  # (K, 1, 4H)
-            out.append((w_ih, w_hh, b))
-        return out
+    def _weights(self) -> dict[str, Any]:
+        """What every step of a rollout reuses, computed once per rollout (the weights change
+        only between optimiser steps).
 
-    def _step(self, x: torch.Tensor, state: LSTMState, weights) -> tuple[torch.Tensor, LSTMState]:
-        """One step: ``x (K, B, d_in)``, ``state (L, K, B, H)`` each → prediction ``(K, B, d_out)``."""
-        h_all, c_all = state
-        inp, hs, cs = x, [], []
-        for layer, (w_ih, w_hh, b) in enumerate(weights):
-            gates = torch.baddbmm(torch.baddbmm(b, inp, w_ih), h_all[layer], w_hh)  # (K, B, 4H)
-            # one sigmoid over all four gates, g's pre-scaled by 2: tanh(z) = 2 σ(2z) − 1 (torch's
-            # tanh costs 10x its sigmoid on the CPU; docs/training.md, "Candidates in one training")
-            i, f, g, o = torch.sigmoid(gates * self._gate_scale).chunk(4, dim=-1)
-            c = f * c_all[layer] + i * (2.0 * g - 1.0)
-            h = o * (2.0 * torch.sigmoid(2.0 * c) - 1.0)
-            hs.append(h)
-            cs.append(c)
+        Per layer ``W^T (K, d + H, 4H)`` (``[W_ih, W_hh]``, one product per step) and
+        ``b (K, 1, 4H)``, the cell gate's rows times 2 (tanh(z) = 2 σ(2z) − 1, so one sigmoid
+        covers all four gates: torch's tanh costs ~10x its sigmoid on this CPU, docs/training.md);
+        the residual guess as ``x[..., idx] · a + b`` per candidate (:meth:`current_guess`
+        written as one affine map), folded into the head's bias.
+        """
+        scale = self._gate_scale[:, None]  # (4H, 1)
+        layers = []
+        for layer in range(self.num_layers):
+            w = torch.cat([self.p(f"backbone.lstm.weight_ih_l{layer}"),
+                           self.p(f"backbone.lstm.weight_hh_l{layer}")], dim=2)  # (K, 4H, d + H)  # fmt: skip
+            b = self.p(f"backbone.lstm.bias_ih_l{layer}") + self.p(f"backbone.lstm.bias_hh_l{layer}")
+            layers.append(((w * scale).transpose(1, 2), (b * self._gate_scale)[:, None]))
+        head_b = self.p("backbone.head.bias")[:, None]  # (K, 1, d_out)
+        a = None
+        if self.config.residual:
+            a, b0 = self._guess_affine()
+            head_b = head_b + b0
+        return {"layers": layers, "head_w": self.p("backbone.head.weight").transpose(1, 2), "head_b": head_b,
+                "guess_a": a}  # fmt: skip
+
+    def _guess_affine(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`current_guess` as ``x_parts · a + b`` (x's parts in the order of the outputs),
+        ``a, b (K, 1, d_out)``."""
+        a, b = [], []
+        ones = torch.ones_like(self.s_std)  # (K, 9)
+        for p in self.output_parts:
+            if p in self.input_parts:  # copied
+                a.append(ones)
+                b.append(torch.zeros_like(ones))
+            else:  # the master from S: ((x σ_s + μ_s) · mirror − μ_m) / σ_m
+                a.append(self.s_std * self._mirror / self.m_std)
+                b.append((self.s_mean * self._mirror - self.m_mean) / self.m_std)
+        return torch.cat(a, dim=-1)[:, None], torch.cat(b, dim=-1)[:, None]
+
+    def _step(self, x: torch.Tensor, state: list[tuple[torch.Tensor, torch.Tensor]], wts: dict[str, Any]):
+        """One step: ``x (K, B, d_in)``, per layer ``(h, c)`` each ``(K, B, H)`` → ``(K, B, d_out)``."""
+        inp, new = x, []
+        for (w, b), (h_prev, c_prev) in zip(wts["layers"], state, strict=True):
+            gates = torch.baddbmm(b, torch.cat([inp, h_prev], dim=-1), w)  # (K, B, 4H), g's rows x 2
+            i, f, g, o = torch.sigmoid(gates).chunk(4, dim=-1)
+            c = f * c_prev + i * (2.0 * g - 1.0)  # g = tanh of the cell gate
+            h = o * (2.0 * torch.sigmoid(2.0 * c) - 1.0)  # o · tanh(c)
+            new.append((h, c))
             inp = h
-        head_w, head_b = self.p("backbone.head.weight"), self.p("backbone.head.bias")
-        y = torch.baddbmm(head_b[:, None], inp, head_w.transpose(1, 2))  # (K, B, d_out)
+        y = torch.baddbmm(wts["head_b"], inp, wts["head_w"])  # (K, B, d_out), the guess's offset in
         if self.feedback_layer:  # head(h) + MLP([h, x])
             z = torch.cat([inp, x], dim=-1)
             z = torch.tanh(torch.baddbmm(self.p("backbone.lower.0.bias")[:, None], z,
                                          self.p("backbone.lower.0.weight").transpose(1, 2)))  # fmt: skip
             y = y + torch.baddbmm(self.p("backbone.lower.2.bias")[:, None], z,
                                   self.p("backbone.lower.2.weight").transpose(1, 2))  # fmt: skip
-        if self.config.residual:
-            y = y + self.current_guess(x)
-        return y, (torch.stack(hs), torch.stack(cs))
+        if wts["guess_a"] is not None:  # + the "next = current" guess, x's parts in the outputs' order
+            src = self._guess_src
+            parts = [x[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i in src] if src is not None else [x]
+            xs = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+            y = torch.addcmul(y, xs, wts["guess_a"])
+        return y, new
 
     def zero_state(self, rows: int, like: torch.Tensor) -> LSTMState:
         h = like.new_zeros((self.num_layers, self.k, rows, self.config.hidden_size))
@@ -186,7 +216,8 @@ class StackedLSTM(nn.Module):
         if t0 % n:
             raise ValueError(f"t0={t0} must be a multiple of N={n}")
         k, b, t_len, _ = x_rec.shape
-        state = self.zero_state(b, x_rec) if state is None else state
+        h0, c0 = self.zero_state(b, x_rec) if state is None else state
+        layers = [(h0[i], c0[i]) for i in range(self.num_layers)]
         weights = self._weights()
         outputs: list[torch.Tensor] = []
         y_prev: torch.Tensor | None = None
@@ -200,9 +231,10 @@ class StackedLSTM(nn.Module):
                     noise = torch.stack([torch.randn((b, 1, x_t.shape[-1]), generator=g, dtype=x_t.dtype)
                                          for g in generators])[:, :, 0]  # fmt: skip
                     x_t = x_t + feedback_noise_std * noise.to(x_t.device)
-            y_t, state = self._step(x_t, state, weights)
+            y_t, layers = self._step(x_t, layers, weights)
             outputs.append(y_t)
             y_prev = y_t.detach() if detach_feedback else y_t
+        state = (torch.stack([h for h, _ in layers]), torch.stack([c for _, c in layers]))
         return torch.stack(outputs, dim=2), state  # (K, B, T, d_out)
 
 

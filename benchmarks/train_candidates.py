@@ -1,0 +1,138 @@
+"""K training seeds in one batched training against one training alone (issue 28, item 1).
+
+Usage::
+
+    .venv/bin/python benchmarks/train_candidates.py [--k 5] [--epochs 60] [--model s2sm] [--n 5]
+
+Collects the default demonstrations into a temporary folder, then with one torch thread:
+
+- trains seeds ``0 … K−1`` of the configuration's default recipe (S2SM N = 5: whole
+  sequences, TBPTT 100, 60 epochs) each alone with ``fit`` (the baseline, in this run);
+- trains the same K seeds as one batched model with ``fit_many``;
+- prints the wall times, the ratio batched / one (the goal: <= 1.5) and batched / K alone,
+  and per candidate the largest weight difference from its seed alone, whether the best
+  epochs agree and the validation losses' relative difference;
+- and, to say where a step's time goes, profiles one 100-step TBPTT chunk (forward and
+  backward) alone and stacked: the share of matrix products (the part that grows with K).
+
+ACT's trainer is not batched (its K seeds train one after the other), so it is not timed here.
+Time a benchmark only on a quiet machine; the load average is printed with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file
+
+from bilateral_il.experiments.provenance import print_provenance_at_exit
+
+GOAL = 1.5
+#: Operators whose cost grows with the FLOPs (K times for K candidates).
+MATMUL_OPS = ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm", "aten::mkldnn_rnn_layer",
+              "aten::mkldnn_rnn_layer_backward")  # fmt: skip
+
+
+def _profile_chunk(cfg, episodes, k: int) -> tuple[float, float, float, float]:
+    """Seconds of one TBPTT chunk (forward + backward) alone and stacked, and their matmul shares."""
+    from bilateral_il.training.stacked import StackedLSTM
+    from bilateral_il.training.trainer import _setup
+
+    setups = [_setup(c, episodes, torch.device("cpu"), None) for c in cfg]
+    steps = cfg[0].tbptt_steps or 100
+    x = torch.stack([su.train_batch.x[:, :steps] for su in setups])  # (K, B, T, d_in)
+    n = cfg[0].autoregression
+
+    def alone():
+        y, _ = setups[0].model.rollout(x[0], n)
+        y.sum().backward()
+
+    stack = StackedLSTM([su.model for su in setups])
+
+    def stacked():
+        y, _ = stack.rollout(x, n)
+        y.sum().backward()
+
+    out = []
+    for fn in (alone, stacked):
+        fn()  # warm-up
+        t = time.perf_counter()
+        fn()
+        wall = time.perf_counter() - t
+        with torch.profiler.profile() as prof:
+            fn()
+        events = prof.key_averages()
+        total = sum(e.self_cpu_time_total for e in events)
+        mm = sum(e.self_cpu_time_total for e in events if e.key in MATMUL_OPS)
+        out += [wall, mm / total]
+    return out[0], out[1], out[2], out[3]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--k", type=int, default=5, help="candidates (training seeds 0 … K-1)")
+    ap.add_argument("--model", default="s2sm")
+    ap.add_argument("--n", type=int, default=5, help="autoregression N")
+    ap.add_argument("--epochs", type=int, default=None, help="epochs (default: the recipe's)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    from bilateral_il.datasets import load_dataset
+    from bilateral_il.training.candidates import fit_many, seed_configs
+    from bilateral_il.training.trainer import TrainConfig, fit
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        subprocess.run([sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(root / "data"),
+                        "--no-progress"], check=True, capture_output=True)  # fmt: skip
+        episodes = load_dataset(root / "data").episodes
+        extra = {} if args.epochs is None else {"epochs": args.epochs}
+        base = TrainConfig(model=args.model, autoregression=args.n, progress=False, device="cpu", **extra)
+        cfgs = seed_configs(base, args.k)
+        print(f"{os.cpu_count()} CPU cores, {torch.get_num_threads()} torch thread; load average before "
+              f"{os.getloadavg()[0]:.2f}")  # fmt: skip
+        print(
+            f"{args.model} N={args.n}: {base.max_epochs} epochs, segment_steps {base.segment_steps}, "
+            f"tbptt_steps {base.tbptt_steps}, {len(episodes)} episodes; seeds 0..{args.k - 1}"
+        )
+        alone_s, alone = [], []
+        for k, c in enumerate(cfgs):
+            t = time.perf_counter()
+            alone.append(fit(c, episodes, root / f"alone{k}"))
+            alone_s.append(time.perf_counter() - t)
+        print(f"load average after the trainings alone {os.getloadavg()[0]:.2f}")
+        t = time.perf_counter()
+        many = fit_many(cfgs, episodes, [root / f"many{k}" for k in range(args.k)])
+        many_s = time.perf_counter() - t
+        one = alone_s[0]
+        mark = "within" if many_s <= GOAL * one else "OVER"
+        print(f"one training alone (seed 0): {one:.1f} s (the {args.k}: {min(alone_s):.1f}-"
+              f"{max(alone_s):.1f} s, {sum(alone_s):.1f} s one after the other)")  # fmt: skip
+        print(f"{args.k} candidates batched: {many_s:.1f} s = {many_s / one:.2f}x one ({mark} the {GOAL}x "
+              f"goal), {many_s / sum(alone_s):.2f}x the {args.k} one after the other")  # fmt: skip
+        worst = 0.0
+        for k in range(args.k):
+            a = load_file(str(root / f"alone{k}" / "checkpoint" / "model.safetensors"))
+            b = load_file(str(root / f"many{k}" / "checkpoint" / "model.safetensors"))
+            diff = max(float((a[n] - b[n]).abs().max()) for n in a)
+            worst = max(worst, diff)
+            rel = abs(many[k].best_val_loss - alone[k].best_val_loss) / alone[k].best_val_loss
+            print(f"  seed {k}: max |w_batched - w_alone| {diff:.2e}; best epoch {many[k].best_epoch} "
+                  f"(alone {alone[k].best_epoch}); val loss rel. diff {rel:.1e}")  # fmt: skip
+        print(f"largest weight difference over the candidates: {worst:.2e}")
+        t1, mm1, tk, mmk = _profile_chunk(cfgs, episodes, args.k)
+        print(f"one {base.tbptt_steps or 100}-step chunk, forward + backward: alone {1e3 * t1:.0f} ms "
+              f"({100 * mm1:.0f} % in matrix products and the LSTM kernel), {args.k} stacked "
+              f"{1e3 * tk:.0f} ms ({100 * mmk:.0f} % in matrix products): {tk / t1:.2f}x")  # fmt: skip
+        print(f"load average after {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    print_provenance_at_exit()
+    main()
