@@ -7,9 +7,11 @@ Usage::
 Collects the default demonstrations into a temporary folder, then with one torch thread:
 
 - trains seeds ``0 … K−1`` of the configuration's default recipe (S2SM N = 5: whole
-  sequences, TBPTT 100, 60 epochs) each alone with ``fit`` (the baseline, in this run);
+  sequences, TBPTT 100, 60 epochs) each alone with ``fit`` (the baseline, in this run; after
+  a one-epoch warm-up, so that one-time costs fall on neither side);
 - trains the same K seeds as one batched model with ``fit_many``;
-- prints the wall times, the ratio batched / one (the goal: <= 1.5) and batched / K alone,
+- prints the wall times, the ratio batched / one (the mean of the K alone; the goal: <= 1.5)
+  and batched / K alone,
   and per candidate the largest weight difference from its seed alone, whether the best
   epochs agree and the validation losses' relative difference;
 - and, to say where a step's time goes, profiles one 100-step TBPTT chunk (forward and
@@ -27,6 +29,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -101,6 +104,7 @@ def main() -> None:
             f"{args.model} N={args.n}: {base.max_epochs} epochs, segment_steps {base.segment_steps}, "
             f"tbptt_steps {base.tbptt_steps}, {len(episodes)} episodes; seeds 0..{args.k - 1}"
         )
+        fit(replace(cfgs[0], epochs=1), episodes, root / "warm-up")  # one-time costs out of the timings
         alone_s, alone = [], []
         for k, c in enumerate(cfgs):
             t = time.perf_counter()
@@ -110,10 +114,10 @@ def main() -> None:
         t = time.perf_counter()
         many = fit_many(cfgs, episodes, [root / f"many{k}" for k in range(args.k)])
         many_s = time.perf_counter() - t
-        one = alone_s[0]
+        one = sum(alone_s) / len(alone_s)
         mark = "within" if many_s <= GOAL * one else "OVER"
-        print(f"one training alone (seed 0): {one:.1f} s (the {args.k}: {min(alone_s):.1f}-"
-              f"{max(alone_s):.1f} s, {sum(alone_s):.1f} s one after the other)")  # fmt: skip
+        print(f"one training alone: {one:.1f} s (mean of the {args.k}: {min(alone_s):.1f}-"
+              f"{max(alone_s):.1f} s; {sum(alone_s):.1f} s one after the other)")  # fmt: skip
         print(f"{args.k} candidates batched: {many_s:.1f} s = {many_s / one:.2f}x one ({mark} the {GOAL}x "
               f"goal), {many_s / sum(alone_s):.2f}x the {args.k} one after the other")  # fmt: skip
         worst = 0.0
@@ -130,6 +134,8 @@ def main() -> None:
         print(f"one {base.tbptt_steps or 100}-step chunk, forward + backward: alone {1e3 * t1:.0f} ms "
               f"({100 * mm1:.0f} % in matrix products and the LSTM kernel), {args.k} stacked "
               f"{1e3 * tk:.0f} ms ({100 * mmk:.0f} % in matrix products): {tk / t1:.2f}x")  # fmt: skip
+        print(f"  the {args.k} candidates' matrix products alone take {1e3 * tk * mmk:.0f} ms = "
+              f"{tk * mmk / t1:.2f}x the whole chunk alone (a floor that batching cannot lower)")  # fmt: skip
         print(f"load average after {os.getloadavg()[0]:.2f}")
 
 

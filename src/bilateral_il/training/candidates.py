@@ -51,7 +51,7 @@ from bilateral_il.training.loop import (
 from bilateral_il.training.resume import RESUME_DIR, read_state_meta
 from bilateral_il.training.sequences import EpisodeLike
 from bilateral_il.training.stacked import StackedLSTM, clip_grad_norm_k, masked_mse_k, supported
-from bilateral_il.training.trainer import TrainConfig, _Batch, _info, _segment, _Setup, _setup, fit
+from bilateral_il.training.trainer import TrainConfig, _Batch, _evaluate, _info, _segment, _Setup, _setup, fit
 
 #: Fields in which the candidates of one batched training may differ.
 FREE_FIELDS = ("seed", "split_seed", "progress")
@@ -202,7 +202,8 @@ def _fit_group(
 
     def evaluate(active: list[int]) -> list[tuple[float, float]]:
         v = _evaluate_k(stack, *val, cfg.autoregression)
-        v_tf = v if cfg.autoregression == 1 else _evaluate_k(stack, *val, 1)
+        # teacher-forced: each candidate's own model (synced), one fused nn.LSTM call over the sequence
+        v_tf = [_evaluate(setups[k].model, setups[k].val_batch, 1) for k in range(len(setups))]
         return [(v[k], v_tf[k]) for k in active]
 
     def sync_out(k: int) -> None:
