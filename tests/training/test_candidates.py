@@ -139,6 +139,27 @@ def test_resumed_batched_training_ends_bit_identical(tiny_episodes, tmp_path, mo
         assert [r["epoch"] for r in rows] == list(range(1, 10))
 
 
+def test_resume_after_some_candidates_stopped_early(tiny_episodes, tmp_path, monkeypatch) -> None:
+    base = TrainConfig(model="s2sm", autoregression=2, epochs=12, lr=0.3, **{**TINY, "eval_every": 1},
+                       patience=1)  # fmt: skip
+    cfgs = seed_configs(base, 4)  # alone they stop after 12, 4, 2 and 3 epochs
+    whole = fit_many(cfgs, tiny_episodes, [tmp_path / f"whole{k}" for k in range(4)])
+    cut = [tmp_path / f"cut{k}" for k in range(4)]
+    with monkeypatch.context() as m:
+        _crash_at(6, m, RuntimeError("simulated crash"))
+        with pytest.raises(RuntimeError, match="simulated crash"):
+            fit_many(cfgs, tiny_episodes, cut)
+    finished = [k for k in range(4) if not (cut[k] / RESUME_DIR).exists()]
+    assert finished == [1, 2, 3]  # those that stopped wrote their checkpoints at once
+    resumed = fit_many(cfgs, tiny_episodes, cut, resume=True)
+    for k in range(4):
+        a, b = _weights(tmp_path / f"whole{k}"), _weights(cut[k])
+        assert all(torch.equal(a[n], b[n]) for n in a)
+        assert (resumed[k].epochs, resumed[k].best_epoch, resumed[k].stopped_early) == (
+            whole[k].epochs, whole[k].best_epoch, whole[k].stopped_early)  # fmt: skip
+        assert resumed[k].best_val_loss == whole[k].best_val_loss
+
+
 def test_ctrl_c_leaves_each_candidate_an_interrupted_checkpoint(tiny_episodes, tmp_path, monkeypatch) -> None:
     cfgs = seed_configs(TrainConfig(model="s2sm", autoregression=2, epochs=9, **TINY), 2)
     outs = [tmp_path / "a", tmp_path / "b"]

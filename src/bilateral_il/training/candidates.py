@@ -176,7 +176,8 @@ def _fit_group(
 ) -> list[TrainResult]:
     """One batched training of ``configs`` (equal saved epoch when resumed)."""
     setups = [_setup(c, episodes, device, fingerprint) for c in configs]
-    if len(setups) == 1 or not _same_shapes(setups):  # e.g. splits with other episode counts
+    # (one candidate left of a resumed group stays stacked: it ends as the uninterrupted run would)
+    if not _same_shapes(setups):  # e.g. splits with other episode counts
         return [fit(c, episodes, d, overwrite=True, resume=resume, fingerprint=fingerprint,
                     dataset_root=dataset_root) for c, d in zip(configs, outs, strict=True)]  # fmt: skip
     cfg = configs[0]
