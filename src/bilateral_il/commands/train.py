@@ -155,7 +155,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Number(int, low=1, high=100),
         default=1,
         help="training seeds SEED ... SEED+K-1 whose checkpoints and snapshots race (--select-by dev; "
-        "at most 100)",
+        "at most 100); an autoregressive LSTM (N >= 2) trains them as one batched model (docs/training.md)",
     )
     p.add_argument(
         "--dagger-rounds",

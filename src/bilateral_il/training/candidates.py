@@ -204,8 +204,7 @@ def _fit_group(
     def evaluate(active: list[int]) -> list[tuple[float, float]]:
         v = _evaluate_k(stack, *val, cfg.autoregression)
         # teacher-forced: each candidate's own model (synced), one fused nn.LSTM call over the sequence
-        v_tf = [_evaluate(setups[k].model, setups[k].val_batch, 1) for k in range(len(setups))]
-        return [(v[k], v_tf[k]) for k in active]
+        return [(v[k], _evaluate(setups[k].model, setups[k].val_batch, 1)) for k in active]
 
     def sync_out(k: int) -> None:
         setups[k].model.load_state_dict(stack.candidate_state(k))
