@@ -262,3 +262,20 @@ def test_reproduce_trains_a_configurations_seeds_together(tiny_episodes, tmp_pat
     again = reproduce.StageTimes()
     assert reproduce._stage_train(out, data, "h", p, again, LocalExecutor(1))[1] == hashes
     assert again.reused["train"]  # every seed's result is reused
+
+
+def test_cli_train_candidates_trains_the_seeds_as_one_batched_model(tmp_path, capsys) -> None:
+    from bilateral_il.cli import main
+
+    data, out = tmp_path / "data", tmp_path / "run"
+    assert main(["collect", "--out", str(data), "--heights-mm", "45", "19", "--trials-per-height", "2",
+                 "--duration-s", "2", "--no-progress"]) == 0  # fmt: skip
+    assert main(["train", "--data", str(data), "--out", str(out), "--model", "s2sm", "--autoregression", "2",
+                 "--epochs", "2", "--hidden-size", "8", "--candidates", "2", "--select-snapshots", "1",
+                 "--select-runs", "1", "--no-progress"]) == 0  # fmt: skip
+    config = json.loads((out / "checkpoint" / "config.json").read_text())
+    assert config["stacked"] == {"candidates": 2, "seeds": [0, 1]}  # both seeds in one training
+    assert [c["candidate"] for c in config["selection"]["candidates"]] == [
+        "run/val", "run/epoch_0002", "seed_1/val", "seed_1/epoch_0002"]  # fmt: skip
+    assert not (out / "candidates").exists()
+    assert "raced 4 candidates" in capsys.readouterr().out
