@@ -279,3 +279,20 @@ def test_cli_train_candidates_trains_the_seeds_as_one_batched_model(tmp_path, ca
         "run/val", "run/epoch_0002", "seed_1/val", "seed_1/epoch_0002"]  # fmt: skip
     assert not (out / "candidates").exists()
     assert "raced 4 candidates" in capsys.readouterr().out
+
+
+def test_reproduce_seeds_trained_together_are_each_selected_on_their_own(demos, tmp_path) -> None:
+    from bilateral_il.experiments.selection import Selection, train_selected_each
+
+    cfgs = seed_configs(TrainConfig(model="s2sm", autoregression=2, epochs=2, hidden_size=8, eval_every=1,
+                                    progress=False, device="cpu"), 2)  # fmt: skip
+    sel = Selection(snapshots=1, runs_per_height=1, heights_mm=(45.0,), duration_s=2.0)
+    outs = [tmp_path / "s0", tmp_path / "s1"]
+    results = train_selected_each(cfgs, lambda c, o: fit_many(c, demos, o, overwrite=True), outs, sel)
+    for k, d in enumerate(outs):
+        config = json.loads((d / "checkpoint" / "config.json").read_text())
+        assert [c["candidate"] for c in config["selection"]["candidates"]] == ["val", "epoch_0002"]
+        assert config["training"]["seed"] == k and config["stacked"]["seeds"] == [0, 1]
+        assert not (d / "snapshots").exists()
+        chosen = config["selection"]["chosen"]
+        assert results[k].best_epoch == (2 if chosen == "epoch_0002" else config["results"]["best_epoch"])
