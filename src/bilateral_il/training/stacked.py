@@ -1,9 +1,10 @@
 """K LSTM models of one configuration as one batched model (issue 28: candidates in one training).
 
-At the project's sizes (32 hidden units, 1 layer) an autoregressive step costs mostly the
-per-operator overhead of the interpreter and of the LSTM kernel, not arithmetic
-(docs/training.md, "Candidates in one training"). :class:`StackedLSTM` holds the weights of
-K :class:`~bilateral_il.policies.base.BilateralModel` of one kind and size with a leading K
+At the project's sizes (32 hidden units, 1 layer, 240 rows) about four fifths of an
+autoregressive step alone are the per-operator overhead of the interpreter and of the LSTM
+kernel, one fifth arithmetic (docs/training.md, "Candidates in one training"), so K models
+stepped as one cost less than K steps alone (5 for ~2.4x one). :class:`StackedLSTM` holds
+the weights of K :class:`~bilateral_il.policies.base.BilateralModel` of one kind and size with a leading K
 dimension and steps all K with one batched matrix product per layer (``torch.baddbmm``):
 the LSTM cell written out (gate order i, f, g, o as ``nn.LSTM``), the linear head, the
 residual "next = current" guess and the feedback, each candidate with its own normalisation
@@ -99,24 +100,6 @@ class StackedLSTM(nn.Module):
         for b in ("s_mean", "s_std", "m_mean", "m_std"):
             getattr(self, b)[k].copy_(state[b])
 
-    # -- normalisation (per candidate: statistics (K, 1, 9) broadcast over rows) ----------
-    def _stats(self, parts: tuple[str, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-        mean = torch.cat([getattr(self, f"{p}_mean") for p in parts], dim=-1)[:, None]  # (K, 1, d)
-        std = torch.cat([getattr(self, f"{p}_std") for p in parts], dim=-1)[:, None]
-        return mean, std
-
-    def current_guess(self, x: torch.Tensor) -> torch.Tensor:
-        """:meth:`BilateralModel.current_guess` per candidate: ``(K, B, d_in) → (K, B, d_out)``."""
-        parts = {p: x[..., i * STATE_DIM : (i + 1) * STATE_DIM] for i, p in enumerate(self.input_parts)}
-        out = []
-        for p in self.output_parts:
-            if p in parts:
-                out.append(parts[p])
-            else:  # the master from S: mirrored torques in M's statistics
-                s_phys = parts["s"] * self.s_std[:, None] + self.s_mean[:, None]
-                out.append((s_phys * self._mirror - self.m_mean[:, None]) / self.m_std[:, None])
-        return torch.cat(out, dim=-1)
-
     def feedback(self, y: torch.Tensor) -> torch.Tensor:
         """:meth:`BilateralModel.feedback`: the fed-back channels of a prediction."""
         if len(self._feed_idx) == 1:
@@ -132,8 +115,9 @@ class StackedLSTM(nn.Module):
         Per layer ``W^T (K, d + H, 4H)`` (``[W_ih, W_hh]``, one product per step) and
         ``b (K, 1, 4H)``, the cell gate's rows times 2 (tanh(z) = 2 σ(2z) − 1, so one sigmoid
         covers all four gates: torch's tanh costs ~10x its sigmoid on this CPU, docs/training.md);
-        the residual guess as ``x[..., idx] · a + b`` per candidate (:meth:`current_guess`
-        written as one affine map), folded into the head's bias.
+        the residual guess as ``x_parts · a + b`` per candidate
+        (:meth:`BilateralModel.current_guess` written as one affine map), ``b`` folded into the
+        head's bias.
         """
         scale = self._gate_scale[:, None]  # (4H, 1)
         layers = []
@@ -151,8 +135,8 @@ class StackedLSTM(nn.Module):
                 "guess_a": a}  # fmt: skip
 
     def _guess_affine(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`current_guess` as ``x_parts · a + b`` (x's parts in the order of the outputs),
-        ``a, b (K, 1, d_out)``."""
+        """:meth:`BilateralModel.current_guess` as ``x_parts · a + b`` (x's parts in the order
+        of the outputs), ``a, b (K, 1, d_out)``."""
         a, b = [], []
         ones = torch.ones_like(self.s_std)  # (K, 9)
         for p in self.output_parts:
