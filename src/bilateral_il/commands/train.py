@@ -155,7 +155,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=Number(int, low=1, high=100),
         default=1,
         help="training seeds SEED ... SEED+K-1 whose checkpoints and snapshots race (--select-by dev; "
-        "at most 100)",
+        "at most 100); an autoregressive LSTM (N >= 2) trains them as one batched model (docs/training.md)",
     )
     p.add_argument(
         "--dagger-rounds",
@@ -254,7 +254,15 @@ def _train_closed_loop(args: argparse.Namespace, config: TrainConfig):
     selection = Selection.for_task(_dataset_task(args.data), snapshots=args.select_snapshots,
                                    runs_per_height=args.select_runs, rounds=args.select_rounds,
                                    commands=commands)  # fmt: skip
-    return train_selected(config, train_fn, out, selection, candidates=args.candidates)
+    train_many_fn = None
+    if not args.dagger_rounds:  # the K seeds in one batched training (training.candidates)
+        from bilateral_il.training.candidates import train_any_many
+
+        def train_many_fn(cfgs, outs):
+            return train_any_many(cfgs, args.data, outs, overwrite=True)
+
+    return train_selected(config, train_fn, out, selection, candidates=args.candidates,
+                          train_many_fn=train_many_fn)  # fmt: skip
 
 
 def _dataset_task(data: str) -> str:
