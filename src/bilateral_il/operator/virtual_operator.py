@@ -292,23 +292,9 @@ class VirtualOperator:
             self.z_int = np.where(descend, self.z_int - cfg.descend_speed_m_s * self.dt,
                                   self.z_int + rise)  # fmt: skip
             self._drawing = bool(np.all(self.phase == self.DRAW))
-        # swing along the arc; amplitude ramps in over the first period (smooth start)
         tau = np.maximum(t - self.draw_start_s, 0.0)
-        if self._ramped:  # ramp = 1 exactly, so ramp·amplitude = amplitude
-            amp = tr.amplitude_rad
-        else:
-            ramp = np.minimum(tau / tr.period_s, 1.0)
-            ramp = ramp * ramp * (3 - 2 * ramp)
-            amp = ramp * tr.amplitude_rad
-            self._ramped = self._drawing and bool(np.all(ramp == 1.0))
-        if self._human:
-            phi = self._human_phi(t, tau, amp, tip_m if pen_tip_m is None or
-                                  cfg.correction_source == "master" else pen_tip_m)  # fmt: skip
-        else:
-            phi = tr.center_rad + amp * np.sin(2 * np.pi * tau / tr.period_s)
         p_int = self.intended = np.empty((self.batch_size, 3))
-        np.multiply(self.radius, np.cos(phi), out=p_int[:, 0])
-        np.multiply(self.radius, np.sin(phi), out=p_int[:, 1])
+        self._write_intended_xy(p_int, t, tau, tip_m, pen_tip_m)
         p_int[:, 2] = self.z_int
         p_int += self._tremor_m * np.sin(self._two_pi_hz * t + tr.tremor_phase)
         force = np.subtract(p_int, tip_m, out=self._force)
@@ -325,6 +311,31 @@ class VirtualOperator:
         self._felt[self._k] = force[:, 2]
         self.time_s += self.dt
         return force.copy()
+
+    def _write_intended_xy(self, p_int: np.ndarray, t: float, tau: np.ndarray, tip_m: np.ndarray,
+                           pen_tip_m: np.ndarray | None) -> None:  # fmt: skip
+        """The intended point in the desk plane into ``p_int[:, :2]``: the swing along the arc.
+
+        ``tau`` ``(B,)``: seconds since drawing began (0 before). A task's own operator
+        overrides this (the letter's path, the wipe's sweep); the descent, the force
+        regulation, tremor and the hand's impedance stay this class's.
+        """
+        cfg, tr = self.config, self.trials
+        # swing along the arc; amplitude ramps in over the first period (smooth start)
+        if self._ramped:  # ramp = 1 exactly, so ramp·amplitude = amplitude
+            amp = tr.amplitude_rad
+        else:
+            ramp = np.minimum(tau / tr.period_s, 1.0)
+            ramp = ramp * ramp * (3 - 2 * ramp)
+            amp = ramp * tr.amplitude_rad
+            self._ramped = self._drawing and bool(np.all(ramp == 1.0))
+        if self._human:
+            phi = self._human_phi(t, tau, amp, tip_m if pen_tip_m is None or
+                                  cfg.correction_source == "master" else pen_tip_m)  # fmt: skip
+        else:
+            phi = tr.center_rad + amp * np.sin(2 * np.pi * tau / tr.period_s)
+        np.multiply(self.radius, np.cos(phi), out=p_int[:, 0])
+        np.multiply(self.radius, np.sin(phi), out=p_int[:, 1])
 
     def slave_disturbance(self) -> np.ndarray | None:
         """Joint torque ``(B, 3)`` [N m] pushing the slave's yaw now (DART on the slave), or None."""

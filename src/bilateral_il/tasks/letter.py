@@ -120,37 +120,8 @@ class LetterOperator(VirtualOperator):
         local = self._path[i] * (1 - f) + self._path[i + 1] * f  # (B, 2)
         return self._start_xy + local[:, :1] * self._ex + local[:, 1:] * self._ey
 
-    def hand_force(self, tip_m, tip_vel_m_s, pen_tip_m=None) -> np.ndarray:
-        cfg, tr = self.config, self.trials
-        t = self.time_s
-        depth = self._felt.shape[0]
-        delayed = self._felt.ravel()[self._read_at[self._k]]
-        press_error = -delayed - tr.press_force_n
-        rise = cfg.force_gain_m_ns * press_error * self.dt
-        if self._drawing:
-            self.z_int += rise
-        else:  # descend until the felt force says contact, settle, then write (as the arcs)
-            descend = self.phase == self.DESCEND
-            felt_contact = descend & (-delayed > 0.5 * tr.press_force_n)
-            self.contact_time_s[felt_contact] = t
-            self.draw_start_s[felt_contact] = t + cfg.settle_s
-            self.phase[felt_contact] = self.SETTLE
-            self.phase[(self.phase == self.SETTLE) & (t >= self.draw_start_s)] = self.DRAW
-            descend = self.phase == self.DESCEND
-            self.z_int = np.where(descend, self.z_int - cfg.descend_speed_m_s * self.dt, self.z_int + rise)
-            self._drawing = bool(np.all(self.phase == self.DRAW))
-        tau = np.maximum(t - self.draw_start_s, 0.0)
-        p_int = self.intended = np.empty((self.batch_size, 3))
+    def _write_intended_xy(self, p_int, t, tau, tip_m, pen_tip_m) -> None:
         p_int[:, :2] = self._intended_xy(tau)
-        p_int[:, 2] = self.z_int
-        p_int += self._tremor_m * np.sin(self._two_pi_hz * t + tr.tremor_phase)
-        force = np.subtract(p_int, tip_m, out=self._force)
-        force *= cfg.hand_stiffness_n_m
-        force -= cfg.hand_damping_ns_m * tip_vel_m_s
-        self._k = (self._k + 1) % depth
-        self._felt[self._k] = force[:, 2]
-        self.time_s += self.dt
-        return force.copy()
 
 
 # --------------------------------------------------------------------------- the judge

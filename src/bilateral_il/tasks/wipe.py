@@ -90,12 +90,11 @@ class WipeOperator(VirtualOperator):
         super().__init__(trials, paper_height_m, config, task, period_s)
         self._radius0 = self.radius.copy()
 
-    def hand_force(self, tip_m, tip_vel_m_s, pen_tip_m=None) -> np.ndarray:
+    def _write_intended_xy(self, p_int, t, tau, tip_m, pen_tip_m) -> None:
         cfg = self.config
-        tau = np.maximum(self.time_s - self.draw_start_s, 0.0)  # 0 until the rub starts
         ramp = np.minimum(tau / cfg.sweep_period_s, 1.0)  # the sweep grows in over its first period
         self.radius = self._radius0 + ramp * cfg.sweep_m * np.sin(2 * np.pi * tau / cfg.sweep_period_s)
-        return super().hand_force(tip_m, tip_vel_m_s, pen_tip_m)
+        super()._write_intended_xy(p_int, t, tau, tip_m, pen_tip_m)
 
 
 # --------------------------------------------------------------------------- the judge
