@@ -168,6 +168,46 @@ class Task:
 
         return summarize(record, self.geometry())
 
+    # -- for a task with a judge of its own (the letter's and the wipe's shape) -------------
+    def references_per_height(self, episodes: Sequence[Any], reference) -> dict[str, dict] | None:
+        """``{"h": reference(records, h)}`` over the episodes with ground truth, by paper height;
+        None when none has it. ``reference`` raises ValueError where no demonstration touched."""
+        need = ("truth.contact_force_n", "truth.pen_tip_m")
+        usable = [e for e in episodes if all(c in e.columns for c in need) and "paper_height_mm" in e.meta]
+        if not usable:
+            return None
+        groups: dict[float, list] = {}
+        for e in usable:
+            groups.setdefault(round(float(e.meta["paper_height_mm"]), 6), []).append(e.columns)
+        try:
+            return {f"{h:g}": reference(recs, h) for h, recs in sorted(groups.items())}
+        except ValueError as exc:
+            raise UserError(f"{exc}: the {self.name} task's strict rule has no reference there") from None
+
+    def summary_with(self, record: Mapping[str, Any], judgement: Mapping[str, Any], key: str) -> dict:
+        """The arcs' summary of a demonstration (its 4ch goals) with ``judgement``'s loose verdict
+        as its success and its figures under ``key``."""
+        out = Task.summarize(self, record)
+        goals = all(out["goals_met"].values())
+        out.update(success=judgement["success"], reason=judgement["reason"], passes_a=0, passes_b=0,
+                   strokes=0, all_goals_met=bool(goals and judgement["success"]))  # fmt: skip
+        out[key] = judgement["fidelity"]
+        return out
+
+    def judged_run(self, result, references, judge) -> dict:
+        """:func:`~bilateral_il.evaluation.runs.run_metrics` (variances, amplitudes) with the
+        verdicts of ``judge(record, reference, stop_reason, end)`` against the reference of the
+        training height nearest to the run's."""
+        from bilateral_il.evaluation.runs import run_metrics, stop_index
+
+        out = run_metrics(result, self.geometry(), None)
+        ref = None
+        if references:
+            height = float(result.meta.get("paper_height_mm", float("nan")))
+            ref = references[min(references, key=lambda h: (abs(float(h) - height), float(h)))]
+        out.update(judge(result.record, ref, result.stop_reason, stop_index(result)))
+        return out
+
     def progress_text(self, summary: Mapping[str, Any]) -> str:
         """The task's figure in collect's line per demonstration (the arcs: A and B passes)."""
         return f"A/B passes {summary['passes_a']}/{summary['passes_b']}"

@@ -305,29 +305,14 @@ class LetterTask(Task):
         return LetterOperatorConfig()
 
     def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
-        need = ("truth.contact_force_n", "truth.pen_tip_m")
-        usable = [e for e in episodes if all(c in e.columns for c in need) and "paper_height_mm" in e.meta]
-        if not usable:
-            return None
-        groups: dict[float, list] = {}
-        for e in usable:
-            groups.setdefault(round(float(e.meta["paper_height_mm"]), 6), []).append(e.columns)
         thr = self.geometry().contact_force_min_n
-        try:
-            return {f"{h:g}": letter_reference(recs, h, thr) for h, recs in sorted(groups.items())}
-        except ValueError as exc:
-            from bilateral_il.errors import UserError
-
-            raise UserError(f"{exc}: the letter's strict rule has no reference there") from None
+        return self.references_per_height(episodes, lambda recs, h: letter_reference(recs, h, thr))
 
     def summarize(self, record: Mapping[str, Any]) -> dict:
         """The arcs' summary (the 4ch goals), with the letter's loose rule as its success."""
-        out = super().summarize(record)
-        j = judge_letter(record, None, self.geometry().contact_force_min_n)
-        goals = all(out["goals_met"].values())
-        out.update(success=j["success"], reason=j["reason"], passes_a=0, passes_b=0, strokes=0,
-                   letter=j["fidelity"], all_goals_met=bool(goals and j["success"]))  # fmt: skip
-        return out
+        return self.summary_with(
+            record, judge_letter(record, None, self.geometry().contact_force_min_n), "letter"
+        )
 
     def progress_text(self, summary: Mapping[str, Any]) -> str:
         f = summary["letter"]
@@ -344,14 +329,7 @@ class LetterTask(Task):
         return dict(d)
 
     def judge(self, result, references=None) -> dict:
-        from bilateral_il.evaluation.runs import run_metrics, stop_index
-
-        out = run_metrics(result, self.geometry(), None)  # variances, amplitudes; the arcs' loose rule
-        ref = None
-        if references:
-            height = float(result.meta.get("paper_height_mm", np.nan))
-            ref = references[min(references, key=lambda h: (abs(float(h) - height), float(h)))]
-        j = judge_letter(result.record, ref, self.geometry().contact_force_min_n, result.stop_reason,
-                         stop_index(result))  # fmt: skip
-        out.update(j)
-        return out
+        thr = self.geometry().contact_force_min_n
+        return self.judged_run(
+            result, references, lambda rec, ref, stop, end: judge_letter(rec, ref, thr, stop, end)
+        )

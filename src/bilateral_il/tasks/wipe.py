@@ -281,19 +281,8 @@ class WipeTask(Task):
         return f"wiped {f['coverage']:.0%}, force in band {f['force_in_band']:.0%}"
 
     def references(self, episodes: Sequence[Any]) -> dict[str, dict] | None:
-        need = ("truth.contact_force_n", "truth.pen_tip_m")
-        usable = [e for e in episodes if all(c in e.columns for c in need) and "paper_height_mm" in e.meta]
-        if not usable:
-            return None
-        groups: dict[float, list] = {}
-        for e in usable:
-            groups.setdefault(round(float(e.meta["paper_height_mm"]), 6), []).append(e.columns)
-        try:
-            return {f"{h:g}": wipe_reference(recs, h, self.geometry()) for h, recs in sorted(groups.items())}
-        except ValueError as exc:
-            from bilateral_il.errors import UserError
-
-            raise UserError(f"{exc}: the wipe's strict rule has no reference there") from None
+        geo = self.geometry()
+        return self.references_per_height(episodes, lambda recs, h: wipe_reference(recs, h, geo))
 
     def reference_from_dict(self, d: Mapping[str, Any]) -> dict:
         for k in ("stroke_rate_hz", "coverage"):
@@ -303,20 +292,10 @@ class WipeTask(Task):
 
     def summarize(self, record: Mapping[str, Any]) -> dict:
         """The arcs' summary (the 4ch goals), with the wipe's loose rule as its success."""
-        out = super().summarize(record)
-        j = judge_wipe(record, None, self.geometry())
-        goals = all(out["goals_met"].values())
-        out.update(success=j["success"], reason=j["reason"], passes_a=0, passes_b=0, strokes=0,
-                   wipe=j["fidelity"], all_goals_met=bool(goals and j["success"]))  # fmt: skip
-        return out
+        return self.summary_with(record, judge_wipe(record, None, self.geometry()), "wipe")
 
     def judge(self, result, references=None) -> dict:
-        from bilateral_il.evaluation.runs import run_metrics, stop_index
-
-        out = run_metrics(result, self.geometry(), None)  # variances, amplitudes
-        ref = None
-        if references:
-            height = float(result.meta.get("paper_height_mm", np.nan))
-            ref = references[min(references, key=lambda h: (abs(float(h) - height), float(h)))]
-        out.update(judge_wipe(result.record, ref, self.geometry(), result.stop_reason, stop_index(result)))
-        return out
+        geo = self.geometry()
+        return self.judged_run(
+            result, references, lambda rec, ref, stop, end: judge_wipe(rec, ref, geo, stop, end)
+        )
