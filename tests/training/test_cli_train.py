@@ -118,3 +118,11 @@ def test_a_poor_draw_is_named_after_the_race(tmp_path) -> None:
     assert warning.startswith("warning: the kept checkpoint drew 1/12") and "--candidates 3" in warning
     assert summary(6)[1]  # Wilson upper bound 0.75 < 0.8
     assert summary(7)[1] == "" and summary(12)[1] == ""  # 7/12: the upper bound reaches 0.81
+    # after a race of 3 training seeds the advice is more of them, not the 3 already raced
+    ck = tmp_path / "raced" / "checkpoint"
+    ck.mkdir(parents=True)
+    raced = ("out", "seed_1", "seed_2")
+    cands = [{"candidate": f"{d}/val", "strict_successes": 1, "runs": 12} for d in raced]
+    (ck / "config.json").write_text(json.dumps({"selection": {"chosen": "out/val", "candidates": cands,
+                                                              "runs_scored": 36}}))  # fmt: skip
+    assert "race more training seeds (--candidates 7)" in _selection_summary(tmp_path / "raced")[1]

@@ -309,14 +309,15 @@ def _selection_summary(out: Path) -> tuple[str, str] | None:
     line = (f"selection: raced {n} candidates over {runs} selection runs (dev heights, seeds "
             f"{SELECT_SEED0}+); kept {sel['chosen']} "
             f"({best['strict_successes']}/{best['runs']} strict on the selection runs)")  # fmt: skip
-    return line, _poor_draw(best["strict_successes"], best["runs"])
+    raced = len({c["candidate"].split("/")[0] for c in sel["candidates"] if "/" in c["candidate"]}) or 1
+    return line, _poor_draw(best["strict_successes"], best["runs"], raced)
 
 
 #: The strict rate a policy should reach (the project's goal, a Table II cell's ✓).
 GOAL_RATE = 0.8
 
 
-def _poor_draw(k: int, n: int) -> str:
+def _poor_draw(k: int, n: int, raced: int = 1) -> str:
     """A warning line when the selection runs rule out :data:`GOAL_RATE` at 95 % (Wilson)."""
     from bilateral_il.evaluation.stats import wilson_interval
 
@@ -325,8 +326,9 @@ def _poor_draw(k: int, n: int) -> str:
         return ""
     return (f"warning: the kept checkpoint drew {k}/{n} strict on the selection runs (95 % interval "
             f"{lo:.2f}–{hi:.2f}, below {GOAL_RATE:.0%}): this training run is unlikely to draw like the "
-            "demonstrations; race several training seeds (--candidates 3) or train with another --seed "
-            "(docs/training.md, 'Training that sees the loop')")  # fmt: skip
+            f"demonstrations; race {'more' if raced > 1 else 'several'} training seeds (--candidates "
+            f"{max(3, 2 * raced + 1)}) or train with another --seed (docs/training.md, 'Training that sees "
+            "the loop')")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
