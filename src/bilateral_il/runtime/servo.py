@@ -139,6 +139,15 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     sh.start_ns = start_ns.ctypes.data_as(_I64P)
     sh.job = ctypes.addressof(tj.job)
     ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
+    return teleop_result(sh, tj, start_ns, wd, ended_by), tj
+
+
+def teleop_result(sh: RtShared, tj, start_ns: np.ndarray, wd, ended_by: str) -> SessionResult:
+    """The :class:`SessionResult` of a sim-realtime teleoperation thread that has ended: the
+    record up to its last tick, the timing, the watchdog's stop (``wd``: its WatchdogConfig)."""
+    from bilateral_il.sim import fastloop
+
+    steps = len(start_ns)
     n = int(sh.tick)
     record = {c: v[:n] for c, v in fastloop.records_from_c(tj.out)[0].items()}
     timer = TickTimer(steps)
@@ -151,10 +160,9 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     stops = [int(w.stop_step) for w in tj.wd_states if w.stop_step >= 0]
     if ended_by == "completed" and reason:
         ended_by = "watchdog"
-    result = SessionResult(record, ended_by, reason or ("" if ended_by == "completed" else ended_by),
-                           min(stops) * CONTROL_PERIOD_S if stops else None, n, rt, timer.periods_us(),
-                           {"latencies_s": []})  # fmt: skip
-    return result, tj
+    return SessionResult(record, ended_by, reason or ("" if ended_by == "completed" else ended_by),
+                         min(stops) * CONTROL_PERIOD_S if stops else None, n, rt, timer.periods_us(),
+                         {"latencies_s": []})  # fmt: skip
 
 
 class PolicySide(threading.Thread):
