@@ -25,7 +25,7 @@ import atexit
 import ctypes
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -257,10 +257,13 @@ class PairSession:
 _PAIRS: dict[str, dict] = {}
 
 
-def attach(pair: str, role: str, device: str, settings: PairSettings | None = None) -> PairSession | None:
+def attach(
+    pair: str, role: str, device: str, settings: PairSettings | None = None, master: str | None = None
+) -> PairSession | None:
     """Attach ``role`` ("robot" or "teleop") on ``device`` to the pair named ``pair``; the robot
-    brings the settings. Returns the session once both are attached (it is then started), else None."""
-    entry = _PAIRS.setdefault(pair, {"roles": {}, "settings": None, "session": None})
+    brings the settings, the teleoperator may name the ``master`` device. Returns the session
+    once both are attached (it is then started), else None."""
+    entry = _PAIRS.setdefault(pair, {"roles": {}, "settings": None, "session": None, "master": None})
     if role in entry["roles"]:
         raise UserError(f"pair {pair!r} already has a {role} connected")
     other = next(iter(entry["roles"].values()), device)
@@ -270,8 +273,13 @@ def attach(pair: str, role: str, device: str, settings: PairSettings | None = No
     entry["roles"][role] = device
     if settings is not None:
         entry["settings"] = settings
+    if master:
+        entry["master"] = master
     if len(entry["roles"]) == 2 and entry["session"] is None:
-        session = PairSession(entry["settings"])
+        s = entry["settings"]
+        if entry["master"] and s.device == "touch":
+            s = replace(s, master=entry["master"])
+        session = PairSession(s)
         try:
             session.start()
         except BaseException:
@@ -297,3 +305,39 @@ def detach(pair: str, role: str) -> None:
         entry["session"].stop()
     if not entry["roles"]:
         del _PAIRS[pair]
+
+
+class ExitSignals:
+    """While a pair is connected under someone else's loop (LeRobot's), SIGTERM and SIGINT
+    raise KeyboardInterrupt in the main thread, so that the loop's ``finally`` disconnects
+    (motors off) instead of the process dying with the tick running; SIGINT too when the
+    process inherited it ignored (a script's background job). Restored at :meth:`release`."""
+
+    def __init__(self) -> None:
+        self._old: dict = {}
+
+    def install(self) -> None:
+        import signal
+
+        if self._old or threading.current_thread() is not threading.main_thread():
+            return
+
+        def on_signal(signum, frame) -> None:
+            raise KeyboardInterrupt(signal.Signals(signum).name)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, on_signal)
+
+    def release(self) -> None:
+        import signal
+
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        self._old = {}
+
+
+def state_dict(values: np.ndarray) -> dict[str, float]:
+    """A 9-vector ``[θ, ω, τ]`` as LeRobot's named scalars (``signals.STATE_NAMES``)."""
+    from bilateral_il.signals import STATE_NAMES
+
+    return {n: float(v) for n, v in zip(STATE_NAMES, values, strict=True)}
