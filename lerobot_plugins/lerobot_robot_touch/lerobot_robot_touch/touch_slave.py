@@ -58,6 +58,7 @@ class TouchSlave(Robot):
     def __init__(self, config: TouchSlaveConfig) -> None:
         super().__init__(config)
         self.config = config
+        self.cameras: dict = {}  # none: lerobot-record sizes its image writers by this
         self._connected = False
         self._signals = pair.ExitSignals()
         self._warned = False

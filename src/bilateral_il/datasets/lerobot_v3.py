@@ -50,6 +50,10 @@ DEFAULT_FEATURES: dict[str, dict[str, Any]] = {
     "task_index": {"dtype": "int64", "shape": [1], "names": None},
 }
 
+#: Columns LeRobot's own recorder (``lerobot-record`` with our plugins) stores as float32;
+#: the reader gives them as float64 like every column (docs/lerobot.md).
+FLOAT32_ALLOWED = frozenset({"observation.state", "action"})
+
 #: Columns whose values may be NaN (autonomous runs: no prediction before the first one).
 NAN_ALLOWED = frozenset({"prediction.slave", "prediction.master"})
 

@@ -49,6 +49,8 @@ class Episode:
     columns: dict[str, np.ndarray]
     meta: dict[str, Any]
     task: str = v3.DEFAULT_TASK
+    fps: int = v3.FPS
+    """Frames per second of the dataset (1000 ours; a lerobot-record recording's, e.g. 50)."""
 
     @property
     def length(self) -> int:
@@ -58,7 +60,7 @@ class Episode:
     @property
     def duration_s(self) -> float:
         """``T / fps`` in seconds."""
-        return self.length / v3.FPS
+        return self.length / self.fps
 
 
 @dataclass
@@ -73,7 +75,7 @@ class Dataset:
 
     @property
     def fps(self) -> int:
-        """Frames per second (1000)."""
+        """Frames per second (1000 ours; lower for a lerobot-record recording)."""
         return int(self.info["fps"])
 
     @property
@@ -255,9 +257,10 @@ def load_dataset(root: str | Path) -> Dataset:
         episodes.append(
             Episode(
                 index=row["episode_index"],
-                columns={name: np.array(values[name], copy=True) for name in recorded},
+                columns={name: np.array(values[name], dtype=np.float64, copy=True) for name in recorded},
                 meta=episode_meta(row, rel_ep),
                 task=tasks[0],
+                fps=int(idx.info["fps"]),
             )
         )
     return Dataset(root=root, info=idx.info, episodes=episodes, tasks=idx.tasks, stats=stats)

@@ -70,8 +70,10 @@ def check_info(info: Any) -> dict[str, Any]:
             f"{rel}: field 'codebase_version' is {info['codebase_version']!r}, "
             f"expected {v3.CODEBASE_VERSION!r}"
         )
-    if info["fps"] != v3.FPS:
-        raise UserError(f"{rel}: field 'fps' is {info['fps']!r}, expected {v3.FPS}")
+    fps = info["fps"]
+    if isinstance(fps, bool) or not isinstance(fps, int) or not 1 <= fps <= v3.FPS or v3.FPS % fps:
+        raise UserError(f"{rel}: field 'fps' is {fps!r}, expected {v3.FPS} (ours) or a divisor of it "
+                        "(a lerobot-record recording at e.g. 50 fps; docs/lerobot.md)")  # fmt: skip
     if info["data_path"] != v3.DATA_PATH:
         raise UserError(f"{rel}: field 'data_path' is {info['data_path']!r}, expected {v3.DATA_PATH!r}")
     features = info["features"]
@@ -101,7 +103,8 @@ def check_feature(name: str, ft: Any) -> None:
     for key in ("dtype", "shape", "names"):
         if key not in ft:
             raise UserError(f"{rel}: feature '{name}' has no '{key}'")
-    if ft["dtype"] != expected["dtype"]:
+    lerobot_recorded = name in v3.FLOAT32_ALLOWED and ft["dtype"] == "float32"  # lerobot-record's dtype
+    if ft["dtype"] != expected["dtype"] and not lerobot_recorded:
         raise UserError(f"{rel}: feature '{name}' has dtype {ft['dtype']!r}, expected {expected['dtype']!r}")
     shape = ft["shape"]
     if not isinstance(shape, list) or shape != list(expected["shape"]):

@@ -137,5 +137,12 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
 
     if is_lerobot_checkpoint(path):  # LeRobot's own ACT (the baseline; needs lerobot importable)
         return load_lerobot_act(path)  # type: ignore[return-value]
+    from bilateral_il.policies.lerobot_bilateral import (
+        is_lerobot_bilateral_checkpoint,
+        load_lerobot_bilateral,
+    )
+
+    if is_lerobot_bilateral_checkpoint(path):  # lerobot-train --policy.type=bilateral (docs/lerobot.md)
+        return load_lerobot_bilateral(path)
     model, config = load_checkpoint(path)
     return RUNTIME_POLICIES.get(model.kind, Policy)(model, config)

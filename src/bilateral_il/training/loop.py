@@ -147,12 +147,15 @@ def load_for_training(dataset_root, out_dir, resume: bool, overwrite: bool) -> t
     if not resume:
         check_out_dir(Path(out_dir), overwrite)
     from bilateral_il.datasets import load_dataset
+    from bilateral_il.datasets.rates import hold_to_control_rate
     from bilateral_il.training.provenance import dataset_fingerprint
 
     dataset = load_dataset(root)
     info_file = root / "meta" / "info.json"
     info_bytes = info_file.read_bytes() if info_file.is_file() else b""
-    return dataset, dataset_fingerprint(dataset.episodes, info_bytes)
+    fingerprint = dataset_fingerprint(dataset.episodes, info_bytes)
+    dataset.episodes = hold_to_control_rate(dataset.episodes, dataset.fps)  # a lerobot-record recording
+    return dataset, fingerprint
 
 
 def cosine_schedule(optimizer: torch.optim.Optimizer, max_epochs: int, final_ratio: float):
