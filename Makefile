@@ -11,8 +11,10 @@ STAMP  := $(VENV)/.installed
 # dataset compatibility test; see tests/datasets/lerobot-requirements.txt.
 LEROBOT_VENV  := .venv-lerobot
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
-# LeRobot 0.4.4's own ACTPolicy for the "LeRobot ACT" baseline (issue 18; not part of make test):
-# a venv that sees .venv's packages and adds LeRobot's (tests/policies/lerobot-act-requirements.txt).
+# LeRobot 0.4.4's own ACTPolicy for the "LeRobot ACT" baseline (issue 18) and LeRobot's own tools with
+# our plugins (issue 27, docs/lerobot.md): a venv that sees .venv's packages and adds LeRobot's
+# (tests/policies/lerobot-act-requirements.txt, tests/lerobot/lerobot-tools-requirements.txt), the
+# torchvision stand-in and the plugin distributions of lerobot_plugins/. make test builds it.
 LEROBOT_ACT_VENV  := .venv-lerobot-act
 LEROBOT_ACT_STAMP := $(LEROBOT_ACT_VENV)/.installed
 
@@ -34,17 +36,22 @@ $(LEROBOT_STAMP): tests/datasets/lerobot-requirements.txt
 
 lerobot-act: $(LEROBOT_ACT_STAMP)
 
-$(LEROBOT_ACT_STAMP): $(STAMP) tests/policies/lerobot-act-requirements.txt
+$(LEROBOT_ACT_STAMP): $(STAMP) tests/policies/lerobot-act-requirements.txt tests/lerobot/lerobot-tools-requirements.txt
 	$(PYTHON) -m venv $(LEROBOT_ACT_VENV)
 	$(BIN)/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" > \
 		$$($(LEROBOT_ACT_VENV)/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")/_main_venv.pth
-	$(LEROBOT_ACT_VENV)/bin/pip install -q --no-deps -r tests/policies/lerobot-act-requirements.txt
+	echo "$(CURDIR)/tests/policies/lerobot_act_standins" > \
+		$$($(LEROBOT_ACT_VENV)/bin/python -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")/_torchvision_standin.pth
+	$(LEROBOT_ACT_VENV)/bin/pip install -q --no-deps -r tests/policies/lerobot-act-requirements.txt \
+		-r tests/lerobot/lerobot-tools-requirements.txt
+	$(LEROBOT_ACT_VENV)/bin/pip install -q --no-deps --no-build-isolation -e lerobot_plugins/lerobot_robot_touch \
+		-e lerobot_plugins/lerobot_teleoperator_touch -e lerobot_plugins/lerobot_policy_bilateral
 	touch $(LEROBOT_ACT_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/bilateral-il reproduce --preset quick --out runs/demo
 
-test: $(STAMP) $(LEROBOT_STAMP)
+test: $(STAMP) $(LEROBOT_STAMP) $(LEROBOT_ACT_STAMP)
 	$(BIN)/pytest
 
 lint: $(STAMP)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import ctypes
+import subprocess
+import time
 from pathlib import Path
 
 SOURCE = Path(__file__).with_name("fake_hd") / "fake_hd.c"
@@ -60,3 +62,20 @@ def read_state(path: Path) -> dict[str, dict]:
         out[name] = {"force": int(force), "torque_mnm": [float(t1), float(t2), float(t3)],
                      "frames": int(frames), "errors": int(errors)}  # fmt: skip
     return out
+
+
+def wait_for_force_on(p: subprocess.Popen, state: Path) -> None:
+    """Until both stand-in devices have force output on (the session is running), then 0.3 s."""
+    deadline = time.monotonic() + 30
+
+    def forces_on() -> bool:  # the stand-in writes its state when force output is enabled
+        try:
+            dev = read_state(state)
+        except (OSError, ValueError):
+            return False
+        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
+
+    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert forces_on(), "the session never switched force on"  # else the signal would test the priming
+    time.sleep(0.3)

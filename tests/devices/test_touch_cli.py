@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fake_hd_helpers import DEVICES, HAND, read_state
+from fake_hd_helpers import DEVICES, HAND, read_state, wait_for_force_on
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -28,23 +28,6 @@ def _env(fake_hd_dir: Path, state: Path, **extra: str) -> dict:
 
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "bilateral_il.cli", *args]
-
-
-def _wait_for_force_on(p: subprocess.Popen, state) -> None:
-    """Until both stand-in devices have force output on (the session is running), then 0.3 s."""
-    deadline = time.monotonic() + 30
-
-    def forces_on() -> bool:  # the stand-in writes its state when force output is enabled
-        try:
-            dev = read_state(state)
-        except (OSError, ValueError):
-            return False
-        return len(dev) == 2 and all(d["force"] == 1 for d in dev.values())
-
-    while not forces_on() and p.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert forces_on(), "the session never switched force on"  # else the signal would test the priming
-    time.sleep(0.3)
 
 
 def test_teleop_on_two_touch_devices_writes_the_outputs(fake_hd_dir, tmp_path):
@@ -93,7 +76,7 @@ def test_a_signal_ends_the_run_with_force_off_and_the_record_kept(fake_hd_dir, t
     )  # fmt: skip
     # signal once the session is running (primed, force on), so the test is of the running
     # loop's exit path whatever the machine's speed
-    _wait_for_force_on(p, state)
+    wait_for_force_on(p, state)
     p.send_signal(sig)
     _, err = p.communicate(timeout=30)
     assert p.returncode == code, err
@@ -143,7 +126,7 @@ def test_sigint_ends_the_run_with_force_off_when_started_with_sigint_ignored(fak
         cmd, env=_env(fake_hd_dir, state), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as `cmd &` in a script
     )  # fmt: skip
-    _wait_for_force_on(p, state)
+    wait_for_force_on(p, state)
     t_sig = time.monotonic()
     p.send_signal(signal.SIGINT)
     try:
