@@ -22,7 +22,19 @@ from bilateral_il.errors import UserError
 from bilateral_il.io import os_error_line, release_locks
 
 #: Subcommand modules, in the order the pipeline runs them.
-COMMANDS = ("teleop", "collect", "info", "plot", "train", "run", "evaluate", "render", "reproduce", "sweep")
+COMMANDS = (
+    "teleop",
+    "collect",
+    "info",
+    "plot",
+    "train",
+    "run",
+    "evaluate",
+    "render",
+    "reproduce",
+    "sweep",
+    "export_lerobot",
+)
 
 
 class _Parser(argparse.ArgumentParser):

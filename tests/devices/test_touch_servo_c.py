@@ -15,7 +15,7 @@ from bilateral_il.control import CommandFollower, FourChannelBilateral
 from bilateral_il.devices import touch
 from bilateral_il.execution.runner import RunSettings
 from bilateral_il.runtime import hdservo
-from bilateral_il.runtime.api import TOUCH_TORQUE_LIMIT_NM, _touch_controller, realtime_run, realtime_teleop
+from bilateral_il.runtime.api import TOUCH_TORQUE_LIMIT_NM, realtime_run, realtime_teleop, touch_controller
 from bilateral_il.runtime.session import SessionSettings
 from bilateral_il.task import HeightSchedule
 from bilateral_il.teleop.loop import TeleopSettings
@@ -38,7 +38,7 @@ def test_c_teleop_torques_are_the_python_4ch_law_on_the_same_angles(fake_hd):
     res, _ = realtime_teleop("touch", settings, H45, 0, "master", "slave", fake_hd.path, ss, tick="c")
     rec, n = res.record, res.ticks
     assert res.ended_by == "completed" and n == 1500
-    ctrl = FourChannelBilateral(_touch_controller(settings.controller), 1)
+    ctrl = FourChannelBilateral(touch_controller(settings.controller), 1)
     th0 = res.extra["start_theta"]  # (2, 3) the pose the C estimator started at
     ctrl.reset(th0[0:1], th0[1:2])
     tau_applied = ctrl.tau_rest[0]  # (2, 3)
@@ -84,7 +84,7 @@ def test_c_autonomous_torques_are_the_python_follower_on_the_same_angles(fake_hd
     rr, res = realtime_run(_HoldPolicy(), "touch", settings, H45, 0, "slave", fake_hd.path, ss, tick="c")
     rec, n = rr.record, res.ticks
     assert res.ended_by == "completed" and n == 1000
-    follower = CommandFollower(_touch_controller(settings.controller), 1)
+    follower = CommandFollower(touch_controller(settings.controller), 1)
     follower.reset(res.extra["start_theta"][0:1])
     tau_applied = follower.tau_rest
     for j in range(n):

@@ -13,17 +13,12 @@ Runs in ``.venv-lerobot-act`` with the plugins installed (``make lerobot-act``, 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-VENV_BIN = ROOT / ".venv-lerobot-act" / "bin"
-STANDINS = ROOT / "tests" / "policies" / "lerobot_act_standins"
+from lerobot_helpers import VENV_BIN, lerobot_env
 
 pytestmark = [
     pytest.mark.slow,
@@ -31,22 +26,6 @@ pytestmark = [
         not (VENV_BIN / "lerobot-record").is_file(), reason="no .venv-lerobot-act (make lerobot-act)"
     ),
 ]
-
-
-def lerobot_env(tmp_path: Path) -> dict[str, str]:
-    """No network, no hub, caches and calibration files under ``tmp_path``, one torch thread."""
-    hf = tmp_path / "hf"
-    return dict(
-        os.environ,
-        PYTHONPATH=f"{ROOT / 'src'}{os.pathsep}{STANDINS}",
-        HF_HOME=str(hf),
-        HF_LEROBOT_HOME=str(hf / "lerobot"),
-        HF_LEROBOT_CALIBRATION=str(hf / "calibration"),
-        HF_HUB_OFFLINE="1",
-        HF_DATASETS_OFFLINE="1",
-        WANDB_MODE="disabled",
-        OMP_NUM_THREADS="1",
-    )
 
 
 def _run(cmd: list[str], env: dict[str, str], timeout: int = 300) -> subprocess.CompletedProcess:

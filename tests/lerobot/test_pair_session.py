@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from bilateral_il.errors import UserError
-from bilateral_il.runtime.pair import PairSession, PairSettings, attach, detach, session_of
 from bilateral_il.task import HeightSchedule
 from bilateral_il.teleop.episode import summarize
 from bilateral_il.teleop.loop import TeleopSettings, run_teleop
+from bilateral_il.teleop.pair import PairSession, PairSettings, attach, detach, session_of
 
 
 def test_a_whole_session_is_our_teleop_bit_for_bit_and_so_are_its_4ch_figures(tmp_path) -> None:

@@ -6,13 +6,21 @@ import torch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor
 
-from bilateral_il.policies.lerobot_bilateral import (
-    build_model,
-    norm_from_lerobot_stats,
-    references_json,
-    window_loss,
-)
+from bilateral_il.policies.lerobot_bilateral import build_model, norm_from_lerobot_stats, window_loss
 from lerobot_policy_bilateral.configuration_bilateral import BilateralConfig
+
+
+def references_json(dataset: str) -> str:
+    """The demonstration references (strict rule) of one of our datasets with ground truth, as JSON."""
+    import json
+
+    from bilateral_il.datasets import load_dataset
+    from bilateral_il.errors import require
+    from bilateral_il.training.provenance import demonstration_references
+
+    refs = demonstration_references(load_dataset(dataset).episodes)
+    require(refs is not None, f"{dataset}: no episode has ground truth (truth.*) and a paper height")
+    return json.dumps(refs)
 
 
 class BilateralPolicy(PreTrainedPolicy):

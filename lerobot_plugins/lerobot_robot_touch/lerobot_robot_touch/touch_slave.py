@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from lerobot.robots import Robot, RobotConfig
 
 from bilateral_il.errors import UserError
-from bilateral_il.runtime import pair
 from bilateral_il.signals import STATE_NAMES
+from bilateral_il.teleop import pair
 
 
 @RobotConfig.register_subclass("touch_slave")
@@ -41,7 +41,7 @@ class TouchSlaveConfig(RobotConfig):
         self.settings()  # a bad value: one line naming the field
 
     def settings(self) -> pair.PairSettings:
-        """The :class:`~bilateral_il.runtime.pair.PairSettings` of this config."""
+        """The :class:`~bilateral_il.teleop.pair.PairSettings` of this config."""
         return pair.PairSettings(device=self.device, duration_s=float(self.duration_s),
                                  height_mm=str(self.height_mm), seed=int(self.seed),
                                  master=self.master or "master",

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from lerobot.teleoperators import Teleoperator, TeleoperatorConfig
 
-from bilateral_il.runtime import pair
 from bilateral_il.signals import STATE_NAMES
+from bilateral_il.teleop import pair
 
 FEEDBACK_NAMES = ("tau_motor1_nm", "tau_motor2_nm", "tau_motor3_nm")
 

@@ -6,7 +6,7 @@ as ``self.model`` and trains it with :func:`window_loss`. Everything it needs fr
 without importing lerobot, so that a checkpoint ``lerobot-train`` wrote
 (``pretrained_model/``: LeRobot's ``config.json`` with ``"type": "bilateral"`` and
 ``model.safetensors``, keys ``model.<our keys>``) loads in ``bilateral-il run`` and
-``evaluate`` as our :class:`~bilateral_il.policies.policy.Policy` (:func:`load_lerobot_bilateral`).
+``evaluate`` as one of our checkpoints (:func:`load_lerobot_bilateral`, through ``load_policy``).
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def check_lerobot_fields(kind: str, n: int, sequence_steps: int, period_ms: int,
 
 def build_model(kind: str, hidden_size: int, num_layers: int, autoregression: int, lower: str = "linear"):
     """Our model of ``kind`` (its registry), identity normalisation until set."""
-    from bilateral_il.policies import make_config, make_model
+    from bilateral_il.policies.base import make_config, make_model
 
     return make_model(make_config(kind, hidden_size=hidden_size, num_layers=num_layers,
                                   autoregression=autoregression, lower=lower))  # fmt: skip
@@ -83,16 +83,6 @@ def window_loss(
     return (err * keep).sum() / keep.sum().clamp(min=1)
 
 
-def references_json(dataset: str) -> str:
-    """The demonstration references of one of our datasets with ground truth, as JSON."""
-    from bilateral_il.datasets import load_dataset
-    from bilateral_il.training.provenance import demonstration_references
-
-    refs = demonstration_references(load_dataset(dataset).episodes)
-    require(refs is not None, f"{dataset}: no episode has ground truth (truth.*) and a paper height")
-    return json.dumps(refs)
-
-
 def _lerobot_config(path: str | os.PathLike[str]) -> tuple[Path, dict] | None:
     p = Path(path)
     for d in (p, p / "pretrained_model"):
@@ -111,12 +101,12 @@ def is_lerobot_bilateral_checkpoint(path: str | os.PathLike[str]) -> bool:
     return _lerobot_config(path) is not None
 
 
-def load_lerobot_bilateral(path: str | os.PathLike[str]):
-    """A checkpoint of ``lerobot-train --policy.type=bilateral`` as our runtime Policy (no pickle)."""
+def load_lerobot_bilateral(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
+    """A checkpoint of ``lerobot-train --policy.type=bilateral`` as ``(model, config)`` of ours, as
+    :func:`~bilateral_il.policies.checkpoint.load_checkpoint` gives them (no pickle)."""
     from safetensors.torch import load_file
 
     from bilateral_il.policies.normalization import NormStats
-    from bilateral_il.policies.policy import Policy
 
     found = _lerobot_config(path)
     require(found is not None, f"no LeRobot bilateral checkpoint at {path}")
@@ -143,4 +133,56 @@ def load_lerobot_bilateral(path: str | os.PathLike[str]):
     refs = json.loads(cfg["references_json"]) if cfg.get("references_json") else None
     config = {"format": "lerobot-bilateral", "model": model.config.to_dict(), "normalization": norm.to_dict(),
               "policy_period_steps": period_ms, "references": refs, "lerobot_config": cfg}  # fmt: skip
-    return Policy(model.eval(), config)
+    return model.eval(), config
+
+
+#: LeRobot's pre/post-processor files of the ``bilateral`` policy (processor_bilateral.py): batch
+#: and device steps only, the normalisation being inside the model.
+_PREPROCESSOR = {"name": "policy_preprocessor", "steps": [
+    {"registry_name": "rename_observations_processor", "config": {"rename_map": {}}},
+    {"registry_name": "to_batch_processor", "config": {}},
+    {"registry_name": "device_processor", "config": {"device": "cpu", "float_dtype": None}}]}  # fmt: skip
+_POSTPROCESSOR = {"name": "policy_postprocessor", "steps": [
+    {"registry_name": "device_processor", "config": {"device": "cpu", "float_dtype": None}}]}  # fmt: skip
+
+
+def export_to_lerobot(checkpoint: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> Path:
+    """Write one of our LSTM checkpoints as LeRobot's ``bilateral`` policy folder (what
+    ``lerobot-train`` writes in ``pretrained_model/``), for ``BilateralPolicy.from_pretrained``
+    or ``lerobot-record --policy.path``: the same weights and normalisation buffers."""
+    from safetensors.torch import save_file
+
+    from bilateral_il.io import atomic_dir, write_json_atomic
+    from bilateral_il.policies.checkpoint import load_checkpoint
+
+    model, config = load_checkpoint(checkpoint)
+    require(model.kind in KINDS, f"{checkpoint}: a {model.kind} checkpoint; LeRobot's bilateral policy "
+                                 f"holds {', '.join(KINDS)}")  # fmt: skip
+    mc = model.config
+    require(
+        mc.residual, f"{checkpoint}: a non-residual model; LeRobot's bilateral policy builds residual ones"
+    )
+    period = int(config.get("policy_period_steps") or (config.get("training") or {}).get("stride") or 20)
+    refs = config.get("references")
+    lr = float((config.get("training") or {}).get("lr", 1e-3))
+    n = mc.autoregression
+    cfg = {
+        "type": LEROBOT_TYPE, "n_obs_steps": 1,
+        "input_features": {"observation.state": {"type": "STATE", "shape": [9]}},
+        "output_features": {"action": {"type": "ACTION", "shape": [9]}},
+        "device": "cpu", "use_amp": False, "use_peft": False, "push_to_hub": False, "repo_id": None,
+        "private": None, "tags": None, "license": None, "pretrained_path": None,
+        "model": model.kind, "autoregression": n, "hidden_size": mc.hidden_size, "num_layers": mc.num_layers,
+        "lower": mc.lower, "sequence_steps": n * max(2, 50 // n), "policy_period_ms": period,
+        "dataset_fps": 1000, "optimizer_lr": lr, "references_from": None,
+        "references_json": json.dumps(refs) if refs else None,
+        "normalization_mapping": {"STATE": "IDENTITY", "ACTION": "IDENTITY"},
+    }  # fmt: skip
+    tensors = {PREFIX + k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
+    out = Path(out_dir)
+    with atomic_dir(out, marker="lerobot-export") as tmp:
+        write_json_atomic(tmp / "config.json", cfg)
+        save_file(tensors, str(tmp / "model.safetensors"))
+        write_json_atomic(tmp / "policy_preprocessor.json", _PREPROCESSOR)
+        write_json_atomic(tmp / "policy_postprocessor.json", _POSTPROCESSOR)
+    return out

@@ -143,6 +143,6 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
     )
 
     if is_lerobot_bilateral_checkpoint(path):  # lerobot-train --policy.type=bilateral (docs/lerobot.md)
-        return load_lerobot_bilateral(path)
+        return Policy(*load_lerobot_bilateral(path))
     model, config = load_checkpoint(path)
     return RUNTIME_POLICIES.get(model.kind, Policy)(model, config)

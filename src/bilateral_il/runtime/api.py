@@ -29,7 +29,8 @@ def default_session(device: str, duration_s: float) -> SessionSettings:
     return SessionSettings(duration_s=duration_s, prime_ticks=1, ramp_s=0.0)
 
 
-def _touch_plant(names: list[str | None], libhd: str | None) -> TouchPlant:
+def touch_plant(names: list[str | None], libhd: str | None) -> TouchPlant:
+    """The Touch devices named ``names`` (master, slave; or the slave), not yet opened."""
     if any(not n for n in names):
         raise UserError(
             "--device touch needs the device names: --master NAME --slave NAME (run: --slave NAME)"
@@ -39,7 +40,8 @@ def _touch_plant(names: list[str | None], libhd: str | None) -> TouchPlant:
     return TouchPlant(list(names), hdapi.HDLibrary(libhd), TOUCH_TORQUE_LIMIT_NM)
 
 
-def _touch_controller(controller):
+def touch_controller(controller):
+    """``controller`` with the Touch's torque limits (:data:`TOUCH_TORQUE_LIMIT_NM`)."""
     return replace(controller, torque_limit_nm=(TOUCH_TORQUE_LIMIT_NM,) * 3)
 
 
@@ -81,8 +83,8 @@ def realtime_teleop(device: str, settings, schedule: HeightSchedule, seed: int, 
     meta: dict = {"device": device, "duration_s": ss.duration_s, "package_version": __version__}
     sim_c = None
     if device == "touch":
-        plant = _touch_plant([master, slave], libhd)
-        controller = _touch_controller(controller)
+        plant = touch_plant([master, slave], libhd)
+        controller = touch_controller(controller)
         meta.update(master=master, slave=slave, libhd=plant.lib.path)
     else:
         if tick != "python":  # the batch loop's tick in C on a thread of its own (runtime/servo.py)
@@ -147,8 +149,8 @@ def realtime_run(policy, device: str, settings, schedule: HeightSchedule, seed: 
     ss = session or default_session(device, settings.duration_s)
     steps = max(1, int(round(ss.duration_s / CONTROL_PERIOD_S)))
     if device == "touch":
-        plant = _touch_plant([slave], libhd)
-        settings = replace(settings, controller=_touch_controller(settings.controller))
+        plant = touch_plant([slave], libhd)
+        settings = replace(settings, controller=touch_controller(settings.controller))
     else:
         plant = SimSlavePlant(schedule, seed, settings, steps)
     if device == "touch" and _touch_tick_in_c(tick):

@@ -142,6 +142,18 @@ class HdRun:
         self.ended_by = "completed"
         self.side: PolicySide | None = None
 
+    @property
+    def ticks(self) -> int:
+        """Controlled ticks so far (0 before the devices are primed and force is on)."""
+        s = getattr(self, "_s", None)
+        return 0 if s is None else int(s.j)
+
+    def request_stop(self) -> None:
+        """From another thread: end the run (the last tick zeroes the torque, force off)."""
+        s = getattr(self, "_s", None)
+        if s is not None:
+            s.stop_request = 1
+
     # -- setting up ----------------------------------------------------------------------
     def _fill(self) -> HdServo:
         s, ss, steps, r = HdServo(), self.ss, self.steps, self.ndev

@@ -128,12 +128,12 @@ class PairSession:
     def _start_touch(self, teleop) -> None:
         from bilateral_il.control import FourChannelBilateral
         from bilateral_il.execution.watchdog import WatchdogConfig
-        from bilateral_il.runtime.api import _touch_controller, _touch_plant, default_session
+        from bilateral_il.runtime.api import default_session, touch_controller, touch_plant
         from bilateral_il.runtime.hdservo import HdRun
 
         s = self.settings
-        plant = _touch_plant([s.master, s.slave], s.libhd)
-        controller = _touch_controller(teleop.controller)
+        plant = touch_plant([s.master, s.slave], s.libhd)
+        controller = touch_controller(teleop.controller)
         wd = WatchdogConfig(torque_limit_nm=controller.torque_limit_nm)
         hd = HdRun(plant, FourChannelBilateral(controller, 1), wd, default_session("touch", s.duration_s))
         outcome: dict = {}
@@ -150,7 +150,7 @@ class PairSession:
         thread = threading.Thread(target=body, name="touch-servo", daemon=True)
         thread.start()
         # the devices open, prime (100 ms, force off) and pass their checks before force is on
-        while not ready.is_set() and not (getattr(hd, "_s", None) is not None and int(hd._s.j) > 0):
+        while not ready.is_set() and hd.ticks == 0:
             ready.wait(0.01)
         if "error" in outcome:
             raise outcome["error"]
@@ -163,9 +163,7 @@ class PairSession:
         """Controlled 1 kHz ticks so far."""
         if self._sim is not None:
             return int(self._sim[1].tick)
-        if self._hd is not None and getattr(self._hd[0], "_s", None) is not None:
-            return int(self._hd[0]._s.j)
-        return 0
+        return self._hd[0].ticks if self._hd is not None else 0
 
     def latest(self) -> dict[str, np.ndarray]:
         """The state of the latest tick: ``observation.state`` S ``(9,)``, ``action`` M ``(9,)``
@@ -212,8 +210,7 @@ class PairSession:
                 self.result = teleop_result(sh, tj, start_ns, wd, "completed" if completed else "stopped")
             else:
                 hd, thread, outcome = self._hd
-                if getattr(hd, "_s", None) is not None:
-                    hd._s.stop_request = 1
+                hd.request_stop()
                 thread.join(5.0)
                 if "error" in outcome:
                     raise outcome["error"]

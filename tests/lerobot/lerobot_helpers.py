@@ -1,0 +1,27 @@
+"""What the LeRobot plugin tests share: the venv with LeRobot's tools and an offline environment."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+#: ``.venv-lerobot-act`` (``make lerobot-act``, built by ``make test``): LeRobot 0.4.4 and our plugins.
+VENV_BIN = ROOT / ".venv-lerobot-act" / "bin"
+STANDINS = ROOT / "tests" / "policies" / "lerobot_act_standins"
+
+
+def lerobot_env(tmp_path: Path) -> dict[str, str]:
+    """No network, no hub, caches and calibration files under ``tmp_path``, one torch thread."""
+    hf = tmp_path / "hf"
+    return dict(
+        os.environ,
+        PYTHONPATH=f"{ROOT / 'src'}{os.pathsep}{STANDINS}",
+        HF_HOME=str(hf),
+        HF_LEROBOT_HOME=str(hf / "lerobot"),
+        HF_LEROBOT_CALIBRATION=str(hf / "calibration"),
+        HF_HUB_OFFLINE="1",
+        HF_DATASETS_OFFLINE="1",
+        WANDB_MODE="disabled",
+        OMP_NUM_THREADS="1",
+    )

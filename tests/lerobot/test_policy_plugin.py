@@ -1,0 +1,88 @@
+"""The ``bilateral`` LeRobot policy and our runtime Policy are the same model both ways: a checkpoint of
+ours exported (``export-lerobot``) loads in LeRobot, one LeRobot saves loads in ours, and in both the
+actions LeRobot's ``select_action`` gives equal our ``Policy.step``'s M̂ step by step (SM2SM fed its
+own M̂, S2SM). Runs in ``.venv-lerobot-act`` (``make lerobot-act``)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from lerobot_helpers import VENV_BIN, lerobot_env
+
+pytestmark = pytest.mark.skipif(not (VENV_BIN / "python").is_file(), reason="no .venv-lerobot-act")
+
+CODE = r"""
+import sys, numpy as np, torch
+torch.set_num_threads(1)
+from pathlib import Path
+from lerobot.utils.import_utils import register_third_party_plugins
+register_third_party_plugins()
+from lerobot_policy_bilateral import BilateralConfig, BilateralPolicy
+from lerobot.configs.types import FeatureType, PolicyFeature
+from bilateral_il.policies import make_config, make_model
+from bilateral_il.policies.checkpoint import save_checkpoint
+from bilateral_il.policies.normalization import NormStats
+from bilateral_il.policies.lerobot_bilateral import export_to_lerobot
+from bilateral_il.policies.policy import load_policy
+
+tmp = Path(sys.argv[1])
+rng = np.random.default_rng(0)
+s_seq = rng.normal(size=(6, 2, 9)) * 0.1  # 6 policy steps of S_res, B = 2
+
+def same_actions(lerobot_policy, ours):
+    lerobot_policy.eval(); lerobot_policy.reset(); ours.reset(2)
+    m_prev = None
+    for s in s_seq:
+        a = lerobot_policy.select_action({"observation.state": torch.tensor(s, dtype=torch.float32)})
+        s_hat, m_hat = ours.step(s, m_prev)
+        m_prev = m_hat
+        assert np.allclose(a.double().numpy(), m_hat, atol=1e-6), (a, m_hat)
+    return True
+
+for kind in ("sm2sm", "s2sm"):
+    # ours -> LeRobot
+    g = torch.Generator().manual_seed(1)
+    model = make_model(make_config(kind, hidden_size=8, autoregression=2), g)
+    with torch.no_grad():
+        for p in model.backbone.head.parameters():
+            p.normal_(0, 0.1, generator=g)  # not the zero start: the test must see the weights
+    norm = NormStats(*(rng.normal(size=9) * 0.1 if i % 2 == 0 else rng.uniform(0.5, 2, size=9)
+                       for i in range(4)))
+    model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
+    save_checkpoint(tmp / f"ours-{kind}", model, norm, {"policy_period_steps": 20})
+    export_to_lerobot(tmp / f"ours-{kind}", tmp / f"exported-{kind}")
+    lp = BilateralPolicy.from_pretrained(str(tmp / f"exported-{kind}"))
+    assert lp.config.model == kind and lp.config.autoregression == 2
+    same_actions(lp, load_policy(tmp / f"ours-{kind}"))
+    # LeRobot -> ours
+    cfg = BilateralConfig(model=kind, hidden_size=8, device="cpu",
+                          input_features={"observation.state": PolicyFeature(FeatureType.STATE, (9,))},
+                          output_features={"action": PolicyFeature(FeatureType.ACTION, (9,))})
+    stats = {"observation.state": {"mean": np.full(9, 0.1), "std": np.full(9, 2.0)},
+             "action": {"mean": np.full(9, -0.1), "std": np.full(9, 0.5)}}
+    lp = BilateralPolicy(cfg, dataset_stats=stats)
+    with torch.no_grad():
+        for p in lp.model.backbone.head.parameters():
+            p.normal_(0, 0.1, generator=g)
+    lp.save_pretrained(tmp / f"lerobot-{kind}")
+    ours = load_policy(tmp / f"lerobot-{kind}")
+    assert ours.kind == kind and ours.period_steps == 20 and float(ours.model.m_std[0]) == 0.5
+    same_actions(lp, ours)
+print("ok")
+"""
+
+
+def test_select_action_equals_our_policy_step_both_ways(tmp_path) -> None:
+    r = subprocess.run([str(VENV_BIN / "python"), "-c", CODE, str(tmp_path)], capture_output=True, text=True,
+                       env=lerobot_env(tmp_path), timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert r.stdout.strip().endswith("ok")
+
+
+def test_export_of_a_missing_checkpoint_is_one_line_and_exit_2(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "bilateral_il.cli", "export-lerobot", "--model", str(tmp_path / "no"),
+           "--out", str(tmp_path / "x")]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no checkpoint" in r.stderr
