@@ -1,7 +1,8 @@
 """The ``bilateral`` LeRobot policy and our runtime Policy are the same model both ways: a checkpoint of
 ours exported (``export-lerobot``) loads in LeRobot, one LeRobot saves loads in ours, and in both the
 actions LeRobot's ``select_action`` gives equal our ``Policy.step``'s M̂ step by step (SM2SM fed its
-own M̂, S2SM). Runs in ``.venv-lerobot-act`` (``make lerobot-act``)."""
+own M̂, S2SM, our ACT as ``bilateral_act``, whose loss also trains). Runs in ``.venv-lerobot-act``
+(``make lerobot-act``)."""
 
 from __future__ import annotations
 
@@ -70,6 +71,29 @@ for kind in ("sm2sm", "s2sm"):
     ours = load_policy(tmp / f"lerobot-{kind}")
     assert ours.kind == kind and ours.period_steps == 20 and float(ours.model.m_std[0]) == 0.5
     same_actions(lp, ours)
+# our ACT as bilateral_act: its loss trains (LeRobot's batch layout, a padded chunk end), and a
+# checkpoint LeRobot saves runs in ours with the same actions (history, temporal ensembling)
+from lerobot_policy_bilateral import BilateralACTConfig, BilateralACTPolicy
+torch.manual_seed(0)
+acfg = BilateralACTConfig(chunk_size=3, history=2, dim_model=16, n_heads=2, dim_feedforward=16, device="cpu",
+                          input_features={"observation.state": PolicyFeature(FeatureType.STATE, (9,))},
+                          output_features={"action": PolicyFeature(FeatureType.ACTION, (9,))})
+assert acfg.observation_delta_indices == [-20, 0, 20, 40, 60]
+ap = BilateralACTPolicy(acfg, dataset_stats=stats)
+opt = torch.optim.AdamW(ap.parameters(), lr=3e-3)
+batch = {"observation.state": torch.randn(16, 5, 9) * 0.3, "action": torch.randn(16, 5, 9) * 0.3}
+batch["action_is_pad"] = torch.zeros(16, 5, dtype=torch.bool)
+batch["action_is_pad"][:4, -1] = True
+ap.train()
+losses = []
+for _ in range(30):
+    loss, _ = ap.forward(batch)
+    opt.zero_grad(); loss.backward(); opt.step(); losses.append(float(loss.detach()))
+assert np.isfinite(losses).all() and losses[-1] < 0.9 * losses[0], losses
+ap.save_pretrained(tmp / "lerobot-act")
+ours = load_policy(tmp / "lerobot-act")
+assert ours.kind == "act" and ours.period_steps == 20 and ours.chunk_size == 3
+same_actions(BilateralACTPolicy.from_pretrained(str(tmp / "lerobot-act")), ours)
 print("ok")
 """
 

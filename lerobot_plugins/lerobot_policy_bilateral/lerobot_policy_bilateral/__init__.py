@@ -1,4 +1,5 @@
-"""bilateral-il's LSTM models (S2M, SM2SM, S2SM) as a LeRobot 0.4.4 policy (docs/lerobot.md).
+"""bilateral-il's models as LeRobot 0.4.4 policies (docs/lerobot.md): S2M, SM2SM, S2SM as
+``--policy.type=bilateral``, our ACT as ``--policy.type=bilateral_act``.
 
 ``lerobot-train --policy.type=bilateral --policy.model=s2sm --policy.autoregression=5 ...``
 trains the very model class of ``bilateral-il train`` (``bilateral_il.policies``) on a
@@ -12,7 +13,17 @@ runs through ``bilateral-il run`` and ``evaluate`` as it is
 from __future__ import annotations
 
 from lerobot_policy_bilateral.configuration_bilateral import BilateralConfig
+from lerobot_policy_bilateral.configuration_bilateral_act import BilateralACTConfig
 from lerobot_policy_bilateral.modeling_bilateral import BilateralPolicy
+from lerobot_policy_bilateral.modeling_bilateral_act import BilateralACTPolicy
 from lerobot_policy_bilateral.processor_bilateral import make_bilateral_pre_post_processors
+from lerobot_policy_bilateral.processor_bilateral_act import make_bilateral_act_pre_post_processors
 
-__all__ = ["BilateralConfig", "BilateralPolicy", "make_bilateral_pre_post_processors"]
+__all__ = [
+    "BilateralACTConfig",
+    "BilateralACTPolicy",
+    "BilateralConfig",
+    "BilateralPolicy",
+    "make_bilateral_act_pre_post_processors",
+    "make_bilateral_pre_post_processors",
+]

@@ -23,11 +23,22 @@ from bilateral_il.errors import UserError, require
 
 KINDS = ("s2m", "sm2sm", "s2sm")
 LEROBOT_TYPE = "bilateral"
+#: Our ACT as LeRobot's policy type ``bilateral_act`` (its own config class, as LeRobot's naming asks).
+LEROBOT_ACT_TYPE = "bilateral_act"
 PREFIX = "model."
 
 
+def check_rate(period_ms: int, fps: int) -> int:
+    """Dataset frames per policy step; ValueError naming the field when they are not whole."""
+    if not (isinstance(period_ms, int) and period_ms >= 1):
+        raise ValueError(f"policy_period_ms must be an integer >= 1, got {period_ms!r}")
+    if not (isinstance(fps, int) and 1 <= fps <= 1000 and (period_ms * fps) % 1000 == 0):
+        raise ValueError(f"dataset_fps={fps} gives no whole number of frames per {period_ms} ms policy step")
+    return period_ms * fps // 1000
+
+
 def check_lerobot_fields(kind: str, n: int, sequence_steps: int, period_ms: int, fps: int) -> None:
-    """The config's fields that bind each other; ValueError naming the field (LeRobot's way)."""
+    """The LSTM config's fields that bind each other; ValueError naming the field (LeRobot's way)."""
     if kind not in KINDS:
         raise ValueError(f"model must be one of {KINDS}, got {kind!r}")
     if kind == "s2m" and n != 1:
@@ -36,8 +47,7 @@ def check_lerobot_fields(kind: str, n: int, sequence_steps: int, period_ms: int,
         raise ValueError(
             f"sequence_steps must be an integer >= 2 and a multiple of N={n}, got {sequence_steps}"
         )
-    if not (isinstance(fps, int) and 1 <= fps <= 1000 and (period_ms * fps) % 1000 == 0):
-        raise ValueError(f"dataset_fps={fps} gives no whole number of frames per {period_ms} ms policy step")
+    check_rate(period_ms, fps)
 
 
 def build_model(kind: str, hidden_size: int, num_layers: int, autoregression: int, lower: str = "linear"):
@@ -60,6 +70,40 @@ def norm_from_lerobot_stats(stats: dict[str, dict[str, Any]]) -> dict[str, torch
         out[f"{part}_mean"] = torch.as_tensor(mean, dtype=torch.float32)
         out[f"{part}_std"] = torch.as_tensor(np.maximum(std, STD_FLOOR), dtype=torch.float32)
     return out
+
+
+def act_model(fields: dict[str, Any], period_ms: int):
+    """Our ACT model from the ACT fields of a LeRobot ``bilateral_act`` config."""
+    from dataclasses import fields as dc_fields
+
+    from bilateral_il.policies.act.configuration_act import ACTConfig, ACTModelFields
+    from bilateral_il.policies.base import make_model
+
+    names = [f.name for f in dc_fields(ACTModelFields)]
+    return make_model(ACTConfig(**{k: fields[k] for k in names if k in fields}, period_steps=period_ms))
+
+
+def act_chunk_loss(model, s: torch.Tensor, m: torch.Tensor, pad: torch.Tensor | None, kl_weight: float):
+    """ACT's loss (our trainer's: L1 in normalised units over the chunk, + KL with the CVAE) on
+    windows of ``history + chunk_size`` states one policy step apart, ``s``, ``m`` ``(B, h+k, 9)``:
+    the first ``h`` are the history (the current state last), the next ``k`` the target chunk.
+    ``pad`` ``(B, h+k)``: target frames past the episode's end, left out (history frames before
+    its start are LeRobot's copies of the first frame, as our trainer pads the history)."""
+    h = model.config.history
+    s, m = s.to(torch.float32), m.to(torch.float32)
+    sn, mn = model.normalize(s, "s"), model.normalize(m, "m")
+    x = torch.cat([sn[:, :h], mn[:, :h]], dim=-1) if model.config.use_master else sn[:, :h]  # (B, h, d_in)
+    y = torch.cat([sn[:, h:], mn[:, h:]], dim=-1)  # (B, k, 18)
+    y_hat, mu, logvar = model(x, y)
+    err = (y_hat - y).abs().mean(dim=-1)  # (B, k)
+    if pad is None:
+        loss = err.mean()
+    else:
+        keep = ~pad[:, h:].to(torch.bool)
+        loss = (err * keep).sum() / keep.sum().clamp(min=1)
+    if mu is not None and kl_weight > 0:
+        loss = loss + kl_weight * (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(-1).mean()
+    return loss
 
 
 def window_loss(
@@ -92,31 +136,50 @@ def _lerobot_config(path: str | os.PathLike[str]) -> tuple[Path, dict] | None:
                 cfg = json.loads(f.read_text())
             except (OSError, ValueError):
                 return None
-            return (d, cfg) if isinstance(cfg, dict) and cfg.get("type") == LEROBOT_TYPE else None
+            ok = isinstance(cfg, dict) and cfg.get("type") in (LEROBOT_TYPE, LEROBOT_ACT_TYPE)
+            return (d, cfg) if ok else None
     return None
 
 
 def is_lerobot_bilateral_checkpoint(path: str | os.PathLike[str]) -> bool:
-    """Whether ``path`` (or its ``pretrained_model/``) holds a checkpoint of LeRobot's ``bilateral``."""
+    """Whether ``path`` (or its ``pretrained_model/``) holds a checkpoint of LeRobot's
+    ``bilateral`` or ``bilateral_act`` policy."""
     return _lerobot_config(path) is not None
 
 
-def load_lerobot_bilateral(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
-    """A checkpoint of ``lerobot-train --policy.type=bilateral`` as ``(model, config)`` of ours, as
-    :func:`~bilateral_il.policies.checkpoint.load_checkpoint` gives them (no pickle)."""
-    from safetensors.torch import load_file
+def model_from_config(cfg: dict[str, Any]):
+    """The (untrained) model a LeRobot ``bilateral``/``bilateral_act`` config describes."""
+    period_ms = int(cfg["policy_period_ms"])
+    if cfg["type"] == LEROBOT_ACT_TYPE:
+        return act_model(cfg, period_ms)
+    return build_model(str(cfg["model"]), int(cfg["hidden_size"]), int(cfg["num_layers"]),
+                       int(cfg["autoregression"]), str(cfg.get("lower", "linear")))  # fmt: skip
 
+
+def runtime_config(model, cfg: dict[str, Any]) -> dict[str, Any]:
+    """What our runtime Policy reads of a checkpoint's config, from a LeRobot config."""
     from bilateral_il.policies.normalization import NormStats
+
+    norm = NormStats(
+        *(getattr(model, k).detach().double().cpu().numpy() for k in ("s_mean", "s_std", "m_mean", "m_std"))
+    )
+    refs = json.loads(cfg["references_json"]) if cfg.get("references_json") else None
+    return {"format": "lerobot-" + str(cfg["type"]), "model": model.config.to_dict(),
+            "normalization": norm.to_dict(), "policy_period_steps": int(cfg["policy_period_ms"]),
+            "references": refs, "lerobot_config": cfg}  # fmt: skip
+
+
+def load_lerobot_bilateral(path: str | os.PathLike[str]) -> tuple[Any, dict[str, Any]]:
+    """A checkpoint of ``lerobot-train --policy.type=bilateral`` (or ``bilateral_act``) as
+    ``(model, config)`` of ours, as :func:`~bilateral_il.policies.checkpoint.load_checkpoint`
+    gives them (no pickle)."""
+    from safetensors.torch import load_file
 
     found = _lerobot_config(path)
     require(found is not None, f"no LeRobot bilateral checkpoint at {path}")
     folder, cfg = found
     try:
-        kind, n = str(cfg["model"]), int(cfg["autoregression"])
-        model = build_model(
-            kind, int(cfg["hidden_size"]), int(cfg["num_layers"]), n, str(cfg.get("lower", "linear"))
-        )
-        period_ms = int(cfg["policy_period_ms"])
+        model = model_from_config(cfg)
     except (KeyError, TypeError, ValueError) as exc:
         raise UserError(f"{folder / 'config.json'}: not a bilateral policy config ({exc})") from None
     weights = folder / "model.safetensors"
@@ -129,11 +192,7 @@ def load_lerobot_bilateral(path: str | os.PathLike[str]) -> tuple[Any, dict[str,
         model.load_state_dict(ours)
     except RuntimeError as exc:
         raise UserError(f"{weights} does not match the model of its config.json ({str(exc)[:120]})") from None
-    norm = NormStats(*(getattr(model, k).double().numpy() for k in ("s_mean", "s_std", "m_mean", "m_std")))
-    refs = json.loads(cfg["references_json"]) if cfg.get("references_json") else None
-    config = {"format": "lerobot-bilateral", "model": model.config.to_dict(), "normalization": norm.to_dict(),
-              "policy_period_steps": period_ms, "references": refs, "lerobot_config": cfg}  # fmt: skip
-    return model.eval(), config
+    return model.eval(), runtime_config(model, cfg)
 
 
 #: LeRobot's pre/post-processor files of the ``bilateral`` policy (processor_bilateral.py): batch

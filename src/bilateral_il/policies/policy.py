@@ -142,7 +142,11 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
         load_lerobot_bilateral,
     )
 
-    if is_lerobot_bilateral_checkpoint(path):  # lerobot-train --policy.type=bilateral (docs/lerobot.md)
-        return Policy(*load_lerobot_bilateral(path))
-    model, config = load_checkpoint(path)
-    return RUNTIME_POLICIES.get(model.kind, Policy)(model, config)
+    if is_lerobot_bilateral_checkpoint(path):  # lerobot-train --policy.type=bilateral[_act] (docs/lerobot.md)
+        return runtime_policy(*load_lerobot_bilateral(path))
+    return runtime_policy(*load_checkpoint(path))
+
+
+def runtime_policy(model, checkpoint_config: dict[str, Any]) -> Policy:
+    """The run-time policy of ``model`` (its kind's class of :data:`RUNTIME_POLICIES`, else Policy)."""
+    return RUNTIME_POLICIES.get(model.kind, Policy)(model, checkpoint_config)
