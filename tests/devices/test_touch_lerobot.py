@@ -18,9 +18,14 @@ ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = ROOT / ".venv-lerobot-act" / "bin"
 STANDINS = ROOT / "tests" / "policies" / "lerobot_act_standins"
 
-pytestmark = pytest.mark.skipif(
-    not (VENV_BIN / "lerobot-teleoperate").is_file(), reason="no .venv-lerobot-act (make lerobot-act)"
-)
+
+@pytest.fixture(autouse=True)
+def _lerobot_venv() -> None:
+    """Skip without .venv-lerobot-act, fail under CI, where make test builds it."""
+    if not (VENV_BIN / "lerobot-teleoperate").is_file():
+        if os.environ.get("CI"):
+            pytest.fail(f"{VENV_BIN.parent} is missing: make test builds it (make lerobot-act)")
+        pytest.skip("no .venv-lerobot-act (make lerobot-act; make test builds it)")
 
 
 def _teleoperate(fake_hd_dir: Path, tmp_path: Path, seconds: float) -> subprocess.Popen:

@@ -25,3 +25,15 @@ def lerobot_env(tmp_path: Path) -> dict[str, str]:
         WANDB_MODE="disabled",
         OMP_NUM_THREADS="1",
     )
+
+
+def require_lerobot_venv() -> None:
+    """Skip without ``.venv-lerobot-act`` (a bare checkout), but fail under CI (``CI`` set), where
+    ``make test`` builds it: no LeRobot test may skip there (issue 27)."""
+    import pytest
+
+    if (VENV_BIN / "lerobot-record").is_file():
+        return
+    if os.environ.get("CI"):
+        pytest.fail(f"{VENV_BIN.parent} is missing: make test builds it (make lerobot-act)")
+    pytest.skip("no .venv-lerobot-act (make lerobot-act; make test builds it)")

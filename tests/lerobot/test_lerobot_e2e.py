@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 import pytest
-from lerobot_helpers import VENV_BIN, lerobot_env
+from lerobot_helpers import VENV_BIN, lerobot_env, require_lerobot_venv
 
 pytestmark = [
     pytest.mark.slow,
@@ -39,6 +39,7 @@ def ours(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
 
 
 def test_lerobot_record_train_then_our_run_and_evaluate(tmp_path) -> None:
+    require_lerobot_venv()
     env = lerobot_env(tmp_path)
     data, session = tmp_path / "touch-ds", tmp_path / "session"
     _run([str(VENV_BIN / "lerobot-record"), "--robot.type=touch_slave", "--robot.device=sim-realtime",

@@ -9,10 +9,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import pytest
-from lerobot_helpers import VENV_BIN, lerobot_env
-
-pytestmark = pytest.mark.skipif(not (VENV_BIN / "python").is_file(), reason="no .venv-lerobot-act")
+from lerobot_helpers import VENV_BIN, lerobot_env, require_lerobot_venv
 
 CODE = r"""
 import sys, numpy as np, torch
@@ -99,6 +96,7 @@ print("ok")
 
 
 def test_select_action_equals_our_policy_step_both_ways(tmp_path) -> None:
+    require_lerobot_venv()
     r = subprocess.run([str(VENV_BIN / "python"), "-c", CODE, str(tmp_path)], capture_output=True, text=True,
                        env=lerobot_env(tmp_path), timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr[-4000:]

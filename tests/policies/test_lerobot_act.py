@@ -1,7 +1,7 @@
 """LeRobot 0.4.4's own ACT as a baseline: the torchvision stand-in raises on any use, and (in
 ``.venv-lerobot-act``, ``make lerobot-act``) the state-only ACT trains and runs through our
-runner with the stand-in, so it never uses torchvision. Without that venv the second test
-skips with one line (it is not part of ``make test``'s environment)."""
+runner with the stand-in, so it never uses torchvision. ``make test`` builds that venv; without
+it the second test skips with one line, and fails under CI."""
 
 from __future__ import annotations
 
@@ -47,8 +47,11 @@ print(len(torchvision.USES))
     assert r.stdout.split() == ["6"]
 
 
-@pytest.mark.skipif(not VENV_PY.is_file(), reason="no .venv-lerobot-act (make lerobot-act)")
 def test_lerobot_act_trains_state_only_and_runs_through_our_runner_without_torchvision(tmp_path) -> None:
+    if not VENV_PY.is_file():  # make test builds it: under CI a missing venv fails (issue 27)
+        if os.environ.get("CI"):
+            pytest.fail(f"{VENV_PY} is missing: make test builds it (make lerobot-act)")
+        pytest.skip("no .venv-lerobot-act (make lerobot-act; make test builds it)")
     r = _run(
         VENV_PY,
         f"""

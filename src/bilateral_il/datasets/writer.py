@@ -235,6 +235,9 @@ class DatasetWriter:
 
     def _load_existing(self) -> None:
         idx = read_index(self.root)
+        if idx.info["fps"] != v3.FPS:  # the reader takes a lerobot-record recording; we append 1 kHz
+            raise UserError(f"{v3.INFO_PATH}: field 'fps' is {idx.info['fps']!r}, expected {v3.FPS} "
+                            "(episodes are appended at 1 kHz)")  # fmt: skip
         self._features = idx.info["features"]
         self._tasks = list(idx.tasks)
         self._episodes = len(idx.rows)
