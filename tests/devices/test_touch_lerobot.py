@@ -1,6 +1,7 @@
 """Two Touch devices (the stand-in libHD.so) under LeRobot 0.4.4's own loop, ``lerobot-teleoperate``
 with our plugins (touch_slave + touch_master, ``device=touch``): the slave follows the master, and
-both devices end with force output off and zero torque, at the end of the loop and on SIGTERM."""
+both devices end with force output off and zero torque, at the end of the loop and on SIGTERM; a
+device that is not there is one line and exit code 2."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def _lerobot_venv() -> None:
         pytest.skip("no .venv-lerobot-act (make lerobot-act; make test builds it)")
 
 
-def _teleoperate(fake_hd_dir: Path, tmp_path: Path, seconds: float) -> subprocess.Popen:
+def _teleoperate(fake_hd_dir: Path, tmp_path: Path, seconds: float, slave: str = "slave") -> subprocess.Popen:
     env = dict(os.environ)
     env.pop("BILATERAL_IL_LIBHD", None)
     hf = tmp_path / "hf"
@@ -37,7 +38,7 @@ def _teleoperate(fake_hd_dir: Path, tmp_path: Path, seconds: float) -> subproces
                HF_HOME=str(hf), HF_LEROBOT_HOME=str(hf / "lerobot"), HF_LEROBOT_CALIBRATION=str(hf / "cal"),
                HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")  # fmt: skip
     cmd = [str(VENV_BIN / "lerobot-teleoperate"), "--robot.type=touch_slave", "--robot.device=touch",
-           "--robot.slave=slave", "--robot.duration_s=30", f"--robot.record_dir={tmp_path / 'session'}",
+           f"--robot.slave={slave}", "--robot.duration_s=30", f"--robot.record_dir={tmp_path / 'session'}",
            "--teleop.type=touch_master", "--teleop.device=touch", "--teleop.master=master", "--fps=50",
            f"--teleop_time_s={seconds}"]  # fmt: skip
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -63,3 +64,12 @@ def test_lerobot_teleoperate_on_two_touch_devices_ends_with_the_motors_off(fake_
     m, s = rec["action"], rec["observation.state"]
     assert np.ptp(m[:, 0]) > 0.01  # the hand moved the master's base joint ...
     assert np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)) < 0.02  # ... and the slave followed (4ch)
+
+
+def test_a_device_that_is_not_there_is_one_line_and_exit_2(fake_hd_dir, tmp_path):
+    p = _teleoperate(fake_hd_dir, tmp_path, 1, slave="nosuch")
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2 and "Traceback" not in err, err[-3000:]
+    assert err.strip().splitlines()[-1].startswith("error: ") and "nosuch" in err.strip().splitlines()[-1]
+    state = tmp_path / "state.txt"
+    assert not state.exists() or all(d["force"] == 0 for d in read_state(state).values())  # nothing moved

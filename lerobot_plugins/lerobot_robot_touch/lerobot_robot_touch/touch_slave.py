@@ -38,7 +38,8 @@ class TouchSlaveConfig(RobotConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        self.settings()  # a bad value: one line naming the field
+        with pair.one_line_exit():
+            self.settings()  # a bad value: one line naming the field, exit 2
 
     def settings(self) -> pair.PairSettings:
         """The :class:`~bilateral_il.teleop.pair.PairSettings` of this config."""
@@ -85,7 +86,8 @@ class TouchSlave(Robot):
             raise RuntimeError(f"{self} is already connected")
         self._signals.install()
         try:
-            pair.attach(self.config.pair, "robot", self.config.device, self.config.settings())
+            with pair.one_line_exit():  # a device not found, not calibrated, not at rest: one line, exit 2
+                pair.attach(self.config.pair, "robot", self.config.device, self.config.settings())
         except BaseException:
             self._signals.release()
             raise

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from lerobot.teleoperators import Teleoperator, TeleoperatorConfig
 
+from bilateral_il.errors import UserError
 from bilateral_il.signals import STATE_NAMES
 from bilateral_il.teleop import pair
 
@@ -27,8 +28,11 @@ class TouchMasterConfig(TeleoperatorConfig):
     """touch: the master device's name (Touch_Setup)."""
 
     def __post_init__(self) -> None:
-        if self.device not in pair.PAIR_DEVICES:
-            raise ValueError(f"device must be one of {', '.join(pair.PAIR_DEVICES)}, got {self.device!r}")
+        with pair.one_line_exit():
+            if self.device not in pair.PAIR_DEVICES:
+                raise UserError(
+                    f"teleop.device must be one of {', '.join(pair.PAIR_DEVICES)}, got {self.device!r}"
+                )
 
 
 class TouchMaster(Teleoperator):
@@ -67,7 +71,8 @@ class TouchMaster(Teleoperator):
             raise RuntimeError(f"{self} is already connected")
         self._signals.install()
         try:
-            pair.attach(self.config.pair, "teleop", self.config.device, master=self.config.master)
+            with pair.one_line_exit():  # a device not found, not calibrated, not at rest: one line, exit 2
+                pair.attach(self.config.pair, "teleop", self.config.device, master=self.config.master)
         except BaseException:
             self._signals.release()
             raise

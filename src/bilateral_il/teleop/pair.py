@@ -22,9 +22,12 @@ are left with their motors off and :meth:`PairSession.latest` keeps returning th
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
+import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -338,3 +341,14 @@ def state_dict(values: np.ndarray) -> dict[str, float]:
     from bilateral_il.signals import STATE_NAMES
 
     return {n: float(v) for n, v in zip(STATE_NAMES, values, strict=True)}
+
+
+@contextlib.contextmanager
+def one_line_exit() -> Iterator[None]:
+    """Under someone else's command line (LeRobot's): a :class:`UserError` becomes our CLI's answer,
+    one line on stderr and exit code 2, instead of a traceback (a device not found, a bad value)."""
+    try:
+        yield
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        raise SystemExit(2) from None
