@@ -131,6 +131,17 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
 
     steps = max(1, int(round(duration_s / CONTROL_PERIOD_S)))
     wd = watchdog or WatchdogConfig(torque_limit_nm=settings.controller.torque_limit_nm)
+    lib, sh, tj, start_ns = prepare_teleop(settings, schedule, seed, steps, wd, hold_ticks)
+    ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
+    return teleop_result(sh, tj, start_ns, wd, ended_by), tj
+
+
+def prepare_teleop(settings, schedule, seed: int, steps: int, wd, hold_ticks: int):
+    """``(lib, sh, tj, start_ns)`` for ``lib.rt_start_teleop(byref(sh))``: the compiled library,
+    the handoff struct, the filled ``fastloop.TeleopJob`` of one env (``steps`` ticks, watchdog
+    ``wd`` with its damped hold) and the tick start times it fills (keep all four alive)."""
+    from bilateral_il.sim import fastloop
+
     tj = fastloop.TeleopJob([schedule], [seed], settings, steps, wd, hold_ticks)
     lib = bind_rt(fastloop.library())
     start_ns = np.zeros(steps, dtype=np.int64)
@@ -138,8 +149,7 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     sh.period, sh.nticks = 1, steps
     sh.start_ns = start_ns.ctypes.data_as(_I64P)
     sh.job = ctypes.addressof(tj.job)
-    ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
-    return teleop_result(sh, tj, start_ns, wd, ended_by), tj
+    return lib, sh, tj, start_ns
 
 
 def teleop_result(sh: RtShared, tj, start_ns: np.ndarray, wd, ended_by: str) -> SessionResult:

@@ -66,6 +66,9 @@ class PairSettings:
             raise UserError(f"device must be one of {', '.join(PAIR_DEVICES)}, got {self.device!r}")
         if not (isinstance(self.duration_s, int | float) and 0 < self.duration_s <= 3600):
             raise UserError(f"duration_s must be in (0, 3600] s, got {self.duration_s!r}")
+        from bilateral_il.task import HeightSchedule
+
+        HeightSchedule.parse(self.height_mm)  # a bad height or schedule: one line
         if not (isinstance(self.seed, int) and self.seed >= 0):
             raise UserError(f"seed must be an integer >= 0, got {self.seed!r}")
         if self.device == "touch" and (not self.master or not self.slave or self.master == self.slave):
@@ -113,13 +116,12 @@ class PairSession:
         if why:
             raise UserError(f"the compiled teleop tick cannot run here: {why}")
         wd = WatchdogConfig(torque_limit_nm=teleop.controller.torque_limit_nm)
-        tj = fastloop.TeleopJob([self.schedule], [self.settings.seed], teleop, self.steps, wd, 200)
-        lib = servo.bind_rt(fastloop.library())
-        start_ns = np.zeros(self.steps, dtype=np.int64)
-        sh = servo.RtShared()
-        sh.period, sh.nticks = 1, self.steps
-        sh.start_ns = start_ns.ctypes.data_as(ctypes.POINTER(ctypes.c_int64))
-        sh.job = ctypes.addressof(tj.job)
+        from bilateral_il.runtime.session import SessionSettings
+
+        hold = max(1, int(round(SessionSettings().hold_s / CONTROL_PERIOD_S)))  # as teleop sim-realtime's
+        lib, sh, tj, start_ns = servo.prepare_teleop(
+            teleop, self.schedule, self.settings.seed, self.steps, wd, hold
+        )
         if lib.rt_start_teleop(ctypes.byref(sh)) != 0:
             raise OSError("could not start the servo thread")
         self._sim = (lib, sh, tj, start_ns, wd)
