@@ -20,19 +20,20 @@ from bilateral_il.commands._common import (
     Number,
     add_policy_latency_argument,
     add_progress_argument,
+    add_task_argument,
     check_output_dir,
     check_record_memory,
     duration_s,
+    task_for_model,
 )
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.protocols import MAX_PROTOCOL_SEEDS, PROTOCOLS
 from bilateral_il.evaluation.stats import wilson_interval
 from bilateral_il.execution.command import check_compatible
-from bilateral_il.execution.outputs import run_metrics
 from bilateral_il.execution.runner import RunSettings, run_autonomous
+from bilateral_il.experiments.provenance import provenance
 from bilateral_il.io import atomic_dir, write_json_atomic
 from bilateral_il.policies.policy import load_policy
-from bilateral_il.task import HeightSchedule
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,11 +62,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", required=True)
     p.add_argument("--overwrite", action="store_true")
+    add_task_argument(p, from_model=True)
     add_progress_argument(p)
     p.set_defaults(func=run)
 
 
-def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, commands: list[str]) -> dict | None:
+def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, commands: list[str],
+                 task=None) -> dict | None:  # fmt: skip
     """Step slopes on the validation demonstrations and the replay baseline (None: no dataset)."""
     from pathlib import Path
 
@@ -84,21 +87,24 @@ def _diagnostics(args: argparse.Namespace, policy, settings: RunSettings, comman
     ds = load_dataset(Path(root))
     val_ids = set((cfg.get("dataset") or {}).get("val_episodes") or [])
     val = [e for e in ds.episodes if e.index in val_ids] or list(ds.episodes)
-    slopes = step_slopes(policy, val)
-    replay = replay_baseline(ds.episodes, policy.references, commands, settings)
+    # the step slopes read an LSTM model's one-step forward; a chunking model (ACT) has none
+    slopes = None if policy.kind in ("act", "lerobot_act") else step_slopes(policy, val).to_dict()
+    replay = replay_baseline(ds.episodes, policy.references, commands, settings, task)
     return {"dataset": str(root), "validation_episodes": sorted(val_ids),
-            "step_slopes": slopes.to_dict(), "replay": [r.to_dict() for r in replay]}  # fmt: skip
+            "step_slopes": slopes, "replay": [r.to_dict() for r in replay]}  # fmt: skip
 
 
 def print_diagnostics(diag: dict) -> None:
     """The step slopes and the replay rows, as ``evaluate`` prints them."""
     sl = diag["step_slopes"]
-    m = " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["master"]))
-    line = f"open-loop step slope (validation demos, teacher forced; 1 = the demonstrated 20 ms step): M̂ {m}"
-    line += f" (θ1 calibration {sl['master_calibration'][0]:.2f})"
-    if sl["slave"] is not None:
-        line += "; Ŝ " + " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["slave"]))
-    print(line)
+    if sl is not None:  # (None for ACT: no one-step forward)
+        m = " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["master"]))
+        line = "open-loop step slope (validation demos, teacher forced; 1 = the demonstrated 20 ms step): "
+        line += f"M̂ {m}"
+        line += f" (θ1 calibration {sl['master_calibration'][0]:.2f})"
+        if sl["slave"] is not None:
+            line += "; Ŝ " + " ".join(f"θ{j + 1} {v:.2f}" for j, v in enumerate(sl["slave"]))
+        print(line)
     for r in diag["replay"]:
         per = "—" if r["period_ratio"] is None else f"{r['period_ratio']:.2f}"
         amp = "—" if r["amplitude_ratio"] is None else f"{r['amplitude_ratio']:.2f}"
@@ -119,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
     if not (args.duration_s > 0 and np.isfinite(args.duration_s)):
         raise UserError(f"--duration-s must be a positive number, got {args.duration_s}")
     policy = load_policy(args.model)
+    task = task_for_model(args, policy)
     if not policy.references:
         raise UserError(
             f"{args.model} holds no demonstration references (trained on data without ground truth); "
@@ -129,48 +136,56 @@ def run(args: argparse.Namespace) -> int:
         commands = [c for c in commands if c == "conv"]
     for c in commands:
         check_compatible(c, policy.kind)
-    n_runs = len(PROTOCOLS[args.protocol].heights_mm) * args.seeds
+    proto = task.protocol(args.protocol)
+    conditions = proto.conditions()  # heights × surfaces (the paper on the desk for the arcs)
+    n_runs = len(conditions) * args.seeds
     check_record_memory(n_runs, args.duration_s, f"evaluate --seeds {args.seeds} ({n_runs} runs at once)")
     out = check_output_dir(args.out, args.overwrite, kind="evaluate",
                            inputs={"--model": args.model, "--data": args.data})  # fmt: skip
-    proto = PROTOCOLS[args.protocol]
-    envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(args.seeds)]
+    envs = [(cond, s) for cond in conditions for s in proto.seeds(args.seeds)]
     rows: list[dict] = []
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     for c in commands:
-        settings = RunSettings(duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
-                               command_hold=args.command_hold,
-                               policy_latency_ms=args.policy_latency_ms)  # fmt: skip
+        settings = RunSettings.for_task(task, duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
+                                     command_hold=args.command_hold,
+                                     policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))
         desc = f"{policy.kind} {c} ({len(envs)} runs)"
         with progress.bar(total=steps, unit="ms", desc=desc, leave=False) as bar:
-            results = run_autonomous(policy, [HeightSchedule.constant(h) for h, _ in envs],
-                                     [s for _, s in envs], settings, bar.update)  # fmt: skip
-        for (h, s), res in zip(envs, results, strict=True):
-            m = run_metrics(res, settings.task, policy.references)
-            rows.append({"protocol": proto.name, "command": c, "height_mm": h, "seed": s, **m})
-    diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands)
+            results = run_autonomous(policy, [cond for cond, _ in envs], [s for _, s in envs], settings,
+                                     bar.update)  # fmt: skip
+        for (cond, s), res in zip(envs, results, strict=True):
+            m = task.judge(res, policy.references)
+            where = {"height_mm": cond.initial_mm} | ({"surface": cond.surface} if cond.surface else {})
+            rows.append({"protocol": proto.name, "command": c, **where, "seed": s, **m})
+    diag = None if args.no_diagnostics else _diagnostics(args, policy, settings, commands, task)
     with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
         write_json_atomic(tmp / "results.json", {
-            "model": str(args.model), "protocol": proto.name, "lpf_rate": args.lpf_rate,
+            "model": str(args.model), "task": task.name, "protocol": proto.name, "lpf_rate": args.lpf_rate,
             "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
-            "diagnostics": diag, "rows": rows})  # fmt: skip
+            "diagnostics": diag, "rows": rows,
+            "provenance": provenance(started=started)})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"
     print(f"{args.model} on the {proto.name} protocol ({args.seeds} seeds per height, "
           f"hold {args.command_hold}, LPF every {lpf}, "
           f"policy latency {args.policy_latency_ms} ms):")  # fmt: skip
-    print(f"{'command':8s} {'height':>7s}  {'strict':>18s}  {'loose':>6s}  amp   period strokes")
+    cols = task.summary_columns
+    width = 14 if any(cond.surface for cond in conditions) else 7
+    print(
+        f"{'command':8s} {'height':>{width}s}  {'strict':>18s}  {'loose':>6s}  "
+        + " ".join(f"{h:>7s}" for h, _ in cols)
+    )
     for c in commands:
-        for h in [*proto.heights_mm, None]:
-            mine = [r for r in rows if r["command"] == c and (h is None or r["height_mm"] == h)]
+        for cond in [*conditions, None]:
+            mine = [r for r in rows if r["command"] == c and (cond is None or (
+                r["height_mm"] == cond.initial_mm and r.get("surface") == cond.surface))]  # fmt: skip
             k = sum(r["success"] for r in mine)
             lo, hi = wilson_interval(k, len(mine))
             loose = sum(r["loose"]["success"] for r in mine)
-            where = "all" if h is None else f"{h:g} mm"
-            amp, per = _median(mine, "theta1_amplitude_ratio"), _median(mine, "theta1_period_ratio")
-            strokes = _median(mine, "stroke_ratio")
-            print(f"{c:8s} {where:>7s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
-                  f"{loose:3d}/{len(mine):<3d} {amp:>5s} {per:>5s} {strokes:>5s}")  # fmt: skip
+            where = "all" if cond is None else f"{cond.initial_mm:g} mm {cond.surface or ''}".rstrip()
+            figs = " ".join(f"{_median(mine, key):>7s}" for _, key in cols)
+            print(f"{c:8s} {where:>{width}s}  {k:3d}/{len(mine):<3d} [{lo:.2f}-{hi:.2f}]  "
+                  f"{loose:3d}/{len(mine):<3d} {figs}")  # fmt: skip
     if diag is not None:
         print_diagnostics(diag)
     print(f"wrote {out}/results.json in {time.perf_counter() - t0:.1f} s")

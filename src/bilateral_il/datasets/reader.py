@@ -43,6 +43,9 @@ class Episode:
         NaN/inf become None).
     task : str
         The episode's task string.
+    task_name : str or None
+        The registered task of its dataset (``meta/info.json`` ``bilateral_il.task``;
+        None where the dataset records none: :func:`bilateral_il.tasks.task_for_episodes`).
     """
 
     index: int
@@ -51,6 +54,7 @@ class Episode:
     task: str = v3.DEFAULT_TASK
     fps: int = v3.FPS
     """Frames per second of the dataset (1000 ours; a lerobot-record recording's, e.g. 50)."""
+    task_name: str | None = None
 
     @property
     def length(self) -> int:
@@ -241,6 +245,10 @@ def load_dataset(root: str | Path) -> Dataset:
     if not isinstance(stats, dict):
         raise UserError(f"{v3.STATS_PATH}: expected a JSON object")
     rel_ep = v3.EPISODES_DIR
+    block = idx.info.get("bilateral_il")
+    task_name = block.get("task") if isinstance(block, dict) else None
+    if task_name is not None and not (isinstance(task_name, str) and task_name):
+        raise UserError(f"{v3.INFO_PATH}: bilateral_il.task must be a task name, got {task_name!r}")
     episodes: list[Episode] = []
     cache: dict[str, pa.Table] = {}
     for row in idx.rows:
@@ -261,6 +269,7 @@ def load_dataset(root: str | Path) -> Dataset:
                 meta=episode_meta(row, rel_ep),
                 task=tasks[0],
                 fps=int(idx.info["fps"]),
+                task_name=task_name,
             )
         )
     return Dataset(root=root, info=idx.info, episodes=episodes, tasks=idx.tasks, stats=stats)
