@@ -108,6 +108,14 @@ class RunSettings:
             )
         self.policy_latency_ms = int(lat)
 
+    @classmethod
+    def for_task(cls, task, **fields) -> RunSettings:
+        """The settings of ``task`` (a :class:`~bilateral_il.tasks.Task`): start poses drawn
+        like its demonstrations', its geometry, its world (``sim`` through the task's
+        :meth:`~bilateral_il.tasks.Task.sim_config`); ``fields`` are passed on."""
+        fields["sim"] = task.sim_config(fields.get("sim") or SimConfig())
+        return cls(task=task.geometry(), start=task.operator_config(), **fields)
+
     def check_period(self, period_steps: int) -> None:
         """Refuse a policy latency that is not shorter than the policy period (in 1 ms steps)."""
         if self.policy_latency_ms >= period_steps:
@@ -136,6 +144,46 @@ def start_theta(schedules: list[HeightSchedule], seeds: list[int], cfg: Operator
     return kinematics.inverse(np.stack([r * np.cos(phi), r * np.sin(phi), h0], axis=-1))
 
 
+def run_per_surface(run, schedules: list[HeightSchedule], seeds: list[int], settings,
+                    progress: Callable[[int], None] | None = None) -> list:  # fmt: skip
+    """Run the envs of each surface as a batch of their own, in the envs' order.
+
+    ``run(envs, schedules, seeds, settings, progress)`` runs the envs ``envs`` (their
+    indices) as one batch on one world; a surface is a property of the world's contact
+    (:data:`~bilateral_il.task.SURFACES`, over ``settings.sim``), so envs on different
+    surfaces cannot share a model. Each env's metadata records its surface and its
+    schedule's full label. ``run`` returns one item per env, a :class:`RunResult` or
+    ``(record, meta)``.
+    """
+    import dataclasses
+
+    from bilateral_il.task import SURFACES
+
+    groups: dict[str | None, list[int]] = {}
+    for i, sc in enumerate(schedules):
+        groups.setdefault(sc.surface, []).append(i)
+    out: list = [None] * len(schedules)
+    done = [0.0, 0]
+
+    def share(n: int) -> None:  # the bar's total is one batch: each group is its share of it
+        done[0] += n * len(idx) / len(schedules)
+        whole = int(done[0]) - done[1]
+        if whole > 0 and progress is not None:
+            done[1] += whole
+            progress(whole)
+
+    for surface, idx in groups.items():
+        sim = dataclasses.replace(settings.sim, **(SURFACES[surface] if surface else {}))
+        st = dataclasses.replace(settings, sim=sim)
+        scs = [dataclasses.replace(schedules[i], surface=None) for i in idx]
+        items = run(idx, scs, [seeds[i] for i in idx], st, share)
+        for i, item in zip(idx, items, strict=True):
+            meta = item.meta if isinstance(item, RunResult) else item[1]
+            meta.update(surface=surface, height_schedule=schedules[i].label())
+            out[i] = item
+    return out
+
+
 def run_autonomous(
     policy: PolicyLike,
     schedules: list[HeightSchedule],
@@ -159,6 +207,13 @@ def run_autonomous(
     change the world. It needs the Python loop: with ``on_step``, "auto" runs "python".
     """
     s = settings or RunSettings()
+    if any(sc.surface is not None for sc in schedules):  # a world per surface
+
+        def one(envs, scs, sds, st, prog):  # a policy bound to its envs (a replay) takes its own
+            part = policy.subset(envs) if hasattr(policy, "subset") else policy
+            return run_autonomous(part, scs, sds, st, prog, engine, threads, on_step)
+
+        return run_per_surface(one, schedules, seeds, s, progress)
     check_compatible(s.command, policy.kind)
     s.check_period(policy_period_steps(policy))
     b = len(seeds)

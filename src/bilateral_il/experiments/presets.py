@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM, DEV_SEED0, SUDDEN_SEED0, TEST_SEED0
 from bilateral_il.experiments.results import Config
 from bilateral_il.task import TEST_HEIGHTS_MM, TRAIN_HEIGHTS_MM
@@ -38,12 +40,15 @@ ROBUSTNESS_CONDITIONS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def run_settings(duration_s: float, command: str, condition: dict[str, Any] | None = None):
-    """The reproduction's :class:`RunSettings` for ``command``, changed by a robustness condition."""
+def run_settings(duration_s: float, command: str, condition: dict[str, Any] | None = None,
+                 task: str = "arcs"):  # fmt: skip
+    """The reproduction's :class:`RunSettings` of ``task`` for ``command``, changed by a
+    robustness condition."""
     from bilateral_il.control import LinkConfig
     from bilateral_il.execution.runner import RunSettings
+    from bilateral_il.tasks import get_task
 
-    s = RunSettings(duration_s=duration_s, command=command)
+    s = RunSettings.for_task(get_task(task), duration_s=duration_s, command=command)
     if not condition:
         return s
     run_keys = ("delay_ms", "policy_latency_ms")
@@ -102,6 +107,48 @@ class Preset:
     select_rounds: int = 1
     """Racing rounds of the selection (successive halving, :class:`~bilateral_il.experiments.
     selection.Selection`); each round runs ``select_runs`` seeds per dev height and command."""
+    task: str = "arcs"
+    """The task (:mod:`bilateral_il.tasks`); :meth:`for_task` sets its heights and schedules."""
+    train_surfaces: tuple[str | None, ...] = (None,)
+    dev_surfaces: tuple[str | None, ...] = (None,)
+    test_surfaces: tuple[str | None, ...] = (None,)
+    """Surfaces under the pen per split, each at every height (the task's; None: the paper)."""
+
+    def for_task(self, name: str | None) -> Preset:
+        """This preset on task ``name`` (the arcs, or None, change nothing).
+
+        Each split takes the task's heights: all of them where the preset uses all of the
+        arcs' (the paper and quick presets), else as many as the preset uses, spread over
+        the task's (the tiny preset's two test heights become two of the task's); the
+        robustness runs take the test heights the same way. The sudden-change schedules are
+        the task's where the preset has the arcs' own, else the preset's (a shortened run's).
+        """
+        from bilateral_il.evaluation.protocols import DEV_HEIGHTS_MM
+        from bilateral_il.tasks import get_task
+
+        task = get_task(name)
+        if task.name == self.task:
+            return self
+
+        def pick(mine: tuple[float, ...], arcs: tuple[float, ...], split: str) -> tuple[float, ...]:
+            theirs = task.heights_mm(split)
+            if tuple(mine) == tuple(arcs) or len(mine) >= len(theirs):
+                return theirs
+            idx = np.round(np.linspace(0, len(theirs) - 1, len(mine))).astype(int)
+            return tuple(theirs[i] for i in idx)
+
+        arcs_own = set(self.sudden_schedules) <= set(get_task().sudden_schedules)
+        sudden = tuple(task.sudden_schedules) if arcs_own else self.sudden_schedules
+        return replace(
+            self, task=task.name,
+            train_heights_mm=pick(self.train_heights_mm, TRAIN_HEIGHTS_MM, "train"),
+            dev_heights_mm=pick(self.dev_heights_mm, DEV_HEIGHTS_MM, "dev"),
+            test_heights_mm=pick(self.test_heights_mm, TEST_HEIGHTS_MM, "test"),
+            robustness_heights_mm=pick(self.robustness_heights_mm, TEST_HEIGHTS_MM, "test"),
+            train_surfaces=task.surfaces("train"), dev_surfaces=task.surfaces("dev"),
+            test_surfaces=task.surfaces("test"),
+            sudden_schedules=sudden[: max(1, len(self.sudden_schedules))] if sudden else (),
+        )  # fmt: skip
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))
@@ -130,7 +177,8 @@ class Preset:
             "dev_seeds": [DEV_SEED0 + k for k in range(self.dev_seeds)],
             "sudden_seeds": [SUDDEN_SEED0 + k for k in range(self.sudden_seeds)],
             "train_seeds": list(range(self.train_seeds)),
-        }
+        } | {f"{k}_surfaces": list(getattr(self, f"{k}_surfaces")) for k in ("train", "dev", "test")
+             if getattr(self, f"{k}_surfaces") != (None,)}  # fmt: skip
 
 
 PRESETS = {

@@ -18,7 +18,11 @@ import numpy as np
 from bilateral_il import __version__
 from bilateral_il.control import ControllerConfig, FourChannelBilateral, LinkConfig
 from bilateral_il.errors import UserError
-from bilateral_il.operator.virtual_operator import OperatorConfig, VirtualOperator, draw_trials
+from bilateral_il.operator.virtual_operator import (
+    OperatorConfig,
+    draw_trials,
+    operator_class,
+)
 from bilateral_il.signals import CONTROL_PERIOD_S, DEMO_COLUMNS
 from bilateral_il.sim.world import SimConfig, TouchWorld
 from bilateral_il.task import DrawingTask, HeightSchedule
@@ -35,6 +39,18 @@ class TeleopSettings:
     task: DrawingTask = field(default_factory=DrawingTask)
     link: LinkConfig = field(default_factory=LinkConfig)
     """Master-slave communication delay (0 = none; docs/simulation.md)."""
+
+    @classmethod
+    def for_task(cls, task, operator_options=None, **fields) -> TeleopSettings:
+        """The settings of ``task`` (a :class:`~bilateral_il.tasks.Task`): its geometry and its
+        demonstrator, with the user's ``--operator-option`` values (``operator_options``) over
+        the task's operator config; ``fields`` (duration, sim, link, ...) are passed on, the
+        ``sim`` through the task's :meth:`~bilateral_il.tasks.Task.sim_config`."""
+        from bilateral_il.tasks.base import replace_options
+
+        operator = replace_options(task.operator_config(), operator_options or {})
+        fields["sim"] = task.sim_config(fields.get("sim") or SimConfig())
+        return cls(operator=operator, task=task.geometry(), **fields)
 
 
 @dataclass(frozen=True)
@@ -130,6 +146,15 @@ def run_teleop(
     b = len(seeds)
     if len(schedules) != b:
         raise ValueError("one height schedule per seed")
+    if any(sc.surface is not None for sc in schedules):  # a world per surface
+        from bilateral_il.execution.runner import run_per_surface
+
+        def one(_envs, scs, sds, st, prog):
+            recs, metas = run_teleop(scs, sds, st, prog, engine, threads, on_step, start)
+            return list(zip(recs, metas, strict=True))
+
+        pairs = run_per_surface(one, schedules, seeds, s, progress)
+        return [p[0] for p in pairs], [p[1] for p in pairs]
     steps = max(1, int(round(s.duration_s / CONTROL_PERIOD_S)))
     if engine not in ("auto", "c", "python"):
         raise ValueError(f"engine must be 'auto', 'c' or 'python', got {engine!r}")
@@ -148,7 +173,7 @@ def run_teleop(
     ctrl = FourChannelBilateral(s.controller, b, s.link)
     trials = draw_trials(s.operator, seeds)
     heights0 = np.array([sc.height_m_at(0.0) for sc in schedules])
-    op = VirtualOperator(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
+    op = operator_class(s.operator)(trials, heights0, s.operator, s.task, CONTROL_PERIOD_S)
     theta0 = op.start_theta() if start is None else np.asarray(start.theta, dtype=float)
     world.reset(theta0, heights0, seeds=seeds)
     ctrl.reset(theta0, theta0)
