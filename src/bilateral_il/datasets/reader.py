@@ -52,6 +52,8 @@ class Episode:
     columns: dict[str, np.ndarray]
     meta: dict[str, Any]
     task: str = v3.DEFAULT_TASK
+    fps: int = v3.FPS
+    """Frames per second of the dataset (1000 ours; a lerobot-record recording's, e.g. 50)."""
     task_name: str | None = None
 
     @property
@@ -62,7 +64,7 @@ class Episode:
     @property
     def duration_s(self) -> float:
         """``T / fps`` in seconds."""
-        return self.length / v3.FPS
+        return self.length / self.fps
 
 
 @dataclass
@@ -77,7 +79,7 @@ class Dataset:
 
     @property
     def fps(self) -> int:
-        """Frames per second (1000)."""
+        """Frames per second (1000 ours; lower for a lerobot-record recording)."""
         return int(self.info["fps"])
 
     @property
@@ -263,9 +265,10 @@ def load_dataset(root: str | Path) -> Dataset:
         episodes.append(
             Episode(
                 index=row["episode_index"],
-                columns={name: np.array(values[name], copy=True) for name in recorded},
+                columns={name: np.array(values[name], dtype=np.float64, copy=True) for name in recorded},
                 meta=episode_meta(row, rel_ep),
                 task=tasks[0],
+                fps=int(idx.info["fps"]),
                 task_name=task_name,
             )
         )

@@ -241,6 +241,9 @@ class DatasetWriter:
 
     def _load_existing(self) -> None:
         idx = read_index(self.root)
+        if idx.info["fps"] != v3.FPS:  # the reader takes a lerobot-record recording; we append 1 kHz
+            raise UserError(f"{v3.INFO_PATH}: field 'fps' is {idx.info['fps']!r}, expected {v3.FPS} "
+                            "(episodes are appended at 1 kHz)")  # fmt: skip
         block = idx.info.get("bilateral_il")
         had = block.get("task") if isinstance(block, dict) else None
         if self.task_name is None:

@@ -136,5 +136,16 @@ def load_policy(path: str | os.PathLike[str]) -> Policy:
 
     if is_lerobot_checkpoint(path):  # LeRobot's own ACT (the baseline; needs lerobot importable)
         return load_lerobot_act(path)  # type: ignore[return-value]
-    model, config = load_checkpoint(path)
-    return RUNTIME_POLICIES.get(model.kind, Policy)(model, config)
+    from bilateral_il.policies.lerobot_bilateral import (
+        is_lerobot_bilateral_checkpoint,
+        load_lerobot_bilateral,
+    )
+
+    if is_lerobot_bilateral_checkpoint(path):  # lerobot-train --policy.type=bilateral[_act] (docs/lerobot.md)
+        return runtime_policy(*load_lerobot_bilateral(path))
+    return runtime_policy(*load_checkpoint(path))
+
+
+def runtime_policy(model, checkpoint_config: dict[str, Any]) -> Policy:
+    """The run-time policy of ``model`` (its kind's class of :data:`RUNTIME_POLICIES`, else Policy)."""
+    return RUNTIME_POLICIES.get(model.kind, Policy)(model, checkpoint_config)

@@ -131,6 +131,17 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
 
     steps = max(1, int(round(duration_s / CONTROL_PERIOD_S)))
     wd = watchdog or WatchdogConfig(torque_limit_nm=settings.controller.torque_limit_nm)
+    lib, sh, tj, start_ns = prepare_teleop(settings, schedule, seed, steps, wd, hold_ticks)
+    ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
+    return teleop_result(sh, tj, start_ns, wd, ended_by), tj
+
+
+def prepare_teleop(settings, schedule, seed: int, steps: int, wd, hold_ticks: int):
+    """``(lib, sh, tj, start_ns)`` for ``lib.rt_start_teleop(byref(sh))``: the compiled library,
+    the handoff struct, the filled ``fastloop.TeleopJob`` of one env (``steps`` ticks, watchdog
+    ``wd`` with its damped hold) and the tick start times it fills (keep all four alive)."""
+    from bilateral_il.sim import fastloop
+
     tj = fastloop.TeleopJob([schedule], [seed], settings, steps, wd, hold_ticks)
     lib = bind_rt(fastloop.library())
     start_ns = np.zeros(steps, dtype=np.int64)
@@ -138,7 +149,15 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     sh.period, sh.nticks = 1, steps
     sh.start_ns = start_ns.ctypes.data_as(_I64P)
     sh.job = ctypes.addressof(tj.job)
-    ended_by = drive(lib, sh, lib.rt_start_teleop, steps)
+    return lib, sh, tj, start_ns
+
+
+def teleop_result(sh: RtShared, tj, start_ns: np.ndarray, wd, ended_by: str) -> SessionResult:
+    """The :class:`SessionResult` of a sim-realtime teleoperation thread that has ended: the
+    record up to its last tick, the timing, the watchdog's stop (``wd``: its WatchdogConfig)."""
+    from bilateral_il.sim import fastloop
+
+    steps = len(start_ns)
     n = int(sh.tick)
     record = {c: v[:n] for c, v in fastloop.records_from_c(tj.out)[0].items()}
     timer = TickTimer(steps)
@@ -151,10 +170,9 @@ def servo_teleop(settings, schedule, seed: int, duration_s: float, watchdog=None
     stops = [int(w.stop_step) for w in tj.wd_states if w.stop_step >= 0]
     if ended_by == "completed" and reason:
         ended_by = "watchdog"
-    result = SessionResult(record, ended_by, reason or ("" if ended_by == "completed" else ended_by),
-                           min(stops) * CONTROL_PERIOD_S if stops else None, n, rt, timer.periods_us(),
-                           {"latencies_s": []})  # fmt: skip
-    return result, tj
+    return SessionResult(record, ended_by, reason or ("" if ended_by == "completed" else ended_by),
+                         min(stops) * CONTROL_PERIOD_S if stops else None, n, rt, timer.periods_us(),
+                         {"latencies_s": []})  # fmt: skip
 
 
 class PolicySide(threading.Thread):
