@@ -133,7 +133,8 @@ OPTIONS = sorted(
 REQUIRED = {"teleop": ["--out", "o"], "collect": ["--out", "o"], "info": ["p"], "plot": ["p", "--out", "o"],
             "train": ["--data", "d", "--out", "o"], "run": ["--model", "m", "--out", "o"],
             "evaluate": ["--model", "m", "--out", "o"], "render": ["--out", "o.mp4"],
-            "reproduce": ["--out", "o"], "sweep": ["--out", "o"]}  # fmt: skip
+            "reproduce": ["--out", "o"], "sweep": ["--out", "o"],
+            "export-lerobot": ["--model", "m", "--out", "o"]}  # fmt: skip
 VALUES = st.one_of(
     st.text(max_size=12),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
