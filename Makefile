@@ -51,8 +51,12 @@ $(LEROBOT_ACT_STAMP): $(STAMP) tests/policies/lerobot-act-requirements.txt tests
 demo: $(STAMP)
 	$(BIN)/bilateral-il reproduce --preset quick --out runs/demo
 
+# The tests on both cores (pytest-xdist), then, on their own, those that run the 1 kHz tick in
+# real time or start Ray (marked serial in tests/conftest.py): nothing competes with a
+# real-time thread for a core.
 test: $(STAMP) $(LEROBOT_STAMP) $(LEROBOT_ACT_STAMP)
-	$(BIN)/pytest
+	$(BIN)/pytest -n 2 -m "not serial"
+	$(BIN)/pytest -m serial
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

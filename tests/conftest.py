@@ -17,3 +17,17 @@ def _one_thread() -> None:
 def tiny_episodes():
     """Six 2 s synthetic episodes (two per paper height): 100 steps of 20 ms each."""
     return synthetic_episodes(6, duration_s=2.0, seed=3)
+
+
+#: Folders whose tests run the 1 kHz tick in real time (a C thread on absolute deadlines, the
+#: HD servo stand-in, LeRobot's loops over the pair) or start a Ray cluster: ``make test`` runs
+#: them on their own after the rest, which runs on both cores (pytest-xdist), so that nothing
+#: competes with a real-time thread for a core.
+SERIAL_DIRS = ("runtime", "devices", "lerobot")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    for item in items:
+        parts = item.path.relative_to(config.rootpath / "tests").parts
+        if parts[0] in SERIAL_DIRS or item.get_closest_marker("ray") is not None:
+            item.add_marker(pytest.mark.serial)
