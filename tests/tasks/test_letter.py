@@ -103,3 +103,16 @@ def test_letter_options_and_bad_references():
         TeleopSettings.for_task(task, {"size_m": 0.5})
     with pytest.raises(ValueError, match="path_m"):
         task.reference_from_dict({"path_m": [[0, 0]], "duration_s": 6.0, "length_m": 0.08})
+
+
+def test_the_study_of_the_demonstrations_runs(demos):
+    """studies/issue25_demos.py (quoted by docs/tasks.md) still runs on a letter dataset."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "studies" / "issue25_demos.py"
+    spec = importlib.util.spec_from_file_location("issue25_demos", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    row = study.letter(demos.root)
+    assert row["demos"] == 4 and row["strict"] == 4 and row["frechet_mm"][1] < 2.0

@@ -78,3 +78,18 @@ def test_the_judge_names_what_a_wipe_lacks(demos):
     j = judge_wipe(dict(rec, **{"truth.pen_tip_m": tip}), ref, task.geometry())
     assert not j["success"] and "coverage" in j["strict"]["failed"] and j["fidelity"]["coverage"] < 0.6
     assert len(region_cells(task.geometry())) == 4 * 12
+
+
+def test_the_study_of_the_demonstrations_runs(demos):
+    """studies/issue25_demos.py (quoted by docs/tasks.md) still runs on a dataset of each task."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "studies" / "issue25_demos.py"
+    spec = importlib.util.spec_from_file_location("issue25_demos", path)
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    row = study.wipe(demos.root)
+    assert row["demos"] == 4 and row["strict"] == 4 and row["coverage"][0] > 0.95
+    d = study.depths()
+    assert d["board"]["depth_mm"] < d["foam"]["depth_mm"] < d["sponge"]["depth_mm"]
