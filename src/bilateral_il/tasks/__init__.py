@@ -17,7 +17,6 @@ from bilateral_il.tasks.base import (
     register_task,
     task_names,
     task_of_checkpoint,
-    task_of_dataset,
 )
 
 __all__ = [
@@ -31,7 +30,6 @@ __all__ = [
     "task_for_episodes",
     "task_names",
     "task_of_checkpoint",
-    "task_of_dataset",
 ]
 
 

@@ -319,17 +319,6 @@ def task_names() -> list[str]:
     return TASKS.names()
 
 
-def task_of_dataset(dataset) -> str:
-    """The task name a dataset records (``info.json`` ``bilateral_il.task``; older: the arcs)."""
-    block = dataset.info.get("bilateral_il") if isinstance(dataset.info, dict) else None
-    name = block.get("task") if isinstance(block, dict) else None
-    if name is None:
-        return DEFAULT_TASK
-    if not isinstance(name, str) or not name:
-        raise UserError(f"{dataset.root}/meta/info.json: bilateral_il.task must be a task name, got {name!r}")
-    return name
-
-
 def task_of_checkpoint(config: Mapping[str, Any], where: Any = "checkpoint") -> str:
     """The task name a checkpoint's ``config.json`` records (older checkpoints: the arcs)."""
     block = config.get("task")
