@@ -74,7 +74,8 @@ class ACTModel(nn.Module):
         for part in ("s", "m"):
             self.register_buffer(f"{part}_mean", torch.zeros(STATE_DIM))
             self.register_buffer(f"{part}_std", torch.ones(STATE_DIM))
-        self.init_weights(torch.Generator().manual_seed(0))
+        if self.pos.device.type != "meta":  # (a meta build only reads the shapes; drawing there
+            self.init_weights(torch.Generator().manual_seed(0))  # costs ~1.3 s of one-time imports)
 
     # -- weights ---------------------------------------------------------------------------
     @torch.no_grad()
