@@ -183,14 +183,18 @@ class Preset:
 
 PRESETS = {
     "paper": Preset("paper", select_runs=2),
+    # quick (make demo): the paper's 15 demonstrations (the default `collect`, the data of the
+    # dev studies), 1 training seed, budgets for about 3 minutes on 2 cores: ACT 30 epochs
+    # (dev: 91/120 strict over 5 training seeds against 80/120 at its default 60,
+    # studies/issue24_ensemble.jsonl), the LSTMs 60 epochs at N = 1 and 40 at N = 5, 10
+    # (S2SM: 20 epochs drew as 60 on dev, studies/issue24.jsonl "ep20"); docs/execution.md.
     "quick": Preset(
         "quick",
-        trials_per_height=2,
         test_seeds=2,
         dev_seeds=1,
         train_seeds=1,
-        epochs={1: 120, 5: 70, 10: 70},
-        act_epochs=10,
+        epochs={1: 60, 5: 40, 10: 40},
+        act_epochs=30,
         sudden_schedules=("45,31@6",),
         sudden_seeds=1,
         robustness_seeds=1,
