@@ -94,8 +94,17 @@ def diag(model: str, out: Path, seeds: int) -> None:
             h = c.initial_mm
             ref = policy.references[min(policy.references, key=lambda k: (abs(float(k) - h), float(k)))]
             a = after_end(r.record, ref, thr)
-            rows.append({"command": cmd, "height_mm": h, "seed": s, "success": m["success"],
-                         "failed": (m.get("strict") or {}).get("failed"), "fidelity": m["fidelity"], **a})
+            rows.append(
+                {
+                    "command": cmd,
+                    "height_mm": h,
+                    "seed": s,
+                    "success": m["success"],
+                    "failed": (m.get("strict") or {}).get("failed"),
+                    "fidelity": m["fidelity"],
+                    **a,
+                }
+            )
     refs = {str(k): np.asarray(v["path_m"]).tolist() for k, v in policy.references.items()}
     summary = {
         cmd: {
@@ -109,15 +118,27 @@ def diag(model: str, out: Path, seeds: int) -> None:
         for cmd in commands
     }
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "diag.json", {"model": model, "protocol": "dev", "seeds": seeds, "summary": summary,
-                                          "rows": rows, "references": refs, "provenance": provenance()})
+    write_json_atomic(
+        out / "diag.json",
+        {
+            "model": model,
+            "protocol": "dev",
+            "seeds": seeds,
+            "summary": summary,
+            "rows": rows,
+            "references": refs,
+            "provenance": provenance(),
+        },
+    )
     print(json.dumps(summary, indent=1))
     for r in rows:
         f = r["fidelity"]
-        print(f"{r['command']:4s} {r['height_mm']:4g} {r['seed']} ok={r['success']!s:5s} "
-              f"fr={f.get('frechet_mm', float('nan')):5.1f} dur={f.get('duration_ratio', float('nan')):4.2f} "
-              f"ink={f.get('ink_length_ratio', float('nan')):4.2f} end={r['reached_end']!s:5s} "
-              f"after={r['ink_after_end_mm']:5.1f} restart={r['restart']} {r['failed']}")
+        print(
+            f"{r['command']:4s} {r['height_mm']:4g} {r['seed']} ok={r['success']!s:5s} "
+            f"fr={f.get('frechet_mm', float('nan')):5.1f} dur={f.get('duration_ratio', float('nan')):4.2f} "
+            f"ink={f.get('ink_length_ratio', float('nan')):4.2f} end={r['reached_end']!s:5s} "
+            f"after={r['ink_after_end_mm']:5.1f} restart={r['restart']} {r['failed']}"
+        )
     plot(rows, refs, out / "paths.png")
 
 
@@ -129,7 +150,9 @@ def plot(rows: list[dict], refs: dict, path: Path) -> None:
 
     cmds = sorted({r["command"] for r in rows})
     heights = sorted({r["height_mm"] for r in rows}, reverse=True)
-    fig, axes = plt.subplots(len(cmds), len(heights), figsize=(4 * len(heights), 4 * len(cmds)), squeeze=False)
+    fig, axes = plt.subplots(
+        len(cmds), len(heights), figsize=(4 * len(heights), 4 * len(cmds)), squeeze=False
+    )
     for i, c in enumerate(cmds):
         for j, h in enumerate(heights):
             ax = axes[i][j]
@@ -139,8 +162,13 @@ def plot(rows: list[dict], refs: dict, path: Path) -> None:
             for r in rows:
                 if r["command"] == c and r["height_mm"] == h and r["ink_xy"]:
                     xy = np.asarray(r["ink_xy"])
-                    ax.plot(xy[:, 0], xy[:, 1], "-" if r["success"] else "--", lw=1,
-                            label=f"seed {r['seed']} {'ok' if r['success'] else 'fail'}")
+                    ax.plot(
+                        xy[:, 0],
+                        xy[:, 1],
+                        "-" if r["success"] else "--",
+                        lw=1,
+                        label=f"seed {r['seed']} {'ok' if r['success'] else 'fail'}",
+                    )
             ax.set_title(f"{c}, {h:g} mm")
             ax.set_aspect("equal")
             ax.legend(fontsize=6)
@@ -166,7 +194,8 @@ def demos(root: Path, label: str, out: Path) -> None:
         "label": label, "data": str(root), "demos": len(eps), "demos_strict": sum(j["success"] for j in js),
         "frechet_mm": [round(min(x["frechet_mm"] for x in f), 2), round(max(x["frechet_mm"] for x in f), 2)],
         "duration_s": [round(min(x["duration_s"] for x in f), 2), round(max(x["duration_s"] for x in f), 2)],
-        "contact": [round(min(x["contact_fraction"] for x in f), 3), round(max(x["contact_fraction"] for x in f), 3)],
+        "contact": [round(min(x["contact_fraction"] for x in f), 3),
+                    round(max(x["contact_fraction"] for x in f), 3)],
         "replay": [{"command": r.command, "n": r.n, "strict": r.strict, "loose": r.loose} for r in rep],
         "replay_failed": [[x["reason"] for x in r.rows if not x["success"]] for r in rep],
         "provenance": provenance(),
@@ -199,8 +228,11 @@ def rows_of(results: Path, label: str, out: Path) -> None:
             "provenance": res.get("provenance"), "source": str(results),
         }  # fmt: skip
         lines.append(json.dumps(row))
-        print(f"{label:30s} {res['protocol']:4s} {cmd:4s} strict {k}/{n} "
-              f"[{row['strict_wilson95'][0]:.2f}-{row['strict_wilson95'][1]:.2f}] loose {kl}/{n} {row['failed']}")
+        print(
+            f"{label:30s} {res['protocol']:4s} {cmd:4s} strict {k}/{n} "
+            f"[{row['strict_wilson95'][0]:.2f}-{row['strict_wilson95'][1]:.2f}] "
+            f"loose {kl}/{n} {row['failed']}"
+        )
     with out.open("a") as f:
         f.write("\n".join(lines) + "\n")
 
