@@ -21,14 +21,21 @@ from bilateral_il.teleop.loop import TeleopSettings
 
 def test_letter_path_is_smooth_and_as_long_as_designed():
     a = 0.012
-    p = letter_path(a)
-    seg = np.diff(p, axis=0)
-    length = np.linalg.norm(seg, axis=1).sum()
-    assert length == pytest.approx((1.6 + 1.6 * np.pi) * a, rel=1e-3)
-    heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
-    assert heading[-1] - heading[0] == pytest.approx(1.6 * np.pi + 0.2, abs=0.01)  # loop + the ramp's turn
-    assert np.max(np.abs(np.diff(heading))) < 0.01  # no corner anywhere
-    assert np.all(np.diff(heading) >= -1e-9)  # it only ever turns one way (counter-clockwise)
+    for turn in (1.4, 1.6):  # the default loop, and the former one
+        p = letter_path(a, loop_pi=turn)
+        seg = np.diff(p, axis=0)
+        length = np.linalg.norm(seg, axis=1).sum()
+        assert length == pytest.approx((1.6 + turn * np.pi) * a, rel=1e-3)
+        heading = np.unwrap(np.arctan2(seg[:, 1], seg[:, 0]))
+        assert heading[-1] - heading[0] == pytest.approx(turn * np.pi + 0.2, abs=0.01)  # loop + the ramp's
+        assert np.max(np.abs(np.diff(heading))) < 0.01  # no corner anywhere
+        assert np.all(np.diff(heading) >= -1e-9)  # it only ever turns one way (counter-clockwise)
+    # the default letter ends away from its own beginning: more than 13 mm from every point of
+    # its first 40 % (the bar and the bend), where the former one ended 6 mm from its bar
+    for turn, far in ((1.4, 0.013), (1.6, 0.007)):
+        p = letter_path(a, loop_pi=turn)
+        d = np.linalg.norm(p[: int(0.4 * len(p))] - p[-1], axis=1).min()
+        assert (d > far) if turn == 1.4 else (d < far)
 
 
 def test_discrete_frechet_distance():
@@ -116,3 +123,33 @@ def test_the_study_of_the_demonstrations_runs(demos):
     spec.loader.exec_module(study)
     row = study.letter(demos.root)
     assert row["demos"] == 4 and row["strict"] == 4 and row["frechet_mm"][1] < 2.0
+
+
+def test_the_pen_lifts_off_at_the_letters_end_and_is_held_still():
+    """The demonstrator ends the letter with the pen up (docs/tasks.md, "letter": the rest on
+    the paper at the end point looked like the letter's own path to a policy, which wrote on);
+    with ``lift_m=0`` it rests on the paper as before. The letter the judge reads is the same."""
+    from bilateral_il.task import HeightSchedule
+    from bilateral_il.teleop.loop import run_teleop
+
+    task = get_task("letter")
+    out = {}
+    for lift in (0.015, 0.0):
+        s = TeleopSettings.for_task(task, {"lift_m": lift}, duration_s=10.0)
+        (rec,), _ = run_teleop([HeightSchedule.constant(45.0)], [3], s)
+        out[lift] = rec
+    up, flat = out[0.015], out[0.0]
+    f_up, f_flat = up["truth.contact_force_n"][:, 0], flat["truth.contact_force_n"][:, 0]
+    last = slice(-1000, None)  # the last second: the letter is long written
+    height = up["truth.paper_height_m"][last, 0]
+    gap = up["truth.pen_tip_m"][last, 2] - height
+    assert np.all(f_up[last] < 0.05) and np.all(gap > 0.006)  # off the paper, several mm above it
+    assert np.ptp(up["truth.pen_tip_m"][last, 2]) < 0.001  # held still up there
+    assert np.all(f_flat[last] > 0.3)  # without the lift the pen still presses on the paper
+    a, b = stroke(up, 0.05), stroke(flat, 0.05)
+    # the stroke ends on the paper (the air's tremor writes nothing): the pause and the first,
+    # still touching part of the lift add under a second to it, and the letter is the same
+    assert a.contact_fraction > 0.99 and b.duration_s < a.duration_s < b.duration_s + 1.2
+    assert discrete_frechet(a.path_m, b.path_m) < 1.5e-3
+    with pytest.raises(ValueError, match="lift_m"):
+        LetterOperatorConfig(lift_m=0.5)

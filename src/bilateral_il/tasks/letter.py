@@ -9,15 +9,23 @@ shown.
 impedance, descent, force regulation on what is felt, reaction delay, tremor), whose
 intended point follows the letter instead of the swing: from the start point it writes
 :func:`letter_path` (a bar to the right that bends up into a counter-clockwise loop, over
-the bar and down to the left, (1.6 + 1.6π)a long with the loop radius a = ``size_m``) in
+the bar and down its left side, (1.6 + 1.4π)a long with the loop radius a = ``size_m``) in
 ``period_s`` seconds (drawn per trial) on a minimum-jerk time law, then holds the pen still
 on the paper at the end point until the episode ends. The letter's x axis is the desk's
 +y (the joint-1 swing), its y axis the desk's −x.
 
+Why the loop turns 1.4π (``loop_pi``; 2026-12-22, docs/tasks.md): the former letter's loop
+turned 1.6π and ended 6 mm above its own bar, heading back into it; a learned policy (ACT,
+dev protocol) mostly did not stop there but wrote on into a second loop, the slow end
+looking like the letter's slow beginning. The letter now ends 13 mm from any earlier part
+of it. ``lift_m`` (off by default) lifts the pen at the end instead, a variant that made
+the policy worse (the settle after touchdown and the pause before the lift look alike).
+
 **The judge** (ground truth, :func:`judge_letter`): the *ink path* is the pen tip in contact
 from the first touchdown; the *stroke* ends at the last frame the tip moves faster than
-:data:`MOVING_M_S`. Strict success needs, against the demonstrations at the nearest
-training height: no safety stop; contact for at least :data:`MIN_CONTACT` of the stroke;
+:data:`MOVING_M_S` on the paper (in contact: a pen held in the air trembles, writing nothing).
+Strict success needs, against the demonstrations at the nearest training height: no safety
+stop; contact for at least :data:`MIN_CONTACT` of the stroke;
 the discrete Fréchet distance between the run's stroke and the demonstrations' mean stroke
 (both shifted to start at their touchdown point, resampled at :data:`PATH_POINTS` instants)
 at most :data:`MAX_FRECHET_MM`; the stroke's duration within :data:`DURATION_TOLERANCE` of
@@ -42,7 +50,8 @@ from bilateral_il.tasks.base import Task, register_task
 
 #: Points of the resampled strokes (the reference's path and a run's, for the Fréchet distance).
 PATH_POINTS = 120
-#: Tip speed [m/s] above which the pen counts as moving (the stroke's end is the last such frame).
+#: Tip speed [m/s] above which the pen counts as moving (the stroke's end is the last such frame
+#: in contact: a pen held in the air after the letter trembles faster than this, writing nothing).
 MOVING_M_S = 0.004
 #: Largest discrete Fréchet distance [mm] between a run's stroke and the demonstrations' mean.
 MAX_FRECHET_MM = 4.0
@@ -60,8 +69,26 @@ class LetterOperatorConfig(OperatorConfig):
     """Time [s] to write the letter (uniform per trial), from the end of the settling pause."""
     size_m: float = 0.012
     """Loop radius a of the "e" [m] (the letter is about 2a wide and 2a high)."""
+    loop_pi: float = 1.4
+    """How far the loop turns after the bar's bend, in units of π (the demonstrator of before
+    2026-12-22: 1.6, whose end pointed back into its own bar 6 mm away)."""
+    lift_m: float = 0.0
+    """How far [m] the hand's intended height rises at the letter's end (the pen lifts off the
+    paper and is held still above it); 0: the pen rests on the paper at the end point (the
+    demonstrator of before 2026-12-22)."""
+    lift_pause_s: float = 0.2
+    """Pause [s] on the paper at the end point before the lift."""
+    lift_s: float = 0.5
+    """Duration [s] of the lift (minimum jerk)."""
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.loop_pi) and 0.5 <= self.loop_pi <= 1.8):
+            raise ValueError(f"loop_pi must be between 0.5 and 1.8, got {self.loop_pi}")
+        if not (np.isfinite(self.lift_m) and 0.0 <= self.lift_m <= 0.03):
+            raise ValueError(f"lift_m must be between 0 and 0.03 m, got {self.lift_m}")
+        if not (0.0 <= self.lift_pause_s <= 5.0 and 0.05 <= self.lift_s <= 5.0):
+            raise ValueError(f"lift_pause_s must be in [0, 5] s and lift_s in [0.05, 5] s, got "
+                             f"{self.lift_pause_s}, {self.lift_s}")  # fmt: skip
         if not (np.isfinite(self.size_m) and 0.002 <= self.size_m <= 0.03):
             raise ValueError(f"size_m must be between 0.002 and 0.03 m, got {self.size_m}")
         if not (0 < self.period_s[0] <= self.period_s[1] <= 60):
@@ -72,16 +99,18 @@ class LetterOperatorConfig(OperatorConfig):
         return LetterOperator
 
 
-def letter_path(size_m: float, points: int = 2001) -> np.ndarray:
+def letter_path(size_m: float, points: int = 2001, loop_pi: float = 1.4) -> np.ndarray:
     """The "e" as ``(points, 2)`` positions [m] from its start, equally spaced in arc length.
 
     Curvature 0 along a bar of length 1.2a, rising linearly to 1/a over 0.4a (a smooth
-    turn of 0.2 rad, no corner), then a loop of curvature 1/a turning 1.6π more; the
-    letter is (1.6 + 1.6π)a long and turns 1.6π + 0.2 rad counter-clockwise in all.
+    turn of 0.2 rad, no corner), then a loop of curvature 1/a turning ``loop_pi``·π more;
+    the letter is (1.6 + ``loop_pi``·π)a long and turns ``loop_pi``·π + 0.2 rad
+    counter-clockwise in all (the default 1.4: it ends heading down the loop's left side,
+    13 mm above its bar).
     """
     a = float(size_m)
     bar, ramp = 1.2 * a, 0.4 * a
-    loop = 1.6 * np.pi * a  # at curvature 1/a: 1.6π after the ramp's own turn of ramp / (2a)
+    loop = loop_pi * np.pi * a  # at curvature 1/a: loop_pi·π after the ramp's own turn of ramp / (2a)
     length = bar + ramp + loop
     s = np.linspace(0.0, length, 20001)
     kappa = np.clip((s - bar) / ramp, 0.0, 1.0) / a
@@ -104,12 +133,18 @@ class LetterOperator(VirtualOperator):
     def __init__(self, trials, paper_height_m, config=None, task=None, period_s: float = 0.001) -> None:
         config = config if config is not None else LetterOperatorConfig()
         super().__init__(trials, paper_height_m, config, task, period_s)
-        self._path = letter_path(getattr(config, "size_m", LetterOperatorConfig.size_m))  # (P, 2)
+        self._path = letter_path(
+            getattr(config, "size_m", LetterOperatorConfig.size_m),
+            loop_pi=getattr(config, "loop_pi", LetterOperatorConfig.loop_pi),
+        )  # (P, 2)
         c = trials.center_rad
         # letter x = desk +y-ish (tangent of the arc at the start), letter y = desk −x (radial in)
         self._ex = np.stack([-np.sin(c), np.cos(c)], axis=-1)  # (B, 2)
         self._ey = -np.stack([np.cos(c), np.sin(c)], axis=-1)
         self._start_xy = self.start_point[:, :2].copy()
+        self._lift = (getattr(config, "lift_m", 0.0), getattr(config, "lift_pause_s", 0.0),
+                      getattr(config, "lift_s", 1.0))  # fmt: skip
+        self._z_lift0 = np.full(self.batch_size, np.nan)  # intended height when the lift began
 
     def _intended_xy(self, tau: np.ndarray) -> np.ndarray:
         """Intended pen position ``(B, 2)`` at ``tau`` s after the settling pause."""
@@ -122,6 +157,13 @@ class LetterOperator(VirtualOperator):
 
     def _write_intended_xy(self, p_int, t, tau, tip_m, pen_tip_m) -> None:
         p_int[:, :2] = self._intended_xy(tau)
+        lift_m, pause_s, lift_s = self._lift
+        if lift_m > 0:  # the pen lifts off at the letter's end: the intended height rises, held
+            u = (tau - self.trials.period_s - pause_s) / lift_s
+            lifting = (u >= 0) & np.isfinite(self.draw_start_s)
+            if lifting.any():
+                self._z_lift0 = np.where(lifting & np.isnan(self._z_lift0), self.z_int, self._z_lift0)
+                self.z_int = np.where(lifting, self._z_lift0 + lift_m * min_jerk(u), self.z_int)
 
 
 # --------------------------------------------------------------------------- the judge
@@ -179,7 +221,8 @@ def stroke(record: Mapping[str, np.ndarray], contact_force_min_n: float, end: in
     k = 50  # 50 ms moving average of the speed: the encoder-free truth still has tremor
     v = np.linalg.norm(np.diff(xy, axis=0), axis=1) / CONTROL_PERIOD_S
     v = np.convolve(v, np.ones(k) / k, mode="same")
-    moving = np.flatnonzero(v > MOVING_M_S)
+    inked = contact[td:end][ok][1:]  # the pen on the paper at the end of each step
+    moving = np.flatnonzero((v > MOVING_M_S) & inked)  # writing: moving on the paper
     last = int(moving[-1]) + 1 if moving.size else 0
     xy = xy[: last + 1]
     t = np.linspace(0.0, len(xy) - 1, PATH_POINTS)
