@@ -17,7 +17,12 @@ Collects the default demonstrations into a temporary folder, then with one torch
 - and, to say where a step's time goes, profiles one 100-step TBPTT chunk (forward and
   backward) alone and stacked: the share of matrix products (the part that grows with K).
 
-ACT's trainer is not batched (its K seeds train one after the other), so it is not timed here.
+ACT's trainer is not batched (its K seeds train one after the other). ``--model act`` instead
+measures the floor a batched ACT could not go below: one AdamW step of ACT's default recipe
+on its 128 windows, against one step of the same model on K x 128 windows (the same operator
+calls with K times the rows: at least the arithmetic of K stacked candidates, without the cost
+of stacking their weights), and the share of that step in operators whose work grows with
+the rows (matrix products, dropout masks, softmax, layer norm).
 Time a benchmark only on a quiet machine; the load average is printed with the figures.
 """
 
@@ -78,6 +83,53 @@ def _profile_chunk(cfg, episodes, k: int) -> tuple[float, float, float, float]:
     return out[0], out[1], out[2], out[3]
 
 
+#: Operators of an ACT step whose work grows with the number of windows (K times for K candidates).
+ACT_SCALING_OPS = MATMUL_OPS + ("aten::bernoulli_", "aten::mul", "aten::_softmax",
+                                "aten::_softmax_backward_data", "aten::native_layer_norm",
+                                "aten::native_layer_norm_backward")  # fmt: skip
+
+
+def _act_floor(episodes, k: int) -> None:
+    """Print one ACT step on 128 windows against one on k x 128 windows (see the module docstring)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    from bilateral_il.policies.act.modeling_act import ACTModel
+    from bilateral_il.training.act_trainer import ACTTrainConfig, _train_epoch, make_windows
+    from bilateral_il.training.normalization import compute_norm_stats
+    from bilateral_il.training.sequences import make_sequences
+
+    cfg = ACTTrainConfig(progress=False, device="cpu")
+    seq = make_sequences(episodes, cfg.stride)
+    g = torch.Generator().manual_seed(0)
+    model = ACTModel(cfg.policy_config())
+    model.init_weights(g)
+    model.set_normalization(
+        {n: torch.as_tensor(v) for n, v in compute_norm_stats(seq, cfg.std_floor).to_dict().items()}
+    )
+    w = make_windows(model, seq, torch.device("cpu"))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    def step_ms(batch: int, steps: int = 40) -> float:
+        c = replace(cfg, batch_size=batch, steps_per_epoch=steps)
+        _train_epoch(model, w, replace(c, steps_per_epoch=5), opt, g, None)  # warm-up
+        t = time.perf_counter()
+        _train_epoch(model, w, c, opt, g, None)
+        return 1e3 * (time.perf_counter() - t) / steps
+
+    one, many = step_ms(cfg.batch_size), step_ms(k * cfg.batch_size)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        _train_epoch(model, w, replace(cfg, steps_per_epoch=10), opt, g, None)
+    ka = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in ka)
+    grows = sum(e.self_cpu_time_total for e in ka if e.key in ACT_SCALING_OPS) / total
+    print(f"act: one AdamW step on {cfg.batch_size} windows {one:.1f} ms ({100 * grows:.0f} % in operators "
+          f"that grow with the windows); on {k} x {cfg.batch_size} windows {many:.1f} ms = "
+          f"{many / one:.2f}x")  # fmt: skip
+    mark = "within" if many / one <= GOAL else "OVER"
+    print(f"  {k} ACT candidates batched could not cost less than {many / one:.2f}x one "
+          f"({mark} the {GOAL}x goal)")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--k", type=int, default=5, help="candidates (training seeds 0 … K-1)")
@@ -95,6 +147,12 @@ def main() -> None:
         subprocess.run([sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(root / "data"),
                         "--no-progress"], check=True, capture_output=True)  # fmt: skip
         episodes = load_dataset(root / "data").episodes
+        if args.model == "act":
+            print(f"{os.cpu_count()} CPU cores, {torch.get_num_threads()} torch thread; load average before "
+                  f"{os.getloadavg()[0]:.2f}")  # fmt: skip
+            _act_floor(episodes, args.k)
+            print(f"load average after {os.getloadavg()[0]:.2f}")
+            return
         extra = {} if args.epochs is None else {"epochs": args.epochs}
         base = TrainConfig(model=args.model, autoregression=args.n, progress=False, device="cpu", **extra)
         cfgs = seed_configs(base, args.k)
