@@ -153,3 +153,41 @@ def test_the_pen_lifts_off_at_the_letters_end_and_is_held_still():
     assert discrete_frechet(a.path_m, b.path_m) < 1.5e-3
     with pytest.raises(ValueError, match="lift_m"):
         LetterOperatorConfig(lift_m=0.5)
+
+
+def test_the_letter_study_scripts_run(demos, tmp_path, monkeypatch, capsys):
+    """studies/issue25_letter.py (diag, demos) and issue25_letter_absolute.py, quoted by
+    docs/tasks.md and docs/results/letter-2026-12-22, still run: a 1-epoch ACT on the 4
+    demonstrations, its dev runs judged and written with their ink paths, the demonstrations'
+    own rule and replay appended as a row."""
+    import json
+    import runpy
+    import sys
+    from pathlib import Path
+
+    from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act
+
+    studies = Path(__file__).resolve().parents[2] / "studies"
+    fit_act(ACTTrainConfig(epochs=1, steps_per_epoch=3, progress=False, device="cpu"), demos.episodes,
+            tmp_path / "act")  # fmt: skip
+
+    def run(script: str, *args: str) -> str:
+        with monkeypatch.context() as m:
+            m.setattr(sys, "argv", [script, *args])
+            m.setattr(sys, "path", [str(studies), *sys.path])
+            capsys.readouterr()
+            runpy.run_path(str(studies / script), run_name="__main__")
+            return capsys.readouterr().out
+
+    run("issue25_letter.py", "diag", str(tmp_path / "act"), str(tmp_path / "diag"), "1")
+    diag = json.loads((tmp_path / "diag" / "diag.json").read_text())
+    assert len(diag["rows"]) == 6 and (tmp_path / "diag" / "paths.png").is_file()  # 3 dev heights x conv, fb
+    assert {r["command"] for r in diag["rows"]} == {"conv", "fb"} and all(
+        isinstance(r["success"], bool) and "frechet_mm" in r["fidelity"] for r in diag["rows"]
+    )  # a 1-epoch model's verdicts, whatever they are, with the judge's figures
+    run("issue25_letter.py", "demos", str(demos.root), "smoke", "--out", str(tmp_path / "rows.jsonl"))
+    (row,) = [json.loads(line) for line in (tmp_path / "rows.jsonl").read_text().splitlines()]
+    assert row["label"] == "smoke" and row["demos"] == row["demos_strict"] == 4  # they pass their own rule
+    assert [(r["command"], r["strict"]) for r in row["replay"]] == [("conv", 4), ("fb", 4)]  # and replay
+    out = run("issue25_letter_absolute.py", str(tmp_path / "diag" / "diag.json"), str(demos.root))
+    assert "median Fréchet relative to touchdown" in out
