@@ -66,6 +66,7 @@ def test_lerobot_teleoperate_on_two_touch_devices_ends_with_the_motors_off(fake_
     assert np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)) < 0.02  # ... and the slave followed (4ch)
 
 
+@pytest.mark.no_realtime  # refused at connect, before the servo loop starts: nothing ticks
 def test_a_device_that_is_not_there_is_one_line_and_exit_2(fake_hd_dir, tmp_path):
     p = _teleoperate(fake_hd_dir, tmp_path, 1, slave="nosuch")
     _, err = p.communicate(timeout=60)

@@ -9,7 +9,11 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from lerobot_helpers import VENV_BIN, lerobot_env, require_lerobot_venv
+
+#: Models and checkpoints only: nothing ticks in real time, so these run in the parallel part.
+pytestmark = pytest.mark.no_realtime
 
 CODE = r"""
 import sys, numpy as np, torch
