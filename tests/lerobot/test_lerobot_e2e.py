@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -34,13 +33,29 @@ def _run(cmd: list[str], env: dict[str, str], timeout: int = 300) -> subprocess.
     return r
 
 
-def ours(*args: str, env: dict[str, str]) -> subprocess.CompletedProcess:
-    return _run([sys.executable, "-m", "bilateral_il.cli", *args], env)
+def _ours(capsys, monkeypatch):
+    """Our commands in this process (``bilateral_il.cli.main``): what is under test here are
+    LeRobot's tools and our plugins, which do run as subprocesses; our own CLI's entry point is
+    tested in subprocesses elsewhere (tests/e2e). Returns ``ours(*args) -> stdout``."""
+    from bilateral_il import progress
+    from bilateral_il.cli import main
+
+    monkeypatch.setenv(progress.ENV, "1")  # main() sets it for --no-progress; undone after the test
+
+    def ours(*args: str) -> str:
+        capsys.readouterr()
+        code = main(list(args))
+        out, err = capsys.readouterr()
+        assert code == 0, f"bilateral-il {args[0]} exited {code}:\n{out[-2000:]}\n{err[-4000:]}"
+        return out
+
+    return ours
 
 
-def test_lerobot_record_train_then_our_run_and_evaluate(tmp_path) -> None:
+def test_lerobot_record_train_then_our_run_and_evaluate(tmp_path, capsys, monkeypatch) -> None:
     require_lerobot_venv()
     env = lerobot_env(tmp_path)
+    ours = _ours(capsys, monkeypatch)
     data, session = tmp_path / "touch-ds", tmp_path / "session"
     _run([str(VENV_BIN / "lerobot-record"), "--robot.type=touch_slave", "--robot.device=sim-realtime",
           "--robot.seed=3", "--robot.height_mm=45", "--robot.duration_s=30", f"--robot.record_dir={session}",
@@ -68,8 +83,8 @@ def test_lerobot_record_train_then_our_run_and_evaluate(tmp_path) -> None:
     assert figures["sync_position_rms_rad"] < 0.01  # and it is a good demonstration
 
     # our info and reader: 2 episodes at 50 fps; every frame is the state of one tick of that record
-    r = ours("info", str(data), env=env)
-    assert "50 fps" in r.stdout and "episodes: 2" in r.stdout
+    info = ours("info", str(data))
+    assert "50 fps" in info and "episodes: 2" in info
     ds = load_dataset(data)
     s32, m32 = rec["observation.state"].astype(np.float32), rec["action"].astype(np.float32)
     last = -1
@@ -81,12 +96,12 @@ def test_lerobot_record_train_then_our_run_and_evaluate(tmp_path) -> None:
             last = ticks[-1]
             assert ((m32[last:] == m.astype(np.float32)).all(axis=1)).any()  # M read at that tick or after
     ours("train", "--data", str(data), "--model", "s2sm", "--epochs", "2", "--out", str(tmp_path / "ours"),
-         "--no-progress", env=env)  # fmt: skip
+         "--no-progress")  # fmt: skip
 
     # LeRobot trains our S2SM N = 2 a few steps; its checkpoint runs through our run and evaluate
     refs = tmp_path / "refs"  # demonstrations with ground truth, for the strict rule's references
     ours("collect", "--heights-mm", "45", "--trials-per-height", "1", "--duration-s", "8", "--out", str(refs),
-         "--no-progress", env=env)  # fmt: skip
+         "--no-progress")  # fmt: skip
     out = tmp_path / "lerobot-train"
     _run([str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral", "--policy.model=s2sm",
           "--policy.autoregression=2", "--policy.dataset_fps=50", "--policy.sequence_steps=20",
@@ -101,14 +116,14 @@ def test_lerobot_record_train_then_our_run_and_evaluate(tmp_path) -> None:
     )
     assert not list(ckpt.glob("*.bin")) and not list(ckpt.glob("*.pt"))  # safetensors + JSON only
 
-    r = ours("run", "--model", str(ckpt), "--height-mm", "45", "--command", "fb", "--duration-s", "1",
-             "--out", str(tmp_path / "run"), env=env)  # fmt: skip
+    ours("run", "--model", str(ckpt), "--height-mm", "45", "--command", "fb", "--duration-s", "1",
+         "--out", str(tmp_path / "run"))  # fmt: skip
     meta = json.loads((tmp_path / "run" / "meta.json").read_text())
     assert meta["policy_kind"] == "s2sm" and meta["policy_period_steps"] == 20
     pred = np.load(tmp_path / "run" / "record.npz")["prediction.master"]
     assert np.isfinite(pred[19:]).all()
     ours("evaluate", "--model", str(ckpt), "--seeds", "1", "--duration-s", "2", "--command", "fb",
-         "--no-diagnostics", "--out", str(tmp_path / "eval"), "--no-progress", env=env)  # fmt: skip
+         "--no-diagnostics", "--out", str(tmp_path / "eval"), "--no-progress")  # fmt: skip
     rows = json.loads((tmp_path / "eval" / "results.json").read_text())["rows"]
     assert len(rows) == 3 and all(
         r["command"] == "fb" and r["strict"]["failed"] for r in rows
