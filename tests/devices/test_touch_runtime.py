@@ -248,13 +248,33 @@ def test_a_real_time_loop_ended_by_sigterm_exits_143(monkeypatch, tmp_path):
 
 
 def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkeypatch, tick):
+    """Every wake-up of the stand-in's scheduler comes 0-0.4 ms late, on an absolute schedule
+    (``t0 + k·1 ms``, as OpenHaptics' servo loop keeps the device's clock): the session ends
+    normally, 4ch holds, both devices end off, and the ticks keep that schedule.
+
+    The schedule is checked as each tick's lateness against ``t0 + k·1 ms``, not as the median
+    period. With iid wake-up delays the period is 1 ms plus the difference of two of them,
+    symmetric about 1 ms (28 % of periods under 0.9 ms). A tick that stalls (the Python tick
+    waits for the GIL while its holder is preempted on a loaded machine, or a garbage
+    collection runs in the tick) is followed by a catch-up burst: the scheduler calls the ticks
+    it owes back to back, each period only the tick's own work, until it is back on schedule.
+    A stall of ~0.15-0.25 s in this 1.5 s run gives enough short periods to pull the median
+    to ~0.9 ms (the flaky ``950 < p50`` of the long serial run, 899 µs), while the loop kept
+    1 kHz. The median lateness stays within the jitter however the ticks are bunched, as long
+    as the loop is on schedule most of the time; a loop at the wrong rate, one that loses or
+    adds ticks, or a tick slower than the period drifts off linearly (1 % off is 16 ms by the
+    end) and fails it."""
     monkeypatch.setenv("FAKE_HD_JITTER_US", "400")  # every tick wakes 0-0.4 ms late
     fake_hd.reset()
     res, _ = _teleop(fake_hd, 1.5, tick)
     rt = res.realtime
     assert res.ended_by == "completed"
     assert rt["period_max_us"] > 1200  # the jitter is there (periods of up to ~1.4 ms)
-    assert 950 < rt["period_p50_us"] < 1150
+    starts_us = np.concatenate([[0.0], np.cumsum(res.periods_us)])
+    late_us = starts_us - 1000.0 * np.arange(len(starts_us))
+    late_us -= late_us.min()  # against the schedule of the earliest tick (the first may wake late)
+    assert rt["ticks"] == 1500 + 100 + 1
+    assert np.median(late_us) < 700  # on the 1 kHz schedule: within the 0.4 ms jitter (+ the tick)
     m, s = res.record["action"], res.record["observation.state"]
     assert np.sqrt(np.mean((m[:, :3] - s[:, :3]) ** 2)) < 0.02  # 4ch still holds the slave to the master
     fake_hd.assert_off("master", "slave")
