@@ -4,13 +4,19 @@
 temporary folder, so the stored rows under studies/ are never touched. Each script trains or
 loads a 2-epoch model on three short demonstrations and scores it on the dev protocol; its row
 must carry the fields the docs quote (strict successes out of the runs it made).
+
+The scripts run in this process (``runpy``, as ``python studies/x.py`` would, with
+``sys.argv``, the environment and the working directory set for each, and the study modules
+forgotten before and after, so that ``harness`` rereads ``BILATERAL_IL_STUDY_ROOT``): an
+interpreter start (torch, mujoco) per script was most of this test's time.
+``issue24_test.py`` still runs ``bilateral-il`` in subprocesses of its own.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -40,29 +46,50 @@ def study_root(tmp_path_factory):
     return root
 
 
-def _run(root: Path, *args: str) -> str:
-    env = {**os.environ, "BILATERAL_IL_STUDY_ROOT": str(root), "BILATERAL_IL_STUDY_RUN_S": "4",
-           "OMP_NUM_THREADS": "1"}  # fmt: skip
-    proc = subprocess.run(
-        [sys.executable, *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc.stdout
+def _forget_study_modules() -> None:
+    """Drop the scripts' modules (harness reads BILATERAL_IL_STUDY_ROOT when imported)."""
+    for p in STUDIES.glob("*.py"):
+        sys.modules.pop(p.stem, None)
+
+
+@pytest.fixture
+def run_study(study_root, monkeypatch, capsys):
+    """``run_study(script, *args) -> stdout``: ``python script *args`` in the repository root,
+    in this process, with the studies' root moved to ``study_root``."""
+
+    def run(*args: str) -> str:
+        with monkeypatch.context() as m:
+            m.setenv("BILATERAL_IL_STUDY_ROOT", str(study_root))
+            m.setenv("BILATERAL_IL_STUDY_RUN_S", "4")
+            m.chdir(ROOT)
+            m.setattr(sys, "argv", list(args))
+            m.setattr(sys, "path", list(sys.path))  # the scripts put studies/ on it
+            _forget_study_modules()
+            capsys.readouterr()
+            try:
+                runpy.run_path(str(ROOT / args[0]), run_name="__main__")
+            except SystemExit as exc:
+                assert exc.code in (None, 0), f"{args}: exit {exc.code}\n{capsys.readouterr().err[-2000:]}"
+            finally:
+                _forget_study_modules()
+            return capsys.readouterr().out
+
+    return run
 
 
 def _rows(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
-def test_the_quoted_study_scripts_run_in_tiny_settings(study_root) -> None:
+def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) -> None:
     before = _digest()
-    _run(study_root, "studies/harness.py", "smoke", *TINY, "runs=1")
+    run_study("studies/harness.py", "smoke", *TINY, "runs=1")
     (row,) = _rows(study_root / "results.jsonl")
     assert row["name"] == "smoke" and row["epochs"] == 2
     assert (study_root / "study" / "smoke_s0" / "checkpoint" / "model.safetensors").is_file()
 
-    _run(study_root, "studies/issue24.py", "smoke", *TINY, "runs=1", "ema_decay=0.9")
-    _run(study_root, "studies/issue24.py", "smokesel", *TINY, "runs=1", "selectby=dev", "snapshots=2",
+    run_study("studies/issue24.py", "smoke", *TINY, "runs=1", "ema_decay=0.9")
+    run_study("studies/issue24.py", "smokesel", *TINY, "runs=1", "selectby=dev", "snapshots=2",
          "select_runs=1", "rounds=2")  # fmt: skip
     rows = _rows(study_root / "issue24.jsonl")
     assert [r["name"] for r in rows] == ["smoke", "smokesel"]
@@ -73,22 +100,22 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root) -> None:
         assert {"commit", "dirty", "command", "machine"} <= set(r["provenance"])
     assert rows[1]["selection"] == {"candidates": 1, "rounds": 2, "snapshots": 2, "runs_per_height": 1}
 
-    _run(study_root, "studies/snapsel.py", "snap", *TINY, "snapshot_every=1")
+    run_study("studies/snapsel.py", "snap", *TINY, "snapshot_every=1")
     (snap,) = _rows(study_root / "snapsel.jsonl")
     assert snap["chosen"] in {r[0] for r in snap["rows"]} and len(snap["rows"]) == 3  # val + 2 snapshots
 
-    out = _run(study_root, "studies/blend.py", "0,1", "smoke_s0")
+    out = run_study("studies/blend.py", "0,1", "smoke_s0")
     assert out.count("alpha") == 2
-    out = _run(study_root, "studies/latency.py", "0,2", "smoke_s0")
+    out = run_study("studies/latency.py", "0,2", "smoke_s0")
     assert "smoke_s0" in out
-    out = _run(study_root, "studies/tauscale.py", "smoke_s0", "1.0")
+    out = run_study("studies/tauscale.py", "smoke_s0", "1.0")
     assert out.strip()
-    out = _run(study_root, "studies/gain.py", "smoke_s0")
+    out = run_study("studies/gain.py", "smoke_s0")
     assert "demos: realised/lead" in out
-    _run(study_root, "studies/issue24_test.py", "s2sm5", "seeds=7", "eval_seeds=1", "--", "--epochs", "2",
+    run_study("studies/issue24_test.py", "s2sm5", "seeds=7", "eval_seeds=1", "--", "--epochs", "2",
          "--hidden-size", "4", "--select-by", "val")  # fmt: skip
     (test_row,) = _rows(study_root / "issue24-test.jsonl")
     assert test_row["test"]["fb"]["n"] == 5 and 0 <= test_row["test"]["fb"]["strict"] <= 5  # 5 test heights
-    assert "s2sm5 fb: pooled" in _run(study_root, "studies/issue24_test.py", "--table")
-    assert "| smokesel |" in _run(study_root, "studies/issue24.py", "--table")
+    assert "s2sm5 fb: pooled" in run_study("studies/issue24_test.py", "--table")
+    assert "| smokesel |" in run_study("studies/issue24.py", "--table")
     assert _digest() == before  # the stored rows are untouched
