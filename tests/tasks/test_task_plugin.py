@@ -1,10 +1,12 @@
 """A user's own task from an outside package (docs/tasks.md): installed with pip, found by name.
 
 ``short_arcs_pkg`` is a package of its own (pyproject.toml, an entry point in the group
-``bilateral_il.tasks``); pip installs it into a temporary folder, and every command then
-runs in a fresh interpreter that has that folder on its path, as a user's environment would
-have the package installed: collect, train, run and evaluate on ``--task short-arcs``, in
-tiny settings.
+``bilateral_il.tasks``); pip installs it into a temporary folder. ``collect`` runs the
+installed ``bilateral-il`` in a fresh interpreter that has that folder on its path, as a
+user's environment would have the package installed (entry point found by name); train, run
+and evaluate on ``--task short-arcs`` then run in this process with the folder on
+``sys.path`` (the same entry-point lookup; the task registry is restored afterwards), in tiny
+settings. Without the package, the installed command does not know the task.
 """
 
 from __future__ import annotations
@@ -40,9 +42,31 @@ def cli(site: Path, *argv: str) -> subprocess.CompletedProcess:
                           timeout=300)  # fmt: skip
 
 
-def test_outside_task_through_collect_train_run_evaluate(site: Path, tmp_path: Path) -> None:
+@pytest.fixture
+def installed(site: Path, monkeypatch):
+    """The package on this process's path, as installed; the task registry as it was afterwards."""
+    from bilateral_il import progress
+    from bilateral_il.tasks import TASKS
+
+    items, loaded = dict(TASKS._items), TASKS._loaded
+    monkeypatch.syspath_prepend(str(site))
+    monkeypatch.setenv("PYTHONPATH", str(site))  # for any worker process a command starts
+    monkeypatch.setenv(progress.ENV, "1")
+    TASKS._loaded = False  # look up the entry points again, now with the package on the path
+    yield site
+    TASKS._items.clear()
+    TASKS._items.update(items)
+    TASKS._loaded = loaded
+    for name in [m for m in sys.modules if m.split(".")[0] == "bilateral_short_arcs"]:
+        del sys.modules[name]
+
+
+def test_outside_task_through_collect_train_run_evaluate(installed: Path, tmp_path: Path, capsys) -> None:
+    from bilateral_il.cli import main
+    from bilateral_il.datasets import load_dataset
+
     data, model = tmp_path / "data", tmp_path / "model"
-    r = cli(site, "collect", "--task", "short-arcs", "--out", str(data), "--trials-per-height", "2",
+    r = cli(installed, "collect", "--task", "short-arcs", "--out", str(data), "--trials-per-height", "2",
             "--duration-s", "10", "--no-progress")  # fmt: skip
     assert r.returncode == 0, r.stderr
     # the task's own training heights, its operator and its judge: every demonstration passes
@@ -50,28 +74,31 @@ def test_outside_task_through_collect_train_run_evaluate(site: Path, tmp_path: P
     assert "4/4 meet every 4ch goal and pass A and B" in r.stdout, r.stdout
     info = json.loads((data / "meta" / "info.json").read_text())
     assert info["bilateral_il"]["task"] == "short-arcs"
-    heights = sorted({json.loads(line)["paper_height_mm"] for line in _episode_meta(site, data)})
+    heights = sorted({e.meta["paper_height_mm"] for e in load_dataset(data).episodes})
     assert heights == [30.0, 60.0]
 
-    r = cli(site, "train", "--data", str(data), "--out", str(model), "--model", "s2sm",
-            "--autoregression", "2", "--epochs", "2", "--select-by", "val", "--no-progress")  # fmt: skip
-    assert r.returncode == 0, r.stderr
+    code = main(["train", "--data", str(data), "--out", str(model), "--model", "s2sm",
+                 "--autoregression", "2", "--epochs", "2", "--select-by", "val",
+                 "--no-progress"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
     config = json.loads((model / "checkpoint" / "config.json").read_text())
     assert config["task"] == {"name": "short-arcs", "description": "draw short arcs through C and D"}
     assert sorted(config["references"]) == ["30", "60"]
 
-    r = cli(site, "run", "--model", str(model), "--out", str(tmp_path / "run"), "--height-mm", "50",
-            "--duration-s", "2", "--no-progress")  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    r = cli(site, "run", "--model", str(model), "--task", "arcs", "--out", str(tmp_path / "run2"),
-            "--duration-s", "2")  # fmt: skip
-    assert r.returncode == 2
-    assert r.stderr.count("\n") == 1 and "learned task 'short-arcs'" in r.stderr, r.stderr
+    code = main(["run", "--model", str(model), "--out", str(tmp_path / "run"), "--height-mm", "50",
+                 "--duration-s", "2", "--no-progress"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    capsys.readouterr()
+    code = main(["run", "--model", str(model), "--task", "arcs", "--out", str(tmp_path / "run2"),
+                 "--duration-s", "2"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "learned task 'short-arcs'" in err, err
     assert not (tmp_path / "run2").exists()
 
-    r = cli(site, "evaluate", "--model", str(model), "--out", str(tmp_path / "eval"), "--seeds", "1",
-            "--duration-s", "2", "--no-diagnostics", "--no-progress")  # fmt: skip
-    assert r.returncode == 0, r.stderr
+    code = main(["evaluate", "--model", str(model), "--out", str(tmp_path / "eval"), "--seeds", "1",
+                 "--duration-s", "2", "--no-diagnostics", "--no-progress"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
     res = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert res["task"] == "short-arcs"
     assert {row["height_mm"] for row in res["rows"]} == {50.0}  # the task's dev heights
@@ -83,12 +110,3 @@ def test_outside_task_is_not_found_without_the_package(tmp_path: Path) -> None:
     want = "bilateral-il collect: error: unknown task 'short-arcs'; choose one of arcs, letter, wipe"
     assert r.stderr.strip() == want
     assert not (tmp_path / "d").exists()
-
-
-def _episode_meta(site: Path, data: Path) -> list[str]:
-    code = ("import json, sys; from bilateral_il.datasets import load_dataset; "
-            "[print(json.dumps(e.meta)) for e in load_dataset(sys.argv[1]).episodes]")  # fmt: skip
-    env = dict(os.environ, PYTHONPATH=str(site))
-    out = subprocess.run([sys.executable, "-c", code, str(data)], env=env, capture_output=True, text=True,
-                         check=True)  # fmt: skip
-    return out.stdout.splitlines()
