@@ -127,8 +127,8 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     for path in clips:
         assert (out / "report" / path).stat().st_size > 1000
         assert f"]({path})" in md
-    again = cli("reproduce", "--preset", "tiny", "--out", str(out))
-    assert again.returncode == 0
+    # the reruns in this process: the command line's own path was the first run's
+    assert main(["reproduce", "--preset", "tiny", "--out", str(out)]) == 0
     timings = json.loads((out / "timings.json").read_text())
     assert timings["reused"] == {"collect": True, "train": True, "run": True, "clips": True}
     assert len(results["sudden_changes"]) == 7  # 7 (model, command) jobs x 1 schedule
@@ -141,8 +141,7 @@ def test_reproduce_tiny_writes_the_report_and_reuses_finished_stages(tmp_path):
     key = next(k for k in tensors if "head" in k and "weight" in k)
     tensors[key] = tensors[key] * 3.0
     save_file(tensors, str(weights), metadata={"format": "bilateral-il-policy", "kind": "s2sm"})
-    third = cli("reproduce", "--preset", "tiny", "--out", str(out))
-    assert third.returncode == 0, third.stderr[-2000:]
+    assert main(["reproduce", "--preset", "tiny", "--out", str(out)]) == 0
     timings = json.loads((out / "timings.json").read_text())
     assert timings["reused"] == {"collect": True, "train": True, "run": False, "clips": False}
     after = json.loads((out / "report" / "results.json").read_text())

@@ -1,26 +1,24 @@
-"""reproduce and sweep on a task other than the arcs, at tiny settings: the wipe (heights × surfaces)."""
+"""reproduce and sweep on a task other than the arcs, at tiny settings: the wipe (heights × surfaces).
+
+The command runs in this process (``bilateral_il.cli.main``); tests/e2e/test_pipeline_cli.py
+runs ``reproduce`` through the interpreter's command line."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
+
+from bilateral_il.cli import main
 
 pytestmark = pytest.mark.slow
 
 
-def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "bilateral_il.cli", *args],
-                          capture_output=True, text=True, timeout=600)  # fmt: skip
-
-
-def test_reproduce_tiny_on_the_wipe(tmp_path):
+def test_reproduce_tiny_on_the_wipe(tmp_path, capsys):
     out = tmp_path / "rep"
-    r = cli("reproduce", "--task", "wipe", "--preset", "tiny", "--out", str(out), "--no-video",
-            "--workers", "1")  # fmt: skip
-    assert r.returncode == 0, r.stderr[-2000:]
+    code = main(["reproduce", "--task", "wipe", "--preset", "tiny", "--out", str(out), "--no-video",
+                 "--workers", "1"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err[-2000:]
     info = json.loads((out / "data" / "meta" / "info.json").read_text())
     assert info["bilateral_il"]["task"] == "wipe"
     md = (out / "report" / "report.md").read_text()
