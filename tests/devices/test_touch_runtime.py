@@ -258,12 +258,13 @@ def test_scheduler_jitter_is_lived_with_and_both_devices_end_off(fake_hd, monkey
     waits for the GIL while its holder is preempted on a loaded machine, or a garbage
     collection runs in the tick) is followed by a catch-up burst: the scheduler calls the ticks
     it owes back to back, each period only the tick's own work, until it is back on schedule.
-    A stall of ~0.15-0.25 s in this 1.5 s run gives enough short periods to pull the median
-    to ~0.9 ms (the flaky ``950 < p50`` of the long serial run, 899 µs), while the loop kept
-    1 kHz. The median lateness stays within the jitter however the ticks are bunched, as long
-    as the loop is on schedule most of the time; a loop at the wrong rate, one that loses or
-    adds ticks, or a tick slower than the period drifts off linearly (1 % off is 16 ms by the
-    end) and fails it."""
+    Measured with a full garbage collection holding the GIL mid-run: one 0.35 s stall in this
+    1.5 s run pulled the median period to 930 µs, two to 730 µs (the flaky ``950 < p50`` of
+    the long serial run saw 899 µs), while the mean period stayed 1000.2 µs and the median
+    lateness 263 and 399 µs (202 µs without a stall). The median lateness stays within the
+    jitter however the ticks are bunched, as long as the loop is on schedule most of the
+    time; a loop at the wrong rate, one that loses or adds ticks, or a tick slower than the
+    period drifts off linearly (1 % off is 16 ms by the end) and fails it."""
     monkeypatch.setenv("FAKE_HD_JITTER_US", "400")  # every tick wakes 0-0.4 ms late
     fake_hd.reset()
     res, _ = _teleop(fake_hd, 1.5, tick)
