@@ -42,11 +42,31 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _named_command(argv: list[str] | None) -> str | None:
+    """The command module ``argv`` names first (``export-lerobot`` → ``export_lerobot``), "" for
+    ``--version`` before any command (no command is needed), else None (every command)."""
+    for token in argv or ():
+        if token == "--version":
+            return ""
+        if token.startswith("-"):
+            continue  # another option before the command (--help): the whole parser
+        module = token.replace("-", "_")
+        return module if module in COMMANDS and token == module.replace("_", "-") else None
+    return None
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of every command; with ``argv`` naming a command first, of that one only.
+
+    Each command module imports what its work needs (torch for train, run and evaluate, about
+    2.5 s), so ``bilateral-il collect ...`` or a refused option no longer pays for the others;
+    ``bilateral-il --help`` and an unknown command still list every command.
+    """
     parser = _Parser(prog="bilateral-il", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"bilateral-il {__version__}")
     sub = parser.add_subparsers(dest="subcommand", metavar="COMMAND", parser_class=_Parser)
-    for name in COMMANDS:
+    named = _named_command(argv)
+    for name in COMMANDS if named is None else (named,) if named else ():
         try:
             module = importlib.import_module(f"bilateral_il.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -67,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"bilateral-il: error: {exc}", file=sys.stderr)
         return 2
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a bad option (one line, exit 2)
