@@ -118,4 +118,11 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     assert test_row["test"]["fb"]["n"] == 5 and 0 <= test_row["test"]["fb"]["strict"] <= 5  # 5 test heights
     assert "s2sm5 fb: pooled" in run_study("studies/issue24_test.py", "--table")
     assert "| smokesel |" in run_study("studies/issue24.py", "--table")
+    # ACT's run-time chunk combination on one checkpoint (a 1-epoch ACT here)
+    run_study("studies/issue24_ensemble.py", "seeds=0", "runs=1", "coeffs=0.01,0.1", "chunk=1", "epochs=1")
+    ens = _rows(study_root / "issue24_ensemble.jsonl")
+    assert [r["combination"] for r in ens] == ["ensemble m=0.01, epochs=1", "ensemble m=0.1, epochs=1",
+                                               "chunk, epochs=1"]  # fmt: skip
+    assert all(r["dev"][c]["n"] == 3 for r in ens for c in ("conv", "fb"))  # 3 dev heights x 1 seed
+    assert "| chunk, epochs=1 |" in run_study("studies/issue24_ensemble.py", "--table")
     assert _digest() == before  # the stored rows are untouched
