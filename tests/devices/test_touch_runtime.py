@@ -299,3 +299,33 @@ def test_a_servo_loop_that_hangs_is_caught_by_the_main_thread_and_switched_off(f
     assert res.ended_by == "servo stalled" and time.perf_counter() - t0 < 2.5
     assert 400 < res.ticks <= 600
     assert not fake_hd.force_enabled("master") and not fake_hd.force_enabled("slave")
+
+
+def test_a_garbage_collection_beside_the_session_does_not_stall_the_tick(fake_hd, tick):
+    """A full garbage collection in another thread (``gc.collect()``, which holds the GIL) mid-run
+    does not stop the tick: the Python tick's session freezes the heap it starts with
+    (``gc.freeze()``), so a collection scans only what the session made (without it one such
+    collection stalled the Python tick 0.3 s with force on, past the 0.25 s stall watchdog,
+    which needs the GIL too); the C tick needs no GIL."""
+    import gc
+    import threading
+
+    junk = [[{"i": i}, [i]] for i in range(300_000)]  # a heap of the size a session runs beside
+    done = threading.Event()
+
+    def collect() -> None:
+        time.sleep(0.6)
+        for _ in range(3):
+            gc.collect()
+        done.set()
+
+    side = threading.Thread(target=collect)
+    side.start()
+    res, _ = _teleop(fake_hd, 1.5, tick)
+    side.join()
+    assert done.is_set() and res.ended_by == "completed"
+    assert (
+        res.realtime["period_max_us"] < 60_000
+    )  # no tick waits 60 ms (one collection scanned ~0.9 M objects)
+    fake_hd.assert_off("master", "slave")
+    del junk

@@ -17,6 +17,7 @@ Order of events (every way out ends in :meth:`Session._shutdown`, motors off):
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -142,6 +143,7 @@ class Session:
         old_term = old_int = old_interval = None
         in_main = threading.current_thread() is threading.main_thread()
         loop = None
+        frozen = False
         try:
             if in_main:
                 old_term = signal.signal(signal.SIGTERM, self._on_sigterm)
@@ -152,6 +154,12 @@ class Session:
             old_interval = sys.getswitchinterval()
             sys.setswitchinterval(self.s.switch_interval_s)
             self.plant.connect()
+            # A full collection holds the GIL for as long as it scans (0.36 s over a heap of a
+            # million objects), and the tick and the stall watchdog both need the GIL: freeze
+            # what exists now, so that a collection during the session scans only what it made.
+            gc.collect()
+            gc.freeze()
+            frozen = True
             loop = self.plant.make_loop()
             self.timer = TickTimer(self.s.prime_ticks + self.steps + 16, CONTROL_PERIOD_S,
                                    absolute=loop.absolute_schedule)  # fmt: skip
@@ -182,6 +190,8 @@ class Session:
         finally:
             self.stop_request = self.stop_request or "ended"
             self._shutdown(loop)
+            if frozen:
+                gc.unfreeze()
             if old_interval is not None:
                 sys.setswitchinterval(old_interval)
             if in_main and old_term is not None:
