@@ -11,9 +11,11 @@ without retraining: m (> 0 favours the older predictions, < 0 the newer) and ``c
 seeds 5000+ (``runs`` per height and command), conv and fb. Usage::
 
     python studies/issue24_ensemble.py seeds=0,1,2 runs=4 coeffs=0.01,0.1,-0.1 chunk=1
+    python studies/issue24_ensemble.py seeds=0,1,2 runs=4 coeffs=0.01 epochs=30   # another budget
     python studies/issue24_ensemble.py --table
 
-A checkpoint is trained only if ``runs/study24/act_s<seed>`` does not hold one (the
+A checkpoint is trained only if ``runs/study24/act_s<seed>`` (``act_ep<E>_s<seed>`` for
+``epochs=E`` other than 60) does not hold one (the
 ``act`` rows of studies/issue24.py train the same recipe there). One JSON line per
 (training seed, combination) goes to studies/issue24_ensemble.jsonl with the provenance block.
 """
