@@ -125,4 +125,11 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
                                                "chunk, epochs=1"]  # fmt: skip
     assert all(r["dev"][c]["n"] == 3 for r in ens for c in ("conv", "fb"))  # 3 dev heights x 1 seed
     assert "| chunk, epochs=1 |" in run_study("studies/issue24_ensemble.py", "--table")
+    # an ensemble of two ACT training seeds, averaged at run time (the second seed trained here)
+    run_study("studies/issue24_ensemble.py", "seeds=1", "runs=1", "coeffs=0.01", "epochs=1")
+    run_study("studies/issue24_seed_ensemble.py", "seeds=0,1", "k=1,2", "runs=1", "epochs=1")
+    seed_ens = _rows(study_root / "issue24_seed_ensemble.jsonl")
+    assert [r["members"] for r in seed_ens] == [[0], [1], [0, 1]]
+    assert all(0 <= r["dev"][c]["strict"] <= r["dev"][c]["n"] == 3 for r in seed_ens for c in ("conv", "fb"))
+    assert "| 1 | 2 | 1 |" in run_study("studies/issue24_seed_ensemble.py", "--table")
     assert _digest() == before  # the stored rows are untouched

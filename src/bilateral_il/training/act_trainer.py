@@ -30,6 +30,7 @@ from bilateral_il.errors import UserError, require
 from bilateral_il.policies.act.configuration_act import ALLOWED_PERIOD_STEPS, ACTConfig, ACTModelFields
 from bilateral_il.policies.act.modeling_act import ACTModel
 from bilateral_il.policies.normalization import STD_FLOOR
+from bilateral_il.training.augment import height_shift_directions, shift_windows
 from bilateral_il.training.loop import (
     Run,
     TrainResult,
@@ -83,6 +84,11 @@ class ACTTrainConfig(ACTModelFields):
     grad_clip: float = 1.0
     #: Std of Gaussian noise on the history inputs, normalised units (0 = off).
     input_noise_std: float = 0.05
+    #: Height-shift augmentation (0 = off): every training window, history and targets
+    #: alike, moved by a constant up to this fraction of the way to the neighbouring
+    #: training height's mean state (:func:`~bilateral_il.training.augment.shift_windows`;
+    #: needs demonstrations at two or more heights; docs/training.md, issue 24).
+    height_shift: float = 0.0
     #: "delta" (channel weights 1 / mean |one-step change|) or "none".
     loss_weighting: str = "none"
     #: Stop after this many epochs without a better validation loss (0 = never).
@@ -133,6 +139,7 @@ class ACTTrainConfig(ACTModelFields):
             "weight_decay",
             "grad_clip",
             "input_noise_std",
+            "height_shift",
             "kl_weight",
             "patience",
             "snapshot_every",
@@ -218,6 +225,24 @@ def delta_weights(w: Windows) -> torch.Tensor:
     return inv / inv.mean()
 
 
+def _height_shift_directions(w: Windows, train_seq: Sequence[Any],
+                             episodes: Sequence[EpisodeLike]) -> tuple[torch.Tensor, ...]:  # fmt: skip
+    """``(up_x, down_x, up_y, down_y)`` per training window (:func:`height_shift_directions`
+    of its current step's input and target rows, by its demonstration's paper height)."""
+    height = {}
+    for ep in episodes:
+        h = (getattr(ep, "meta", None) or {}).get("paper_height_mm")
+        require(
+            h is not None,
+            f"the height shift needs paper_height_mm in every episode's meta (episode {ep.index})",
+        )
+        height[ep.index] = float(h)
+    hs = [height[train_seq[int(r)].episode_index] for r in w.rows]
+    up_x, down_x = height_shift_directions(w.x[w.rows, w.t].cpu(), hs)
+    up_y, down_y = height_shift_directions(w.y[w.rows, w.t].cpu(), hs)
+    return up_x, down_x, up_y, down_y
+
+
 def _l1(y: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
     err = (y - target).abs()
     return (err * weight).mean() if weight is not None else err.mean()
@@ -257,12 +282,15 @@ def _trivial(
 
 
 def _train_epoch(model: ACTModel, w: Windows, cfg: ACTTrainConfig, optimizer: torch.optim.Optimizer,
-                 generator: torch.Generator, weight: torch.Tensor | None) -> float:  # fmt: skip
+                 generator: torch.Generator, weight: torch.Tensor | None,
+                 shift: tuple[torch.Tensor, ...] | None = None) -> float:  # fmt: skip
     model.train()
     losses = []
     for _ in range(cfg.steps_per_epoch):
         idx = torch.randint(len(w), (cfg.batch_size,), generator=generator)
         x, y, _ = w.gather(idx)
+        if shift is not None:  # the height-shift augmentation (cfg.height_shift)
+            x, y = shift_windows(x, y, *(d[idx] for d in shift), cfg.height_shift, generator)
         if cfg.input_noise_std > 0:
             x = x + cfg.input_noise_std * torch.randn(x.shape, generator=generator).to(x.device)
         y_hat, mu, logvar = model(x, y)
@@ -340,6 +368,7 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
     val_w = make_windows(model, val_seq, device) if val_seq else train_w
     weight = delta_weights(train_w).to(device) if cfg.loss_weighting == "delta" else None
     val_idx = _val_index(val_w)
+    shift = _height_shift_directions(train_w, train_seq, episodes) if cfg.height_shift > 0 else None
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     run = Run(cfg, out, model, optimizer, cosine_schedule(optimizer, cfg.max_epochs, cfg.lr_final_ratio),
               generator, fingerprint, asdict(cfg), f"act k={cfg.chunk_size}",
@@ -347,7 +376,7 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
 
     def train_epoch(epoch: int) -> float:
         torch.manual_seed(cfg.seed * 1_000_003 + epoch)  # dropout and ε of this epoch
-        return _train_epoch(model, train_w, cfg, optimizer, generator, weight)
+        return _train_epoch(model, train_w, cfg, optimizer, generator, weight, shift)
 
     def snapshot(epoch: int, row: dict[str, Any]) -> None:
         if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
