@@ -261,6 +261,8 @@ def supported(cfg) -> str | None:
         return "feedback through the slave model"
     if cfg.ema_decay > 0:
         return "a weight average"
+    if cfg.height_shift > 0:
+        return "the height shift"
     return None
 
 

@@ -22,7 +22,7 @@ import hashlib
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ import torch
 from bilateral_il.errors import UserError, require
 from bilateral_il.policies import BilateralModel, PolicyConfig, make_config, make_model
 from bilateral_il.policies.normalization import STD_FLOOR
-from bilateral_il.training.augment import jitter_inputs, speed_changed
+from bilateral_il.training.augment import height_shift_directions, jitter_inputs, shift_windows, speed_changed
 from bilateral_il.training.loop import (  # noqa: F401 (METRICS_FILE, SNAPSHOT_DIR, check_out_dir: re-exported)
     METRICS_FILE,
     SNAPSHOT_DIR,
@@ -184,6 +184,11 @@ class TrainConfig:
     #: (1.1 = 10 % faster: time resampled linearly, ω scaled by the factor, θ and τ kept),
     #: so the demonstrations show more than one stroke rate; [] = off.
     speed_factors: list[float] = field(default_factory=list)
+    #: Height-shift augmentation (0 = off): every training row, inputs and targets alike,
+    #: moved by a constant drawn each epoch, up to this fraction of the way to the
+    #: neighbouring training height's mean state (:func:`~bilateral_il.training.augment.
+    #: shift_windows`; needs demonstrations at two or more heights; docs/training.md, issue 24).
+    height_shift: float = 0.0
     #: Decay per optimiser step of an exponential moving average of the weights (0 = off):
     #: validation, snapshots and the checkpoint then use the average
     #: (:mod:`bilateral_il.training.averaging`; docs/training.md, "Training that sees the loop").
@@ -233,6 +238,7 @@ class TrainConfig:
             "weight_decay",
             "grad_clip",
             "input_noise_std",
+            "height_shift",
             "patience",
             "lr_final_ratio",
             "feedback_noise_std",
@@ -343,6 +349,8 @@ class _Batch:
     mask: torch.Tensor  # (B, T-1)
     weight: torch.Tensor | None = None  # (d_out,) loss weights per channel (None = equal)
     segment: int | None = None  # cut into segments of this many steps after jittering
+    #: (up_x, down_x, up_y, down_y) per row, each (B, d): the height shift's directions
+    shift: tuple[torch.Tensor, ...] | None = None
 
     def trivial_loss(self, autoregression: int = 1) -> float:
         """Loss of the trivial predictor matched to N: every prediction of a window of N
@@ -381,7 +389,22 @@ def _segment(batch: _Batch, steps: int) -> _Batch:
     if n < 2:
         return batch
     cut = lambda z: z[:, : n * steps].reshape(b * n, steps, *z.shape[2:])  # noqa: E731
-    return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight)
+    shift = None if batch.shift is None else tuple(d.repeat_interleave(n, dim=0) for d in batch.shift)
+    return _Batch(cut(batch.x), cut(batch.y), cut(batch.y_trivial), cut(batch.mask), batch.weight,
+                  shift=shift)  # fmt: skip
+
+
+def _height_shift_directions(batch: _Batch, heights: Sequence[float | None]) -> tuple[torch.Tensor, ...]:
+    """``(up_x, down_x, up_y, down_y)`` per row: :func:`height_shift_directions` of each row's
+    mean input and target (its valid steps), by its demonstration's paper height."""
+    require(
+        all(h is not None for h in heights),
+        "the height shift needs paper_height_mm in every training episode's meta",
+    )
+    w = batch.mask[..., None]
+    n = w.sum(dim=1).clamp_min(1.0)
+    x_row, y_row = (batch.x * w).sum(dim=1) / n, (batch.y * w).sum(dim=1) / n
+    return (*height_shift_directions(x_row.cpu(), heights), *height_shift_directions(y_row.cpu(), heights))
 
 
 def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.device) -> _Batch:
@@ -419,6 +442,9 @@ def _train_epoch(
     """
     model.train()
     n = cfg.autoregression
+    if batch.shift is not None:  # the height shift: one constant per row, drawn each epoch
+        x, y = shift_windows(batch.x, batch.y, *batch.shift, cfg.height_shift, generator)
+        batch = replace(batch, x=x, y=y)
     x = batch.x
     if cfg.input_jitter_ms > 0 or cfg.input_lag_ms > 0:
         x = jitter_inputs(x, cfg.stride, cfg.input_jitter_ms, generator, lag=cfg.input_lag_ms)
@@ -526,6 +552,8 @@ class _Data:
     train_ids: list[int]
     val_ids: list[int]
     norm: Any
+    #: paper_height_mm of each training sequence's episode (None where its meta has none)
+    train_heights: list[float | None] = field(default_factory=list)
 
 
 def _training_data(cfg: TrainConfig, episodes: Sequence[EpisodeLike], extra_train: tuple) -> _Data:
@@ -546,12 +574,21 @@ def _training_data(cfg: TrainConfig, episodes: Sequence[EpisodeLike], extra_trai
                 for k, f in enumerate(cfg.speed_factors) for i in train_ids]  # fmt: skip
         train_seq += make_sequences(sped, cfg.stride)
     val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
-    return _Data(train_seq, val_seq, train_ids, val_ids, compute_norm_stats(train_seq, cfg.std_floor))
+    height = {}
+    for ep in [*episodes, *extra_train, *(sped if cfg.speed_factors else ())]:
+        h = (getattr(ep, "meta", None) or {}).get("paper_height_mm")
+        height[ep.index] = None if h is None else float(h)
+    heights = [height.get(q.episode_index) for q in train_seq]
+    return _Data(
+        train_seq, val_seq, train_ids, val_ids, compute_norm_stats(train_seq, cfg.std_floor), heights
+    )
 
 
 def _batches(cfg: TrainConfig, model: BilateralModel, data: _Data, device: torch.device) -> tuple:
     """The training and validation batches (loss weights, segments or per-epoch segmenting)."""
     train_batch = _make_batch(model, data.train_seq, device)
+    if cfg.height_shift > 0:
+        train_batch.shift = _height_shift_directions(train_batch, data.train_heights)
     # Without validation episodes, select on the training sequences (documented).
     val_batch = _make_batch(model, data.val_seq, device) if data.val_seq else train_batch
     if cfg.loss_weighting == "delta":
