@@ -8,9 +8,13 @@ the dev protocol first (studies/issue24.jsonl, docs/training.md). Usage::
     python studies/issue24_test.py RECIPE [RECIPE ...]   # recipes: act, s2sm5
     python studies/issue24_test.py s2sm5 seeds=7 eval_seeds=1 -- --epochs 2   # tiny (the smoke test)
     python studies/issue24_test.py --table               # the rows as markdown
+    python studies/issue24_test.py wipe_act eval_seeds=4  # issue 25: ACT on the wipe's test protocol
+    python studies/issue24_test.py --table wipe_act
 
-One JSON row per (recipe, training seed) goes to docs/results/issue24-test.jsonl with the
-provenance block; a row already there is not run again.
+One JSON row per (recipe, training seed) goes to docs/results/issue24-test.jsonl (the wipe's
+recipes: docs/results/issue25-wipe-test.jsonl, on ``bilateral-il collect --task wipe``'s default
+demonstrations, collected first if missing) with the provenance block; a row already there
+is not run again.
 """
 
 from __future__ import annotations
@@ -29,11 +33,22 @@ from bilateral_il.experiments.provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 LOG = ROWS / "issue24-test.jsonl" if _SMOKE else ROOT / "docs" / "results" / "issue24-test.jsonl"
+WIPE_LOG = (
+    ROWS / "issue25-wipe-test.jsonl" if _SMOKE else ROOT / "docs" / "results" / "issue25-wipe-test.jsonl"
+)
+WIPE_DATA = DATA.parent / "wipe-data"
 SEEDS = (100, 101, 102, 103, 104)
 RECIPES = {
     "act": ["--model", "act"],
     "s2sm5": ["--model", "s2sm", "--autoregression", "5"],
+    # issue 25: the wipe (its own demonstrations; a later --data wins over the first)
+    "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
+    "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
 }
+
+
+def log_of(recipe: str) -> Path:
+    return WIPE_LOG if recipe.startswith("wipe_") else LOG
 
 
 def _cli(*args: str) -> str:
@@ -45,6 +60,8 @@ def _cli(*args: str) -> str:
 
 def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
     t0 = time.time()
+    if recipe.startswith("wipe_") and not (WIPE_DATA / "meta" / "info.json").is_file():
+        _cli("collect", "--task", "wipe", "--out", str(WIPE_DATA), "--no-progress")
     out = OUT.parent / "test24" / f"{recipe}_s{seed}"
     train_argv = ["train", "--data", str(DATA), "--out", str(out), *RECIPES[recipe], "--seed", str(seed),
                   "--no-progress", "--overwrite", *extra]  # fmt: skip
@@ -91,8 +108,10 @@ def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
 
 def table(log: Path = LOG) -> str:
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    out = ["| recipe | training seed | strict conv (of 50) | strict fb (of 50) | "
-           "fb per height 70/55/45/31/19 (of 10) | train (s) |", "|---|---|---|---|---|---|"]  # fmt: skip
+    n_run = rows[0]["test"]["conv"]["n"] if rows else 0
+    n_h = n_run // max(1, len(rows[0]["test"]["conv"]["per_height"])) if rows else 0
+    out = [f"| recipe | training seed | strict conv (of {n_run}) | strict fb (of {n_run}) | "
+           f"fb per height 70/55/45/31/19 (of {n_h}) | train (s) |", "|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         t = r["test"]
         fb = t.get("fb", {})
@@ -107,17 +126,18 @@ def table(log: Path = LOG) -> str:
             per = sorted(r["test"][c]["strict"] for r in mine)
             out.append(f"\n{recipe} {c}: pooled {k}/{n} ({100 * k / n:.0f} % "
                        f"[{100 * lo:.0f}–{100 * hi:.0f} %]); per training seed min / median / max "
-                       f"{per[0]} / {per[len(per) // 2]} / {per[-1]} of 50")  # fmt: skip
+                       f"{per[0]} / {per[len(per) // 2]} / {per[-1]} of {n // len(mine)}")  # fmt: skip
     return "\n".join(out)
 
 
 def main() -> None:
-    if sys.argv[1:] == ["--table"]:
-        print(table())
+    if sys.argv[1:2] == ["--table"]:
+        print(table(log_of(sys.argv[2]) if len(sys.argv) > 2 else LOG))
         return
     done = set()
-    if LOG.exists():
-        done = {(r["recipe"], r["seed"]) for r in map(json.loads, LOG.read_text().splitlines()) if r}
+    for log in {LOG, WIPE_LOG}:
+        if log.exists():
+            done |= {(r["recipe"], r["seed"]) for r in map(json.loads, log.read_text().splitlines()) if r}
     argv, extra = sys.argv[1:], []
     if "--" in argv:
         argv, extra = argv[: argv.index("--")], argv[argv.index("--") + 1 :]
@@ -130,7 +150,7 @@ def main() -> None:
             if (recipe, seed) in done:
                 continue
             row = run(recipe, seed, extra, int(kv.get("eval_seeds", 10)))
-            with open(LOG, "a") as f:
+            with open(log_of(recipe), "a") as f:
                 f.write(json.dumps(row) + "\n")
             print(recipe, seed, {c: f"{d['strict']}/{d['n']}" for c, d in row["test"].items()},
                   f"train {row['train_s']:.0f} s", flush=True)  # fmt: skip
