@@ -61,7 +61,7 @@ def table(log: Path = LOG) -> str:
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
     out = ["| epochs | k | member sets | strict conv + fb per set (of 2 × n) | min / median / max | pooled |",
            "|---|---|---|---|---|---|"]  # fmt: skip
-    for (ep, k) in sorted({(r["epochs"], len(r["members"])) for r in rows}):
+    for ep, k in sorted({(r["epochs"], len(r["members"])) for r in rows}):
         sel = [r for r in rows if r["epochs"] == ep and len(r["members"]) == k]
         ks = [r["dev"]["conv"]["strict"] + r["dev"]["fb"]["strict"] for r in sel]
         n = sel[0]["dev"]["conv"]["n"] + sel[0]["dev"]["fb"]["n"]
@@ -100,8 +100,9 @@ def main() -> None:
                    "provenance": provenance(argv=sys.argv, started=t_all)}  # fmt: skip
             with open(LOG, "a") as f:
                 f.write(json.dumps(row) + "\n")
-            print(epochs, members, " | ".join(f"{c}: {d['strict']}/{d['n']} amp {d['amp'] or float('nan'):.2f} "
-                                             f"{d['per_height']}" for c, d in dev.items()), flush=True)  # fmt: skip
+            cells = [f"{c}: {d['strict']}/{d['n']} amp {d['amp'] or float('nan'):.2f} {d['per_height']}"
+                     for c, d in dev.items()]  # fmt: skip
+            print(epochs, members, " | ".join(cells), flush=True)
 
 
 if __name__ == "__main__":
