@@ -132,4 +132,9 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     assert [r["members"] for r in seed_ens] == [[0], [1], [0, 1]]
     assert all(0 <= r["dev"][c]["strict"] <= r["dev"][c]["n"] == 3 for r in seed_ens for c in ("conv", "fb"))
     assert "| 1 | 2 | 1 |" in run_study("studies/issue24_seed_ensemble.py", "--table")
+    # ACT teacher forced on the validation demonstrations (the 1-epoch checkpoint above)
+    run_study("studies/issue24_openloop.py", str(study_root / "study24" / "act_ep1_s0"))
+    (ol,) = _rows(study_root / "issue24_openloop.jsonl")
+    assert ol["checkpoint"] == "act_ep1_s0" and len(ol["episodes"]) == 3  # one per training height
+    assert all(e["amplitude_ratio"] > 0 for e in ol["episodes"])
     assert _digest() == before  # the stored rows are untouched
