@@ -12,11 +12,23 @@ step's weights at a constant rate and sees every episode. Both checkpoints then 
 seed is appended to docs/results/issue27-equivalence.jsonl. Usage (``make lerobot-act`` first)::
 
     python studies/issue27_equivalence.py [SEEDS] [STEPS] [TRAINING_SEED]   # the stored rows: 10 1000 0|1
+
+``--fair`` (rows with ``"recipe": "fair"``): one recipe in both loops. Ours with the extra parts
+off (``--select-by last --lr-final-ratio 1 --input-noise 0``: last step's weights, constant rate,
+no input noise); LeRobot's given exactly our training episodes (``--dataset.episodes=[...]``, the
+12 of 15 that our split of this seed trains on, read from our checkpoint), its initial weights
+drawn from the same seed as ours (the plugin's ``init_weights``), the worktree's plugin and code
+on its path. What still differs is named in each row (``"differences"``) and in docs/lerobot.md.
+``--summary`` prints the fair rows per seed and pooled (the test written in docs/lerobot.md)::
+
+    python studies/issue27_equivalence.py 10 1000 S --fair      # the stored fair rows: S = 0, 1, 2
+    python studies/issue27_equivalence.py --summary
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -33,6 +45,20 @@ WORK = ROOT / "runs" / "issue27"
 OUT = ROOT / "docs" / "results" / "issue27-equivalence.jsonl"
 
 
+PLUGIN = ROOT / "lerobot_plugins" / "lerobot_policy_bilateral"
+#: Our options that turn off what LeRobot's loop has not: the last step's weights, a constant
+#: rate, no input noise (``--recipe fair``).
+FAIR_OURS = ("--select-by", "last", "--lr-final-ratio", "1", "--input-noise", "0")
+FAIR_DIFFERENCES = (
+    "same: data (our 12 training episodes of 15), model and sizes, initial weights (init_weights from "
+    "the seed), AdamW 1e-3 wd 1e-4, clip 1, constant lr, batch 128, steps, no input noise, last step's "
+    "weights; still different: the order of the windows (our generator's torch.randint with "
+    "replacement vs LeRobot's shuffled sampler, without replacement per epoch) and the dropout draws, "
+    "LeRobot's extra windows whose chunk runs past an episode's end (padded, masked), normalisation "
+    "from meta/stats.json of all 15 episodes at 1 kHz (ours: the 12 training episodes)"
+)
+
+
 def _run(cmd: list[str], env=None) -> float:
     t = time.perf_counter()
     r = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -41,8 +67,44 @@ def _run(cmd: list[str], env=None) -> float:
     return time.perf_counter() - t
 
 
+def _ours_env() -> dict[str, str]:
+    """This checkout's code in the subprocess, whatever the caller's PYTHONPATH."""
+    old = os.environ.get("PYTHONPATH")
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT / "src"), *([old] if old else [])]))
+
+
 def ours(*args: str) -> float:
-    return _run([sys.executable, "-m", "bilateral_il.cli", *args])
+    return _run([sys.executable, "-m", "bilateral_il.cli", *args], _ours_env())
+
+
+def _lerobot_env(work: Path, plugin: bool) -> dict[str, str]:
+    """LeRobot's environment; ``plugin``: this checkout's policy plugin before the installed
+    (editable) one, which may point at another checkout."""
+    env = lerobot_env(work)
+    if plugin:
+        env["PYTHONPATH"] = os.pathsep.join([str(PLUGIN), env["PYTHONPATH"]])
+    return env
+
+
+def _imported_from(env: dict[str, str]) -> dict[str, str]:
+    """Where LeRobot's python imports our code and plugin from (recorded in the row)."""
+    code = (
+        "import bilateral_il, lerobot_policy_bilateral as p\nprint(bilateral_il.__file__)\nprint(p.__file__)"
+    )
+    r = subprocess.run([str(VENV_BIN / "python"), "-c", code], capture_output=True, text=True, env=env)
+    if r.returncode:
+        raise SystemExit(f"LeRobot's python cannot import our plugin:\n{r.stderr[-2000:]}")
+    a, b = r.stdout.split()[-2:]
+    for f in (a, b):
+        if not Path(f).resolve().is_relative_to(ROOT.resolve()):
+            raise SystemExit(f"LeRobot's python imports {f}, not this checkout's ({ROOT})")
+    return {"bilateral_il": a, "lerobot_policy_bilateral": b}
+
+
+def _train_episodes(run: Path) -> list[int]:
+    """The episodes our training of ``run`` trained on (its checkpoint's config)."""
+    cfg = json.loads((run / "checkpoint" / "config.json").read_text())
+    return [int(i) for i in cfg["dataset"]["train_episodes"]]
 
 
 def tally(eval_dir: Path) -> dict:
@@ -57,51 +119,81 @@ def tally(eval_dir: Path) -> dict:
     return out
 
 
-def main(seeds: int = 10, steps: int = 3000, seed: int = 0) -> dict:
+def _rel(args: list[str]) -> str:
+    """A command as one line, paths relative to the checkout."""
+    return " ".join(a.replace(str(ROOT) + "/", "") for a in args)
+
+
+def main(seeds: int = 10, steps: int = 3000, seed: int = 0, fair: bool = False) -> dict:
     started = time.time()
     WORK.mkdir(parents=True, exist_ok=True)
     data = WORK / "data"
     if not data.is_dir():
         ours("collect", "--out", str(data), "--no-progress")
+    work = WORK / f"fair-seed{seed}" if fair else WORK
+    work.mkdir(parents=True, exist_ok=True)
     times = {}
-    times["ours_train_s"] = ours("train", "--data", str(data), "--model", "act", "--select-by", "val",
-                                 "--seed", str(seed), "--epochs", str(steps // 50),
-                                 "--out", str(WORK / "ours-act"), "--overwrite", "--no-progress")  # fmt: skip
-    lt = WORK / "lerobot-act"
+    run_dir = work / "ours-act"
+    ours_cmd = ["train", "--data", str(data), "--model", "act",
+                *(FAIR_OURS if fair else ("--select-by", "val")),
+                "--seed", str(seed), "--epochs", str(steps // 50),
+                "--out", str(run_dir), "--overwrite", "--no-progress"]  # fmt: skip
+    times["ours_train_s"] = ours(*ours_cmd)
+    lt = work / "lerobot-act"
     if lt.exists():
         import shutil
 
         shutil.rmtree(lt)
-    times["lerobot_train_s"] = _run([str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral_act",
-                                     f"--policy.references_from={data}", "--policy.device=cpu",
-                                     "--policy.push_to_hub=false", "--dataset.repo_id=local/data",
-                                     f"--dataset.root={data}", f"--output_dir={lt}", f"--steps={steps}",
-                                     "--batch_size=128", f"--save_freq={steps}", "--log_freq=500",
-                                     "--eval_freq=0", "--wandb.enable=false", "--num_workers=0",
-                                     f"--seed={seed}"],
-                                    lerobot_env(WORK))  # fmt: skip
+    env = _lerobot_env(work, plugin=fair)
+    imported = _imported_from(env) if fair else None
+    episodes = _train_episodes(run_dir) if fair else None
+    lerobot_cmd = [str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral_act",
+                   f"--policy.references_from={data}", "--policy.device=cpu",
+                   "--policy.push_to_hub=false", "--dataset.repo_id=local/data",
+                   f"--dataset.root={data}", f"--output_dir={lt}", f"--steps={steps}",
+                   "--batch_size=128", f"--save_freq={steps}", "--log_freq=500",
+                   "--eval_freq=0", "--wandb.enable=false", "--num_workers=0",
+                   f"--seed={seed}"]  # fmt: skip
+    if fair:
+        lerobot_cmd.append("--dataset.episodes=[" + ",".join(map(str, episodes)) + "]")
+    times["lerobot_train_s"] = _run(lerobot_cmd, env)
     result = {}
+    eval_cmds = {}
     for name, model in (
-        ("ours", WORK / "ours-act"),
+        ("ours", run_dir),
         ("lerobot", lt / "checkpoints" / "last" / "pretrained_model"),
     ):
-        ev = WORK / f"eval-{name}"
-        times[f"evaluate_{name}_s"] = ours("evaluate", "--model", str(model), "--seeds", str(seeds),
-                                           "--no-diagnostics", "--out", str(ev), "--overwrite",
-                                           "--no-progress")  # fmt: skip
+        ev = work / f"eval-{name}"
+        eval_cmd = ["evaluate", "--model", str(model), "--protocol", "dev", "--seeds", str(seeds),
+                    "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
+        times[f"evaluate_{name}_s"] = ours(*eval_cmd)
+        eval_cmds[name] = "bilateral-il " + _rel(eval_cmd)
         result[name] = tally(ev)
     overlap = {c: not (result["ours"][c]["interval_95"][1] < result["lerobot"][c]["interval_95"][0]
                        or result["lerobot"][c]["interval_95"][1] < result["ours"][c]["interval_95"][0])
                for c in ("conv", "fb")}  # fmt: skip
+    evaluate = f"bilateral-il evaluate --protocol dev --seeds {seeds}"
+    if fair:
+        what = (f"ACT (defaults), seed {seed}, {steps} steps x 128, one recipe: bilateral-il train "
+                f"{' '.join(FAIR_OURS)} vs lerobot-train --policy.type=bilateral_act "
+                f"--dataset.episodes=<our training episodes>; {evaluate}")  # fmt: skip
+    else:
+        what = (f"ACT (defaults), seed {seed}, {steps} steps x 128: bilateral-il train --select-by val vs "
+                f"lerobot-train --policy.type=bilateral_act; {evaluate}")  # fmt: skip
     row = {
         "seed": seed,
-        "what": f"ACT (defaults), seed {seed}, {steps} steps x 128: bilateral-il train --select-by val vs "
-        f"lerobot-train --policy.type=bilateral_act; bilateral-il evaluate --protocol dev --seeds {seeds}",
+        **({"recipe": "fair"} if fair else {}),
+        "what": what,
         "strict_dev": result,
         "intervals_overlap": overlap,
         "times_s": {k: round(v, 1) for k, v in times.items()},
-        "differences": "ours: input noise 0.05, cosine lr to 5 %, lowest-validation-loss weights (1 held-out "
-        "episode per height); LeRobot's loop: constant lr, last step's weights, all 15 episodes",
+        "differences": FAIR_DIFFERENCES if fair else "ours: input noise 0.05, cosine lr to 5 %, "
+        "lowest-validation-loss weights (1 held-out episode per height); LeRobot's loop: constant lr, "
+        "last step's weights, all 15 episodes",
+        "commands": {"ours_train": "bilateral-il " + _rel(ours_cmd), "lerobot_train": _rel(lerobot_cmd),
+                     **{f"evaluate_{k}": v for k, v in eval_cmds.items()}},
+        **({"train_episodes": episodes, "imported_from": {k: _rel([v]) for k, v in imported.items()}}
+           if fair else {}),
         "provenance": provenance(["python", "studies/issue27_equivalence.py", *sys.argv[1:]], started),
     }  # fmt: skip
     with OUT.open("a") as f:  # one row per training seed
@@ -109,11 +201,68 @@ def main(seeds: int = 10, steps: int = 3000, seed: int = 0) -> dict:
     return row
 
 
+def two_proportion_p(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Two-sided p of Fisher's exact test for k1/n1 against k2/n2 (the hypergeometric tails)."""
+    from math import comb
+
+    k, n = k1 + k2, n1 + n2
+
+    def pmf(a: int) -> float:
+        return comb(n1, a) * comb(n2, k - a) / comb(n, k)
+
+    p0 = pmf(k1)
+    lo, hi = max(0, k - n2), min(k, n1)
+    return min(1.0, sum(pmf(a) for a in range(lo, hi + 1) if pmf(a) <= p0 * (1 + 1e-9)))
+
+
+def summary(rows: list[dict]) -> dict:
+    """The fair rows (latest per seed) per seed and pooled; the test of docs/lerobot.md: per
+    command, each trainer's pooled strict rate inside the other's pooled 95 % Wilson interval."""
+    latest = {}
+    for r in rows:
+        if r.get("recipe") == "fair":
+            latest[r["seed"]] = r
+    out = {"seeds": sorted(latest), "per_seed": {}, "pooled": {}, "met": {}}
+    for s in sorted(latest):
+        d = latest[s]["strict_dev"]
+        out["per_seed"][s] = {c: {t: f"{d[t][c]['strict']}/{d[t][c]['runs']}" for t in ("ours", "lerobot")}
+                              for c in ("conv", "fb")}  # fmt: skip
+    for c in ("conv", "fb"):
+        pooled = {}
+        for t in ("ours", "lerobot"):
+            k = sum(latest[s]["strict_dev"][t][c]["strict"] for s in latest)
+            n = sum(latest[s]["strict_dev"][t][c]["runs"] for s in latest)
+            loose = sum(latest[s]["strict_dev"][t][c]["loose"] for s in latest)
+            lo, hi = wilson_interval(k, n) if n else (0.0, 1.0)
+            pooled[t] = {"strict": k, "runs": n, "rate": round(k / n, 3) if n else None,
+                         "interval_95": [round(lo, 3), round(hi, 3)], "loose": loose}  # fmt: skip
+        a, b = pooled["ours"], pooled["lerobot"]
+        ra, rb = a["strict"] / max(1, a["runs"]), b["strict"] / max(1, b["runs"])
+        inside = (
+            b["interval_95"][0] <= ra <= b["interval_95"][1]
+            and a["interval_95"][0] <= rb <= a["interval_95"][1]
+        )
+        pooled["fisher_p"] = round(two_proportion_p(a["strict"], a["runs"], b["strict"], b["runs"]), 4)
+        out["pooled"][c] = pooled
+        out["met"][c] = inside
+    out["goal_met"] = bool(latest) and all(out["met"].values())
+    return out
+
+
 if __name__ == "__main__":
-    a = sys.argv[1:]
+    a = [x for x in sys.argv[1:] if not x.startswith("--")]
+    if "--summary" in sys.argv[1:]:
+        rows = [json.loads(x) for x in OUT.read_text().splitlines() if x.strip()]
+        print(json.dumps(summary(rows), indent=1))
+        raise SystemExit(0)
     print(
         json.dumps(
-            main(int(a[0]) if a else 10, int(a[1]) if len(a) > 1 else 3000, int(a[2]) if len(a) > 2 else 0),
+            main(
+                int(a[0]) if a else 10,
+                int(a[1]) if len(a) > 1 else 3000,
+                int(a[2]) if len(a) > 2 else 0,
+                fair="--fair" in sys.argv[1:],
+            ),
             indent=1,
         )
     )

@@ -28,15 +28,20 @@ class OurModelPolicy:
     """Mixin before ``PreTrainedPolicy``: ``self.model`` is one of our models (normalisation inside)."""
 
     def setup(self, config, model, dataset_stats=None, dataset_meta=None) -> None:
-        """Check the dataset's fps, take its statistics (a fresh policy; from_pretrained: the
-        buffers), keep the references; ``config`` has ``dataset_fps`` and ``references_from``."""
+        """Check the dataset's fps, draw the initial weights from the training's seed and take the
+        dataset's statistics (a fresh policy; from_pretrained: its weights and buffers), keep the
+        references; ``config`` has ``dataset_fps`` and ``references_from``."""
         config.validate_features()
         if dataset_meta is not None and int(dataset_meta.fps) != config.dataset_fps:
             fps = dataset_meta.fps
             raise ValueError(f"the dataset is at {fps} fps but --policy.dataset_fps is {config.dataset_fps}; "
                              f"pass --policy.dataset_fps={fps}")  # fmt: skip
         self.model = model
-        if dataset_stats is not None:
+        if dataset_stats is not None:  # a fresh policy to train (from_pretrained then loads its weights)
+            # The initial weights as ``bilateral-il train --seed S`` draws them: our init_weights from a
+            # generator seeded with lerobot-train's --seed (set_seed: torch.manual_seed), not the
+            # model's fixed seed-0 draw nor torch's default init (docs/lerobot.md).
+            self.model.init_weights(torch.Generator().manual_seed(torch.initial_seed()))
             self.model.set_normalization(norm_from_lerobot_stats(dataset_stats))
         if config.references_from and not config.references_json:
             config.references_json = references_json(config.references_from)

@@ -30,6 +30,7 @@ ACT_FIELDS = {
     "period_ms": "stride",
     "batch_size": "batch_size",
     "steps_per_epoch": "steps_per_epoch",
+    "lr_final_ratio": "lr_final_ratio",
 }
 
 
@@ -116,6 +117,9 @@ def add_act_arguments(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--steps-per-epoch", type=Number(int, low=1, high=1_000_000), default=None,
                    help=f"Adam steps per epoch (default {_ACT.steps_per_epoch})")  # fmt: skip
+    g.add_argument("--lr-final-ratio", type=Number(float, low=0.0, high=1.0), default=None,
+                   help="the cosine schedule ends at lr x this (1 = a constant rate, as lerobot-train; "
+                   f"default {_ACT.lr_final_ratio})")  # fmt: skip
 
 
 def check_act_options(args: argparse.Namespace, given: frozenset[str]) -> None:
@@ -143,6 +147,8 @@ def act_config_from_args(args: argparse.Namespace) -> ACTTrainConfig:
         fields["input_noise_std"] = args.input_noise
     if getattr(args, "ema_decay", None) is not None:
         fields["ema_decay"] = args.ema_decay
+    if getattr(args, "select_by", None) == "last":
+        fields["select"] = "last"
     return ACTTrainConfig(seed=args.seed, device=args.device, progress=not args.no_progress, **fields)
 
 

@@ -118,11 +118,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--select-by",
-        choices=["auto", "val", "dev"],
+        choices=["auto", "val", "dev", "last"],
         default="auto",
         help="dev: race the lowest-validation-loss weights and --select-snapshots snapshots by the "
         "closed-loop dev score (docs/training.md); val: keep the lowest-validation-loss weights "
-        "(the quick path); auto (default): dev when the demonstrations have ground truth, else val",
+        "(the quick path); last: keep the last epoch's weights (no selection, as lerobot-train; "
+        "docs/lerobot.md); auto (default): dev when the demonstrations have ground truth, else val",
     )
     p.add_argument(
         "--select-snapshots",
@@ -197,6 +198,7 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig | ACTTrainConfig:
         rollout_steps=args.rollout_steps,
         progress=not args.no_progress,
         **({} if args.ema_decay is None else {"ema_decay": args.ema_decay}),
+        **({"select": "last"} if args.select_by == "last" else {}),
     )
 
 
