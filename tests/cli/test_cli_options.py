@@ -66,6 +66,7 @@ EXPECTED = {
     ("train", "--period-ms"): (int, lambda v: 10 <= v <= 20),  # then 10 or 20 (ACTTrainConfig)
     ("train", "--batch-size"): (int, lambda v: 1 <= v <= 65536),
     ("train", "--steps-per-epoch"): (int, lambda v: 1 <= v <= 1_000_000),
+    ("train", "--lr-final-ratio"): (float, lambda v: 0 <= v <= 1),
     ("run", "--duration-s"): (float, DURATION),
     ("run", "--seed"): (int, NONNEG),
     ("run", "--trials"): (int, TRIALS),

@@ -9,6 +9,9 @@ ROOT = Path(__file__).resolve().parents[2]
 #: ``.venv-lerobot-act`` (``make lerobot-act``, built by ``make test``): LeRobot 0.4.4 and our plugins.
 VENV_BIN = ROOT / ".venv-lerobot-act" / "bin"
 STANDINS = ROOT / "tests" / "policies" / "lerobot_act_standins"
+#: This checkout's plugins, put before the installed (editable) ones, which may point at another
+#: checkout (a git worktree shares the venvs of the checkout that built them).
+PLUGINS = sorted(str(p) for p in (ROOT / "lerobot_plugins").glob("lerobot_*") if p.is_dir())
 
 
 def lerobot_env(tmp_path: Path) -> dict[str, str]:
@@ -16,7 +19,7 @@ def lerobot_env(tmp_path: Path) -> dict[str, str]:
     hf = tmp_path / "hf"
     return dict(
         os.environ,
-        PYTHONPATH=f"{ROOT / 'src'}{os.pathsep}{STANDINS}",
+        PYTHONPATH=os.pathsep.join([*PLUGINS, str(ROOT / "src"), str(STANDINS)]),
         HF_HOME=str(hf),
         HF_LEROBOT_HOME=str(hf / "lerobot"),
         HF_LEROBOT_CALIBRATION=str(hf / "calibration"),

@@ -1,8 +1,8 @@
 """The ``bilateral`` LeRobot policy and our runtime Policy are the same model both ways: a checkpoint of
 ours exported (``export-lerobot``) loads in LeRobot, one LeRobot saves loads in ours, and in both the
 actions LeRobot's ``select_action`` gives equal our ``Policy.step``'s M̂ step by step (SM2SM fed its
-own M̂, S2SM, our ACT as ``bilateral_act``, whose loss also trains). Runs in ``.venv-lerobot-act``
-(``make lerobot-act``)."""
+own M̂, S2SM, our ACT as ``bilateral_act``, whose loss also trains), and a fresh policy starts from the
+weights our trainer draws for the same seed. Runs in ``.venv-lerobot-act`` (``make lerobot-act``)."""
 
 from __future__ import annotations
 
@@ -95,6 +95,24 @@ ap.save_pretrained(tmp / "lerobot-act")
 ours = load_policy(tmp / "lerobot-act")
 assert ours.kind == "act" and ours.period_steps == 20 and ours.chunk_size == 3
 same_actions(BilateralACTPolicy.from_pretrained(str(tmp / "lerobot-act")), ours)
+# a fresh policy starts from the weights our trainer draws for the same seed (lerobot-train's --seed:
+# set_seed -> torch.manual_seed), ACT and LSTM alike
+from dataclasses import asdict
+from bilateral_il.policies.lerobot_bilateral import act_model, build_model
+firsts = []
+for seed in (0, 3):
+    torch.manual_seed(seed)
+    fresh = BilateralACTPolicy(acfg, dataset_stats=stats)
+    mine = act_model(asdict(acfg), 20)
+    mine.init_weights(torch.Generator().manual_seed(seed))
+    assert all(torch.equal(a, b) for a, b in zip(fresh.model.parameters(), mine.parameters(), strict=True))
+    firsts.append(next(fresh.model.parameters()).detach().clone())
+    torch.manual_seed(seed)
+    fresh = BilateralPolicy(cfg, dataset_stats=stats)
+    mine = build_model(cfg.model, cfg.hidden_size, cfg.num_layers, cfg.autoregression, cfg.lower)
+    mine.init_weights(torch.Generator().manual_seed(seed))
+    assert all(torch.equal(a, b) for a, b in zip(fresh.model.parameters(), mine.parameters(), strict=True))
+assert not torch.equal(*firsts)
 print("ok")
 """
 

@@ -1,0 +1,65 @@
+"""studies/issue27_equivalence.py's fair recipe without its trainings (those take ~20 min a seed):
+our options turn off what LeRobot's loop has not, and ``--summary`` pools the fair rows as the test
+written in docs/lerobot.md says (each trainer's pooled rate inside the other's 95 % interval)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture
+def study(monkeypatch):
+    monkeypatch.setattr(sys, "path", [str(ROOT / "studies"), *sys.path])
+    sys.modules.pop("issue27_equivalence", None)
+    import issue27_equivalence
+
+    yield issue27_equivalence
+    sys.modules.pop("issue27_equivalence", None)
+
+
+def test_the_fair_options_give_lerobots_recipe(study) -> None:
+    from bilateral_il import cli
+    from bilateral_il.commands._train_act import act_config_from_args
+
+    args = cli.build_parser().parse_args(["train", "--data", "d", "--out", "o", "--model", "act",
+                                          *study.FAIR_OURS, "--epochs", "20"])  # fmt: skip
+    cfg = act_config_from_args(args)
+    assert (cfg.select, cfg.lr_final_ratio, cfg.input_noise_std) == ("last", 1.0, 0.0)
+    assert (cfg.lr, cfg.weight_decay, cfg.grad_clip, cfg.batch_size) == (1e-3, 1e-4, 1.0, 128)
+    assert cfg.epochs * cfg.steps_per_epoch == 1000
+
+
+def _row(seed: int, ours: tuple[int, int], lerobot: tuple[int, int], recipe: str | None = "fair") -> dict:
+    def part(k: int) -> dict:
+        return {"strict": k, "runs": 30, "loose": k}
+
+    d = {"ours": {"conv": part(ours[0]), "fb": part(ours[1])},
+         "lerobot": {"conv": part(lerobot[0]), "fb": part(lerobot[1])}}  # fmt: skip
+    return {"seed": seed, "strict_dev": d, **({"recipe": recipe} if recipe else {})}
+
+
+def test_summary_pools_the_latest_fair_row_per_seed(study) -> None:
+    rows = [_row(0, (30, 30), (0, 0), recipe=None),  # a row of the trainers as they are: left out
+            _row(0, (1, 1), (1, 1)), _row(0, (20, 25), (18, 24)),  # seed 0 again: the latest counts
+            _row(1, (10, 12), (14, 10)), _row(2, (25, 28), (20, 26))]  # fmt: skip
+    out = study.summary(rows)
+    assert out["seeds"] == [0, 1, 2] and out["per_seed"][0]["conv"] == {"ours": "20/30", "lerobot": "18/30"}
+    conv = out["pooled"]["conv"]
+    assert (conv["ours"]["strict"], conv["lerobot"]["strict"], conv["ours"]["runs"]) == (55, 52, 90)
+    assert out["met"] == {"conv": True, "fb": True} and out["goal_met"]
+    far = study.summary([_row(0, (30, 30), (5, 28))])
+    assert far["met"] == {"conv": False, "fb": True} and not far["goal_met"]
+    assert far["pooled"]["conv"]["fisher_p"] < 1e-6 and far["pooled"]["fb"]["fisher_p"] > 0.4
+
+
+def test_fishers_exact_test() -> None:
+    sys.path.insert(0, str(ROOT / "studies"))
+    from issue27_equivalence import two_proportion_p
+
+    assert two_proportion_p(1, 10, 11, 14) == pytest.approx(0.002759, abs=2e-6)  # [[1, 9], [11, 3]]
+    assert two_proportion_p(5, 10, 5, 10) == pytest.approx(1.0)
