@@ -52,7 +52,7 @@ def test_summary_pools_the_latest_fair_row_per_seed(study) -> None:
     conv = out["pooled"]["conv"]
     assert (conv["ours"]["strict"], conv["lerobot"]["strict"], conv["ours"]["runs"]) == (55, 52, 90)
     assert out["met"] == {"conv": True, "fb": True} and out["goal_met"]
-    far = study.summary([_row(0, (30, 30), (5, 28))])
+    far = study.summary([_row(0, (30, 27), (5, 28))])
     assert far["met"] == {"conv": False, "fb": True} and not far["goal_met"]
     assert far["pooled"]["conv"]["fisher_p"] < 1e-6 and far["pooled"]["fb"]["fisher_p"] > 0.4
 
