@@ -37,6 +37,15 @@ ROWS = Path(_SMOKE) if _SMOKE else ROOT / "studies"
 RUN_S = float(os.environ.get("BILATERAL_IL_STUDY_RUN_S", "13.0"))
 
 
+def study_cli(table) -> dict[str, str] | None:
+    """A study script's command line: ``--table`` prints ``table()`` and gives None, else the
+    ``key=value`` arguments as a dict."""
+    if sys.argv[1:] == ["--table"]:
+        print(table())
+        return None
+    return dict(a.split("=", 1) for a in sys.argv[1:])
+
+
 def parse(v: str):
     for f in (int, float):
         try:

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import OUT, ROWS, dev_score  # noqa: E402
+from harness import OUT, ROWS, dev_score, study_cli  # noqa: E402
 
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
 from bilateral_il.policies.policy import load_policy  # noqa: E402
@@ -74,10 +74,9 @@ def table(log: Path = LOG) -> str:
 
 def main() -> None:
     t_all = time.time()
-    if sys.argv[1:] == ["--table"]:
-        print(table())
+    kv = study_cli(table)
+    if kv is None:
         return
-    kv = dict(a.split("=", 1) for a in sys.argv[1:])
     seeds = [int(s) for s in kv.pop("seeds", "0,1,2,3,4").split(",")]
     sizes = [int(s) for s in kv.pop("k", "1,2,3,5").split(",")]
     runs = int(kv.pop("runs", "4"))
