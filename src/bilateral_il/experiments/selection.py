@@ -9,7 +9,8 @@ and every snapshot of every seed, autonomously on the **dev** protocol's heights
 selection seeds (:data:`SELECT_SEED0` onwards: dev heights, seeds that neither the dev report
 nor the test protocol uses), scores each with :func:`~bilateral_il.evaluation.scores.dev_score`
 (strict successes first, fidelity as the tie-break) and keeps the best. Every family (S2M,
-SM2SM, S2SM, ACT) gets the same selection, so they are compared after an equal search.
+SM2SM, S2SM, ACT) gets the same selection, so they are compared after an equal search;
+LeRobot's ACT too (``training/lerobot_act.py``'s ``fit_lerobot_act`` as ``train_fn``).
 """
 
 from __future__ import annotations
@@ -260,10 +261,14 @@ def select_among(run_dirs: Sequence[str | Path], out_dir: str | Path, selection:
     The winning run's checkpoint config (dataset, references, normalisation, training seed)
     goes with the chosen weights; ``config.json`` gains ``"selection"``: the settings, every
     candidate's score and the chosen one. Ties go to the earlier candidate (a run's val-best
-    weights first, the first run first).
+    weights first, the first run first). A LeRobot ACT run (``training/lerobot_act.py``) races
+    the same way; its winner is copied in its own layout (``lerobot/`` + ``bilateral_il.json``,
+    which gains the ``"selection"``).
     """
     from bilateral_il.io import atomic_dir, write_json_atomic
     from bilateral_il.policies.checkpoint import RUN_CHECKPOINT_DIR, WEIGHTS_FILE
+    from bilateral_il.policies.lerobot_act import LEROBOT_DIR
+    from bilateral_il.policies.lerobot_act import META_FILE as LEROBOT_META
 
     dirs = [Path(d) for d in run_dirs]
     out_dir = Path(out_dir)
@@ -280,7 +285,12 @@ def select_among(run_dirs: Sequence[str | Path], out_dir: str | Path, selection:
     best, scored = race([(label, pol) for label, _, pol in cands], selection, refs)
     label, path, _ = cands[best]
     win_dir = owner[best]
-    config = json.loads((win_dir / RUN_CHECKPOINT_DIR / "config.json").read_text())
+    # LeRobot's ACT (policies/lerobot_act.py): LeRobot's own folder + our META_FILE instead of
+    # model.safetensors + config.json; the same record, copied in its own layout
+    lerobot = (win_dir / RUN_CHECKPOINT_DIR / LEROBOT_META).is_file()
+    config = json.loads(
+        (win_dir / RUN_CHECKPOINT_DIR / (LEROBOT_META if lerobot else "config.json")).read_text()
+    )
     config["selection"] = {
         "rule": "closed-loop dev score, successive halving",
         "settings": selection.to_dict(),
@@ -294,8 +304,12 @@ def select_among(run_dirs: Sequence[str | Path], out_dir: str | Path, selection:
         config["results"]["selected_epoch"] = int(epoch_label.split("_")[1])
     ckpt = out_dir / RUN_CHECKPOINT_DIR
     with atomic_dir(ckpt) as tmp:
-        shutil.copyfile(path / WEIGHTS_FILE, tmp / WEIGHTS_FILE)
-        write_json_atomic(tmp / "config.json", config)
+        if lerobot:
+            shutil.copytree(path / LEROBOT_DIR, tmp / LEROBOT_DIR)
+            write_json_atomic(tmp / LEROBOT_META, config)
+        else:
+            shutil.copyfile(path / WEIGHTS_FILE, tmp / WEIGHTS_FILE)
+            write_json_atomic(tmp / "config.json", config)
     return config["selection"]
 
 

@@ -80,6 +80,21 @@ class LeRobotACTPolicy:
 
         return references_of(self.checkpoint_config)
 
+    def set_execution(self, temporal_ensemble_coeff: float | None, n_action_steps: int = 1) -> None:
+        """Switch LeRobot's run-time chunk combination (no retraining): its temporal ensembler
+        with weight ``temporal_ensemble_coeff`` (``n_action_steps`` 1), or with None its action
+        queue of ``n_action_steps`` (1 … chunk_size) actions per query. Takes effect at ``reset``."""
+        from lerobot.policies.act.modeling_act import ACTTemporalEnsembler
+
+        c = self.policy.config
+        if temporal_ensemble_coeff is not None:
+            require(n_action_steps == 1, "LeRobot's temporal ensembling runs with n_action_steps 1")
+            self.policy.temporal_ensembler = ACTTemporalEnsembler(temporal_ensemble_coeff, c.chunk_size)
+        require(1 <= n_action_steps <= c.chunk_size, f"n_action_steps must be in 1 … {c.chunk_size}")
+        c.temporal_ensemble_coeff = temporal_ensemble_coeff
+        c.n_action_steps = n_action_steps
+        self._batch = 0
+
     def reset(self, batch_size: int) -> None:
         require(batch_size >= 1, f"batch_size must be >= 1, got {batch_size}")
         self.policy.reset()

@@ -11,10 +11,20 @@ training split), mini-batches and budget (steps, batch, lr) are ours, equal to o
 (:class:`~bilateral_il.training.act_trainer.ACTTrainConfig`), so the two differ in the
 model only. LeRobot's default size (512 wide, chunk 100) cannot train on 2 CPU cores in 5
 minutes; the sizes here are our ACT's.
+
+As our ACT (issue 24, item 3), optionally: Gaussian noise of std ``input_noise_std`` on the
+normalised observation, drawn from the run's own generator (the one of the mini-batches);
+``select="val"``: validate every epoch on the held-out episodes and keep the
+lowest-validation-loss weights; ``snapshot_every``: a complete checkpoint
+``snapshots/epoch_NNNN/`` (LeRobot's folder + ``bilateral_il.json``) every that many epochs,
+the candidates :func:`~bilateral_il.experiments.selection.select_among` races.
+``input_noise_std=0, select="last", snapshot_every=0`` is the loop as it was before (the
+stored rows of the issue-18 baseline).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -30,6 +40,7 @@ from bilateral_il.errors import require
 from bilateral_il.io import atomic_dir, write_json_atomic, write_marker
 from bilateral_il.policies.lerobot_act import ENV_STATE, FORMAT, LEROBOT_DIR, META_FILE, import_lerobot_act
 from bilateral_il.signals import STATE_DIM, TAU
+from bilateral_il.training.loop import SNAPSHOT_DIR, TrainResult
 from bilateral_il.training.sequences import make_sequences, split_episodes, stack_sequences
 from bilateral_il.training.trainer import dataset_fingerprint, demonstration_references, task_block
 
@@ -63,11 +74,41 @@ class LeRobotACTTrainConfig:
     val_per_height: int = 1
     val_fraction: float = 0.2
     std_floor: float = 1e-3
+    input_noise_std: float = 0.0
+    """Std of Gaussian noise on the normalised observation in training (0 = off; our ACT: 0.05)."""
+    select: str = "last"
+    """"last" (the last step's weights) or "val" (validate every epoch, keep the lowest
+    validation loss's weights, as our ACT)."""
+    snapshot_every: int = 0
+    """Also write ``snapshots/epoch_NNNN/`` every this many epochs (0 = off): the candidates of
+    closed-loop selection (:func:`~bilateral_il.experiments.selection.train_selected`)."""
+
+    def __post_init__(self) -> None:
+        require(self.select in ("val", "last"), f"select must be 'val' or 'last', got {self.select!r}")
+        for name in ("input_noise_std", "snapshot_every"):
+            v = getattr(self, name)
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+            require(ok, f"{name} must be >= 0, got {v!r}")
+        require(float(self.snapshot_every).is_integer(), f"snapshot_every must be an integer, "
+                f"got {self.snapshot_every!r}")  # fmt: skip
+        for name in ("epochs", "steps_per_epoch", "batch_size", "chunk_size"):
+            v = getattr(self, name)
+            require(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{name} must be >= 1, got {v!r}"
+            )
+
+    @property
+    def max_epochs(self) -> int:
+        """The epochs (what :func:`~bilateral_il.experiments.selection.train_selected` spreads
+        the snapshots over)."""
+        return self.epochs
 
 
-def _val_losses(policy, cfg: LeRobotACTTrainConfig, episodes, ids, stats) -> dict[str, float]:
-    """L1 over the chunk and its first step on the validation windows (z = 0), in LeRobot's
-    normalised action units, and the same for holding the current state (S, and M = [θ, ω, −τ]_s)."""
+def _val_data(
+    cfg: LeRobotACTTrainConfig, episodes, ids, stats
+) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """The validation windows (at most 2048, evenly spaced): normalised observations, target
+    chunks and the "hold the current state" guess, in LeRobot's normalised action units."""
     obs_mean, obs_std, act_mean, act_std = stats
     seqs = [q for q in make_sequences(episodes, cfg.stride) if q.episode_index in set(ids)]
     s, m, mask = stack_sequences(seqs)
@@ -84,10 +125,18 @@ def _val_losses(policy, cfg: LeRobotACTTrainConfig, episodes, ids, stats) -> dic
     cur = s[rows, ts]
     hold = (np.concatenate([cur, cur * mirror], axis=-1) - act_mean) / act_std
     obs = torch.as_tensor((cur - obs_mean) / obs_std, dtype=torch.float32)
+    return obs, target, hold
+
+
+def _val_losses(policy, data: tuple[torch.Tensor, np.ndarray, np.ndarray]) -> dict[str, float]:
+    """L1 over the chunk and its first step on the validation windows (z = 0, no dropout), and
+    the same for holding the current state (S, and M = [θ, ω, −τ]_s). Draws no random numbers."""
+    obs, target, hold = data
+    was_training = policy.training
     policy.eval()
     with torch.no_grad():
         pred = policy.model({"observation.state": obs, ENV_STATE: obs})[0].numpy()  # (W, k, 18), z = 0
-    policy.train()
+    policy.train(was_training)
     l1 = lambda a: float(np.abs(a - target).mean())  # noqa: E731
     l1_first = lambda a: float(np.abs(a[:, :1] - target[:, :1]).mean())  # noqa: E731
     hold_k = np.broadcast_to(hold[:, None], target.shape)
@@ -95,9 +144,23 @@ def _val_losses(policy, cfg: LeRobotACTTrainConfig, episodes, ids, stats) -> dic
             "trivial_val_loss_one_step": l1_first(hold_k)}  # fmt: skip
 
 
+def _save(policy, meta: dict[str, Any], folder: Path) -> None:
+    """LeRobot's ``save_pretrained`` folder and our ``bilateral_il.json``, atomically."""
+    with atomic_dir(folder) as tmp:
+        policy.save_pretrained(str(tmp / LEROBOT_DIR))
+        write_json_atomic(tmp / META_FILE, meta)
+
+
 def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_dir: str | os.PathLike[str],
                       progress: bool = False) -> dict[str, Any]:  # fmt: skip
-    """Train and write ``out_dir/checkpoint/`` (atomically); returns the training record."""
+    """Train and write ``out_dir/checkpoint/`` (atomically); returns the training record.
+
+    With ``select="val"`` the checkpoint holds the lowest-validation-loss epoch's weights
+    (``record["best_epoch"]``; ``record["val_per_epoch"]`` has every epoch's validation loss);
+    with ``snapshot_every`` the snapshots go to ``out_dir/snapshots/epoch_NNNN/``, each a
+    complete checkpoint (``load_policy`` opens it). Neither validation nor snapshots draw
+    random numbers, so they leave the weights as they are.
+    """
     ACTConfig, ACTPolicy, PolicyFeature, FeatureType = import_lerobot_act()  # noqa: N806
     out = Path(out_dir)
     seqs = make_sequences(episodes, cfg.stride)
@@ -117,6 +180,31 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
     s_n = torch.as_tensor((s - obs_mean) / obs_std, dtype=torch.float32)
     y_n = torch.as_tensor((y - act_mean) / act_std, dtype=torch.float32)
     rows_t, ts_t = torch.as_tensor(rows), torch.as_tensor(ts)
+    val_data = _val_data(cfg, episodes, val_ids or train_ids, (obs_mean, obs_std, act_mean, act_std))
+    meta = {
+        "format": FORMAT,
+        "policy_period_steps": cfg.stride,
+        "training": asdict(cfg),
+        "normalization": {
+            "obs_mean": obs_mean.tolist(),
+            "obs_std": obs_std.tolist(),
+            "action_mean": act_mean.tolist(),
+            "action_std": act_std.tolist(),
+        },  # fmt: skip
+        "dataset": {
+            "fingerprint": dataset_fingerprint(episodes),
+            "train_episodes": train_ids,
+            "val_episodes": val_ids,
+        },  # fmt: skip
+        "references": demonstration_references(episodes),
+        "task": task_block(episodes),
+        "lerobot_version": __import__("lerobot").__version__
+        if hasattr(__import__("lerobot"), "__version__")
+        else None,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_marker(out, "train")
+    n = cfg.steps_per_epoch
 
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)  # LeRobot initialises from the global RNG
@@ -139,14 +227,19 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
         )
         g = torch.Generator().manual_seed(cfg.seed)
         t0 = time.perf_counter()
-        losses = []
+        losses: list[float] = []
+        val_per_epoch: list[float | None] = []
+        best: tuple[float, int, dict[str, torch.Tensor] | None] = (math.inf, 0, None)
         policy.train()
         for step in range(total):
             idx = torch.randint(len(rows_t), (cfg.batch_size,), generator=g)
             b, t = rows_t[idx], ts_t[idx]
+            obs = s_n[b, t]
+            if cfg.input_noise_std > 0:  # our ACT's input noise, from the run's own generator
+                obs = obs + cfg.input_noise_std * torch.randn(obs.shape, generator=g)
             batch = {
-                "observation.state": s_n[b, t],
-                ENV_STATE: s_n[b, t],
+                "observation.state": obs,
+                ENV_STATE: obs,
                 "action": y_n[b[:, None], t[:, None] + torch.arange(1, k + 1)],
                 "action_is_pad": torch.zeros(cfg.batch_size, k, dtype=torch.bool),
             }
@@ -157,44 +250,47 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
             opt.step()
             sched.step()
             losses.append(float(loss.detach()))
-            if progress and (step + 1) % cfg.steps_per_epoch == 0:
-                last = np.mean(losses[-cfg.steps_per_epoch :])
-                print(f"epoch {(step + 1) // cfg.steps_per_epoch}: loss {last:.4f}", flush=True)
+            if (step + 1) % n:
+                continue
+            epoch = (step + 1) // n
+            snap = bool(cfg.snapshot_every) and epoch % int(cfg.snapshot_every) == 0
+            ev = _val_losses(policy, val_data) if cfg.select == "val" or snap else None
+            val_per_epoch.append(None if ev is None else ev["val_loss"])
+            if cfg.select == "val" and ev is not None and ev["val_loss"] < best[0]:
+                best = (ev["val_loss"], epoch, copy.deepcopy(policy.state_dict()))
+            if snap and ev is not None:
+                row = {"epochs": epoch, "snapshot": True, **ev, "train_loss": float(np.mean(losses[-n:]))}
+                _save(policy, {**meta, "results": row}, out / SNAPSHOT_DIR / f"epoch_{epoch:04d}")
+            if progress:
+                vl = "" if ev is None else f", val {ev['val_loss']:.4f}"
+                print(f"epoch {epoch}: loss {np.mean(losses[-n:]):.4f}{vl}", flush=True)
         wall = time.perf_counter() - t0
-        val = _val_losses(policy, cfg, episodes, val_ids or train_ids, (obs_mean, obs_std, act_mean, act_std))
-    n = cfg.steps_per_epoch
+        best_epoch = cfg.epochs
+        if cfg.select == "val" and best[2] is not None:
+            policy.load_state_dict(best[2])
+            best_epoch = best[1]
+        val = _val_losses(policy, val_data)
     record = {**val, "train_time_s": wall, "steps": total, "final_loss": float(np.mean(losses[-n:])),
-              "first_loss": float(np.mean(losses[: cfg.steps_per_epoch])),
-              "loss_per_epoch": [float(np.mean(losses[i : i + cfg.steps_per_epoch]))
-                                 for i in range(0, total, cfg.steps_per_epoch)]}  # fmt: skip
-    meta = {
-        "format": FORMAT,
-        "policy_period_steps": cfg.stride,
-        "training": asdict(cfg),
-        "normalization": {
-            "obs_mean": obs_mean.tolist(),
-            "obs_std": obs_std.tolist(),
-            "action_mean": act_mean.tolist(),
-            "action_std": act_std.tolist(),
-        },  # fmt: skip
-        "dataset": {
-            "fingerprint": dataset_fingerprint(episodes),
-            "train_episodes": train_ids,
-            "val_episodes": val_ids,
-        },  # fmt: skip
-        "results": record,
-        "references": demonstration_references(episodes),
-        "task": task_block(episodes),
-        "lerobot_version": __import__("lerobot").__version__
-        if hasattr(__import__("lerobot"), "__version__")
-        else None,
-    }
-    out.mkdir(parents=True, exist_ok=True)
-    write_marker(out, "train")
-    with atomic_dir(out / "checkpoint") as tmp:
-        policy.save_pretrained(str(tmp / LEROBOT_DIR))
-        write_json_atomic(tmp / META_FILE, meta)
+              "first_loss": float(np.mean(losses[:n])), "best_epoch": best_epoch, "select": cfg.select,
+              "loss_per_epoch": [float(np.mean(losses[i : i + n])) for i in range(0, total, n)]}  # fmt: skip
+    if cfg.select == "val" or cfg.snapshot_every:
+        record["val_per_epoch"] = val_per_epoch
+    meta["results"] = record
+    _save(policy, meta, out / "checkpoint")
     return record
+
+
+def fit_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_dir: str | os.PathLike[str],
+                    **_: Any) -> TrainResult:  # fmt: skip
+    """:func:`train_lerobot_act` with our trainers' result (what :func:`~bilateral_il.experiments.
+    selection.train_selected` races and ``reproduce`` reports)."""
+    out = Path(out_dir)
+    rec = train_lerobot_act(cfg, episodes, out)
+    return TrainResult(best_val_loss=rec["val_loss"], trivial_val_loss=rec["trivial_val_loss"],
+                       epochs=cfg.epochs, wall_time_s=rec["train_time_s"], checkpoint_path=out / "checkpoint",
+                       best_epoch=rec["best_epoch"], best_val_loss_teacher_forced=rec["val_loss_one_step"],
+                       metrics_path=out / "checkpoint" / META_FILE, stopped_early=False,
+                       trivial_val_loss_one_step=rec["trivial_val_loss_one_step"])  # fmt: skip
 
 
 def train_lerobot_job(job: dict) -> dict:
