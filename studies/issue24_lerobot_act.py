@@ -9,13 +9,16 @@ Usage::
 
     python studies/issue24_lerobot_act.py --table    # the rows as the markdown table of docs/training.md
     python studies/issue24_lerobot_act.py NAME [key=value ...] [seeds=0,1,2] [runs=4]
-        [selectby=dev snapshots=6 select_runs=2 rounds=1] [valname=NAME_VAL] [exec=m0.1,chunk]
+        [selectby=dev snapshots=6 select_runs=2 rounds=1] [valname=NAME_VAL] [lastname=NAME_LAST]
+        [exec=m0.1,chunk]
 
 Every ``LeRobotACTTrainConfig`` field can be given as key=value. ``selectby=dev`` trains as
 ``train_selected`` does for our families (snapshots every ``epochs // snapshots`` epochs, the
 val-best weights and the snapshots raced on the selection seeds); with ``valname=`` the
 val-best checkpoint of that same training is scored too, before the race, as recipe
-``NAME_VAL`` (the race only copies weights: it is the same training). ``exec=`` also scores
+``NAME_VAL`` (the race only copies weights: it is the same training), and with
+``lastname=`` its last snapshot (the last epoch's weights: what ``select="last"`` keeps, since
+validation and snapshots draw no random numbers) as recipe ``NAME_LAST``. ``exec=`` also scores
 each checkpoint with LeRobot's run-time chunk combination switched, on the same weights:
 ``mX`` = temporal ensembling with coefficient X, ``chunk`` = its action queue of the whole
 chunk (``n_action_steps = chunk_size``), ``qN`` = a queue of N; rows ``NAME@mode``.
@@ -44,6 +47,7 @@ from bilateral_il.experiments.provenance import provenance  # noqa: E402
 from bilateral_il.experiments.selection import Selection, train_selected  # noqa: E402
 from bilateral_il.policies.policy import load_policy  # noqa: E402
 from bilateral_il.training.lerobot_act import LeRobotACTTrainConfig, fit_lerobot_act  # noqa: E402
+from bilateral_il.training.loop import SNAPSHOT_DIR  # noqa: E402
 
 LOG = ROWS / "issue24_lerobot_act.jsonl"
 
@@ -104,6 +108,7 @@ def main() -> None:
     data = Path(kv.pop("data", str(DATA)))
     selectby = kv.pop("selectby", "none")
     valname = kv.pop("valname", None)
+    lastname = kv.pop("lastname", None)
     modes = [m for m in kv.pop("exec", "").split(",") if m]
     sel_kw = {"snapshots": int(kv.pop("snapshots", 6)), "runs_per_height": int(kv.pop("select_runs", 2)),
               "rounds": int(kv.pop("rounds", 1))}  # fmt: skip
@@ -112,7 +117,7 @@ def main() -> None:
     ds = load_dataset(data)
     load0 = os.getloadavg()[0]
 
-    def score(out: Path, rname: str, seed: int, cfg, t_train: float, extra: dict) -> None:
+    def score(out: Path, rname: str, seed: int, cfg, t_train: float, extra: dict, cfg_over=None) -> None:
         for mode in [None, *modes]:
             pol = load_policy(out)
             label = _execution(pol, mode) if mode else _default_execution(cfg)
@@ -122,15 +127,17 @@ def main() -> None:
             row = {
                 "name": rname if mode is None else f"{rname}@{mode}",
                 "seed": seed,
-                "cfg": cfg_kw,
+                "cfg": {**cfg_kw, **(cfg_over or {})},
                 "execution": label,
                 "train_s": round(t_train, 1),
                 "score_s": round(time.perf_counter() - t1, 1),
                 "epochs": cfg.epochs,
-                "best_epoch": meta["results"].get("selected_epoch", meta["results"].get("best_epoch")),
+                "best_epoch": meta["results"].get(
+                    "selected_epoch", meta["results"].get("best_epoch", meta["results"].get("epochs"))
+                ),
                 "val": meta["results"]["val_loss"],
                 "trivial_val": meta["results"]["trivial_val_loss"],
-                "training": asdict(cfg),
+                "training": {**asdict(cfg), **(cfg_over or {})},
                 **extra,
                 "dev": dev,
                 "provenance": {**provenance(argv=sys.argv, started=t_all), "load_average_start": load0},
@@ -162,6 +169,10 @@ def main() -> None:
                 t_fit.append(time.perf_counter() - t0)
                 if valname:  # the val-best weights of this very training, before the race
                     score(Path(o), valname, seed, c, t_fit[0], {"selection": None, "race": None})
+                last = Path(o) / SNAPSHOT_DIR / f"epoch_{c.epochs:04d}"
+                if lastname and last.is_dir():  # its last weights: what select="last" would keep
+                    extra = {"selection": None, "race": None, "scored_from": f"{SNAPSHOT_DIR}/{last.name}"}
+                    score(last, lastname, seed, c, t_fit[0], extra, cfg_over={"select": "last"})
                 t_fit.append(time.perf_counter() - t0)
                 return res
 
