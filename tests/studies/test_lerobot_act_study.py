@@ -51,9 +51,10 @@ def test_the_lerobot_act_study_runs_in_tiny_settings(tmp_path) -> None:
 
     study("asis", *TINY)
     study("sel", *TINY, "input_noise_std=0.05", "select=val", "selectby=dev", "snapshots=2", "select_runs=1",
-          "valname=val", "exec=m0.1,chunk")  # fmt: skip
+          "valname=val", "lastname=last", "exec=m0.1,chunk")  # fmt: skip
     rows = [json.loads(line) for line in (tmp_path / "issue24_lerobot_act.jsonl").read_text().splitlines()]
-    names = ["asis", "val", "val@m0.1", "val@chunk", "sel", "sel@m0.1", "sel@chunk"]
+    names = ["asis", "val", "val@m0.1", "val@chunk", "last", "last@m0.1", "last@chunk", "sel", "sel@m0.1",
+             "sel@chunk"]  # fmt: skip
     assert [r["name"] for r in rows] == names
     modes = ["ensemble m=0.01", "ensemble m=0.1", "queue n_action_steps=10"]
     assert [r["execution"] for r in rows[1:4]] == modes
@@ -63,9 +64,10 @@ def test_the_lerobot_act_study_runs_in_tiny_settings(tmp_path) -> None:
             assert d["n"] == 3 and 0 <= d["strict"] <= d["loose"] <= d["n"]  # 3 dev heights x 1 seed
         assert {"commit", "dirty", "command", "machine", "load_average_start"} <= set(r["provenance"])
     assert rows[0]["training"]["select"] == "last" and rows[0]["training"]["input_noise_std"] == 0
-    race = rows[4]["race"]
+    assert rows[4]["training"]["select"] == "last" and rows[4]["scored_from"] == "snapshots/epoch_0002"
+    race = rows[7]["race"]
     assert [c["candidate"] for c in race["candidates"]] == ["val", "epoch_0001", "epoch_0002"]
-    assert race["runs_scored"] == 3 * 6 and rows[4]["selection"]["snapshots"] == 2  # 3 candidates x 3 x 2
+    assert race["runs_scored"] == 3 * 6 and rows[7]["selection"]["snapshots"] == 2  # 3 candidates x 3 x 2
     table = study("--table")
     assert "| asis |" in table and "| sel@chunk |" in table and "race=dev" in table
     assert _digest() == before  # the stored rows are untouched
