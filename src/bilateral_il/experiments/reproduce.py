@@ -214,10 +214,10 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
 def _selection(p: Preset, model: str) -> dict[str, Any] | None:
     """The closed-loop selection settings of a configuration's training (None: val-best).
 
-    Every family of ours (S2M, SM2SM, S2SM, ACT) gets the same selection; LeRobot's ACT,
-    trained by LeRobot's own loop, writes no snapshots and keeps its val-best weights.
+    Every family (S2M, SM2SM, S2SM, ACT and LeRobot's ACT, whose loop writes the same
+    snapshots: issue 24) gets the same selection.
     """
-    if p.select_runs <= 0 or model == "lerobot_act":
+    if p.select_runs <= 0:
         return None
     out = {"snapshots": p.select_snapshots, "runs_per_height": p.select_runs, "duration_s": p.run_duration_s,
            "rounds": p.select_rounds}  # fmt: skip
@@ -340,7 +340,8 @@ def _stage_train(
                 what["selection"] = selection
             key = content_key(what)
             old_key, payload = _read_key(run_dir / "result.json")
-            ok = old_key == key and (run_dir / "checkpoint" / "model.safetensors").is_file()
+            weights = ("lerobot/model.safetensors",) if model == "lerobot_act" else ("model.safetensors",)
+            ok = old_key == key and all((run_dir / "checkpoint" / w).is_file() for w in weights)
             plan.append((model, n, s, name, run_dir, key, payload if ok else None))
             if not ok:
                 jobs.append(Job({"config": cfg_dict, "data": str(data), "data_label": str(data),

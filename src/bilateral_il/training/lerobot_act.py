@@ -19,7 +19,9 @@ lowest-validation-loss weights; ``snapshot_every``: a complete checkpoint
 ``snapshots/epoch_NNNN/`` (LeRobot's folder + ``bilateral_il.json``) every that many epochs,
 the candidates :func:`~bilateral_il.experiments.selection.select_among` races.
 ``input_noise_std=0, select="last", snapshot_every=0`` is the loop as it was before (the
-stored rows of the issue-18 baseline).
+stored rows of the issue-18 baseline). The defaults are our ACT's (noise 0.05, val-best), and
+``reproduce`` races the snapshots as for our families (``train_lerobot_job`` with a selection):
+the recipe the issue 24 dev study found best (docs/training.md, "LeRobot ACT").
 """
 
 from __future__ import annotations
@@ -74,11 +76,12 @@ class LeRobotACTTrainConfig:
     val_per_height: int = 1
     val_fraction: float = 0.2
     std_floor: float = 1e-3
-    input_noise_std: float = 0.0
-    """Std of Gaussian noise on the normalised observation in training (0 = off; our ACT: 0.05)."""
-    select: str = "last"
-    """"last" (the last step's weights) or "val" (validate every epoch, keep the lowest
-    validation loss's weights, as our ACT)."""
+    input_noise_std: float = 0.05
+    """Std of Gaussian noise on the normalised observation in training (0 = off), our ACT's
+    (issue 24 dev study, docs/training.md "LeRobot ACT"; before it: 0)."""
+    select: str = "val"
+    """"val" (validate every epoch, keep the lowest validation loss's weights, as our ACT) or
+    "last" (the last step's weights; before the issue 24 dev study the only choice)."""
     snapshot_every: int = 0
     """Also write ``snapshots/epoch_NNNN/`` every this many epochs (0 = off): the candidates of
     closed-loop selection (:func:`~bilateral_il.experiments.selection.train_selected`)."""
@@ -299,7 +302,15 @@ def train_lerobot_job(job: dict) -> dict:
 
     fields = {k: v for k, v in job["config"].items() if k != "model"}
     cfg = LeRobotACTTrainConfig(**fields)
-    rec = train_lerobot_act(cfg, load_dataset(job["data"]).episodes, job["run_dir"])
-    return {"epochs": cfg.epochs, "wall_time_s": rec["train_time_s"], "best_val_loss": rec["val_loss"],
-            "trivial_val_loss": rec["trivial_val_loss"], "val_loss_teacher_forced": rec["val_loss_one_step"],
-            "trivial_val_loss_one_step": rec["trivial_val_loss_one_step"]}  # fmt: skip
+    episodes = load_dataset(job["data"]).episodes
+    if job.get("selection"):  # the closed-loop race of our families (experiments.selection)
+        from bilateral_il.experiments.selection import Selection, train_selected
+
+        res = train_selected(cfg, lambda c, o: fit_lerobot_act(c, episodes, o), job["run_dir"],
+                             Selection(**job["selection"]))  # fmt: skip
+    else:
+        res = fit_lerobot_act(cfg, episodes, job["run_dir"])
+    return {"epochs": res.epochs, "wall_time_s": res.wall_time_s, "best_val_loss": res.best_val_loss,
+            "trivial_val_loss": res.trivial_val_loss,
+            "val_loss_teacher_forced": res.best_val_loss_teacher_forced,
+            "trivial_val_loss_one_step": res.trivial_val_loss_one_step}  # fmt: skip
