@@ -23,6 +23,10 @@ each checkpoint with LeRobot's run-time chunk combination switched, on the same 
 ``mX`` = temporal ensembling with coefficient X, ``chunk`` = its action queue of the whole
 chunk (``n_action_steps = chunk_size``), ``qN`` = a queue of N; rows ``NAME@mode``.
 
+The rows of recipe ``asis`` ran before the defaults changed (commit fa80472 and earlier: the
+defaults were then ``input_noise_std=0, select="last"``, recorded in each row's ``training``);
+rerun them with those two given.
+
 One JSON line per (recipe, execution, training seed) goes to
 studies/issue24_lerobot_act.jsonl, with the provenance block (commit, dirty flag, command
 line, machine, load, wall time).

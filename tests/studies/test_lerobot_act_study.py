@@ -49,7 +49,7 @@ def test_the_lerobot_act_study_runs_in_tiny_settings(tmp_path) -> None:
         assert r.returncode == 0, r.stderr[-3000:]
         return r.stdout
 
-    study("asis", *TINY)
+    study("asis", *TINY, "input_noise_std=0", "select=last")  # the loop before issue 24
     study("sel", *TINY, "input_noise_std=0.05", "select=val", "selectby=dev", "snapshots=2", "select_runs=1",
           "valname=val", "lastname=last", "exec=m0.1,chunk")  # fmt: skip
     rows = [json.loads(line) for line in (tmp_path / "issue24_lerobot_act.jsonl").read_text().splitlines()]
