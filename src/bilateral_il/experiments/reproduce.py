@@ -231,18 +231,25 @@ def _selection(p: Preset, model: str) -> dict[str, Any] | None:
 def _train_job(job: dict) -> dict:
     """Train one (configuration, seed); runs in a worker process."""
     _one_thread()
-    if job["config"].get("model") == "lerobot_act":
-        from bilateral_il.training.lerobot_act import train_lerobot_job
+    if job["config"].get("model") == "lerobot_act":  # LeRobot's ACT, raced as our families are
+        from bilateral_il.datasets import load_dataset
+        from bilateral_il.training.lerobot_act import LeRobotACTTrainConfig, fit_lerobot_act
 
-        return train_lerobot_job(job)
-    from bilateral_il.training.act_trainer import make_train_config, train_any
+        cfg = LeRobotACTTrainConfig(**{k: v for k, v in job["config"].items() if k != "model"})
+        episodes = load_dataset(job["data"]).episodes
 
-    def train_fn(cfg, out):
-        return train_any(cfg, job["data"], out, overwrite=True, dataset_label=job["data_label"])
+        def train_fn(c, out):
+            return fit_lerobot_act(c, episodes, out)
 
-    if "configs" in job:  # the seeds of one configuration in one batched training (training.candidates)
+    elif "configs" in job:  # the seeds of one configuration in one batched training (training.candidates)
         return _train_seeds_job(job)
-    cfg = make_train_config(job["config"])
+    else:
+        from bilateral_il.training.act_trainer import make_train_config, train_any
+
+        def train_fn(c, out):
+            return train_any(c, job["data"], out, overwrite=True, dataset_label=job["data_label"])
+
+        cfg = make_train_config(job["config"])
     if job.get("selection"):
         from bilateral_il.experiments.selection import Selection, train_selected
 

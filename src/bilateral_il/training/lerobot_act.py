@@ -20,7 +20,7 @@ lowest-validation-loss weights; ``snapshot_every``: a complete checkpoint
 the candidates :func:`~bilateral_il.experiments.selection.select_among` races.
 ``input_noise_std=0, select="last", snapshot_every=0`` is the loop as it was before (the
 stored rows of the issue-18 baseline). The defaults are our ACT's (noise 0.05, val-best), and
-``reproduce`` races the snapshots as for our families (``train_lerobot_job`` with a selection):
+``reproduce`` races the snapshots as for our families (its training job with a selection):
 the recipe the issue 24 dev study found best (docs/training.md, "LeRobot ACT").
 """
 
@@ -294,23 +294,3 @@ def fit_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_dir
                        best_epoch=rec["best_epoch"], best_val_loss_teacher_forced=rec["val_loss_one_step"],
                        metrics_path=out / "checkpoint" / META_FILE, stopped_early=False,
                        trivial_val_loss_one_step=rec["trivial_val_loss_one_step"])  # fmt: skip
-
-
-def train_lerobot_job(job: dict) -> dict:
-    """``reproduce``'s training job for a ``("lerobot_act", k)`` configuration (Table I row)."""
-    from bilateral_il.datasets import load_dataset
-
-    fields = {k: v for k, v in job["config"].items() if k != "model"}
-    cfg = LeRobotACTTrainConfig(**fields)
-    episodes = load_dataset(job["data"]).episodes
-    if job.get("selection"):  # the closed-loop race of our families (experiments.selection)
-        from bilateral_il.experiments.selection import Selection, train_selected
-
-        res = train_selected(cfg, lambda c, o: fit_lerobot_act(c, episodes, o), job["run_dir"],
-                             Selection(**job["selection"]))  # fmt: skip
-    else:
-        res = fit_lerobot_act(cfg, episodes, job["run_dir"])
-    return {"epochs": res.epochs, "wall_time_s": res.wall_time_s, "best_val_loss": res.best_val_loss,
-            "trivial_val_loss": res.trivial_val_loss,
-            "val_loss_teacher_forced": res.best_val_loss_teacher_forced,
-            "trivial_val_loss_one_step": res.trivial_val_loss_one_step}  # fmt: skip
