@@ -91,6 +91,20 @@ p.set_execution(None, 3)
 from bilateral_il.execution.runner import RunSettings, run_autonomous
 r = run_autonomous(p, [HeightSchedule.constant(45.0)], [1], RunSettings(duration_s=0.3, command="fb"))
 assert np.isfinite(r[0].record["prediction.master"][19:]).all()
+# reproduce's training job races LeRobot's ACT as it races our families (the race lives in the
+# experiments layer: training must not import experiments.selection)
+import subprocess, sys
+from dataclasses import asdict
+from bilateral_il.experiments.reproduce import _train_job
+subprocess.run([sys.executable, "-m", "bilateral_il.cli", "collect", "--out", str(tmp / "data"),
+                "--no-progress", "--heights-mm", "19", "45", "70", "--trials-per-height", "2",
+                "--duration-s", "4"], check=True, capture_output=True)
+job = {{"config": asdict(base) | {{"model": "lerobot_act"}}, "data": str(tmp / "data"),
+       "data_label": str(tmp / "data"), "run_dir": str(tmp / "job"), "selection": sel.to_dict()}}
+row = _train_job(job)
+assert row["epochs"] == 4 and row["wall_time_s"] > 0 and row["best_val_loss"] > 0, row
+s = json.loads((tmp / "job" / "checkpoint" / "bilateral_il.json").read_text())["selection"]
+assert s["runs_scored"] == 6 and load_policy(tmp / "job").kind == "lerobot_act", s
 print("ok uses", len(torchvision.USES))
 """
     r = subprocess.run([str(VENV_PY), "-c", code], capture_output=True, text=True, env=env, timeout=900)
