@@ -37,6 +37,37 @@ ROWS = Path(_SMOKE) if _SMOKE else ROOT / "studies"
 RUN_S = float(os.environ.get("BILATERAL_IL_STUDY_RUN_S", "13.0"))
 
 
+def dev_line(dev: dict) -> str:
+    """``dev_score``'s result on one line: strict/n, median period and amplitude, per height."""
+    return " | ".join(
+        f"{c}: {d['strict']}/{d['n']} per {d['period'] or float('nan'):.2f} "
+        f"amp {d['amp'] or float('nan'):.2f} {d['per_height']}"
+        for c, d in dev.items()
+    )
+
+
+def rows_by(log: Path, key: str = "name") -> dict[str, list[dict]]:
+    """A study's JSON rows grouped by ``row[key]``, in the order they first appear."""
+    by: dict[str, list[dict]] = {}
+    for line in log.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            by.setdefault(r[key], []).append(r)
+    return by
+
+
+def named_study_args(table):
+    """``NAME key=value ...``: the recipe's name, its other key=value pairs, the training seeds
+    (``seeds=``, default 0,1,2), runs per dev height and command (``runs=``, 4) and the
+    demonstrations (``data=``). ``--table`` prints ``table()`` and exits."""
+    if sys.argv[1:] == ["--table"]:
+        print(table())
+        raise SystemExit(0)
+    kv = dict(a.split("=", 1) for a in sys.argv[2:])
+    seeds = [int(s) for s in kv.pop("seeds", "0,1,2").split(",")]
+    return sys.argv[1], kv, seeds, int(kv.pop("runs", "4")), Path(kv.pop("data", str(DATA)))
+
+
 def study_cli(table) -> dict[str, str] | None:
     """A study script's command line: ``--table`` prints ``table()`` and gives None, else the
     ``key=value`` arguments as a dict."""

@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DATA, OUT, ROWS, RUN_S, dev_score, parse  # noqa: E402
+from harness import OUT, ROWS, RUN_S, dev_line, dev_score, named_study_args, parse, rows_by  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
@@ -40,10 +40,7 @@ LOG = ROWS / "issue24.jsonl"
 
 def table(log: Path = LOG) -> str:
     """The dev rows as a markdown table: per recipe, strict successes per training seed."""
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    by: dict[str, list[dict]] = {}
-    for r in rows:
-        by.setdefault(r["name"], []).append(r)
+    by = rows_by(log)
     out = ["| recipe | settings | training seeds | strict conv + fb per seed (of 2 × n) | fb per seed | "
            "min / median / max | pooled |", "|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, rs in by.items():
@@ -65,14 +62,7 @@ def table(log: Path = LOG) -> str:
 
 def main() -> None:
     t_all = time.time()
-    if sys.argv[1:] == ["--table"]:
-        print(table())
-        return
-    name = sys.argv[1]
-    kv = dict(a.split("=", 1) for a in sys.argv[2:])
-    seeds = [int(s) for s in kv.pop("seeds", "0,1,2").split(",")]
-    runs = int(kv.pop("runs", "4"))
-    data = Path(kv.pop("data", str(DATA)))
+    name, kv, seeds, runs, data = named_study_args(table)
     selectby = kv.pop("selectby", "val")
     sel_keys = (
         ("candidates", "candidates", 1),
@@ -128,17 +118,7 @@ def main() -> None:
         }
         with open(LOG, "a") as f:
             f.write(json.dumps(row) + "\n")
-        print(
-            name,
-            seed,
-            f"train {t_train:.0f}s ep {res.best_epoch}/{res.epochs}",
-            " | ".join(
-                f"{c}: {d['strict']}/{d['n']} per {d['period'] or float('nan'):.2f} "
-                f"amp {d['amp'] or float('nan'):.2f} {d['per_height']}"
-                for c, d in dev.items()
-            ),
-            flush=True,
-        )
+        print(name, seed, f"train {t_train:.0f}s ep {res.best_epoch}/{res.epochs}", dev_line(dev), flush=True)
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DATA, OUT, ROWS, RUN_S, dev_score, parse  # noqa: E402
+from harness import OUT, ROWS, RUN_S, dev_line, dev_score, named_study_args, parse, rows_by  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
@@ -58,10 +58,7 @@ LOG = ROWS / "issue24_lerobot_act.jsonl"
 
 def table(log: Path = LOG) -> str:
     """Per recipe (and run-time execution): strict successes per training seed, their spread, pooled."""
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    by: dict[str, list[dict]] = {}
-    for r in rows:
-        by.setdefault(r["name"], []).append(r)
+    by = rows_by(log)
     out = ["| recipe | settings | execution | training seeds | strict conv + fb per seed (of 2 × n) | "
            "fb per seed | min / median / max | pooled | train (s) |",
            "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -102,14 +99,7 @@ def _default_execution(cfg: LeRobotACTTrainConfig) -> str:
 
 def main() -> None:
     t_all = time.time()
-    if sys.argv[1:] == ["--table"]:
-        print(table())
-        return
-    name = sys.argv[1]
-    kv = dict(a.split("=", 1) for a in sys.argv[2:])
-    seeds = [int(s) for s in kv.pop("seeds", "0,1,2").split(",")]
-    runs = int(kv.pop("runs", "4"))
-    data = Path(kv.pop("data", str(DATA)))
+    name, kv, seeds, runs, data = named_study_args(table)
     selectby = kv.pop("selectby", "none")
     valname = kv.pop("valname", None)
     lastname = kv.pop("lastname", None)
@@ -148,17 +138,8 @@ def main() -> None:
             }
             with open(LOG, "a") as f:
                 f.write(json.dumps(row) + "\n")
-            print(
-                row["name"],
-                seed,
-                f"train {t_train:.0f}s ep {row['best_epoch']}/{cfg.epochs}",
-                " | ".join(
-                    f"{c}: {d['strict']}/{d['n']} per {d['period'] or float('nan'):.2f} "
-                    f"amp {d['amp'] or float('nan'):.2f} {d['per_height']}"
-                    for c, d in dev.items()
-                ),
-                flush=True,
-            )
+            head = f"train {t_train:.0f}s ep {row['best_epoch']}/{cfg.epochs}"
+            print(row["name"], seed, head, dev_line(dev), flush=True)
 
     for seed in seeds:
         out = OUT.parent / "study24_lerobot_act" / f"{name}_s{seed}"
