@@ -105,6 +105,16 @@ class ACTTrainConfig(ACTModelFields):
     std_floor: float = STD_FLOOR
     #: "val" (lowest validation loss) or "last".
     select: str = "val"
+    #: How the mini-batches draw their windows: "replacement" (``torch.randint`` from the run's
+    #: generator) or "shuffle" (without replacement: successive random permutations of all
+    #: training windows, as LeRobot's shuffled sampler; docs/training.md, issue 24).
+    window_order: str = "replacement"
+    #: Also train on the windows whose chunk runs past an episode's end, their targets there
+    #: padded with the last frame and left out of the L1 (LeRobot's ``action_is_pad``).
+    pad_chunk: bool = False
+    #: Episodes the normalisation is computed from: "train" (the training split) or "all"
+    #: (every episode, validation included, as LeRobot's ``meta/stats.json``).
+    norm_episodes: str = "train"
     #: Decay per AdamW step of an exponential moving average of the weights (0 = off);
     #: validation and the checkpoint then use the average (:mod:`bilateral_il.training.averaging`).
     ema_decay: float = 0.0
@@ -150,6 +160,15 @@ class ACTTrainConfig(ACTModelFields):
         require(0 < self.val_fraction < 1, f"val_fraction must be in (0, 1), got {self.val_fraction!r}")
         require(self.select in ("val", "last"), f"select must be 'val' or 'last', got {self.select!r}")
         require(
+            self.window_order in ("replacement", "shuffle"),
+            f"window_order must be 'replacement' or 'shuffle', got {self.window_order!r}",
+        )
+        require(isinstance(self.pad_chunk, bool), f"pad_chunk must be true or false, got {self.pad_chunk!r}")
+        require(
+            self.norm_episodes in ("train", "all"),
+            f"norm_episodes must be 'train' or 'all', got {self.norm_episodes!r}",
+        )
+        require(
             isinstance(self.ema_decay, int | float) and not isinstance(self.ema_decay, bool)
             and 0 <= self.ema_decay < 1,
             f"ema_decay must lie in [0, 1), got {self.ema_decay!r}",
@@ -189,6 +208,8 @@ class Windows:
     t: torch.Tensor  # (W,) its current step t
     history: int
     chunk: int
+    #: ``(B,)`` real steps of each sequence, when windows may run past its end (``pad_chunk``).
+    lengths: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.rows.shape[0])
@@ -198,11 +219,22 @@ class Windows:
         b, t = self.rows[idx], self.t[idx]
         hist = (t[:, None] + torch.arange(-self.history + 1, 1)).clamp_min(0)  # first state repeated
         tgt = t[:, None] + torch.arange(1, self.chunk + 1)
+        if self.lengths is not None:  # past the end: the last frame (masked by keep())
+            tgt = torch.minimum(tgt, self.lengths[b][:, None] - 1)
         return self.x[b[:, None], hist], self.y[b[:, None], tgt], self.y[b, t]
 
+    def keep(self, idx: torch.Tensor) -> torch.Tensor | None:
+        """``(n, k)`` True where a target step lies inside its episode (None: all do)."""
+        if self.lengths is None:
+            return None
+        b, t = self.rows[idx], self.t[idx]
+        return (t[:, None] + torch.arange(1, self.chunk + 1)) < self.lengths[b][:, None]
 
-def make_windows(model: ACTModel, sequences: Sequence[Any], device: torch.device) -> Windows:
-    """Every window of every sequence whose whole chunk lies inside it."""
+
+def make_windows(model: ACTModel, sequences: Sequence[Any], device: torch.device,
+                 pad_chunk: bool = False) -> Windows:  # fmt: skip
+    """Every window of every sequence whose whole chunk lies inside it (``pad_chunk``: every
+    step of every sequence, the chunk's steps past its end padded; :meth:`Windows.keep`)."""
     s_np, m_np, mask_np = stack_sequences(sequences)
     with torch.no_grad():
         s = model.normalize(torch.as_tensor(s_np, dtype=torch.float32), "s")
@@ -211,16 +243,21 @@ def make_windows(model: ACTModel, sequences: Sequence[Any], device: torch.device
     y = torch.cat([s, m], dim=-1)
     k = model.config.chunk_size
     lengths = mask_np.sum(axis=1)
-    rows = np.concatenate([np.full(max(0, n - k), i) for i, n in enumerate(lengths)]).astype(np.int64)
-    ts = np.concatenate([np.arange(max(0, n - k)) for n in lengths]).astype(np.int64)
+    starts = lengths if pad_chunk else np.maximum(lengths - k, 0)
+    rows = np.concatenate([np.full(n, i) for i, n in enumerate(starts)]).astype(np.int64)
+    ts = np.concatenate([np.arange(n) for n in starts]).astype(np.int64)
     require(len(rows) > 0, f"the episodes are too short for chunk_size {k} at this policy period")
     return Windows(x.to(device), y.to(device), torch.as_tensor(rows), torch.as_tensor(ts),
-                   model.config.history, k)  # fmt: skip
+                   model.config.history, k, torch.as_tensor(lengths) if pad_chunk else None)  # fmt: skip
 
 
 def delta_weights(w: Windows) -> torch.Tensor:
     """Channel weights ``1 / mean |y[t+1] − y[t]|`` over the windows, mean 1 (``(18,)``)."""
-    d = (w.y[w.rows, w.t + 1] - w.y[w.rows, w.t]).abs().mean(dim=0)
+    rows, t = w.rows, w.t
+    if w.lengths is not None:  # the padded windows' last steps have no next one
+        inside = t + 1 < w.lengths[rows]
+        rows, t = rows[inside], t[inside]
+    d = (w.y[rows, t + 1] - w.y[rows, t]).abs().mean(dim=0)
     inv = 1.0 / d.clamp_min(1e-4)
     return inv / inv.mean()
 
@@ -243,9 +280,35 @@ def _height_shift_directions(w: Windows, train_seq: Sequence[Any],
     return up_x, down_x, up_y, down_y
 
 
-def _l1(y: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+def _l1(y: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None,
+        keep: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    """Mean (weighted) |y − target|; ``keep`` ``(n, k)``: only those chunk steps (LeRobot's mean
+    over the unpadded steps of the batch)."""
     err = (y - target).abs()
-    return (err * weight).mean() if weight is not None else err.mean()
+    if weight is not None:
+        err = err * weight
+    if keep is None:
+        return err.mean()
+    return (err.mean(dim=-1) * keep).sum() / keep.sum().clamp(min=1)
+
+
+def _window_index(w: Windows, cfg: ACTTrainConfig, generator: torch.Generator, step: int) -> torch.Tensor:
+    """The mini-batch of global Adam step ``step``: ``torch.randint`` from the run's generator
+    ("replacement"), or the next ``batch_size`` windows of a random permutation of all of them
+    ("shuffle"; the c-th permutation from its own generator seeded by ``(seed, c)``, so a
+    resumed run draws what an uninterrupted one does)."""
+    n, b = len(w), cfg.batch_size
+    if cfg.window_order == "replacement":
+        return torch.randint(n, (b,), generator=generator)
+    first = step * b
+    parts, pos = [], first
+    while pos < first + b:
+        cycle, off = divmod(pos, n)
+        perm = torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + 7919 * cycle + 1))
+        take = min(n - off, first + b - pos)
+        parts.append(perm[off : off + take])
+        pos += take
+    return torch.cat(parts)
 
 
 def _val_index(w: Windows) -> torch.Tensor:
@@ -283,18 +346,21 @@ def _trivial(
 
 def _train_epoch(model: ACTModel, w: Windows, cfg: ACTTrainConfig, optimizer: torch.optim.Optimizer,
                  generator: torch.Generator, weight: torch.Tensor | None,
-                 shift: tuple[torch.Tensor, ...] | None = None) -> float:  # fmt: skip
+                 shift: tuple[torch.Tensor, ...] | None = None, epoch: int = 1) -> float:  # fmt: skip
     model.train()
     losses = []
-    for _ in range(cfg.steps_per_epoch):
-        idx = torch.randint(len(w), (cfg.batch_size,), generator=generator)
+    for i in range(cfg.steps_per_epoch):
+        idx = _window_index(w, cfg, generator, (epoch - 1) * cfg.steps_per_epoch + i)
         x, y, _ = w.gather(idx)
+        keep = w.keep(idx)
+        if keep is not None:
+            keep = keep.to(y.device)
         if shift is not None:  # the height-shift augmentation (cfg.height_shift)
             x, y = shift_windows(x, y, *(d[idx] for d in shift), cfg.height_shift, generator)
         if cfg.input_noise_std > 0:
             x = x + cfg.input_noise_std * torch.randn(x.shape, generator=generator).to(x.device)
         y_hat, mu, logvar = model(x, y)
-        loss = _l1(y_hat, y, weight)
+        loss = _l1(y_hat, y, weight, keep)
         if mu is not None and cfg.kl_weight > 0:
             kld = (-0.5 * (1 + logvar - mu.pow(2) - logvar.exp())).sum(-1).mean()
             loss = loss + cfg.kl_weight * kld
@@ -357,14 +423,14 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
     )
     train_seq = [q for q in sequences if q.episode_index in set(train_ids)]
     val_seq = [q for q in sequences if q.episode_index in set(val_ids)]
-    norm = compute_norm_stats(train_seq, cfg.std_floor)
+    norm = compute_norm_stats(train_seq if cfg.norm_episodes == "train" else sequences, cfg.std_floor)
 
     generator = torch.Generator().manual_seed(cfg.seed)
     model = ACTModel(cfg.policy_config())
     model.init_weights(generator)
     model.set_normalization({k: torch.as_tensor(v) for k, v in norm.to_dict().items()})
     model.to(device)
-    train_w = make_windows(model, train_seq, device)
+    train_w = make_windows(model, train_seq, device, pad_chunk=cfg.pad_chunk)
     val_w = make_windows(model, val_seq, device) if val_seq else train_w
     weight = delta_weights(train_w).to(device) if cfg.loss_weighting == "delta" else None
     val_idx = _val_index(val_w)
@@ -376,7 +442,7 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
 
     def train_epoch(epoch: int) -> float:
         torch.manual_seed(cfg.seed * 1_000_003 + epoch)  # dropout and ε of this epoch
-        return _train_epoch(model, train_w, cfg, optimizer, generator, weight, shift)
+        return _train_epoch(model, train_w, cfg, optimizer, generator, weight, shift, epoch)
 
     def snapshot(epoch: int, row: dict[str, Any]) -> None:
         if cfg.snapshot_every and epoch % cfg.snapshot_every == 0:
