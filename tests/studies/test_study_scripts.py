@@ -137,4 +137,13 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     (ol,) = _rows(study_root / "issue24_openloop.jsonl")
     assert ol["checkpoint"] == "act_ep1_s0" and len(ol["episodes"]) == 3  # one per training height
     assert all(e["amplitude_ratio"] > 0 for e in ol["episodes"])
+    # where the pen runs in closed loop (the same checkpoint, 3 dev heights x 1 seed x conv, fb)
+    run_study("studies/issue24_posture.py", "runs=1", str(study_root / "study24" / "act_ep1_s0"))
+    (po,) = _rows(study_root / "issue24_posture.jsonl")
+    assert len(po["runs"]) == 6 and {e["command"] for e in po["runs"]} == {"conv", "fb"}
+    for e in po["runs"]:  # the pen stays within reach of the desk's arc (x in mm, A at 152.9)
+        assert 50 < e["x_mm"] < 300 and abs(e["x_offset_mm"] - (e["x_mm"] - 152.85)) < 0.1
+        assert e["closest_a_mm"] >= 0 and isinstance(e["failed"], list)
+    assert set(po["demonstrations_x_mm"]) == {"19", "45", "70"}
+    assert "| act_ep1_s0 | 62 mm |" in run_study("studies/issue24_posture.py", "--table")
     assert _digest() == before  # the stored rows are untouched
