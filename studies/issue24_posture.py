@@ -45,7 +45,8 @@ def posture(rec: dict, task, skip: int) -> dict:
     """Pen-tip statistics of one record after ``skip`` frames (mm)."""
     xy = np.asarray(rec["truth.pen_tip_m"])[skip:, :2]
     a, b = (np.linalg.norm(xy - p, axis=1).min() for p in (task.point_a_m, task.point_b_m))
-    return {"x_mm": float(xy[:, 0].mean() * 1e3), "x_offset_mm": float((xy[:, 0].mean() - task.point_a_m[0]) * 1e3),
+    x = float(xy[:, 0].mean())
+    return {"x_mm": x * 1e3, "x_offset_mm": (x - float(task.point_a_m[0])) * 1e3,
             "closest_a_mm": float(a * 1e3), "closest_b_mm": float(b * 1e3)}  # fmt: skip
 
 
@@ -70,7 +71,8 @@ def table(log: Path = LOG) -> str:
     """Per checkpoint and dev height: strict, median x offset and θ1 amplitude ratio; then the
     runs pooled by |x offset| band."""
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    out = ["| checkpoint | height | strict | median x offset (mm) | median θ1 amplitude |", "|---|---|---|---|---|"]
+    out = ["| checkpoint | height | strict | median x offset (mm) | median θ1 amplitude |",
+           "|---|---|---|---|---|"]  # fmt: skip
     runs = []
     for r in rows:
         by: dict[float, list[dict]] = {}
@@ -82,8 +84,8 @@ def table(log: Path = LOG) -> str:
             out.append(f"| {r['checkpoint']} | {h:g} mm | {sum(e['success'] for e in es)}/{len(es)} | "
                        f"{np.median([e['x_offset_mm'] for e in es]):+.1f} | "
                        f"{np.median(amp) if amp else float('nan'):.2f} |")  # fmt: skip
-    out += ["", "| \\|x offset\\| (mm) | runs | strict | failed for passes (strokes/gap) | failed for amplitude |",
-            "|---|---|---|---|---|"]  # fmt: skip
+    out += ["", "| \\|x offset\\| (mm) | runs | strict | failed for passes (strokes/gap) "
+            "| failed for amplitude |", "|---|---|---|---|---|"]  # fmt: skip
     for lo, hi in ((0, 2), (2, 4), (4, 6), (6, 99)):
         es = [e for e in runs if lo <= abs(e["x_offset_mm"]) < hi]
         if es:
@@ -108,7 +110,8 @@ def main() -> None:
     for ep in load_dataset(DATA).episodes:
         tip = ep.columns.get("truth.pen_tip_m")
         if tip is not None:
-            demo_x.setdefault(ep.meta.get("paper_height_mm"), []).append(float(np.asarray(tip)[3000:, 0].mean() * 1e3))
+            x = float(np.asarray(tip)[3000:, 0].mean() * 1e3)
+            demo_x.setdefault(ep.meta.get("paper_height_mm"), []).append(x)
     for path in args:
         row = {
             "checkpoint": Path(path).name,

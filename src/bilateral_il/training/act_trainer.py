@@ -304,7 +304,9 @@ def _window_index(w: Windows, cfg: ACTTrainConfig, generator: torch.Generator, s
     parts, pos = [], first
     while pos < first + b:
         cycle, off = divmod(pos, n)
-        perm = torch.randperm(n, generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + 7919 * cycle + 1))
+        perm = torch.randperm(
+            n, generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + 7919 * cycle + 1)
+        )
         take = min(n - off, first + b - pos)
         parts.append(perm[off : off + take])
         pos += take
