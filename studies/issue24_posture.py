@@ -41,6 +41,15 @@ SKIP_S = 3.0  # the approach and the first stroke
 CONTROL_HZ = 1000
 
 
+def _name(path: str) -> str:
+    """The checkpoint's folder, or for a LeRobot checkpoint (``.../NAME/checkpoints/last/pretrained_model``)
+    its run folder's parent and name (``fair-seed3/lerobot-act``)."""
+    p = Path(path)
+    if p.name == "pretrained_model" and len(p.parts) >= 5:
+        return f"{p.parts[-5]}/{p.parts[-4]}"
+    return p.name
+
+
 def posture(rec: dict, task, skip: int) -> dict:
     """Pen-tip statistics of one record after ``skip`` frames (mm)."""
     xy = np.asarray(rec["truth.pen_tip_m"])[skip:, :2]
@@ -114,7 +123,7 @@ def main() -> None:
             demo_x.setdefault(ep.meta.get("paper_height_mm"), []).append(x)
     for path in args:
         row = {
-            "checkpoint": Path(path).name,
+            "checkpoint": _name(path),
             "runs_per_height": runs,
             "runs": score(load_policy(path), runs),
             "demonstrations_x_mm": {f"{h:g}": float(np.mean(v)) for h, v in demo_x.items() if h is not None},

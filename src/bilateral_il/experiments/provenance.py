@@ -28,12 +28,19 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+#: Stored results that a study appends to while it runs: a change there is the study's own output,
+#: not a change of the code that made it, so it does not make the tree dirty.
+RESULT_PATHSPECS = (":(exclude,glob)studies/*.jsonl", ":(exclude)docs/results")
+
+
 def git_state() -> dict[str, Any]:
-    """``{"commit": sha or None, "dirty": bool or None}`` of the source tree this package runs from."""
+    """``{"commit": sha or None, "dirty": bool or None}`` of the source tree this package runs from;
+    dirty: a tracked file differs from the commit, the stored results (:data:`RESULT_PATHSPECS`,
+    which a multi-seed study appends to between its rows) left out."""
     commit = _git("rev-parse", "HEAD")
     if commit is None:
         return {"commit": None, "dirty": None}
-    status = _git("status", "--porcelain", "--untracked-files=no")
+    status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", *RESULT_PATHSPECS)
     return {"commit": commit, "dirty": bool(status) if status is not None else None}
 
 
