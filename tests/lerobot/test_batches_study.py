@@ -9,7 +9,6 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from lerobot_helpers import ROOT, VENV_BIN, lerobot_env, require_lerobot_venv
@@ -30,8 +29,9 @@ def test_lerobots_batches_are_our_windows(tmp_path) -> None:
     env = lerobot_env(tmp_path)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "lerobot_plugins" / "lerobot_policy_bilateral"),
                                          env["PYTHONPATH"]])  # fmt: skip
-    r = subprocess.run([str(VENV_BIN / "python"), str(ROOT / "studies" / "issue27_batches.py"), str(data),
-                        "[0,2]", "3", "0", str(out)], env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+    script = ROOT / "studies" / "issue27_batches.py"
+    r = subprocess.run([str(VENV_BIN / "python"), str(script), str(data), "[0,2]", "3", "0", str(out)],
+                       env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     (row,) = [json.loads(line) for line in out.read_text().splitlines()]
     assert row["samples"] == 3 * 128 and row["lerobot_episodes"] == 2 and row["lerobot_frames"] == 2 * 4000
