@@ -7,7 +7,9 @@ the pen near it at every height (x ≈ 154–156 mm). This script runs each chec
 protocol (dev heights 62/38/25 mm, dev run seeds 5000+, conv and fb) and measures, per run and
 after the first 3 s: the mean radial position of the pen tip (x, desk frame) and its offset from
 A's, the closest approach to A and to B, θ1's amplitude ratio and the strict verdict with its
-failed criteria. Dev protocol only; never the test heights or seeds. Usage::
+failed criteria; and the slave's θ1 against the command the runner gave it (the lag at the peak of
+their cross-correlation, both amplitudes), beside the demonstrations' slave behind their master.
+Dev protocol only; never the test heights or seeds. Usage::
 
     python studies/issue24_posture.py [runs=4] runs/study24/act_fair_s0 runs/study24/act_fair_s1 ...
     python studies/issue24_posture.py --table
@@ -59,6 +61,28 @@ def posture(rec: dict, task, skip: int) -> dict:
             "closest_a_mm": float(a * 1e3), "closest_b_mm": float(b * 1e3)}  # fmt: skip
 
 
+def lag_ms(lead: np.ndarray, follow: np.ndarray, max_lag: int = 200) -> int:
+    """How many 1 ms frames ``follow`` lags ``lead`` (the peak of their cross-correlation)."""
+    a, b = lead - lead.mean(), follow - follow.mean()
+    n = len(a) - 2 * max_lag
+
+    def corr(k: int) -> float:  # Pearson over the same window, so a finite window has no bias
+        return float(np.corrcoef(a[max_lag : max_lag + n], b[max_lag + k : max_lag + k + n])[0, 1])
+
+    return max(range(-max_lag, max_lag + 1), key=corr)
+
+
+def loop(rec: dict, skip: int) -> dict:
+    """θ1 of the slave against the command the runner gave it: the lag (ms) and both amplitudes."""
+    cmd, s = np.asarray(rec["command.state"])[skip:, 0], np.asarray(rec["observation.state"])[skip:, 0]
+    half = lambda x: float((np.percentile(x, 95) - np.percentile(x, 5)) / 2)  # noqa: E731
+    return {
+        "slave_lag_ms": lag_ms(cmd, s),
+        "command_theta1_amp_rad": half(cmd),
+        "slave_theta1_amp_rad": half(s),
+    }
+
+
 def score(policy, runs: int) -> list[dict]:
     proto = PROTOCOLS["dev"]
     envs = [(h, s) for h in proto.heights_mm for s in proto.seeds(runs)]
@@ -72,14 +96,19 @@ def score(policy, runs: int) -> list[dict]:
             fid = m.get("fidelity") or {}
             out.append({"command": command, "height_mm": h, "seed": s, "success": bool(m["success"]),
                         "failed": m["strict"]["failed"], "amp": fid.get("theta1_amplitude_ratio"),
-                        **posture(r.record, st.task, skip)})  # fmt: skip
+                        **posture(r.record, st.task, skip), **loop(r.record, skip)})  # fmt: skip
     return out
 
 
 def table(log: Path = LOG) -> str:
     """Per checkpoint and dev height: strict, median x offset and θ1 amplitude ratio; then the
     runs pooled by |x offset| band."""
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    latest = {}  # a checkpoint scored again (the same runs, more fields): its last row
+    for line in log.read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            latest[r["checkpoint"]] = r
+    rows = list(latest.values())
     out = ["| checkpoint | height | strict | median x offset (mm) | median θ1 amplitude |",
            "|---|---|---|---|---|"]  # fmt: skip
     runs = []
@@ -115,18 +144,24 @@ def main() -> None:
     if args and args[0].startswith("runs="):
         runs = int(args.pop(0).split("=", 1)[1])
     torch.set_num_threads(1)
-    demo_x = {}
+    demo_x, demo_lag = {}, {}
     for ep in load_dataset(DATA).episodes:
         tip = ep.columns.get("truth.pen_tip_m")
+        h = ep.meta.get("paper_height_mm")
         if tip is not None:
-            x = float(np.asarray(tip)[3000:, 0].mean() * 1e3)
-            demo_x.setdefault(ep.meta.get("paper_height_mm"), []).append(x)
+            demo_x.setdefault(h, []).append(float(np.asarray(tip)[3000:, 0].mean() * 1e3))
+        m, sl = (
+            np.asarray(ep.columns["action"])[2000:, 0],
+            np.asarray(ep.columns["observation.state"])[2000:, 0],
+        )
+        demo_lag.setdefault(h, []).append(lag_ms(m, sl))  # the slave behind the operator's master
     for path in args:
         row = {
             "checkpoint": _name(path),
             "runs_per_height": runs,
             "runs": score(load_policy(path), runs),
             "demonstrations_x_mm": {f"{h:g}": float(np.mean(v)) for h, v in demo_x.items() if h is not None},
+            "demonstrations_slave_lag_ms": {f"{h:g}": v for h, v in demo_lag.items() if h is not None},
             "provenance": provenance(argv=sys.argv, started=t0),
         }
         with open(LOG, "a") as f:

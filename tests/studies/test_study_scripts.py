@@ -21,6 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -145,5 +146,15 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
         assert 50 < e["x_mm"] < 300 and abs(e["x_offset_mm"] - (e["x_mm"] - 152.85)) < 0.1
         assert e["closest_a_mm"] >= 0 and isinstance(e["failed"], list)
     assert set(po["demonstrations_x_mm"]) == {"19", "45", "70"}
+    assert all(abs(lag) <= 200 for lags in po["demonstrations_slave_lag_ms"].values() for lag in lags)
+    assert all(abs(e["slave_lag_ms"]) <= 200 and e["command_theta1_amp_rad"] >= 0 for e in po["runs"])
     assert "| act_ep1_s0 | 62 mm |" in run_study("studies/issue24_posture.py", "--table")
+    sys.path.insert(0, str(STUDIES))
+    try:
+        from issue24_posture import lag_ms
+    finally:
+        sys.path.remove(str(STUDIES))
+        _forget_study_modules()
+    x = np.sin(2 * np.pi * np.arange(8000) / 2300.0)  # a 2.3 s swing at 1 kHz
+    assert lag_ms(x[50:], x[38:-12]) == 12 and lag_ms(x, x) == 0  # a delayed copy, found at its delay
     assert _digest() == before  # the stored rows are untouched
