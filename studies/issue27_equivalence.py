@@ -246,7 +246,30 @@ def summary(rows: list[dict]) -> dict:
         out["pooled"][c] = pooled
         out["met"][c] = inside
     out["goal_met"] = bool(latest) and all(out["met"].values())
+    both = ("conv", "fb")
+    out["seed_level"] = seed_level({s: {t: sum(latest[s]["strict_dev"][t][c]["strict"] for c in both)
+                                        for t in ("ours", "lerobot")} for s in latest})  # fmt: skip
     return out
+
+
+def seed_level(totals: dict[int, dict[str, int]]) -> dict:
+    """Beside the test, not deciding: the training seeds as the independent draws. Per seed, conv +
+    fb strict of each trainer; how often each is ahead; the exact permutation test of the two sets of
+    seed totals (one-sided: LeRobot's sum this high or higher when the labels are exchangeable, and
+    two-sided as twice the smaller tail, at most 1)."""
+    from itertools import combinations
+
+    ours = [totals[s]["ours"] for s in sorted(totals)]
+    ler = [totals[s]["lerobot"] for s in sorted(totals)]
+    both, k = ours + ler, len(ler)
+    sums = [sum(both[i] for i in c) for c in combinations(range(len(both)), k)] if k else []
+    upper = sum(x >= sum(ler) for x in sums) / len(sums) if sums else 1.0
+    lower = sum(x <= sum(ler) for x in sums) / len(sums) if sums else 1.0
+    return {"pairs_lerobot_ours": [[a, b] for a, b in zip(ler, ours, strict=True)],
+            "lerobot_ahead": sum(a > b for a, b in zip(ler, ours, strict=True)),
+            "ours_ahead": sum(b > a for a, b in zip(ler, ours, strict=True)),
+            "permutation_p_lerobot_higher": round(upper, 4),
+            "permutation_p_two_sided": round(min(1.0, 2 * min(upper, lower)), 4)}  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -63,3 +63,16 @@ def test_fishers_exact_test() -> None:
 
     assert two_proportion_p(1, 10, 11, 14) == pytest.approx(0.002759, abs=2e-6)  # [[1, 9], [11, 3]]
     assert two_proportion_p(5, 10, 5, 10) == pytest.approx(1.0)
+
+
+def test_the_seed_level_permutation_test(study) -> None:
+    # three seeds, LeRobot's loop ahead in all: the most extreme of C(6, 3) = 20 labellings
+    out = study.seed_level({0: {"ours": 1, "lerobot": 40}, 1: {"ours": 2, "lerobot": 50},
+                            2: {"ours": 3, "lerobot": 60}})  # fmt: skip
+    assert out["lerobot_ahead"] == 3 and out["ours_ahead"] == 0
+    assert out["permutation_p_lerobot_higher"] == pytest.approx(1 / 20)
+    assert out["permutation_p_two_sided"] == pytest.approx(2 / 20)
+    same = study.seed_level({0: {"ours": 10, "lerobot": 10}, 1: {"ours": 30, "lerobot": 30}})
+    assert same["permutation_p_two_sided"] == 1.0 and same["lerobot_ahead"] == same["ours_ahead"] == 0
+    rows = [_row(0, (20, 25), (18, 24)), _row(1, (10, 12), (14, 10))]
+    assert study.summary(rows)["seed_level"]["pairs_lerobot_ours"] == [[42, 45], [24, 22]]
