@@ -30,7 +30,8 @@ TOL = 1e-5  # float32 storage of a float64 state: equal to ~1e-7 relative
 
 
 def lerobot_batches(root: str, episodes: list[int], n_batches: int, seed: int, batch_size: int = 128):
-    """``(config, batches)``: the plugin's config and ``n_batches`` of LeRobot's shuffled batches."""
+    """``(config, dataset, batches)``: the plugin's config, LeRobot's dataset and ``n_batches`` of its
+    shuffled batches."""
     from lerobot.configs.types import FeatureType
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata

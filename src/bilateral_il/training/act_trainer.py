@@ -5,8 +5,11 @@ episode at the policy period, ``stride`` 1 ms frames per step; episodes split in
 and validation by :func:`split_episodes`; normalisation from the training split), cut into
 windows instead of whole sequences: a sample is the ``history`` states up to step ``t``
 (the first state repeated before an episode's start) and the ``chunk_size`` pairs
-``[S, M]`` of steps ``t+1 … t+k``. An epoch is ``steps_per_epoch`` Adam steps on random
-mini-batches of ``batch_size`` windows (drawn from the run's own generator). The loss is
+``[S, M]`` of steps ``t+1 … t+k`` (``pad_chunk``: also the windows whose chunk runs past the
+episode's end, those steps masked). An epoch is ``steps_per_epoch`` Adam steps on random
+mini-batches of ``batch_size`` windows (drawn from the run's own generator; ``window_order=
+"shuffle"``: without replacement). Normalisation from the training split (``norm_episodes="all"``:
+from every episode). The loss is
 ACT's: L1 in normalised units over the chunk (each channel weighted by 1 / mean |one-step
 change| with ``loss_weighting="delta"``), plus ``kl_weight`` × KL with the CVAE.
 Validation: the L1 over the validation episodes' windows (z = 0, no dropout, no noise);
@@ -16,6 +19,7 @@ the checkpoint keeps the lowest-validation-loss epoch. ``metrics.jsonl``, the re
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Sequence
@@ -292,6 +296,12 @@ def _l1(y: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None,
     return (err.mean(dim=-1) * keep).sum() / keep.sum().clamp(min=1)
 
 
+@functools.lru_cache(maxsize=2)
+def _permutation(n: int, seed: int, cycle: int) -> torch.Tensor:
+    """The ``cycle``-th pass's order of ``n`` windows (drawn once per pass, not once per step)."""
+    return torch.randperm(n, generator=torch.Generator().manual_seed(seed * 1_000_003 + 7919 * cycle + 1))
+
+
 def _window_index(w: Windows, cfg: ACTTrainConfig, generator: torch.Generator, step: int) -> torch.Tensor:
     """The mini-batch of global Adam step ``step``: ``torch.randint`` from the run's generator
     ("replacement"), or the next ``batch_size`` windows of a random permutation of all of them
@@ -304,9 +314,7 @@ def _window_index(w: Windows, cfg: ACTTrainConfig, generator: torch.Generator, s
     parts, pos = [], first
     while pos < first + b:
         cycle, off = divmod(pos, n)
-        perm = torch.randperm(
-            n, generator=torch.Generator().manual_seed(cfg.seed * 1_000_003 + 7919 * cycle + 1)
-        )
+        perm = _permutation(n, cfg.seed, cycle)
         take = min(n - off, first + b - pos)
         parts.append(perm[off : off + take])
         pos += take
