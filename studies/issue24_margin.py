@@ -1,0 +1,228 @@
+"""Issue 24 study: does a selection rule that reads *how far inside* the strict rule a candidate
+draws choose better than one that counts strict successes?
+
+The lottery study (docs/training.md, "The lottery, measured") found that a training seed's closed
+loop settles at its own θ1 amplitude and radius, and that the seeds sit near the strict rule's
+thresholds (+15 % amplitude above all). The race of ``train`` counts strict successes on 12
+selection runs, which cannot tell a candidate at 1.12× from one at 1.16×, nor one that passes at
+1.14× everywhere from one that passes at 1.02×. This study trains each seed once, keeps every
+candidate the race would see (the val-best weights and the snapshots), and runs each candidate
+on the selection seeds (5500+, dev heights) and on the dev-report seeds (5000+, dev heights), so
+that selection rules can be compared offline on the same candidates: the chosen candidate's
+dev-report strict rate is the rule's result. Dev protocol only; never the test heights or seeds.
+
+Usage::
+
+    python studies/issue24_margin.py NAME [model=act] [key=value ...] [seeds=20,21] [runs=4] [select_runs=4]
+    python studies/issue24_margin.py --compare [NAME]   # every rule, single calls and pools of 3 seeds
+
+One JSON row per (training seed, candidate) goes to studies/issue24_margin.jsonl, with the
+provenance block; a row keeps each run's strict verdict, failed criteria and fidelity ratios.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import DATA, OUT, ROWS, RUN_S, parse  # noqa: E402
+
+from bilateral_il.datasets import load_dataset  # noqa: E402
+from bilateral_il.evaluation.margins import run_margin  # noqa: E402
+from bilateral_il.evaluation.scores import dev_score  # noqa: E402
+from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
+from bilateral_il.experiments.provenance import provenance  # noqa: E402
+from bilateral_il.experiments.selection import DEV_HEIGHTS_MM, Selection, _candidates, closed_loop_rows_many  # noqa: E402
+from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act  # noqa: E402
+from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
+
+LOG = ROWS / "issue24_margin.jsonl"
+DEV_SEED0 = 5000
+FIELDS = ("theta1_amplitude_ratio", "theta1_period_ratio", "stroke_ratio", "contact_fraction",
+          "max_gap_periods", "force_p99_ratio")  # fmt: skip
+
+
+def compact(row: dict, height: float, seed: int) -> dict:
+    """What a selection rule may read of one run (a task judge's row)."""
+    fid = row.get("fidelity") or {}
+    return {
+        "command": row["command"], "height": height, "seed": seed, "success": bool(row["success"]),
+        "failed": list((row.get("strict") or {}).get("failed") or ()),
+        "fidelity": {k: fid.get(k) for k in FIELDS},
+    }  # fmt: skip
+
+
+def runs_of(policies, seed0: int, n: int, refs) -> list[list[dict]]:
+    """Every policy at the dev heights × seeds ``seed0 … seed0 + n − 1``, conv and fb."""
+    sel = Selection(runs_per_height=n, duration_s=RUN_S)
+    seeds = list(range(seed0, seed0 + n))
+    envs = [(h, s) for h in DEV_HEIGHTS_MM for s in seeds]
+    out = []
+    for rows in closed_loop_rows_many(policies, sel, refs, seeds):
+        # rows: per command, the envs in order
+        out.append([compact(r, *envs[i % len(envs)]) for i, r in enumerate(rows)])
+    return out
+
+
+def main(argv: list[str]) -> None:
+    t_all = time.time()
+    name = argv[0]
+    kv = dict(a.split("=", 1) for a in argv[1:])
+    seeds = [int(s) for s in kv.pop("seeds", "20").split(",")]
+    runs = int(kv.pop("runs", "4"))
+    select_runs = int(kv.pop("select_runs", "4"))
+    snapshots = int(kv.pop("snapshots", "6"))
+    data = Path(kv.pop("data", str(DATA)))
+    cfg_kw = {k: parse(v) for k, v in kv.items()}
+    cfg_kw.setdefault("model", "act")
+    torch.set_num_threads(1)
+    ds = load_dataset(data)
+    for seed in seeds:
+        out = OUT.parent / "study24m" / f"{name}_s{seed}"
+        t0 = time.perf_counter()
+        if cfg_kw["model"] == "act":
+            cfg = ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
+            fn = fit_act
+        else:
+            cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
+            fn = fit
+        from dataclasses import replace
+
+        cfg = replace(cfg, snapshot_every=max(1, cfg.max_epochs // snapshots))
+        fn(cfg, ds.episodes, out, overwrite=True)
+        t_train = time.perf_counter() - t0
+        cands = _candidates(out)
+        pols = [p for _, _, p in cands]
+        refs = pols[0].references
+        t1 = time.perf_counter()
+        sel_rows = runs_of(pols, 5500, select_runs, refs)
+        dev_rows = runs_of(pols, DEV_SEED0, runs, refs)
+        t_runs = time.perf_counter() - t1
+        prov = provenance(argv=[sys.argv[0], *argv], started=t_all)
+        with open(LOG, "a") as f:
+            for (label, _, _), s_rows, d_rows in zip(cands, sel_rows, dev_rows, strict=True):
+                f.write(json.dumps({"name": name, "seed": seed, "cfg": cfg_kw, "candidate": label,
+                                    "select": s_rows, "dev": d_rows, "train_s": round(t_train, 1),
+                                    "runs_s": round(t_runs, 1), "provenance": prov}) + "\n")  # fmt: skip
+        got = [sum(r["success"] for r in d) for d in dev_rows]
+        print(name, seed, f"train {t_train:.0f}s runs {t_runs:.0f}s", "dev strict per candidate",
+              dict(zip([c[0] for c in cands], got, strict=True)), flush=True)  # fmt: skip
+        shutil.rmtree(out / "snapshots", ignore_errors=True)
+
+
+# --------------------------------------------------------------------------- rules
+
+
+def _first(rows: list[dict], n: int) -> list[dict]:
+    """The runs of the first ``n`` selection seeds of each height and command."""
+    seeds = sorted({r["seed"] for r in rows})[:n]
+    return [r for r in rows if r["seed"] in seeds]
+
+
+def _dev_like(rows: list[dict]) -> list[dict]:
+    return [{"success": r["success"], "fidelity": r["fidelity"], "strict": {"failed": r["failed"]}} for r in rows]
+
+
+def rule_count(rows: list[dict]) -> float:
+    """``train``'s race today: strict successes first, mean closeness as the tie-break."""
+    return dev_score(_dev_like(rows))["score"]
+
+
+def rule_margin(rows: list[dict]) -> float:
+    """Mean over the runs of the margin to the strict rule (clipped to [−1, 1])."""
+    return float(np.mean([run_margin(r) for r in _dev_like(rows)]))
+
+
+def rule_wilson_margin(rows: list[dict]) -> float:
+    """Wilson lower bound of the strict rate, the mean margin as the tie-break."""
+    k = sum(r["success"] for r in rows)
+    return wilson_interval(k, len(rows))[0] + rule_margin(rows) / 100
+
+
+RULES = {
+    "race (strict count, 12 runs)": (rule_count, 2),
+    "race (strict count, 24 runs)": (rule_count, 4),
+    "margin (12 runs)": (rule_margin, 2),
+    "margin (24 runs)": (rule_margin, 4),
+}
+
+
+def compare(name: str | None = None, log: Path = LOG) -> str:
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    names = sorted({r["name"] for r in rows}) if name is None else [name]
+    out = []
+    for nm in names:
+        by_seed: dict[int, list[dict]] = {}
+        for r in rows:
+            if r["name"] == nm:
+                by_seed.setdefault(r["seed"], []).append(r)
+        seeds = sorted(by_seed)
+        n_dev = len(by_seed[seeds[0]][0]["dev"])
+        calls = {"one seed a call": [[s] for s in seeds],
+                 "three seeds a call": [seeds[i : i + 3] for i in range(0, len(seeds) - 2, 3)]}  # fmt: skip
+        out.append(f"## {nm}: training seeds {', '.join(map(str, seeds))}; dev report {n_dev} runs a candidate")
+        for how, groups in calls.items():
+            if not groups:
+                continue
+            out.append(f"\n### {how} ({len(groups)} calls)\n")
+            out.append("| rule | dev strict of the chosen (per call) | min / median / max | pooled |")
+            out.append("|---|---|---|---|")
+            rules = {"val-best weights": None, **RULES, "oracle (best dev report)": "oracle"}
+            for label, rule in rules.items():
+                got = []
+                for g in groups:
+                    cands = [c for s in g for c in by_seed[s]]
+                    if rule is None:
+                        pick = next(c for c in cands if c["candidate"] == "val")  # the first seed's
+                    elif rule == "oracle":
+                        pick = max(cands, key=lambda c: sum(x["success"] for x in c["dev"]))
+                    else:
+                        fn, n = rule
+                        pick = max(cands, key=lambda c, fn=fn, n=n: fn(_first(c["select"], n)))
+                    got.append(sum(x["success"] for x in pick["dev"]))
+                srt = sorted(got)
+                tot, n = sum(got), n_dev * len(got)
+                lo, hi = wilson_interval(tot, n)
+                out.append(f"| {label} | {', '.join(map(str, got))} (of {n_dev}) | {srt[0]} / "
+                           f"{srt[len(srt) // 2]} / {srt[-1]} | {tot}/{n}, {100 * tot / n:.0f} % "
+                           f"[{100 * lo:.0f}–{100 * hi:.0f} %] |")  # fmt: skip
+        # how well each rule's selection score predicts the dev report, over every candidate
+        cands = [c for s in seeds for c in by_seed[s]]
+        dev = np.array([sum(x["success"] for x in c["dev"]) for c in cands], float)
+        out.append("\nRank correlation (Spearman) of each rule's selection score with the dev report, "
+                   f"over all {len(cands)} candidates:\n")  # fmt: skip
+        for label, (fn, n) in RULES.items():
+            sc = np.array([fn(_first(c["select"], n)) for c in cands])
+            out.append(f"- {label}: {_spearman(sc, dev):.2f}")
+        out.append("")
+    return "\n".join(out)
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    def ranks(x):
+        order = np.argsort(x, kind="mergesort")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x))
+        for v in np.unique(x):  # average ranks of ties
+            r[x == v] = r[x == v].mean()
+        return r
+
+    ra, rb = ranks(a), ranks(b)
+    if ra.std() == 0 or rb.std() == 0:
+        return math.nan
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--compare"]:
+        print(compare(sys.argv[2] if len(sys.argv) > 2 else None))
+    else:
+        main(sys.argv[1:])
