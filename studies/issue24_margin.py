@@ -128,7 +128,8 @@ def _first(rows: list[dict], n: int) -> list[dict]:
 
 
 def _dev_like(rows: list[dict]) -> list[dict]:
-    return [{"success": r["success"], "fidelity": r["fidelity"], "strict": {"failed": r["failed"]}} for r in rows]
+    return [{"success": r["success"], "fidelity": r["fidelity"], "strict": {"failed": r["failed"]}}
+            for r in rows]  # fmt: skip
 
 
 def rule_count(rows: list[dict]) -> float:
@@ -168,7 +169,7 @@ def compare(name: str | None = None, log: Path = LOG) -> str:
         n_dev = len(by_seed[seeds[0]][0]["dev"])
         calls = {"one seed a call": [[s] for s in seeds],
                  "three seeds a call": [seeds[i : i + 3] for i in range(0, len(seeds) - 2, 3)]}  # fmt: skip
-        out.append(f"## {nm}: training seeds {', '.join(map(str, seeds))}; dev report {n_dev} runs a candidate")
+        out.append(f"## {nm}: training seeds {', '.join(map(str, seeds))}; {n_dev} dev runs a candidate")
         for how, groups in calls.items():
             if not groups:
                 continue

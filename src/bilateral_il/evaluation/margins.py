@@ -33,7 +33,9 @@ def _finite(x: Any) -> bool:
     return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
 
 
-def criterion_margins(fidelity: Mapping[str, Any], criteria: StrictCriteria | None = None) -> dict[str, float]:
+def criterion_margins(
+    fidelity: Mapping[str, Any], criteria: StrictCriteria | None = None
+) -> dict[str, float]:
     """The margin of each measured criterion of one run (``fidelity``: a judge row's
     ``"fidelity"``); a criterion whose figure is missing or not finite gets −1."""
     c = criteria or StrictCriteria()
@@ -46,7 +48,7 @@ def criterion_margins(fidelity: Mapping[str, Any], criteria: StrictCriteria | No
         r = fidelity.get(key)
         return min(1.0, (r - threshold) / (1.0 - threshold)) if _finite(r) else -1.0
 
-    def at_most(key: str, threshold: float, nominal: float) -> float:  # 1 at nominal (or below), 0 at the threshold
+    def at_most(key: str, threshold: float, nominal: float) -> float:  # 1 at nominal or below, 0 at threshold
         r = fidelity.get(key)
         return min(1.0, (threshold - r) / (threshold - nominal)) if _finite(r) else -1.0
 
