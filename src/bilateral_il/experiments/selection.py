@@ -76,6 +76,12 @@ class Selection:
     task: str = "arcs"
     #: Surfaces of the selection runs (each at every height); None: the paper on the desk.
     surfaces: tuple[str | None, ...] | None = None
+    #: How a candidate's runs are scored: ``"count"``, strict successes first and the mean
+    #: fidelity closeness as the tie-break (:func:`~bilateral_il.evaluation.scores.dev_score`);
+    #: ``"margin"``, the mean over its runs of how far inside the strict rule each drew
+    #: (:meth:`~bilateral_il.tasks.base.Task.margin`, in [−1, 1]; a task without margins is
+    #: scored by ``"count"``). See docs/training.md, "Selection by margin".
+    rule: str = "count"
 
     @classmethod
     def for_task(cls, task: str, **fields: Any) -> Selection:
@@ -109,6 +115,7 @@ class Selection:
             f"the dev report's and the test protocol's), got {self.rounds * self.runs_per_height}",
         )
         require(self.duration_s > 0, f"selection duration_s must be > 0, got {self.duration_s!r}")
+        require(self.rule in RULES, f"selection rule must be one of {', '.join(RULES)}, got {self.rule!r}")
         if self.commands is not None:
             require(
                 len(self.commands) >= 1 and set(self.commands) <= {"conv", "fb"},
@@ -194,14 +201,34 @@ def closed_loop_score(policy: Any, selection: Selection, references: Any = None)
     """Run ``policy`` at the selection heights and the first round's seeds; its score."""
     refs = references if references is not None else policy.references
     rows = closed_loop_rows(policy, selection, refs, selection.seeds(0))
-    return _summary(rows)
+    return _summary(rows, selection)
 
 
-def _summary(rows: list[dict]) -> dict[str, Any]:
+#: The scoring rules of :attr:`Selection.rule`.
+RULES = ("count", "margin")
+
+
+def mean_margin(rows: list[dict], task: str = "arcs") -> float | None:
+    """The mean :meth:`~bilateral_il.tasks.base.Task.margin` of ``rows`` (None: the task has none)."""
+    from bilateral_il.tasks import get_task
+
+    t = get_task(task)
+    margins = [t.margin(r) for r in rows]
+    if not rows or any(m is None for m in margins):
+        return None
+    return float(sum(margins) / len(margins))  # type: ignore[arg-type]
+
+
+def _summary(rows: list[dict], selection: Selection | None = None) -> dict[str, Any]:
     per_command: dict[str, int] = {}
     for r in rows:
         per_command[r["command"]] = per_command.get(r["command"], 0) + int(bool(r["success"]))
-    return {**dev_score(rows), "per_command": per_command}
+    out = {**dev_score(rows), "per_command": per_command}
+    margin = mean_margin(rows, selection.task if selection else "arcs")
+    out["margin"] = margin
+    if selection is not None and selection.rule == "margin" and margin is not None:
+        out["score"] = margin  # what the race ranks by
+    return out
 
 
 def race(
@@ -224,19 +251,21 @@ def race(
             rows[i] += new
         if r == selection.rounds - 1 or len(alive) == 1:
             break
-        score = {i: dev_score(rows[i]) for i in alive}
+        score = {i: _summary(rows[i], selection) for i in alive}
         order = sorted(alive, key=lambda i: (-score[i]["score"], i))
         keep = set(order[: math.ceil(len(order) / 2)])
-        lead = score[order[0]]
-        lead_lo = wilson_interval(lead["strict_successes"], lead["runs"])[0]
-        for i in alive:
-            if wilson_interval(score[i]["strict_successes"], score[i]["runs"])[1] < lead_lo:
-                keep.discard(i)
+        if selection.rule == "count" or score[order[0]]["margin"] is None:
+            # the Wilson cut reads strict counts: it agrees with the count rule's order only
+            lead = score[order[0]]
+            lead_lo = wilson_interval(lead["strict_successes"], lead["runs"])[0]
+            for i in alive:
+                if wilson_interval(score[i]["strict_successes"], score[i]["runs"])[1] < lead_lo:
+                    keep.discard(i)
         for i in alive:
             if i not in keep:
                 dropped[i] = r
         alive = [i for i in alive if i in keep]
-    records = [{"candidate": label, **_summary(rows[i]), "dropped_in_round": dropped[i]}
+    records = [{"candidate": label, **_summary(rows[i], selection), "dropped_in_round": dropped[i]}
                for i, (label, _) in enumerate(candidates)]  # fmt: skip
     best = max(alive, key=lambda i: (records[i]["score"], -i))
     return best, records

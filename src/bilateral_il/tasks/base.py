@@ -218,6 +218,18 @@ class Task:
 
         return run_metrics(result, self.geometry(), references)
 
+    def margin(self, row: Mapping[str, Any]) -> float | None:
+        """How far inside the strict rule one judged run drew, in [−1, 1] (0: on a threshold,
+        < 0: failed; :mod:`~bilateral_il.evaluation.margins`), or None where the task defines
+        none. The arcs' criteria are the default judge's; a task with its own :meth:`judge`
+        has no margin unless it overrides this (checkpoint selection then counts strict
+        successes only)."""
+        if type(self).judge is not Task.judge:
+            return None
+        from bilateral_il.evaluation.margins import run_margin
+
+        return run_margin(row)
+
     def to_dict(self) -> dict:
         """What a dataset and a checkpoint record of the task."""
         return {"name": self.name, "description": self.description}
