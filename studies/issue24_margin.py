@@ -128,8 +128,8 @@ def _first(rows: list[dict], n: int) -> list[dict]:
 
 
 def _dev_like(rows: list[dict]) -> list[dict]:
-    return [{"success": r["success"], "fidelity": r["fidelity"], "strict": {"failed": r["failed"]}}
-            for r in rows]  # fmt: skip
+    return [{"success": r["success"], "fidelity": r["fidelity"], "strict": {"failed": r["failed"]},
+             "command": r["command"]} for r in rows]  # fmt: skip
 
 
 def rule_count(rows: list[dict]) -> float:
@@ -154,6 +154,36 @@ RULES = {
     "margin (12 runs)": (rule_margin, 2),
     "margin (24 runs)": (rule_margin, 4),
 }
+#: Successive halving as ``train`` runs it (:func:`~bilateral_il.experiments.selection.race`,
+#: the real code on the stored runs): (label, Selection fields).
+RACES = {
+    "train today: 1 round of 12 runs": {"runs_per_height": 2, "rounds": 1},
+    "halving, 2 rounds of 12 runs (count)": {"runs_per_height": 2, "rounds": 2},
+    "halving, 2 rounds of 12 runs (margin)": {"runs_per_height": 2, "rounds": 2, "rule": "margin"},
+}
+
+
+class _Stored:
+    """A candidate whose runs are the stored ones (the race asks for them by seed)."""
+
+    kind = "act"
+
+    def __init__(self, rows: list[dict]) -> None:
+        self.rows = rows
+
+
+def race_pick(cands: list[dict], fields: dict) -> dict:
+    """The candidate :func:`race` keeps, fed the stored selection runs."""
+    from unittest import mock
+
+    from bilateral_il.experiments import selection as sel
+
+    def stored(pols, selection, refs, seeds):
+        return [_dev_like([r for r in p.rows if r["seed"] in seeds]) for p in pols]
+
+    with mock.patch.object(sel, "closed_loop_rows_many", stored):
+        best, _ = sel.race([(c["candidate"], _Stored(c["select"])) for c in cands], Selection(**fields), None)
+    return cands[best]
 
 
 def compare(name: str | None = None, log: Path = LOG) -> str:
@@ -176,7 +206,7 @@ def compare(name: str | None = None, log: Path = LOG) -> str:
             out.append(f"\n### {how} ({len(groups)} calls)\n")
             out.append("| rule | dev strict of the chosen (per call) | min / median / max | pooled |")
             out.append("|---|---|---|---|")
-            rules = {"val-best weights": None, **RULES, "oracle (best dev report)": "oracle"}
+            rules = {"val-best weights": None, **RULES, **RACES, "oracle (best dev report)": "oracle"}
             for label, rule in rules.items():
                 got = []
                 for g in groups:
@@ -185,6 +215,8 @@ def compare(name: str | None = None, log: Path = LOG) -> str:
                         pick = next(c for c in cands if c["candidate"] == "val")  # the first seed's
                     elif rule == "oracle":
                         pick = max(cands, key=lambda c: sum(x["success"] for x in c["dev"]))
+                    elif isinstance(rule, dict):
+                        pick = race_pick(cands, rule)
                     else:
                         fn, n = rule
                         pick = max(cands, key=lambda c, fn=fn, n=n: fn(_first(c["select"], n)))
