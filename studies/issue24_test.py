@@ -41,6 +41,11 @@ SEEDS = (100, 101, 102, 103, 104)
 RECIPES = {
     "act": ["--model", "act"],
     "s2sm5": ["--model", "s2sm", "--autoregression", "5"],
+    # the defaults since 2026-12-24 (two racing rounds; "act" and "s2sm5" rows before that ran one),
+    # spelled out so a row says what it ran; and three training seeds a call (training seeds 200+)
+    "act_r2": ["--model", "act", "--select-rounds", "2"],
+    "s2sm5_r2": ["--model", "s2sm", "--autoregression", "5", "--select-rounds", "2"],
+    "act_k3_r2": ["--model", "act", "--candidates", "3", "--select-rounds", "2"],
     # issue 25: the wipe (its own demonstrations; a later --data wins over the first)
     "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],

@@ -96,6 +96,9 @@ def test_default_selection_falls_back_to_val_without_ground_truth(dataset, tmp_p
     assert "selection" not in config
     code = main(train_args(dataset, tmp_path / "c", "--candidates", "2", "--select-by", "val"))
     assert code == 2 and "--select-by dev" in capsys.readouterr().err
+    # the racing rounds' default (2) is no request; asking for rounds without the race is
+    code = main(train_args(dataset, tmp_path / "r", "--select-rounds", "2", "--select-by", "val"))
+    assert code == 2 and "--select-by dev" in capsys.readouterr().err
 
 
 def test_a_poor_draw_is_named_after_the_race(tmp_path) -> None:

@@ -147,8 +147,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--select-rounds",
         type=Number(int, low=1, high=100),
-        default=1,
-        help="racing rounds of --select-by dev (successive halving; 1 = score every candidate once; "
+        default=2,
+        help="racing rounds of --select-by dev (successive halving: after each round but the last "
+        "the lower half is dropped, and each round runs fresh seeds; default 2: the finalists get "
+        "twice the runs, docs/training.md \"Selection with power\"; 1 = score every candidate once; "
         "at most 100)",
     )
     p.add_argument(
@@ -352,9 +354,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         check_act_options(args, given_options(args))
         config = _config_from_args(args)
+    given = given_options(args)
     if args.select_by != "dev" and (
-        args.candidates > 1 or args.select_rounds > 1 or args.select_command != "both"
-    ):
+        args.candidates > 1 or ("select_rounds" in given and args.select_rounds > 1)
+        or args.select_command != "both"
+    ):  # fmt: skip
         raise UserError("--candidates, --select-rounds and --select-command need --select-by dev")
     if args.select_by == "dev" or args.dagger_rounds:
         result = _train_closed_loop(args, config)
