@@ -150,7 +150,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=2,
         help="racing rounds of --select-by dev (successive halving: after each round but the last "
         "the lower half is dropped, and each round runs fresh seeds; default 2: the finalists get "
-        "twice the runs, docs/training.md \"Selection with power\"; 1 = score every candidate once; "
+        'twice the runs, docs/training.md "Selection with power"; 1 = score every candidate once; '
         "at most 100)",
     )
     p.add_argument(
