@@ -28,6 +28,36 @@ def test_local_executor_keeps_job_order_and_reports_each_job_once():
     assert sorted(seen) == [(0, 9), (1, 1), (2, 4)]
 
 
+def _stream_tasks(seen: list):
+    """Trainings 3, 1, 2: each, as it ends, asks for two "runs" of its result."""
+    from bilateral_il.scaling.executors import Task
+
+    def run_done(r: dict) -> list:
+        seen.append(("run", r["x"], r["y"]))
+        return []
+
+    def train_done(r: dict) -> list:
+        seen.append(("train", r["x"], r["y"]))
+        return [Task(_square, Job({"x": r["y"] + k}), then=run_done) for k in (0, 1)]
+
+    return [Task(_square, Job({"x": x}), then=train_done) for x in (3, 1, 2)]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_stream_runs_each_task_and_each_follow_up_once(workers):
+    """``Executor.stream`` (reproduce's train + run): a task's follow-ups run as it ends."""
+    seen: list = []
+    LocalExecutor(workers).stream(_stream_tasks(seen), "test")
+    trains = sorted(e for e in seen if e[0] == "train")
+    runs = sorted(e for e in seen if e[0] == "run")
+    assert trains == [("train", 1, 1), ("train", 2, 4), ("train", 3, 9)]
+    assert runs == sorted(("run", y + k, (y + k) ** 2) for y in (1, 4, 9) for k in (0, 1))
+    for t in trains:  # every run came after the training that asked for it
+        for k in (0, 1):
+            assert seen.index(t) < seen.index(("run", t[2] + k, (t[2] + k) ** 2))
+    LocalExecutor(workers).stream([], "nothing")
+
+
 def _threads(job: dict) -> int:
     import torch
 

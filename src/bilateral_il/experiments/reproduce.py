@@ -41,7 +41,7 @@ import os
 import platform
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -53,7 +53,13 @@ from bilateral_il import __version__
 from bilateral_il.errors import UserError
 from bilateral_il.evaluation.metrics import amplitude_and_mean, first_touchdown_index
 from bilateral_il.evaluation.protocols import SUDDEN_SEED0, TEST_SEED0
-from bilateral_il.experiments.diagnostics import stage_diagnostics
+from bilateral_il.experiments.diagnostics import (
+    replay_key,
+    replay_path,
+    replay_rows,
+    stage_diagnostics,
+    write_replay,
+)
 from bilateral_il.experiments.presets import (
     ACT_CONFIGS,
     CONFIGS,
@@ -86,7 +92,7 @@ from bilateral_il.io import (
     write_json_atomic,
     write_marker,
 )
-from bilateral_il.scaling.executors import Executor, Job, LocalExecutor
+from bilateral_il.scaling.executors import Executor, Job, LocalExecutor, Task
 from bilateral_il.task import DrawingTask, HeightSchedule
 
 # The presets and conditions live in experiments.presets; they are re-exported here.
@@ -228,6 +234,15 @@ def _selection(p: Preset, model: str) -> dict[str, Any] | None:
     return out
 
 
+def _replay_job(job: dict) -> list[dict]:
+    """The replay baseline of the diagnostics stage; runs in a worker process."""
+    _one_thread()
+    from bilateral_il.datasets import load_dataset
+
+    settings = run_settings(job["duration_s"], "conv", task=job["task"])
+    return replay_rows(load_dataset(job["data"]).episodes, settings, job["task"])
+
+
 def _train_job(job: dict) -> dict:
     """Train one (configuration, seed); runs in a worker process."""
     _one_thread()
@@ -327,9 +342,18 @@ def checkpoint_hash(run_dir: Path) -> str:
 
 
 def _stage_train(
-    out: Path, data: Path, data_hash: str, p: Preset, times: StageTimes, executor: Executor
-) -> tuple[list[TrainRow], dict[str, str]]:
-    """Train every (configuration, seed); returns Table I rows and checkpoint hashes by name."""
+    out: Path, data: Path, data_hash: str, p: Preset, times: StageTimes, executor: Executor,
+    then: Callable[[list[str]], list[Task]] | None = None, extra: Sequence[Task] = (),
+) -> tuple[list[TrainRow], dict[str, str]]:  # fmt: skip
+    """Train every (configuration, seed); returns Table I rows and checkpoint hashes by name.
+
+    With ``then``, the trainings go through :meth:`~bilateral_il.scaling.executors.Executor.
+    stream`: ``then(names)`` gives the tasks that need those models (their run batches), for
+    the models already trained at once and for the others as each training ends, so they
+    run beside the trainings still going, and the ``extra`` tasks beside them (the replay
+    baseline); ``times`` gets ``"train"`` until the last training ended and ``"after_train"``
+    for what ran after it.
+    """
     t0 = time.perf_counter()
     plan, jobs = [], []
     for model, n in p.configs:
@@ -377,10 +401,34 @@ def _stage_train(
             write_json_atomic(Path(run_dir) / "result.json", {"key": key, "result": row})
         shutil.rmtree(group, ignore_errors=True)
 
+    def names_of(job: Job) -> list[str]:
+        return job.args["names"] if "configs" in job.args else [job.args["name"]]
+
     done: dict[str, dict] = {}
-    for job, r in zip(jobs, _map(_train_job, jobs, executor, "train", finished), strict=True):
-        names = job.args["names"] if "configs" in job.args else [job.args["name"]]
-        done |= dict(zip(names, r if "configs" in job.args else [r], strict=True))
+
+    def keep(job: Job, r: dict | list[dict]) -> None:
+        nonlocal t_trained
+        done.update(zip(names_of(job), r if "configs" in job.args else [r], strict=True))
+        if len(done) == sum(len(names_of(j)) for j in jobs):
+            t_trained = time.perf_counter()
+
+    t_trained = t0
+    if then is None:
+        for job, r in zip(jobs, _map(_train_job, jobs, executor, "train", finished), strict=True):
+            keep(job, r)
+    else:
+
+        def after(i: int, r: dict | list[dict]) -> list[Task]:
+            finished(i, r)
+            keep(jobs[i], r)
+            return then(names_of(jobs[i]))
+
+        trained = {name for job in jobs for name in names_of(job)}
+        tasks = [Task(_train_job, job, then=lambda r, i=i: after(i, r)) for i, job in enumerate(jobs)]
+        tasks += list(extra)
+        tasks += then([name for _m, _n, _s, name, *_ in plan if name not in trained])
+        executor.stream(tasks, "train + run")
+        times.seconds["after_train"] = time.perf_counter() - t_trained
     rows, hashes = [], {}
     for model, n, s, name, run_dir, _key, payload in plan:
         if payload is None:
@@ -403,7 +451,7 @@ def _stage_train(
         )
     times.reused["train"] = not jobs
     if jobs:
-        times.seconds["train"] = time.perf_counter() - t0
+        times.seconds["train"] = (t_trained if then is not None else time.perf_counter()) - t0
     return rows, hashes
 
 
@@ -461,15 +509,47 @@ def _run_stage(
     the change to the run settings (None, or a robustness condition, :func:`run_settings`).
     Returns, per group, the rows per batch.
     """
+    t0 = time.perf_counter()
+    plans, jobs = _plan_runs(out, p, hashes, groups)
+    done = dict(zip([j.args["id"] for j in jobs], _map(_run_job, jobs, executor, stage), strict=True))
+    out_groups = []
+    for plan in plans:
+        batches = []
+        for model, n, s, command, job_id, rows in plan:
+            rows = done[job_id] if rows is None else rows
+            require_strict(rows, job_id)
+            batches.append((model, n, s, command, rows))
+            if job_id in done:
+                _announce(stage, job_id, rows)
+        out_groups.append(batches)
+    times.reused[stage] = not jobs
+    if jobs:
+        times.seconds[stage] = time.perf_counter() - t0
+    return out_groups
+
+
+def _announce(stage: str, job_id: str, rows: list[dict]) -> None:
+    n_ok = sum(r["success"] for r in rows)
+    tqdm.write(f"  {stage} {job_id}: {n_ok}/{len(rows)} strictly successful")
+
+
+def _plan_runs(
+    out: Path, p: Preset, hashes: dict[str, str],
+    groups: list[tuple[str, list[dict], dict[str, Any] | None]], names: set[str] | None = None,
+) -> tuple[list[list[tuple]], list[Job]]:  # fmt: skip
+    """Per group, ``(model, n, seed, command, job id, rows or None)`` of every batch (rows: a
+    finished batch's, read from its folder), and the jobs of the batches not finished; only
+    the models in ``names`` when given (their checkpoints' hashes in ``hashes``)."""
     from bilateral_il.execution.outputs import METRICS_VERSION
 
-    t0 = time.perf_counter()
     plans, jobs = [], []
     for sub, envs, condition in groups:
         plan = []
         for model, n, command in run_jobs(p):
             for s in range(p.train_seeds):
                 name = model_name(model, n, s)
+                if names is not None and name not in names:
+                    continue
                 folder = out / sub / f"{name}-{command}"
                 settings = asdict(run_settings(p.run_duration_s, command, condition, task=p.task))
                 if settings["policy_latency_ms"] == 0:  # records at 0 are those made before the field
@@ -503,22 +583,7 @@ def _run_stage(
                     }
                     jobs.append(Job(args, inputs=("model_dir",), output="folder"))
         plans.append(plan)
-    done = dict(zip([j.args["id"] for j in jobs], _map(_run_job, jobs, executor, stage), strict=True))
-    out_groups = []
-    for plan in plans:
-        batches = []
-        for model, n, s, command, job_id, rows in plan:
-            rows = done[job_id] if rows is None else rows
-            require_strict(rows, job_id)
-            batches.append((model, n, s, command, rows))
-            if job_id in done:
-                n_ok = sum(r["success"] for r in rows)
-                tqdm.write(f"  {stage} {job_id}: {n_ok}/{len(rows)} strictly successful")
-        out_groups.append(batches)
-    times.reused[stage] = not jobs
-    if jobs:
-        times.seconds[stage] = time.perf_counter() - t0
-    return out_groups
+    return plans, jobs
 
 
 def require_strict(rows: list[dict], job_id: str) -> None:
@@ -536,15 +601,8 @@ def require_strict(rows: list[dict], job_id: str) -> None:
         )
 
 
-def _stage_run(
-    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, executor: Executor
-) -> tuple[list[RunCell], list[SuddenChangeRow]]:
-    """Test, dev and sudden-change runs of every (configuration, seed, command).
-
-    All three protocols of one policy and command share one simulated batch (a batch of
-    B environments costs little more than one: the 1 kHz loop's Python overhead dominates),
-    so one content key covers them; ``OUT/runs/<config>-s<seed>-<command>/``.
-    """
+def _run_envs(p: Preset) -> list[dict]:
+    """The environments of every run batch: test, dev and sudden-change runs."""
     proto = p.protocol()
 
     def cond(h: float, sf: str | None) -> str:  # "45", or "45/sponge" on a surface
@@ -556,9 +614,35 @@ def _stage_run(
              for h in p.dev_heights_mm for sf in p.dev_surfaces for s in proto["dev_seeds"]]  # fmt: skip
     envs += [{"protocol": "sudden", "schedule": sc, "seed": s}
              for sc in p.sudden_schedules for s in proto["sudden_seeds"]]  # fmt: skip
+    return envs
+
+
+def _run_tasks(out: Path, p: Preset) -> Callable[[list[str]], list[Task]]:
+    """``then`` of :func:`_stage_train`: the unfinished run batches of the models named."""
+
+    def then(names: list[str]) -> list[Task]:
+        if not names:
+            return []
+        hashes = {name: checkpoint_hash(out / "models" / name) for name in names}
+        _, jobs = _plan_runs(out, p, hashes, [("runs", _run_envs(p), None)], set(names))
+        return [Task(_run_job, job, then=lambda rows, job=job: _announce("run", job.args["id"], rows))
+                for job in jobs]  # fmt: skip
+
+    return then
+
+
+def _stage_run(
+    out: Path, p: Preset, hashes: dict[str, str], times: StageTimes, executor: Executor
+) -> tuple[list[RunCell], list[SuddenChangeRow]]:
+    """Test, dev and sudden-change runs of every (configuration, seed, command).
+
+    All three protocols of one policy and command share one simulated batch (a batch of
+    B environments costs little more than one: the 1 kHz loop's Python overhead dominates),
+    so one content key covers them; ``OUT/runs/<config>-s<seed>-<command>/``.
+    """
     cells: list[RunCell] = []
     grouped: dict[tuple[str, int, str, str], list[dict]] = {}
-    (batches,) = _run_stage(out, p, hashes, times, "run", executor, [("runs", envs, None)])
+    (batches,) = _run_stage(out, p, hashes, times, "run", executor, [("runs", _run_envs(p), None)])
     for model, n, s, command, rows in batches:
         for r in rows:
             if r["protocol"] == "sudden":
@@ -654,11 +738,8 @@ def _load_record(path: Path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
-def _demos_at(data: Path, height_mm: float) -> list[dict[str, np.ndarray]]:
-    from bilateral_il.datasets import load_dataset
-
-    ds = load_dataset(data)
-    return [e.columns for e in ds.episodes if abs(e.meta.get("paper_height_mm", -1) - height_mm) < 1e-6]
+def _demos_at(episodes: Sequence[Any], height_mm: float) -> list[dict[str, np.ndarray]]:
+    return [e.columns for e in episodes if abs(e.meta.get("paper_height_mm", -1) - height_mm) < 1e-6]
 
 
 def _geometry(p: Preset) -> DrawingTask:
@@ -668,13 +749,13 @@ def _geometry(p: Preset) -> DrawingTask:
     return get_task(p.task).geometry()
 
 
-def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRow]:
+def _amplitudes(cells: list[RunCell], episodes: Sequence[Any], p: Preset) -> list[AmplitudeRow]:
     """|amplitude difference| of θ1 and τ1 at 45 mm, N = 5, against the 45 mm demonstrations.
 
     The slave's ``observation.state`` from the first touchdown, as the paper's figure
     ``fig:integ``; every test run at 45 mm (all seeds) against the mean of the demonstrations'.
     """
-    train45 = _demos_at(data, 45.0)
+    train45 = _demos_at(episodes, 45.0)
     if not train45 or 45.0 not in p.test_heights_mm:
         return []
     task = _geometry(p)
@@ -708,7 +789,7 @@ def _amplitudes(cells: list[RunCell], data: Path, p: Preset) -> list[AmplitudeRo
     return rows
 
 
-def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
+def _figures(out: Path, episodes: Sequence[Any], p: Preset) -> dict[str, Path]:
     """θ1/τ1, pen traces and cycles at each test height: a demonstration beside N = 5 runs."""
     from bilateral_il import plots
     from bilateral_il.evaluation.fidelity import references_by_height
@@ -716,7 +797,7 @@ def _figures(out: Path, data: Path, p: Preset) -> dict[str, Path]:
     figs: dict[str, Path] = {}
     fig_dir = (out / "report" / "figures").resolve()  # absolute: the report links relative to itself
     seed0 = TEST_SEED0
-    demos = {h: _demos_at(data, h) for h in p.train_heights_mm}
+    demos = {h: _demos_at(episodes, h) for h in p.train_heights_mm}
     refs = references_by_height([r for h in demos for r in demos[h]], [h for h in demos for _ in demos[h]])
     for h in p.test_heights_mm:
         href = min(p.train_heights_mm, key=lambda t: (abs(t - h), t))
@@ -792,13 +873,38 @@ def reproduce(
     times = StageTimes()
     write_json_atomic(out / "preset.json", preset.to_dict())
     data, data_hash = stage_collect(out, preset, times)
-    rows, hashes = _stage_train(out, data, data_hash, preset, times, executor)
-    cells, sudden = _stage_run(out, preset, hashes, times, executor)
+    # each model's run batches start as its training ends, beside the trainings still going
+    ran, runs_for = StageTimes(), _run_tasks(out, preset)
+    run_batches = 0
+
+    def then(names: list[str]) -> list[Task]:
+        nonlocal run_batches
+        tasks = runs_for(names)
+        run_batches += len(tasks)
+        return tasks
+
+    # the replay baseline of the diagnostics (needs only the data) runs in the pool beside them
+    diag_settings = run_settings(preset.run_duration_s, "conv", task=preset.task)
+    replay_key_ = replay_key(data_hash, diag_settings)
+    extra = []
+    if _read_key(replay_path(out))[0] != replay_key_:
+        job = Job({"data": str(data), "duration_s": preset.run_duration_s, "task": preset.task},
+                  inputs=("data",))  # fmt: skip
+        extra.append(Task(_replay_job, job, then=lambda rows: write_replay(out, replay_key_, rows) or []))
+    rows, hashes = _stage_train(out, data, data_hash, preset, ran, executor, then=then, extra=extra)
+    cells, sudden = _stage_run(out, preset, hashes, StageTimes(), executor)  # (all finished: read back)
+    times.seconds.update({k: v for k, v in ran.seconds.items() if k != "after_train"})
+    times.reused["train"] = ran.reused["train"]
+    times.reused["run"] = not run_batches
+    if run_batches:  # the run batches that ended after the last training (the rest ran beside it)
+        times.seconds["run"] = ran.seconds["after_train"]
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
     clips = _stage_clips(out, preset, times, workers) if video else []
-    diagnostics = stage_diagnostics(out, data, data_hash, run_settings(preset.run_duration_s, "conv",
-                                                                       task=preset.task),
-                                    sorted(hashes), task=preset.task)  # fmt: skip
+    from bilateral_il.datasets import load_dataset
+
+    episodes = load_dataset(data).episodes  # read once: the diagnostics, the amplitudes, the figures
+    diagnostics = stage_diagnostics(out, data, data_hash, diag_settings, sorted(hashes), task=preset.task,
+                                    episodes=episodes)  # fmt: skip
     # seconds of each stage when it last really ran (a reused stage keeps its earlier time)
     timings_file = out / "timings.json"
     try:
@@ -811,8 +917,8 @@ def reproduce(
         train_rows=rows,
         run_cells=cells,
         variance_ratios=table_iii(cells),
-        amplitude_differences=_amplitudes(cells, data, preset),
-        figure_paths=_figures(out, data, preset),
+        amplitude_differences=_amplitudes(cells, episodes, preset),
+        figure_paths=_figures(out, episodes, preset),
         sudden_changes=sudden,
         robustness=robust,
         clips=clips,

@@ -4,6 +4,13 @@ See docs/scaling.md. Ray is an optional dependency (``pip install -e '.[ray]'``)
 here imports it until a Ray executor is asked for.
 """
 
-from bilateral_il.scaling.executors import Executor, LocalExecutor, RayExecutor, make_executor, require_ray
+from bilateral_il.scaling.executors import (
+    Executor,
+    LocalExecutor,
+    RayExecutor,
+    Task,
+    make_executor,
+    require_ray,
+)
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "make_executor", "require_ray"]
+__all__ = ["Executor", "LocalExecutor", "RayExecutor", "Task", "make_executor", "require_ray"]

@@ -24,7 +24,7 @@ import shutil
 import socket
 import tempfile
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -58,6 +58,20 @@ class Job:
 
 JobFn = Callable[[dict[str, Any]], Any]
 
+
+@dataclass(frozen=True)
+class Task:
+    """A job of :meth:`Executor.stream`: ``fn(job.args)``, then ``then(result)`` in the driver,
+    which may return more tasks (a training's run batches, submitted as it ends)."""
+
+    fn: JobFn
+    job: Job
+    then: Callable[[Any], list[Task]] | None = None
+
+    def done(self, result: Any) -> list[Task]:
+        return list(self.then(result) or ()) if self.then else []
+
+
 #: The environment Ray should see: no usage reporting (no network here), no import warning.
 RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_DISABLE_IMPORT_WARNING": "1"}
 
@@ -69,6 +83,11 @@ class Executor(Protocol):
 
     def map(self, fn: JobFn, jobs: list[Job], desc: str, on_done: OnDone | None = None) -> list:
         """``[fn(job) for job in jobs]`` in job order; ``on_done(i, result)`` as each finishes."""
+        ...
+
+    def stream(self, tasks: list[Task], desc: str) -> None:
+        """Run ``tasks`` and every task their ``then`` returns, submitted as each finishes and
+        queued behind those already submitted, until none is left."""
         ...
 
     def close(self) -> None:
@@ -116,6 +135,43 @@ class LocalExecutor:
                     pool.shutdown(wait=False, cancel_futures=True)
                     raise
         return results
+
+    def stream(self, tasks: list[Task], desc: str) -> None:
+        queue = list(tasks)
+        if not queue:
+            return
+        with progress.bar(total=len(queue), desc=desc, unit="job", leave=False) as bar:
+
+            def grew(more: list[Task]) -> list[Task]:
+                if more:
+                    bar.total += len(more)
+                    bar.refresh()
+                return more
+
+            if self.workers <= 1:
+                while queue:
+                    task = queue.pop(0)
+                    queue += grew(task.done(task.fn(task.job.args)))
+                    bar.update(1)
+                return
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=worker_init,
+                                     initargs=(share(self.workers),)) as pool:  # fmt: skip
+                # future -> (submission order, task): tasks that end together are handled in order
+                pending = {pool.submit(t.fn, t.job.args): (k, t) for k, t in enumerate(queue)}
+                seq = len(pending)
+                try:
+                    while pending:
+                        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                        for fut in sorted(finished, key=lambda f: pending[f][0]):
+                            task = pending.pop(fut)[1]
+                            for more in grew(task.done(fut.result())):
+                                pending[pool.submit(more.fn, more.job.args)] = (seq, more)
+                                seq += 1
+                            bar.update(1)
+                except BaseException:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
 
     def close(self) -> None:
         pass
@@ -278,42 +334,72 @@ class RayExecutor:
             self._inputs[path] = (digest, self._ray.put((digest, files)))
         return self._inputs[path]
 
+    def _submit(self, fn: JobFn, job: Job) -> Any:
+        inputs = [] if self.shared_fs else [self._input_ref(job.args[k])[1] for k in job.inputs]
+        task = self._remote.options(num_cpus=job.num_cpus, max_retries=0)
+        return task.remote(fn, job, self.shared_fs, *inputs)
+
+    def _collect(self, ref: Any, job: Job) -> Any:
+        """The result of a finished task; its output folder written here (atomically)."""
+        ray = self._ray
+        try:
+            result, files = ray.get(ref)
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.as_instanceof_cause()
+            if isinstance(cause, UserError):
+                raise UserError(str(cause).strip().splitlines()[-1]) from None
+            raise
+        if files is not None and job.output:
+            with atomic_dir(job.args[job.output]) as tmp:
+                unpack_dir(files, tmp)
+        return result
+
     def map(self, fn: JobFn, jobs: list[Job], desc: str, on_done: OnDone | None = None) -> list:
         ray = self._ray
         results: list[Any] = [None] * len(jobs)
         if not jobs:
             return results
-        refs = {}
-        for i, job in enumerate(jobs):
-            inputs = [] if self.shared_fs else [self._input_ref(job.args[k])[1] for k in job.inputs]
-            task = self._remote.options(num_cpus=job.num_cpus, max_retries=0)
-            refs[task.remote(fn, job, self.shared_fs, *inputs)] = i
+        refs = {self._submit(fn, job): i for i, job in enumerate(jobs)}
         pending = list(refs)
         try:
             with progress.bar(total=len(jobs), desc=f"{desc} (ray)", unit="job", leave=False) as bar:
                 while pending:
                     ready, pending = ray.wait(pending, num_returns=1)
                     i = refs[ready[0]]
-                    try:
-                        result, files = ray.get(ready[0])
-                    except ray.exceptions.RayTaskError as exc:
-                        cause = exc.as_instanceof_cause()
-                        if isinstance(cause, UserError):
-                            raise UserError(str(cause).strip().splitlines()[-1]) from None
-                        raise
-                    out_key = jobs[i].output
-                    if files is not None and out_key:
-                        with atomic_dir(jobs[i].args[out_key]) as tmp:
-                            unpack_dir(files, tmp)
-                    results[i] = result
+                    results[i] = self._collect(ready[0], jobs[i])
                     if on_done:
-                        on_done(i, result)
+                        on_done(i, results[i])
                     bar.update(1)
         except BaseException:
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
         return results
+
+    def stream(self, tasks: list[Task], desc: str) -> None:
+        ray = self._ray
+        if not tasks:
+            return
+        refs = {self._submit(t.fn, t.job): t for t in tasks}
+        pending = list(refs)
+        try:
+            with progress.bar(total=len(tasks), desc=f"{desc} (ray)", unit="job", leave=False) as bar:
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    task = refs.pop(ready[0])
+                    more = task.done(self._collect(ready[0], task.job))
+                    for t in more:
+                        ref = self._submit(t.fn, t.job)
+                        refs[ref] = t
+                        pending.append(ref)
+                    if more:
+                        bar.total += len(more)
+                        bar.refresh()
+                    bar.update(1)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
 
     def close(self) -> None:
         if self._started:
