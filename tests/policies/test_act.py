@@ -51,6 +51,21 @@ def test_forward_shapes_and_the_residual_start() -> None:
             )
 
 
+def test_the_run_times_query_prefix_gives_the_same_chunks_bit_for_bit() -> None:
+    """The runner's ACT computes the first decoder layer's self-attention over the learned
+    queries once per run (it reads no input); the chunks are those of the plain forward."""
+    for layers, use_vae in ((1, False), (2, True)):
+        cfg = ACTConfig(chunk_size=5, history=3, dim_model=16, n_heads=2, dim_feedforward=8,
+                        n_decoder_layers=layers, use_vae=use_vae, residual=False)  # fmt: skip
+        model = ACTModel(cfg).eval()
+        model.init_weights(torch.Generator().manual_seed(layers))
+        with torch.inference_mode():
+            prefix = model.query_prefix()
+            for b in (1, 3, 21):
+                x = torch.randn(b, 3, 9, generator=torch.Generator().manual_seed(b))
+                assert torch.equal(model.predict_chunk(x, prefix=prefix), model.predict_chunk(x))
+
+
 def test_bad_configs_are_refused() -> None:
     with pytest.raises(ValueError, match="must divide"):
         ACTConfig(dim_model=10, n_heads=4)

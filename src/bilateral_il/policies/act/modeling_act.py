@@ -143,10 +143,36 @@ class ACTModel(nn.Module):
         mu, logvar = self.vae_out(h[:, 0]).chunk(2, dim=-1)
         return mu, logvar
 
-    def predict_chunk(self, x: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
+    def query_prefix(self) -> torch.Tensor:
+        """The first decoder layer's self-attention over the learned queries, ``(1, k, d)``.
+
+        It reads only the weights (the queries are the same for every input), so a run, whose
+        weights do not change, computes it once (:class:`~bilateral_il.policies.act.policy_act.
+        ACTPolicy`) and hands it to :meth:`predict_chunk`: the same numbers, bit for bit
+        (tested), one block fewer per query.
+        """
+        first = self.decoder.layers[0]
+        q = self.queries[None]
+        return q + first._sa_block(first.norm1(q), None, None)
+
+    def _decode(self, memory: torch.Tensor, prefix: torch.Tensor) -> torch.Tensor:
+        """``self.decoder(queries, memory)`` from the first layer's :meth:`query_prefix` on
+        (each layer as ``nn.TransformerDecoderLayer`` with ``norm_first``)."""
+        first = self.decoder.layers[0]
+        h = prefix.expand(memory.shape[0], -1, -1)
+        h = h + first._mha_block(first.norm2(h), memory, None, None)
+        h = h + first._ff_block(first.norm3(h))
+        for layer in self.decoder.layers[1:]:
+            h = layer(h, memory)
+        return h if self.decoder.norm is None else self.decoder.norm(h)
+
+    def predict_chunk(
+        self, x: torch.Tensor, z: torch.Tensor | None = None, prefix: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Normalised history ``(B, h, d_in)`` → normalised chunk ``(B, k, 18)``.
 
         ``z`` ``(B, latent_dim)`` is the CVAE latent (``use_vae`` only; None = 0, run time).
+        ``prefix``: :meth:`query_prefix` of these weights (run time; None: computed here).
         """
         b = x.shape[0]
         tokens = self.in_proj(x) + self.pos  # (B, h, d)
@@ -155,8 +181,11 @@ class ACTModel(nn.Module):
                 z = torch.zeros(b, self.config.latent_dim, dtype=x.dtype, device=x.device)
             tokens = torch.cat([self.latent_in(z)[:, None], tokens], dim=1)  # (B, 1 + h, d)
         memory = self.encoder(tokens)
-        q = self.queries.expand(b, -1, -1)  # (B, k, d)
-        y = self.head(self.out_norm(self.decoder(q, memory)))  # (B, k, 18)
+        if prefix is not None:
+            y = self.head(self.out_norm(self._decode(memory, prefix)))
+        else:
+            q = self.queries.expand(b, -1, -1)  # (B, k, d)
+            y = self.head(self.out_norm(self.decoder(q, memory)))  # (B, k, 18)
         if self.config.residual:
             y = y + self.current_guess(x[:, -1])[:, None]
         return y

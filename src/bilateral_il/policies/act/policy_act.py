@@ -58,6 +58,7 @@ class ACTPolicy(Policy):
         self._hist: torch.Tensor | None = None  # (B, h, d_in) normalised
         self._chunks: list[np.ndarray] = []  # physical (B, k, 18), newest last
         self._queries = 0
+        self._prefix: torch.Tensor | None = None  # the model's query_prefix, once per run
 
     def _query(self, x_new: torch.Tensor) -> np.ndarray:
         """Push the newest normalised input ``(B, d_in)`` and return the chunk ``(B, k, 18)``."""
@@ -67,7 +68,12 @@ class ACTPolicy(Policy):
         else:
             self._hist = torch.cat([self._hist[:, 1:], x_new[:, None]], dim=1)
         with torch.inference_mode():
-            y = self.model.predict_chunk(self._hist)  # (B, k, 18), z = 0
+            if type(self.model).predict_chunk is not ACTModel.predict_chunk:  # a model of its own
+                y = self.model.predict_chunk(self._hist)
+            else:
+                if self._prefix is None and not self.model.training:  # weights do not change in a run
+                    self._prefix = self.model.query_prefix()
+                y = self.model.predict_chunk(self._hist, prefix=self._prefix)  # (B, k, 18), z = 0
             s, m = self.model.denormalize_outputs(y)
         self._queries += 1
         return torch.cat([s, m], dim=-1).to(torch.float64).numpy()
