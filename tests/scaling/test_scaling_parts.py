@@ -299,3 +299,28 @@ def test_ray_address_check_bounds_the_wait_and_reads_the_forms(monkeypatch):
     for left_to_ray in (None, "", "auto", "local", "anyscale://c"):
         executors.check_ray_address(left_to_ray)
     assert len(asked) == 2
+
+
+def test_overlapped_stages_give_the_tables_of_stage_by_stage(micro, tmp_path):
+    """``reproduce`` starts a model's run batches as its training ends (and the replay baseline
+    beside the trainings): the same tables as the stages one after the other, with 2 workers."""
+    from bilateral_il.experiments.reproduce import reproduce
+
+    def tables(out):
+        res = json.loads((out / "report" / "results.json").read_text())
+        for key in ("settings", "figure_paths"):
+            res.pop(key)
+        for row in res["train_rows"]:
+            row.pop("wall_time_s")
+        return res
+
+    _, _, t_stages = reproduce(str(tmp_path / "stages"), micro, workers=2, video=False, overlap=False)
+    _, _, t_overlap = reproduce(str(tmp_path / "overlap"), micro, workers=2, video=False)
+    assert tables(tmp_path / "stages") == tables(tmp_path / "overlap")
+    assert not t_overlap.reused["run"] and {"train", "run"} <= set(t_overlap.seconds)
+    assert (tmp_path / "overlap" / "diagnostics" / "replay.json").read_text() == (
+        tmp_path / "stages" / "diagnostics" / "replay.json"
+    ).read_text()
+    # run again: every stage is reused, nothing is recomputed
+    _, _, again = reproduce(str(tmp_path / "overlap"), micro, workers=2, video=False)
+    assert again.reused["train"] and again.reused["run"] and "run" not in again.seconds

@@ -856,13 +856,16 @@ def reproduce(
     robustness: bool = False,
     executor: Executor | None = None,
     video: bool = True,
+    overlap: bool = True,
 ) -> tuple[Path, Path, StageTimes]:
     """Run every stage into ``out_dir``; returns (report.md, report.html, stage times).
 
     ``robustness`` adds the robustness stage and its table to the report. ``executor`` runs
     the training and run jobs (default: a :class:`LocalExecutor` with ``workers`` processes,
     default :func:`default_workers`); the caller closes it. ``video`` renders the report's
-    clips (needs PyAV and OpenGL; docs/videos.md).
+    clips (needs PyAV and OpenGL; docs/videos.md). ``overlap`` (default) starts each model's
+    run batches as its training ends and the replay baseline beside the trainings; False runs
+    the stages one after the other (the same results; ``benchmarks/reproduce_time.py``'s baseline).
     """
     out = Path(out_dir)
     check_replaceable(out, "reproduce folder", kind="reproduce")
@@ -891,13 +894,17 @@ def reproduce(
         job = Job({"data": str(data), "duration_s": preset.run_duration_s, "task": preset.task},
                   inputs=("data",))  # fmt: skip
         extra.append(Task(_replay_job, job, then=lambda rows: write_replay(out, replay_key_, rows) or []))
-    rows, hashes = _stage_train(out, data, data_hash, preset, ran, executor, then=then, extra=extra)
-    cells, sudden = _stage_run(out, preset, hashes, StageTimes(), executor)  # (all finished: read back)
-    times.seconds.update({k: v for k, v in ran.seconds.items() if k != "after_train"})
-    times.reused["train"] = ran.reused["train"]
-    times.reused["run"] = not run_batches
-    if run_batches:  # the run batches that ended after the last training (the rest ran beside it)
-        times.seconds["run"] = ran.seconds["after_train"]
+    if overlap:
+        rows, hashes = _stage_train(out, data, data_hash, preset, ran, executor, then=then, extra=extra)
+        cells, sudden = _stage_run(out, preset, hashes, StageTimes(), executor)  # (finished: read back)
+        times.seconds.update({k: v for k, v in ran.seconds.items() if k != "after_train"})
+        times.reused["train"] = ran.reused["train"]
+        times.reused["run"] = not run_batches
+        if run_batches:  # the run batches that ended after the last training (the rest ran beside it)
+            times.seconds["run"] = ran.seconds["after_train"]
+    else:
+        rows, hashes = _stage_train(out, data, data_hash, preset, times, executor)
+        cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
     clips = _stage_clips(out, preset, times, workers) if video else []
     from bilateral_il.datasets import load_dataset
