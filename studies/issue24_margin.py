@@ -158,6 +158,10 @@ RULES = {
 #: the real code on the stored runs): (label, Selection fields).
 RACES = {
     "train today: 1 round of 12 runs": {"runs_per_height": 2, "rounds": 1},
+    "quick preset: 1 round of 6 runs": {"runs_per_height": 1, "rounds": 1},
+    "halving, 2 rounds of 6 runs": {"runs_per_height": 1, "rounds": 2},
+    "halving, 3 rounds of 6 runs": {"runs_per_height": 1, "rounds": 3},
+    "halving, 4 rounds of 6 runs": {"runs_per_height": 1, "rounds": 4},
     "halving, 2 rounds of 12 runs (count)": {"runs_per_height": 2, "rounds": 2},
     "halving, 2 rounds of 12 runs (margin)": {"runs_per_height": 2, "rounds": 2, "rule": "margin"},
 }
