@@ -8,7 +8,8 @@ Collects the default demonstrations into a temporary folder, then per model runs
 a user would (defaults: `--select-by auto`, which races the val-best weights and 6
 snapshots on the selection runs) and, as the baseline in the same run, `train --select-by
 val` (the same training without the race). Prints both wall times, the race's share and
-the selection summary line `train` printed. Time it on a quiet machine.
+the selection summary line `train` printed (``act_k3``, ``--candidates 3``: its baseline is
+one seed's training without the race). Time it on a quiet machine.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ from pathlib import Path
 
 from bilateral_il.experiments.provenance import print_provenance_at_exit
 
-MODELS = {"s2sm5": ["--model", "s2sm", "--autoregression", "5"], "act": ["--model", "act"]}
+MODELS = {"s2sm5": ["--model", "s2sm", "--autoregression", "5"], "act": ["--model", "act"],
+          "act_k3": ["--model", "act", "--candidates", "3"]}  # fmt: skip
+#: The baseline of a recipe that races several training seeds: one seed's training alone.
+ALONE = {"act_k3": ["--model", "act"]}
 GOAL_S = 360.0
 
 
@@ -48,7 +52,8 @@ def main() -> None:
         print(f"{os.cpu_count()} CPU cores; load average before {os.getloadavg()[0]:.2f}")
         for name in args.models:
             full, out = _train(root / "data", root / f"{name}-default", MODELS[name])
-            val, _ = _train(root / "data", root / f"{name}-val", [*MODELS[name], "--select-by", "val"])
+            val, _ = _train(root / "data", root / f"{name}-val",
+                            [*ALONE.get(name, MODELS[name]), "--select-by", "val"])  # fmt: skip
             line = next((x for x in out.splitlines() if x.startswith("selection:")), "(no selection line)")
             mark = "within" if full <= GOAL_S else "OVER"
             print(f"{name}: train with its defaults {full:.1f} s ({mark} the {GOAL_S:.0f} s goal); "
