@@ -77,6 +77,16 @@ def study_cli(table) -> dict[str, str] | None:
     return dict(a.split("=", 1) for a in sys.argv[1:])
 
 
+def config_and_fit(cfg_kw: dict, seed: int):
+    """The study's training config for ``seed`` (ACT's or the LSTMs', by ``cfg_kw["model"]``)
+    and the ``fit`` that trains it."""
+    if cfg_kw["model"] == "act":
+        from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act
+
+        return ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed}), fit_act
+    return TrainConfig(**{**cfg_kw, "progress": False, "seed": seed}), fit
+
+
 def parse(v: str):
     for f in (int, float):
         try:

@@ -26,14 +26,12 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import OUT, ROWS, RUN_S, dev_line, dev_score, named_study_args, parse, rows_by  # noqa: E402
+from harness import OUT, ROWS, RUN_S, config_and_fit, dev_line, dev_score, named_study_args, parse, rows_by  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
 from bilateral_il.experiments.selection import Selection, train_selected  # noqa: E402
 from bilateral_il.policies.policy import load_policy  # noqa: E402
-from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act  # noqa: E402
-from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
 
 LOG = ROWS / "issue24.jsonl"
 
@@ -81,12 +79,7 @@ def main() -> None:
     for seed in seeds:
         out = OUT.parent / "study24" / f"{name}_s{seed}"
         t0 = time.perf_counter()
-        if cfg_kw["model"] == "act":
-            cfg = ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
-            fn = fit_act
-        else:
-            cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
-            fn = fit
+        cfg, fn = config_and_fit(cfg_kw, seed)
         if selectby == "dev":
             sel = Selection(**{k: v for k, v in sel_kw.items() if k != "candidates"}, commands=sel_cmds,
                             duration_s=RUN_S)  # fmt: skip

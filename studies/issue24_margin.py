@@ -27,13 +27,14 @@ import math
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DATA, OUT, ROWS, RUN_S, parse  # noqa: E402
+from harness import DATA, OUT, ROWS, RUN_S, config_and_fit, parse  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.evaluation.margins import run_margin  # noqa: E402
@@ -41,8 +42,6 @@ from bilateral_il.evaluation.scores import dev_score  # noqa: E402
 from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
 from bilateral_il.experiments.selection import DEV_HEIGHTS_MM, Selection, _candidates, closed_loop_rows_many  # noqa: E402
-from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act  # noqa: E402
-from bilateral_il.training.trainer import TrainConfig, fit  # noqa: E402
 
 LOG = ROWS / "issue24_margin.jsonl"
 DEV_SEED0 = 5000
@@ -88,14 +87,7 @@ def main(argv: list[str]) -> None:
     for seed in seeds:
         out = OUT.parent / "study24m" / f"{name}_s{seed}"
         t0 = time.perf_counter()
-        if cfg_kw["model"] == "act":
-            cfg = ACTTrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
-            fn = fit_act
-        else:
-            cfg = TrainConfig(**{**cfg_kw, "progress": False, "seed": seed})
-            fn = fit
-        from dataclasses import replace
-
+        cfg, fn = config_and_fit(cfg_kw, seed)
         cfg = replace(cfg, snapshot_every=max(1, cfg.max_epochs // snapshots))
         fn(cfg, ds.episodes, out, overwrite=True)
         t_train = time.perf_counter() - t0

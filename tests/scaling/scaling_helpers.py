@@ -1,7 +1,8 @@
-"""Helpers of the scaling tests: a micro preset's source, killing a subprocess's session."""
+"""Helpers of the scaling tests: a micro preset's source, its tables, killing a subprocess's session."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
@@ -53,3 +54,13 @@ def wait_for(predicate, timeout_s: float, proc) -> None:
         assert proc.poll() is None, "the run ended before it could be killed"
         assert time.monotonic() < deadline, "timed out waiting for the run"
         time.sleep(0.2)
+
+
+def tables(out: Path) -> dict:
+    """The report's tables, without what may differ between runs: times, paths, settings."""
+    res = json.loads((out / "report" / "results.json").read_text())
+    res.pop("settings")
+    res.pop("figure_paths")
+    for row in res["train_rows"]:
+        row.pop("wall_time_s")
+    return res

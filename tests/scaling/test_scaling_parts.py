@@ -304,15 +304,9 @@ def test_ray_address_check_bounds_the_wait_and_reads_the_forms(monkeypatch):
 def test_overlapped_stages_give_the_tables_of_stage_by_stage(micro, tmp_path):
     """``reproduce`` starts a model's run batches as its training ends (and the replay baseline
     beside the trainings): the same tables as the stages one after the other, with 2 workers."""
-    from bilateral_il.experiments.reproduce import reproduce
+    from scaling_helpers import tables
 
-    def tables(out):
-        res = json.loads((out / "report" / "results.json").read_text())
-        for key in ("settings", "figure_paths"):
-            res.pop(key)
-        for row in res["train_rows"]:
-            row.pop("wall_time_s")
-        return res
+    from bilateral_il.experiments.reproduce import reproduce
 
     _, _, t_stages = reproduce(str(tmp_path / "stages"), micro, workers=2, video=False, overlap=False)
     _, _, t_overlap = reproduce(str(tmp_path / "overlap"), micro, workers=2, video=False)

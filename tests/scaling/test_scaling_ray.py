@@ -11,23 +11,13 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from scaling_helpers import MICRO_SRC, kill_session, wait_for
+from scaling_helpers import MICRO_SRC, kill_session, tables, wait_for
 
 from bilateral_il.experiments.reproduce import reproduce
 from bilateral_il.scaling.executors import Job
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 SRC = str(Path(__file__).resolve().parents[2] / "src")
-
-
-def tables(out: Path) -> dict:
-    """The report's tables, without what may differ between runs: times, paths, settings."""
-    res = json.loads((out / "report" / "results.json").read_text())
-    res.pop("settings")
-    res.pop("figure_paths")
-    for row in res["train_rows"]:
-        row.pop("wall_time_s")
-    return res
 
 
 @pytest.fixture(scope="module")

@@ -157,4 +157,12 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
         _forget_study_modules()
     x = np.sin(2 * np.pi * np.arange(8000) / 2300.0)  # a 2.3 s swing at 1 kHz
     assert lag_ms(x[50:], x[38:-12]) == 12 and lag_ms(x, x) == 0  # a delayed copy, found at its delay
+    # every race candidate on the selection and dev runs, and the rules replayed on them
+    run_study("studies/issue24_margin.py", "smoke", "epochs=2", "seeds=0", "runs=1", "select_runs=2",
+              "snapshots=2")  # fmt: skip
+    cands = _rows(study_root / "issue24_margin.jsonl")
+    assert [c["candidate"] for c in cands] == ["val", "epoch_0001", "epoch_0002"]
+    assert all(len(c["select"]) == 12 and len(c["dev"]) == 6 for c in cands)  # 3 heights x seeds x 2
+    out = run_study("studies/issue24_margin.py", "--compare")
+    assert "| train today: 1 round of 12 runs |" in out and "| oracle (best dev report) |" in out
     assert _digest() == before  # the stored rows are untouched
