@@ -156,9 +156,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--candidates",
         type=Number(int, low=1, high=100),
-        default=1,
+        default=None,
         help="training seeds SEED ... SEED+K-1 whose checkpoints and snapshots race (--select-by dev; "
-        "at most 100); an autoregressive LSTM (N >= 2) trains them as one batched model (docs/training.md)",
+        f"at most 100; default {ACT_CANDIDATES} for act, 1 for the LSTM models: docs/training.md "
+        '"Selection with power"); an autoregressive LSTM (N >= 2) trains them as one batched model',
     )
     p.add_argument(
         "--dagger-rounds",
@@ -317,6 +318,10 @@ def _selection_summary(out: Path) -> tuple[str, str] | None:
     return line, _poor_draw(best["strict_successes"], best["runs"], raced)
 
 
+#: Training seeds ``train --model act`` races by default (docs/training.md, "Selection with power":
+#: on the dev protocol three seeds a call lifted the worst call from 9 to 19 of 24 strict).
+ACT_CANDIDATES = 3
+
 #: The strict rate a policy should reach (the project's goal, a Table II cell's ✓).
 GOAL_RATE = 0.8
 
@@ -356,10 +361,13 @@ def run(args: argparse.Namespace) -> int:
         config = _config_from_args(args)
     given = given_options(args)
     if args.select_by != "dev" and (
-        args.candidates > 1 or ("select_rounds" in given and args.select_rounds > 1)
-        or args.select_command != "both"
+        ("candidates" in given and args.candidates > 1)
+        or ("select_rounds" in given and args.select_rounds > 1) or args.select_command != "both"
     ):  # fmt: skip
         raise UserError("--candidates, --select-rounds and --select-command need --select-by dev")
+    if args.candidates is None:  # ACT races three training seeds by default (dev: the worst call)
+        race_seeds = config.model == "act" and args.select_by == "dev" and not args.dagger_rounds
+        args.candidates = ACT_CANDIDATES if race_seeds else 1
     if args.select_by == "dev" or args.dagger_rounds:
         result = _train_closed_loop(args, config)
     else:
