@@ -46,6 +46,8 @@ RECIPES = {
     "act_r2": ["--model", "act", "--select-rounds", "2"],
     "s2sm5_r2": ["--model", "s2sm", "--autoregression", "5", "--select-rounds", "2"],
     "act_k3_r2": ["--model", "act", "--candidates", "3", "--select-rounds", "2"],
+    # ACT's defaults since 2026-12-25 (three training seeds, two rounds), on fresh seeds 300+
+    "act_default": ["--model", "act"],
     # issue 25: the wipe (its own demonstrations; a later --data wins over the first)
     "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
