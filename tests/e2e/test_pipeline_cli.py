@@ -43,20 +43,29 @@ def test_train_selects_by_dev_by_default_only_with_ground_truth(tiny, tmp_path):
     assert not _has_ground_truth(str(tmp_path / "missing"))
 
 
-def test_act_races_three_training_seeds_by_default(tiny, tmp_path, capsys):
-    """``train --model act`` with its defaults races the snapshots of seeds SEED..SEED+2 in two
-    rounds (docs/training.md, "Selection with power"); an explicit --candidates 1 races one."""
-    tiny_act = ["--model", "act", "--epochs", "2", "--chunk-size", "3", "--dim-model", "16",
-                "--select-snapshots", "1", "--select-runs", "1", "--no-progress"]  # fmt: skip
-    assert main(["train", "--data", str(tiny["data"]), "--out", str(tmp_path / "k3"), *tiny_act]) == 0
-    sel = json.loads((tmp_path / "k3" / "checkpoint" / "config.json").read_text())["selection"]
-    seeds = {c["candidate"].split("/")[0] for c in sel["candidates"]}
-    assert seeds == {"k3", "seed_1", "seed_2"} and sel["settings"]["rounds"] == 2
-    assert "raced 6 candidates" in capsys.readouterr().out  # 3 seeds x (val-best + 1 snapshot)
-    assert main(["train", "--data", str(tiny["data"]), "--out", str(tmp_path / "k1"), *tiny_act,
-                 "--candidates", "1"]) == 0  # fmt: skip
-    sel = json.loads((tmp_path / "k1" / "checkpoint" / "config.json").read_text())["selection"]
-    assert {c["candidate"] for c in sel["candidates"]} == {"val", "epoch_0002"}
+def test_act_races_three_training_seeds_by_default(tiny, tmp_path, monkeypatch):
+    """``train --model act`` with its defaults races seeds SEED..SEED+2 in two rounds
+    (docs/training.md, "Selection with power"); the LSTMs race one; --candidates 1 is obeyed.
+    The race itself with several seeds is tested in tests/training/test_candidates.py."""
+    import bilateral_il.commands.train as train_cmd
+
+    asked = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_train_selected(config, train_fn, out, selection, candidates=1, **kw):
+        asked.append((config.model, candidates, selection.rounds))
+        raise Stop
+
+    monkeypatch.setattr("bilateral_il.experiments.selection.train_selected", fake_train_selected)
+    base = ["train", "--data", str(tiny["data"]), "--no-progress", "--epochs", "1"]
+    for i, extra in enumerate((["--model", "act"], ["--model", "s2sm", "--autoregression", "2"],
+                               ["--model", "act", "--candidates", "1"])):  # fmt: skip
+        with pytest.raises(Stop):
+            main([*base, "--out", str(tmp_path / f"r{i}"), *extra])
+    assert asked == [("act", train_cmd.ACT_CANDIDATES, 2), ("s2sm", 1, 2), ("act", 1, 2)]
+    assert train_cmd.ACT_CANDIDATES == 3
 
 
 def test_run_writes_record_summary_and_plots(tiny, tmp_path):
