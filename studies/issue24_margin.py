@@ -134,12 +134,6 @@ def rule_margin(rows: list[dict]) -> float:
     return float(np.mean([run_margin(r) for r in _dev_like(rows)]))
 
 
-def rule_wilson_margin(rows: list[dict]) -> float:
-    """Wilson lower bound of the strict rate, the mean margin as the tie-break."""
-    k = sum(r["success"] for r in rows)
-    return wilson_interval(k, len(rows))[0] + rule_margin(rows) / 100
-
-
 RULES = {
     "race (strict count, 12 runs)": (rule_count, 2),
     "race (strict count, 24 runs)": (rule_count, 4),
