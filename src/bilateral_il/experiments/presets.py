@@ -82,6 +82,10 @@ class Preset:
     """(model, N) per configuration; for ``"act"`` the second number is the chunk size k."""
     act_epochs: int | None = None
     """Epochs of the ACT configurations (None = ``ACTTrainConfig``'s default)."""
+    act_candidates: int = 1
+    """Training seeds each ACT row races, as ``train --model act`` does (its ``--candidates``):
+    row ``s`` is the call ``train --seed s*K`` (seeds ``s*K … s*K + K - 1``), so the rows' pools
+    are disjoint. Needs ``select_runs`` > 0."""
     seed: int = 0
     """Seed of the demonstrations."""
     sudden_schedules: tuple[str, ...] = ("45,31@6", "70,45@6")
@@ -158,7 +162,9 @@ class Preset:
             raise ValueError(f"unknown robustness conditions {sorted(unknown)}; known: {known}")
         if self.keep_records not in ("first", "all"):
             raise ValueError(f"keep_records must be 'first' or 'all', got {self.keep_records!r}")
-        for name in ("trials_per_height", "test_seeds", "train_seeds"):
+        if self.act_candidates > 1 and self.select_runs <= 0:
+            raise ValueError("act_candidates > 1 races seeds: it needs select_runs > 0")
+        for name in ("trials_per_height", "test_seeds", "train_seeds", "act_candidates", "select_rounds"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -182,7 +188,10 @@ class Preset:
 
 
 PRESETS = {
-    "paper": Preset("paper", select_runs=2),
+    # paper: the selection `train` makes by default (docs/training.md "Selection with power",
+    # dev: two rounds of 12 runs kept 229/288 against 196/288 for one), each ACT row a
+    # `train --model act` call racing three training seeds (dev: 86/96 against 69/96)
+    "paper": Preset("paper", select_runs=2, select_rounds=2, act_candidates=3),
     # quick (make demo): the paper's 15 demonstrations (the default `collect`, the data of the
     # dev studies), 1 training seed, budgets aimed at 3 minutes on 2 cores (measured 254 s,
     # docs/results/benchmarks-2026-12-22/task_quick.txt): ACT 30 epochs
@@ -200,6 +209,7 @@ PRESETS = {
         sudden_seeds=1,
         robustness_seeds=1,
         select_runs=1,
+        select_rounds=3,  # dev: three rounds of 6 runs kept 219/288 against 186/288 for one
     ),
     "tiny": Preset(
         "tiny",

@@ -206,7 +206,8 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
     if model == "act":  # n is the chunk size
         from bilateral_il.training.act_trainer import ACTTrainConfig
 
-        act = ACTTrainConfig(chunk_size=n, seed=train_seed, progress=False, device="cpu")
+        seed = train_seed * p.act_candidates  # the first of the row's raced seeds (disjoint pools)
+        act = ACTTrainConfig(chunk_size=n, seed=seed, progress=False, device="cpu")
         return act if p.act_epochs is None else replace(act, epochs=p.act_epochs)
 
     cfg = TrainConfig(model=model, autoregression=n, seed=train_seed, progress=False, device="cpu")
@@ -268,7 +269,9 @@ def _train_job(job: dict) -> dict:
     if job.get("selection"):
         from bilateral_il.experiments.selection import Selection, train_selected
 
-        res = train_selected(cfg, train_fn, job["run_dir"], Selection(**job["selection"]))
+        res = train_selected(
+            cfg, train_fn, job["run_dir"], Selection(**job["selection"]), candidates=job.get("candidates", 1)
+        )
     else:
         res = train_fn(cfg, job["run_dir"])
     return _result_row(res)
@@ -369,6 +372,9 @@ def _stage_train(
             selection = _selection(p, model)
             if selection is not None:  # part of the recipe: a selected checkpoint is another checkpoint
                 what["selection"] = selection
+            candidates = p.act_candidates if model == "act" and selection is not None else 1
+            if candidates > 1:  # (one candidate keeps the key it had before candidates)
+                what["candidates"] = candidates
             key = content_key(what)
             old_key, payload = _read_key(run_dir / "result.json")
             weights = ("lerobot/model.safetensors",) if model == "lerobot_act" else ("model.safetensors",)
@@ -376,7 +382,8 @@ def _stage_train(
             plan.append((model, n, s, name, run_dir, key, payload if ok else None))
             if not ok:
                 jobs.append(Job({"config": cfg_dict, "data": str(data), "data_label": str(data),
-                                 "run_dir": str(run_dir), "name": name, "key": key, "selection": selection},
+                                 "run_dir": str(run_dir), "name": name, "key": key, "selection": selection,
+                                 "candidates": candidates},
                                 inputs=("data",), output="run_dir"))  # fmt: skip
 
     jobs = _seeds_together(jobs, out / "models")
