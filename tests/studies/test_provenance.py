@@ -26,9 +26,10 @@ def test_dirty_means_the_code_changed_not_the_rows_a_study_appends(tmp_path, mon
     (repo / "docs/results/table.jsonl").write_text("a\nrow\n")
     (repo / "untracked.txt").write_text("x\n")
     state = provenance.git_state()
-    assert state["dirty"] is False and len(state["commit"]) == 40
+    assert state["dirty"] is False and len(state["commit"]) == 40 and "dirty_paths" not in state
     (repo / "studies/study.py").write_text("b\n")  # the study script itself changed
-    assert provenance.git_state()["dirty"] is True
+    assert provenance.git_state() | {"commit": None} == {"commit": None, "dirty": True,
+                                                         "dirty_paths": ["studies/study.py"]}  # fmt: skip
     _git(repo, "checkout", "studies/study.py")
     (repo / "src/code.py").write_text("b\n")
-    assert provenance.git_state()["dirty"] is True
+    assert provenance.git_state()["dirty_paths"] == ["src/code.py"]

@@ -296,3 +296,35 @@ def test_reproduce_seeds_trained_together_are_each_selected_on_their_own(demos, 
         assert not (d / "snapshots").exists()
         chosen = config["selection"]["chosen"]
         assert results[k].best_epoch == (2 if chosen == "epoch_0002" else config["results"]["best_epoch"])
+
+
+def test_reproduce_act_rows_race_disjoint_seed_pools(demos, tmp_path) -> None:
+    """``act_candidates = K``: ACT row s is ``train --model act --seed s*K`` (seeds s*K … s*K+K−1
+    raced), so no training seed is in two rows' pools; one candidate keeps the former key."""
+    from bilateral_il.datasets import DatasetWriter
+    from bilateral_il.experiments import reproduce
+    from bilateral_il.experiments.presets import Preset
+    from bilateral_il.scaling.executors import LocalExecutor
+
+    data = tmp_path / "data"
+    with DatasetWriter(data) as writer:
+        for ep in demos:
+            writer.add_episode(ep.columns, ep.meta)
+    kw = dict(train_seeds=2, configs=(("act", 3),), act_epochs=2, select_runs=1, select_snapshots=1,
+              dev_heights_mm=(45.0,), run_duration_s=2.0)  # fmt: skip
+    p = Preset("t", act_candidates=2, **kw)
+    out = tmp_path / "out"
+    reproduce._stage_train(out, data, "h", p, reproduce.StageTimes(), LocalExecutor(1))
+    pools = []
+    for s in (0, 1):
+        config = json.loads((out / "models" / f"act-k3-s{s}" / "checkpoint" / "config.json").read_text())
+        labels = [c["candidate"] for c in config["selection"]["candidates"]]
+        seeds = {2 * s} | {int(lab.split("/")[0][5:]) for lab in labels if lab.startswith("seed_")}
+        pools.append(seeds)
+        assert config["training"]["seed"] in seeds and len(labels) == 4  # 2 seeds x (val + 1 snapshot)
+        assert not (out / "models" / f"act-k3-s{s}" / "candidates").exists()
+    assert pools == [{0, 1}, {2, 3}]
+    with pytest.raises(ValueError, match="select_runs"):
+        Preset("t", act_candidates=2, train_seeds=1)
+    one = reproduce._train_config(Preset("t", **kw), "act", 3, 1)
+    assert one.seed == 1  # one candidate: row s trains seed s, as before

@@ -33,15 +33,26 @@ def _git(*args: str) -> str | None:
 RESULT_PATHSPECS = (":(exclude,glob)studies/*.jsonl", ":(exclude)docs/results")
 
 
+#: At most this many changed files are named in ``dirty_paths``.
+MAX_DIRTY_PATHS = 20
+
+
 def git_state() -> dict[str, Any]:
     """``{"commit": sha or None, "dirty": bool or None}`` of the source tree this package runs from;
     dirty: a tracked file differs from the commit, the stored results (:data:`RESULT_PATHSPECS`,
-    which a multi-seed study appends to between its rows) left out."""
+    which a multi-seed study appends to between its rows) left out. A dirty tree adds
+    ``"dirty_paths"``: the changed files (at most :data:`MAX_DIRTY_PATHS`), as ``git status`` names them."""
     commit = _git("rev-parse", "HEAD")
     if commit is None:
         return {"commit": None, "dirty": None}
     status = _git("status", "--porcelain", "--untracked-files=no", "--", ".", *RESULT_PATHSPECS)
-    return {"commit": commit, "dirty": bool(status) if status is not None else None}
+    if status is None:
+        return {"commit": commit, "dirty": None}
+    paths = [line.split(None, 1)[1] for line in status.splitlines() if line.strip()]  # "XY path"
+    out: dict[str, Any] = {"commit": commit, "dirty": bool(paths)}
+    if paths:  # which files, so a reader can tell an edited doc from edited code
+        out["dirty_paths"] = paths[:MAX_DIRTY_PATHS] + (["..."] if len(paths) > MAX_DIRTY_PATHS else [])
+    return out
 
 
 def machine() -> str:
