@@ -68,7 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--load", default="", help="what else ran on the machine")
     args = ap.parse_args(argv)
     if not (args.out_dir / "report" / "results.json").is_file():
-        print(f"error: {args.out_dir} has no report/results.json (not a finished reproduce folder)", file=sys.stderr)
+        print(
+            f"error: {args.out_dir} has no report/results.json (not a finished reproduce folder)",
+            file=sys.stderr,
+        )
         return 2
     summary = summarize(args.out_dir, args.time_log, args.what, args.load)
     args.dest.mkdir(parents=True, exist_ok=True)

@@ -178,17 +178,23 @@ def test_reproduce_summary_counts_strict_runs_per_training_seed(tmp_path) -> Non
     out = tmp_path / "run"
     (out / "report").mkdir(parents=True)
     cell = {"protocol": "test", "model": "act", "n": 10, "command": "fb"}
-    cells = [cell | {"train_seed": s, "success": ok} for s, ok in ((0, True), (0, False), (1, True), (1, True))]
+    cells = [
+        cell | {"train_seed": s, "success": ok} for s, ok in ((0, True), (0, False), (1, True), (1, True))
+    ]
     prov = {"commit": "a" * 40, "dirty": False}
-    (out / "report" / "results.json").write_text(json.dumps(
-        {"run_cells": cells, "train_rows": [{"model": "act"}], "settings": {"provenance": prov}}))  # fmt: skip
+    results = {"run_cells": cells, "train_rows": [{"model": "act"}], "settings": {"provenance": prov}}
+    (out / "report" / "results.json").write_text(json.dumps(results))
     (out / "report" / "report.md").write_text("# report\n")
     (out / "timings.json").write_text(json.dumps({"seconds": {"train": 5.0}}))
     log = tmp_path / "time.log"
-    log.write_text("\tElapsed (wall clock) time (h:mm:ss or m:ss): 23:28.60\n\tMaximum resident set size (kbytes): 3546712\n")
+    log.write_text("\tElapsed (wall clock) time (h:mm:ss or m:ss): 23:28.60\n"
+                   "\tMaximum resident set size (kbytes): 3546712\n")  # fmt: skip
     assert reproduce_summary.main([str(out), str(tmp_path / "dest"), "--time-log", str(log)]) == 0
     s = json.loads((tmp_path / "dest" / "summary.json").read_text())
     assert s["wall_time_s_end_to_end"] == 1408.6 and s["max_rss_kb"] == 3546712 and s["provenance"] == prov
-    assert [(r["train_seed"], r["strict"], r["runs"]) for r in s["strict_per_training_seed"]] == [(0, 1, 2), (1, 2, 2)]
+    assert [(r["train_seed"], r["strict"], r["runs"]) for r in s["strict_per_training_seed"]] == [
+        (0, 1, 2),
+        (1, 2, 2),
+    ]
     assert (tmp_path / "dest" / "report.md").read_text() == "# report\n"
     assert reproduce_summary.main([str(tmp_path / "nothing"), str(tmp_path / "d2")]) == 2

@@ -752,13 +752,8 @@ def _clip_tasks(out: Path, p: Preset, rendered: list[str]) -> Callable[[str], li
             return []
         (report_dir / "clips").mkdir(parents=True, exist_ok=True)
         rendered.append(batch)
-        return [
-            Task(
-                render_clips,
-                Job(render_args(settings, todo)),
-                then=lambda _r: record_rendered(report_dir, todo),
-            )
-        ]
+        job = Job(render_args(settings, todo))  # background: no run batch waits behind a clip
+        return [Task(render_clips, job, then=lambda _r: record_rendered(report_dir, todo), background=True)]
 
     return tasks
 
