@@ -58,24 +58,6 @@ def test_stream_runs_each_task_and_each_follow_up_once(workers):
     LocalExecutor(workers).stream([], "nothing")
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_stream_starts_background_work_only_when_nothing_else_waits(workers):
-    """A report clip (background) never holds up a run batch that arrives after it."""
-    from bilateral_il.scaling.executors import Task
-
-    seen: list = []
-    tasks = _stream_tasks(seen)
-    clip = Task(
-        _square, Job({"x": 100}), then=lambda r: seen.append(("clip", r["x"], r["y"])), background=True
-    )
-    LocalExecutor(workers).stream([clip, *tasks], "test")
-    trains = [("train", x, x * x) for x in (1, 2, 3)]
-    runs = [("run", y + k, (y + k) ** 2) for y in (1, 4, 9) for k in (0, 1)]
-    assert sorted(seen) == sorted([*trains, *runs, ("clip", 100, 10000)])  # each task once
-    if workers == 1:  # one at a time: the clip, queued first, runs after every training and run
-        assert seen[-1][0] == "clip"
-
-
 def _threads(job: dict) -> int:
     import torch
 

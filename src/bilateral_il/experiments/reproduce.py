@@ -624,22 +624,16 @@ def _run_envs(p: Preset) -> list[dict]:
     return envs
 
 
-def _run_tasks(
-    out: Path, p: Preset, after: Callable[[str], list[Task]] | None = None
-) -> Callable[[list[str]], list[Task]]:
-    """``then`` of :func:`_stage_train`: the unfinished run batches of the models named;
-    ``after(batch name)`` gives the tasks to start as a batch ends (its clips)."""
-
-    def ran(job: Job, rows: list[dict]) -> list[Task]:
-        _announce("run", job.args["id"], rows)
-        return after(job.args["name"]) if after else []
+def _run_tasks(out: Path, p: Preset) -> Callable[[list[str]], list[Task]]:
+    """``then`` of :func:`_stage_train`: the unfinished run batches of the models named."""
 
     def then(names: list[str]) -> list[Task]:
         if not names:
             return []
         hashes = {name: checkpoint_hash(out / "models" / name) for name in names}
         _, jobs = _plan_runs(out, p, hashes, [("runs", _run_envs(p), None)], set(names))
-        return [Task(_run_job, job, then=lambda rows, job=job: ran(job, rows)) for job in jobs]
+        return [Task(_run_job, job, then=lambda rows, job=job: _announce("run", job.args["id"], rows))
+                for job in jobs]  # fmt: skip
 
     return then
 
@@ -716,16 +710,13 @@ def _stage_robustness(
 # --------------------------------------------------------------------------- clips
 
 
-def _clip_requests(out: Path, p: Preset, batch: str | None = None) -> list:
-    """The report's clips (training seed 0's first run per Table II row at 45 mm and per
-    sudden-change row), those of run batch ``batch`` (e.g. ``"act-k10-s0-fb"``) when given."""
-    from bilateral_il.render.report_clips import ClipRequest
+def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
+    """A clip of training seed 0's first run per Table II row at 45 mm and per sudden-change row."""
+    from bilateral_il.render.report_clips import ClipRequest, render_report_clips
 
     requests = []
     for model, n, command in run_jobs(p):
         name = f"{model_name(model, n, 0)}-{command}"
-        if batch is not None and name != batch:
-            continue
         envs = [{"protocol": "test", "schedule": "45", "seed": TEST_SEED0}]
         envs = envs if 45.0 in p.test_heights_mm else []
         envs += [{"protocol": "sudden", "schedule": sc, "seed": SUDDEN_SEED0} for sc in p.sudden_schedules]
@@ -733,36 +724,6 @@ def _clip_requests(out: Path, p: Preset, batch: str | None = None) -> list:
             run_dir = out / "runs" / name / env_dir(env)
             requests.append(ClipRequest(model, table_n(model, n), command, env["schedule"],
                                         env["protocol"], run_dir, f"{name}-{env_dir(env)}"))  # fmt: skip
-    return requests
-
-
-def _clip_tasks(out: Path, p: Preset, rendered: list[str]) -> Callable[[str], list[Task]]:
-    """``batch name -> tasks`` that render that run batch's clips as soon as it ended, in the
-    pool beside the trainings still going (local executor: rendering needs this machine's GL);
-    the clips stage then finds them up to date. ``rendered`` gets the batches whose clips were
-    submitted."""
-    from bilateral_il.render.report_clips import plan_report_clips, record_rendered, render_args, render_clips
-
-    report_dir = out / "report"
-
-    def tasks(batch: str) -> list[Task]:
-        _, todo, settings = plan_report_clips(out, report_dir, _clip_requests(out, p, batch),
-                                              p.run_duration_s, p.clip_size)  # fmt: skip
-        if not todo:
-            return []
-        (report_dir / "clips").mkdir(parents=True, exist_ok=True)
-        rendered.append(batch)
-        job = Job(render_args(settings, todo))  # background: no run batch waits behind a clip
-        return [Task(render_clips, job, then=lambda _r: record_rendered(report_dir, todo), background=True)]
-
-    return tasks
-
-
-def _stage_clips(out: Path, p: Preset, times: StageTimes, workers: int) -> list:
-    """A clip of training seed 0's first run per Table II row at 45 mm and per sudden-change row."""
-    from bilateral_il.render.report_clips import render_report_clips
-
-    requests = _clip_requests(out, p)
 
     def local_map(fn, jobs, k, desc):  # rendering needs this machine's GL: always local processes
         return _map(fn, [Job(args) for args in jobs], LocalExecutor(k), desc)
@@ -923,11 +884,7 @@ def reproduce(
     write_json_atomic(out / "preset.json", preset.to_dict())
     data, data_hash = stage_collect(out, preset, times)
     # each model's run batches start as its training ends, beside the trainings still going
-    # and, with the local executor, each batch's clips as it ends (rendering needs this machine's GL)
-    clips_beside = overlap and video and isinstance(executor, LocalExecutor)
-    ran = StageTimes()
-    clips_rendered: list[str] = []
-    runs_for = _run_tasks(out, preset, _clip_tasks(out, preset, clips_rendered) if clips_beside else None)
+    ran, runs_for = StageTimes(), _run_tasks(out, preset)
     run_batches = 0
 
     def then(names: list[str]) -> list[Task]:
@@ -956,11 +913,7 @@ def reproduce(
         rows, hashes = _stage_train(out, data, data_hash, preset, times, executor)
         cells, sudden = _stage_run(out, preset, hashes, times, executor)
     robust = _stage_robustness(out, preset, hashes, times, executor) if robustness else []
-    t_clips = time.perf_counter()
     clips = _stage_clips(out, preset, times, workers) if video else []
-    if clips_rendered:  # clips rendered beside the trainings: "clips" is what was left after the runs
-        times.reused["clips"] = False
-        times.seconds["clips"] = time.perf_counter() - t_clips
     from bilateral_il.datasets import load_dataset
 
     episodes = load_dataset(data).episodes  # read once: the diagnostics, the amplitudes, the figures

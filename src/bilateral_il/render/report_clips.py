@@ -84,7 +84,7 @@ def _key(req: ClipRequest, settings: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def render_clips(job: dict) -> list[dict]:
+def _render_job(job: dict) -> list[dict]:
     """Render a list of clips with one GL context; runs in a worker process."""
     from bilateral_il.render.clip import ClipRenderer, ClipSettings, render_clip
     from bilateral_il.render.source import load_run_folder
@@ -99,15 +99,25 @@ def render_clips(job: dict) -> list[dict]:
     return out
 
 
-def plan_report_clips(
-    out: Path, report_dir: Path, requests: list[ClipRequest], duration_s: float, size: tuple[int, int]
-) -> tuple[list[ClipRow], list[dict], dict]:
-    """The report's rows of ``requests`` (those whose run kept its record), the clips among
-    them to render (their key changed or the file is missing) and the clip settings."""
+def render_report_clips(
+    out: Path, report_dir: Path, requests: list[ClipRequest], duration_s: float, size: tuple[int, int],
+    workers: int, map_fn,
+) -> tuple[list[ClipRow], bool, float]:  # fmt: skip
+    """Render (or reuse) the requested clips into ``report_dir/clips``.
+
+    ``map_fn(fn, jobs, workers, desc)`` runs jobs in worker processes (reproduce's pool).
+    Returns the clips, whether all were reused, and the seconds spent rendering.
+    """
     from bilateral_il.render.clip import ClipSettings
 
+    t0 = time.perf_counter()
     clip_dir = report_dir / CLIPS_DIR
-    index = _read_index(clip_dir / "clips.json")
+    clip_dir.mkdir(parents=True, exist_ok=True)
+    index_path = clip_dir / "clips.json"
+    try:
+        index = json.loads(index_path.read_text())
+    except (OSError, ValueError):
+        index = {}
     settings = ClipSettings(width=size[0], height=size[1])
     rows, todo = [], []
     for req in requests:
@@ -124,45 +134,11 @@ def plan_report_clips(
         rel_run = req.run_dir.relative_to(out).as_posix() if inside else str(req.run_dir)
         rows.append(ClipRow(req.model, req.n, req.command, req.schedule, req.protocol,
                             f"{CLIPS_DIR}/{req.name}.mp4", start, end, rel_run))  # fmt: skip
-    return rows, todo, asdict(settings)
-
-
-def _read_index(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def record_rendered(report_dir: Path, rendered: list[dict]) -> None:
-    """Note the ``rendered`` clips (entries of :func:`plan_report_clips`'s to-do list) in the
-    clips' index, so that a later call reuses them while their runs are unchanged."""
-    index_path = report_dir / CLIPS_DIR / "clips.json"
-    index = _read_index(index_path)
-    for c in rendered:
-        index[c["name"]] = c["key"]
-    write_json_atomic(index_path, index)
-
-
-def render_args(settings: dict, todo: list[dict]) -> dict:
-    """The arguments of a :func:`render_clips` job that renders ``todo``."""
-    return {"settings": settings, "clips": todo}
-
-
-def render_report_clips(
-    out: Path, report_dir: Path, requests: list[ClipRequest], duration_s: float, size: tuple[int, int],
-    workers: int, map_fn,
-) -> tuple[list[ClipRow], bool, float]:  # fmt: skip
-    """Render (or reuse) the requested clips into ``report_dir/clips``.
-
-    ``map_fn(fn, jobs, workers, desc)`` runs jobs in worker processes (reproduce's pool).
-    Returns the clips, whether all were reused, and the seconds spent rendering.
-    """
-    t0 = time.perf_counter()
-    (report_dir / CLIPS_DIR).mkdir(parents=True, exist_ok=True)
-    rows, todo, settings = plan_report_clips(out, report_dir, requests, duration_s, size)
     if todo:
         k = max(1, min(workers, len(todo)))
-        map_fn(render_clips, [render_args(settings, todo[i::k]) for i in range(k)], k, "clips")
-        record_rendered(report_dir, todo)
+        jobs = [{"settings": asdict(settings), "clips": todo[i::k]} for i in range(k)]
+        map_fn(_render_job, jobs, k, "clips")
+        for c in todo:
+            index[c["name"]] = c["key"]
+        write_json_atomic(index_path, index)
     return rows, not todo, time.perf_counter() - t0

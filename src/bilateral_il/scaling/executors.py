@@ -67,9 +67,6 @@ class Task:
     fn: JobFn
     job: Job
     then: Callable[[Any], list[Task]] | None = None
-    background: bool = False
-    """Work that nothing waits on (the report's clips): the local executor starts it only when
-    no other task is waiting, so it never holds up a run batch behind it."""
 
     def done(self, result: Any) -> list[Task]:
         return list(self.then(result) or ()) if self.then else []
@@ -151,41 +148,27 @@ class LocalExecutor:
                     bar.refresh()
                 return more
 
-            def take() -> Task:  # the first waiting task, background work only when nothing else waits
-                k = next((i for i, t in enumerate(queue) if not t.background), 0)
-                return queue.pop(k)
-
             if self.workers <= 1:
                 while queue:
-                    task = take()
+                    task = queue.pop(0)
                     queue += grew(task.done(task.fn(task.job.args)))
                     bar.update(1)
                 return
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=worker_init,
                                      initargs=(share(self.workers),)) as pool:  # fmt: skip
-                # future -> (submission order, task): tasks that end together are handled in order.
-                # At most one task a worker is in the pool, the rest wait here, so a task that
-                # arrives later can still go before the background work (the pool runs in order).
-                pending: dict = {}
-                seq = 0
-
-                def submit() -> None:
-                    nonlocal seq
-                    while queue and len(pending) < self.workers:
-                        task = take()
-                        pending[pool.submit(task.fn, task.job.args)] = (seq, task)
-                        seq += 1
-
+                # future -> (submission order, task): tasks that end together are handled in order
+                pending = {pool.submit(t.fn, t.job.args): (k, t) for k, t in enumerate(queue)}
+                seq = len(pending)
                 try:
-                    submit()
                     while pending:
                         finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                         for fut in sorted(finished, key=lambda f: pending[f][0]):
                             task = pending.pop(fut)[1]
-                            queue += grew(task.done(fut.result()))
+                            for more in grew(task.done(fut.result())):
+                                pending[pool.submit(more.fn, more.job.args)] = (seq, more)
+                                seq += 1
                             bar.update(1)
-                        submit()
                 except BaseException:
                     pool.shutdown(wait=False, cancel_futures=True)
                     raise
