@@ -193,8 +193,8 @@ PRESETS = {
     # `train --model act` call racing three training seeds (dev: 86/96 against 69/96)
     "paper": Preset("paper", select_runs=2, select_rounds=2, act_candidates=3),
     # quick (make demo): the paper's 15 demonstrations (the default `collect`, the data of the
-    # dev studies), 1 training seed, budgets aimed at 3 minutes on 2 cores (measured 254 s,
-    # docs/results/benchmarks-2026-12-22/task_quick.txt): ACT 30 epochs
+    # dev studies), 1 training seed, budgets aimed at 3 minutes on 2 cores (`make demo` measured
+    # 195.4 s with clips, docs/results/benchmarks-2026-12-25/make_demo.txt): ACT 30 epochs
     # (dev: 91/120 strict over 5 training seeds against 80/120 at its default 60,
     # studies/issue24_ensemble.jsonl), the LSTMs 60 epochs at N = 1 and 40 at N = 5, 10
     # (S2SM: 20 epochs drew as 60 on dev, studies/issue24.jsonl "ep20"); docs/execution.md.
