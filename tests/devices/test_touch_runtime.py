@@ -78,10 +78,12 @@ def test_an_exception_in_the_step_switches_both_devices_off(fake_hd, monkeypatch
     fake_hd.assert_off("master", "slave")
 
 
-def test_an_exception_in_the_main_thread_while_the_c_tick_runs_switches_both_off(fake_hd, monkeypatch, tick):
-    if tick != "c":
-        pytest.skip("the Python session's main thread is the test above")
+def test_an_exception_in_the_main_thread_while_the_c_tick_runs_switches_both_off(fake_hd, monkeypatch):
+    from bilateral_il.runtime import hdservo
     from bilateral_il.runtime.hdservo import HdRun
+
+    if hdservo.available():  # (the Python session's main thread is the test above)
+        pytest.skip(hdservo.available())
 
     def boom(self, s):
         time.sleep(0.5)
