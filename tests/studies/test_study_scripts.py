@@ -165,6 +165,15 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     assert all(len(c["select"]) == 12 and len(c["dev"]) == 6 for c in cands)  # 3 heights x seeds x 2
     out = run_study("studies/issue24_margin.py", "--compare")
     assert "| train today: 1 round of 12 runs |" in out and "| oracle (best dev report) |" in out
+    # the same candidates, retrained, at the ends of the dev range (66, 22 mm), joined to those rows
+    run_study("studies/issue24_ends.py", "smoke", "epochs=2", "seeds=0", "runs=1", "select_runs=2",
+              "snapshots=2")  # fmt: skip
+    ends = _rows(study_root / "issue24_ends.jsonl")
+    assert [c["candidate"] for c in ends] == ["val", "epoch_0001", "epoch_0002"]
+    assert all(len(c["select"]) == 8 and len(c["dev"]) == 4 for c in ends)  # 2 heights x seeds x 2
+    assert all(c["same_weights_as_margin_study"] is True for c in ends)  # a training is deterministic
+    out = run_study("studies/issue24_ends.py", "--compare", "smoke")
+    assert "| train today: 62/38/25 mm" in out and "| oracle (best on all five) |" in out
     assert _digest() == before  # the stored rows are untouched
 
 
