@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from bilateral_il import __version__
 from bilateral_il.errors import UserError, is_finite_number, require
-from bilateral_il.io import atomic_dir, check_inside, recover_dir, write_json_atomic
+from bilateral_il.io import atomic_dir, check_inside, recover_dir, safetensors_bytes, write_json_atomic
 from bilateral_il.policies.base import BilateralModel, make_config, make_model
 from bilateral_il.policies.normalization import NormStats
 
@@ -53,7 +53,7 @@ def save_checkpoint(
     tensors = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
     with atomic_dir(path) as tmp:
         write_json_atomic(tmp / CONFIG_FILE, config)
-        save_file(tensors, str(tmp / WEIGHTS_FILE), metadata={"format": FORMAT, "kind": model.kind})
+        (tmp / WEIGHTS_FILE).write_bytes(safetensors_bytes(tensors, {"format": FORMAT, "kind": model.kind}))
     return path
 
 

@@ -21,10 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from bilateral_il.errors import UserError
-from bilateral_il.io import atomic_dir, write_json_atomic
+from bilateral_il.io import atomic_dir, safetensors_bytes, write_json_atomic
 
 RESUME_DIR = "resume"
 STATE_FILE = "state.json"
@@ -98,7 +98,7 @@ def save_state(
         "ema_updates": average.updates if average is not None else None,
     }
     with atomic_dir(out / RESUME_DIR) as tmp:
-        save_file(tensors, str(tmp / TENSORS_FILE), metadata={"format": FORMAT})
+        (tmp / TENSORS_FILE).write_bytes(safetensors_bytes(tensors, {"format": FORMAT}))
         write_json_atomic(tmp / STATE_FILE, meta)
 
 
