@@ -21,21 +21,19 @@ Usage::
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import DATA, OUT, ROWS, RUN_S, config_and_fit, parse  # noqa: E402
+from harness import OUT, ROWS, RUN_S  # noqa: E402
 from issue24_margin import LOG as MARGIN_LOG  # noqa: E402
-from issue24_margin import compact, race_pick  # noqa: E402
+from issue24_margin import compact, race_pick, study_args, train_with_snapshots  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
@@ -56,37 +54,32 @@ def runs_at(policies, heights: tuple[float, ...], seed0: int, n: int, refs) -> l
             for rows in closed_loop_rows_many(policies, sel, refs, seeds)]  # fmt: skip
 
 
-def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def _same_weights(a: Path, b: Path) -> bool | None:
+    """Whether two weight files hold equal tensors (None: ``a`` is not there)."""
+    from safetensors.torch import load_file
+
+    if not a.is_file():
+        return None
+    x, y = load_file(str(a)), load_file(str(b))
+    return x.keys() == y.keys() and all(torch.equal(x[k], y[k]) for k in x)
 
 
 def main(argv: list[str]) -> None:
     t_all = time.time()
-    name = argv[0]
-    kv = dict(a.split("=", 1) for a in argv[1:])
-    seeds = [int(s) for s in kv.pop("seeds", "20").split(",")]
-    runs = int(kv.pop("runs", "4"))
-    select_runs = int(kv.pop("select_runs", "4"))
-    snapshots = int(kv.pop("snapshots", "6"))
-    data = Path(kv.pop("data", str(DATA)))
-    cfg_kw = {k: parse(v) for k, v in kv.items()}
-    cfg_kw.setdefault("model", "act")
+    name, opts, cfg_kw = study_args(argv)
     torch.set_num_threads(1)
-    ds = load_dataset(data)
-    for seed in seeds:
+    ds = load_dataset(opts["data"])
+    for seed in opts["seeds"]:
         out = OUT.parent / "study24e" / f"{name}_s{seed}"
-        t0 = time.perf_counter()
-        cfg, fn = config_and_fit(cfg_kw, seed)
-        fn(replace(cfg, snapshot_every=max(1, cfg.max_epochs // snapshots)), ds.episodes, out, overwrite=True)
-        t_train = time.perf_counter() - t0
+        t_train = train_with_snapshots(cfg_kw, seed, opts["snapshots"], ds.episodes, out)
         stored = OUT.parent / "study24m" / f"{name}_s{seed}" / "checkpoint" / "model.safetensors"
-        same = _sha(stored) == _sha(out / "checkpoint" / "model.safetensors") if stored.is_file() else None
+        same = _same_weights(stored, out / "checkpoint" / "model.safetensors")
         cands = _candidates(out)
         pols = [p for _, _, p in cands]
         refs = pols[0].references
         t1 = time.perf_counter()
-        sel_rows = runs_at(pols, ENDS_MM, 5500, select_runs, refs)
-        dev_rows = runs_at(pols, ENDS_MM, 5000, runs, refs)
+        sel_rows = runs_at(pols, ENDS_MM, 5500, opts["select_runs"], refs)
+        dev_rows = runs_at(pols, ENDS_MM, 5000, opts["runs"], refs)
         t_runs = time.perf_counter() - t1
         prov = provenance(argv=[sys.argv[0], *argv], started=t_all)
         with open(LOG, "a") as f:
@@ -153,6 +146,8 @@ def compare(name: str = "act_def", log: Path = LOG) -> str:
              "three seeds a call": [seeds[i : i + 3] for i in range(0, len(seeds) - 2, 3)]}  # fmt: skip
     cols = (("inside (62/38/25)", INSIDE_MM), ("ends (66/22)", ENDS_MM), ("all five", INSIDE_MM + ENDS_MM))
     for how, groups in calls.items():
+        if not groups:
+            continue
         out.append(f"\n### {how} ({len(groups)} calls)\n")
         out.append("| rule | " + " | ".join(f"{c} per call; pooled" for c, _ in cols) + " |")
         out.append("|---|" + "---|" * len(cols))

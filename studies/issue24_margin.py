@@ -71,26 +71,34 @@ def runs_of(policies, seed0: int, n: int, refs) -> list[list[dict]]:
     return out
 
 
-def main(argv: list[str]) -> None:
-    t_all = time.time()
-    name = argv[0]
+def study_args(argv: list[str]) -> tuple[str, dict, dict]:
+    """``NAME [key=value ...]`` -> (name, the study's settings, the training config's keys)."""
     kv = dict(a.split("=", 1) for a in argv[1:])
-    seeds = [int(s) for s in kv.pop("seeds", "20").split(",")]
-    runs = int(kv.pop("runs", "4"))
-    select_runs = int(kv.pop("select_runs", "4"))
-    snapshots = int(kv.pop("snapshots", "6"))
-    data = Path(kv.pop("data", str(DATA)))
+    opts = {"seeds": [int(s) for s in kv.pop("seeds", "20").split(",")], "runs": int(kv.pop("runs", "4")),
+            "select_runs": int(kv.pop("select_runs", "4")), "snapshots": int(kv.pop("snapshots", "6")),
+            "data": Path(kv.pop("data", str(DATA)))}  # fmt: skip
     cfg_kw = {k: parse(v) for k, v in kv.items()}
     cfg_kw.setdefault("model", "act")
+    return argv[0], opts, cfg_kw
+
+
+def train_with_snapshots(cfg_kw: dict, seed: int, snapshots: int, episodes, out: Path) -> float:
+    """Train one seed into ``out`` keeping ``snapshots`` snapshots (the race's candidates); seconds."""
+    t0 = time.perf_counter()
+    cfg, fn = config_and_fit(cfg_kw, seed)
+    fn(replace(cfg, snapshot_every=max(1, cfg.max_epochs // snapshots)), episodes, out, overwrite=True)
+    return time.perf_counter() - t0
+
+
+def main(argv: list[str]) -> None:
+    t_all = time.time()
+    name, opts, cfg_kw = study_args(argv)
+    seeds, runs, select_runs, snapshots = opts["seeds"], opts["runs"], opts["select_runs"], opts["snapshots"]
     torch.set_num_threads(1)
-    ds = load_dataset(data)
+    ds = load_dataset(opts["data"])
     for seed in seeds:
         out = OUT.parent / "study24m" / f"{name}_s{seed}"
-        t0 = time.perf_counter()
-        cfg, fn = config_and_fit(cfg_kw, seed)
-        cfg = replace(cfg, snapshot_every=max(1, cfg.max_epochs // snapshots))
-        fn(cfg, ds.episodes, out, overwrite=True)
-        t_train = time.perf_counter() - t0
+        t_train = train_with_snapshots(cfg_kw, seed, snapshots, ds.episodes, out)
         cands = _candidates(out)
         pols = [p for _, _, p in cands]
         refs = pols[0].references
