@@ -31,27 +31,18 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import OUT, ROWS, RUN_S  # noqa: E402
+from harness import OUT, ROWS  # noqa: E402
 from issue24_margin import LOG as MARGIN_LOG  # noqa: E402
-from issue24_margin import compact, race_pick, study_args, train_with_snapshots  # noqa: E402
+from issue24_margin import race_pick, runs_of, study_args, train_with_snapshots  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
-from bilateral_il.experiments.selection import Selection, _candidates, closed_loop_rows_many  # noqa: E402
+from bilateral_il.experiments.selection import DEV_HEIGHTS_MM, _candidates  # noqa: E402
 
 LOG = ROWS / "issue24_ends.jsonl"
 ENDS_MM = (66.0, 22.0)
-INSIDE_MM = (62.0, 38.0, 25.0)
-
-
-def runs_at(policies, heights: tuple[float, ...], seed0: int, n: int, refs) -> list[list[dict]]:
-    """Every policy at ``heights`` × seeds ``seed0 … seed0 + n − 1``, conv and fb."""
-    sel = Selection(runs_per_height=n, duration_s=RUN_S, heights_mm=heights)
-    seeds = list(range(seed0, seed0 + n))
-    envs = [(h, s) for h in heights for s in seeds]
-    return [[compact(r, *envs[i % len(envs)]) for i, r in enumerate(rows)]
-            for rows in closed_loop_rows_many(policies, sel, refs, seeds)]  # fmt: skip
+INSIDE_MM = DEV_HEIGHTS_MM  # 62, 38, 25 mm
 
 
 def _same_weights(a: Path, b: Path) -> bool | None:
@@ -78,8 +69,8 @@ def main(argv: list[str]) -> None:
         pols = [p for _, _, p in cands]
         refs = pols[0].references
         t1 = time.perf_counter()
-        sel_rows = runs_at(pols, ENDS_MM, 5500, opts["select_runs"], refs)
-        dev_rows = runs_at(pols, ENDS_MM, 5000, opts["runs"], refs)
+        sel_rows = runs_of(pols, 5500, opts["select_runs"], refs, ENDS_MM)
+        dev_rows = runs_of(pols, 5000, opts["runs"], refs, ENDS_MM)
         t_runs = time.perf_counter() - t1
         prov = provenance(argv=[sys.argv[0], *argv], started=t_all)
         with open(LOG, "a") as f:
@@ -113,9 +104,8 @@ def joined(name: str, log: Path = LOG, margin_log: Path = MARGIN_LOG) -> dict[in
     return by_seed
 
 
-def _at(rows: list[dict], heights: tuple[float, ...], n_seeds: int | None = None) -> list[dict]:
-    seeds = sorted({r["seed"] for r in rows})[:n_seeds] if n_seeds else None
-    return [r for r in rows if r["height"] in heights and (seeds is None or r["seed"] in seeds)]
+def _at(rows: list[dict], heights: tuple[float, ...]) -> list[dict]:
+    return [r for r in rows if r["height"] in heights]
 
 
 #: Race variants: (selection heights, Selection fields). Each round runs runs_per_height fresh
@@ -166,8 +156,8 @@ def compare(name: str = "act_def", log: Path = LOG) -> str:
             for _, hs in cols:
                 per = [_score(c, hs) for c in chosen]
                 n = len(_at(chosen[0]["dev"], hs))
-                lo, hi = wilson_interval(sum(per), n * len(per))
                 k, m = sum(per), n * len(per)
+                lo, hi = wilson_interval(k, m)
                 cells.append(f"{', '.join(map(str, per))} (of {n}); {k}/{m}, "
                              f"{100 * k / m:.0f} % [{100 * lo:.0f}–{100 * hi:.0f} %]")  # fmt: skip
             out.append(f"| {label} | " + " | ".join(cells) + " |")

@@ -59,16 +59,14 @@ def compact(row: dict, height: float, seed: int) -> dict:
     }  # fmt: skip
 
 
-def runs_of(policies, seed0: int, n: int, refs) -> list[list[dict]]:
-    """Every policy at the dev heights × seeds ``seed0 … seed0 + n − 1``, conv and fb."""
-    sel = Selection(runs_per_height=n, duration_s=RUN_S)
+def runs_of(policies, seed0: int, n: int, refs, heights: tuple[float, ...] = DEV_HEIGHTS_MM) -> list:
+    """Every policy at ``heights`` (the dev heights) × seeds ``seed0 … seed0 + n − 1``, conv and fb."""
+    sel = Selection(runs_per_height=n, duration_s=RUN_S, heights_mm=heights)
     seeds = list(range(seed0, seed0 + n))
-    envs = [(h, s) for h in DEV_HEIGHTS_MM for s in seeds]
-    out = []
-    for rows in closed_loop_rows_many(policies, sel, refs, seeds):
-        # rows: per command, the envs in order
-        out.append([compact(r, *envs[i % len(envs)]) for i, r in enumerate(rows)])
-    return out
+    envs = [(h, s) for h in heights for s in seeds]
+    # rows: per command, the envs in order
+    return [[compact(r, *envs[i % len(envs)]) for i, r in enumerate(rows)]
+            for rows in closed_loop_rows_many(policies, sel, refs, seeds)]  # fmt: skip
 
 
 def study_args(argv: list[str]) -> tuple[str, dict, dict]:

@@ -21,6 +21,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from bilateral_il.io import write_json_atomic
+
 
 def _time_log(path: Path) -> dict:
     """End-to-end wall time [s] and peak RSS [kB] from ``/usr/bin/time -v``'s output."""
@@ -45,8 +47,9 @@ def summarize(out_dir: Path, time_log: Path | None = None, what: str = "", load:
         key = (c["protocol"], c["model"], c["n"], c["command"], c["train_seed"])
         runs[key] += 1
         strict[key] += bool(c["success"])
-    per_seed = [{"protocol": p, "model": m, "n": n, "command": cmd, "train_seed": s, "strict": strict[k],
-                 "runs": runs[k]} for k in sorted(runs, key=str) for p, m, n, cmd, s in [k]]  # fmt: skip
+    fields = ("protocol", "model", "n", "command", "train_seed")
+    per_seed = [dict(zip(fields, k, strict=True)) | {"strict": strict[k], "runs": runs[k]}
+                for k in sorted(runs, key=str)]  # fmt: skip
     summary = {
         "what": what,
         "provenance": results["settings"].get("provenance"),
@@ -75,9 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     summary = summarize(args.out_dir, args.time_log, args.what, args.load)
     args.dest.mkdir(parents=True, exist_ok=True)
-    tmp = args.dest / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1) + "\n")
-    tmp.replace(args.dest / "summary.json")
+    write_json_atomic(args.dest / "summary.json", summary, indent=1)
     for name in ("report.md", "amplitude_difference.png"):
         src = args.out_dir / "report" / name
         if src.is_file():
