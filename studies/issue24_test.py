@@ -10,11 +10,15 @@ the dev protocol first (studies/issue24.jsonl, docs/training.md). Usage::
     python studies/issue24_test.py --table               # the rows as markdown
     python studies/issue24_test.py wipe_act eval_seeds=4  # issue 25: ACT on the wipe's test protocol
     python studies/issue24_test.py --table wipe_act
+    python studies/issue24_test.py letter_act protocol=dev seeds=0,3,6 eval_seeds=4  # the letter, dev first
+    python studies/issue24_test.py letter_act eval_seeds=4 seeds=100,103,106,109,112  # then its test
 
 One JSON row per (recipe, training seed) goes to docs/results/issue24-test.jsonl (the wipe's
 recipes: docs/results/issue25-wipe-test.jsonl, on ``bilateral-il collect --task wipe``'s default
-demonstrations, collected first if missing) with the provenance block; a row already there
-is not run again.
+demonstrations, collected first if missing; the letter's: docs/results/issue25-letter-test.jsonl)
+with the provenance block; a row already there is not run again. ``protocol=dev`` runs
+``evaluate --protocol dev`` instead and writes the rows to studies/ (``issue24_test_dev.jsonl``),
+for a check on the dev protocol before a recipe's test rows are run.
 """
 
 from __future__ import annotations
@@ -37,6 +41,12 @@ WIPE_LOG = (
     ROWS / "issue25-wipe-test.jsonl" if _SMOKE else ROOT / "docs" / "results" / "issue25-wipe-test.jsonl"
 )
 WIPE_DATA = DATA.parent / "wipe-data"
+LETTER_LOG = (
+    ROWS / "issue25-letter-test.jsonl" if _SMOKE else ROOT / "docs" / "results" / "issue25-letter-test.jsonl"
+)
+DEV_LOG = ROWS / "issue24_test_dev.jsonl"
+LETTER_DATA = DATA.parent / "letter-data"
+TASK_DATA = {"wipe": WIPE_DATA, "letter": LETTER_DATA}
 SEEDS = (100, 101, 102, 103, 104)
 RECIPES = {
     "act": ["--model", "act"],
@@ -51,11 +61,20 @@ RECIPES = {
     # issue 25: the wipe (its own demonstrations; a later --data wins over the first)
     "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
+    # the letter (issue 25), with ACT's defaults since 2026-12-25 (three training seeds a call)
+    "letter_act": ["--model", "act", "--data", str(LETTER_DATA)],
 }
 
 
-def log_of(recipe: str) -> Path:
-    return WIPE_LOG if recipe.startswith("wipe_") else LOG
+def task_of(recipe: str) -> str | None:
+    head = recipe.split("_", 1)[0]
+    return head if head in TASK_DATA else None
+
+
+def log_of(recipe: str, protocol: str = "test") -> Path:
+    if protocol == "dev":
+        return DEV_LOG
+    return {"wipe": WIPE_LOG, "letter": LETTER_LOG}.get(task_of(recipe) or "", LOG)
 
 
 def _cli(*args: str) -> str:
@@ -65,10 +84,11 @@ def _cli(*args: str) -> str:
     return proc.stdout
 
 
-def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
+def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10, protocol: str = "test") -> dict:
     t0 = time.time()
-    if recipe.startswith("wipe_") and not (WIPE_DATA / "meta" / "info.json").is_file():
-        _cli("collect", "--task", "wipe", "--out", str(WIPE_DATA), "--no-progress")
+    task = task_of(recipe)
+    if task and not (TASK_DATA[task] / "meta" / "info.json").is_file():
+        _cli("collect", "--task", task, "--out", str(TASK_DATA[task]), "--no-progress")
     out = OUT.parent / "test24" / f"{recipe}_s{seed}"
     train_argv = ["train", "--data", str(DATA), "--out", str(out), *RECIPES[recipe], "--seed", str(seed),
                   "--no-progress", "--overwrite", *extra]  # fmt: skip
@@ -81,8 +101,8 @@ def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
         train_s = time.perf_counter() - t
         done.write_text(json.dumps({"argv": train_argv, "stdout": train_out, "train_s": train_s}))
     t = time.perf_counter()
-    evaluated = out.parent / f"{out.name}-eval-test"  # never inside the model it reads
-    _cli("evaluate", "--model", str(out), "--protocol", "test", "--seeds", str(eval_seeds),
+    evaluated = out.parent / f"{out.name}-eval-{protocol}"  # never inside the model it reads
+    _cli("evaluate", "--model", str(out), "--protocol", protocol, "--seeds", str(eval_seeds),
          "--out", str(evaluated), "--no-diagnostics", "--overwrite",
          "--duration-s", f"{RUN_S:g}")  # fmt: skip
     eval_s = time.perf_counter() - t
@@ -104,21 +124,26 @@ def run(recipe: str, seed: int, extra: list[str], eval_seeds: int = 10) -> dict:
     return {
         "recipe": recipe,
         "seed": seed,
+        "protocol": protocol,
         "train_argv": train_argv,
         "train_summary": train_out.strip().splitlines()[-2:],
         "train_s": round(train_s, 1),
         "eval_s": round(eval_s, 1),
-        "test": per,
+        protocol: per,
         "provenance": provenance(argv=sys.argv, started=t0),
     }
 
 
-def table(log: Path = LOG) -> str:
+def table(log: Path = LOG, recipe: str | None = None) -> str:
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if recipe is None or r["recipe"] == recipe or log in (LOG, WIPE_LOG)]
+    for r in rows:
+        r["test"] = r[r.get("protocol", "test")]
     n_run = rows[0]["test"]["conv"]["n"] if rows else 0
     n_h = n_run // max(1, len(rows[0]["test"]["conv"]["per_height"])) if rows else 0
+    heights = "/".join(rows[0]["test"]["conv"]["per_height"]) if rows else ""
     out = [f"| recipe | training seed | strict conv (of {n_run}) | strict fb (of {n_run}) | "
-           f"fb per height 70/55/45/31/19 (of {n_h}) | train (s) |", "|---|---|---|---|---|---|"]  # fmt: skip
+           f"fb per height {heights} (of {n_h}) | train (s) |", "|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         t = r["test"]
         fb = t.get("fb", {})
@@ -139,25 +164,32 @@ def table(log: Path = LOG) -> str:
 
 def main() -> None:
     if sys.argv[1:2] == ["--table"]:
-        print(table(log_of(sys.argv[2]) if len(sys.argv) > 2 else LOG))
+        rest = dict(a.split("=", 1) for a in sys.argv[2:] if "=" in a)
+        names = [a for a in sys.argv[2:] if "=" not in a]
+        log = log_of(names[0], rest.get("protocol", "test")) if names else LOG
+        print(table(log, names[0] if names else None))
         return
-    done = set()
-    for log in {LOG, WIPE_LOG}:
-        if log.exists():
-            done |= {(r["recipe"], r["seed"]) for r in map(json.loads, log.read_text().splitlines()) if r}
     argv, extra = sys.argv[1:], []
     if "--" in argv:
         argv, extra = argv[: argv.index("--")], argv[argv.index("--") + 1 :]
     kv = dict(a.split("=", 1) for a in argv if "=" in a)
+    protocol = kv.get("protocol", "test")
+    if protocol not in ("dev", "test"):
+        raise SystemExit(f"protocol must be dev or test, got {protocol!r}")
+    done = set()
+    for log in {LOG, WIPE_LOG, LETTER_LOG, DEV_LOG}:
+        if log.exists():
+            done |= {(r["recipe"], r["seed"], r.get("protocol", "test"))
+                     for r in map(json.loads, log.read_text().splitlines()) if r}  # fmt: skip
     seeds = [int(x) for x in kv["seeds"].split(",")] if "seeds" in kv else list(SEEDS)
     for recipe in [a for a in argv if "=" not in a]:
         if recipe not in RECIPES:
             raise SystemExit(f"unknown recipe {recipe!r}; one of {', '.join(RECIPES)}")
         for seed in seeds:
-            if (recipe, seed) in done:
+            if (recipe, seed, protocol) in done:
                 continue
-            row = run(recipe, seed, extra, int(kv.get("eval_seeds", 10)))
-            with open(log_of(recipe), "a") as f:
+            row = run(recipe, seed, extra, int(kv.get("eval_seeds", 10)), protocol)
+            with open(log_of(recipe, protocol), "a") as f:
                 f.write(json.dumps(row) + "\n")
             print(recipe, seed, {c: f"{d['strict']}/{d['n']}" for c, d in row["test"].items()},
                   f"train {row['train_s']:.0f} s", flush=True)  # fmt: skip
