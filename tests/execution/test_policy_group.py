@@ -79,3 +79,30 @@ def test_rows_of_many_candidates_equal_their_rows_alone_and_groups_are_checked()
         PolicyGroup([_policy(1), _policy(3, "s2m")], [1, 1])
     with pytest.raises(UserError, match="reset to 3"):
         PolicyGroup([_policy(1)], [2]).reset(3)
+
+
+def test_a_group_on_two_surfaces_runs_each_member_as_alone() -> None:
+    """Envs on different surfaces run as a batch per surface (a world each): the group splits
+    into each member's envs on that surface, and every run is still the member's alone."""
+    envs = [HeightSchedule.constant(45.0, "board"), HeightSchedule.constant(31.0, "sponge"),
+            HeightSchedule.constant(31.0, "board")]  # fmt: skip
+    seeds = [7, 8, 9]
+    alone = [r for k in (1, 2) for r in run_autonomous(_policy(k), envs, seeds, SETTINGS)]
+    together = run_autonomous(PolicyGroup([_policy(1), _policy(2)], [3, 3]), envs * 2, seeds * 2, SETTINGS)
+    for x, y in zip(alone, together, strict=True):
+        assert x.meta["surface"] == y.meta["surface"]
+        for k in x.record:
+            np.testing.assert_array_equal(x.record[k], y.record[k], err_msg=k)
+    sub = PolicyGroup([_policy(1), _policy(2), _policy(3)], [2, 2, 2]).subset([1, 4, 5])
+    assert sub.sizes == [1, 2] and len(sub.policies) == 2
+    with pytest.raises(UserError, match="ascending"):
+        PolicyGroup([_policy(1)], [2]).subset([1, 0])
+
+
+def test_rows_of_candidates_on_surfaces_equal_their_rows_alone() -> None:
+    sel = Selection(heights_mm=(45.0,), runs_per_height=1, duration_s=1.0, surfaces=("board", "sponge"))
+    many = closed_loop_rows_many([_policy(1), _policy(2)], sel, {}, [5500])
+    for k, rows in zip((1, 2), many, strict=True):
+        alone = closed_loop_rows(_policy(k), sel, {}, [5500])
+        assert [(r["command"], r["fidelity"]) for r in rows] == [(r["command"], r["fidelity"]) for r in alone]
+        assert len(rows) == 4  # two surfaces × conv and fb

@@ -108,3 +108,33 @@ def test_compiled_loop_follows_the_model_error_and_the_friction_cone(sim):
     (b,), _ = run_teleop([HeightSchedule.constant(45.0)], [3], settings, engine="python")
     assert np.nanmax(a["truth.contact_force_n"]) > 0.3  # the pen is on the paper
     _assert_records_equal(a, b)
+
+
+@needs_c
+def test_the_wipes_operator_runs_compiled_and_equals_the_python_loop():
+    """The wipe's demonstrator (the arcs' with a radial sweep) on the compiled loop, bit for bit.
+
+    A run long enough for the sweep to move the radius (it grows in over its first 4 s period
+    after touchdown); the letter's own demonstrator still takes the Python path.
+    """
+    from bilateral_il.tasks import get_task
+
+    s = TeleopSettings.for_task(get_task("wipe"), duration_s=4.5)
+    assert fastloop.unsupported_reason(s, [HeightSchedule.constant(45.0)]) is None
+    schedules, seeds = [HeightSchedule.constant(45.0), HeightSchedule.constant(25.0, "sponge")], [4, 9]
+    records, metas = run_teleop(schedules, seeds, s, engine="c", threads=2)
+    ref, ref_metas = run_teleop(schedules, seeds, s, engine="python")
+    for i in range(2):
+        _assert_records_equal(records[i], ref[i])
+    assert metas == ref_metas
+    # the sweep moved the pen radially (by about 5 mm at the end, 2.7 s into drawing): the
+    # arcs' operator on the same seed (the same draws) keeps to its arc
+    arcs = dataclasses.replace(s, operator=OperatorConfig(**{
+        f.name: getattr(s.operator, f.name) for f in dataclasses.fields(OperatorConfig)}))  # fmt: skip
+    plain, _ = run_teleop(schedules[:1], seeds[:1], arcs, engine="c")
+    r_wipe = np.hypot(*records[0]["truth.pen_tip_m"][:, :2].T)
+    r_arcs = np.hypot(*plain[0]["truth.pen_tip_m"][:, :2].T)
+    assert np.abs(r_wipe - r_arcs)[:1000].max() < 1e-4  # before touchdown: the same hand
+    assert np.abs(r_wipe - r_arcs)[-300:].min() > 0.002
+    letter = TeleopSettings.for_task(get_task("letter"), duration_s=1.0)
+    assert "operator" in fastloop.unsupported_reason(letter, [HeightSchedule.constant(45.0)])

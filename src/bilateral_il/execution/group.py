@@ -39,6 +39,20 @@ class PolicyGroup:
         self.period_steps = next(iter(periods))
         self._bounds = np.cumsum([0, *self.sizes])
 
+    def subset(self, envs: Sequence[int]) -> PolicyGroup:
+        """The group on the envs ``envs`` only (ascending indices of this batch), members kept in order.
+
+        The runner runs the envs of each surface as a batch of their own
+        (:func:`~bilateral_il.execution.runner.run_per_surface`); each member then steps its
+        envs on that surface, and members without any are left out of that batch.
+        """
+        idx = np.asarray(list(envs), dtype=int)
+        require(idx.size > 0 and bool(np.all(np.diff(idx) > 0)), "a group's subset needs ascending env indices")
+        require(0 <= idx[0] and idx[-1] < self._bounds[-1], f"env indices outside this group's {self._bounds[-1]}")
+        counts = np.diff(np.searchsorted(idx, self._bounds))
+        keep = [(p, int(n)) for p, n in zip(self.policies, counts, strict=True) if n > 0]
+        return PolicyGroup([p for p, _ in keep], [n for _, n in keep])
+
     def reset(self, batch_size: int) -> None:
         require(
             batch_size == self._bounds[-1], f"policy group of {self._bounds[-1]} envs reset to {batch_size}"

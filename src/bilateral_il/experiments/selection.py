@@ -181,7 +181,7 @@ def closed_loop_rows_many(
     for members in groups.values():
         for k in range(0, len(members), per_batch):
             chunk = members[k : k + per_batch]
-            if len(chunk) == 1 or selection.surfaces:  # (a world per surface: a group's envs would split)
+            if len(chunk) == 1:
                 for i in chunk:
                     out[i] = closed_loop_rows(policies[i], selection, references, seeds)
                 continue

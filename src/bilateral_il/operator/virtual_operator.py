@@ -93,6 +93,17 @@ class OperatorConfig:
         """The operator class these ranges configure (a task's own config names its own)."""
         return VirtualOperator
 
+    def radial_sweep(self) -> tuple[float, float] | None:
+        """(amplitude [m], period [s]) of a sweep of the swing's radius, or None (the arcs: none).
+
+        A task's config that overrides this declares that its operator differs from this
+        class's only by that sweep (``radius0 + min(τ/T, 1)·A·sin(2πτ/T)``, τ the time since
+        drawing began), which the compiled loop then runs too (:mod:`bilateral_il.sim.fastloop`;
+        the wipe's :class:`~bilateral_il.tasks.wipe.WipeOperator`). Its own fields enter the
+        loop only through this method.
+        """
+        return None
+
 
 def operator_class(config: OperatorConfig) -> type:
     """The :class:`VirtualOperator` (sub)class that ``config`` configures."""

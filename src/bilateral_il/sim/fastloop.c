@@ -221,9 +221,15 @@ void fl_tick(const FlJob *j, int e, int k, FlEnv *st) {
       ramped = drawing && ramp == 1.0;
     }
     double phi = center + amp * npy_scalar(j->law.f_sin, j->law.d_sin, 2 * M_PI * tau / period);
+    double r = radius; /* WipeOperator: radius0 + min(tau/Ts, 1)·sweep·sin(2π tau/Ts) */
+    if (j->sweep_m != 0.0) {
+      double grow = tau / j->sweep_period;
+      if (grow > 1.0) grow = 1.0;
+      r = radius + grow * j->sweep_m * npy_scalar(j->law.f_sin, j->law.d_sin, 2 * M_PI * tau / j->sweep_period);
+    }
     double p_int[3];
-    p_int[0] = radius * npy_scalar(j->law.f_cos, j->law.d_cos, phi);
-    p_int[1] = radius * npy_scalar(j->law.f_sin, j->law.d_sin, phi);
+    p_int[0] = r * npy_scalar(j->law.f_cos, j->law.d_cos, phi);
+    p_int[1] = r * npy_scalar(j->law.f_sin, j->law.d_sin, phi);
     p_int[2] = z_int;
     double arg[3];
     for (int q = 0; q < 3; q++) arg[q] = two_pi_hz * ot + tremor_phase[q];

@@ -37,6 +37,8 @@ typedef struct {
   double l1, l2;
   /* operator: config scalars */
   double dt, hand_k, hand_d, force_gain, descend_speed, settle_s;
+  /* a radial sweep of the swing's radius (a task's operator: the wipe's; sweep_m 0: none) */
+  double sweep_m, sweep_period;
   /* operator: per env (nenv,) or (nenv, 3) */
   const double *period, *amplitude, *center, *press, *radius, *z_int0, *tremor_m;
   const double *two_pi_hz;    /* (nenv,) 2π·tremor frequency */

@@ -133,6 +133,7 @@ class _Job(ctypes.Structure):
         ("l1", ctypes.c_double), ("l2", ctypes.c_double),
         ("dt", ctypes.c_double), ("hand_k", ctypes.c_double), ("hand_d", ctypes.c_double),
         ("force_gain", ctypes.c_double), ("descend_speed", ctypes.c_double), ("settle_s", ctypes.c_double),
+        ("sweep_m", ctypes.c_double), ("sweep_period", ctypes.c_double),
         ("period", _D), ("amplitude", _D), ("center", _D), ("press", _D), ("radius", _D),
         ("z_int0", _D), ("tremor_m", _D), ("two_pi_hz", _D), ("tremor_phase", _D),
         ("delay_steps", _I64),
@@ -394,7 +395,8 @@ def _check_loop(ufunc: np.ufunc, fn: int, data: int) -> None:
 def unsupported_reason(settings, schedules) -> str | None:
     """Why the compiled loop cannot run these settings (None: it can)."""
     op = settings.operator
-    if type(op) is not OperatorConfig:  # a task's own demonstrator (e.g. the letter's)
+    sweep_only = "radial_sweep" in type(op).__dict__  # a task's operator that only adds a sweep
+    if type(op) is not OperatorConfig and not sweep_only:  # a task's own demonstrator (the letter's)
         return f"the {type(op).__name__} operator"
     if op.modulation_frac > 0 or op.correction_phase_gain_1_s > 0 or op.correction_amp_gain_1_s > 0:
         return "human-like operator options"
@@ -403,8 +405,15 @@ def unsupported_reason(settings, schedules) -> str | None:
     # the settings' own fields: anything beyond these (an option added later) must be at
     # its default; DrawingTask enters only through the operator's arc radius
     why = unknown_field(settings, {"duration_s", "controller", "sim", "operator", "task"})
-    for cfg in (settings.sim, settings.controller, settings.operator):
-        why = why or unknown_field(cfg, _KNOWN[type(cfg)])
+    own = {f.name for f in dataclasses.fields(op)} - {f.name for f in dataclasses.fields(OperatorConfig)}
+    known = {type(settings.sim): _KNOWN[SimConfig], type(settings.controller): _KNOWN[ControllerConfig],
+             type(op): _KNOWN[OperatorConfig] | own}  # the sweep's own fields: through radial_sweep()
+    for cfg in (settings.sim, settings.controller, op):
+        why = why or unknown_field(cfg, known[type(cfg)])
+    if not why and sweep_only:
+        amp, period = op.radial_sweep() or (0.0, 1.0)
+        if not (np.isfinite(amp) and np.isfinite(period) and period > 0):
+            why = f"a radial sweep of {amp} m every {period} s"
     if why:
         return why
     if abs(settings.controller.control_period_s - CONTROL_PERIOD_S) > 1e-15:
@@ -580,6 +589,7 @@ class TeleopJob:
         job.hand_k, job.hand_d = oc.hand_stiffness_n_m, oc.hand_damping_ns_m
         job.force_gain, job.descend_speed = oc.force_gain_m_ns, oc.descend_speed_m_s
         job.settle_s = oc.settle_s
+        job.sweep_m, job.sweep_period = oc.radial_sweep() or (0.0, 1.0)
         for name, a in per_env.items():
             setattr(job, name, _ptr(a))
         job.delay_steps = _ptr(delay, _I64)

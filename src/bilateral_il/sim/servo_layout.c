@@ -35,6 +35,7 @@ static const FieldInfo WD_STATE_FIELDS[] = {
 static const FieldInfo FL_JOB_FIELDS[] = {
   HEADER_FIELDS(FlJob), FI(FlJob, l1), FI(FlJob, l2), FI(FlJob, dt), FI(FlJob, hand_k),
   FI(FlJob, hand_d), FI(FlJob, force_gain), FI(FlJob, descend_speed), FI(FlJob, settle_s),
+  FI(FlJob, sweep_m), FI(FlJob, sweep_period),
   FI(FlJob, period), FI(FlJob, amplitude), FI(FlJob, center), FI(FlJob, press), FI(FlJob, radius),
   FI(FlJob, z_int0), FI(FlJob, tremor_m), FI(FlJob, two_pi_hz), FI(FlJob, tremor_phase),
   FI(FlJob, delay_steps), FI(FlJob, theta0), FI(FlJob, lpf_y0), FI(FlJob, tau_rest),

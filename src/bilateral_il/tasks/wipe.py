@@ -81,6 +81,10 @@ class WipeOperatorConfig(OperatorConfig):
     def operator_class() -> type:
         return WipeOperator
 
+    def radial_sweep(self) -> tuple[float, float]:
+        """The sweep :class:`WipeOperator` adds: the compiled loop runs this operator too."""
+        return (self.sweep_m, self.sweep_period_s)
+
 
 class WipeOperator(VirtualOperator):
     """The virtual operator rubbing the region: the arcs' swing with a radial sweep."""
