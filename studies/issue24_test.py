@@ -191,7 +191,7 @@ def main() -> None:
             row = run(recipe, seed, extra, int(kv.get("eval_seeds", 10)), protocol)
             with open(log_of(recipe, protocol), "a") as f:
                 f.write(json.dumps(row) + "\n")
-            print(recipe, seed, {c: f"{d['strict']}/{d['n']}" for c, d in row["test"].items()},
+            print(recipe, seed, {c: f"{d['strict']}/{d['n']}" for c, d in row[protocol].items()},
                   f"train {row['train_s']:.0f} s", flush=True)  # fmt: skip
 
 

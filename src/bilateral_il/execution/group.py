@@ -47,8 +47,12 @@ class PolicyGroup:
         envs on that surface, and members without any are left out of that batch.
         """
         idx = np.asarray(list(envs), dtype=int)
-        require(idx.size > 0 and bool(np.all(np.diff(idx) > 0)), "a group's subset needs ascending env indices")
-        require(0 <= idx[0] and idx[-1] < self._bounds[-1], f"env indices outside this group's {self._bounds[-1]}")
+        require(
+            idx.size > 0 and bool(np.all(np.diff(idx) > 0)), "a group's subset needs ascending env indices"
+        )
+        require(
+            0 <= idx[0] and idx[-1] < self._bounds[-1], f"env indices outside this group's {self._bounds[-1]}"
+        )
         counts = np.diff(np.searchsorted(idx, self._bounds))
         keep = [(p, int(n)) for p, n in zip(self.policies, counts, strict=True) if n > 0]
         return PolicyGroup([p for p, _ in keep], [n for _, n in keep])

@@ -406,8 +406,11 @@ def unsupported_reason(settings, schedules) -> str | None:
     # its default; DrawingTask enters only through the operator's arc radius
     why = unknown_field(settings, {"duration_s", "controller", "sim", "operator", "task"})
     own = {f.name for f in dataclasses.fields(op)} - {f.name for f in dataclasses.fields(OperatorConfig)}
-    known = {type(settings.sim): _KNOWN[SimConfig], type(settings.controller): _KNOWN[ControllerConfig],
-             type(op): _KNOWN[OperatorConfig] | own}  # the sweep's own fields: through radial_sweep()
+    known = {
+        type(settings.sim): _KNOWN[SimConfig],
+        type(settings.controller): _KNOWN[ControllerConfig],
+        type(op): _KNOWN[OperatorConfig] | own,
+    }  # the sweep's own fields: through radial_sweep()
     for cfg in (settings.sim, settings.controller, op):
         why = why or unknown_field(cfg, known[type(cfg)])
     if not why and sweep_only:
