@@ -63,6 +63,9 @@ RECIPES = {
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
     # the letter (issue 25), with ACT's defaults since 2026-12-25 (three training seeds a call)
     "letter_act": ["--model", "act", "--data", str(LETTER_DATA)],
+    # the same, joint 1 read relative to the episode's first yaw (2026-12-25: the defaults' strokes
+    # were placed by the start point, slope -0.7 to -0.8; studies/issue25_letter_align.jsonl)
+    "letter_act_relyaw": ["--model", "act", "--relative-yaw", "--data", str(LETTER_DATA)],
 }
 
 

@@ -16,6 +16,15 @@ Two subcommands:
     Appends the demonstrations' own strict rule (against the references they make) and
     their replay baseline (their own S and M through the runner, conv and fb).
 
+``align MODEL LABEL [SEEDS] [--out studies/issue25_letter_align.jsonl]``
+    What a checkpoint's dev strokes get wrong (2026-12-25): per run, the judge's Fréchet
+    distance, the distance left after the best translation, and after the best similarity
+    (Procrustes: translation, rotation and one scale), with that scale and rotation, the
+    stroke's mean offset from the demonstrations' mean stroke (both from their touchdown
+    point), and the run's start point (pen tip at frame 0, desk frame). One row per
+    checkpoint, with the slope of the offset on the start point (0: the letter is written
+    relative to where the pen landed, as demonstrated; -1: at a fixed place on the desk).
+
 ``rows RESULTS.json LABEL [--out studies/issue25_letter.jsonl]``
     Appends one row per command of an ``evaluate`` results file (strict and loose k/n with
     95 % Wilson intervals, failed criteria, per height) with the evaluation's provenance
@@ -31,6 +40,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -142,6 +152,68 @@ def diag(model: str, out: Path, seeds: int) -> None:
     plot(rows, refs, out / "paths.png")
 
 
+def align(model: str, label: str, seeds: int, out: Path) -> dict:
+    from bilateral_il.execution.runner import RunSettings, run_autonomous
+    from bilateral_il.policies.policy import load_policy
+    from bilateral_il.tasks import get_task
+    from bilateral_il.tasks.letter import MAX_FRECHET_MM, discrete_frechet, stroke
+
+    t0 = time.time()
+    policy = load_policy(model)
+    task = get_task("letter")
+    proto = task.protocol("dev")
+    thr = task.geometry().contact_force_min_n
+    envs = [(c, s) for c in proto.conditions() for s in proto.seeds(seeds)]
+    runs = []
+    for cmd in ["conv"] if policy.kind == "s2m" else ["conv", "fb"]:
+        st = RunSettings.for_task(task, command=cmd)
+        res = run_autonomous(policy, [c for c, _ in envs], [s for _, s in envs], st)
+        for (c, s), r in zip(envs, res, strict=True):
+            h = c.initial_mm
+            ref = policy.references[min(policy.references, key=lambda k: (abs(float(k) - h), float(k)))]
+            p_ref, q = np.asarray(ref["path_m"]), stroke(r.record, thr).path_m
+            if len(q) == 0:
+                continue
+            a, b = q - q.mean(0), p_ref - p_ref.mean(0)
+            u, sv, vt = np.linalg.svd(a.T @ b)
+            rot = u @ vt
+            scale = float(sv.sum() / max((a**2).sum(), 1e-18))
+            ok = bool(task.judge(r, policy.references)["success"])
+            similar = scale * a @ rot + p_ref.mean(0)
+            turn = float(np.degrees(np.arctan2(rot[0, 1], rot[0, 0])))
+            runs.append({
+                "command": cmd, "height_mm": h, "seed": s, "success": ok,
+                "frechet_mm": round(1e3 * discrete_frechet(q, p_ref), 2),
+                "frechet_translated_mm": round(1e3 * discrete_frechet(a + p_ref.mean(0), p_ref), 2),
+                "frechet_similar_mm": round(1e3 * discrete_frechet(similar, p_ref), 2),
+                "scale": round(scale, 3), "rotation_deg": round(turn, 1),
+                "offset_mm": [round(1e3 * float(v), 2) for v in q.mean(0) - p_ref.mean(0)],
+                "start_mm": [round(1e3 * float(v), 2) for v in r.record["truth.pen_tip_m"][0, :2]],
+            })  # fmt: skip
+    start = np.array([r["start_mm"] for r in runs])
+    offset = np.array([r["offset_mm"] for r in runs])
+    slope = [float(np.polyfit(start[:, j] - start[:, j].mean(), offset[:, j], 1)[0]) for j in range(2)]
+    n = len(runs)
+
+    def within(key: str) -> int:
+        return sum(r[key] <= MAX_FRECHET_MM for r in runs)
+
+    row = {
+        "label": label, "model": model, "protocol": "dev", "seeds": seeds, "runs": n,
+        "strict": sum(r["success"] for r in runs),
+        "path_within_4mm": {"as_judged": within("frechet_mm"), "translated": within("frechet_translated_mm"),
+                            "similar": within("frechet_similar_mm")},
+        "scale_median": float(np.median([r["scale"] for r in runs])),
+        "rotation_deg_median_abs": float(np.median([abs(r["rotation_deg"]) for r in runs])),
+        "offset_slope_on_start_xy": [round(v, 2) for v in slope],
+        "rows": runs, "provenance": provenance(argv=sys.argv, started=t0),
+    }  # fmt: skip
+    with out.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps({k: v for k, v in row.items() if k not in ("rows", "provenance")}))
+    return row
+
+
 def plot(rows: list[dict], refs: dict, path: Path) -> None:
     import matplotlib
 
@@ -240,6 +312,14 @@ def rows_of(results: Path, label: str, out: Path) -> None:
 if __name__ == "__main__":
     if sys.argv[1] == "diag":
         diag(sys.argv[2], Path(sys.argv[3]), int(sys.argv[4]) if len(sys.argv) > 4 else 4)
+    elif sys.argv[1] == "align":
+        rest = sys.argv[2:]
+        out = JSONL.with_name("issue25_letter_align.jsonl")
+        if "--out" in rest:
+            i = rest.index("--out")
+            out = Path(rest[i + 1])
+            rest = rest[:i] + rest[i + 2 :]
+        align(rest[0], rest[1], int(rest[2]) if len(rest) > 2 else 4, out)
     elif sys.argv[1] in ("rows", "demos"):
         rest = sys.argv[2:]
         out = JSONL

@@ -242,3 +242,39 @@ def test_the_lstm_checkpoints_keep_their_20_ms_period(episodes, tmp_path) -> Non
     cfg = json.loads((res.checkpoint_path / "config.json").read_text())
     assert "policy_period_steps" not in cfg  # the LSTM checkpoint format is unchanged
     assert load_policy(res.checkpoint_path).period_steps == 20
+
+
+def test_relative_yaw_makes_the_policy_equivariant_to_where_along_the_arc_it_starts(episodes, tmp_path) -> None:
+    """``relative_yaw``: the episode's first slave yaw is joint 1's origin, in training and at run time.
+
+    The same run started 0.02 rad further along the arc gives the same predictions shifted by
+    0.02 rad in θ1 (S and M) and unchanged elsewhere; a model of absolute yaw does not.
+    """
+    from bilateral_il.training.act_trainer import relative_yaw
+    from bilateral_il.training.sequences import make_sequences
+
+    seqs = relative_yaw(make_sequences(episodes, 20), episodes)
+    s0 = {ep.index: ep.columns["observation.state"][0, 0] for ep in episodes}
+    for q, raw in zip(seqs, make_sequences(episodes, 20), strict=True):
+        np.testing.assert_array_equal(q.s[:, 0], raw.s[:, 0] - s0[q.episode_index])
+        np.testing.assert_array_equal(q.m[:, 0], raw.m[:, 0] - s0[q.episode_index])
+        np.testing.assert_array_equal(q.s[:, 1:], raw.s[:, 1:])
+    trained = {}
+    for rel in (True, False):
+        res = fit_act(ACTTrainConfig(**TINY, relative_yaw=rel, seed=2), episodes, tmp_path / f"r{rel}")
+        trained[rel] = load_policy(res.checkpoint_path)
+    assert trained[True].model.config.relative_yaw and not trained[False].model.config.relative_yaw
+    s = np.asarray(episodes[0].columns["observation.state"][::20][:6], dtype=np.float64)
+    for rel, policy in trained.items():
+        outs = []
+        for shift in (0.0, 0.02):
+            x = s.copy()
+            x[:, 0] += shift
+            policy.reset(1)
+            outs.append([np.concatenate(policy.step(x[t : t + 1])) for t in range(len(x))])
+        a, b = np.asarray(outs[0]), np.asarray(outs[1])  # (T, 2, 9): S then M
+        if rel:
+            np.testing.assert_allclose(b[:, :, 0], a[:, :, 0] + 0.02, atol=1e-6)
+            np.testing.assert_allclose(b[:, :, 1:], a[:, :, 1:], atol=1e-6)
+        else:
+            assert np.abs(b[:, :, 1:] - a[:, :, 1:]).max() > 1e-4  # absolute yaw: it sees the shift

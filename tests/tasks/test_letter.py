@@ -156,7 +156,7 @@ def test_the_pen_lifts_off_at_the_letters_end_and_is_held_still():
 
 
 def test_the_letter_study_scripts_run(demos, tmp_path, monkeypatch, capsys):
-    """studies/issue25_letter.py (diag, demos) and issue25_letter_absolute.py, quoted by
+    """studies/issue25_letter.py (diag, demos, align) and issue25_letter_absolute.py, quoted by
     docs/tasks.md and docs/results/letter-2026-12-22, still run: a 1-epoch ACT on the 4
     demonstrations, its dev runs judged and written with their ink paths, the demonstrations'
     own rule and replay appended as a row."""
@@ -191,3 +191,9 @@ def test_the_letter_study_scripts_run(demos, tmp_path, monkeypatch, capsys):
     assert [(r["command"], r["strict"]) for r in row["replay"]] == [("conv", 4), ("fb", 4)]  # and replay
     out = run("issue25_letter_absolute.py", str(tmp_path / "diag" / "diag.json"), str(demos.root))
     assert "median Fréchet relative to touchdown" in out
+    run("issue25_letter.py", "align", str(tmp_path / "act"), "smoke", "1", "--out", str(tmp_path / "al.jsonl"))
+    (al,) = [json.loads(line) for line in (tmp_path / "al.jsonl").read_text().splitlines()]
+    assert al["runs"] == len(al["rows"]) <= 6 and {"commit", "dirty"} <= set(al["provenance"])
+    for r in al["rows"]:  # a success is a stroke within 4 mm as judged; the alignments are distances
+        assert not r["success"] or r["frechet_mm"] <= 4.0
+        assert min(r["frechet_mm"], r["frechet_translated_mm"], r["frechet_similar_mm"]) >= 0

@@ -42,6 +42,8 @@ class BilateralACTConfig(PreTrainedConfig, ACTModelFields):
         check_rate(self.policy_period_ms, self.dataset_fps)
         if self.execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {self.execution!r}")
+        if self.relative_yaw:
+            raise ValueError("relative_yaw is bilateral-il train's only (the plugin trains absolute yaw)")
         for name in ("chunk_size", "history"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")

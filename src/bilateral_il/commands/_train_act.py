@@ -17,6 +17,7 @@ ACT_FIELDS = {
     "chunk_size": "chunk_size",
     "history": "history",
     "use_master": "use_master",
+    "relative_yaw": "relative_yaw",
     "dim_model": "dim_model",
     "heads": "n_heads",
     "feedforward": "dim_feedforward",
@@ -50,6 +51,13 @@ def add_act_arguments(p: argparse.ArgumentParser) -> None:
         help=f"recent states read (default {_ACT.history})",
     )
     g.add_argument("--use-master", action="store_true", default=None, help="also read the master's states")
+    g.add_argument(
+        "--relative-yaw",
+        action="store_true",
+        default=None,
+        help="read and predict joint 1 relative to the episode's first yaw (a task done wherever "
+        "the pen starts along the arc, such as the letter; docs/tasks.md)",
+    )
     g.add_argument(
         "--dim-model", type=width, default=None, help=f"transformer width (default {_ACT.dim_model})"
     )

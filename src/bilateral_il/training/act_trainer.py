@@ -235,6 +235,27 @@ class Windows:
         return (t[:, None] + torch.arange(1, self.chunk + 1)) < self.lengths[b][:, None]
 
 
+def relative_yaw(sequences: Sequence[Any], episodes: Sequence[EpisodeLike]) -> list[Any]:
+    """The sequences with joint 1's angle (S and M) relative to its episode's first slave yaw.
+
+    The origin is frame 0's measured slave θ1, what :class:`~bilateral_il.policies.act.
+    policy_act.ACTPolicy` reads at its first call (``ACTModelFields.relative_yaw``); every
+    phase of an episode shares it.
+    """
+    from dataclasses import replace as _replace
+
+    from bilateral_il.training.sequences import S_COLUMN
+
+    yaw0 = {int(ep.index): float(np.asarray(ep.columns[S_COLUMN])[0, 0]) for ep in episodes}
+    out = []
+    for q in sequences:
+        s, m = q.s.copy(), q.m.copy()
+        s[:, 0] -= yaw0[q.episode_index]
+        m[:, 0] -= yaw0[q.episode_index]
+        out.append(_replace(q, s=s, m=m))
+    return out
+
+
 def make_windows(model: ACTModel, sequences: Sequence[Any], device: torch.device,
                  pad_chunk: bool = False) -> Windows:  # fmt: skip
     """Every window of every sequence whose whole chunk lies inside it (``pad_chunk``: every
@@ -428,6 +449,8 @@ def _fit(cfg: ACTTrainConfig, episodes: Sequence[EpisodeLike], out: Path, device
          resume: bool, fingerprint: str | None, dataset_root: str | None) -> TrainResult:  # fmt: skip
     fingerprint = fingerprint or dataset_fingerprint(episodes)
     sequences = make_sequences(episodes, cfg.stride)
+    if cfg.relative_yaw:
+        sequences = relative_yaw(sequences, episodes)
     train_ids, val_ids = split_episodes(
         episodes, seed=cfg.seed, val_per_height=cfg.val_per_height, val_fraction=cfg.val_fraction
     )

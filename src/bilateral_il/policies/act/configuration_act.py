@@ -54,6 +54,11 @@ class ACTModelFields:
     execution: str = "ensemble"
     #: m of the ensembling weights exp(−m·i), i = 0 the oldest prediction of an instant.
     ensemble_coeff: float = 0.01
+    #: Read and predict joint 1's angle (the yaw, about the vertical axis) relative to the
+    #: episode's first slave yaw, the pose it started from (docs/tasks.md, "letter"): the
+    #: pair's dynamics do not depend on the yaw (gravity acts along that axis), so a task done
+    #: wherever the pen starts along the arc (the letter) is the same task at every start.
+    relative_yaw: bool = False
 
 
 @dataclass
@@ -77,7 +82,7 @@ class ACTConfig(ACTModelFields):
             raise ValueError(f"{name}.autoregression must be 1 (ACT predicts chunks, not feedback)")
         if self.dim_model % self.n_heads:
             raise ValueError(f"{name}.n_heads ({self.n_heads}) must divide dim_model ({self.dim_model})")
-        for f in ("use_master", "residual", "use_vae"):
+        for f in ("use_master", "residual", "use_vae", "relative_yaw"):
             if not isinstance(getattr(self, f), bool):
                 raise ValueError(f"{name}.{f} must be a bool, got {getattr(self, f)!r}")
         if not (isinstance(self.dropout, int | float) and 0 <= self.dropout < 1):

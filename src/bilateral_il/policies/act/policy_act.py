@@ -13,7 +13,9 @@ combined in one of two ways (``ACTConfig.execution``):
   open-loop (LeRobot's ``n_action_steps = chunk_size``).
 
 At the first step the history is the first state repeated (as training pads the start of
-an episode).
+an episode). With ``relative_yaw`` the first call's measured slave yaw is the run's origin
+of joint 1: every θ1 read (S, and M with ``use_master``) has it subtracted, every θ1
+predicted has it added back, as training saw each episode from its first frame.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class ACTPolicy(Policy):
         self._chunks: list[np.ndarray] = []  # physical (B, k, 18), newest last
         self._queries = 0
         self._prefix: torch.Tensor | None = None  # the model's query_prefix, once per run
+        self._yaw0: np.ndarray | None = None  # (B,) the first slave yaw (relative_yaw)
 
     def _query(self, x_new: torch.Tensor) -> np.ndarray:
         """Push the newest normalised input ``(B, d_in)`` and return the chunk ``(B, k, 18)``."""
@@ -93,6 +96,15 @@ class ACTPolicy(Policy):
         if s_res.shape != expected:
             raise ValueError(f"s_res must have shape {expected} (see reset), got {s_res.shape}")
         k = self.chunk_size
+        relative = bool(getattr(self.model.config, "relative_yaw", False))
+        if relative:
+            if self._yaw0 is None:
+                self._yaw0 = s_res[:, 0].copy()
+            s_res = s_res.copy()
+            s_res[:, 0] -= self._yaw0
+            if m_prev is not None:
+                m_prev = np.array(m_prev, dtype=np.float64)
+                m_prev[:, 0] -= self._yaw0
         need_query = self.execution == "ensemble" or self._steps % k == 0
         if need_query:
             parts = [self.model.normalize(torch.from_numpy(s_res).to(torch.float32), "s")]
@@ -116,7 +128,11 @@ class ACTPolicy(Policy):
         else:
             y = self._chunks[-1][:, self._steps % k]
         self._steps += 1
-        return y[:, :STATE_DIM].copy(), y[:, STATE_DIM:].copy()
+        s_hat, m_hat = y[:, :STATE_DIM].copy(), y[:, STATE_DIM:].copy()
+        if relative:
+            s_hat[:, 0] += self._yaw0
+            m_hat[:, 0] += self._yaw0
+        return s_hat, m_hat
 
 
 RUNTIME_POLICIES["act"] = ACTPolicy
