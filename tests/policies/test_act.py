@@ -244,7 +244,9 @@ def test_the_lstm_checkpoints_keep_their_20_ms_period(episodes, tmp_path) -> Non
     assert load_policy(res.checkpoint_path).period_steps == 20
 
 
-def test_relative_yaw_makes_the_policy_equivariant_to_where_along_the_arc_it_starts(episodes, tmp_path) -> None:
+def test_relative_yaw_makes_the_policy_equivariant_to_where_along_the_arc_it_starts(
+    episodes, tmp_path
+) -> None:
     """``relative_yaw``: the episode's first slave yaw is joint 1's origin, in training and at run time.
 
     The same run started 0.02 rad further along the arc gives the same predictions shifted by

@@ -191,7 +191,9 @@ def test_the_letter_study_scripts_run(demos, tmp_path, monkeypatch, capsys):
     assert [(r["command"], r["strict"]) for r in row["replay"]] == [("conv", 4), ("fb", 4)]  # and replay
     out = run("issue25_letter_absolute.py", str(tmp_path / "diag" / "diag.json"), str(demos.root))
     assert "median Fréchet relative to touchdown" in out
-    run("issue25_letter.py", "align", str(tmp_path / "act"), "smoke", "1", "--out", str(tmp_path / "al.jsonl"))
+    run(
+        "issue25_letter.py", "align", str(tmp_path / "act"), "smoke", "1", "--out", str(tmp_path / "al.jsonl")
+    )
     (al,) = [json.loads(line) for line in (tmp_path / "al.jsonl").read_text().splitlines()]
     assert al["runs"] == len(al["rows"]) <= 6 and {"commit", "dirty"} <= set(al["provenance"])
     for r in al["rows"]:  # a success is a stroke within 4 mm as judged; the alignments are distances
