@@ -190,10 +190,14 @@ def align(model: str, label: str, seeds: int, out: Path) -> dict:
                 "offset_mm": [round(1e3 * float(v), 2) for v in q.mean(0) - p_ref.mean(0)],
                 "start_mm": [round(1e3 * float(v), 2) for v in r.record["truth.pen_tip_m"][0, :2]],
             })  # fmt: skip
-    start = np.array([r["start_mm"] for r in runs])
-    offset = np.array([r["offset_mm"] for r in runs])
-    slope = [float(np.polyfit(start[:, j] - start[:, j].mean(), offset[:, j], 1)[0]) for j in range(2)]
     n = len(runs)
+    start = np.array([r["start_mm"] for r in runs]).reshape(-1, 2)
+    offset = np.array([r["offset_mm"] for r in runs]).reshape(-1, 2)
+    slope = [  # None where the starts do not vary (one run seed)
+        round(float(np.polyfit(start[:, j] - start[:, j].mean(), offset[:, j], 1)[0]), 2)
+        if n > 1 and np.ptp(start[:, j]) > 1e-3 else None
+        for j in range(2)
+    ]  # fmt: skip
 
     def within(key: str) -> int:
         return sum(r[key] <= MAX_FRECHET_MM for r in runs)
@@ -205,7 +209,7 @@ def align(model: str, label: str, seeds: int, out: Path) -> dict:
                             "similar": within("frechet_similar_mm")},
         "scale_median": float(np.median([r["scale"] for r in runs])),
         "rotation_deg_median_abs": float(np.median([abs(r["rotation_deg"]) for r in runs])),
-        "offset_slope_on_start_xy": [round(v, 2) for v in slope],
+        "offset_slope_on_start_xy": slope,
         "rows": runs, "provenance": provenance(argv=sys.argv, started=t0),
     }  # fmt: skip
     with out.open("a") as f:
