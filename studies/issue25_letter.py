@@ -84,7 +84,9 @@ def after_end(record, ref, thr: float) -> dict:
     return out
 
 
-def diag(model: str, out: Path, seeds: int) -> None:
+def dev_runs(model: str, seeds: int):
+    """``(policy, task, commands, runs)`` of a checkpoint on the letter's dev protocol, as
+    ``evaluate`` runs it: ``runs`` yields ``(command, height_mm, seed, result, reference)``."""
     from bilateral_il.execution.runner import RunSettings, run_autonomous
     from bilateral_il.policies.policy import load_policy
     from bilateral_il.tasks import get_task
@@ -92,29 +94,39 @@ def diag(model: str, out: Path, seeds: int) -> None:
     policy = load_policy(model)
     task = get_task("letter")
     proto = task.protocol("dev")
-    thr = task.geometry().contact_force_min_n
     envs = [(c, s) for c in proto.conditions() for s in proto.seeds(seeds)]
-    rows = []
     commands = ["conv"] if policy.kind == "s2m" else ["conv", "fb"]
-    for cmd in commands:
-        st = RunSettings.for_task(task, command=cmd)
-        res = run_autonomous(policy, [c for c, _ in envs], [s for _, s in envs], st)
-        for (c, s), r in zip(envs, res, strict=True):
-            m = task.judge(r, policy.references)
-            h = c.initial_mm
-            ref = policy.references[min(policy.references, key=lambda k: (abs(float(k) - h), float(k)))]
-            a = after_end(r.record, ref, thr)
-            rows.append(
-                {
-                    "command": cmd,
-                    "height_mm": h,
-                    "seed": s,
-                    "success": m["success"],
-                    "failed": (m.get("strict") or {}).get("failed"),
-                    "fidelity": m["fidelity"],
-                    **a,
-                }
-            )
+
+    def runs():
+        for cmd in commands:
+            st = RunSettings.for_task(task, command=cmd)
+            res = run_autonomous(policy, [c for c, _ in envs], [s for _, s in envs], st)
+            for (c, s), r in zip(envs, res, strict=True):
+                h = c.initial_mm
+                ref = policy.references[min(policy.references, key=lambda k: (abs(float(k) - h), float(k)))]
+                yield cmd, h, s, r, ref
+
+    return policy, task, commands, runs()
+
+
+def diag(model: str, out: Path, seeds: int) -> None:
+    policy, task, commands, runs = dev_runs(model, seeds)
+    thr = task.geometry().contact_force_min_n
+    rows = []
+    for cmd, h, s, r, ref in runs:
+        m = task.judge(r, policy.references)
+        a = after_end(r.record, ref, thr)
+        rows.append(
+            {
+                "command": cmd,
+                "height_mm": h,
+                "seed": s,
+                "success": m["success"],
+                "failed": (m.get("strict") or {}).get("failed"),
+                "fidelity": m["fidelity"],
+                **a,
+            }
+        )
     refs = {str(k): np.asarray(v["path_m"]).tolist() for k, v in policy.references.items()}
     summary = {
         cmd: {
@@ -153,43 +165,32 @@ def diag(model: str, out: Path, seeds: int) -> None:
 
 
 def align(model: str, label: str, seeds: int, out: Path) -> dict:
-    from bilateral_il.execution.runner import RunSettings, run_autonomous
-    from bilateral_il.policies.policy import load_policy
-    from bilateral_il.tasks import get_task
     from bilateral_il.tasks.letter import MAX_FRECHET_MM, discrete_frechet, stroke
 
     t0 = time.time()
-    policy = load_policy(model)
-    task = get_task("letter")
-    proto = task.protocol("dev")
+    policy, task, _, dev = dev_runs(model, seeds)
     thr = task.geometry().contact_force_min_n
-    envs = [(c, s) for c in proto.conditions() for s in proto.seeds(seeds)]
     runs = []
-    for cmd in ["conv"] if policy.kind == "s2m" else ["conv", "fb"]:
-        st = RunSettings.for_task(task, command=cmd)
-        res = run_autonomous(policy, [c for c, _ in envs], [s for _, s in envs], st)
-        for (c, s), r in zip(envs, res, strict=True):
-            h = c.initial_mm
-            ref = policy.references[min(policy.references, key=lambda k: (abs(float(k) - h), float(k)))]
-            p_ref, q = np.asarray(ref["path_m"]), stroke(r.record, thr).path_m
-            if len(q) == 0:
-                continue
-            a, b = q - q.mean(0), p_ref - p_ref.mean(0)
-            u, sv, vt = np.linalg.svd(a.T @ b)
-            rot = u @ vt
-            scale = float(sv.sum() / max((a**2).sum(), 1e-18))
-            ok = bool(task.judge(r, policy.references)["success"])
-            similar = scale * a @ rot + p_ref.mean(0)
-            turn = float(np.degrees(np.arctan2(rot[0, 1], rot[0, 0])))
-            runs.append({
-                "command": cmd, "height_mm": h, "seed": s, "success": ok,
-                "frechet_mm": round(1e3 * discrete_frechet(q, p_ref), 2),
-                "frechet_translated_mm": round(1e3 * discrete_frechet(a + p_ref.mean(0), p_ref), 2),
-                "frechet_similar_mm": round(1e3 * discrete_frechet(similar, p_ref), 2),
-                "scale": round(scale, 3), "rotation_deg": round(turn, 1),
-                "offset_mm": [round(1e3 * float(v), 2) for v in q.mean(0) - p_ref.mean(0)],
-                "start_mm": [round(1e3 * float(v), 2) for v in r.record["truth.pen_tip_m"][0, :2]],
-            })  # fmt: skip
+    for cmd, h, s, r, ref in dev:
+        p_ref, q = np.asarray(ref["path_m"]), stroke(r.record, thr).path_m
+        if len(q) == 0:
+            continue
+        a, b = q - q.mean(0), p_ref - p_ref.mean(0)
+        u, sv, vt = np.linalg.svd(a.T @ b)
+        rot = u @ vt
+        scale = float(sv.sum() / max((a**2).sum(), 1e-18))
+        ok = bool(task.judge(r, policy.references)["success"])
+        similar = scale * a @ rot + p_ref.mean(0)
+        turn = float(np.degrees(np.arctan2(rot[0, 1], rot[0, 0])))
+        runs.append({
+            "command": cmd, "height_mm": h, "seed": s, "success": ok,
+            "frechet_mm": round(1e3 * discrete_frechet(q, p_ref), 2),
+            "frechet_translated_mm": round(1e3 * discrete_frechet(a + p_ref.mean(0), p_ref), 2),
+            "frechet_similar_mm": round(1e3 * discrete_frechet(similar, p_ref), 2),
+            "scale": round(scale, 3), "rotation_deg": round(turn, 1),
+            "offset_mm": [round(1e3 * float(v), 2) for v in q.mean(0) - p_ref.mean(0)],
+            "start_mm": [round(1e3 * float(v), 2) for v in r.record["truth.pen_tip_m"][0, :2]],
+        })  # fmt: skip
     n = len(runs)
     start = np.array([r["start_mm"] for r in runs]).reshape(-1, 2)
     offset = np.array([r["offset_mm"] for r in runs]).reshape(-1, 2)
