@@ -61,6 +61,8 @@ RECIPES = {
     # issue 25: the wipe (its own demonstrations; a later --data wins over the first)
     "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
+    "wipe_sm2sm5": ["--model", "sm2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
+    "wipe_s2m": ["--model", "s2m", "--data", str(WIPE_DATA)],
     # the letter (issue 25), with ACT's defaults since 2026-12-25 (three training seeds a call)
     "letter_act": ["--model", "act", "--data", str(LETTER_DATA)],
     # the same, joint 1 read relative to the episode's first yaw (2026-12-25: the defaults' strokes
