@@ -93,3 +93,23 @@ def test_the_study_of_the_demonstrations_runs(demos):
     assert row["demos"] == 4 and row["strict"] == 4 and row["coverage"][0] > 0.95
     d = study.depths()
     assert d["board"]["depth_mm"] < d["foam"]["depth_mm"] < d["sponge"]["depth_mm"]
+
+
+def test_a_run_that_never_touches_is_judged_and_written_as_valid_json(demos):
+    """A policy that never reaches the surface (seen: SM2SM on the wipe's test protocol) is a
+    failed run with its figures undefined (None), not NaN, so evaluate's results.json is
+    valid JSON; any task's judge goes through the same guard."""
+    import json
+
+    from bilateral_il.tasks.base import json_safe
+
+    task = get_task("wipe")
+    refs = references_of({"references": task.references(demos.episodes), "task": task.to_dict()})
+    rec = dict(demos.episodes[0].columns)
+    air = dict(rec, **{"truth.contact_force_n": np.zeros_like(rec["truth.contact_force_n"])})
+    j = judge_wipe(air, refs[70.0], task.geometry())
+    assert not j["success"] and j["strict"]["failed"] == ["no_touchdown"]
+    assert j["fidelity"]["force_mean_n"] is None and j["fidelity"]["coverage"] == 0.0
+    json.dumps(j, allow_nan=False)
+    assert json_safe({"a": [1.0, float("nan")], "b": np.float64("inf"), "c": "x"}) == {
+        "a": [1.0, None], "b": None, "c": "x"}  # fmt: skip

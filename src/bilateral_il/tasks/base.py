@@ -29,6 +29,8 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
+import numpy as np
+
 from bilateral_il.errors import UserError
 from bilateral_il.registry import Registry
 
@@ -205,7 +207,7 @@ class Task:
         if references:
             height = float(result.meta.get("paper_height_mm", float("nan")))
             ref = references[min(references, key=lambda h: (abs(float(h) - height), float(h)))]
-        out.update(judge(result.record, ref, result.stop_reason, stop_index(result)))
+        out.update(json_safe(judge(result.record, ref, result.stop_reason, stop_index(result))))
         return out
 
     def progress_text(self, summary: Mapping[str, Any]) -> str:
@@ -236,6 +238,19 @@ class Task:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (a figure a run did not define: the mean force of
+    a run that never touched) as None, the results' convention, so that ``results.json``
+    stays valid JSON whatever a task's judge returns."""
+    if isinstance(value, Mapping):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(json_safe(v) for v in value)
+    if isinstance(value, float | np.floating) and not np.isfinite(value):
+        return None
+    return value
 
 
 def replace_options(config, options: Mapping[str, Any]):

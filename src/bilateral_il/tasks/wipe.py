@@ -181,7 +181,7 @@ def judge_wipe(record: Mapping[str, np.ndarray], ref: Mapping[str, Any] | None, 
         "contact_fraction": w.contact_fraction,
         "force_in_band": w.in_band,
         "stroke_rate_hz": w.stroke_rate_hz,
-        "force_mean_n": w.force_mean_n,
+        "force_mean_n": w.force_mean_n if np.isfinite(w.force_mean_n) else None,  # None: never touched
     }
     if ref is not None and w.touched:
         fig["stroke_ratio"] = w.stroke_rate_hz / ref["stroke_rate_hz"]
