@@ -113,6 +113,12 @@ for seed in (0, 3):
     mine.init_weights(torch.Generator().manual_seed(seed))
     assert all(torch.equal(a, b) for a, b in zip(fresh.model.parameters(), mine.parameters(), strict=True))
 assert not torch.equal(*firsts)
+# our ACT's --relative-yaw is ours only: the plugin's loop trains absolute yaw and says so
+try:
+    BilateralACTConfig(relative_yaw=True, device="cpu")
+    raise SystemExit("relative_yaw accepted by bilateral_act")
+except ValueError as exc:
+    assert "relative_yaw" in str(exc), exc
 print("ok")
 """
 
