@@ -246,7 +246,7 @@ def json_safe(value: Any) -> Any:
     stays valid JSON whatever a task's judge returns."""
     if isinstance(value, Mapping):
         return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
+    if type(value) in (list, tuple):  # (not a named tuple's own constructor)
         return type(value)(json_safe(v) for v in value)
     if isinstance(value, float | np.floating) and not np.isfinite(value):
         return None
