@@ -158,6 +158,8 @@ def table(log: Path = LOG, recipe: str | None = None) -> str:
     for recipe in dict.fromkeys(r["recipe"] for r in rows):
         mine = [r for r in rows if r["recipe"] == recipe]
         for c in ("conv", "fb"):
+            if not all(c in r["test"] for r in mine):  # S2M runs conv only
+                continue
             k, n = sum(r["test"][c]["strict"] for r in mine), sum(r["test"][c]["n"] for r in mine)
             lo, hi = wilson_interval(k, n)
             per = sorted(r["test"][c]["strict"] for r in mine)
