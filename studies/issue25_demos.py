@@ -3,8 +3,8 @@
 Reads the default demonstrations of the letter and the wipe (``collect --task letter|wipe``)
 and writes their own figures against their own references (the letter's Fréchet distance
 to its height's mean stroke, durations, contact; the wipe's coverage, force range and stroke
-rate), and the depth the pen presses into each surface at 45 mm (a 6 s teleop, seed 1, the
-last 3 s). Usage::
+rate, and its replay baseline), and the depth the pen presses into each surface at 45 mm (a 6 s
+teleop, seed 1, the last 3 s). Usage::
 
     python studies/issue25_demos.py runs/letter runs/wipe docs/results/tasks-2026-12-21/demos.json
 """
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from bilateral_il.datasets import load_dataset
+from bilateral_il.execution.diagnostics import replay_baseline
 from bilateral_il.experiments.provenance import provenance
 from bilateral_il.io import write_json_atomic
 from bilateral_il.task import HeightSchedule
@@ -58,6 +59,10 @@ def wipe(root: Path) -> dict:
         "force_in_band": _span([w.in_band for w in ws]),
         "force_p5_p95_n": [round(min(w.force_p5_n for w in ws), 3), round(max(w.force_p95_n for w in ws), 3)],
         "stroke_rate_hz": _span([w.stroke_rate_hz for w in ws]),
+        # the replay baseline: each demonstration's own S and M through the runner, on its surface
+        "replay_strict": {
+            r.command: [r.strict, r.n] for r in replay_baseline(eps, refs, ("conv", "fb"), task=task)
+        },
     }
 
 

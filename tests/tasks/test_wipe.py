@@ -91,6 +91,7 @@ def test_the_study_of_the_demonstrations_runs(demos):
     spec.loader.exec_module(study)
     row = study.wipe(demos.root)
     assert row["demos"] == 4 and row["strict"] == 4 and row["coverage"][0] > 0.95
+    assert row["replay_strict"] == {"conv": [4, 4], "fb": [4, 4]}  # the replay baseline, on their surfaces
     d = study.depths()
     assert d["board"]["depth_mm"] < d["foam"]["depth_mm"] < d["sponge"]["depth_mm"]
 
