@@ -62,6 +62,9 @@ RECIPES = {
     "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
     "wipe_sm2sm5": ["--model", "sm2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
+    # ACT again on the demonstrations collect --task wipe makes since its demonstrator runs
+    # compiled (2026-12-25; wipe_act's rows of 2026-12-22 trained on the numpy loop's)
+    "wipe_act_compiled": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2m": ["--model", "s2m", "--data", str(WIPE_DATA)],
     # the letter (issue 25), with ACT's defaults since 2026-12-25 (three training seeds a call)
     "letter_act": ["--model", "act", "--data", str(LETTER_DATA)],
