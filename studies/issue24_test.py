@@ -48,6 +48,7 @@ DEV_LOG = ROWS / "issue24_test_dev.jsonl"
 LETTER_DATA = DATA.parent / "letter-data"
 TASK_DATA = {"wipe": WIPE_DATA, "letter": LETTER_DATA}
 SEEDS = (100, 101, 102, 103, 104)
+THEN = ("--candidates", "1", "--select-rounds", "1")  # train --model act's defaults of 2026-12-22
 RECIPES = {
     "act": ["--model", "act"],
     "s2sm5": ["--model", "s2sm", "--autoregression", "5"],
@@ -63,8 +64,9 @@ RECIPES = {
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
     "wipe_sm2sm5": ["--model", "sm2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],
     # ACT again on the demonstrations collect --task wipe makes since its demonstrator runs
-    # compiled (2026-12-25; wipe_act's rows of 2026-12-22 trained on the numpy loop's)
-    "wipe_act_compiled": ["--model", "act", "--data", str(WIPE_DATA)],
+    # compiled (2026-12-25; wipe_act's rows of 2026-12-22 trained on the numpy loop's), with
+    # wipe_act's recipe of then spelled out (one training seed a call, one racing round)
+    "wipe_act_compiled": ["--model", "act", *THEN, "--data", str(WIPE_DATA)],
     "wipe_s2m": ["--model", "s2m", "--data", str(WIPE_DATA)],
     # the letter (issue 25), with ACT's defaults since 2026-12-25 (three training seeds a call)
     "letter_act": ["--model", "act", "--data", str(LETTER_DATA)],
