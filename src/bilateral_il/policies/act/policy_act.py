@@ -45,6 +45,7 @@ class ACTPolicy(Policy):
         super().__init__(model, checkpoint_config)  # type: ignore[arg-type]
         self.execution = model.config.execution
         self.ensemble_coeff = float(model.config.ensemble_coeff)
+        self.relative_yaw = bool(getattr(model.config, "relative_yaw", False))
 
     @property
     def period_steps(self) -> int:
@@ -96,8 +97,7 @@ class ACTPolicy(Policy):
         if s_res.shape != expected:
             raise ValueError(f"s_res must have shape {expected} (see reset), got {s_res.shape}")
         k = self.chunk_size
-        relative = bool(getattr(self.model.config, "relative_yaw", False))
-        if relative:
+        if self.relative_yaw:
             if self._yaw0 is None:
                 self._yaw0 = s_res[:, 0].copy()
             s_res = s_res.copy()
@@ -129,7 +129,7 @@ class ACTPolicy(Policy):
             y = self._chunks[-1][:, self._steps % k]
         self._steps += 1
         s_hat, m_hat = y[:, :STATE_DIM].copy(), y[:, STATE_DIM:].copy()
-        if relative:
+        if self.relative_yaw:
             s_hat[:, 0] += self._yaw0
             m_hat[:, 0] += self._yaw0
         return s_hat, m_hat
