@@ -292,6 +292,9 @@ class BilateralModel(nn.Module):
             ``feedback_fn(x_t, y_t) → x_{t+1}``: the next input from the input given at step t
             and the prediction of step t+1 (training through a slave model,
             :mod:`bilateral_il.training.slave_model`). Default: :meth:`feedback` of ``y_t``.
+            A callable with a true ``uses_step`` attribute is called as
+            ``feedback_fn(x_t, y_t, t + 1)`` with the index (within ``x_rec``) of the step it
+            feeds (:class:`~bilateral_il.training.slave_model.ErrorFeedback`).
 
         Returns
         -------
@@ -315,7 +318,12 @@ class BilateralModel(nn.Module):
             if t % autoregression == 0 or y_prev is None:
                 x_t = x_rec[:, t : t + 1]  # (B, 1, d_in) recorded state at a window start
             else:  # (B, 1, d_in) own prediction of step t (or the slave's answer to it)
-                x_t = self.feedback(y_prev) if feedback_fn is None else feedback_fn(x_t, y_prev)
+                if feedback_fn is None:
+                    x_t = self.feedback(y_prev)
+                elif getattr(feedback_fn, "uses_step", False):  # anchored on the record at step t
+                    x_t = feedback_fn(x_t, y_prev, t)
+                else:
+                    x_t = feedback_fn(x_t, y_prev)
                 if feedback_noise_std > 0:
                     noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype)
                     x_t = x_t + feedback_noise_std * noise.to(x_t.device)

@@ -87,3 +87,61 @@ def slave_feedback(model: Any, slave: SlaveMap) -> Callable[[torch.Tensor, torch
         return torch.cat([parts[p] for p in model.input_parts], dim=-1)
 
     return fn
+
+
+class ErrorFeedback:
+    """``feedback="error"``: the slave's answer to the model's *command error*, on the record.
+
+    :func:`slave_feedback` feeds the linear slave's whole answer ŝ[t+1] = W·[s[t], m̂[t+1], 1],
+    so every fed state carries the map's own error even where M̂ is exact (R² of τ's 20 ms
+    change ≈ 0.6): the model learns to drive a plant that is not the slave
+    (docs/training.md). This feeds the recorded state plus the *deviation* that the
+    linear slave predicts from the deviations so far:
+
+    ``x[t+1] = s_rec[t+1] + (x[t] − s_rec[t]) · W_s + (m̂[t+1] − m_rec[t+1]) · W_m``
+
+    (normalised units; ``W_s``, ``W_m`` the state and command blocks of :class:`SlaveMap`),
+    the map's error dynamics along the demonstration. Where the model commands the recorded
+    master, it reads the recorded slave, so the map's own error never enters; where its
+    command is off, the state it reads next is off as the slave would be, and the loss on
+    the steps after asks it to answer that, as the closed loop will. (At run time the state
+    a policy reads is moved by its command errors, not by its state-prediction errors, which
+    is what ``feedback="own"`` trains on.)
+
+    :meth:`bind` gives it the rollout's recorded inputs and targets before each rollout.
+    """
+
+    uses_step = True
+
+    def __init__(self, model: Any, slave: SlaveMap) -> None:
+        if not ("m" in model.output_parts and "s" in model.input_parts and model.can_feed_back):
+            raise ValueError(
+                f"model {model.kind!r} cannot be trained through the slave (needs S in, S and M out)"
+            )
+        self.input_parts = tuple(model.input_parts)
+        self.i_m = model.output_parts.index("m")
+        self.i_s = self.input_parts.index("s")
+        self.w_s = slave.weight[:STATE_DIM]
+        self.w_m = slave.weight[STATE_DIM : 2 * STATE_DIM]
+        self._x: torch.Tensor | None = None
+        self._y: torch.Tensor | None = None
+
+    def bind(self, x_rec: torch.Tensor, y_rec: torch.Tensor) -> ErrorFeedback:
+        """The recorded inputs ``(B, T, d_in)`` and targets ``(B, T, d_out)`` of the next rollout."""
+        self._x, self._y = x_rec, y_rec
+        return self
+
+    def _part(self, v: torch.Tensor, i: int) -> torch.Tensor:
+        return v[..., i * STATE_DIM : (i + 1) * STATE_DIM]
+
+    def __call__(self, x_t: torch.Tensor, y_t: torch.Tensor, t_next: int) -> torch.Tensor:
+        if self._x is None or self._y is None:
+            raise RuntimeError("ErrorFeedback.bind(x_rec, y_rec) must come before the rollout")
+        w_s, w_m = self.w_s.to(x_t.device), self.w_m.to(x_t.device)
+        s_rec_prev = self._part(self._x[:, t_next - 1 : t_next], self.i_s)
+        s_rec_next = self._part(self._x[:, t_next : t_next + 1], self.i_s)
+        m_rec_next = self._part(self._y[:, t_next - 1 : t_next], self.i_m)  # target of step t = M[t+1]
+        m_next = self._part(y_t, self.i_m)
+        s_next = s_rec_next + (self._part(x_t, self.i_s) - s_rec_prev) @ w_s + (m_next - m_rec_next) @ w_m
+        parts = {"s": s_next, "m": m_next}
+        return torch.cat([parts[p] for p in self.input_parts], dim=-1)

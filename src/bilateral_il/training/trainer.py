@@ -196,7 +196,9 @@ class TrainConfig:
     #: What the rollout feeds back inside a window (N > 1): "own" (the model's own
     #: prediction of the fed-back parts, DESIGN.md §7) or "slave" (the slave's answer to the
     #: predicted master as command, through a linear one-step model of the slave under 4ch
-    #: control fitted on the training demonstrations: :mod:`bilateral_il.training.slave_model`).
+    #: control fitted on the training demonstrations: :mod:`bilateral_il.training.slave_model`)
+    #: or "error" (the recorded slave state plus that linear slave's answer to the command's
+    #: deviation from the recorded master: :class:`~bilateral_il.training.slave_model.ErrorFeedback`).
     feedback: str = "own"
     #: Weights the checkpoint keeps: "val" (lowest autoregressive validation loss) or
     #: "last" (the last evaluated epoch; that loss hardly tracks closed-loop behaviour);
@@ -268,7 +270,8 @@ class TrainConfig:
             f"ema_decay must lie in [0, 1), got {self.ema_decay!r}",
         )  # fmt: skip
         require(
-            self.feedback in ("own", "slave"), f"feedback must be 'own' or 'slave', got {self.feedback!r}"
+            self.feedback in ("own", "slave", "error"),
+            f"feedback must be 'own', 'slave' or 'error', got {self.feedback!r}",
         )
         require(
             self.loss_weighting in ("delta", "none"),
@@ -420,8 +423,15 @@ def _make_batch(model: BilateralModel, sequences: Sequence[Any], device: torch.d
         )
 
 
+def _bind(feedback_fn: Any, x: torch.Tensor, y: torch.Tensor) -> None:
+    """Give a feedback that reads the record (``feedback="error"``) the rollout's inputs and targets."""
+    if hasattr(feedback_fn, "bind"):
+        feedback_fn.bind(x, y)
+
+
 def _evaluate(model: BilateralModel, batch: _Batch, autoregression: int, feedback_fn=None) -> float:
     model.eval()
+    _bind(feedback_fn, batch.x, batch.y)
     with torch.no_grad():
         y, _ = model.rollout(batch.x, autoregression, feedback_fn=feedback_fn)
     return float(_masked_mse(y, batch.y, batch.mask, batch.weight))
@@ -461,6 +471,7 @@ def _train_epoch(
     for t0 in range(0, t_total, chunk):
         sl = slice(t0, t0 + chunk)
         state_in = state
+        _bind(feedback_fn, x[:, sl], batch.y[:, sl])
         y, state = model.rollout(
             x[:, sl],
             n,
@@ -646,12 +657,12 @@ def _setup(cfg: TrainConfig, episodes: Sequence[EpisodeLike], device: torch.devi
     model.to(device)
     train_batch, val_batch = _batches(cfg, model, data, device)
     slave = feedback_fn = None
-    if cfg.feedback == "slave" and cfg.autoregression > 1:  # feed back the slave's answer to M̂
-        from bilateral_il.training.slave_model import fit_slave_map, slave_feedback
+    if cfg.feedback in ("slave", "error") and cfg.autoregression > 1:  # the slave's answer to M̂
+        from bilateral_il.training.slave_model import ErrorFeedback, fit_slave_map, slave_feedback
 
         try:
             slave = fit_slave_map(model, data.train_seq)
-            feedback_fn = slave_feedback(model, slave)
+            feedback_fn = slave_feedback(model, slave) if cfg.feedback == "slave" else ErrorFeedback(model, slave)
         except ValueError as exc:
             raise UserError(str(exc)) from None
     # compared with the AR val loss, and with the teacher-forced one
