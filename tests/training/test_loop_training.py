@@ -16,7 +16,7 @@ from bilateral_il.training.act_trainer import ACTTrainConfig, fit_act
 from bilateral_il.training.averaging import WeightAverage
 from bilateral_il.training.resume import RESUME_DIR
 from bilateral_il.training.sequences import make_sequences
-from bilateral_il.training.slave_model import fit_slave_map, slave_feedback
+from bilateral_il.training.slave_model import ErrorFeedback, fit_slave_map, slave_feedback
 from bilateral_il.training.trainer import TrainConfig, fit
 
 TINY = dict(hidden_size=8, num_layers=1, eval_every=2, progress=False, device="cpu")
@@ -146,6 +146,44 @@ def test_rollout_through_the_slave_feeds_the_slaves_answer(tiny_episodes) -> Non
             torch.testing.assert_close(seen[t], slave(seen[t - 1], y[:, t - 1 : t, 9:]))
     with pytest.raises(ValueError, match="through the slave"):
         slave_feedback(make_model(make_config("s2m")), slave)
+
+
+def test_error_feedback_reads_the_record_moved_by_the_command_error(tiny_episodes, tmp_path) -> None:
+    """feedback="error": with the recorded master as command the model reads the recorded slave
+    (the map's own error never enters); a command deviation δm moves what it reads next by
+    δm·W_m, and a state deviation carries on through W_s; a training run with it learns."""
+    model = make_model(
+        make_config("s2sm", hidden_size=8, autoregression=3), generator=torch.Generator().manual_seed(1)
+    )
+    slave = fit_slave_map(model, make_sequences(tiny_episodes, 20))
+    fn = ErrorFeedback(model, slave)
+    x, y = torch.randn(2, 6, 9), torch.randn(2, 6, 18)
+    fn.bind(x, y)
+    exact = torch.cat([torch.zeros(2, 1, 9), y[:, 2:3, 9:]], dim=-1)  # M̂[3] = the recorded M[3]
+    torch.testing.assert_close(fn(x[:, 2:3], exact, 3), x[:, 3:4])
+    dm, ds = 0.1 * torch.randn(2, 1, 9), 0.1 * torch.randn(2, 1, 9)
+    off = fn(x[:, 2:3] + ds, exact + torch.cat([torch.zeros(2, 1, 9), dm], dim=-1), 3)
+    torch.testing.assert_close(off, x[:, 3:4] + ds @ slave.weight[:9] + dm @ slave.weight[9:18])
+    # inside the rollout: every step after a window start gets the recorded input of its step
+    # when the prediction's master equals the record (a model that outputs the targets)
+    seen = []
+
+    def spy(x_t, state=None):
+        seen.append(x_t.detach().clone())
+        return y[:, len(seen) - 1 : len(seen)], state
+
+    model.predict = spy  # type: ignore[method-assign]
+    fn.bind(x, y)
+    with torch.no_grad():
+        model.rollout(x, 3, feedback_fn=fn)
+    torch.testing.assert_close(torch.cat(seen, dim=1), x)
+    with pytest.raises(ValueError, match="through the slave"):
+        ErrorFeedback(make_model(make_config("s2m")), slave)
+    res = fit(TrainConfig(model="s2sm", autoregression=3, epochs=6, feedback="error", **TINY), tiny_episodes,
+              tmp_path / "err")  # fmt: skip
+    rows = [json.loads(r) for r in (tmp_path / "err" / "metrics.jsonl").read_text().splitlines()]
+    losses = [r["train_loss"] for r in rows if "train_loss" in r]
+    assert losses[-1] < losses[0] and np.isfinite(res.best_val_loss)
 
 
 def test_feedback_and_ema_options_are_validated() -> None:
