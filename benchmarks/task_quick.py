@@ -2,10 +2,11 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/task_quick.py [--tasks wipe letter] [--baseline]
+    .venv/bin/python benchmarks/task_quick.py [--tasks wipe letter] [--baseline] [--keep DIR]
 
 Runs `reproduce --task TASK --preset quick --no-video` into a temporary folder as a user
-would (its default workers) and prints the wall time and the time of each stage. With
+would (its default workers) and prints the wall time and the time of each stage
+(``--keep DIR``: into DIR/TASK instead, kept for its report). With
 ``--baseline`` it first runs the same preset on the arcs in the same run (the paper's task,
 whose quick preset is the reference of issue 24's 3 minutes). Time it on a quiet machine.
 """
@@ -42,10 +43,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", nargs="+", default=["wipe"])
     ap.add_argument("--baseline", action="store_true", help="also the arcs' quick preset, first")
+    ap.add_argument("--keep", type=Path, help="write each run into KEEP/TASK (a new folder) and keep it")
     args = ap.parse_args()
+    tasks = (["arcs"] if args.baseline else []) + args.tasks
+    if args.keep is not None and any((args.keep / t).exists() for t in tasks):
+        print(f"error: {args.keep}/<task> exists; give a new --keep folder", file=sys.stderr)
+        sys.exit(2)
     with tempfile.TemporaryDirectory(prefix="bilateral-il-task-quick-") as tmp:
-        for task in (["arcs"] if args.baseline else []) + args.tasks:
-            wall, stages = _reproduce(task, Path(tmp) / task)
+        for task in tasks:
+            wall, stages = _reproduce(task, (args.keep or Path(tmp)) / task)
             goal = GOAL_S.get(task)
             met = "met" if goal is not None and wall <= goal else "not met"
             verdict = "" if goal is None else f" (goal ≤ {goal:.0f} s: {met})"

@@ -113,6 +113,9 @@ class Preset:
     selection.Selection`); each round runs ``select_runs`` seeds per dev height and command."""
     task: str = "arcs"
     """The task (:mod:`bilateral_il.tasks`); :meth:`for_task` sets its heights and schedules."""
+    task_configs: tuple[Config, ...] | None = None
+    """The configurations on a task other than the arcs (None: ``configs``). The arcs' eight are
+    the paper's Table II (its N sweep); another task has no such table."""
     train_surfaces: tuple[str | None, ...] = (None,)
     dev_surfaces: tuple[str | None, ...] = (None,)
     test_surfaces: tuple[str | None, ...] = (None,)
@@ -144,7 +147,7 @@ class Preset:
         arcs_own = set(self.sudden_schedules) <= set(get_task().sudden_schedules)
         sudden = tuple(task.sudden_schedules) if arcs_own else self.sudden_schedules
         return replace(
-            self, task=task.name,
+            self, task=task.name, configs=self.configs if self.task_configs is None else self.task_configs,
             train_heights_mm=pick(self.train_heights_mm, TRAIN_HEIGHTS_MM, "train"),
             dev_heights_mm=pick(self.dev_heights_mm, DEV_HEIGHTS_MM, "dev"),
             test_heights_mm=pick(self.test_heights_mm, TEST_HEIGHTS_MM, "test"),
@@ -156,6 +159,8 @@ class Preset:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "configs", tuple(Config(*c) for c in self.configs))
+        if self.task_configs is not None:
+            object.__setattr__(self, "task_configs", tuple(Config(*c) for c in self.task_configs))
         unknown = set(self.robustness_conditions) - set(ROBUSTNESS_CONDITIONS)
         if unknown:
             known = list(ROBUSTNESS_CONDITIONS)
@@ -210,6 +215,10 @@ PRESETS = {
         robustness_seeds=1,
         select_runs=1,
         select_rounds=3,  # dev: three rounds of 6 runs kept 219/288 against 186/288 for one
+        # another task (wipe, letter): one configuration per family, the N of their test rows
+        # (docs/tasks.md), so that the wipe's two surfaces and twice the demonstrations fit
+        # the quick budget: docs/tasks.md, "The quick preset on another task"
+        task_configs=(("s2m", 1), ("sm2sm", 5), ("s2sm", 5), ("act", 10)),
     ),
     "tiny": Preset(
         "tiny",
