@@ -662,7 +662,8 @@ def _setup(cfg: TrainConfig, episodes: Sequence[EpisodeLike], device: torch.devi
 
         try:
             slave = fit_slave_map(model, data.train_seq)
-            feedback_fn = slave_feedback(model, slave) if cfg.feedback == "slave" else ErrorFeedback(model, slave)
+            make = slave_feedback if cfg.feedback == "slave" else ErrorFeedback
+            feedback_fn = make(model, slave)
         except ValueError as exc:
             raise UserError(str(exc)) from None
     # compared with the AR val loss, and with the teacher-forced one
