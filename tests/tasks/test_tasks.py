@@ -85,3 +85,20 @@ def test_task_of_episodes_without_a_recorded_name():
     two = [Episode(index=0, columns={}, meta={}, task_name="arcs"), tagged]
     with pytest.raises(UserError, match="several tasks"):
         task_for_episodes(two)
+
+
+def test_quick_preset_on_another_task_trains_one_configuration_per_family():
+    """The arcs keep the paper's eight configurations (Table II's N sweep); the wipe and the
+    letter, which have no such table, train one per family in the quick preset, and take the
+    task's heights and surfaces; presets without task_configs keep theirs on every task."""
+    from bilateral_il.experiments.presets import PRESETS, Config
+
+    quick = PRESETS["quick"]
+    assert quick.for_task("arcs") is quick and len(quick.configs) == 8
+    for name in ("wipe", "letter"):
+        p = quick.for_task(name)
+        assert p.configs == (Config("s2m", 1), Config("sm2sm", 5), Config("s2sm", 5), Config("act", 10))
+        assert {c.model for c in p.configs} == {c.model for c in quick.configs}  # every family
+        assert p.train_heights_mm == get_task(name).heights_mm("train")
+    assert PRESETS["paper"].for_task("wipe").configs == PRESETS["paper"].configs
+    assert PRESETS["tiny"].for_task("wipe").configs == PRESETS["tiny"].configs
