@@ -23,6 +23,16 @@ on its path. What still differs is named in each row (``"differences"``) and in 
 
     python studies/issue27_equivalence.py 10 1000 S --fair      # the stored fair rows: S = 0, 1, 2
     python studies/issue27_equivalence.py --summary
+
+``--raced`` (rows with ``"recipe": "raced"``): the fair recipe in both loops, then `train`'s own
+closed-loop race (two rounds of 2 selection runs per dev height and command, seeds 5500+) over
+each loop's checkpoints at the same optimiser steps: ours the last step's weights and snapshots
+every ``steps/50 // 6`` epochs, LeRobot's its checkpoints every ``50 * (steps/50 // 6)`` steps
+(``--save_freq``) and its last. Each winner then runs the dev report as above.
+``--summary --raced`` prints the raced rows and the same test::
+
+    python studies/issue27_equivalence.py 10 1000 S --raced    # S = 0, 1, 2
+    python studies/issue27_equivalence.py --summary --raced
 """
 
 from __future__ import annotations
@@ -201,6 +211,93 @@ def main(seeds: int = 10, steps: int = 3000, seed: int = 0, fair: bool = False) 
     return row
 
 
+def raced(seeds: int = 10, steps: int = 1000, seed: int = 0) -> dict:
+    """The fair recipe in both loops, each loop's checkpoints raced by `train`'s own selection."""
+    import torch
+
+    from bilateral_il.experiments.selection import Selection, race, select_among
+    from bilateral_il.policies.policy import load_policy
+    from bilateral_il.training.act_trainer import ACTTrainConfig, train_any
+
+    started = time.time()
+    torch.set_num_threads(1)
+    data = WORK / "data"
+    if not data.is_dir():
+        ours("collect", "--out", str(data), "--no-progress")
+    work = WORK / f"raced-seed{seed}"
+    work.mkdir(parents=True, exist_ok=True)
+    epochs = steps // 50  # an ACT epoch is 50 optimiser steps of 128 windows
+    every = max(1, epochs // 6)
+    times = {}
+    run_dir = work / "ours-act"
+    # = `train --model act --select-by last --lr-final-ratio 1 --input-noise 0 --epochs E --seed S`,
+    # plus the snapshots the race needs
+    cfg = ACTTrainConfig(epochs=epochs, seed=seed, select="last", lr_final_ratio=1.0, input_noise_std=0.0,
+                         snapshot_every=every, progress=False, device="cpu")  # fmt: skip
+    t = time.perf_counter()
+    train_any(cfg, str(data), run_dir, overwrite=True)
+    times["ours_train_s"] = time.perf_counter() - t
+    selection = Selection.for_task("arcs", snapshots=6, runs_per_height=2, rounds=2)  # train's default race
+    t = time.perf_counter()
+    ours_race = select_among([run_dir], run_dir, selection)
+    times["ours_race_s"] = time.perf_counter() - t
+    lt = work / "lerobot-act"
+    if lt.exists():
+        import shutil
+
+        shutil.rmtree(lt)
+    env = _lerobot_env(work, plugin=True)
+    imported = _imported_from(env)
+    episodes = _train_episodes(run_dir)
+    lerobot_cmd = [str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral_act",
+                   f"--policy.references_from={data}", "--policy.device=cpu",
+                   "--policy.push_to_hub=false", "--dataset.repo_id=local/data",
+                   f"--dataset.root={data}", f"--output_dir={lt}", f"--steps={steps}",
+                   "--batch_size=128", f"--save_freq={50 * every}", "--log_freq=500",
+                   "--eval_freq=0", "--wandb.enable=false", "--num_workers=0",
+                   f"--seed={seed}", "--dataset.episodes=[" + ",".join(map(str, episodes)) + "]"]  # fmt: skip
+    times["lerobot_train_s"] = _run(lerobot_cmd, env)
+    ckpts = sorted(p for p in (lt / "checkpoints").iterdir() if p.name.isdigit())
+    cands = [(f"step_{int(p.name)}", load_policy(p / "pretrained_model")) for p in ckpts]
+    t = time.perf_counter()
+    best, lerobot_records = race(cands, selection, cands[-1][1].references)
+    times["lerobot_race_s"] = time.perf_counter() - t
+    winners = {"ours": run_dir, "lerobot": ckpts[best] / "pretrained_model"}
+    result, eval_cmds = {}, {}
+    for name, model in winners.items():
+        ev = work / f"eval-{name}"
+        eval_cmd = ["evaluate", "--model", str(model), "--protocol", "dev", "--seeds", str(seeds),
+                    "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
+        times[f"evaluate_{name}_s"] = ours(*eval_cmd)
+        eval_cmds[name] = "bilateral-il " + _rel(eval_cmd)
+        result[name] = tally(ev)
+    row = {
+        "seed": seed,
+        "recipe": "raced",
+        "what": (f"ACT (defaults), seed {seed}, {steps} steps x 128, the fair recipe in both loops, then "
+                 f"train's race (2 rounds x 2 runs per dev height and command) over each loop's checkpoints "
+                 f"at steps {', '.join(str(50 * every * k) for k in range(1, 7))} and {steps}; "
+                 f"bilateral-il evaluate --protocol dev --seeds {seeds} of each winner"),
+        "strict_dev": result,
+        "chosen": {"ours": ours_race["chosen"], "lerobot": cands[best][0]},
+        "race": {"ours": ours_race["candidates"], "lerobot": lerobot_records},
+        "times_s": {k: round(v, 1) for k, v in times.items()},
+        "differences": FAIR_DIFFERENCES.replace("last step's weights", "train's race over the checkpoints"),
+        "commands": {"ours_train": (f"train_any(ACTTrainConfig(epochs={epochs}, seed={seed}, select='last', "
+                                    f"lr_final_ratio=1, input_noise_std=0, snapshot_every={every})): "
+                                    f"bilateral-il train --model act {' '.join(FAIR_OURS)} --epochs "
+                                    f"{epochs} --seed {seed} with snapshots"),
+                     "lerobot_train": _rel(lerobot_cmd),
+                     **{f"evaluate_{k}": v for k, v in eval_cmds.items()}},
+        "train_episodes": episodes,
+        "imported_from": {k: _rel([v]) for k, v in imported.items()},
+        "provenance": provenance(["python", "studies/issue27_equivalence.py", *sys.argv[1:]], started),
+    }  # fmt: skip
+    with OUT.open("a") as f:
+        f.write(json.dumps(row) + "\n")
+    return row
+
+
 def two_proportion_p(k1: int, n1: int, k2: int, n2: int) -> float:
     """Two-sided p of Fisher's exact test for k1/n1 against k2/n2 (the hypergeometric tails)."""
     from math import comb
@@ -215,12 +312,12 @@ def two_proportion_p(k1: int, n1: int, k2: int, n2: int) -> float:
     return min(1.0, sum(pmf(a) for a in range(lo, hi + 1) if pmf(a) <= p0 * (1 + 1e-9)))
 
 
-def summary(rows: list[dict]) -> dict:
-    """The fair rows (latest per seed) per seed and pooled; the test of docs/lerobot.md: per
+def summary(rows: list[dict], recipe: str = "fair") -> dict:
+    """The ``recipe`` rows (latest per seed) per seed and pooled; the test of docs/lerobot.md: per
     command, each trainer's pooled strict rate inside the other's pooled 95 % Wilson interval."""
     latest = {}
     for r in rows:
-        if r.get("recipe") == "fair":
+        if r.get("recipe") == recipe:
             latest[r["seed"]] = r
     out = {"seeds": sorted(latest), "per_seed": {}, "pooled": {}, "met": {}}
     for s in sorted(latest):
@@ -276,7 +373,11 @@ if __name__ == "__main__":
     a = [x for x in sys.argv[1:] if not x.startswith("--")]
     if "--summary" in sys.argv[1:]:
         rows = [json.loads(x) for x in OUT.read_text().splitlines() if x.strip()]
-        print(json.dumps(summary(rows), indent=1))
+        print(json.dumps(summary(rows, "raced" if "--raced" in sys.argv[1:] else "fair"), indent=1))
+        raise SystemExit(0)
+    if "--raced" in sys.argv[1:]:
+        row = raced(int(a[0]) if a else 10, int(a[1]) if len(a) > 1 else 1000, int(a[2]) if len(a) > 2 else 0)
+        print(json.dumps({k: row[k] for k in ("seed", "strict_dev", "chosen", "times_s")}, indent=1))
         raise SystemExit(0)
     print(
         json.dumps(
