@@ -211,6 +211,23 @@ def main(seeds: int = 10, steps: int = 3000, seed: int = 0, fair: bool = False) 
     return row
 
 
+def race_schedule(steps: int) -> tuple[int, int]:
+    """(epochs, snapshot_every) of our run for ``steps`` optimiser steps: an ACT epoch is 50 steps
+    of 128 windows, and the 6 snapshots of `train`'s race; LeRobot saves every ``50 * every``."""
+    epochs = steps // 50
+    return epochs, max(1, epochs // 6)
+
+
+def candidate_steps(steps: int) -> dict[str, list[int]]:
+    """The optimiser steps of each loop's raced candidates: ours the snapshots (every
+    ``snapshot_every`` epochs) and the last step's weights; LeRobot's its checkpoints every
+    ``--save_freq`` steps and at the last step (``step % save_freq == 0 or step == steps``)."""
+    epochs, every = race_schedule(steps)
+    ours = sorted({50 * e for e in range(1, epochs + 1) if e % every == 0} | {steps})
+    lerobot = sorted({s for s in range(1, steps + 1) if s % (50 * every) == 0 or s == steps})
+    return {"ours": ours, "lerobot": lerobot}
+
+
 def raced(seeds: int = 10, steps: int = 1000, seed: int = 0) -> dict:
     """The fair recipe in both loops, each loop's checkpoints raced by `train`'s own selection."""
     import torch
@@ -226,8 +243,7 @@ def raced(seeds: int = 10, steps: int = 1000, seed: int = 0) -> dict:
         ours("collect", "--out", str(data), "--no-progress")
     work = WORK / f"raced-seed{seed}"
     work.mkdir(parents=True, exist_ok=True)
-    epochs = steps // 50  # an ACT epoch is 50 optimiser steps of 128 windows
-    every = max(1, epochs // 6)
+    epochs, every = race_schedule(steps)
     times = {}
     run_dir = work / "ours-act"
     # = `train --model act --select-by last --lr-final-ratio 1 --input-noise 0 --epochs E --seed S`,

@@ -76,3 +76,17 @@ def test_the_seed_level_permutation_test(study) -> None:
     assert same["permutation_p_two_sided"] == 1.0 and same["lerobot_ahead"] == same["ours_ahead"] == 0
     rows = [_row(0, (20, 25), (18, 24)), _row(1, (10, 12), (14, 10))]
     assert study.summary(rows)["seed_level"]["pairs_lerobot_ours"] == [[42, 45], [24, 22]]
+
+
+def test_the_raced_rows_race_the_same_steps_and_pool_apart(study) -> None:
+    """--raced: both loops' candidates sit at the same optimiser steps (ours: snapshots and the
+    last step; LeRobot's: --save_freq and its last), 7 each for 1000 steps as `train` races
+    (6 snapshots + one); --summary --raced pools the raced rows only."""
+    steps = study.candidate_steps(1000)
+    assert steps["ours"] == steps["lerobot"] == [150, 300, 450, 600, 750, 900, 1000]
+    assert study.race_schedule(1000) == (20, 3)
+    rows = [_row(0, (30, 30), (0, 0)), _row(0, (30, 30), (26, 28), recipe="raced"),
+            _row(1, (20, 19), (20, 23), recipe="raced")]  # fmt: skip
+    out = study.summary(rows, "raced")
+    assert out["seeds"] == [0, 1] and out["pooled"]["conv"]["lerobot"]["strict"] == 46
+    assert study.summary(rows)["seeds"] == [0]  # the fair rows alone
