@@ -209,3 +209,20 @@ def test_split_seed_takes_the_split_alone_from_another_seed(tiny_episodes, tmp_p
     assert val_ids(seed=a, split_seed=b) == seeds[b]
     with pytest.raises(UserError, match="split_seed"):
         TrainConfig(split_seed=-1)
+
+
+def test_a_fresh_run_drops_an_earlier_runs_snapshots(tiny_episodes, tmp_path) -> None:
+    """Over an earlier run (--overwrite), its snapshots go when the new run starts: else a race
+    of the new run's snapshots (train --select-by dev) would also race the old run's weights.
+    A resumed run keeps its own."""
+    from bilateral_il.training.loop import SNAPSHOT_DIR
+
+    out = tmp_path / "run"
+    fit(TrainConfig(model="s2sm", autoregression=2, epochs=4, snapshot_every=1, **TINY), tiny_episodes, out)
+    assert sorted(p.name for p in (out / SNAPSHOT_DIR).iterdir())[-1] == "epoch_0004"
+    again = TrainConfig(model="s2sm", autoregression=2, epochs=2, snapshot_every=1, seed=3, **TINY)
+    fit(again, tiny_episodes, out, overwrite=True)
+    snaps = sorted(p.name for p in (out / SNAPSHOT_DIR).iterdir())
+    assert snaps == ["epoch_0001", "epoch_0002"]
+    meta = json.loads((out / SNAPSHOT_DIR / "epoch_0002" / "config.json").read_text())
+    assert meta["training"]["seed"] == 3  # the new run's

@@ -29,6 +29,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -207,6 +208,7 @@ def train_lerobot_act(cfg: LeRobotACTTrainConfig, episodes: Sequence[Any], out_d
     }
     out.mkdir(parents=True, exist_ok=True)
     write_marker(out, "train")
+    shutil.rmtree(out / SNAPSHOT_DIR, ignore_errors=True)  # an earlier run's would race as this one's
     n = cfg.steps_per_epoch
 
     with torch.random.fork_rng(devices=[]):

@@ -270,6 +270,8 @@ class _Tracker:
         out.mkdir(parents=True, exist_ok=True)
         write_marker(out, "train")
         self.metrics_path = out / METRICS_FILE if resume else _fresh_metrics(out)
+        if not resume:  # snapshots of an earlier run in this folder would race as this run's
+            shutil.rmtree(out / SNAPSHOT_DIR, ignore_errors=True)
         self.best: dict[str, float] = {"val": math.inf, "val_tf": math.inf, "epoch": 0}
         self.best_state = copy.deepcopy(model.state_dict())
         self.latest, self.latest_state = self.best, self.best_state
