@@ -32,6 +32,7 @@ every ``steps/50 // 6`` epochs, LeRobot's its checkpoints every ``50 * (steps/50
 ``--summary --raced`` prints the raced rows and the same test::
 
     python studies/issue27_equivalence.py 10 1000 S --raced    # S = 0, 1, 2
+    python studies/issue27_equivalence.py 10 1000 S --raced --ours-only   # our half again, fresh folder
     python studies/issue27_equivalence.py --summary --raced
 """
 
@@ -53,6 +54,8 @@ from bilateral_il.experiments.provenance import provenance  # noqa: E402
 
 WORK = ROOT / "runs" / "issue27"
 OUT = ROOT / "docs" / "results" / "issue27-equivalence.jsonl"
+#: Reruns of our half of a raced row (``--raced --ours-only``).
+CHECK_OUT = ROOT / "docs" / "results" / "issue27-raced-ours-check.jsonl"
 
 
 PLUGIN = ROOT / "lerobot_plugins" / "lerobot_policy_bilateral"
@@ -228,8 +231,11 @@ def candidate_steps(steps: int) -> dict[str, list[int]]:
     return {"ours": ours, "lerobot": lerobot}
 
 
-def raced(seeds: int = 10, steps: int = 1000, seed: int = 0) -> dict:
-    """The fair recipe in both loops, each loop's checkpoints raced by `train`'s own selection."""
+def raced(seeds: int = 10, steps: int = 1000, seed: int = 0, ours_only: bool = False) -> dict:
+    """The fair recipe in both loops, each loop's checkpoints raced by `train`'s own selection.
+
+    ``ours_only``: our side alone, in a fresh folder, its row to :data:`CHECK_OUT` (a rerun of a
+    stored row's own half: the same winner and dev report, or not)."""
     import torch
 
     from bilateral_il.experiments.selection import Selection, race, select_among
@@ -241,7 +247,11 @@ def raced(seeds: int = 10, steps: int = 1000, seed: int = 0) -> dict:
     data = WORK / "data"
     if not data.is_dir():
         ours("collect", "--out", str(data), "--no-progress")
-    work = WORK / f"raced-seed{seed}"
+    work = WORK / (f"raced-ours-check-seed{seed}" if ours_only else f"raced-seed{seed}")
+    if ours_only and work.exists():
+        import shutil
+
+        shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
     epochs, every = race_schedule(steps)
     times = {}
@@ -257,6 +267,24 @@ def raced(seeds: int = 10, steps: int = 1000, seed: int = 0) -> dict:
     t = time.perf_counter()
     ours_race = select_among([run_dir], run_dir, selection)
     times["ours_race_s"] = time.perf_counter() - t
+    if ours_only:
+        ev = work / "eval-ours"
+        eval_cmd = ["evaluate", "--model", str(run_dir), "--protocol", "dev", "--seeds", str(seeds),
+                    "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
+        times["evaluate_ours_s"] = ours(*eval_cmd)
+        row = {
+            "seed": seed,
+            "recipe": "raced",
+            "side": "ours",
+            "strict_dev": {"ours": tally(ev)},
+            "chosen": {"ours": ours_race["chosen"]},
+            "race": {"ours": ours_race["candidates"]},
+            "times_s": {k: round(v, 1) for k, v in times.items()},
+            "provenance": provenance(["python", "studies/issue27_equivalence.py", *sys.argv[1:]], started),
+        }
+        with CHECK_OUT.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        return row
     lt = work / "lerobot-act"
     if lt.exists():
         import shutil
@@ -392,7 +420,8 @@ if __name__ == "__main__":
         print(json.dumps(summary(rows, "raced" if "--raced" in sys.argv[1:] else "fair"), indent=1))
         raise SystemExit(0)
     if "--raced" in sys.argv[1:]:
-        row = raced(int(a[0]) if a else 10, int(a[1]) if len(a) > 1 else 1000, int(a[2]) if len(a) > 2 else 0)
+        row = raced(int(a[0]) if a else 10, int(a[1]) if len(a) > 1 else 1000, int(a[2]) if len(a) > 2 else 0,
+                    ours_only="--ours-only" in sys.argv[1:])  # fmt: skip
         print(json.dumps({k: row[k] for k in ("seed", "strict_dev", "chosen", "times_s")}, indent=1))
         raise SystemExit(0)
     print(
