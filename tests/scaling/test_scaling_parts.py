@@ -72,6 +72,74 @@ def test_each_local_worker_takes_its_share_of_the_cores_as_torch_threads():
     assert out == [share(2)] * 2 == [max(1, available_cores() // 2)] * 2
 
 
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    kids = []
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            fields = dict(line.split(":\t", 1) for line in status.read_text().splitlines() if ":\t" in line)
+        except OSError:
+            continue
+        if fields.get("PPid", "").strip() == str(pid):
+            kids.append(int(status.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"  # a zombie has exited
+
+
+SLEEPER = """
+import time
+
+from bilateral_il.scaling.executors import Job, LocalExecutor
+
+
+def nap(job):
+    time.sleep(120)
+
+
+if __name__ == "__main__":
+    LocalExecutor(2).map(nap, [Job({}), Job({})], "naps")
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
+    """SIGKILL (or a SIGTERM, which runs no clean-up) of a command leaves no idle pool worker
+    behind: each worker watches its parent and ends itself (scaling/threads.py: worker_init)."""
+    import subprocess
+    import time
+    from pathlib import Path
+
+    script = tmp_path / "sleeper.py"
+    script.write_text(SLEEPER)
+    proc = subprocess.Popen([sys.executable, str(script)])
+    try:
+        deadline, workers = time.time() + 60, []
+        while time.time() < deadline and len(workers) < 2:
+            workers = [k for k in _children(proc.pid)
+                       if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]  # fmt: skip
+            time.sleep(0.2)
+        assert len(workers) == 2, "the pool's two workers did not start"
+        time.sleep(2.0)  # the workers are in their jobs now
+        proc.kill()
+        proc.wait()
+        deadline = time.time() + 15
+        while time.time() < deadline and any(_alive(w) for w in workers):
+            time.sleep(0.2)
+        assert not any(_alive(w) for w in workers)
+    finally:
+        proc.kill()
+
+
 def test_train_threads_default_and_bad_values():
     import torch
 

@@ -45,5 +45,27 @@ def set_torch_threads(threads: int | None = None) -> int:
 
 
 def worker_init(threads: int) -> None:
-    """``ProcessPoolExecutor`` initializer: the worker's share of the cores, as torch threads."""
+    """``ProcessPoolExecutor`` initializer: the worker's share of the cores, as torch threads.
+
+    The worker also ends itself when the process that started it is gone (killed by SIGTERM or
+    SIGKILL, which run no clean-up): a pool's idle workers would otherwise wait on their queue
+    for ever. What a killed job had written stays as its atomic writes left it.
+    """
     set_torch_threads(threads)
+    import threading
+
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True,
+                     name="exit-with-parent").start()  # fmt: skip
+
+
+#: How often a worker looks whether its parent is still there [s].
+PARENT_POLL_S = 1.0
+
+
+def _exit_with_parent(parent: int) -> None:
+    import time
+
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent:  # re-parented: the pool's owner has died
+            os._exit(1)
