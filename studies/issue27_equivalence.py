@@ -132,6 +132,31 @@ def tally(eval_dir: Path) -> dict:
     return out
 
 
+def lerobot_train_cmd(data: Path, out: Path, steps: int, save_freq: int, seed: int,
+                      episodes: list[int] | None) -> list[str]:  # fmt: skip
+    """``lerobot-train`` of the plugin's ACT on our dataset (``episodes``: only those, the fair recipe)."""
+    cmd = [str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral_act",
+           f"--policy.references_from={data}", "--policy.device=cpu",
+           "--policy.push_to_hub=false", "--dataset.repo_id=local/data",
+           f"--dataset.root={data}", f"--output_dir={out}", f"--steps={steps}",
+           "--batch_size=128", f"--save_freq={save_freq}", "--log_freq=500",
+           "--eval_freq=0", "--wandb.enable=false", "--num_workers=0",
+           f"--seed={seed}"]  # fmt: skip
+    if episodes is not None:
+        cmd.append("--dataset.episodes=[" + ",".join(map(str, episodes)) + "]")
+    return cmd
+
+
+def dev_report(work: Path, name: str, model: Path, seeds: int) -> tuple[dict, str, float]:
+    """``bilateral-il evaluate --protocol dev`` of ``model`` into ``work/eval-NAME``: the tally, the
+    command as one line, its wall time."""
+    ev = work / f"eval-{name}"
+    cmd = ["evaluate", "--model", str(model), "--protocol", "dev", "--seeds", str(seeds),
+           "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
+    wall = ours(*cmd)
+    return tally(ev), "bilateral-il " + _rel(cmd), wall
+
+
 def _rel(args: list[str]) -> str:
     """A command as one line, paths relative to the checkout."""
     return " ".join(a.replace(str(ROOT) + "/", "") for a in args)
@@ -160,15 +185,7 @@ def main(seeds: int = 10, steps: int = 3000, seed: int = 0, fair: bool = False) 
     env = _lerobot_env(work, plugin=fair)
     imported = _imported_from(env) if fair else None
     episodes = _train_episodes(run_dir) if fair else None
-    lerobot_cmd = [str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral_act",
-                   f"--policy.references_from={data}", "--policy.device=cpu",
-                   "--policy.push_to_hub=false", "--dataset.repo_id=local/data",
-                   f"--dataset.root={data}", f"--output_dir={lt}", f"--steps={steps}",
-                   "--batch_size=128", f"--save_freq={steps}", "--log_freq=500",
-                   "--eval_freq=0", "--wandb.enable=false", "--num_workers=0",
-                   f"--seed={seed}"]  # fmt: skip
-    if fair:
-        lerobot_cmd.append("--dataset.episodes=[" + ",".join(map(str, episodes)) + "]")
+    lerobot_cmd = lerobot_train_cmd(data, lt, steps, steps, seed, episodes)
     times["lerobot_train_s"] = _run(lerobot_cmd, env)
     result = {}
     eval_cmds = {}
@@ -176,12 +193,7 @@ def main(seeds: int = 10, steps: int = 3000, seed: int = 0, fair: bool = False) 
         ("ours", run_dir),
         ("lerobot", lt / "checkpoints" / "last" / "pretrained_model"),
     ):
-        ev = work / f"eval-{name}"
-        eval_cmd = ["evaluate", "--model", str(model), "--protocol", "dev", "--seeds", str(seeds),
-                    "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
-        times[f"evaluate_{name}_s"] = ours(*eval_cmd)
-        eval_cmds[name] = "bilateral-il " + _rel(eval_cmd)
-        result[name] = tally(ev)
+        result[name], eval_cmds[name], times[f"evaluate_{name}_s"] = dev_report(work, name, model, seeds)
     overlap = {c: not (result["ours"][c]["interval_95"][1] < result["lerobot"][c]["interval_95"][0]
                        or result["lerobot"][c]["interval_95"][1] < result["ours"][c]["interval_95"][0])
                for c in ("conv", "fb")}  # fmt: skip
@@ -268,15 +280,12 @@ def raced(seeds: int = 10, steps: int = 1000, seed: int = 0, ours_only: bool = F
     ours_race = select_among([run_dir], run_dir, selection)
     times["ours_race_s"] = time.perf_counter() - t
     if ours_only:
-        ev = work / "eval-ours"
-        eval_cmd = ["evaluate", "--model", str(run_dir), "--protocol", "dev", "--seeds", str(seeds),
-                    "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
-        times["evaluate_ours_s"] = ours(*eval_cmd)
+        tallied, _, times["evaluate_ours_s"] = dev_report(work, "ours", run_dir, seeds)
         row = {
             "seed": seed,
             "recipe": "raced",
             "side": "ours",
-            "strict_dev": {"ours": tally(ev)},
+            "strict_dev": {"ours": tallied},
             "chosen": {"ours": ours_race["chosen"]},
             "race": {"ours": ours_race["candidates"]},
             "times_s": {k: round(v, 1) for k, v in times.items()},
@@ -293,13 +302,7 @@ def raced(seeds: int = 10, steps: int = 1000, seed: int = 0, ours_only: bool = F
     env = _lerobot_env(work, plugin=True)
     imported = _imported_from(env)
     episodes = _train_episodes(run_dir)
-    lerobot_cmd = [str(VENV_BIN / "lerobot-train"), "--policy.type=bilateral_act",
-                   f"--policy.references_from={data}", "--policy.device=cpu",
-                   "--policy.push_to_hub=false", "--dataset.repo_id=local/data",
-                   f"--dataset.root={data}", f"--output_dir={lt}", f"--steps={steps}",
-                   "--batch_size=128", f"--save_freq={50 * every}", "--log_freq=500",
-                   "--eval_freq=0", "--wandb.enable=false", "--num_workers=0",
-                   f"--seed={seed}", "--dataset.episodes=[" + ",".join(map(str, episodes)) + "]"]  # fmt: skip
+    lerobot_cmd = lerobot_train_cmd(data, lt, steps, 50 * every, seed, episodes)
     times["lerobot_train_s"] = _run(lerobot_cmd, env)
     ckpts = sorted(p for p in (lt / "checkpoints").iterdir() if p.name.isdigit())
     cands = [(f"step_{int(p.name)}", load_policy(p / "pretrained_model")) for p in ckpts]
@@ -309,12 +312,7 @@ def raced(seeds: int = 10, steps: int = 1000, seed: int = 0, ours_only: bool = F
     winners = {"ours": run_dir, "lerobot": ckpts[best] / "pretrained_model"}
     result, eval_cmds = {}, {}
     for name, model in winners.items():
-        ev = work / f"eval-{name}"
-        eval_cmd = ["evaluate", "--model", str(model), "--protocol", "dev", "--seeds", str(seeds),
-                    "--no-diagnostics", "--out", str(ev), "--overwrite", "--no-progress"]  # fmt: skip
-        times[f"evaluate_{name}_s"] = ours(*eval_cmd)
-        eval_cmds[name] = "bilateral-il " + _rel(eval_cmd)
-        result[name] = tally(ev)
+        result[name], eval_cmds[name], times[f"evaluate_{name}_s"] = dev_report(work, name, model, seeds)
     row = {
         "seed": seed,
         "recipe": "raced",
