@@ -37,7 +37,9 @@ def failures(rows: list[dict]) -> dict:
             "strict": sum(bool(r["success"]) for r in mine),
             "failed_criterion": dict(Counter(c for f in failed for c in f)),
             "pressure": sum(bool(PRESSURE & set(f)) for f in failed),
-        }
+            "pressure_per_height": dict(Counter(str(r["height_mm"]) for r in mine if not r["success"]
+                                                and PRESSURE & set(r["strict"]["failed"]))),
+        }  # fmt: skip
     return out
 
 
