@@ -20,9 +20,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import OUT, ROWS, RUN_S  # noqa: E402
+
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
 
-LOG = ROOT / "studies" / "issue24_s2sm_failures.jsonl"
+LOG = ROWS / "issue24_s2sm_failures.jsonl"
 #: Criteria of the pen's pressure (the vertical channel), against those of the swing.
 PRESSURE = {"safety_stop", "contact", "no_touchdown", "force"}
 
@@ -46,10 +49,10 @@ def failures(rows: list[dict]) -> dict:
 def main(models: list[str]) -> None:
     started = time.time()
     for model in models:
-        ev = ROOT / "runs" / "issue24_failures" / Path(model).name
+        ev = OUT.parent / "issue24_failures" / Path(model).name
         cmd = [sys.executable, "-m", "bilateral_il.cli", "evaluate", "--model", model, "--protocol",
-               "dev", "--seeds", "4", "--out", str(ev), "--overwrite", "--no-progress",
-               "--no-diagnostics"]  # fmt: skip
+               "dev", "--seeds", "4", "--duration-s", str(RUN_S), "--out", str(ev), "--overwrite",
+               "--no-progress", "--no-diagnostics"]  # fmt: skip
         subprocess.run(cmd, check=True, capture_output=True)
         rows = json.loads((ev / "results.json").read_text())["rows"]
         argv = ["python", "studies/issue24_s2sm_failures.py", *sys.argv[1:]]

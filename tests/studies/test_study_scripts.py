@@ -101,6 +101,13 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
         assert {"commit", "dirty", "command", "machine"} <= set(r["provenance"])
     assert rows[1]["selection"] == {"candidates": 1, "rounds": 2, "snapshots": 2, "runs_per_height": 1}
 
+    run_study("studies/issue24_s2sm_failures.py", str(study_root / "study" / "smoke_s0"))
+    (fails,) = _rows(study_root / "issue24_s2sm_failures.jsonl")
+    for command in ("conv", "fb"):
+        d = fails["dev"][command]
+        assert d["runs"] == 12 and 0 <= d["pressure"] <= d["runs"] - d["strict"]
+        assert sum(d["pressure_per_height"].values()) == d["pressure"]
+
     run_study("studies/snapsel.py", "snap", *TINY, "snapshot_every=1")
     (snap,) = _rows(study_root / "snapsel.jsonl")
     assert snap["chosen"] in {r[0] for r in snap["rows"]} and len(snap["rows"]) == 3  # val + 2 snapshots
