@@ -18,6 +18,8 @@ then hands :func:`run_epochs` two callables: ``train_epoch(epoch) -> loss`` and
   (:class:`UserError`) when the loss is not finite;
 - saves the resume state (``OUT/resume/``) after every validation but the last, and with
   ``resume`` continues from it, ending with the weights an uninterrupted run would have;
+- on a fresh (not resumed) run, drops the snapshots an earlier run left in the folder, so that a
+  race of this run's snapshots (``train --select-by dev``) races none of another run's;
 - on Ctrl-C ends the loop and marks the run interrupted: :func:`finish` then writes the best
   weights so far as a complete checkpoint marked ``"interrupted": true`` and re-raises
   KeyboardInterrupt (none is written when nothing was evaluated yet).
