@@ -114,7 +114,8 @@ if __name__ == "__main__":
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
     """SIGKILL (or a SIGTERM, which runs no clean-up) of a command leaves no idle pool worker
-    behind: each worker watches its parent and ends itself (scaling/threads.py: worker_init)."""
+    behind: each worker watches its parent and ends itself (scaling/threads.py: worker_init),
+    also one whose parent died while it was starting."""
     import subprocess
     import time
     from pathlib import Path
@@ -129,10 +130,9 @@ def test_pool_workers_end_when_their_parent_is_killed(tmp_path):
                        if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]  # fmt: skip
             time.sleep(0.2)
         assert len(workers) == 2, "the pool's two workers did not start"
-        time.sleep(2.0)  # the workers are in their jobs now
-        proc.kill()
+        proc.kill()  # at once: a worker may still be starting (its parent gone before its initializer)
         proc.wait()
-        deadline = time.time() + 15
+        deadline = time.time() + 60  # a starting worker first imports torch
         while time.time() < deadline and any(_alive(w) for w in workers):
             time.sleep(0.2)
         assert not any(_alive(w) for w in workers)

@@ -122,7 +122,7 @@ class LocalExecutor:
             n = min(self.workers, len(jobs))
             # each worker takes its share of the cores as torch threads, so they do not fight
             with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=worker_init,
-                                     initargs=(share(n),)) as pool:  # fmt: skip
+                                     initargs=(share(n), os.getpid())) as pool:  # fmt: skip
                 futures = {pool.submit(fn, job.args): i for i, job in enumerate(jobs)}
                 try:
                     for fut in as_completed(futures):
@@ -156,7 +156,7 @@ class LocalExecutor:
                 return
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=worker_init,
-                                     initargs=(share(self.workers),)) as pool:  # fmt: skip
+                                     initargs=(share(self.workers), os.getpid())) as pool:  # fmt: skip
                 # future -> (submission order, task): tasks that end together are handled in order
                 pending = {pool.submit(t.fn, t.job.args): (k, t) for k, t in enumerate(queue)}
                 seq = len(pending)

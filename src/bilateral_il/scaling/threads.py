@@ -44,17 +44,22 @@ def set_torch_threads(threads: int | None = None) -> int:
     return n
 
 
-def worker_init(threads: int) -> None:
+def worker_init(threads: int, parent: int | None = None) -> None:
     """``ProcessPoolExecutor`` initializer: the worker's share of the cores, as torch threads.
 
     The worker also ends itself when the process that started it is gone (killed by SIGTERM or
     SIGKILL, which run no clean-up): a pool's idle workers would otherwise wait on their queue
-    for ever. What a killed job had written stays as its atomic writes left it.
+    for ever. What a killed job had written stays as its atomic writes left it. ``parent`` is
+    the pool owner's pid (``os.getpid()`` where the pool is made): a parent that died while this
+    worker was still starting is then seen too (None: this process's parent now).
     """
     set_torch_threads(threads)
     import threading
 
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True,
+    parent = os.getppid() if parent is None else parent
+    if os.getppid() != parent:  # gone before this worker got here
+        os._exit(1)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True,
                      name="exit-with-parent").start()  # fmt: skip
 
 
