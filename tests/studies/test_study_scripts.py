@@ -108,6 +108,11 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
         assert d["runs"] == 12 and 0 <= d["pressure"] <= d["runs"] - d["strict"]
         assert sum(d["pressure_per_height"].values()) == d["pressure"]
 
+    run_study("studies/issue24_force_gain.py", str(study_root / "study" / "smoke_s0"))
+    (gain,) = _rows(study_root / "issue24_force_gain.jsonl")
+    assert gain["steps_in_contact"] > 0 and gain["held_starts"] > 0
+    assert gain["g_q10"] <= gain["g_median"] <= gain["g_q90"] and np.isfinite(gain["g_held_median"])
+
     run_study("studies/snapsel.py", "snap", *TINY, "snapshot_every=1")
     (snap,) = _rows(study_root / "snapsel.jsonl")
     assert snap["chosen"] in {r[0] for r in snap["rows"]} and len(snap["rows"]) == 3  # val + 2 snapshots
