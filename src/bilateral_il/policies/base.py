@@ -261,7 +261,7 @@ class BilateralModel(nn.Module):
         detach_feedback: bool = False,
         feedback_noise_std: float = 0.0,
         generator: torch.Generator | None = None,
-        feedback_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        feedback_fn: Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, LSTMState]:
         """Autoregressive rollout in normalised units (DESIGN.md §7).
 
@@ -289,12 +289,10 @@ class BilateralModel(nn.Module):
         generator : torch.Generator, optional
             Random generator for ``feedback_noise_std``.
         feedback_fn : callable, optional
-            ``feedback_fn(x_t, y_t) → x_{t+1}``: the next input from the input given at step t
-            and the prediction of step t+1 (training through a slave model,
-            :mod:`bilateral_il.training.slave_model`). Default: :meth:`feedback` of ``y_t``.
-            A callable with a true ``uses_step`` attribute is called as
-            ``feedback_fn(x_t, y_t, t + 1)`` with the index (within ``x_rec``) of the step it
-            feeds (:class:`~bilateral_il.training.slave_model.ErrorFeedback`).
+            ``feedback_fn(x_t, y_t, t + 1) → x_{t+1}``: the next input from the input given at
+            step t, the prediction of step t+1 and that step's index within ``x_rec`` (training
+            through a slave model, :mod:`bilateral_il.training.slave_model`). Default:
+            :meth:`feedback` of ``y_t``.
 
         Returns
         -------
@@ -318,12 +316,7 @@ class BilateralModel(nn.Module):
             if t % autoregression == 0 or y_prev is None:
                 x_t = x_rec[:, t : t + 1]  # (B, 1, d_in) recorded state at a window start
             else:  # (B, 1, d_in) own prediction of step t (or the slave's answer to it)
-                if feedback_fn is None:
-                    x_t = self.feedback(y_prev)
-                elif getattr(feedback_fn, "uses_step", False):  # anchored on the record at step t
-                    x_t = feedback_fn(x_t, y_prev, t)
-                else:
-                    x_t = feedback_fn(x_t, y_prev)
+                x_t = self.feedback(y_prev) if feedback_fn is None else feedback_fn(x_t, y_prev, t)
                 if feedback_noise_std > 0:
                     noise = torch.randn(x_t.shape, generator=generator, dtype=x_t.dtype)
                     x_t = x_t + feedback_noise_std * noise.to(x_t.device)

@@ -64,22 +64,27 @@ def fit_slave_map(model: Any, sequences: Sequence[Any]) -> SlaveMap:
     return SlaveMap(torch.as_tensor(weight, dtype=torch.float32), tuple(float(v) for v in r2))
 
 
-def slave_feedback(model: Any, slave: SlaveMap) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
-    """``feedback_fn(x_t, y_t) → x_{t+1}`` for :meth:`BilateralModel.rollout`.
-
-    ``x_t`` is the normalised input given at step t, ``y_t`` the prediction of step t+1.
-    The slave part of the next input is the slave's answer to M̂[t+1]; a master part of
-    the input (SM2SM) is M̂[t+1] itself, as at run time.
-    """
-    require_parts = "m" in model.output_parts and "s" in model.input_parts
-    if not require_parts or not model.can_feed_back:
+def _check_through_slave(model: Any) -> None:
+    """ValueError unless ``model`` takes S in and predicts S and M (so N > 1 is possible)."""
+    if not ("m" in model.output_parts and "s" in model.input_parts and model.can_feed_back):
         raise ValueError(
             f"model {model.kind!r} cannot be trained through the slave (needs S in, S and M out)"
         )
+
+
+def slave_feedback(model: Any, slave: SlaveMap) -> Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]:
+    """``feedback_fn(x_t, y_t, t_next) → x_{t+1}`` for :meth:`BilateralModel.rollout`.
+
+    ``x_t`` is the normalised input given at step t, ``y_t`` the prediction of step t+1
+    (``t_next``, its index, is not needed here). The slave part of the next input is the
+    slave's answer to M̂[t+1]; a master part of the input (SM2SM) is M̂[t+1] itself, as at
+    run time.
+    """
+    _check_through_slave(model)
     i_m = model.output_parts.index("m")
     i_s_in = model.input_parts.index("s")
 
-    def fn(x_t: torch.Tensor, y_t: torch.Tensor) -> torch.Tensor:
+    def fn(x_t: torch.Tensor, y_t: torch.Tensor, t_next: int) -> torch.Tensor:
         m_next = y_t[..., i_m * STATE_DIM : (i_m + 1) * STATE_DIM]
         s_t = x_t[..., i_s_in * STATE_DIM : (i_s_in + 1) * STATE_DIM]
         s_next = slave(s_t, m_next)
@@ -111,13 +116,8 @@ class ErrorFeedback:
     :meth:`bind` gives it the rollout's recorded inputs and targets before each rollout.
     """
 
-    uses_step = True
-
     def __init__(self, model: Any, slave: SlaveMap) -> None:
-        if not ("m" in model.output_parts and "s" in model.input_parts and model.can_feed_back):
-            raise ValueError(
-                f"model {model.kind!r} cannot be trained through the slave (needs S in, S and M out)"
-            )
+        _check_through_slave(model)
         self.input_parts = tuple(model.input_parts)
         self.i_m = model.output_parts.index("m")
         self.i_s = self.input_parts.index("s")
