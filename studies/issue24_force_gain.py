@@ -43,33 +43,15 @@ SUSTAIN = 25
 ARGV = ["python", "studies/issue24_force_gain.py"]
 
 
-def gains(model, s: np.ndarray) -> np.ndarray:
-    """g = ∂τ̂_m2/∂τ_s2 at each step of ``s`` (T, 9) in contact; NaN elsewhere."""
-    i_in = model.input_parts.index("s") * 9 + TAU2
-    i_out = model.output_parts.index("m") * 9 + TAU2
-    eps = 0.01 * float(model.s_std[TAU2])
-    m_std = float(model.m_std[TAU2])
-    out = np.full(len(s), np.nan)
-    state = None
-    with torch.no_grad():
-        x = model.normalize_inputs(torch.as_tensor(s, dtype=torch.float32)[None], None)
-        for t in range(len(s)):
-            x_t = x[:, t : t + 1]
-            if abs(s[t, TAU2]) > CONTACT_NM:
-                d = torch.zeros_like(x_t)
-                d[..., i_in] = eps / float(model.s_std[TAU2])
-                hi, _ = model.predict(x_t + d, state)
-                lo, _ = model.predict(x_t - d, state)
-                out[t] = float(hi[..., i_out] - lo[..., i_out]) * m_std / (2 * eps)
-            _, state = model.predict(x_t, state)
-    return out
+def gains(model, s: np.ndarray, k: int = 1, every: int = 1) -> np.ndarray:
+    """The gain of τ̂_m2 to a change of τ_s2 held for ``k`` steps, along ``s`` (T, 9).
 
-
-def sustained_gains(model, s: np.ndarray, k: int = SUSTAIN, every: int = 25) -> np.ndarray:
-    """The gain to a *held* change of τ_s2: from every ``every``-th step in contact, the change of
-    τ̂_m2 after ``k`` steps (through the LSTM's state) when τ_s2 is moved by ±1 % of its std on
-    all of them, per unit of that move. A recurrent model can have a one-step gain below 1 and a
-    held one above it: then a slow drift of the pressure runs away."""
+    From every ``every``-th step in contact, τ_s2 is moved by ±1 % of its std on ``k`` steps,
+    from the same incoming LSTM state, and the change of τ̂_m2 at the last of them is taken per
+    unit of that move. ``k = 1``: the one-step gain g = ∂τ̂_m2/∂τ_s2 at every step in contact;
+    ``k = SUSTAIN``: the held gain (through the LSTM's state). A recurrent model can have a
+    one-step gain below 1 and a held one above it: then a slow drift of the pressure runs away.
+    """
     i_in = model.input_parts.index("s") * 9 + TAU2
     i_out = model.output_parts.index("m") * 9 + TAU2
     eps = 0.01 * float(model.s_std[TAU2])
@@ -77,12 +59,11 @@ def sustained_gains(model, s: np.ndarray, k: int = SUSTAIN, every: int = 25) -> 
     out = []
     with torch.no_grad():
         x = model.normalize_inputs(torch.as_tensor(s, dtype=torch.float32)[None], None)
-        states = []
-        state = None
+        states, state = [], None
         for t in range(len(s)):
             states.append(state)
             _, state = model.predict(x[:, t : t + 1], state)
-        starts = [t for t in range(len(s) - k) if abs(s[t, TAU2]) > CONTACT_NM][::every]
+        starts = [t for t in range(len(s) - k + 1) if abs(s[t, TAU2]) > CONTACT_NM][::every]
         for t0 in starts:
             d = torch.zeros_like(x[:, t0 : t0 + k])
             d[..., i_in] = eps / float(model.s_std[TAU2])
@@ -102,9 +83,8 @@ def main(models: list[str]) -> None:
         if "s" not in model.input_parts or "m" in model.input_parts:
             raise SystemExit(f"{path}: needs a model with S alone as input (S2M, S2SM)")
         g = np.concatenate([gains(model, q.s) for q in seqs])
-        g = g[np.isfinite(g)]
         q = np.quantile(g, [0.1, 0.5, 0.9])
-        gs = np.concatenate([sustained_gains(model, q_.s) for q_ in seqs])
+        gs = np.concatenate([gains(model, q_.s, SUSTAIN, every=25) for q_ in seqs])
         qs = np.quantile(gs, [0.1, 0.5, 0.9])
         row = {"model": path, "steps_in_contact": int(len(g)), "g_median": round(float(q[1]), 4),
                "g_q10": round(float(q[0]), 4), "g_q90": round(float(q[2]), 4),
