@@ -77,6 +77,9 @@ def test_split_one_validation_episode_per_height_seeded() -> None:
     assert sorted(eps[i].meta["paper_height_mm"] for i in val) == [19.0, 45.0, 70.0]
     assert split_episodes(eps, seed=4) == (train, val)
     assert any(split_episodes(eps, seed=s)[1] != val for s in range(5, 10))
+    # val_per_height=0: every demonstration trains, with or without heights
+    assert split_episodes(eps, seed=4, val_per_height=0) == (list(range(15)), [])
+    assert split_episodes([ramp_episode(i, 40) for i in range(4)], seed=0, val_per_height=0)[1] == []
 
 
 def test_split_without_heights_takes_a_fifth_and_keeps_phases_together() -> None:

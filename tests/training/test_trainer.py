@@ -52,6 +52,17 @@ def test_checkpoint_records_what_table_i_needs(tiny_episodes, tmp_path) -> None:
     assert load_policy(tmp_path / "run").kind == "s2m"
 
 
+def test_without_validation_every_demonstration_trains(tiny_episodes, tmp_path) -> None:
+    cfg = TrainConfig(model="s2sm", autoregression=2, epochs=4, val_per_height=0, **TINY)
+    result = fit(cfg, tiny_episodes, tmp_path / "run")
+    ds = json.loads((result.checkpoint_path / "config.json").read_text())["dataset"]
+    assert ds["val_episodes"] == [] and ds["train_episodes"] == sorted(e.index for e in tiny_episodes)
+    rows = [json.loads(line) for line in result.metrics_path.read_text().splitlines()]
+    assert result.best_val_loss == min(r["val_loss"] for r in rows)  # on the training sequences
+    with pytest.raises(UserError, match="val_per_height"):
+        TrainConfig(val_per_height=-1)
+
+
 def weights(result) -> dict[str, torch.Tensor]:
     return load_file(str(result.checkpoint_path / "model.safetensors"))
 

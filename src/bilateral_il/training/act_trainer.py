@@ -101,7 +101,8 @@ class ACTTrainConfig(ACTModelFields):
     eval_every: int = 1
     #: Seed of the weights, the split, the mini-batches, the noise and the dropout.
     seed: int = 0
-    #: Validation episodes per paper height.
+    #: Validation episodes per paper height (0 = none: every demonstration trains, and the
+    #: "val-best" weights are those of the lowest loss on the training windows).
     val_per_height: int = 1
     #: Fraction of episodes for validation when the heights are not known.
     val_fraction: float = 0.2
@@ -139,9 +140,10 @@ class ACTTrainConfig(ACTModelFields):
             f"the ACT policy period must be one of {ALLOWED_PERIOD_STEPS} ms, got {self.stride!r}",
         )
         for name in ("epochs", "steps_per_epoch", "batch_size", "eval_every", "val_per_height"):
-            v = getattr(self, name)
+            v, least = getattr(self, name), 0 if name == "val_per_height" else 1
             require(
-                isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{name} must be >= 1, got {v!r}"
+                isinstance(v, int) and not isinstance(v, bool) and v >= least,
+                f"{name} must be >= {least}, got {v!r}",
             )
         for name in ("lr", "std_floor"):
             v = getattr(self, name)

@@ -111,7 +111,9 @@ def split_episodes(
     height go to validation (only for heights with more episodes than that, so every height
     stays in training). Otherwise (or if no height has a spare episode)
     ``round(val_fraction · n)`` episodes, at least 1 when ``n >= 2``. With a single
-    episode, validation is empty and training selects on the training loss.
+    episode, or ``val_per_height=0`` (every demonstration trains; for a training whose
+    checkpoint a closed-loop race chooses), validation is empty and training selects on the
+    training loss.
 
     Returns
     -------
@@ -120,6 +122,8 @@ def split_episodes(
     """
     rng = np.random.default_rng(seed)
     indices = [int(ep.index) for ep in episodes]
+    if val_per_height == 0:
+        return sorted(indices), []
     heights = [getattr(ep, "meta", {}).get("paper_height_mm") for ep in episodes]
     val: list[int] = []
     if len(indices) >= 2 and all(h is not None for h in heights):

@@ -159,7 +159,9 @@ class TrainConfig:
     split_seed: int | None = None
     #: 1 ms frames per model step (20 ms policy period).
     stride: int = 20
-    #: Validation episodes per paper height (if every episode's meta has paper_height_mm).
+    #: Validation episodes per paper height (if every episode's meta has paper_height_mm);
+    #: 0 = no validation: every demonstration trains, and the "val-best" weights are those of
+    #: the lowest loss on the training sequences (docs/training.md, "Every demonstration").
     val_per_height: int = 1
     #: Fraction of episodes for validation when the heights are not known.
     val_fraction: float = 0.2
@@ -253,8 +255,9 @@ class TrainConfig:
             isinstance(self.autoregression, int) and self.autoregression >= 1,
             f"autoregression must be an integer >= 1, got {self.autoregression!r}",
         )
-        for name in ("lr", "stride", "eval_every", "std_floor", "val_per_height"):
+        for name in ("lr", "stride", "eval_every", "std_floor"):
             positive(name)
+        positive("val_per_height", allow_zero=True)
         for name in (
             "weight_decay",
             "grad_clip",
