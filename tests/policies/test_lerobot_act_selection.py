@@ -105,6 +105,14 @@ row = _train_job(job)
 assert row["epochs"] == 4 and row["wall_time_s"] > 0 and row["best_val_loss"] > 0, row
 s = json.loads((tmp / "job" / "checkpoint" / "bilateral_il.json").read_text())["selection"]
 assert s["runs_scored"] == 6 and load_policy(tmp / "job").kind == "lerobot_act", s
+# with our ACT's candidates (reproduce's act_candidates): both seeds' checkpoints race, the
+# winner in LeRobot's layout, the other seed's folder gone
+row = _train_job(job | {{"run_dir": str(tmp / "job2"), "candidates": 2}})
+meta = json.loads((tmp / "job2" / "checkpoint" / "bilateral_il.json").read_text())
+labels = [c["candidate"] for c in meta["selection"]["candidates"]]
+assert len(labels) == 6 and sum(lab.startswith("seed_1/") for lab in labels) == 3, labels
+assert meta["training"]["seed"] == (1 if meta["selection"]["chosen"].startswith("seed_1/") else 0), meta
+assert not (tmp / "job2" / "candidates").exists() and load_policy(tmp / "job2").kind == "lerobot_act"
 print("ok uses", len(torchvision.USES))
 """
     r = subprocess.run([str(VENV_PY), "-c", code], capture_output=True, text=True, env=env, timeout=900)

@@ -328,3 +328,6 @@ def test_reproduce_act_rows_race_disjoint_seed_pools(demos, tmp_path) -> None:
         Preset("t", act_candidates=2, train_seeds=1)
     one = reproduce._train_config(Preset("t", **kw), "act", 3, 1)
     assert one.seed == 1  # one candidate: row s trains seed s, as before
+    # LeRobot's ACT row races the same seeds as ours (issue 24, item 3)
+    assert reproduce._train_config(p, "lerobot_act", 3, 1).seed == 2
+    assert reproduce._train_config(Preset("t", **kw), "lerobot_act", 3, 1).seed == 1

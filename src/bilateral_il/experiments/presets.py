@@ -85,7 +85,8 @@ class Preset:
     act_candidates: int = 1
     """Training seeds each ACT row races, as ``train --model act`` does (its ``--candidates``):
     row ``s`` is the call ``train --seed s*K`` (seeds ``s*K … s*K + K - 1``), so the rows' pools
-    are disjoint. Needs ``select_runs`` > 0."""
+    are disjoint. LeRobot's ACT rows (``--lerobot-act``) race the same seeds (issue 24, item 3).
+    Needs ``select_runs`` > 0."""
     seed: int = 0
     """Seed of the demonstrations."""
     sudden_schedules: tuple[str, ...] = ("45,31@6", "70,45@6")

@@ -201,7 +201,8 @@ def _train_config(p: Preset, model: str, n: int, train_seed: int):
     if model == "lerobot_act":  # n is the chunk size
         from bilateral_il.training.lerobot_act import LeRobotACTTrainConfig
 
-        lr = LeRobotACTTrainConfig(chunk_size=n, seed=train_seed)
+        # the same training seeds as our ACT's row (issue 24, item 3: the same seeds and selection)
+        lr = LeRobotACTTrainConfig(chunk_size=n, seed=train_seed * p.act_candidates)
         return lr if p.act_epochs is None else replace(lr, epochs=p.act_epochs)
     if model == "act":  # n is the chunk size
         from bilateral_il.training.act_trainer import ACTTrainConfig
@@ -372,7 +373,8 @@ def _stage_train(
             selection = _selection(p, model)
             if selection is not None:  # part of the recipe: a selected checkpoint is another checkpoint
                 what["selection"] = selection
-            candidates = p.act_candidates if model == "act" and selection is not None else 1
+            chunked = model in ("act", "lerobot_act")  # LeRobot's ACT races our ACT's seeds (issue 24)
+            candidates = p.act_candidates if chunked and selection is not None else 1
             if candidates > 1:  # (one candidate keeps the key it had before candidates)
                 what["candidates"] = candidates
             key = content_key(what)
