@@ -14,7 +14,7 @@ dev-report strict rate is the rule's result. Dev protocol only; never the test h
 Usage::
 
     python studies/issue24_margin.py NAME [model=act] [key=value ...] [seeds=20,21] [runs=4] [select_runs=4]
-    python studies/issue24_margin.py --compare [NAME]   # every rule, single calls and pools of 3 seeds
+    python studies/issue24_margin.py --compare [NAME] [sizes=1,3] [seeds=44-73]  # every rule, K seeds a call
 
 One JSON row per (training seed, candidate) goes to studies/issue24_margin.jsonl, with the
 provenance block; a row keeps each run's strict verdict, failed criteria and fidelity ratios.
@@ -182,8 +182,16 @@ def race_pick(cands: list[dict], fields: dict) -> dict:
     return cands[best]
 
 
-def compare(name: str | None = None, log: Path = LOG) -> str:
+def compare(
+    name: str | None = None,
+    log: Path = LOG,
+    sizes: tuple[int, ...] = (1, 3),
+    only_seeds: set[int] | None = None,
+) -> str:
+    """Every rule for calls of ``sizes`` consecutive training seeds (the rows of ``only_seeds``)."""
     rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    if only_seeds is not None:
+        rows = [r for r in rows if r["seed"] in only_seeds]
     names = sorted({r["name"] for r in rows}) if name is None else [name]
     out = []
     for nm in names:
@@ -193,8 +201,10 @@ def compare(name: str | None = None, log: Path = LOG) -> str:
                 by_seed.setdefault(r["seed"], []).append(r)
         seeds = sorted(by_seed)
         n_dev = len(by_seed[seeds[0]][0]["dev"])
-        calls = {"one seed a call": [[s] for s in seeds],
-                 "three seeds a call": [seeds[i : i + 3] for i in range(0, len(seeds) - 2, 3)]}  # fmt: skip
+        words = {1: "one seed", 3: "three seeds", 5: "five seeds"}
+        calls = {f"{words.get(k, f'{k} seeds')} a call": [seeds[i : i + k]
+                                                          for i in range(0, len(seeds) - k + 1, k)]
+                 for k in sizes}  # fmt: skip
         out.append(f"## {nm}: training seeds {', '.join(map(str, seeds))}; {n_dev} dev runs a candidate")
         for how, groups in calls.items():
             if not groups:
@@ -252,6 +262,11 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--compare"]:
-        print(compare(sys.argv[2] if len(sys.argv) > 2 else None))
+        # --compare [NAME] [sizes=1,3,5] [seeds=44-73]: calls of that many consecutive seeds
+        pos = [a for a in sys.argv[2:] if "=" not in a]
+        kv = dict(a.split("=", 1) for a in sys.argv[2:] if "=" in a)
+        lo_hi = [int(x) for x in kv["seeds"].split("-")] if "seeds" in kv else None
+        print(compare(pos[0] if pos else None, sizes=tuple(int(x) for x in kv.get("sizes", "1,3").split(",")),
+                      only_seeds=set(range(lo_hi[0], lo_hi[-1] + 1)) if lo_hi else None))  # fmt: skip
     else:
         main(sys.argv[1:])
