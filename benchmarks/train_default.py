@@ -27,7 +27,7 @@ from bilateral_il.experiments.provenance import print_provenance_at_exit
 
 MODELS = {"s2sm5": ["--model", "s2sm", "--autoregression", "5"], "act": ["--model", "act"],
           "act_k3": ["--model", "act", "--candidates", "3"],
-          # S2SM N = 10 races three training seeds by default since 2026-12-25
+          # S2SM N = 10 races three training seeds by default since 2026-12-25, five since its ninth rule
           "s2sm10": ["--model", "s2sm", "--autoregression", "10"],
           # five seeds a call (docs/training.md, the ninth rule)
           "s2sm10_k5": ["--model", "s2sm", "--autoregression", "10", "--candidates", "5"]}  # fmt: skip

@@ -67,6 +67,9 @@ RECIPES = {
     # fresh seeds 500, 503, ... (disjoint pools), and the same calls with one seed
     "s2sm10_default": ["--model", "s2sm", "--autoregression", "10"],
     "s2sm10_k1": ["--model", "s2sm", "--autoregression", "10", "--candidates", "1"],
+    # S2SM N = 10 with the defaults since its ninth rule (five training seeds raced a call), fresh
+    # seeds 600, 605, ..., 620 (disjoint pools)
+    "s2sm10_k5": ["--model", "s2sm", "--autoregression", "10"],
     # issue 25: the wipe (its own demonstrations; a later --data wins over the first)
     "wipe_act": ["--model", "act", "--data", str(WIPE_DATA)],
     "wipe_s2sm5": ["--model", "s2sm", "--autoregression", "5", "--data", str(WIPE_DATA)],

@@ -45,7 +45,8 @@ def test_train_selects_by_dev_by_default_only_with_ground_truth(tiny, tmp_path):
 
 def test_act_races_three_training_seeds_by_default(tiny, tmp_path, monkeypatch):
     """``train --model act`` with its defaults races seeds SEED..SEED+2 in two rounds
-    (docs/training.md, "Selection with power"); the LSTMs race one; --candidates 1 is obeyed.
+    (docs/training.md, "Selection with power"); S2SM from N = 10 five, the other LSTMs one;
+    --candidates 1 is obeyed.
     The race itself with several seeds is tested in tests/training/test_candidates.py."""
     import bilateral_il.commands.train as train_cmd
 
@@ -66,9 +67,9 @@ def test_act_races_three_training_seeds_by_default(tiny, tmp_path, monkeypatch):
                                ["--model", "sm2sm", "--autoregression", "10"])):  # fmt: skip
         with pytest.raises(Stop):
             main([*base, "--out", str(tmp_path / f"r{i}"), *extra])
-    assert asked == [("act", train_cmd.ACT_CANDIDATES, 2), ("s2sm", 1, 2), ("act", 1, 2), ("s2sm", 3, 2),
+    assert asked == [("act", train_cmd.ACT_CANDIDATES, 2), ("s2sm", 1, 2), ("act", 1, 2), ("s2sm", 5, 2),
                      ("sm2sm", 1, 2)]  # fmt: skip
-    assert train_cmd.ACT_CANDIDATES == 3 and train_cmd.S2SM_CANDIDATES == {1: 1, 10: 3}  # S2SM: from N = 10
+    assert train_cmd.ACT_CANDIDATES == 3 and train_cmd.S2SM_CANDIDATES == {1: 1, 10: 5}  # S2SM: from N = 10
 
 
 def test_run_writes_record_summary_and_plots(tiny, tmp_path):

@@ -333,10 +333,11 @@ def _selection_summary(out: Path) -> tuple[str, str] | None:
 #: on the dev protocol three seeds a call lifted the worst call from 9 to 19 of 24 strict).
 ACT_CANDIDATES = 3
 #: Training seeds ``train --model s2sm`` races by default, by N (the first N at or below the
-#: model's): three from N = 10 (dev, with the τ2 noise: 91/120 strict against 70/120 for one seed
-#: a call, the worst call 11 against 4 of 24; docs/training.md, "The force channel's copy"); for
-#: N = 5 three seeds gained 9 of 120 only, short of the rule's 15, so one.
-S2SM_CANDIDATES: dict[int, int] = {1: 1, 10: 3}
+#: model's): five from N = 10 (dev, fresh seeds 44–73: 122/144 strict for five seeds a call against
+#: 187/240 for three, which had beaten one seed a call 91/120 to 70/120; docs/training.md, "The
+#: force channel's copy" and the ninth rule); for N = 5 three seeds gained 9 of 120 only, short of
+#: the rule's 15, so one.
+S2SM_CANDIDATES: dict[int, int] = {1: 1, 10: 5}
 
 
 def default_candidates(model: str, autoregression: int) -> int:
@@ -391,7 +392,7 @@ def run(args: argparse.Namespace) -> int:
         or ("select_rounds" in given and args.select_rounds > 1) or args.select_command != "both"
     ):  # fmt: skip
         raise UserError("--candidates, --select-rounds and --select-command need --select-by dev")
-    if args.candidates is None:  # ACT and S2SM N >= 10 race three training seeds (dev: the worst call)
+    if args.candidates is None:  # ACT races three training seeds, S2SM N >= 10 five (dev: the worst call)
         race_seeds = args.select_by == "dev" and not args.dagger_rounds
         args.candidates = default_candidates(config.model, config.autoregression) if race_seeds else 1
     if args.select_by == "dev" or args.dagger_rounds:
