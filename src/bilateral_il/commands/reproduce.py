@@ -42,8 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "(2, 5 ms), a softer and a stiffer paper, and add the robustness table")  # fmt: skip
     add_executor_arguments(p)
     p.add_argument("--lerobot-act", action="store_true",
-                   help="add LeRobot 0.4.4's own ACT as a row, raced over the same training seeds as our "
-                   "ACT's row (needs lerobot: run in .venv-lerobot-act, make lerobot-act; docs/training.md)")  # fmt: skip
+                   help="add LeRobot 0.4.4's own ACT as a row, raced over the same training seeds as "
+                   "our ACT's row (needs lerobot: run in .venv-lerobot-act, make lerobot-act; "
+                   "docs/training.md)")  # fmt: skip
     video = p.add_mutually_exclusive_group()
     video.add_argument("--video", action="store_true",
                        help="require the report's clips: stop at the start (exit 2) if PyAV or OpenGL "
