@@ -61,6 +61,7 @@ def test_execution_defaults():
     s = RunSettings()
     text = (DOCS / "execution.md").read_text()
     assert f'`command_hold="{s.command_hold}"`, `lpf_rate="{s.lpf_rate}"`' in text
+    assert f"`lpf_lead={s.lpf_lead}`" in text
     fb = _table_row("execution.md", "`fb`")
     assert fb.startswith("eqs. 12–15")
     assert f"K = {s.lpf_k:g}" in (DOCS / "execution.md").read_text().split("| `fb` |")[1].splitlines()[0]

@@ -104,9 +104,10 @@ class _Offset:
         return np.tile(self.c, (self.b, 1)), np.tile(self.m0, (self.b, 1))
 
 
+@pytest.mark.parametrize("lead", [False, True])
 @pytest.mark.parametrize("hold", ["linear", "zoh"])
 @pytest.mark.parametrize("lpf_rate", ["control", "policy"])
-def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate, hold):
+def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate, hold, lead):
     from bilateral_il.execution.runner import start_theta
     from bilateral_il.operator.virtual_operator import OperatorConfig
 
@@ -114,7 +115,10 @@ def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate, hold):
     m0 = np.concatenate([theta0 + [0.01, 0.0, 0.0], np.zeros(3), [0.0, -0.02, 0.0]])
     c = np.concatenate([theta0 + [0.005, 0.0, 0.0], np.zeros(3), [0.0, 0.03, 0.0]])
     k_lpf = 0.5
-    settings = RunSettings(duration_s=0.2, command="fb", lpf_k=k_lpf, lpf_rate=lpf_rate, command_hold=hold)
+    settings = RunSettings(duration_s=0.2, command="fb", lpf_k=k_lpf, lpf_rate=lpf_rate, command_hold=hold,
+                           lpf_lead=lead)  # fmt: skip
+    # the hold's lead: the 1 ms LPF's delay on a ramp, K / (1 - K) frames (linear hold only)
+    lead_frames = k_lpf / (1 - k_lpf) if lead and lpf_rate == "control" and hold == "linear" else 0.0
     (res,) = run_autonomous(_Offset(c, m0), [HeightSchedule.constant(45)], [5], settings)
     rec = res.record
     s_meas = rec["observation.state"]
@@ -131,12 +135,39 @@ def test_command_feedback_in_the_loop_follows_eqs_12_to_15(lpf_rate, hold):
                 x = y_policy
             prev, target = target, x  # the commands for frames k - 1 and k + 19
         # linear: frame k + j gets the command for its own instant; zoh: the target from k on
-        x_now = prev + (k % 20 + 1) / 20 * (target - prev) if hold == "linear" else target
+        w = min((20 + lead_frames) / 20, (k % 20 + 1 + lead_frames) / 20)
+        x_now = prev + w * (target - prev) if hold == "linear" else target
         if lpf_rate == "control":
             y = x_now if y is None else k_lpf * y + (1 - k_lpf) * x_now  # eq. 15 every 1 ms
         else:
             y = x_now
         np.testing.assert_allclose(rec["command.state"][k], y, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("k_lpf", [0.5, 0.8])
+def test_with_the_lead_the_filtered_command_reaches_each_frames_own_instant_on_a_ramp(k_lpf):
+    """On a steady ramp (predictions on a line), eq. 15 at 1 ms delays the linear hold by
+    K / (1 - K) frames; with ``lpf_lead`` the filtered command is the ramp at its own instant."""
+    from bilateral_il.execution.kernel import PolicyKernel
+
+    period, slope = 20, np.linspace(0.001, 0.009, 9)  # per frame
+    errors = {}
+    for lead in (False, True):
+        s = RunSettings(command="fb", lpf_k=k_lpf, lpf_lead=lead)
+        kern = PolicyKernel(type("P", (), {"kind": "s2sm"})(), s, np.zeros((1, 3)))
+        first, worst = True, 0.0
+        for step in range(40):  # the prediction of step n is for frame 20 n + 19
+            kern.update(None, (slope * (period * step + period - 1))[None], np.zeros((1, 9)))
+            for phase in range(period):
+                frame = period * step + phase
+                cmd = kern.frame_command(phase, first)
+                first = False
+                if step >= 10:  # the filter's start has died out
+                    worst = max(worst, float(np.max(np.abs(cmd[0] - slope * frame))))
+        errors[lead] = worst
+    delay = k_lpf / (1 - k_lpf)
+    assert errors[False] == pytest.approx(delay * slope.max(), rel=1e-6)  # lags K/(1-K) frames
+    assert errors[True] < 1e-9  # on time
 
 
 class _CopyInputOverReplay:

@@ -72,11 +72,11 @@ def _compare(make_policy, heights_mm, seeds, settings):
     return batch
 
 
-@pytest.mark.parametrize("command", ["conv", "fb"])
-def test_compiled_run_equals_python_run_per_env_with_contact(command):
+@pytest.mark.parametrize(("command", "lead"), [("conv", False), ("fb", False), ("fb", True)])
+def test_compiled_run_equals_python_run_per_env_with_contact(command, lead):
     heights = [0.019, 0.045, 0.070]
     batch = _compare(lambda sl: Press(heights[sl]), ["19", "45,40@0.6", "70"], [4, 8, 15],
-                     RunSettings(duration_s=1.0, command=command))  # fmt: skip
+                     RunSettings(duration_s=1.0, command=command, lpf_lead=lead))  # fmt: skip
     for r in batch:
         assert r.stop_reason == "" and r.record["truth.contact_force_n"].max() > 0.3
 

@@ -269,6 +269,17 @@ mismatch_scale = Number(float, low=0.0, high=MAX_MISMATCH)
 link_delay_ms = Number(int, low=0, high=MAX_DELAY_MS)
 
 
+def add_lpf_lead_argument(p: argparse.ArgumentParser) -> None:
+    """``--lpf-lead`` / ``--no-lpf-lead``: RunSettings.lpf_lead (docs/execution.md, "The LPF's delay")."""
+    from bilateral_il.execution.runner import RunSettings
+
+    on = RunSettings.lpf_lead
+    p.add_argument("--lpf-lead", action=argparse.BooleanOptionalAction, default=on,
+                   help="fb with the 1 ms LPF: the linear hold leads by the filter's delay, "
+                   f"K/(1-K) ms, so the filtered command is on time (default {'on' if on else 'off'})",
+                   )  # fmt: skip
+
+
 def add_policy_latency_argument(p: argparse.ArgumentParser, realtime: bool = False) -> None:
     """``--policy-latency-ms MS``: RunSettings.policy_latency_ms (DESIGN.md §8); with
     ``realtime`` its default is None (the command picks: 0 in the batch simulator, the

@@ -18,6 +18,7 @@ import numpy as np
 from bilateral_il import progress
 from bilateral_il.commands._common import (
     Number,
+    add_lpf_lead_argument,
     add_policy_latency_argument,
     add_progress_argument,
     add_task_argument,
@@ -52,6 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration-s", type=duration_s, default=13.0)
     p.add_argument("--lpf-rate", choices=["control", "policy"], default=RunSettings.lpf_rate)
     p.add_argument("--command-hold", choices=["zoh", "linear"], default=RunSettings.command_hold)
+    add_lpf_lead_argument(p)
     add_policy_latency_argument(p)
     p.add_argument("--data", metavar="DIR", default=None,
                    help="the training dataset, for the diagnostics (step slopes on the validation "
@@ -147,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     t0, started = time.perf_counter(), time.time()
     for c in commands:
         settings = RunSettings.for_task(task, duration_s=args.duration_s, command=c, lpf_rate=args.lpf_rate,
-                                     command_hold=args.command_hold,
+                                     command_hold=args.command_hold, lpf_lead=args.lpf_lead,
                                      policy_latency_ms=args.policy_latency_ms)  # fmt: skip
         steps = int(round(args.duration_s * 1000))
         desc = f"{policy.kind} {c} ({len(envs)} runs)"
@@ -162,7 +164,8 @@ def run(args: argparse.Namespace) -> int:
     with atomic_dir(out, marker="evaluate") as tmp:  # the old results stay until the new are whole
         write_json_atomic(tmp / "results.json", {
             "model": str(args.model), "task": task.name, "protocol": proto.name, "lpf_rate": args.lpf_rate,
-            "command_hold": args.command_hold, "policy_latency_ms": args.policy_latency_ms,
+            "command_hold": args.command_hold, "lpf_lead": args.lpf_lead,
+            "policy_latency_ms": args.policy_latency_ms,
             "diagnostics": diag, "rows": rows,
             "provenance": provenance(started=started)})  # fmt: skip
     lpf = "1 ms" if args.lpf_rate == "control" else "20 ms"

@@ -16,6 +16,7 @@ from bilateral_il import progress
 from bilateral_il.commands._common import (
     MAX_TRIALS,
     add_episode_output_arguments,
+    add_lpf_lead_argument,
     add_policy_latency_argument,
     add_task_argument,
     check_output_dir,
@@ -73,6 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"how the 20 ms command reaches the 1 ms controller (default {RunSettings.command_hold}; "
         "docs/execution.md)",
     )
+    add_lpf_lead_argument(p)
     add_policy_latency_argument(p, realtime=True)
     add_episode_output_arguments(p, master=False)
     p.set_defaults(func=run)
@@ -96,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         lpf_k=args.lpf_k,
         lpf_rate=args.lpf_rate,
         command_hold=args.command_hold,
+        lpf_lead=args.lpf_lead,
         sim=sim,
         link=link,
         policy_latency_ms=_latency(args),

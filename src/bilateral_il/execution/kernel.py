@@ -52,6 +52,15 @@ def call_policy(policy, s_res: np.ndarray, m_prev: np.ndarray | None):
         return s_hat, np.full((b, 9), np.nan), f"{type(exc).__name__}: {exc}"
 
 
+def lpf_mode(settings) -> int:
+    """How the fb command's LPF runs, as the compiled loops take it: 0 not at 1 ms (conv, or
+    ``lpf_rate="policy"``), 1 every 1 ms, 2 every 1 ms with the linear hold leading by the
+    filter's delay (``RunSettings.lpf_lead``)."""
+    if settings.command != "fb" or settings.lpf_rate != "control":
+        return 0
+    return 2 if settings.lpf_lead and settings.command_hold == "linear" else 1
+
+
 class PolicyKernel:
     """The policy side of autonomous execution for ``batch_size`` envs.
 
@@ -68,8 +77,10 @@ class PolicyKernel:
         settings.check_period(self.period)
         self.latency = settings.policy_latency_ms
         self.linear = settings.command_hold == "linear"
-        self.lpf_per_ms = settings.command == "fb" and settings.lpf_rate == "control"
+        self.lpf_per_ms = lpf_mode(settings)
         self.lpf_k = settings.lpf_k
+        # the hold's lead by the 1 ms LPF's delay on a ramp, K / (1 - K) frames (mode 2)
+        self.lead = self.lpf_k / (1.0 - self.lpf_k) if self.lpf_per_ms == 2 and self.linear else 0.0
         b = len(theta0)
         # with the 1 ms LPF the generator gives the unfiltered x of eqs. 12-14 (K = 0 there)
         k = 0.0 if self.lpf_per_ms else settings.lpf_k
@@ -108,6 +119,9 @@ class PolicyKernel:
         if phase < self.latency:  # not there yet: the previous segment's last command
             return self.x_prev
         if self.linear:  # first-order hold, this frame's own instant; held at the end when late
+            if self.lead:  # ... plus the LPF's delay, extrapolated past the segment's end by as much
+                w = min((self.period + self.lead) / self.period, (phase + 1 + self.lead) / self.period)
+                return self.x_prev + w * (self.x_next - self.x_prev)
             return self.x_prev + min(1.0, (phase + 1) / self.period) * (self.x_next - self.x_prev)
         return self.x_next
 
@@ -137,6 +151,7 @@ def run_meta(settings, schedule, seed: int, kind: str, period_steps: int, stop_r
         "command": s.command,
         "lpf_k": s.lpf_k,
         "lpf_rate": s.lpf_rate,
+        "lpf_lead": s.lpf_lead,
         "command_hold": s.command_hold,
         "policy_latency_ms": s.policy_latency_ms,
         "policy_period_steps": int(period_steps),

@@ -67,6 +67,12 @@ class RunSettings:
     """Where the fb command's LPF (eq. 15) steps: "control" (every 1 ms, on the command
     held between policy steps, smoothing its 20 ms staircase: the paper's "to avoid
     chattering"), or "policy" (once per 20 ms policy step). See docs/execution.md."""
+    lpf_lead: bool = False
+    """With the 1 ms LPF (fb, ``lpf_rate="control"``) and the linear hold: whether the hold
+    leads by the filter's delay on a ramp, ``lpf_k / (1 − lpf_k)`` control periods (1 ms for
+    K = 0.5), so that the *filtered* command reaches each frame's own instant, as the
+    unfiltered hold's does (docs/execution.md, "The LPF's delay"). No effect on conv, on the
+    20 ms LPF or on the zero-order hold."""
     command_hold: str = "linear"
     """How the 20 ms command reaches the 1 ms controller between policy steps: "linear"
     (default; first-order hold: the command of frame t + j moves linearly from the previous
@@ -98,6 +104,9 @@ class RunSettings:
             raise UserError(f"lpf_k must be in [0, 1), got {self.lpf_k}")
         if self.lpf_rate not in ("control", "policy"):
             raise UserError(f"lpf_rate must be 'control' or 'policy', got {self.lpf_rate!r}")
+        if not isinstance(self.lpf_lead, (bool, np.bool_)):
+            raise UserError(f"lpf_lead must be true or false, got {self.lpf_lead!r}")
+        self.lpf_lead = bool(self.lpf_lead)
         if self.command_hold not in ("zoh", "linear"):
             raise UserError(f"command_hold must be 'zoh' or 'linear', got {self.command_hold!r}")
         lat = self.policy_latency_ms

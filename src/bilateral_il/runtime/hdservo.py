@@ -191,11 +191,11 @@ class HdRun:
         return s
 
     def _fill_follow(self, s: HdServo) -> None:
-        from bilateral_il.execution.kernel import PolicyKernel
+        from bilateral_il.execution.kernel import PolicyKernel, lpf_mode
 
         settings, policy, period = self.follow
         s.linear = int(settings.command_hold == "linear")
-        s.lpf_per_ms = int(settings.command == "fb" and settings.lpf_rate == "control")
+        s.lpf_per_ms = lpf_mode(settings)
         s.lpf_k = float(settings.lpf_k)
         sh = self.sh = RtShared()
         sh.req_k = sh.ans_k = -1

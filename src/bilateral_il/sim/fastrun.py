@@ -23,8 +23,8 @@ from bilateral_il.sim.world import TouchWorld
 
 _D = ctypes.POINTER(ctypes.c_double)
 _I64 = ctypes.POINTER(ctypes.c_int64)
-_KNOWN_RUN = {"duration_s", "command", "lpf_k", "lpf_rate", "command_hold", "controller", "sim", "task",
-              "watchdog", "start", "policy_latency_ms"}  # fmt: skip
+_KNOWN_RUN = {"duration_s", "command", "lpf_k", "lpf_rate", "lpf_lead", "command_hold", "controller", "sim",
+              "task", "watchdog", "start", "policy_latency_ms"}  # fmt: skip
 _KNOWN_WATCHDOG = {"joint_min_rad", "joint_max_rad", "torque_limit_nm", "saturation_fraction",
                    "saturation_duration_s", "control_period_s", "damping_nms"}  # fmt: skip
 

@@ -189,6 +189,12 @@ static inline void hold_command(int linear, int lpf_per_ms, double lpf_k, const 
   double x_now[9];
   if (phase < delta) {
     for (int i = 0; i < 9; i++) x_now[i] = xp[i];
+  } else if (linear && lpf_per_ms == 2) {
+    /* the hold leads by the 1 ms LPF's delay on a ramp, K / (1 - K) frames (kernel.x_at) */
+    const double lead = lpf_k / (1.0 - lpf_k);
+    const double w_end = ((double)period + lead) / period, w_now = ((double)(phase + 1) + lead) / period;
+    const double w = w_now < w_end ? w_now : w_end;
+    for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
   } else if (linear) {
     const double w = (double)(phase + 1) / period; /* (phase + 1) / policy period */
     for (int i = 0; i < 9; i++) x_now[i] = xp[i] + w * (xn[i] - xp[i]);
