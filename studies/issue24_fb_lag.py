@@ -20,7 +20,7 @@ ends heights 66 and 22 mm (neither a test nor a training height).
 
 Usage::
 
-    python studies/issue24_fb_lag.py RUN_DIR [label=NAME] [runs=2] [data=runs/data]
+    python studies/issue24_fb_lag.py RUN_DIR [label=NAME] [runs=2] [data=DIR (default runs/data)]
     python studies/issue24_fb_lag.py --summary
 """
 
@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import ROWS, RUN_S  # noqa: E402
+from harness import DATA, ROWS, RUN_S  # noqa: E402
 
 from bilateral_il.datasets import load_dataset  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
@@ -100,7 +100,7 @@ def main(argv: list[str]) -> None:
     cands = _candidates(run_dir)
     refs = cands[0][2].references
     # the open-loop fit on every demonstration of the dataset (training and validation alike)
-    episodes = load_dataset(Path(kv.get("data", "runs/data"))).episodes
+    episodes = load_dataset(Path(kv.get("data", str(DATA)))).episodes
     schedules = [HeightSchedule.constant(h) for h in HEIGHTS_MM for _ in range(runs)]
     seeds = [DEV_SEED0 + i for _ in HEIGHTS_MM for i in range(runs)]
     LOG.parent.mkdir(parents=True, exist_ok=True)

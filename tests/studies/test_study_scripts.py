@@ -186,6 +186,25 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     assert all(c["same_weights_as_margin_study"] is True for c in ends)  # a training is deterministic
     out = run_study("studies/issue24_ends.py", "--compare", "smoke")
     assert "| train today: 62/38/25 mm" in out and "| oracle (best on all five) |" in out
+    # the same candidates with fb's hold leading by the LPF's delay: conv is unchanged, run for run
+    run_study("studies/issue24_lead_margin.py", "smokelead", "epochs=2", "seeds=0", "runs=1",
+              "select_runs=2", "snapshots=2")  # fmt: skip
+    lead = _rows(study_root / "issue24_margin.jsonl")[3:]
+    assert [c["name"] for c in lead] == ["smokelead"] * 3
+    lead_script = "studies/issue24_lead_margin.py"
+    assert "conv runs equal in 6 of 6" in run_study(lead_script, "--check", "smokelead", "smoke")
+    assert "| with the lead (smokelead) |" in run_study(lead_script, "--compare", "smokelead", "smoke")
+    # fb with its correction on some channels only, and fb's correction fitted (the harness's model)
+    ckpt = str(study_root / "study" / "smoke_s0")
+    run_study("studies/issue24_fb_channels.py", ckpt, "runs=1", "heights=38", "engine=python",
+              "variants=conv,fb,fb_lead,fb_tau,fb_lpf")  # fmt: skip
+    (ch,) = _rows(study_root / "issue24_fb_channels.jsonl")
+    assert [r["variant"] for r in ch["runs"]] == ["conv", "fb", "fb_lead", "fb_tau", "fb_lpf"]
+    assert "fb_lead" in run_study("studies/issue24_fb_channels.py", "--summary")
+    run_study("studies/issue24_fb_lag.py", ckpt, "runs=1")
+    (lag,) = _rows(study_root / "issue24_fb_lag.jsonl")
+    assert len(lag["runs"]) == 10 and {r["command"] for r in lag["runs"]} == {"conv", "fb"}  # 5 heights
+    assert all(r["rms"] is None or r["rms"] >= 0 for r in lag["runs"]) and "lag_s" in lag["open_loop"]
     assert _digest() == before  # the stored rows are untouched
 
 
