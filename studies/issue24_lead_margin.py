@@ -18,6 +18,7 @@ Usage::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -28,17 +29,24 @@ import issue24_margin  # noqa: E402
 from bilateral_il.evaluation.stats import wilson_interval  # noqa: E402
 from bilateral_il.execution import runner  # noqa: E402
 
-_FOR_TASK = runner.RunSettings.for_task.__func__
+_FOR_TASK_ATTR = runner.RunSettings.__dict__["for_task"]  # the classmethod itself, restored as it was
+_FOR_TASK = _FOR_TASK_ATTR.__func__
 
 
-def with_lead() -> None:
-    """Every ``RunSettings.for_task`` from now on has ``lpf_lead=True`` (fb's runs only differ)."""
+@contextlib.contextmanager
+def with_lead():
+    """Inside, every ``RunSettings.for_task`` has ``lpf_lead=True`` (fb's runs only differ);
+    restored on the way out (the smoke test runs the script in its own process)."""
 
     def for_task(cls, task, **fields):
         fields.setdefault("lpf_lead", True)
         return _FOR_TASK(cls, task, **fields)
 
     runner.RunSettings.for_task = classmethod(for_task)
+    try:
+        yield
+    finally:
+        runner.RunSettings.for_task = _FOR_TASK_ATTR
 
 
 def _rows(name: str) -> dict[tuple[int, str], dict]:
@@ -106,5 +114,5 @@ if __name__ == "__main__":
         only = None if rng is None else set(range(int(rng.split("-")[0]), int(rng.split("-")[1]) + 1))
         print(compare(a[1], a[2], sz, only))
     else:
-        with_lead()
-        issue24_margin.main(a)
+        with with_lead():
+            issue24_margin.main(a)

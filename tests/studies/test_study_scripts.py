@@ -189,6 +189,10 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     # the same candidates with fb's hold leading by the LPF's delay: conv is unchanged, run for run
     run_study("studies/issue24_lead_margin.py", "smokelead", "epochs=2", "seeds=0", "runs=1",
               "select_runs=2", "snapshots=2")  # fmt: skip
+    from bilateral_il.execution.runner import RunSettings
+    from bilateral_il.tasks import get_task
+
+    assert RunSettings.for_task(get_task("arcs"), command="fb").lpf_lead is False  # the study restored it
     lead = _rows(study_root / "issue24_margin.jsonl")[3:]
     assert [c["name"] for c in lead] == ["smokelead"] * 3
     lead_script = "studies/issue24_lead_margin.py"
