@@ -1,12 +1,14 @@
 """Issue 24 study: which channel of the command feedback slows the swing? (diagnosis, dev only)
 
 Over the S2SM N = 10 margin and ends rows (168 candidates), fb draws fewer strict runs than
-conv at every dev height, mostly by a slow swing: the median θ1 period ratio is 0.03–0.05
-higher with fb at every height. In closed loop the θ correction of fb, ``θ̂_s[t] − θ_s[t]``,
-is about 0.4 % of θ1's spread (``studies/issue24_fb_lag.py``): the slave reaches what the
-model predicted, so eq. 12 hardly moves the command. The torque correction of eq. 14 is
-20–30 % of τ's spread. Under 4ch control τ̂_m ≈ −τ̂_s, so eq. 14 gives the slave's force
-controller ``−Kf/2·(τ_cmd + τ_res) ≈ Kf·(τ̂_s − τ_res)``, twice conv's ``Kf/2·(τ̂_s − τ_res)``:
+conv at every dev height, mostly by a slow swing: the median θ1 period ratio is 0.03–0.04
+higher with fb at every height (``--stored s2sm10_def`` prints it from those rows). In closed
+loop the θ correction of fb, ``θ̂_s[t] − θ_s[t]``, has an RMS of 0.9–1.6 mrad
+(``studies/issue24_fb_lag.py``), about 0.4 % of θ1's spread: the slave reaches what the model
+predicted, so eq. 12 hardly moves the command. The torque correction of eq. 14 is 14–33 % of
+τ's spread. (The two spreads come from a check on one checkpoint that was not stored.) Under
+4ch control τ̂_m ≈ −τ̂_s, so eq. 14 gives the slave's force controller
+``−Kf/2·(τ_cmd + τ_res) ≈ Kf·(τ̂_s − τ_res)``, twice conv's ``Kf/2·(τ̂_s − τ_res)``:
 fb doubles the force loop's gain on what the model predicts of the slave's own reaction.
 
 This study runs the same checkpoints with the feedback on some channels only (the others as
@@ -17,15 +19,16 @@ conv), every other setting the runner's default:
 - ``fb_tau``: eq. 14 only, all three joints;
 - ``fb_tau1``: eq. 14 on joint 1 only (the swing's joint); ``fb_tau23``: on joints 2 and 3;
 - ``fb_lpf``: no correction at all, only the LPF of eq. 15 (conv's command, filtered);
-- ``fb_lead``: fb with the linear hold leading by the LPF's group delay, ``K/(1 − K)`` control
-  periods (1 ms for K = 0.5): the filtered command then reaches each frame's own instant on a
-  ramp, as the unfiltered hold does (the tenth rule, docs/training.md).
+- ``fb_lead``: fb with ``RunSettings.lpf_lead``, the linear hold leading by the LPF's delay,
+  ``K/(1 − K)`` control periods (1 ms for K = 0.5): the filtered command then reaches each
+  frame's own instant on a ramp, as the unfiltered hold does (the tenth rule, docs/training.md).
+  The tenth rule's rows ran it as a patch of the Python loop's hold with the same formula; that
+  patch and ``lpf_lead`` give the same runs bit for bit.
 
-``engine=python`` runs the Python batch loop (``fb_lead`` patches :meth:`PolicyKernel.x_at`,
-which the compiled loop does not call, so ``fb_lead`` needs it); every variant of a row runs
-on the same engine.
+``engine=python`` runs the Python batch loop (the tenth rule's rows did); every variant of a
+row runs on the same engine.
 
-The variants patch :meth:`FeedbackCommand.update` (the generator named ``fb``), so the
+The other fb variants patch :meth:`FeedbackCommand.update` (the generator named ``fb``), so the
 runner's 1 ms LPF of eq. 15 applies to each alike. Dev-report seeds 5000 …, the dev heights
 62/38/25 mm and the ends heights 66/22 mm (neither a test nor a training height).
 
@@ -34,6 +37,7 @@ Usage::
     python studies/issue24_fb_channels.py RUN_DIR [RUN_DIR ...] [runs=2] [variants=conv,fb,...]
         [engine=auto|python] [heights=62,38,25] [seed0=5000] [tag=NAME]
     python studies/issue24_fb_channels.py --summary [tag=NAME]
+    python studies/issue24_fb_channels.py --stored NAME   # conv against fb over the margin/ends rows
 """
 
 from __future__ import annotations
@@ -50,7 +54,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from harness import ROWS, RUN_S  # noqa: E402
 
 from bilateral_il.execution import command as command_mod  # noqa: E402
-from bilateral_il.execution import kernel as kernel_mod  # noqa: E402
 from bilateral_il.experiments.provenance import provenance  # noqa: E402
 from bilateral_il.signals import OMEGA, THETA  # noqa: E402
 
@@ -69,18 +72,6 @@ VARIANTS = {
     "fb_lead": "lead",
 }
 _ORIGINAL_UPDATE = command_mod.FeedbackCommand.update
-_ORIGINAL_X_AT = kernel_mod.PolicyKernel.x_at
-
-
-def x_at_lead(self, phase: int) -> np.ndarray:
-    """:meth:`PolicyKernel.x_at` with the linear hold ``K/(1 − K)`` frames ahead under the 1 ms LPF."""
-    if phase < self.latency:
-        return self.x_prev
-    if self.linear:
-        lead = self.lpf_k / (1.0 - self.lpf_k) if self.lpf_per_ms else 0.0
-        w = min((self.period + lead) / self.period, (phase + 1 + lead) / self.period)
-        return self.x_prev + w * (self.x_next - self.x_prev)
-    return self.x_next
 
 
 def patched_update(plus: np.ndarray, minus: np.ndarray):
@@ -116,18 +107,14 @@ def run_variant(
     spec = VARIANTS[variant]
     heights = [h for h in heights_mm for _ in range(runs)]
     seeds = [seed0 + i for _ in heights_mm for i in range(runs)]
-    if spec == "lead" and engine != "python":
-        raise SystemExit("fb_lead needs engine=python (it patches the Python loop's hold)")
     try:
-        if spec == "lead":
-            kernel_mod.PolicyKernel.x_at = x_at_lead
-        elif spec is not None:
+        if spec not in (None, "lead"):
             command_mod.FeedbackCommand.update = patched_update(*spec)
-        st = RunSettings.for_task(task, duration_s=RUN_S, command="conv" if spec is None else "fb")
+        st = RunSettings.for_task(task, duration_s=RUN_S, command="conv" if spec is None else "fb",
+                                  lpf_lead=spec == "lead")  # fmt: skip
         res = run_autonomous(policy, [HeightSchedule.constant(h) for h in heights], seeds, st, engine=engine)
     finally:
         command_mod.FeedbackCommand.update = _ORIGINAL_UPDATE
-        kernel_mod.PolicyKernel.x_at = _ORIGINAL_X_AT
     out = []
     for r, h, sd in zip(res, heights, seeds, strict=True):
         j = task.judge(r, refs)
@@ -197,8 +184,48 @@ def summary(argv: list[str]) -> None:
               + " / ".join(f"{p:.3f}" for p in per) + f"   {amp:.3f}")  # fmt: skip
 
 
+def stored(name: str) -> str:
+    """conv against fb over the stored margin and ends rows of ``name`` (every candidate, every run):
+    strict, median θ1 period and amplitude ratios, and how often "period" failed, per height."""
+    out = ["| height | conv strict | fb strict | median θ1 period, conv / fb | median amplitude, conv / fb "
+           "| fb runs failing on the period |", "|---|---|---|---|---|---|"]  # fmt: skip
+    runs = []
+    for log in (ROWS / "issue24_margin.jsonl", ROWS / "issue24_ends.jsonl"):
+        for line in log.read_text().splitlines():
+            r = json.loads(line)
+            if r["name"] == name and r["seed"] in _ends_seeds(name):
+                for part in ("select", "dev"):
+                    rows = json.loads(r[part]) if isinstance(r[part], str) else r[part]
+                    runs += rows
+    for h in sorted({r["height"] for r in runs}, reverse=True):
+        by = {c: [r for r in runs if r["height"] == h and r["command"] == c] for c in ("conv", "fb")}
+        per = {c: _median([r["fidelity"].get("theta1_period_ratio") for r in rr]) for c, rr in by.items()}
+        amp = {c: _median([r["fidelity"].get("theta1_amplitude_ratio") for r in rr]) for c, rr in by.items()}
+        k = {c: sum(r["success"] for r in rr) for c, rr in by.items()}
+        slow = sum("period" in r["failed"] for r in by["fb"])
+        n_c, n_f = len(by["conv"]), len(by["fb"])
+        cells = [
+            f"{h:.0f} mm",
+            f"{k['conv']}/{n_c}",
+            f"{k['fb']}/{n_f}",
+            f"{per['conv']:.2f} / {per['fb']:.2f}",
+            f"{amp['conv']:.2f} / {amp['fb']:.2f}",
+            str(slow),
+        ]
+        out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def _ends_seeds(name: str) -> set[int]:
+    """The training seeds with rows at the ends heights too (the candidates of both studies)."""
+    return {json.loads(line)["seed"] for line in (ROWS / "issue24_ends.jsonl").read_text().splitlines()
+            if json.loads(line)["name"] == name}  # fmt: skip
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--summary"]:
         summary(sys.argv[2:])
+    elif sys.argv[1:2] == ["--stored"]:
+        print(stored(sys.argv[2]))
     else:
         main(sys.argv[1:])

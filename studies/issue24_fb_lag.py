@@ -11,12 +11,13 @@ the measured θ1 velocity and on θ1 about its mean,
 
 ``a`` (seconds) is a lag when negative (fb then commands where the slave was |a| s ago, which
 slows the loop) and ``b`` a gain (fb shrinks the swing when negative). The same fit of the
-open-loop, teacher-forced Ŝ on the validation demonstrations says whether the lag is the
-model's own (it predicts the slave's next state behind the true one) or the loop's.
+open-loop, teacher-forced Ŝ on the dataset's demonstrations (training and validation alike)
+says whether the lag is the model's own (it predicts the slave's next state behind the true
+one) or the loop's.
 
-Every candidate of one ``train`` call's race (its ``seed_*``/snapshot folders and the kept
-checkpoint), dev-report seeds 5000 … 5000 + runs − 1, conv and fb, at the dev heights and the
-ends heights 66 and 22 mm (neither a test nor a training height).
+Every candidate under RUN_DIR (its checkpoint and any snapshots ``train`` left there; after
+a race only the kept checkpoint), dev-report seeds 5000 … 5000 + runs − 1, conv and fb, at
+the dev heights and the ends heights 66 and 22 mm (neither a test nor a training height).
 
 Usage::
 
@@ -69,7 +70,7 @@ def fit_correction(s_hat: np.ndarray, s: np.ndarray, stride: int = STEPS_PER_POL
 
 def open_loop_fit(policy, episodes) -> dict:
     """The same fit of the teacher-forced Ŝ (its 20 ms prediction for each frame) on the
-    validation demonstrations: the model's own lag, before any loop."""
+    dataset's demonstrations: the model's own lag, before any loop."""
     model = getattr(policy, "model", policy)
     model.eval()
     fits = []

@@ -76,31 +76,34 @@ def check(name: str, old: str) -> str:
 
 def compare(name: str, old: str, size: int, seeds: set[int] | None) -> str:
     """``train``'s race (2 rounds of 12 runs, strict count) on each arm, calls of ``size`` seeds:
-    the kept candidate's dev-report runs, conv and fb apart."""
+    the kept candidate's dev-report runs, conv and fb apart, and which candidate each call kept."""
     race = issue24_margin.RACES["halving, 2 rounds of 12 runs (count)"]
     lines = [
         "| arm | fb per call (of 12) | conv per call | fb pooled | conv pooled | conv + fb |",
         "|---|---|---|---|---|---|",
     ]
+    kept_lines: list[str] = []
     for label, nm in (("without the lead", old), ("with the lead", name)):
         rows = _rows(nm)
         by_seed: dict[int, list[dict]] = {}
-        for (s, _), r in sorted(rows.items()):
-            if seeds is None or s in seeds:
+        for (s, _), r in rows.items():  # the file's order: a seed's val-best weights, then its snapshots,
+            if seeds is None or s in seeds:  # as train's race sees them (ties go to the earlier)
                 by_seed.setdefault(s, []).append(r)
         ss = sorted(by_seed)
         groups = [ss[i : i + size] for i in range(0, len(ss) - size + 1, size)]
-        fb, cv = [], []
+        fb, cv, kept = [], [], []
         for g in groups:
             pick = issue24_margin.race_pick([c for s in g for c in by_seed[s]], race)
             fb.append(sum(x["success"] for x in pick["dev"] if x["command"] == "fb"))
             cv.append(sum(x["success"] for x in pick["dev"] if x["command"] == "conv"))
+            kept.append(f"{pick['seed']}/{pick['candidate']}")
         n = 12 * len(groups)
         lo, hi = wilson_interval(sum(fb), n)
         lines.append(f"| {label} ({nm}) | {', '.join(map(str, fb))} | {', '.join(map(str, cv))} | "
                      f"{sum(fb)}/{n}, {100 * sum(fb) / n:.0f} % [{100 * lo:.0f}–{100 * hi:.0f} %] | "
                      f"{sum(cv)}/{n} | {sum(fb) + sum(cv)}/{2 * n} |")  # fmt: skip
-    return "\n".join(lines)
+        kept_lines.append(f"- kept {label}: {', '.join(kept)}")
+    return "\n".join(lines + [""] + kept_lines)
 
 
 if __name__ == "__main__":

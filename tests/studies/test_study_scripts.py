@@ -205,6 +205,7 @@ def test_the_quoted_study_scripts_run_in_tiny_settings(study_root, run_study) ->
     (ch,) = _rows(study_root / "issue24_fb_channels.jsonl")
     assert [r["variant"] for r in ch["runs"]] == ["conv", "fb", "fb_lead", "fb_tau", "fb_lpf"]
     assert "fb_lead" in run_study("studies/issue24_fb_channels.py", "--summary")
+    assert "| 38 mm |" in run_study("studies/issue24_fb_channels.py", "--stored", "smoke")  # margin, ends
     run_study("studies/issue24_fb_lag.py", ckpt, "runs=1")
     (lag,) = _rows(study_root / "issue24_fb_lag.jsonl")
     assert len(lag["runs"]) == 10 and {r["command"] for r in lag["runs"]} == {"conv", "fb"}  # 5 heights

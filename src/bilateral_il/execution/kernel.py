@@ -80,7 +80,7 @@ class PolicyKernel:
         self.lpf_per_ms = lpf_mode(settings)
         self.lpf_k = settings.lpf_k
         # the hold's lead by the 1 ms LPF's delay on a ramp, K / (1 - K) frames (mode 2)
-        self.lead = self.lpf_k / (1.0 - self.lpf_k) if self.lpf_per_ms == 2 and self.linear else 0.0
+        self.lead = self.lpf_k / (1.0 - self.lpf_k) if self.lpf_per_ms == 2 else 0.0
         b = len(theta0)
         # with the 1 ms LPF the generator gives the unfiltered x of eqs. 12-14 (K = 0 there)
         k = 0.0 if self.lpf_per_ms else settings.lpf_k

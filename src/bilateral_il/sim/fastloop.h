@@ -87,7 +87,7 @@ typedef struct {
 
 typedef struct {
   JOB_HEADER
-  /* command hold and 1 ms LPF */
+  /* command hold and 1 ms LPF (lpf_per_ms: 0 off, 1 on, 2 on with the hold's lead; kernel.lpf_mode) */
   int linear, lpf_per_ms;
   double lpf_k;
   WdConfig wd;

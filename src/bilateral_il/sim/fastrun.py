@@ -91,12 +91,13 @@ class CompiledSlaves:
     schedules, seeds : one per env.
     theta0 : start poses ``(B, 3)``.
     steps : control periods of the episode.
-    lpf_per_ms : whether the fb command's LPF runs at the control period.
+    lpf_per_ms : how the fb command's LPF runs (:func:`~bilateral_il.execution.kernel.lpf_mode`):
+        0 not at the control period, 1 every 1 ms, 2 every 1 ms with the hold's lead.
     threads : threads over envs (default: the CPUs this process may use).
     period_steps : control periods per policy step (the policy's, default 20).
     """
 
-    def __init__(self, settings, schedules, seeds, theta0: np.ndarray, steps: int, lpf_per_ms: bool,
+    def __init__(self, settings, schedules, seeds, theta0: np.ndarray, steps: int, lpf_per_ms: int,
                  threads: int | None = None, period_steps: int = STEPS_PER_POLICY) -> None:  # fmt: skip
         lib = fastloop.library()
         lib.fr_run_segment.argtypes = [ctypes.POINTER(_Job), ctypes.c_int, ctypes.c_int]
